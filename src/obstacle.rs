@@ -1,0 +1,130 @@
+//! Ellipsoidal obstacles, `{x : (x - c)^T E (x - c) <= 1}` with `E` positive definite.
+//!
+//! This is the one representation of an obstacle shared by the mission file, the risk
+//! assessment, the validator's safety constraints, the planner and the plots.
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+
+/// An ellipsoid `{x : (x - c)^T E (x - c) <= 1}` in 2-D or 3-D.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ellipsoid {
+    /// Centre `c`.
+    pub center: DVector<f64>,
+    /// Shape matrix `E` (the paper's `Q_k`), symmetric positive definite.
+    pub shape: DMatrix<f64>,
+}
+
+impl Ellipsoid {
+    /// Builds the ellipsoid from its shape matrix. The caller guarantees that `shape` is
+    /// symmetric positive definite (the mission loader checks it and reports the field).
+    pub fn from_matrix(center: DVector<f64>, shape: DMatrix<f64>) -> Self {
+        assert_eq!(center.len(), shape.nrows());
+        assert_eq!(shape.nrows(), shape.ncols());
+        Self { center, shape }
+    }
+
+    /// Builds the ellipsoid `R diag(1/a_i^2) R^T` from semi-axes `a_i` along the columns of
+    /// the rotation `R` (body axes expressed in the world frame).
+    pub fn from_semi_axes(center: DVector<f64>, semi_axes: &[f64], rotation: &DMatrix<f64>) -> Self {
+        let d = DMatrix::from_diagonal(&DVector::from_iterator(
+            semi_axes.len(),
+            semi_axes.iter().map(|a| 1.0 / (a * a)),
+        ));
+        let shape = rotation * d * rotation.transpose();
+        Self::from_matrix(center, (&shape + shape.transpose()) * 0.5)
+    }
+
+    /// A 2-D ellipse with semi-axes `(a, b)`, the first axis at `angle` radians from +x.
+    pub fn planar(center: [f64; 2], semi_axes: [f64; 2], angle: f64) -> Self {
+        let (s, c) = angle.sin_cos();
+        let r = DMatrix::from_row_slice(2, 2, &[c, -s, s, c]);
+        Self::from_semi_axes(DVector::from_column_slice(&center), &semi_axes, &r)
+    }
+
+    pub fn dim(&self) -> usize {
+        self.center.len()
+    }
+
+    /// `(x - c)^T E (x - c)`: below 1 inside, 1 on the boundary.
+    pub fn level(&self, x: &DVector<f64>) -> f64 {
+        let d = x - &self.center;
+        d.dot(&(&self.shape * &d))
+    }
+
+    pub fn contains(&self, x: &DVector<f64>) -> bool {
+        self.level(x) <= 1.0
+    }
+
+    /// Semi-axis lengths and their directions (columns), longest first.
+    pub fn axes(&self) -> (DVector<f64>, DMatrix<f64>) {
+        let eig = SymmetricEigen::new(self.shape.clone());
+        let mut idx: Vec<usize> = (0..self.dim()).collect();
+        // Longest semi-axis = smallest eigenvalue of E.
+        idx.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
+        let lengths = DVector::from_iterator(idx.len(), idx.iter().map(|&i| 1.0 / eig.eigenvalues[i].sqrt()));
+        let dirs = DMatrix::from_columns(&idx.iter().map(|&i| eig.eigenvectors.column(i).into_owned()).collect::<Vec<_>>());
+        (lengths, dirs)
+    }
+
+    /// Parameters `s` where the line `origin + s * dir` crosses the boundary, smaller first,
+    /// or `None` when the line misses the ellipsoid.
+    pub fn line_crossings(&self, origin: &DVector<f64>, dir: &DVector<f64>) -> Option<(f64, f64)> {
+        let d = origin - &self.center;
+        let ed = &self.shape * dir;
+        let a = dir.dot(&ed);
+        let b = 2.0 * d.dot(&ed);
+        let c = d.dot(&(&self.shape * &d)) - 1.0;
+        let disc = b * b - 4.0 * a * c;
+        if a <= 0.0 || disc < 0.0 {
+            return None;
+        }
+        // Numerically stable roots of a s^2 + b s + c.
+        let q = -0.5 * (b + b.signum() * disc.sqrt());
+        let (r1, r2) = if q == 0.0 { (0.0, 0.0) } else { (q / a, c / q) };
+        Some((r1.min(r2), r1.max(r2)))
+    }
+
+    /// The boundary point on the ray from the centre through `x` (the radial projection in
+    /// the ellipsoid's own metric), and the outward unit normal there. `x` must differ from
+    /// the centre.
+    pub fn radial_boundary_point(&self, x: &DVector<f64>) -> (DVector<f64>, DVector<f64>) {
+        let d = x - &self.center;
+        let level = d.dot(&(&self.shape * &d));
+        let p = &self.center + &d / level.sqrt();
+        let n = (&self.shape * (&p - &self.center)).normalize();
+        (p, n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn planar_axes_and_level() {
+        let e = Ellipsoid::planar([1.0, 2.0], [0.2, 0.1], 0.3);
+        let (len, dirs) = e.axes();
+        assert!((len[0] - 0.2).abs() < 1e-12 && (len[1] - 0.1).abs() < 1e-12);
+        let tip = &e.center + dirs.column(0) * 0.2;
+        assert!((e.level(&tip) - 1.0).abs() < 1e-12);
+        assert!((dirs[(1, 0)] / dirs[(0, 0)] - 0.3f64.tan()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn line_crossings_of_a_circle() {
+        let e = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        let o = DVector::from_vec(vec![-3.0, 0.0]);
+        let (s1, s2) = e.line_crossings(&o, &DVector::from_vec(vec![1.0, 0.0])).unwrap();
+        assert!((s1 - 2.0).abs() < 1e-12 && (s2 - 4.0).abs() < 1e-12);
+        assert!(e.line_crossings(&o, &DVector::from_vec(vec![0.0, 1.0])).is_none());
+    }
+
+    #[test]
+    fn radial_point_lies_on_boundary_with_outward_normal() {
+        let e = Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians());
+        let x = DVector::from_vec(vec![0.9, 0.1]);
+        let (p, n) = e.radial_boundary_point(&x);
+        assert!((e.level(&p) - 1.0).abs() < 1e-12);
+        assert!(n.dot(&(&x - &p)) > 0.0);
+    }
+}
