@@ -1,0 +1,448 @@
+//! Mission files: the paper's benchmark loads with the right values, the obstacle forms
+//! agree, and every kind of bad file is rejected with its file, line and field.
+
+use laplass::mission::{self, AxisBox, MissionError, ModelSpec, RiskMethod};
+use laplass::obstacle::Ellipsoid;
+use nalgebra::DVector;
+use std::path::{Path, PathBuf};
+
+fn repo(relative: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(relative)
+}
+
+#[test]
+#[allow(
+    clippy::approx_constant,
+    reason = "3.14159 is the file's heading bound, not pi"
+)]
+fn paper_dubins_mission_loads_with_its_values() {
+    let path = repo("missions/dubins.yaml");
+    let m = mission::load(&path).unwrap();
+    assert_eq!(m.name, "dubins-paper");
+    assert_eq!(m.origin, path.display().to_string());
+    assert_eq!(
+        m.model,
+        ModelSpec::Dubins {
+            dt: 0.1,
+            noise_v: (-0.1, 0.1),
+            noise_theta: (-0.1, 0.1)
+        }
+    );
+    assert_eq!((m.model.state_dim(), m.model.control_dim()), (2, 2));
+    assert_eq!(m.model.position_indices(), &[0, 1]);
+    assert_eq!(m.start.mean, vec![0.0, 0.0]);
+    assert_eq!(m.start.uniform_halfwidth, vec![0.1, 0.1]);
+    assert_eq!(
+        m.goal.aabb,
+        AxisBox {
+            min: vec![0.95, 0.45],
+            max: vec![1.05, 0.55]
+        }
+    );
+    assert!(m.goal.region.contains(&DVector::from_vec(vec![1.0, 0.5])));
+    assert!(!m.goal.region.contains(&DVector::from_vec(vec![1.0, 0.6])));
+    assert!(!m.goal.region.contains(&DVector::from_vec(vec![0.9, 0.5])));
+    assert_eq!(m.horizon, 20);
+    assert_eq!(m.risk_bound, 0.1);
+    assert_eq!(m.obstacles.len(), 2);
+    assert_eq!(m.obstacles[0].name, None);
+    assert_eq!(
+        m.obstacles[0].ellipsoid,
+        Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians())
+    );
+    assert_eq!(
+        m.obstacles[1].ellipsoid,
+        Ellipsoid::planar([0.62, 0.48], [0.08, 0.08], 0.0)
+    );
+    assert_eq!(
+        m.state_bounds,
+        AxisBox {
+            min: vec![-0.5, -0.5],
+            max: vec![1.5, 1.0]
+        }
+    );
+    assert_eq!(
+        m.control_bounds,
+        AxisBox {
+            min: vec![0.0, -3.14159],
+            max: vec![2.0, 3.14159]
+        }
+    );
+    assert_eq!(m.control_weights, vec![1.0, 1.0]);
+    let p = m.planner;
+    assert_eq!((p.samples, p.beta0, p.max_iterations), (10_000, 4.6, 20));
+    // Not in the file: the defaults.
+    assert_eq!(
+        (p.beta_growth, p.seed, p.risk_method, p.mc_samples),
+        (1.5, 0, RiskMethod::Exact, 100_000)
+    );
+}
+
+/// The paper's mission with the `obstacles`, `cost` and `planner` sections replaced.
+fn mission_with(obstacles: &str, rest: &str) -> String {
+    format!(
+        "name: test\n\
+         model: {{kind: dubins, dt: 0.1, noise: {{v: [-0.1, 0.1], theta: [-0.1, 0.1]}}}}\n\
+         start: {{mean: [0.0, 0.0], uniform_halfwidth: [0.1, 0.1]}}\n\
+         goal: {{box: {{min: [0.95, 0.45], max: [1.05, 0.55]}}}}\n\
+         horizon: 20\n\
+         risk_bound: 0.1\n\
+         obstacles:\n{obstacles}\
+         bounds:\n\
+         \x20 state: {{min: [-0.5, -0.5], max: [1.5, 1.0]}}\n\
+         \x20 control: {{min: [0.0, -3.0], max: [2.0, 3.0]}}\n\
+         {rest}"
+    )
+}
+
+#[test]
+fn matrix_obstacle_equals_its_semi_axes_form() {
+    let planar = Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians());
+    let q = &planar.shape;
+    let obstacles = format!(
+        "  - {{name: axes, center: [0.5, 0.25], semi_axes: [0.12, 0.06], angle_deg: 26.57}}\n  \
+         - {{name: matrix, center: [0.5, 0.25], matrix: [[{:?}, {:?}], [{:?}, {:?}]]}}\n",
+        q[(0, 0)],
+        q[(0, 1)],
+        q[(1, 0)],
+        q[(1, 1)]
+    );
+    let m = mission::parse(&mission_with(&obstacles, ""), "inline").unwrap();
+    assert_eq!(m.obstacles[0].name.as_deref(), Some("axes"));
+    assert_eq!(m.obstacles[1].name.as_deref(), Some("matrix"));
+    let (a, b) = (&m.obstacles[0].ellipsoid, &m.obstacles[1].ellipsoid);
+    assert_eq!(a.center, b.center);
+    assert!(
+        (&a.shape - &b.shape).amax() < 1e-12 * a.shape.amax(),
+        "{} vs {}",
+        a.shape,
+        b.shape
+    );
+    let (la, _) = a.axes();
+    let (lb, _) = b.axes();
+    assert!((la - lb).amax() < 1e-12);
+}
+
+#[test]
+fn optional_sections_take_their_defaults() {
+    let m = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
+    assert!(m.obstacles.is_empty());
+    assert_eq!(m.control_weights, vec![1.0, 1.0]);
+    assert_eq!(m.planner, mission::PlannerSettings::default());
+    let m = mission::parse(
+        &mission_with(
+            "  []\n",
+            "planner: {beta_growth: 2.0, seed: 7, risk_method: ltz, mc_samples: 500}\n",
+        ),
+        "inline",
+    )
+    .unwrap();
+    assert_eq!(
+        (
+            m.planner.beta_growth,
+            m.planner.seed,
+            m.planner.risk_method,
+            m.planner.mc_samples
+        ),
+        (2.0, 7, RiskMethod::Ltz, 500)
+    );
+    assert_eq!(m.planner.samples, 10_000);
+}
+
+#[test]
+fn planner_settings_are_checked() {
+    let err = mission::parse(
+        &mission_with("  []\n", "planner: {beta_growth: 1.0}\n"),
+        "inline",
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .starts_with("inline:12: planner.beta_growth: is 1; must be > 1"),
+        "{err}"
+    );
+    let err =
+        mission::parse(&mission_with("  []\n", "planner: {samples: 1}\n"), "inline").unwrap_err();
+    assert!(
+        err.to_string()
+            .starts_with("inline:12: planner.samples: is 1; must be at least 2"),
+        "{err}"
+    );
+    let err = mission::parse(
+        &mission_with("  []\n", "planner: {risk_method: chebyshev}\n"),
+        "inline",
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string()
+            .starts_with("inline:12: planner.risk_method: "),
+        "{err}"
+    );
+    assert!(err.to_string().contains("`exact`"), "{err}");
+}
+
+#[test]
+fn model_kind_comes_first() {
+    let text =
+        mission_with("  []\n", "").replace("{kind: dubins, dt: 0.1,", "{dt: 0.1, kind: dubins,");
+    let err = mission::parse(&text, "inline").unwrap_err();
+    assert!(
+        err.to_string()
+            .starts_with("inline:2: model: the first key of `model` must be `kind`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_missing_file_names_the_path() {
+    let path = repo("missions/no-such-mission.yaml");
+    let err = mission::load(&path).unwrap_err();
+    assert!(matches!(err, MissionError::Read { .. }));
+    assert!(
+        err.to_string().starts_with(&format!(
+            "{}: cannot read the mission file: ",
+            path.display()
+        )),
+        "{err}"
+    );
+}
+
+/// Loads a bad fixture and checks that its error names the file, the line and the field, and
+/// says what is wrong.
+fn assert_rejected(file: &str, line: u64, field: &str, says: &str) {
+    let path = repo(&format!("tests/fixtures/missions/{file}"));
+    let err = mission::load(&path).expect_err(file);
+    match &err {
+        MissionError::Invalid {
+            origin,
+            line: l,
+            field: f,
+            ..
+        } => {
+            assert_eq!(origin, &path.display().to_string(), "{err}");
+            assert_eq!((*l, f.as_str()), (line, field), "{err}");
+        }
+        MissionError::Read { .. } => panic!("{err}"),
+    }
+    let text = err.to_string();
+    assert!(
+        text.starts_with(&format!("{}:{line}: {field}: ", path.display())),
+        "{text}"
+    );
+    assert!(text.contains(says), "{text}\n  should say: {says}");
+}
+
+#[test]
+fn unknown_top_level_key() {
+    assert_rejected(
+        "unknown_key.yaml",
+        16,
+        "horizn",
+        "unknown key; the keys allowed here are `name`",
+    );
+}
+
+#[test]
+fn unknown_key_in_an_obstacle() {
+    assert_rejected(
+        "unknown_key_nested.yaml",
+        23,
+        "obstacles[0].colour",
+        "unknown key",
+    );
+}
+
+#[test]
+fn unknown_key_in_the_model() {
+    assert_rejected(
+        "unknown_key_model.yaml",
+        9,
+        "model.noise.omega",
+        "allowed here are `v`, `theta`",
+    );
+}
+
+#[test]
+fn unknown_key_in_the_planner() {
+    assert_rejected("unknown_key_planner.yaml", 35, "planner.seeds", "`seed`");
+}
+
+#[test]
+fn unknown_model_kind() {
+    assert_rejected(
+        "unknown_model_kind.yaml",
+        4,
+        "model",
+        "unknown model kind `unicycle` (known kinds: dubins)",
+    );
+}
+
+#[test]
+fn start_mean_of_the_wrong_dimension() {
+    assert_rejected(
+        "start_mean_dim.yaml",
+        10,
+        "start.mean",
+        "has 3 entries but the dubins state has 2 (x, y)",
+    );
+}
+
+#[test]
+fn state_bounds_of_different_lengths() {
+    assert_rejected(
+        "bounds_length_mismatch.yaml",
+        29,
+        "bounds.state.max",
+        "has 3 entries",
+    );
+}
+
+#[test]
+fn obstacle_of_the_wrong_dimension() {
+    assert_rejected(
+        "obstacle_dim.yaml",
+        20,
+        "obstacles[0].center",
+        "a dubins position has 2 (x, y)",
+    );
+}
+
+#[test]
+fn matrix_not_symmetric() {
+    assert_rejected(
+        "matrix_not_symmetric.yaml",
+        25,
+        "obstacles[1].matrix",
+        "not symmetric",
+    );
+}
+
+#[test]
+fn matrix_not_positive_definite() {
+    assert_rejected(
+        "matrix_not_positive_definite.yaml",
+        25,
+        "obstacles[1].matrix",
+        "not positive definite (eigenvalues -1, 3)",
+    );
+}
+
+#[test]
+fn semi_axis_not_positive() {
+    assert_rejected(
+        "semi_axes_not_positive.yaml",
+        21,
+        "obstacles[0].semi_axes",
+        "semi_axes[1] is -0.06; semi-axis lengths must be > 0",
+    );
+}
+
+#[test]
+fn obstacle_with_both_forms() {
+    assert_rejected(
+        "obstacle_both_forms.yaml",
+        23,
+        "obstacles[1]",
+        "exactly one of `semi_axes`",
+    );
+}
+
+#[test]
+fn empty_goal() {
+    assert_rejected(
+        "goal_empty.yaml",
+        14,
+        "goal.box",
+        "min is above max in y (0.55 > 0.45)",
+    );
+}
+
+#[test]
+fn goal_outside_the_state_bounds() {
+    assert_rejected(
+        "goal_outside_bounds.yaml",
+        14,
+        "goal.box",
+        "lies entirely outside bounds.state",
+    );
+}
+
+#[test]
+fn risk_bound_outside_zero_one() {
+    assert_rejected(
+        "risk_bound_out_of_range.yaml",
+        17,
+        "risk_bound",
+        "is 1.5; must lie strictly between 0 and 1",
+    );
+}
+
+#[test]
+fn zero_horizon() {
+    assert_rejected("horizon_zero.yaml", 16, "horizon", "must be at least 1");
+}
+
+#[test]
+fn start_inside_an_obstacle() {
+    assert_rejected(
+        "start_in_obstacle.yaml",
+        10,
+        "start.mean",
+        "lies inside obstacle `rock` (obstacles[0])",
+    );
+}
+
+#[test]
+fn bounds_with_min_above_max() {
+    assert_rejected(
+        "bounds_min_above_max.yaml",
+        31,
+        "bounds.control",
+        "min is above max in v (2 > 0)",
+    );
+}
+
+#[test]
+fn noise_of_negative_width() {
+    assert_rejected(
+        "noise_negative_width.yaml",
+        8,
+        "model.noise.theta",
+        "negative width",
+    );
+}
+
+#[test]
+fn time_step_not_positive() {
+    assert_rejected(
+        "dt_not_positive.yaml",
+        5,
+        "model.dt",
+        "is 0; the time step must be > 0",
+    );
+}
+
+#[test]
+fn yaml_syntax_error() {
+    assert_rejected("syntax_error.yaml", 24, "obstacles[1]", "YAML syntax error");
+}
+
+#[test]
+fn string_where_a_number_goes() {
+    assert_rejected(
+        "wrong_type.yaml",
+        20,
+        "obstacles[0].center[1]",
+        "expected a number",
+    );
+}
+
+#[test]
+fn missing_required_key() {
+    assert_rejected(
+        "missing_key.yaml",
+        2,
+        "risk_bound",
+        "required key missing from the top level",
+    );
+}
