@@ -4,5 +4,14 @@
 //! tube, assesses the collision risk against ellipsoidal obstacles and, when the risk
 //! exceeds the bound, hands the planner a safety constraint at the riskiest step.
 
+pub mod bench;
 pub mod flow_tube;
+pub mod mission;
+pub mod model;
 pub mod obstacle;
+pub mod risk;
+pub mod plan;
+pub mod planner;
+pub mod polytope;
+pub mod svg;
+pub mod validator;

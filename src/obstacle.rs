@@ -96,9 +96,69 @@ impl Ellipsoid {
     }
 }
 
+impl Ellipsoid {
+    /// Signed Euclidean distance from `x` to the boundary: positive outside, negative
+    /// inside.
+    pub fn signed_distance(&self, x: &DVector<f64>) -> f64 {
+        self.closest_boundary_point(x).1
+    }
+
+    /// The boundary point closest to `x` and the signed distance to it (positive outside).
+    /// The closest point `p` satisfies `x - p = t E (p - c)` for a multiplier `t`; in the
+    /// ellipsoid's axes that is `p_i = y_i a_i^2 / (a_i^2 + t)`, and `t` is the root of the
+    /// decreasing function `sum_i (y_i a_i / (a_i^2 + t))^2 - 1` on `t > -min a_i^2`,
+    /// found by bisection (robust, and this is not on a hot path). At the centre itself
+    /// the answer is the tip of the shortest semi-axis.
+    pub fn closest_boundary_point(&self, x: &DVector<f64>) -> (DVector<f64>, f64) {
+        let (a, dirs) = self.axes();
+        let y = dirs.transpose() * (x - &self.center);
+        let n = a.len();
+        if y.norm() == 0.0 {
+            let tip = &self.center + dirs.column(n - 1) * a[n - 1];
+            return (tip, -a[n - 1]);
+        }
+        let f = |t: f64| (0..n).map(|i| (y[i] * a[i] / (a[i] * a[i] + t)).powi(2)).sum::<f64>() - 1.0;
+        let amin2 = a.iter().fold(f64::INFINITY, |m, v| m.min(v * v));
+        let inside = f(0.0) <= 0.0;
+        let (mut lo, mut hi) = if inside { (-amin2, 0.0) } else { (0.0, 1.0) };
+        if !inside {
+            while f(hi) > 0.0 {
+                hi *= 2.0;
+            }
+        }
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if mid <= lo || mid >= hi {
+                break;
+            }
+            if f(mid) > 0.0 {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let t = 0.5 * (lo + hi);
+        let p = DVector::from_iterator(n, (0..n).map(|i| y[i] * a[i] * a[i] / (a[i] * a[i] + t)));
+        let d = (&y - &p).norm();
+        (&self.center + &dirs * p, if inside { -d } else { d })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn signed_distance_to_circle_and_ellipse() {
+        let c = Ellipsoid::planar([1.0, 1.0], [0.5, 0.5], 0.0);
+        assert!((c.signed_distance(&DVector::from_vec(vec![3.0, 1.0])) - 1.5).abs() < 1e-9);
+        assert!((c.signed_distance(&DVector::from_vec(vec![1.2, 1.0])) + 0.3).abs() < 1e-9);
+        // Along an axis of a rotated ellipse the closest point is the axis tip.
+        let e = Ellipsoid::planar([0.0, 0.0], [2.0, 1.0], 0.5);
+        let (_, dirs) = e.axes();
+        let x = dirs.column(1) * 3.0;
+        assert!((e.signed_distance(&x.into_owned()) - 2.0).abs() < 1e-9);
+    }
 
     #[test]
     fn planar_axes_and_level() {

@@ -1,7 +1,12 @@
 //! `laplass`: the offline tools (plan, risk, bench).
+//!
+//! Exit status: 0 on success, 1 on bad input or failure (the message says what to fix),
+//! 2 when `plan` ran but found no safe plan.
 
 use clap::{Parser, Subcommand};
 
+mod bench;
+mod plan;
 mod risk;
 
 #[derive(Parser)]
@@ -13,17 +18,23 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Plan a mission: generate and test until the plan is safe (exit 2 if it is not).
+    Plan(plan::PlanArgs),
     /// Collision probability of a Gaussian N(mean, cov) with an ellipsoid.
     Risk(risk::RiskArgs),
+    /// Run the paper's experiments.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Risk(args) => risk::run(args),
+        Command::Plan(args) => plan::run(args),
+        Command::Risk(args) => risk::run(args).map(|()| std::process::ExitCode::SUCCESS),
+        Command::Bench(args) => bench::run(args).map(|()| std::process::ExitCode::SUCCESS),
     };
     match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE

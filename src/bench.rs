@@ -1,0 +1,159 @@
+//! The paper's Dubins experiment ("Planning Algorithm Performance"): plan the same
+//! problem from many initial conditions, with the exact and the Liu-Tang-Zhang validator
+//! side by side, and check every plan by an independent Monte Carlo of the true model.
+//!
+//! Trial `i` moves the centre of the start distribution to a point drawn uniformly from
+//! the mission's start box (the paper varies the initial condition but does not say how);
+//! the start distribution keeps its half-width around the new centre. Each trial's
+//! validator seed is derived from the bench seed and `i`, identical for every method, so
+//! the methods see the same samples.
+
+use crate::mission::Mission;
+use crate::model::{sample_seed, StartDistribution};
+use crate::plan::MissionPlanner;
+use crate::planner::PlanStatus;
+use crate::risk::{RiskError, RiskMethod};
+use nalgebra::DVector;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Trial {
+    pub trial: usize,
+    pub method: String,
+    pub start: Vec<f64>,
+    pub status: PlanStatus,
+    pub plan_ms: f64,
+    pub iterations: usize,
+    pub risk: Option<f64>,
+    pub mc_risk: Option<f64>,
+    pub mc_std_error: Option<f64>,
+    pub cost: Option<f64>,
+    /// Cost of the first candidate: nominal obstacle avoidance, no risk margin.
+    pub first_cost: Option<f64>,
+    /// Cost of the same problem with the obstacles removed.
+    pub floor_cost: Option<f64>,
+}
+
+/// Median and 90th percentile (nearest rank).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Spread {
+    pub median: f64,
+    pub p90: f64,
+}
+
+impl Spread {
+    fn of(mut v: Vec<f64>) -> Option<Self> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Some(Spread { median: rank(0.5), p90: rank(0.9) })
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodSummary {
+    pub method: String,
+    pub trials: usize,
+    /// Share of trials the planner reported `safe`.
+    pub reported_safe: f64,
+    /// Share of the trials reported safe whose Monte Carlo risk is at most delta.
+    pub mc_safe: f64,
+    /// The same, allowing three Monte Carlo standard errors.
+    pub mc_safe_within_3se: f64,
+    pub plan_ms: Option<Spread>,
+    pub iterations: Option<Spread>,
+    pub risk: Option<Spread>,
+    pub mc_risk: Option<Spread>,
+    pub mc_risk_max: Option<f64>,
+    pub cost: Option<Spread>,
+    /// Median of cost / cost without obstacles, per trial.
+    pub cost_over_floor: Option<Spread>,
+    /// Median of cost / cost of the first (margin-free) candidate, per trial.
+    pub cost_over_first: Option<Spread>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    pub mission: String,
+    pub risk_bound: f64,
+    pub samples: usize,
+    pub mc_samples: usize,
+    pub seed: u64,
+    pub threads: usize,
+    pub summaries: Vec<MethodSummary>,
+    pub trials: Vec<Trial>,
+}
+
+/// Runs `trials` trials for every method.
+pub fn dubins(mission: &Mission, trials: usize, methods: &[RiskMethod], seed: u64, mut progress: impl FnMut(usize, usize)) -> Result<BenchReport, RiskError> {
+    let mut out = Vec::new();
+    let total = trials * methods.len();
+    for i in 0..trials {
+        let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, i as u64));
+        let m = &mission.start;
+        let mean: Vec<f64> = m.mean.iter().zip(&m.uniform_halfwidth).map(|(c, h)| if *h > 0.0 { c + rng.random_range(-h..*h) } else { *c }).collect();
+        let start = StartDistribution::Uniform { mean: DVector::from_column_slice(&mean), halfwidth: DVector::from_column_slice(&m.uniform_halfwidth) };
+        let planner = MissionPlanner::new(mission).with_start(start);
+        let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
+        let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
+        for method in methods {
+            let outcome = planner.plan(trial_seed, method)?;
+            let last = outcome.last();
+            let mc = last.map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
+            out.push(Trial {
+                trial: i,
+                method: method.name().to_string(),
+                start: mean.clone(),
+                status: outcome.status,
+                plan_ms: outcome.timings.total.as_secs_f64() * 1e3,
+                iterations: outcome.iterations.len(),
+                risk: last.map(|it| it.risk.total),
+                mc_risk: mc.map(|r| r.rate),
+                mc_std_error: mc.map(|r| r.std_error()),
+                cost: last.map(|it| it.candidate.cost),
+                first_cost: outcome.iterations.first().map(|it| it.candidate.cost),
+                floor_cost,
+            });
+            progress(out.len(), total);
+        }
+    }
+    let summaries = methods.iter().map(|m| summarise(m.name(), mission.risk_bound, &out)).collect();
+    Ok(BenchReport {
+        mission: mission.name.clone(),
+        risk_bound: mission.risk_bound,
+        samples: mission.planner.samples,
+        mc_samples: mission.planner.mc_samples,
+        seed,
+        threads: rayon::current_num_threads(),
+        summaries,
+        trials: out,
+    })
+}
+
+fn summarise(method: &str, delta: f64, all: &[Trial]) -> MethodSummary {
+    let trials: Vec<&Trial> = all.iter().filter(|t| t.method == method).collect();
+    let safe: Vec<&&Trial> = trials.iter().filter(|t| t.status == PlanStatus::Safe).collect();
+    let share = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
+    let mc_ok = safe.iter().filter(|t| t.mc_risk.is_some_and(|r| r <= delta)).count();
+    let mc_ok_3se = safe.iter().filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se)).count();
+    let collect = |f: &dyn Fn(&Trial) -> Option<f64>| Spread::of(safe.iter().filter_map(|t| f(t)).collect());
+    MethodSummary {
+        method: method.to_string(),
+        trials: trials.len(),
+        reported_safe: share(safe.len(), trials.len()),
+        mc_safe: share(mc_ok, safe.len()),
+        mc_safe_within_3se: share(mc_ok_3se, safe.len()),
+        plan_ms: Spread::of(trials.iter().map(|t| t.plan_ms).collect()),
+        iterations: collect(&|t| Some(t.iterations as f64)),
+        risk: collect(&|t| t.risk),
+        mc_risk: collect(&|t| t.mc_risk),
+        mc_risk_max: safe.iter().filter_map(|t| t.mc_risk).fold(None, |m, r| Some(m.map_or(r, |m: f64| m.max(r)))),
+        cost: collect(&|t| t.cost),
+        cost_over_floor: collect(&|t| Some(t.cost? / t.floor_cost?)),
+        cost_over_first: collect(&|t| Some(t.cost? / t.first_cost?)),
+    }
+}

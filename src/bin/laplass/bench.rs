@@ -1,0 +1,103 @@
+//! `laplass bench`: the paper's experiments.
+
+use clap::{Args, Subcommand};
+use laplass::bench::{BenchReport, Spread};
+use laplass::mission;
+use laplass::risk::RiskMethod;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    experiment: Experiment,
+}
+
+#[derive(Subcommand)]
+enum Experiment {
+    /// The Dubins benchmark: many initial conditions, exact and LTZ validators side by side.
+    Dubins(DubinsArgs),
+}
+
+#[derive(Args)]
+struct DubinsArgs {
+    /// The mission to repeat.
+    #[arg(long, default_value = "missions/dubins.yaml")]
+    mission: PathBuf,
+    #[arg(long, default_value_t = 100)]
+    trials: usize,
+    /// Run one validator only (default: both, side by side).
+    #[arg(long, value_parser = ["exact", "ltz"])]
+    risk: Option<String>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the full report (summaries and every trial) as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<()> {
+    match args.experiment {
+        Experiment::Dubins(a) => dubins(a),
+    }
+}
+
+fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
+    let mission = mission::load(&a.mission)?;
+    let methods = match a.risk.as_deref() {
+        Some("exact") => vec![RiskMethod::Exact],
+        Some(_) => vec![RiskMethod::Ltz],
+        None => vec![RiskMethod::Exact, RiskMethod::Ltz],
+    };
+    let bar = indicatif::ProgressBar::new((a.trials * methods.len()) as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
+    let report = laplass::bench::dubins(&mission, a.trials, &methods, a.seed, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_table(&report);
+    }
+    Ok(())
+}
+
+fn spread(s: Option<Spread>, digits: usize) -> String {
+    s.map_or("-".into(), |s| format!("{:.*} / {:.*}", digits, s.median, digits, s.p90))
+}
+
+fn print_table(r: &BenchReport) {
+    println!(
+        "{}: {} trials per validator, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} threads",
+        r.mission,
+        r.summaries.first().map_or(0, |s| s.trials),
+        r.risk_bound,
+        r.samples,
+        r.mc_samples,
+        r.threads
+    );
+    println!("(median / 90th percentile over the trials reported safe; plan time over all trials)");
+    let rows: Vec<(&str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>)> = vec![
+        ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
+        ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
+        ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
+        ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 1))),
+        ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("validator risk", Box::new(|s| spread(s.risk, 4))),
+        ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
+        ("Monte Carlo risk, max", Box::new(|s| s.mc_risk_max.map_or("-".into(), |v| format!("{v:.4}")))),
+        ("cost", Box::new(|s| spread(s.cost, 3))),
+        ("cost / cost without obstacles", Box::new(|s| spread(s.cost_over_floor, 3))),
+        ("cost / first candidate's cost", Box::new(|s| spread(s.cost_over_first, 3))),
+    ];
+    print!("{:<34}", "");
+    for s in &r.summaries {
+        print!("{:>22}", s.method);
+    }
+    println!();
+    for (name, f) in rows {
+        print!("{name:<34}");
+        for s in &r.summaries {
+            print!("{:>22}", f(s));
+        }
+        println!();
+    }
+}

@@ -1,0 +1,89 @@
+//! `laplass plan`: plan one mission and report it.
+
+use anyhow::Context;
+use clap::Args;
+use laplass::mission;
+use laplass::plan::{MissionPlanner, PlanReport};
+use laplass::planner::PlanStatus;
+use laplass::risk::RiskMethod;
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct PlanArgs {
+    /// The mission file (YAML).
+    #[arg(long)]
+    mission: PathBuf,
+    /// Print the full report as JSON instead of a summary.
+    #[arg(long)]
+    json: bool,
+    /// Also write a plot of the plan (obstacles, goal, tube, paths, safety constraints).
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+    /// Seed of the validator's sampling (default: the mission's `planner.seed`).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Risk method of the validator (default: the mission's `planner.risk_method`).
+    #[arg(long, value_parser = ["exact", "ltz"])]
+    risk: Option<String>,
+}
+
+/// Exit status when the planner ran but found no safe plan.
+pub const NOT_SAFE: u8 = 2;
+
+pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
+    let mission = mission::load(&args.mission)?;
+    let planner = MissionPlanner::new(&mission);
+    let seed = args.seed.unwrap_or(mission.planner.seed);
+    let method = match args.risk.as_deref() {
+        Some("ltz") => RiskMethod::Ltz,
+        Some(_) => RiskMethod::Exact,
+        None => planner.risk_method(),
+    };
+    let outcome = planner.plan(seed, &method).context("assessing the risk of a candidate")?;
+    let mc = outcome.last().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
+    let report = PlanReport::new(&planner, &outcome, seed, &method, mc);
+
+    if let Some(path) = &args.svg {
+        let svg = laplass::svg::render(&report.scenes(&mission)).map_err(|e| anyhow::anyhow!("drawing the plot: {e}"))?;
+        write_whole(path, svg.as_bytes())?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_summary(&report);
+    }
+    Ok(if report.status == PlanStatus::Safe { std::process::ExitCode::SUCCESS } else { std::process::ExitCode::from(NOT_SAFE) })
+}
+
+/// Writes through a temporary file and a rename, so a failed run leaves no half file.
+pub fn write_whole(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    let tmp = path.with_extension("partial");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
+}
+
+fn print_summary(r: &PlanReport) {
+    let status = serde_json::to_value(r.status).unwrap();
+    println!("mission     {}", r.mission);
+    println!("status      {}{}", status.as_str().unwrap_or("?"), r.reason.as_ref().map(|s| format!(" ({s})")).unwrap_or_default());
+    if let Some(risk) = r.risk {
+        println!("risk        {risk:.4} ({} validator, {} samples per candidate) against bound {}", r.risk_method, r.samples, r.risk_bound);
+    }
+    if let (Some(mc), Some(se)) = (r.mc_risk, r.mc_std_error) {
+        println!("mc risk     {mc:.4} ± {se:.4} ({} rollouts of the true model, seed {})", r.mc_samples, r.mc_seed);
+    }
+    if let Some(cost) = r.cost {
+        println!("cost        {cost:.4}");
+    }
+    println!("iterations  {} ({} QP solves)", r.iterations, r.qp_solves);
+    println!(
+        "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1})",
+        r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk
+    );
+    if let Some(g) = r.goal_reached {
+        println!("goal        {}", if g { "reached by the nominal path" } else { "NOT reached by the nominal path" });
+    }
+    for (k, c) in r.clearance.iter().enumerate() {
+        println!("clearance   obstacle {k}: {c:.4}");
+    }
+}

@@ -1,0 +1,153 @@
+//! Generate and test: a convex planner proposes a candidate, the validator tests it and,
+//! while it is unsafe, returns a safety constraint that the next candidate must respect.
+//!
+//! The loop knows nothing of the model or the space the candidate is planned in; a
+//! [`CandidateGenerator`] (real space here, the latent space for learned models) does.
+
+pub mod qp;
+pub mod real_space;
+
+use crate::flow_tube::FlowTube;
+use crate::model::StochasticModel;
+use crate::risk::{PathRisk, RiskError};
+use crate::validator::{SafetyConstraint, SafetyDirection, Validator};
+use nalgebra::DVector;
+use std::time::{Duration, Instant};
+
+/// A candidate trajectory: controls and the nominal states the planner expects.
+#[derive(Debug, Clone)]
+pub struct Candidate {
+    pub controls: Vec<DVector<f64>>,
+    /// Nominal positions `0..=T` (noise-free rollout of the controls).
+    pub positions: Vec<DVector<f64>>,
+    pub cost: f64,
+    /// QP solves it took (sequential convexification counts each).
+    pub qp_solves: usize,
+}
+
+/// Why no candidate could be produced.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum GenerateError {
+    #[error("infeasible: {0}")]
+    Infeasible(String),
+    #[error("QP solver failed: {0}")]
+    Solver(String),
+}
+
+/// Proposes candidates under a growing list of safety constraints.
+pub trait CandidateGenerator {
+    fn generate(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError>;
+}
+
+/// Settings of the outer loop (the mission's `planner` section).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoopSettings {
+    pub max_iterations: usize,
+    /// Initial `beta` (4.6: the 90 % confidence ellipse in 2-D).
+    pub beta0: f64,
+    /// Factor applied to `beta` each time a new candidate is still unsafe.
+    pub beta_growth: f64,
+    pub safety_direction: SafetyDirection,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanStatus {
+    Safe,
+    Infeasible,
+    IterationLimit,
+}
+
+/// One generate-and-test iteration.
+#[derive(Debug, Clone)]
+pub struct Iteration {
+    pub candidate: Candidate,
+    pub risk: PathRisk,
+    /// The constraint this iteration added (none for the last, safe one).
+    pub safety_constraint: Option<SafetyConstraint>,
+}
+
+/// Wall-clock time spent in each part of the loop.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    pub generate: Duration,
+    pub sample: Duration,
+    pub fit: Duration,
+    pub risk: Duration,
+    pub total: Duration,
+}
+
+#[derive(Debug, Clone)]
+pub struct PlanOutcome {
+    pub status: PlanStatus,
+    /// Why the plan is infeasible, or stopped.
+    pub reason: Option<String>,
+    pub iterations: Vec<Iteration>,
+    /// The tube of the last validated candidate.
+    pub tube: Option<FlowTube>,
+    pub timings: Timings,
+}
+
+impl PlanOutcome {
+    /// The last validated candidate: the plan when `status` is `Safe`.
+    pub fn last(&self) -> Option<&Iteration> {
+        self.iterations.last()
+    }
+    pub fn safety_constraints(&self) -> Vec<SafetyConstraint> {
+        self.iterations.iter().filter_map(|i| i.safety_constraint.clone()).collect()
+    }
+}
+
+/// Runs generate and test until the candidate is safe, no candidate exists, or the
+/// iterations run out.
+pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
+    generator: &mut G,
+    validator: &Validator<'_, M>,
+    settings: &LoopSettings,
+) -> Result<PlanOutcome, RiskError> {
+    let start = Instant::now();
+    let mut timings = Timings::default();
+    let mut iterations: Vec<Iteration> = Vec::new();
+    let mut safety: Vec<SafetyConstraint> = Vec::new();
+    let mut tube = None;
+    let mut beta = settings.beta0;
+    let finish = |status, reason, iterations, tube, mut timings: Timings| {
+        timings.total = start.elapsed();
+        Ok(PlanOutcome { status, reason, iterations, tube, timings })
+    };
+
+    for i in 0..settings.max_iterations {
+        let t = Instant::now();
+        let candidate = match generator.generate(&safety) {
+            Ok(c) => c,
+            Err(e) => {
+                timings.generate += t.elapsed();
+                return finish(PlanStatus::Infeasible, Some(e.to_string()), iterations, tube, timings);
+            }
+        };
+        timings.generate += t.elapsed();
+
+        let validation = validator.validate(&candidate.controls)?;
+        timings.sample += validation.sample_time;
+        timings.fit += validation.fit_time;
+        timings.risk += validation.risk_time;
+        if validation.safe {
+            iterations.push(Iteration { candidate, risk: validation.risk, safety_constraint: None });
+            return finish(PlanStatus::Safe, None, iterations, Some(validation.tube), timings);
+        }
+        // The paper grows beta each time a constrained candidate is still unsafe.
+        if i > 0 {
+            beta *= settings.beta_growth;
+        }
+        let constraint = validation.riskiest().map(|(k, m)| {
+            SafetyConstraint::compute(m, k, &validation.tube.steps[m], &validator.obstacles[k], beta, settings.safety_direction)
+        });
+        if let Some(c) = &constraint {
+            safety.push(c.clone());
+        }
+        iterations.push(Iteration { candidate, risk: validation.risk, safety_constraint: constraint });
+        tube = Some(validation.tube);
+    }
+    let reason = format!("still unsafe after {} iterations", settings.max_iterations);
+    finish(PlanStatus::IterationLimit, Some(reason), iterations, tube, timings)
+}

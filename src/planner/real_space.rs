@@ -1,0 +1,250 @@
+//! The real-space candidate generator: sequential convex programming on a nominal model.
+//!
+//! The dynamics are linearised about the current guess, the obstacles are replaced by
+//! the half-space tangent to each obstacle at the radial projection of the guess's state
+//! (an inner approximation of the free space: satisfying it keeps the nominal state out of
+//! the obstacle), the QP is solved inside a trust region, and the step is accepted when
+//! the penalised objective of the true nonlinear rollout decreases. This repeats until the
+//! controls stop changing. The first guess is supplied by the caller; later candidates
+//! start from the previous one, which is why the loop's later iterations are cheap.
+
+use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
+use super::{Candidate, CandidateGenerator, GenerateError};
+use crate::model::NominalModel;
+use crate::obstacle::Ellipsoid;
+use crate::polytope::Polytope;
+use crate::validator::SafetyConstraint;
+use nalgebra::DVector;
+
+/// Sequential convex programming settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScpSettings {
+    pub max_iterations: usize,
+    /// Initial trust-region radius as a fraction of each control's range.
+    pub trust_fraction: f64,
+    /// Stop when the QP promises a relative decrease of the penalised cost below this, or
+    /// when no control moves by more than this fraction of its range.
+    pub tolerance: f64,
+    /// Price of a unit of constraint violation (`rho` of the QP).
+    pub violation_weight: f64,
+    /// Violation, in state units, above which a converged solution is declared infeasible.
+    pub feasibility_tolerance: f64,
+}
+
+impl Default for ScpSettings {
+    fn default() -> Self {
+        Self { max_iterations: 40, trust_fraction: 0.25, tolerance: 1e-4, violation_weight: 1e4, feasibility_tolerance: 1e-4 }
+    }
+}
+
+/// A real-space planning problem for a [`NominalModel`].
+pub struct RealSpacePlanner<'a, M: NominalModel> {
+    pub model: &'a M,
+    pub x0: DVector<f64>,
+    pub goal: Polytope,
+    pub state_bounds: (DVector<f64>, DVector<f64>),
+    pub control_bounds: (DVector<f64>, DVector<f64>),
+    pub control_weights: DVector<f64>,
+    pub obstacles: &'a [Ellipsoid],
+    pub settings: ScpSettings,
+    /// Controls of the previous candidate (or the caller's first guess).
+    pub guess: Vec<DVector<f64>>,
+}
+
+impl<M: NominalModel> RealSpacePlanner<'_, M> {
+    fn position(&self, x: &DVector<f64>) -> DVector<f64> {
+        let idx = self.model.position_indices();
+        DVector::from_iterator(idx.len(), idx.iter().map(|&i| x[i]))
+    }
+
+    /// Embeds a position-space row `a^T p <= b` into the state.
+    fn state_row(&self, step: usize, a_pos: &DVector<f64>, b: f64, kind: RowKind) -> StepConstraint {
+        let mut a = DVector::zeros(self.model.state_dim());
+        for (j, &i) in self.model.position_indices().iter().enumerate() {
+            a[i] = a_pos[j];
+        }
+        StepConstraint { step, a, b, kind }
+    }
+
+    /// Rows that do not depend on the linearisation point.
+    fn fixed_rows(&self, horizon: usize, safety: &[SafetyConstraint]) -> Vec<StepConstraint> {
+        let n = self.model.state_dim();
+        let mut rows = Vec::new();
+        // The goal is tightened by the feasibility tolerance, so that a converged plan,
+        // which may miss its rows by that much, still ends inside the real goal region.
+        for r in 0..self.goal.a.nrows() {
+            let a = self.goal.a.row(r).transpose();
+            let b = self.goal.b[r] - self.settings.feasibility_tolerance * a.norm();
+            rows.push(StepConstraint { step: horizon, a, b, kind: RowKind::Goal });
+        }
+        let (lo, hi) = &self.state_bounds;
+        for t in 1..=horizon {
+            for k in 0..n {
+                let mut e = DVector::zeros(n);
+                e[k] = 1.0;
+                rows.push(StepConstraint { step: t, a: e.clone(), b: hi[k], kind: RowKind::StateBound });
+                rows.push(StepConstraint { step: t, a: -e, b: -lo[k], kind: RowKind::StateBound });
+            }
+        }
+        for (i, c) in safety.iter().enumerate() {
+            // normal^T p >= offset  <=>  -normal^T p <= -offset
+            rows.push(self.state_row(c.step, &-&c.normal, -c.offset(), RowKind::Safety(i)));
+        }
+        rows
+    }
+
+    /// Tangent half-spaces keeping each nominal position out of each obstacle.
+    fn separation_rows(&self, states: &[DVector<f64>]) -> Vec<StepConstraint> {
+        let mut rows = Vec::new();
+        for (t, x) in states.iter().enumerate().skip(1) {
+            let p = self.position(x);
+            for (k, o) in self.obstacles.iter().enumerate() {
+                let (q, n) = if (&p - &o.center).norm() > 1e-12 {
+                    o.radial_boundary_point(&p)
+                } else {
+                    // At the centre every direction is as good; leave along the minor axis.
+                    let (len, dirs) = o.axes();
+                    let minor = dirs.column(dirs.ncols() - 1).into_owned();
+                    (&o.center + &minor * len[len.len() - 1], minor)
+                };
+                // n^T p >= n^T q
+                rows.push(self.state_row(t, &-&n, -n.dot(&q), RowKind::ObstacleSeparation(k)));
+            }
+        }
+        rows
+    }
+
+    fn linearise(&self, states: &[DVector<f64>], controls: &[DVector<f64>]) -> LinearDynamics {
+        let mut dynamics = LinearDynamics { a: vec![], b: vec![], c: vec![] };
+        for (x, u) in states.iter().zip(controls) {
+            let (a, b) = self.model.jacobians(x, u);
+            let c = self.model.step(x, u) - &a * x - &b * u;
+            dynamics.a.push(a);
+            dynamics.b.push(b);
+            dynamics.c.push(c);
+        }
+        dynamics
+    }
+
+    /// The QP linearised about `(states, controls)`, with trust region `radius`.
+    fn qp_about(&self, states: &[DVector<f64>], controls: &[DVector<f64>], rows: Vec<StepConstraint>, radius: &DVector<f64>) -> TrajectoryQp {
+        TrajectoryQp {
+            x0: self.x0.clone(),
+            dynamics: self.linearise(states, controls),
+            control_min: self.control_bounds.0.clone(),
+            control_max: self.control_bounds.1.clone(),
+            control_weights: self.control_weights.clone(),
+            rows,
+            trust_region: Some((controls.to_vec(), radius.clone())),
+            violation_weight: self.settings.violation_weight,
+        }
+    }
+
+    /// The first QP that [`CandidateGenerator::generate`] solves from the current guess.
+    pub fn qp_about_guess(&self, safety: &[SafetyConstraint]) -> TrajectoryQp {
+        let (umin, umax) = &self.control_bounds;
+        let range = umax - umin;
+        let states = self.model.rollout(&self.x0, &self.guess);
+        let mut rows = self.fixed_rows(self.guess.len(), safety);
+        rows.extend(self.separation_rows(&states));
+        self.qp_about(&states, &self.guess, rows, &(&range * self.settings.trust_fraction))
+    }
+
+    /// Sum of violations of `rows` by the true rollout `states`.
+    fn violation(rows: &[StepConstraint], states: &[DVector<f64>]) -> f64 {
+        rows.iter().map(|r| (r.a.dot(&states[r.step]) - r.b).max(0.0)).sum()
+    }
+}
+
+impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
+    fn generate(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError> {
+        let horizon = self.guess.len();
+        let (umin, umax) = self.control_bounds.clone();
+        let range = &umax - &umin;
+        let mut radius = &range * self.settings.trust_fraction;
+        let rho = self.settings.violation_weight;
+        let fixed = self.fixed_rows(horizon, safety);
+
+        let mut controls: Vec<DVector<f64>> =
+            self.guess.iter().map(|u| u.zip_zip_map(&umin, &umax, |v, lo, hi| v.clamp(lo, hi))).collect();
+        let mut states = self.model.rollout(&self.x0, &controls);
+        let mut qp_solves = 0;
+
+        for _ in 0..self.settings.max_iterations {
+            let mut rows = fixed.clone();
+            rows.extend(self.separation_rows(&states));
+            let merit = control_cost(&controls, &self.control_weights) + rho * Self::violation(&rows, &states);
+
+            let qp = self.qp_about(&states, &controls, rows.clone(), &radius);
+            let solution = qp.solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
+            qp_solves += 1;
+            let predicted = merit - solution.objective(rho);
+            let new_states = self.model.rollout(&self.x0, &solution.controls);
+            let new_merit = control_cost(&solution.controls, &self.control_weights) + rho * Self::violation(&rows, &new_states);
+            let actual = merit - new_merit;
+            // Largest move of each control coordinate over the horizon.
+            let moved = solution.controls.iter().zip(&controls).fold(DVector::zeros(range.len()), |m: DVector<f64>, (a, b)| {
+                m.zip_map(&(a - b), |m, d| m.max(d.abs()))
+            });
+            let step = moved.component_div(&range).amax();
+
+            // Trust-region ratio test: accept a step that achieves a fair share of the
+            // decrease the linear model promised. Stop once the model promises almost
+            // nothing more: near the optimum the active goal row makes every full step
+            // overshoot by a second-order amount, and chasing it costs QP solves for
+            // digits no plan needs.
+            let converged = predicted <= self.settings.tolerance * (1.0 + merit.abs());
+            if actual >= 0.1 * predicted || converged {
+                controls = solution.controls;
+                states = new_states;
+                if actual >= 0.75 * predicted {
+                    radius = (&radius * 2.0).zip_map(&range, |r, full| r.min(full));
+                }
+                if converged || step < self.settings.tolerance {
+                    break;
+                }
+            } else {
+                // Halve the step actually taken, not the radius: when the trust region was
+                // not what limited the step, halving the radius alone would solve the same
+                // QP again.
+                radius = radius.zip_zip_map(&moved, &range, |r, m, full| 0.5 * r.min(m).max(full * self.settings.tolerance));
+                if radius.component_div(&range).amax() < self.settings.tolerance {
+                    break;
+                }
+            }
+        }
+
+        // Judge feasibility on the final true rollout against every row. The separation
+        // half-spaces are rebuilt at the final states: a position satisfies the tangent
+        // half-space at its own radial projection exactly when it is outside the obstacle.
+        let mut rows = fixed;
+        rows.extend(self.separation_rows(&states));
+        let violated: Vec<&StepConstraint> = rows
+            .iter()
+            .filter(|r| r.a.dot(&states[r.step]) - r.b > self.settings.feasibility_tolerance)
+            .collect();
+        if let Some(worst) = violated.iter().max_by(|a, b| {
+            (a.a.dot(&states[a.step]) - a.b).total_cmp(&(b.a.dot(&states[b.step]) - b.b))
+        }) {
+            let what = match &worst.kind {
+                RowKind::Goal => "the goal region cannot be reached within the horizon and the control bounds".to_string(),
+                RowKind::StateBound => format!("the state bounds cannot be kept at step {}", worst.step),
+                RowKind::ObstacleSeparation(k) => format!("no path clears obstacle {k} at step {}", worst.step),
+                RowKind::Safety(i) => format!(
+                    "safety constraint {i} (obstacle {}, step {}) cannot be met together with the goal and bounds",
+                    safety[*i].obstacle, safety[*i].step
+                ),
+            };
+            return Err(GenerateError::Infeasible(format!(
+                "{what} (violated by {:.3e}; {} constraint(s) violated)",
+                worst.a.dot(&states[worst.step]) - worst.b,
+                violated.len()
+            )));
+        }
+
+        self.guess = controls.clone();
+        let positions = states.iter().map(|x| self.position(x)).collect();
+        let cost = control_cost(&controls, &self.control_weights);
+        Ok(Candidate { controls, positions, cost, qp_solves })
+    }
+}

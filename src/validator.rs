@@ -1,0 +1,316 @@
+//! The trajectory validator (the paper's Algorithm 1) and its safety constraints.
+//!
+//! Given candidate controls, the validator samples the accurate stochastic model around
+//! them, fits the probabilistic flow tube, assesses the path risk against every obstacle
+//! and, when the risk exceeds the bound, computes a safety constraint at the riskiest step.
+
+use crate::flow_tube::{FlowTube, Gaussian};
+use crate::model::{StartDistribution, StochasticModel};
+use crate::obstacle::Ellipsoid;
+use crate::risk::{path_risk, PathRisk, RiskError, RiskMethod};
+use nalgebra::{DVector, SymmetricEigen};
+use std::time::{Duration, Instant};
+
+/// The validator's inputs that stay fixed across planner iterations.
+pub struct Validator<'a, M: StochasticModel> {
+    pub model: &'a M,
+    pub start: StartDistribution,
+    pub obstacles: &'a [Ellipsoid],
+    /// `delta`.
+    pub risk_bound: f64,
+    /// Trajectories sampled per validation (`N ~ 10^4` in the paper).
+    pub samples: usize,
+    pub risk_method: RiskMethod,
+    pub seed: u64,
+}
+
+/// One validation of one candidate.
+#[derive(Debug, Clone)]
+pub struct Validation {
+    /// Flow tube over steps `0..=T` (step 0 is the start distribution).
+    pub tube: FlowTube,
+    /// Path risk over steps `1..=T`: `per_step[k][s]` is step `s + 1`. The start is not
+    /// counted: no plan can change it.
+    pub risk: PathRisk,
+    pub safe: bool,
+    pub sample_time: Duration,
+    pub fit_time: Duration,
+    pub risk_time: Duration,
+}
+
+impl Validation {
+    /// The riskiest `(obstacle, step)`, the step counted in the tube's numbering.
+    pub fn riskiest(&self) -> Option<(usize, usize)> {
+        self.risk.riskiest().map(|(k, s)| (k, s + 1))
+    }
+}
+
+impl<M: StochasticModel> Validator<'_, M> {
+    pub fn validate(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
+        let t0 = Instant::now();
+        let samples = self.model.sample(&self.start, controls, self.samples, self.seed);
+        let t1 = Instant::now();
+        let tube = FlowTube::fit(&samples);
+        let t2 = Instant::now();
+        let future = FlowTube { steps: tube.steps[1..].to_vec() };
+        let risk = path_risk(&future, self.obstacles, &self.risk_method)?;
+        let t3 = Instant::now();
+        let safe = risk.total <= self.risk_bound;
+        Ok(Validation { tube, risk, safe, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
+    }
+}
+
+/// A safety constraint: the nominal state at `step` must lie in the half-space
+/// `normal^T x >= normal^T point`, intersected with the environment bounds.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetyConstraint {
+    pub step: usize,
+    pub obstacle: usize,
+    /// Unit normal pointing away from the obstacle.
+    pub normal: DVector<f64>,
+    /// A point on the constraint's hyperplane: `boundary_point + sqrt(beta lambda_1) normal`.
+    pub point: DVector<f64>,
+    /// `x_k`, the point on the obstacle's boundary the constraint is built from.
+    pub boundary_point: DVector<f64>,
+    pub beta: f64,
+    /// How `x_k` was found.
+    pub construction: Construction,
+}
+
+/// How the validator picks the boundary point a safety constraint is built from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyDirection {
+    /// The paper's rule: along the largest axis of the confidence ellipsoid.
+    #[default]
+    LargestAxis,
+    /// The obstacle point of smallest Mahalanobis distance from the mean, where a
+    /// collision is most likely; the hyperplane is tangent to the obstacle there. The
+    /// paper's rule assumes one axis dominates the covariance; when it does not (a tube
+    /// dominated by an isotropic start spread), the largest axis is decided by sampling
+    /// noise and can point anywhere.
+    MostLikelyCollision,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Construction {
+    /// Along the largest axis of the confidence ellipsoid, as the paper describes.
+    LargestAxis,
+    /// The largest axis through the mean misses the obstacle; the boundary point on the
+    /// ray from the obstacle's centre through the mean is used instead, with the outward
+    /// normal there.
+    Radial,
+    /// At the most likely collision point, with the obstacle's outward normal there.
+    MostLikelyCollision,
+}
+
+impl SafetyConstraint {
+    /// Builds the safety constraint at the riskiest step ("Computing Safety
+    /// Constraints"): from a boundary point `x_k` of the obstacle and a unit normal `n`
+    /// pointing away from it, the hyperplane `n^T x = n^T (x_k + sqrt(beta lambda) n)`,
+    /// where `lambda` is the variance along the direction used.
+    pub fn compute(step: usize, obstacle_index: usize, g: &Gaussian, obstacle: &Ellipsoid, beta: f64, rule: SafetyDirection) -> Self {
+        let built = match rule {
+            SafetyDirection::LargestAxis => None,
+            SafetyDirection::MostLikelyCollision => Self::most_likely_collision(g, obstacle),
+        };
+        let (boundary_point, normal, variance, construction) = built.unwrap_or_else(|| Self::largest_axis(g, obstacle));
+        let point = &boundary_point + &normal * (beta * variance.max(0.0)).sqrt();
+        SafetyConstraint { step, obstacle: obstacle_index, normal, point, boundary_point, beta, construction }
+    }
+
+    /// The paper's rule: `x_k` is the point of the obstacle's boundary closest to the mean
+    /// along the largest axis `v_1` of the covariance; the hyperplane is perpendicular to
+    /// `v_1`, `sqrt(beta lambda_1)` beyond `x_k` on the side away from the obstacle.
+    fn largest_axis(g: &Gaussian, obstacle: &Ellipsoid) -> (DVector<f64>, DVector<f64>, f64, Construction) {
+        let eig = SymmetricEigen::new(g.cov.clone());
+        let i1 = eig.eigenvalues.imax();
+        let lambda1 = eig.eigenvalues[i1];
+        let v1: DVector<f64> = eig.eigenvectors.column(i1).into_owned();
+        let mu = &g.mean;
+        let inside = obstacle.contains(mu);
+        match obstacle.line_crossings(mu, &v1) {
+            Some((s1, s2)) if inside || s1 * s2 > 0.0 => {
+                // The crossing nearest the mean. From outside both crossings lie on one side
+                // and "away from the obstacle" points back past the mean; from inside it
+                // points on through the nearest exit.
+                let s = if s1.abs() <= s2.abs() { s1 } else { s2 };
+                let direction = if inside { s.signum() } else { -s.signum() };
+                let direction = if direction == 0.0 { 1.0 } else { direction };
+                (mu + &v1 * s, &v1 * direction, lambda1, Construction::LargestAxis)
+            }
+            _ => {
+                let (p, n) = if (mu - &obstacle.center).norm() > 0.0 {
+                    obstacle.radial_boundary_point(mu)
+                } else {
+                    let (p, _) = obstacle.closest_boundary_point(mu);
+                    let n = (&obstacle.shape * (&p - &obstacle.center)).normalize();
+                    (p, n)
+                };
+                (p, n, lambda1, Construction::Radial)
+            }
+        }
+    }
+
+    /// The obstacle point nearest the mean in the metric of the covariance. In whitened
+    /// coordinates `z = L^-1 (x - mu)` (`Sigma = L L^T`) the obstacle is another ellipsoid
+    /// and that point is its closest point to the origin.
+    fn most_likely_collision(g: &Gaussian, obstacle: &Ellipsoid) -> Option<(DVector<f64>, DVector<f64>, f64, Construction)> {
+        let l = g.cov.clone().cholesky()?.l();
+        let l_inv = l.clone().try_inverse()?;
+        let whitened = Ellipsoid::from_matrix(&l_inv * (&obstacle.center - &g.mean), l.transpose() * &obstacle.shape * &l);
+        let (z, _) = whitened.closest_boundary_point(&DVector::zeros(g.mean.len()));
+        let x_k = &g.mean + &l * z;
+        let normal = (&obstacle.shape * (&x_k - &obstacle.center)).normalize();
+        let variance = normal.dot(&(&g.cov * &normal));
+        Some((x_k, normal, variance, Construction::MostLikelyCollision))
+    }
+
+    /// `normal^T point`: the constraint reads `normal^T x >= offset()`.
+    pub fn offset(&self) -> f64 {
+        self.normal.dot(&self.point)
+    }
+
+    pub fn is_satisfied_by(&self, x: &DVector<f64>) -> bool {
+        self.normal.dot(x) >= self.offset() - 1e-9
+    }
+}
+
+/// An independent check of a plan: the share of `count` rollouts of the stochastic model
+/// (seeded apart from the validator) whose position is inside some obstacle at some step
+/// `1..=T`. Unlike the validator's estimate it assumes neither Gaussian steps nor
+/// independence across time.
+pub fn empirical_collision_rate<M: StochasticModel>(
+    model: &M,
+    start: &StartDistribution,
+    controls: &[DVector<f64>],
+    obstacles: &[Ellipsoid],
+    count: usize,
+    seed: u64,
+) -> MonteCarloRate {
+    use rayon::prelude::*;
+    // Chunks bound the memory of 10^5+ rollouts; each chunk has its own derived seed.
+    const CHUNK: usize = 10_000;
+    let chunks = count.div_ceil(CHUNK);
+    let hits: usize = (0..chunks)
+        .map(|c| {
+            let n = CHUNK.min(count - c * CHUNK);
+            let s = model.sample(start, controls, n, crate::model::sample_seed(seed, c as u64));
+            (0..n)
+                .into_par_iter()
+                .filter(|&i| {
+                    (1..s.steps).any(|t| {
+                        let x = DVector::from_column_slice(s.at(i, t));
+                        obstacles.iter().any(|o| o.contains(&x))
+                    })
+                })
+                .count()
+        })
+        .sum();
+    MonteCarloRate { rate: hits as f64 / count as f64, hits, count }
+}
+
+/// A Monte Carlo estimate of a probability.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MonteCarloRate {
+    pub rate: f64,
+    pub hits: usize,
+    pub count: usize,
+}
+
+impl MonteCarloRate {
+    /// Binomial standard error.
+    pub fn std_error(&self) -> f64 {
+        (self.rate * (1.0 - self.rate) / self.count as f64).sqrt()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    fn gaussian(mean: [f64; 2], cov: [f64; 4]) -> Gaussian {
+        Gaussian { mean: DVector::from_column_slice(&mean), cov: DMatrix::from_row_slice(2, 2, &cov) }
+    }
+
+    #[test]
+    fn largest_axis_construction_from_outside() {
+        // Unit circle at the origin, mean at (-2, 0), covariance elongated along x.
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        let g = gaussian([-2.0, 0.0], [0.04, 0.0, 0.0, 0.01]);
+        let c = SafetyConstraint::compute(3, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
+        assert_eq!(c.construction, Construction::LargestAxis);
+        assert!((c.boundary_point[0] + 1.0).abs() < 1e-12 && c.boundary_point[1].abs() < 1e-12);
+        // Away from the obstacle: towards -x, by sqrt(4.6 * 0.04).
+        assert!((c.normal[0] + 1.0).abs() < 1e-12);
+        assert!((c.point[0] - (-1.0 - (4.6f64 * 0.04).sqrt())).abs() < 1e-12);
+        assert!(!c.is_satisfied_by(&g.mean.map(|v| v + 1.5)));
+        assert!(c.is_satisfied_by(&g.mean));
+    }
+
+    #[test]
+    fn largest_axis_construction_from_inside_exits_through_the_nearest_side() {
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 0.5], 0.0);
+        let g = gaussian([0.0, 0.2], [0.01, 0.0, 0.0, 0.04]);
+        let c = SafetyConstraint::compute(1, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
+        assert_eq!(c.construction, Construction::LargestAxis);
+        assert!((c.boundary_point[1] - 0.5).abs() < 1e-12);
+        assert!((c.normal[1] - 1.0).abs() < 1e-12);
+        assert!(!c.is_satisfied_by(&g.mean));
+    }
+
+    #[test]
+    fn radial_fallback_when_the_largest_axis_misses() {
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        // Mean above the circle, largest axis horizontal: the line misses.
+        let g = gaussian([0.0, 2.0], [0.04, 0.0, 0.0, 0.01]);
+        let c = SafetyConstraint::compute(1, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
+        assert_eq!(c.construction, Construction::Radial);
+        assert!((c.boundary_point[1] - 1.0).abs() < 1e-12);
+        assert!((c.normal[1] - 1.0).abs() < 1e-12);
+        assert!((c.offset() - (1.0 + (4.6f64 * 0.04).sqrt())).abs() < 1e-12);
+    }
+
+    #[test]
+    fn most_likely_collision_point_is_tangent_and_faces_the_mean() {
+        // Ellipse elongated along x, mean below it, covariance elongated along x too: the
+        // paper's largest axis misses; the most likely collision point is straight above.
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 0.3], 0.0);
+        let g = gaussian([0.0, -1.0], [0.09, 0.0, 0.0, 0.01]);
+        let c = SafetyConstraint::compute(2, 0, &g, &o, 4.6, SafetyDirection::MostLikelyCollision);
+        assert_eq!(c.construction, Construction::MostLikelyCollision);
+        assert!(c.boundary_point[0].abs() < 1e-6 && (c.boundary_point[1] + 0.3).abs() < 1e-6);
+        assert!((c.normal[1] + 1.0).abs() < 1e-6);
+        // Offset by sqrt(beta) standard deviations along the normal (0.1 here).
+        assert!((c.offset() - (0.3 + (4.6f64).sqrt() * 0.1)).abs() < 1e-6);
+        assert!(c.is_satisfied_by(&g.mean));
+    }
+
+    #[test]
+    fn most_likely_collision_matches_brute_force_on_a_rotated_case() {
+        let o = Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians());
+        let g = gaussian([0.7, 0.05], [0.004, 0.0015, 0.0015, 0.002]);
+        let c = SafetyConstraint::compute(2, 0, &g, &o, 4.6, SafetyDirection::MostLikelyCollision);
+        let inv = g.cov.clone().try_inverse().unwrap();
+        let maha = |x: &DVector<f64>| (x - &g.mean).dot(&(&inv * (x - &g.mean)));
+        let (len, dirs) = o.axes();
+        let best = (0..20000)
+            .map(|i| {
+                let t = i as f64 / 20000.0 * std::f64::consts::TAU;
+                &o.center + dirs.column(0) * (len[0] * t.cos()) + dirs.column(1) * (len[1] * t.sin())
+            })
+            .map(|x| maha(&x))
+            .fold(f64::INFINITY, f64::min);
+        assert!((maha(&c.boundary_point) - best).abs() < 1e-6 * best.max(1.0), "{} vs {best}", maha(&c.boundary_point));
+    }
+
+    #[test]
+    fn larger_beta_pushes_the_constraint_further() {
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        let g = gaussian([-2.0, 0.0], [0.04, 0.0, 0.0, 0.01]);
+        let a = SafetyConstraint::compute(1, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
+        let b = SafetyConstraint::compute(1, 0, &g, &o, 9.2, SafetyDirection::LargestAxis);
+        assert!(b.offset() > a.offset());
+    }
+}
