@@ -1,0 +1,23 @@
+//! `sitl-replay`: a fake vehicle that behaves on the wire like a real autopilot, for
+//! testing ground stations without one. It replays real Blackbird flights as MAVLink
+//! telemetry, speaks the autopilot side of the protocols, and can fly received setpoints
+//! in a closed-loop quadrotor simulation with the Blackbird vehicle's parameters.
+
+/// Quadrotor simulator with the Blackbird parameters (closed loop for `--sim`).
+pub mod quadrotor;
+
+/// Reader and writer for flights in the Blackbird dataset's official file layout.
+pub mod blackbird;
+
+/// Synthetic Blackbird-like flights flown by the quadrotor simulator.
+pub mod synth;
+/// Seeded link-fault injection (loss, duplicates, reordering, delay, corruption).
+pub mod link;
+/// The replay schedule: which telemetry message when, from which log sample (pure).
+pub mod replay;
+/// The replay's socket I/O around the schedule and the fault model.
+pub mod runner;
+/// The JSON run summary.
+pub mod summary;
+/// `.tlog` reading and writing.
+pub mod tlog;

@@ -1,0 +1,225 @@
+//! `sitl-replay`: a fake vehicle for ground-station tests.
+//!
+//! `sitl-replay --log DIR --connect ADDR` replays a Blackbird flight (official layout) as
+//! MAVLink 2 telemetry over UDP, timed by the log; see `sitl_replay::replay` for what is sent
+//! at which rate. `sitl-replay info DIR` prints what a flight directory holds.
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use sitl_replay::blackbird;
+use sitl_replay::link::FaultConfig;
+use sitl_replay::replay::{ReplayConfig, Schedule};
+use sitl_replay::runner::{self, FaultDirection, RunConfig};
+use sitl_replay::summary::{FlightInfo, ReplayInfo, Summary, SCHEMA_VERSION};
+use std::path::{Path, PathBuf};
+use tracing::info;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sitl-replay",
+    version,
+    about = "Replays Blackbird flight logs as MAVLink 2 telemetry over UDP: a fake vehicle for ground-station tests",
+    args_conflicts_with_subcommands = true,
+    subcommand_negates_reqs = true
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    replay: ReplayArgs,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print what a flight directory holds (streams, rows, time span) and check that it parses.
+    Info {
+        /// A flight directory (<traj>/<yaw>/maxSpeedXpY) or a directory above flights.
+        dir: PathBuf,
+    },
+}
+
+#[derive(Args, Debug)]
+struct ReplayArgs {
+    /// Flight to replay: the flight directory (official layout <traj>/<yaw>/maxSpeedXpY with
+    /// groundTruthPoses.csv) or a directory holding exactly one flight.
+    #[arg(long, value_name = "DIR", required = true)]
+    log: Option<PathBuf>,
+    /// Where to send telemetry: udpout:HOST:PORT (or HOST:PORT) sends there; udpin:HOST:PORT
+    /// listens and answers the last sender.
+    #[arg(long, value_name = "ADDR", required = true)]
+    connect: Option<String>,
+    /// Playback speed (1 = real time). Rates and time stamps follow log time, so at 10 every
+    /// stream is sent ten times as often per wall second.
+    #[arg(long, default_value_t = 1.0, value_name = "F")]
+    speed: f64,
+    /// Start again from --start-at after the end of the log instead of exiting.
+    #[arg(long = "loop")]
+    looping: bool,
+    /// Skip this many log seconds from the first pose.
+    #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
+    start_at: f64,
+    /// Replay only this many log seconds after --start-at.
+    #[arg(long, value_name = "SECONDS")]
+    duration: Option<f64>,
+    /// Subtract the flight's flightNormalizationOffset.csv from positions (no effect when the
+    /// flight has none). By default positions are sent exactly as logged.
+    #[arg(long)]
+    subtract_offset: bool,
+    /// Probability of dropping a frame.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    loss: f64,
+    /// Probability of sending a frame twice.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    dup: f64,
+    /// Probability of holding a frame back behind the next one.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    reorder: f64,
+    /// Fixed delay on every frame, milliseconds.
+    #[arg(long, default_value_t = 0.0, value_name = "D")]
+    delay_ms: f64,
+    /// Probability of flipping one bit of a frame.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
+    corrupt: f64,
+    /// Seed for the link faults (same seed, same faults).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Which frames the faults hit.
+    #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
+    fault_direction: FaultDirection,
+    /// Write every frame received from the ground station to this .tlog.
+    #[arg(long, value_name = "FILE")]
+    tlog: Option<PathBuf>,
+    /// Write a JSON summary of the run here on exit.
+    #[arg(long, value_name = "FILE")]
+    summary: Option<PathBuf>,
+    /// Our MAVLink system id.
+    #[arg(long, default_value_t = 1)]
+    system_id: u8,
+    /// Our MAVLink component id (1 = autopilot).
+    #[arg(long, default_value_t = 1)]
+    component_id: u8,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        // Colour codes only on a terminal; logs captured by tests and CI stay plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Info { dir }) => info_cmd(&dir),
+        None => replay_cmd(cli.replay),
+    }
+}
+
+fn info_cmd(dir: &Path) -> anyhow::Result<()> {
+    let dirs = blackbird::list_flight_dirs(dir)?;
+    if dirs.is_empty() {
+        return Err(blackbird::LoadError::NotFound { dir: dir.to_owned() }.into());
+    }
+    for d in dirs {
+        let f = blackbird::load_flight(&d)?;
+        println!("{}  ({})", f.name, d.display());
+        println!(
+            "  poses   {:>6} rows, {:.3} s, {:.1} Hz",
+            f.poses.len(),
+            f.duration_us() as f64 * 1e-6,
+            (f.poses.len() - 1) as f64 / (f.duration_us().max(1) as f64 * 1e-6)
+        );
+        match &f.rpm {
+            Some(r) => println!("  rpm     {:>6} rows", r.len()),
+            None => println!("  rpm     none (replay sends no ESC_STATUS)"),
+        }
+        match &f.imu {
+            Some(r) => println!("  imu     {:>6} rows", r.len()),
+            None => println!("  imu     none (replay sends no HIGHRES_IMU)"),
+        }
+        match f.offset {
+            Some(o) => println!("  offset  {:?}", o),
+            None => println!("  offset  none"),
+        }
+    }
+    Ok(())
+}
+
+fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
+    // clap enforces both (`required = true`) unless a subcommand was given.
+    let log = args.log.context("--log is required")?;
+    let connect = args.connect.context("--connect is required")?;
+    let endpoint = runner::parse_endpoint(&connect)?;
+    let faults = FaultConfig {
+        loss: args.loss,
+        dup: args.dup,
+        reorder: args.reorder,
+        corrupt: args.corrupt,
+        delay_ms: args.delay_ms,
+    };
+    faults.validate().map_err(anyhow::Error::msg)?;
+
+    let dir = blackbird::find_flight_dir(&log)?;
+    let flight = blackbird::load_flight(&dir)?;
+    info!(
+        "loaded {}: {} poses, rpm {}, imu {}",
+        flight.name,
+        flight.poses.len(),
+        flight.rpm.as_ref().map_or("none".to_string(), |r| r.len().to_string()),
+        flight.imu.as_ref().map_or("none".to_string(), |r| r.len().to_string()),
+    );
+    let replay = ReplayConfig {
+        speed: args.speed,
+        start_at_s: args.start_at,
+        duration_s: args.duration,
+        looping: args.looping,
+        subtract_offset: args.subtract_offset,
+    };
+    let summary = Summary {
+        schema_version: SCHEMA_VERSION,
+        flight: FlightInfo {
+            name: flight.name.clone(),
+            dir: dir.display().to_string(),
+            poses: flight.poses.len(),
+            rpm_rows: flight.rpm.as_ref().map(Vec::len),
+            imu_rows: flight.imu.as_ref().map(Vec::len),
+            duration_s: flight.duration_us() as f64 * 1e-6,
+            offset_subtracted: args.subtract_offset && flight.offset.is_some(),
+        },
+        replay: ReplayInfo {
+            speed: args.speed,
+            start_at_s: args.start_at,
+            looping: args.looping,
+            ended_by: if args.duration.is_some() { "duration".into() } else { String::new() },
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let schedule = Schedule::new(flight, &replay)?;
+    let cfg = RunConfig {
+        endpoint,
+        faults,
+        fault_direction: args.fault_direction,
+        seed: args.seed,
+        tlog: args.tlog,
+        system_id: args.system_id,
+        component_id: args.component_id,
+    };
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let summary = rt.block_on(runner::run(schedule, &cfg, summary))?;
+    info!(
+        "done ({}): sent {} frames, received {} frames",
+        summary.replay.ended_by,
+        summary.sent.values().sum::<u64>(),
+        summary.received.frames
+    );
+    if let Some(path) = &args.summary {
+        let json = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(path, json + "\n").with_context(|| format!("cannot write the summary {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,406 @@
+//! The replay's I/O: sends a [`Schedule`]'s telemetry over UDP on time, through the link-fault
+//! model, and records what the ground station sends back (tlog + counts for the summary).
+//!
+//! All decisions live in the pure parts ([`crate::replay::Schedule`] for what and when,
+//! [`crate::link::FaultyLink`] for the faults); this module only owns the socket and the clock.
+//! Frames are encoded and decoded here rather than through `mavlink`'s connection types, because
+//! the fault model and the tlog need the raw bytes of each frame.
+
+use crate::link::{FaultConfig, FaultyLink};
+use crate::replay::{Event, Schedule};
+use crate::summary::{Summary, TlogInfo};
+use crate::tlog::TlogWriter;
+use anyhow::{bail, Context};
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
+use std::collections::{BTreeSet, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::str::FromStr;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::net::UdpSocket;
+use tokio::time::Instant;
+use tracing::{debug, info, warn};
+
+/// Where telemetry goes, in `mavlink`'s address syntax.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// `udpout:HOST:PORT` (or plain `HOST:PORT`): send to that address from an ephemeral port;
+    /// replies to that port are received.
+    UdpOut(String),
+    /// `udpin:HOST:PORT`: listen there and send to whoever sent last (nothing goes out until a
+    /// ground station has sent a frame, as with `mavlink`'s `udpin`).
+    UdpIn(String),
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::UdpOut(a) => write!(f, "udpout:{a}"),
+            Endpoint::UdpIn(a) => write!(f, "udpin:{a}"),
+        }
+    }
+}
+
+impl FromStr for Endpoint {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if let Some(rest) = s.strip_prefix("udpout:") {
+            return Ok(Endpoint::UdpOut(rest.to_owned()));
+        }
+        if let Some(rest) = s.strip_prefix("udpin:") {
+            return Ok(Endpoint::UdpIn(rest.to_owned()));
+        }
+        for other in ["udpbcast:", "tcpin:", "tcpout:", "serial:", "file:"] {
+            if s.starts_with(other) {
+                return Err(format!(
+                    "`{s}`: only UDP is supported; use udpout:HOST:PORT (or HOST:PORT) to send to a ground station, or udpin:HOST:PORT to wait for one"
+                ));
+            }
+        }
+        if s.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok()) {
+            return Ok(Endpoint::UdpOut(s.to_owned()));
+        }
+        Err(format!("`{s}` is not an address; use udpout:HOST:PORT, udpin:HOST:PORT or HOST:PORT"))
+    }
+}
+
+/// Which direction the link faults apply to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum FaultDirection {
+    /// Telemetry out and ground-station frames in.
+    #[default]
+    Both,
+    /// Telemetry out only.
+    Out,
+    /// Ground-station frames in only.
+    In,
+}
+
+/// Everything the runner needs besides the schedule.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    pub endpoint: Endpoint,
+    pub faults: FaultConfig,
+    pub fault_direction: FaultDirection,
+    /// Seeds the outgoing link; the incoming link uses `seed + 1` so the directions are
+    /// independent but both reproducible.
+    pub seed: u64,
+    /// Where to write the tlog of received frames.
+    pub tlog: Option<PathBuf>,
+    /// Our MAVLink system and component ids (1 / 1 = the vehicle's autopilot).
+    pub system_id: u8,
+    pub component_id: u8,
+}
+
+fn unix_us() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64)
+}
+
+/// Counts and records what arrives.
+struct Inbox {
+    tlog: Option<(PathBuf, TlogWriter<BufWriter<File>>)>,
+    by_type: HashMap<&'static str, u64>,
+    unknown_names: HashMap<u32, u64>,
+    frames: u64,
+    malformed: u64,
+    undecodable: u64,
+    system_ids: BTreeSet<u32>,
+}
+
+impl Inbox {
+    /// Splits a datagram into CRC-valid frames; logs and counts them; counts leftovers.
+    fn handle(&mut self, data: &[u8]) -> anyhow::Result<()> {
+        let mut reader = MavlinkReader::new(data);
+        let mut consumed = 0;
+        // The reader skips bytes that do not form a CRC-valid frame and ends with an EOF error.
+        while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
+            let bytes = match &raw {
+                MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
+                MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
+            };
+            consumed += bytes.len();
+            self.frames += 1;
+            self.system_ids.insert(raw.system_id());
+            if let Some((path, w)) = &mut self.tlog {
+                w.write_frame(unix_us(), bytes)
+                    .with_context(|| format!("writing the tlog {}", path.display()))?;
+            }
+            match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
+                Ok(msg) => *self.by_type.entry(msg.message_name()).or_default() += 1,
+                Err(e) => {
+                    debug!("frame with id {} did not decode: {e}", raw.message_id());
+                    self.undecodable += 1;
+                    *self.unknown_names.entry(raw.message_id()).or_default() += 1;
+                }
+            }
+        }
+        if consumed < data.len() {
+            self.malformed += 1;
+            debug!("dropped {} bytes of a {}-byte datagram that are not a valid frame", data.len() - consumed, data.len());
+        }
+        Ok(())
+    }
+}
+
+/// Replays `schedule` to `cfg.endpoint`, returning `summary` completed with what happened.
+/// Ends at the end of the window (never, with looping) or on SIGINT/SIGTERM.
+pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) -> anyhow::Result<Summary> {
+    let (socket, mut peer) = match &cfg.endpoint {
+        Endpoint::UdpOut(addr) => {
+            let target = tokio::net::lookup_host(addr.as_str())
+                .await
+                .with_context(|| format!("cannot resolve `{addr}`; pass HOST:PORT, e.g. 127.0.0.1:14550"))?
+                .next()
+                .with_context(|| format!("`{addr}` resolves to no address"))?;
+            let local: SocketAddr = if target.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }.parse()?;
+            let s = UdpSocket::bind(local).await.context("cannot open a UDP socket")?;
+            (s, Some(target))
+        }
+        Endpoint::UdpIn(addr) => {
+            let s = UdpSocket::bind(addr.as_str())
+                .await
+                .with_context(|| format!("cannot listen on `{addr}`; is another program using that port?"))?;
+            (s, None)
+        }
+    };
+    info!(
+        "replaying {} ({} streams) from {} to {} at {}x",
+        schedule.flight().name,
+        schedule.streams().len(),
+        socket.local_addr()?,
+        cfg.endpoint,
+        schedule.speed()
+    );
+
+    let clean = FaultConfig::default();
+    let (out_faults, in_faults) = match cfg.fault_direction {
+        FaultDirection::Both => (cfg.faults, cfg.faults),
+        FaultDirection::Out => (cfg.faults, clean),
+        FaultDirection::In => (clean, cfg.faults),
+    };
+    let mut out_link = FaultyLink::new(out_faults, cfg.seed);
+    let mut in_link = FaultyLink::new(in_faults, cfg.seed.wrapping_add(1));
+
+    let tlog = match &cfg.tlog {
+        Some(path) => {
+            let f = File::create(path).with_context(|| format!("cannot create the tlog {}", path.display()))?;
+            Some((path.clone(), TlogWriter::new(BufWriter::new(f))))
+        }
+        None => None,
+    };
+    let mut inbox = Inbox {
+        tlog,
+        by_type: HashMap::new(),
+        unknown_names: HashMap::new(),
+        frames: 0,
+        malformed: 0,
+        undecodable: 0,
+        system_ids: BTreeSet::new(),
+    };
+    let mut peers: BTreeSet<SocketAddr> = BTreeSet::new();
+    let mut sent: HashMap<&'static str, u64> = HashMap::new();
+    let mut unsent = 0u64;
+    let mut sequence: u8 = 0;
+    let mut buf = vec![0u8; 65_536];
+
+    let stop = shutdown_signal()?;
+    tokio::pin!(stop);
+
+    let speed = schedule.speed();
+    let wall_us = |e: &Event| (e.elapsed_us as f64 / speed) as u64;
+    let t0 = Instant::now();
+    let now_us = || t0.elapsed().as_micros() as u64;
+    let mut pending = schedule.next();
+    let mut last_elapsed_us = 0u64;
+    let mut interrupted = false;
+
+    loop {
+        let now = now_us();
+        while let Some(ev) = pending.take_if(|e| wall_us(e) <= now) {
+            last_elapsed_us = ev.elapsed_us;
+            let mut msg = ev.msg;
+            if let MavMessage::SYS_STATUS(s) = &mut msg {
+                // Report link health the way an autopilot does: frames that failed to parse.
+                s.errors_comm = inbox.malformed.min(u16::MAX as u64) as u16;
+            }
+            let header = MavHeader {
+                system_id: cfg.system_id as u32,
+                component_id: cfg.component_id,
+                sequence,
+            };
+            sequence = sequence.wrapping_add(1);
+            let mut frame = Vec::with_capacity(300);
+            mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
+            *sent.entry(msg.message_name()).or_default() += 1;
+            out_link.submit(now, frame);
+            pending = schedule.next();
+        }
+        for frame in out_link.poll(now) {
+            unsent += send(&socket, peer, &frame).await;
+        }
+        for data in in_link.poll(now) {
+            inbox.handle(&data)?;
+        }
+        if pending.is_none() && out_link.is_idle() && in_link.is_idle() {
+            break;
+        }
+        let next = [pending.as_ref().map(wall_us), out_link.next_due(), in_link.next_due()]
+            .into_iter()
+            .flatten()
+            .min();
+        let sleep = tokio::time::sleep_until(t0 + Duration::from_micros(next.unwrap_or(now + 1_000_000)));
+        tokio::select! {
+            _ = sleep => {}
+            r = socket.recv_from(&mut buf) => match r {
+                Ok((n, from)) => {
+                    if matches!(cfg.endpoint, Endpoint::UdpIn(_)) {
+                        // Like mavlink's udpin: answer whoever spoke last.
+                        peer = Some(from);
+                    }
+                    if peers.insert(from) {
+                        info!("ground station at {from}");
+                    }
+                    in_link.submit(now_us(), buf[..n].to_vec());
+                }
+                // ICMP errors from an earlier send can surface here; they say nothing about
+                // what arrives, so keep going.
+                Err(e) => debug!("UDP receive error: {e}"),
+            },
+            _ = &mut stop => {
+                interrupted = true;
+                break;
+            }
+        }
+    }
+    // Deliver what the link still holds so delayed frames are not silently lost at exit.
+    for frame in out_link.flush() {
+        unsent += send(&socket, peer, &frame).await;
+    }
+    for data in in_link.flush() {
+        inbox.handle(&data)?;
+    }
+    let wall_seconds = t0.elapsed().as_secs_f64();
+
+    if let Some((path, w)) = &mut inbox.tlog {
+        w.flush().with_context(|| format!("writing the tlog {}", path.display()))?;
+        summary.tlog = Some(TlogInfo {
+            path: path.display().to_string(),
+            records: w.records(),
+        });
+    }
+    summary.replay.loops_completed = schedule.loops_completed();
+    summary.replay.log_seconds = last_elapsed_us as f64 * 1e-6;
+    summary.replay.wall_seconds = wall_seconds;
+    summary.replay.unsent = unsent;
+    summary.replay.ended_by = if interrupted {
+        "interrupted".into()
+    } else if summary.replay.ended_by.is_empty() {
+        "end_of_log".into()
+    } else {
+        summary.replay.ended_by.clone()
+    };
+    summary.sent = sent.into_iter().map(|(k, v)| (k.to_owned(), v)).collect();
+    summary.received.by_type = inbox.by_type.into_iter().map(|(k, v)| (k.to_owned(), v)).collect();
+    for (id, n) in inbox.unknown_names {
+        summary.received.by_type.insert(format!("UNDECODABLE_{id}"), n);
+    }
+    summary.received.frames = inbox.frames;
+    summary.received.malformed_datagrams = inbox.malformed;
+    summary.received.undecodable_frames = inbox.undecodable;
+    summary.received.peers = peers.iter().map(|p| p.to_string()).collect();
+    summary.received.system_ids = inbox.system_ids.into_iter().collect();
+    summary.link.seed = cfg.seed;
+    summary.link.outgoing_faults = (!out_faults.is_clean()).then_some(out_faults);
+    summary.link.incoming_faults = (!in_faults.is_clean()).then_some(in_faults);
+    summary.link.outgoing = out_link.stats();
+    summary.link.incoming = in_link.stats();
+    Ok(summary)
+}
+
+/// Sends one frame; returns 1 if it could not be sent (no peer yet, or a socket error).
+async fn send(socket: &UdpSocket, peer: Option<SocketAddr>, frame: &[u8]) -> u64 {
+    let Some(peer) = peer else { return 1 };
+    match socket.send_to(frame, peer).await {
+        Ok(_) => 0,
+        Err(e) => {
+            // A ground station that is not up yet makes the kernel refuse some sends; that is
+            // normal for UDP telemetry, so count it rather than stop.
+            debug!("send to {peer} failed: {e}");
+            1
+        }
+    }
+}
+
+/// Resolves on SIGINT or (on Unix) SIGTERM.
+fn shutdown_signal() -> anyhow::Result<impl std::future::Future<Output = ()>> {
+    #[cfg(unix)]
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("cannot install the SIGTERM handler")?;
+    Ok(async move {
+        #[cfg(unix)]
+        tokio::select! {
+            r = tokio::signal::ctrl_c() => if let Err(e) = r { warn!("SIGINT handler failed: {e}") },
+            _ = term.recv() => {}
+        }
+        #[cfg(not(unix))]
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            warn!("Ctrl-C handler failed: {e}");
+        }
+    })
+}
+
+/// Checks an endpoint string early so a typo fails before the log is loaded.
+pub fn parse_endpoint(s: &str) -> anyhow::Result<Endpoint> {
+    match s.parse() {
+        Ok(e) => Ok(e),
+        Err(msg) => bail!(msg),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints() {
+        assert_eq!("udpout:127.0.0.1:14550".parse(), Ok(Endpoint::UdpOut("127.0.0.1:14550".into())));
+        assert_eq!("127.0.0.1:14550".parse(), Ok(Endpoint::UdpOut("127.0.0.1:14550".into())));
+        assert_eq!("localhost:14550".parse(), Ok(Endpoint::UdpOut("localhost:14550".into())));
+        assert_eq!("udpin:0.0.0.0:14540".parse(), Ok(Endpoint::UdpIn("0.0.0.0:14540".into())));
+        assert!("tcpout:127.0.0.1:5760".parse::<Endpoint>().unwrap_err().contains("only UDP"));
+        assert!("14550".parse::<Endpoint>().is_err());
+    }
+
+    #[test]
+    fn inbox_counts_frames_and_garbage() {
+        let mut inbox = Inbox {
+            tlog: None,
+            by_type: HashMap::new(),
+            unknown_names: HashMap::new(),
+            frames: 0,
+            malformed: 0,
+            undecodable: 0,
+            system_ids: BTreeSet::new(),
+        };
+        let mut frame = Vec::new();
+        let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::default());
+        mavlink::write_v2_msg(&mut frame, MavHeader { system_id: 255, component_id: 190, sequence: 0 }, &hb).unwrap();
+        // Two frames in one datagram.
+        let two = [frame.clone(), frame.clone()].concat();
+        inbox.handle(&two).unwrap();
+        assert_eq!((inbox.frames, inbox.malformed), (2, 0));
+        // A wrong CRC.
+        let mut bad = frame.clone();
+        let n = bad.len();
+        bad[n - 1] ^= 0xff;
+        inbox.handle(&bad).unwrap();
+        // Truncated.
+        inbox.handle(&frame[..frame.len() - 3]).unwrap();
+        assert_eq!((inbox.frames, inbox.malformed), (2, 2));
+        assert_eq!(inbox.by_type["HEARTBEAT"], 2);
+        assert_eq!(inbox.system_ids.iter().copied().collect::<Vec<_>>(), vec![255]);
+    }
+}
