@@ -18,8 +18,7 @@ fn dubins_mission() -> mission::Mission {
 fn benches(c: &mut Criterion) {
     let mission = dubins_mission();
     let planner = MissionPlanner::new(&mission);
-    let method = planner.risk_method();
-    let outcome = planner.plan(0, &method).unwrap();
+    let outcome = planner.plan(0).unwrap();
     let controls = outcome.last().unwrap().candidate.controls.clone();
     let (model, start) = (planner.stochastic_model(), planner.start_distribution().clone());
 
@@ -28,7 +27,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("dubins/fit_flow_tube_10k_x20", |b| b.iter(|| black_box(FlowTube::fit(&samples))));
     let qp = planner.generator().qp_about_guess(&[]);
     c.bench_function("dubins/qp_solve", |b| b.iter(|| black_box(qp.solve().unwrap())));
-    c.bench_function("dubins/plan", |b| b.iter(|| black_box(planner.plan(0, &method).unwrap())));
+    c.bench_function("dubins/plan", |b| b.iter(|| black_box(planner.plan(0).unwrap())));
 }
 
 criterion_group! {

@@ -13,6 +13,7 @@ use crate::model::{sample_seed, StartDistribution};
 use crate::plan::MissionPlanner;
 use crate::planner::PlanStatus;
 use crate::risk::{RiskError, RiskMethod};
+use crate::validator::SafetyDirection;
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -26,6 +27,9 @@ pub struct Trial {
     pub status: PlanStatus,
     pub plan_ms: f64,
     pub iterations: usize,
+    /// First guesses tried (see `MissionPlanner::first_guesses`).
+    pub starts: usize,
+    pub qp_solves: usize,
     pub risk: Option<f64>,
     pub mc_risk: Option<f64>,
     pub mc_std_error: Option<f64>,
@@ -66,6 +70,8 @@ pub struct MethodSummary {
     pub mc_safe_within_3se: f64,
     pub plan_ms: Option<Spread>,
     pub iterations: Option<Spread>,
+    pub starts: Option<Spread>,
+    pub qp_solves: Option<Spread>,
     pub risk: Option<Spread>,
     pub mc_risk: Option<Spread>,
     pub mc_risk_max: Option<f64>,
@@ -88,29 +94,51 @@ pub struct BenchReport {
     pub trials: Vec<Trial>,
 }
 
-/// Runs `trials` trials for every method.
-pub fn dubins(mission: &Mission, trials: usize, methods: &[RiskMethod], seed: u64, mut progress: impl FnMut(usize, usize)) -> Result<BenchReport, RiskError> {
+/// One validator configuration under test.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Variant {
+    pub risk_method: RiskMethod,
+    pub safety_direction: SafetyDirection,
+}
+
+impl Variant {
+    /// `exact`, `ltz`, ... with `+mlc` when safety constraints use the most likely
+    /// collision point instead of the paper's largest axis.
+    pub fn label(&self) -> String {
+        match self.safety_direction {
+            SafetyDirection::LargestAxis => self.risk_method.name().to_string(),
+            SafetyDirection::MostLikelyCollision => format!("{}+mlc", self.risk_method.name()),
+        }
+    }
+}
+
+/// Runs `trials` trials for every variant.
+pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64, mut progress: impl FnMut(usize, usize)) -> Result<BenchReport, RiskError> {
     let mut out = Vec::new();
-    let total = trials * methods.len();
+    let total = trials * variants.len();
     for i in 0..trials {
         let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, i as u64));
         let m = &mission.start;
         let mean: Vec<f64> = m.mean.iter().zip(&m.uniform_halfwidth).map(|(c, h)| if *h > 0.0 { c + rng.random_range(-h..*h) } else { *c }).collect();
         let start = StartDistribution::Uniform { mean: DVector::from_column_slice(&mean), halfwidth: DVector::from_column_slice(&m.uniform_halfwidth) };
-        let planner = MissionPlanner::new(mission).with_start(start);
+        let mut planner = MissionPlanner::new(mission).with_start(start);
         let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
-        for method in methods {
-            let outcome = planner.plan(trial_seed, method)?;
+        for v in variants {
+            planner.risk_method = v.risk_method;
+            planner.safety_direction = v.safety_direction;
+            let outcome = planner.plan(trial_seed)?;
             let last = outcome.last();
             let mc = last.map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
             out.push(Trial {
                 trial: i,
-                method: method.name().to_string(),
+                method: v.label(),
                 start: mean.clone(),
                 status: outcome.status,
                 plan_ms: outcome.timings.total.as_secs_f64() * 1e3,
                 iterations: outcome.iterations.len(),
+                starts: outcome.starts,
+                qp_solves: outcome.iterations.iter().map(|it| it.candidate.qp_solves).sum(),
                 risk: last.map(|it| it.risk.total),
                 mc_risk: mc.map(|r| r.rate),
                 mc_std_error: mc.map(|r| r.std_error()),
@@ -121,7 +149,7 @@ pub fn dubins(mission: &Mission, trials: usize, methods: &[RiskMethod], seed: u6
             progress(out.len(), total);
         }
     }
-    let summaries = methods.iter().map(|m| summarise(m.name(), mission.risk_bound, &out)).collect();
+    let summaries = variants.iter().map(|v| summarise(&v.label(), mission.risk_bound, &out)).collect();
     Ok(BenchReport {
         mission: mission.name.clone(),
         risk_bound: mission.risk_bound,
@@ -149,6 +177,8 @@ fn summarise(method: &str, delta: f64, all: &[Trial]) -> MethodSummary {
         mc_safe_within_3se: share(mc_ok_3se, safe.len()),
         plan_ms: Spread::of(trials.iter().map(|t| t.plan_ms).collect()),
         iterations: collect(&|t| Some(t.iterations as f64)),
+        starts: collect(&|t| Some(t.starts as f64)),
+        qp_solves: collect(&|t| Some(t.qp_solves as f64)),
         risk: collect(&|t| t.risk),
         mc_risk: collect(&|t| t.mc_risk),
         mc_risk_max: safe.iter().filter_map(|t| t.mc_risk).fold(None, |m, r| Some(m.map_or(r, |m: f64| m.max(r)))),

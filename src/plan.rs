@@ -8,9 +8,9 @@ use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, NominalModel, StartDistribution};
 use crate::obstacle::Ellipsoid;
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
-use crate::planner::{generate_and_test, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
+use crate::planner::{generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
 use crate::risk::{RiskError, RiskMethod};
-use crate::validator::{empirical_collision_rate, MonteCarloRate, Validator};
+use crate::validator::{empirical_collision_rate, MonteCarloRate, SafetyDirection, Validator};
 use nalgebra::DVector;
 use serde::Serialize;
 
@@ -20,6 +20,10 @@ const MC_SEED_SALT: u64 = 0x6d63_5f63_6865_636b;
 /// A mission ready to plan.
 pub struct MissionPlanner<'a> {
     pub mission: &'a Mission,
+    /// The validator's risk method; the mission's unless changed.
+    pub risk_method: RiskMethod,
+    /// How safety constraints are built; the mission's unless changed.
+    pub safety_direction: SafetyDirection,
     model: DubinsCar,
     obstacles: Vec<Ellipsoid>,
     start: StartDistribution,
@@ -35,7 +39,8 @@ impl<'a> MissionPlanner<'a> {
             halfwidth: DVector::from_column_slice(&mission.start.uniform_halfwidth),
         };
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
-        Self { mission, model, obstacles, start }
+        let (risk_method, safety_direction) = (mission.planner.risk_method, mission.planner.safety_direction);
+        Self { mission, risk_method, safety_direction, model, obstacles, start }
     }
 
     /// The same problem from another start distribution (another initial condition).
@@ -56,16 +61,50 @@ impl<'a> MissionPlanner<'a> {
         &self.obstacles
     }
 
+    fn goal_centre(&self) -> DVector<f64> {
+        let goal = &self.mission.goal.aabb;
+        DVector::from_iterator(goal.min.len(), goal.min.iter().zip(&goal.max).map(|(a, b)| 0.5 * (a + b)))
+    }
+
     /// The real-space generator, starting from the straight line to the goal's centre.
     pub fn generator(&self) -> RealSpacePlanner<'_, DubinsCar> {
+        let guess = self.model.straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+        self.generator_from(guess)
+    }
+
+    /// First guesses, shortest first: the straight line to the goal, then detours past
+    /// either side of each obstacle through a waypoint beside it, clear of it by three
+    /// standard deviations of the start spread (a point that lies in an obstacle or
+    /// outside the state bounds is skipped).
+    pub fn first_guesses(&self) -> Vec<Vec<DVector<f64>>> {
         let m = self.mission;
-        let x0 = self.start.mean().clone();
-        let goal = &m.goal.aabb;
-        let target = DVector::from_iterator(goal.min.len(), goal.min.iter().zip(&goal.max).map(|(a, b)| 0.5 * (a + b)));
+        let (x0, target) = (self.start.mean().clone(), self.goal_centre());
+        let line = &target - &x0;
+        let side = DVector::from_vec(vec![-line[1], line[0]]).normalize();
+        let StartDistribution::Uniform { halfwidth, .. } = &self.start;
+        let spread = 3.0 * halfwidth.amax() / 3f64.sqrt();
+        let mut routes: Vec<(f64, Vec<DVector<f64>>)> = vec![(line.norm(), vec![x0.clone(), target.clone()])];
+        for o in &self.obstacles {
+            let (len, _) = o.axes();
+            for s in [1.0, -1.0] {
+                let via = &o.center + &side * (s * (len[0] + spread));
+                let blocked = self.obstacles.iter().any(|q| q.contains(&via)) || !m.state_bounds.contains(via.as_slice());
+                if !blocked {
+                    routes.push(((&via - &x0).norm() + (&target - &via).norm(), vec![x0.clone(), via, target.clone()]));
+                }
+            }
+        }
+        routes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        routes.into_iter().map(|(_, points)| self.model.polyline_guess(&points, m.horizon)).collect()
+    }
+
+    /// The real-space generator from the first guess `guess`.
+    pub fn generator_from(&self, guess: Vec<DVector<f64>>) -> RealSpacePlanner<'_, DubinsCar> {
+        let m = self.mission;
         RealSpacePlanner {
             model: &self.model,
-            guess: self.model.straight_line_guess(&x0, &target, m.horizon),
-            x0,
+            guess,
+            x0: self.start.mean().clone(),
             goal: m.goal.region.clone(),
             state_bounds: (DVector::from_column_slice(&m.state_bounds.min), DVector::from_column_slice(&m.state_bounds.max)),
             control_bounds: (DVector::from_column_slice(&m.control_bounds.min), DVector::from_column_slice(&m.control_bounds.max)),
@@ -75,13 +114,8 @@ impl<'a> MissionPlanner<'a> {
         }
     }
 
-    /// The risk method the mission asks for.
-    pub fn risk_method(&self) -> RiskMethod {
-        self.mission.planner.risk_method
-    }
-
     /// Generate and test with the validator seeded by `seed`.
-    pub fn plan(&self, seed: u64, risk_method: &RiskMethod) -> Result<PlanOutcome, RiskError> {
+    pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
         let p = &self.mission.planner;
         let validator = Validator {
             model: &self.model,
@@ -89,11 +123,11 @@ impl<'a> MissionPlanner<'a> {
             obstacles: &self.obstacles,
             risk_bound: self.mission.risk_bound,
             samples: p.samples,
-            risk_method: risk_method.clone(),
+            risk_method: self.risk_method,
             seed,
         };
-        let settings = LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: p.safety_direction };
-        generate_and_test(&mut self.generator(), &validator, &settings)
+        let settings = LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction };
+        generate_and_test_from(self.first_guesses().into_iter().map(|g| self.generator_from(g)), &validator, &settings)
     }
 
     /// The cheapest nominal plan when the obstacles are removed: a floor for the cost.
@@ -122,6 +156,7 @@ pub struct PlanReport {
     pub reason: Option<String>,
     pub risk_bound: f64,
     pub risk_method: String,
+    pub safety_direction: SafetyDirection,
     /// Trajectories the validator samples per candidate.
     pub samples: usize,
     /// The validator's estimate for the final candidate.
@@ -135,6 +170,8 @@ pub struct PlanReport {
     pub seed: u64,
     pub cost: Option<f64>,
     pub iterations: usize,
+    /// First guesses the planner started from before this plan (see `first_guesses`).
+    pub starts: usize,
     pub qp_solves: usize,
     pub plan_ms: f64,
     pub timings_ms: TimingsMs,
@@ -202,7 +239,7 @@ fn ms(d: std::time::Duration) -> f64 {
 }
 
 impl PlanReport {
-    pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, risk_method: &RiskMethod, mc: Option<MonteCarloRate>) -> Self {
+    pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, mc: Option<MonteCarloRate>) -> Self {
         let m = planner.mission;
         let last = outcome.last();
         let states = last.map(|i| planner.model.rollout(planner.start.mean(), &i.candidate.controls)).unwrap_or_default();
@@ -216,7 +253,8 @@ impl PlanReport {
             status: outcome.status,
             reason: outcome.reason.clone(),
             risk_bound: m.risk_bound,
-            risk_method: risk_method.name().to_string(),
+            risk_method: planner.risk_method.name().to_string(),
+            safety_direction: planner.safety_direction,
             samples: m.planner.samples,
             risk: last.map(|i| i.risk.total),
             risk_per_obstacle: last.map(|i| i.risk.per_obstacle.clone()).unwrap_or_default(),
@@ -227,6 +265,7 @@ impl PlanReport {
             seed,
             cost: last.map(|i| i.candidate.cost),
             iterations: outcome.iterations.len(),
+            starts: outcome.starts,
             qp_solves: outcome.iterations.iter().map(|i| i.candidate.qp_solves).sum(),
             plan_ms: ms(outcome.timings.total),
             timings_ms: TimingsMs {

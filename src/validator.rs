@@ -78,7 +78,7 @@ pub struct SafetyConstraint {
 }
 
 /// How the validator picks the boundary point a safety constraint is built from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum SafetyDirection {
     /// The paper's rule: along the largest axis of the confidence ellipsoid.

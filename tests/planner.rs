@@ -4,7 +4,6 @@
 use laplass::mission::{self, Mission};
 use laplass::plan::MissionPlanner;
 use laplass::planner::PlanStatus;
-use laplass::risk::RiskMethod;
 use std::path::Path;
 
 fn dubins() -> Mission {
@@ -22,7 +21,7 @@ fn dubins_plan_is_safe_under_independent_monte_carlo() {
     let m = dubins();
     let planner = MissionPlanner::new(&m);
     for seed in [0, 1, 2] {
-        let outcome = planner.plan(seed, &RiskMethod::Exact).unwrap();
+        let outcome = planner.plan(seed).unwrap();
         assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
         let last = outcome.last().unwrap();
         assert!(last.risk.total <= m.risk_bound);
@@ -42,8 +41,8 @@ fn dubins_plan_is_safe_under_independent_monte_carlo() {
 fn planning_is_reproducible_from_the_seed() {
     let m = dubins();
     let planner = MissionPlanner::new(&m);
-    let a = planner.plan(5, &RiskMethod::Exact).unwrap();
-    let b = planner.plan(5, &RiskMethod::Exact).unwrap();
+    let a = planner.plan(5).unwrap();
+    let b = planner.plan(5).unwrap();
     assert_eq!(a.iterations.len(), b.iterations.len());
     assert_eq!(a.last().unwrap().candidate.controls, b.last().unwrap().candidate.controls);
     assert_eq!(a.last().unwrap().risk.total, b.last().unwrap().risk.total);
@@ -52,7 +51,7 @@ fn planning_is_reproducible_from_the_seed() {
 #[test]
 fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
     let m = dubins();
-    let outcome = MissionPlanner::new(&m).plan(0, &RiskMethod::Exact).unwrap();
+    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
     let mut constraints = Vec::new();
     for it in &outcome.iterations {
         for c in &constraints {
@@ -68,7 +67,7 @@ fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
 fn obstacles_cost_something_and_the_floor_is_below() {
     let m = dubins();
     let planner = MissionPlanner::new(&m);
-    let outcome = planner.plan(0, &RiskMethod::Exact).unwrap();
+    let outcome = planner.plan(0).unwrap();
     let floor = planner.plan_without_obstacles().unwrap();
     let cost = outcome.last().unwrap().candidate.cost;
     assert!(floor.cost < cost, "floor {} vs cost {cost}", floor.cost);
@@ -79,7 +78,7 @@ fn obstacles_cost_something_and_the_floor_is_below() {
 fn an_unreachable_goal_is_reported_infeasible_with_the_reason() {
     // At most 0.2 m/s for 2 s cannot cover the 1.1 m to the goal.
     let m = edited(|t| t.replace("control: {min: [0.0, -3.14159], max: [2.0, 3.14159]}", "control: {min: [0.0, -3.14159], max: [0.2, 3.14159]}"));
-    let outcome = MissionPlanner::new(&m).plan(0, &RiskMethod::Exact).unwrap();
+    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Infeasible);
     let reason = outcome.reason.unwrap();
     assert!(reason.contains("goal"), "{reason}");
@@ -98,7 +97,7 @@ fn a_goal_half_covered_by_an_obstacle_is_never_called_safe() {
         )
         .replace("max_iterations: 20", "max_iterations: 6")
     });
-    let outcome = MissionPlanner::new(&m).plan(0, &RiskMethod::Exact).unwrap();
+    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
     assert_ne!(outcome.status, PlanStatus::Safe, "risk {:?}", outcome.last().map(|i| i.risk.total));
     assert!(outcome.reason.is_some());
 }

@@ -39,10 +39,33 @@ impl DubinsCar {
     /// Constant speed and heading along the straight line from `x0` to `target` in
     /// `horizon` steps: the first guess of the real-space planner.
     pub fn straight_line_guess(&self, x0: &DVector<f64>, target: &DVector<f64>, horizon: usize) -> Vec<DVector<f64>> {
-        let d = target - x0;
-        let speed = d.norm() / (horizon as f64 * self.dt);
-        let heading = d[1].atan2(d[0]);
-        vec![DVector::from_vec(vec![speed, heading]); horizon]
+        self.polyline_guess(&[x0.clone(), target.clone()], horizon)
+    }
+
+    /// Controls that follow the polyline through `points` at constant speed in `horizon`
+    /// steps (each leg gets steps in proportion to its length).
+    pub fn polyline_guess(&self, points: &[DVector<f64>], horizon: usize) -> Vec<DVector<f64>> {
+        let legs: Vec<(f64, f64)> = points.windows(2).map(|w| {
+            let d = &w[1] - &w[0];
+            (d.norm(), d[1].atan2(d[0]))
+        }).collect();
+        let length: f64 = legs.iter().map(|l| l.0).sum();
+        let speed = length / (horizon as f64 * self.dt);
+        let mut controls = Vec::with_capacity(horizon);
+        let mut travelled = 0.0;
+        let mut leg = 0;
+        let mut leg_end = legs[0].0;
+        for _ in 0..horizon {
+            // Heading of the leg containing the middle of this step's travel.
+            let mid = travelled + 0.5 * speed * self.dt;
+            while mid > leg_end && leg + 1 < legs.len() {
+                leg += 1;
+                leg_end += legs[leg].0;
+            }
+            controls.push(DVector::from_vec(vec![speed, legs[leg].1]));
+            travelled += speed * self.dt;
+        }
+        controls
     }
 }
 

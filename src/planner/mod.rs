@@ -85,6 +85,9 @@ pub struct PlanOutcome {
     pub iterations: Vec<Iteration>,
     /// The tube of the last validated candidate.
     pub tube: Option<FlowTube>,
+    /// First guesses tried (see [`generate_and_test_from`]); 1 for a single run.
+    pub starts: usize,
+    /// Time of all starts together.
     pub timings: Timings,
 }
 
@@ -113,7 +116,7 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     let mut beta = settings.beta0;
     let finish = |status, reason, iterations, tube, mut timings: Timings| {
         timings.total = start.elapsed();
-        Ok(PlanOutcome { status, reason, iterations, tube, timings })
+        Ok(PlanOutcome { status, reason, iterations, tube, starts: 1, timings })
     };
 
     for i in 0..settings.max_iterations {
@@ -150,4 +153,38 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     }
     let reason = format!("still unsafe after {} iterations", settings.max_iterations);
     finish(PlanStatus::IterationLimit, Some(reason), iterations, tube, timings)
+}
+
+/// Generate and test from each generator (each with its own first guess) in turn until
+/// one gives a safe plan. Sequential convexification is local: from one first guess it can
+/// settle in a gap between obstacles too narrow for the flow tube, and a safety constraint
+/// at one step cannot move the path to the other side of an obstacle, so the loop ends
+/// infeasible there. When no start is safe the first start's outcome is returned.
+pub fn generate_and_test_from<G: CandidateGenerator, M: StochasticModel>(
+    generators: impl IntoIterator<Item = G>,
+    validator: &Validator<'_, M>,
+    settings: &LoopSettings,
+) -> Result<PlanOutcome, RiskError> {
+    let mut first: Option<PlanOutcome> = None;
+    let mut total = Timings::default();
+    let mut starts = 0;
+    for mut generator in generators {
+        let outcome = generate_and_test(&mut generator, validator, settings)?;
+        starts += 1;
+        let t = &outcome.timings;
+        total.generate += t.generate;
+        total.sample += t.sample;
+        total.fit += t.fit;
+        total.risk += t.risk;
+        total.total += t.total;
+        if outcome.status == PlanStatus::Safe {
+            return Ok(PlanOutcome { starts, timings: total, ..outcome });
+        }
+        first.get_or_insert(outcome);
+    }
+    let mut outcome = first.expect("at least one generator");
+    if starts > 1 {
+        outcome.reason = outcome.reason.map(|r| format!("{r} (and no safe plan from {} other first guesses)", starts - 1));
+    }
+    Ok(PlanOutcome { starts, timings: total, ..outcome })
 }

@@ -8,7 +8,7 @@
 //! controls stop changing. The first guess is supplied by the caller; later candidates
 //! start from the previous one, which is why the loop's later iterations are cheap.
 
-use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
+use super::qp::{control_cost, LinearDynamics, QpSolution, RowKind, StepConstraint, TrajectoryQp};
 use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::model::NominalModel;
 use crate::obstacle::Ellipsoid;
@@ -29,11 +29,14 @@ pub struct ScpSettings {
     pub violation_weight: f64,
     /// Violation, in state units, above which a converged solution is declared infeasible.
     pub feasibility_tolerance: f64,
+    /// Rows with more slack than this (state units) at the linearisation point are left
+    /// out of the QP until a solution violates them.
+    pub lazy_margin: f64,
 }
 
 impl Default for ScpSettings {
     fn default() -> Self {
-        Self { max_iterations: 40, trust_fraction: 0.25, tolerance: 1e-4, violation_weight: 1e4, feasibility_tolerance: 1e-4 }
+        Self { max_iterations: 40, trust_fraction: 0.25, tolerance: 1e-3, violation_weight: 1e4, feasibility_tolerance: 1e-4, lazy_margin: 0.1 }
     }
 }
 
@@ -140,6 +143,41 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
         }
     }
 
+    /// Solves the QP over `rows` keeping only the rows that can matter: the goal, the
+    /// safety constraints, the rows within `lazy_margin` of being active at `states`, and
+    /// any row the solution then violates (checked on the QP's own linear states, then
+    /// solved again). The result is the solution of the QP with every row, at a fraction
+    /// of its size: most state-bound and separation rows are far from active.
+    fn solve_lazily(
+        &self,
+        states: &[DVector<f64>],
+        controls: &[DVector<f64>],
+        rows: &[StepConstraint],
+        radius: &DVector<f64>,
+    ) -> Result<(QpSolution, usize), GenerateError> {
+        let margin = self.settings.lazy_margin;
+        let mut active: Vec<bool> = rows
+            .iter()
+            .map(|r| matches!(r.kind, RowKind::Goal | RowKind::Safety(_)) || r.a.dot(&states[r.step]) - r.b > -margin)
+            .collect();
+        let mut solves = 0;
+        loop {
+            let subset = rows.iter().zip(&active).filter(|(_, a)| **a).map(|(r, _)| r.clone()).collect();
+            let solution = self.qp_about(states, controls, subset, radius).solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
+            solves += 1;
+            let mut added = false;
+            for (r, a) in rows.iter().zip(active.iter_mut()) {
+                if !*a && r.a.dot(&solution.states[r.step]) - r.b > 0.0 {
+                    *a = true;
+                    added = true;
+                }
+            }
+            if !added {
+                return Ok((solution, solves));
+            }
+        }
+    }
+
     /// The first QP that [`CandidateGenerator::generate`] solves from the current guess.
     pub fn qp_about_guess(&self, safety: &[SafetyConstraint]) -> TrajectoryQp {
         let (umin, umax) = &self.control_bounds;
@@ -175,9 +213,8 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
             rows.extend(self.separation_rows(&states));
             let merit = control_cost(&controls, &self.control_weights) + rho * Self::violation(&rows, &states);
 
-            let qp = self.qp_about(&states, &controls, rows.clone(), &radius);
-            let solution = qp.solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
-            qp_solves += 1;
+            let (solution, solves) = self.solve_lazily(&states, &controls, &rows, &radius)?;
+            qp_solves += solves;
             let predicted = merit - solution.objective(rho);
             let new_states = self.model.rollout(&self.x0, &solution.controls);
             let new_merit = control_cost(&solution.controls, &self.control_weights) + rho * Self::violation(&rows, &new_states);

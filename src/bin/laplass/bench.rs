@@ -1,7 +1,8 @@
 //! `laplass bench`: the paper's experiments.
 
 use clap::{Args, Subcommand};
-use laplass::bench::{BenchReport, Spread};
+use laplass::bench::{BenchReport, Spread, Variant};
+use laplass::validator::SafetyDirection;
 use laplass::mission;
 use laplass::risk::RiskMethod;
 use std::path::PathBuf;
@@ -25,9 +26,13 @@ struct DubinsArgs {
     mission: PathBuf,
     #[arg(long, default_value_t = 100)]
     trials: usize,
-    /// Run one validator only (default: both, side by side).
+    /// Run one validator only (default: exact and ltz side by side).
     #[arg(long, value_parser = ["exact", "ltz"])]
     risk: Option<String>,
+    /// Safety-constraint rules to compare (default: the paper's `largest-axis` and
+    /// `most-likely-collision`, side by side).
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
+    safety_direction: Vec<SafetyDirection>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Print the full report (summaries and every trial) as JSON.
@@ -48,9 +53,18 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
         Some(_) => vec![RiskMethod::Ltz],
         None => vec![RiskMethod::Exact, RiskMethod::Ltz],
     };
-    let bar = indicatif::ProgressBar::new((a.trials * methods.len()) as u64);
+    let directions = if a.safety_direction.is_empty() {
+        vec![SafetyDirection::LargestAxis, SafetyDirection::MostLikelyCollision]
+    } else {
+        a.safety_direction.clone()
+    };
+    let variants: Vec<Variant> = directions
+        .iter()
+        .flat_map(|&safety_direction| methods.iter().map(move |&risk_method| Variant { risk_method, safety_direction }))
+        .collect();
+    let bar = indicatif::ProgressBar::new((a.trials * variants.len()) as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
-    let report = laplass::bench::dubins(&mission, a.trials, &methods, a.seed, |done, _| bar.set_position(done as u64))?;
+    let report = laplass::bench::dubins(&mission, a.trials, &variants, a.seed, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -74,13 +88,16 @@ fn print_table(r: &BenchReport) {
         r.mc_samples,
         r.threads
     );
-    println!("(median / 90th percentile over the trials reported safe; plan time over all trials)");
+    println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
+    println!(" `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
     let rows: Vec<(&str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>)> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
         ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 1))),
         ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("first guesses tried", Box::new(|s| spread(s.starts, 0))),
+        ("QP solves (last start)", Box::new(|s| spread(s.qp_solves, 0))),
         ("validator risk", Box::new(|s| spread(s.risk, 4))),
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
         ("Monte Carlo risk, max", Box::new(|s| s.mc_risk_max.map_or("-".into(), |v| format!("{v:.4}")))),
@@ -90,13 +107,13 @@ fn print_table(r: &BenchReport) {
     ];
     print!("{:<34}", "");
     for s in &r.summaries {
-        print!("{:>22}", s.method);
+        print!("{:>20}", s.method);
     }
     println!();
     for (name, f) in rows {
         print!("{name:<34}");
         for s in &r.summaries {
-            print!("{:>22}", f(s));
+            print!("{:>20}", f(s));
         }
         println!();
     }

@@ -25,6 +25,9 @@ pub struct PlanArgs {
     /// Risk method of the validator (default: the mission's `planner.risk_method`).
     #[arg(long, value_parser = ["exact", "ltz"])]
     risk: Option<String>,
+    /// How safety constraints are built (default: the mission's `planner.safety_direction`).
+    #[arg(long, value_enum)]
+    safety_direction: Option<laplass::validator::SafetyDirection>,
 }
 
 /// Exit status when the planner ran but found no safe plan.
@@ -32,16 +35,19 @@ pub const NOT_SAFE: u8 = 2;
 
 pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     let mission = mission::load(&args.mission)?;
-    let planner = MissionPlanner::new(&mission);
+    let mut planner = MissionPlanner::new(&mission);
     let seed = args.seed.unwrap_or(mission.planner.seed);
-    let method = match args.risk.as_deref() {
-        Some("ltz") => RiskMethod::Ltz,
-        Some(_) => RiskMethod::Exact,
-        None => planner.risk_method(),
-    };
-    let outcome = planner.plan(seed, &method).context("assessing the risk of a candidate")?;
+    match args.risk.as_deref() {
+        Some("ltz") => planner.risk_method = RiskMethod::Ltz,
+        Some(_) => planner.risk_method = RiskMethod::Exact,
+        None => {}
+    }
+    if let Some(d) = args.safety_direction {
+        planner.safety_direction = d;
+    }
+    let outcome = planner.plan(seed).context("assessing the risk of a candidate")?;
     let mc = outcome.last().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
-    let report = PlanReport::new(&planner, &outcome, seed, &method, mc);
+    let report = PlanReport::new(&planner, &outcome, seed, mc);
 
     if let Some(path) = &args.svg {
         let svg = laplass::svg::render(&report.scenes(&mission)).map_err(|e| anyhow::anyhow!("drawing the plot: {e}"))?;
@@ -75,7 +81,7 @@ fn print_summary(r: &PlanReport) {
     if let Some(cost) = r.cost {
         println!("cost        {cost:.4}");
     }
-    println!("iterations  {} ({} QP solves)", r.iterations, r.qp_solves);
+    println!("iterations  {} ({} QP solves; first guesses tried: {})", r.iterations, r.qp_solves, r.starts);
     println!(
         "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1})",
         r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk
