@@ -20,7 +20,7 @@ mod ltz;
 mod monte_carlo;
 mod quadrature;
 mod ruben;
-pub mod special;
+mod special;
 
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use rayon::prelude::*;
@@ -33,7 +33,11 @@ use crate::obstacle::Ellipsoid;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RiskError {
     #[error("dimension mismatch: {what} has dimension {found}, expected {expected}")]
-    DimensionMismatch { what: &'static str, expected: usize, found: usize },
+    DimensionMismatch {
+        what: &'static str,
+        expected: usize,
+        found: usize,
+    },
     #[error("{what} has a non-finite entry")]
     NonFinite { what: &'static str },
     #[error("{what} is not symmetric")]
@@ -55,7 +59,8 @@ pub enum RiskError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RiskMethod {
-    /// Exact to ~1e-9 relative, down to any tail ([`WeightedChi2::cdf`]).
+    /// Exact: relative error below 1e-6 in every tail (measured below 1e-9 against gx2),
+    /// see [`WeightedChi2::cdf`].
     #[default]
     Exact,
     /// Liu-Tang-Zhang, as in the paper ([`WeightedChi2::ltz_cdf`]).
@@ -96,13 +101,22 @@ impl WeightedChi2 {
     fn validate(&self) -> Result<(), RiskError> {
         for t in &self.terms {
             if !(t.weight > 0.0 && t.weight.is_finite()) {
-                return Err(RiskError::InvalidForm(format!("weight {} is not positive and finite", t.weight)));
+                return Err(RiskError::InvalidForm(format!(
+                    "weight {} is not positive and finite",
+                    t.weight
+                )));
             }
             if !(t.dof > 0.0 && t.dof.is_finite()) {
-                return Err(RiskError::InvalidForm(format!("degrees of freedom {} are not positive", t.dof)));
+                return Err(RiskError::InvalidForm(format!(
+                    "degrees of freedom {} are not positive",
+                    t.dof
+                )));
             }
             if !(t.noncentrality >= 0.0 && t.noncentrality.is_finite()) {
-                return Err(RiskError::InvalidForm(format!("noncentrality {} is negative", t.noncentrality)));
+                return Err(RiskError::InvalidForm(format!(
+                    "noncentrality {} is negative",
+                    t.noncentrality
+                )));
             }
         }
         if !self.offset.is_finite() {
@@ -122,21 +136,33 @@ impl WeightedChi2 {
             }
             let h = t.dof as usize;
             let shift = (t.noncentrality / t.dof).sqrt();
-            out.extend(std::iter::repeat_n(exact::UnitTerm { weight: t.weight, shift }, h));
+            out.extend(std::iter::repeat_n(
+                exact::UnitTerm {
+                    weight: t.weight,
+                    shift,
+                },
+                h,
+            ));
         }
         Some(out)
     }
 
     /// Exact `P(X <= q)`. Up to three unit-dof terms (every 2-D and 3-D collision
-    /// probability) go to the conditional quadrature of `exact.rs` (relative error ~1e-9 in
-    /// every tail, microseconds); larger or fractional-dof sums to Ruben's series, which can
-    /// return [`RiskError::NoConvergence`] for very unequal weights.
+    /// probability) go to the conditional quadrature of `exact.rs` (quadrature tolerance 1e-7
+    /// relative in every tail; a few microseconds in 2-D, ~0.1 ms in 3-D); larger or
+    /// fractional-dof sums to Ruben's series, which can return [`RiskError::NoConvergence`]
+    /// for very unequal weights. Where a Chernoff bound shows the answer rounds to 0 or to 1
+    /// in `f64`, that is returned without integrating.
     pub fn cdf(&self, q: f64) -> Result<f64, RiskError> {
         self.validate()?;
         let level = q - self.offset;
-        if self.ln_chernoff_bound(level) < LN_UNDERFLOW {
+        if self.ln_chernoff_lower(level) < LN_UNDERFLOW {
             // The probability is below the smallest subnormal: 0 is its correctly rounded value.
             return Ok(0.0);
+        }
+        if self.ln_chernoff_upper(level) < LN_HALF_ULP_OF_ONE {
+            // The complement is below half an ulp of 1: 1 is the correctly rounded value.
+            return Ok(1.0);
         }
         match self.unit_terms() {
             Some(units) if units.len() <= 3 => Ok(exact::ln_cdf(&units, level).exp().min(1.0)),
@@ -151,7 +177,7 @@ impl WeightedChi2 {
     /// Newton's method from `t = 0` climbs monotonically to the minimiser. Used to skip the
     /// quadrature where the answer underflows anyway (a far-away obstacle), which is most of
     /// the (obstacle, step) pairs of a plan.
-    fn ln_chernoff_bound(&self, q: f64) -> f64 {
+    fn ln_chernoff_lower(&self, q: f64) -> f64 {
         if self.terms.is_empty() {
             return if q >= 0.0 { 0.0 } else { f64::NEG_INFINITY };
         }
@@ -174,7 +200,7 @@ impl WeightedChi2 {
         for _ in 0..50 {
             let (f, f1, f2) = eval(t);
             best = best.min(f);
-            if best < LN_UNDERFLOW || f1 >= 0.0 || !(f2 > 0.0) {
+            if best < LN_UNDERFLOW || f1 >= 0.0 || f2.is_nan() || f2 <= 0.0 {
                 break;
             }
             let step = -f1 / f2;
@@ -182,6 +208,48 @@ impl WeightedChi2 {
             if step <= 1e-6 * t {
                 break;
             }
+        }
+        best
+    }
+
+    /// `ln` of the Chernoff bound on the upper tail, `P(X > q) <= inf e^{-tq} E[e^{tX}]` over
+    /// `0 < t < 1/(2 max l)`, stopping as soon as it is below [`LN_HALF_ULP_OF_ONE`]. The
+    /// exponent `f(t) = -tq + sum_i -h_i/2 ln(1 - 2 l_i t) + delta_i l_i t/(1 - 2 l_i t)` is
+    /// convex and its derivative convex, so Newton's method may overshoot the minimiser once
+    /// (a step past the pole is halved back towards it) and then descends to it from the right.
+    fn ln_chernoff_upper(&self, q: f64) -> f64 {
+        if self.terms.is_empty() {
+            return if q >= 0.0 { f64::NEG_INFINITY } else { 0.0 };
+        }
+        let lmax = self.terms.iter().map(|t| t.weight).fold(0.0, f64::max);
+        let pole = 0.5 / lmax;
+        let eval = |t: f64| -> (f64, f64, f64) {
+            let (mut f, mut f1, mut f2) = (-t * q, -q, 0.0);
+            for term in &self.terms {
+                let (l, h, d) = (term.weight, term.dof, term.noncentrality);
+                let g = 1.0 / (1.0 - 2.0 * l * t);
+                f += -0.5 * h * (-2.0 * l * t).ln_1p() + d * l * t * g;
+                f1 += h * l * g + d * l * g * g;
+                f2 += 2.0 * h * l * l * g * g + 4.0 * d * l * l * g * g * g;
+            }
+            (f, f1, f2)
+        };
+        let mut t = 0.0;
+        let mut best = 0.0f64;
+        for _ in 0..60 {
+            let (f, f1, f2) = eval(t);
+            best = best.min(f);
+            if best < LN_HALF_ULP_OF_ONE || f1 == 0.0 || f2.is_nan() || f2 <= 0.0 {
+                break;
+            }
+            let mut next = t - f1 / f2;
+            if next >= pole {
+                next = 0.5 * (t + pole);
+            }
+            if next <= 0.0 || (next - t).abs() <= 1e-9 * t {
+                break;
+            }
+            t = next;
         }
         best
     }
@@ -223,6 +291,9 @@ impl WeightedChi2 {
 /// Below `e^-746` a probability rounds to zero in `f64`.
 const LN_UNDERFLOW: f64 = -746.0;
 
+/// `ln 2^-54`: a probability within this of 1 rounds to 1 in `f64`.
+const LN_HALF_ULP_OF_ONE: f64 = -37.43;
+
 /// Largest absolute entry, the scale for the symmetry and rank tolerances.
 fn max_abs(m: &DMatrix<f64>) -> f64 {
     m.iter().fold(0.0f64, |a, x| a.max(x.abs()))
@@ -255,24 +326,44 @@ fn check_dims(g: &Gaussian, obstacle: &Ellipsoid) -> Result<usize, RiskError> {
         ("obstacle shape columns", obstacle.shape.ncols()),
     ];
     if n == 0 {
-        return Err(RiskError::DimensionMismatch { what: "mean", expected: 1, found: 0 });
+        return Err(RiskError::DimensionMismatch {
+            what: "mean",
+            expected: 1,
+            found: 0,
+        });
     }
     for (what, found) in dims {
         if found != n {
-            return Err(RiskError::DimensionMismatch { what, expected: n, found });
+            return Err(RiskError::DimensionMismatch {
+                what,
+                expected: n,
+                found,
+            });
         }
     }
     if g.mean.iter().any(|x| !x.is_finite()) {
         return Err(RiskError::NonFinite { what: "mean" });
     }
     if obstacle.center.iter().any(|x| !x.is_finite()) {
-        return Err(RiskError::NonFinite { what: "obstacle centre" });
+        return Err(RiskError::NonFinite {
+            what: "obstacle centre",
+        });
     }
     Ok(n)
 }
 
 /// `S = L L^T` with `L = V_r D_r^{1/2}` (`n x r`) over the eigenvalues of `S` that are not
-/// zero to rounding, together with the kept eigenvectors and eigenvalues.
+/// zero to rounding.
+struct CovFactor {
+    /// `L`, `n x r`.
+    factor: DMatrix<f64>,
+    /// The kept eigenvectors `V_r`, `n x r`.
+    vecs: DMatrix<f64>,
+    /// The kept eigenvalues `D_r`.
+    vals: DVector<f64>,
+}
+
+/// Factors the covariance into a [`CovFactor`].
 ///
 /// Eigenvalues below `-1e-10 max|eig|` make the covariance indefinite: an error. Eigenvalues
 /// up to `1e-12 max|eig|` in magnitude are treated as exactly zero: the distribution is then
@@ -281,29 +372,43 @@ fn check_dims(g: &Gaussian, obstacle: &Ellipsoid) -> Result<usize, RiskError> {
 /// entries of `S` resolve anyway (rounding an entry perturbs an eigenvalue by ~1e-16 of the
 /// largest). A zero covariance gives `r = 0`: the collision probability is then the
 /// indicator of the mean lying inside the obstacle.
-fn covariance_factor(cov: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DVector<f64>), RiskError> {
+fn covariance_factor(cov: &DMatrix<f64>) -> Result<CovFactor, RiskError> {
     let s = symmetric(cov, "covariance")?;
     let n = s.nrows();
     let eig = SymmetricEigen::new(s);
     let scale = eig.eigenvalues.iter().fold(0.0f64, |a, x| a.max(x.abs()));
-    let min = eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
+    let min = eig
+        .eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
     if min < -1e-10 * scale {
-        return Err(RiskError::CovarianceNotPositiveSemidefinite { min_eigenvalue: min });
+        return Err(RiskError::CovarianceNotPositiveSemidefinite {
+            min_eigenvalue: min,
+        });
     }
-    let keep: Vec<usize> = (0..n).filter(|&i| eig.eigenvalues[i] > 1e-12 * scale).collect();
+    let keep: Vec<usize> = (0..n)
+        .filter(|&i| eig.eigenvalues[i] > 1e-12 * scale)
+        .collect();
     let vecs = DMatrix::from_fn(n, keep.len(), |i, j| eig.eigenvectors[(i, keep[j])]);
     let vals = DVector::from_iterator(keep.len(), keep.iter().map(|&i| eig.eigenvalues[i]));
     let factor = DMatrix::from_fn(n, keep.len(), |i, j| vecs[(i, j)] * vals[j].sqrt());
-    Ok((factor, vecs, vals))
+    Ok(CovFactor { factor, vecs, vals })
 }
 
 /// The obstacle's shape matrix, symmetric and checked positive definite.
 fn shape_matrix(obstacle: &Ellipsoid) -> Result<DMatrix<f64>, RiskError> {
     let e = symmetric(&obstacle.shape, "obstacle shape")?;
     let eig = SymmetricEigen::new(e.clone());
-    let min = eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
-    if !(min > 0.0) {
-        return Err(RiskError::ShapeNotPositiveDefinite { min_eigenvalue: min });
+    let min = eig
+        .eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    if min.is_nan() || min <= 0.0 {
+        return Err(RiskError::ShapeNotPositiveDefinite {
+            min_eigenvalue: min,
+        });
     }
     Ok(e)
 }
@@ -325,12 +430,15 @@ fn shape_matrix(obstacle: &Ellipsoid) -> Result<DMatrix<f64>, RiskError> {
 pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskError> {
     check_dims(g, obstacle)?;
     let e = shape_matrix(obstacle)?;
-    let (factor, vecs, vals) = covariance_factor(&g.cov)?;
+    let CovFactor { factor, vecs, vals } = covariance_factor(&g.cov)?;
     let n = g.mean.len();
     let r = factor.ncols();
     let d = &g.mean - &obstacle.center;
     if r == 0 {
-        return Ok(WeightedChi2 { terms: Vec::new(), offset: d.dot(&(&e * &d)) });
+        return Ok(WeightedChi2 {
+            terms: Vec::new(),
+            offset: d.dot(&(&e * &d)),
+        });
     }
     let m = factor.transpose() * &e * &factor;
     let m = (&m + m.transpose()) * 0.5;
@@ -338,7 +446,8 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
     let l = eig.eigenvalues;
     let p = eig.eigenvectors;
     let (u, offset) = if r == n {
-        let whitened = DVector::from_iterator(r, (0..r).map(|j| vecs.column(j).dot(&d) / vals[j].sqrt()));
+        let whitened =
+            DVector::from_iterator(r, (0..r).map(|j| vecs.column(j).dot(&d) / vals[j].sqrt()));
         (p.transpose() * whitened, 0.0)
     } else {
         let y = p.transpose() * (factor.transpose() * (&e * &d));
@@ -346,7 +455,13 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
         let d_perp = &d - &factor * (&p * &u);
         (u, d_perp.dot(&(&e * &d_perp)))
     };
-    let terms = (0..r).map(|i| Chi2Term { weight: l[i], dof: 1.0, noncentrality: u[i] * u[i] }).collect();
+    let terms = (0..r)
+        .map(|i| Chi2Term {
+            weight: l[i],
+            dof: 1.0,
+            noncentrality: u[i] * u[i],
+        })
+        .collect();
     Ok(WeightedChi2 { terms, offset })
 }
 
@@ -357,7 +472,11 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
 /// covariance, a shape matrix that is not positive definite, zero Monte Carlo samples. A
 /// positive semidefinite but singular covariance is not an error (see [`reduce`]): e.g. a
 /// zero covariance gives 1 if the mean is inside the obstacle and 0 if not.
-pub fn collision_probability(g: &Gaussian, obstacle: &Ellipsoid, method: &RiskMethod) -> Result<f64, RiskError> {
+pub fn collision_probability(
+    g: &Gaussian,
+    obstacle: &Ellipsoid,
+    method: &RiskMethod,
+) -> Result<f64, RiskError> {
     match *method {
         RiskMethod::Exact => reduce(g, obstacle)?.cdf(1.0),
         RiskMethod::Ltz => reduce(g, obstacle)?.ltz_cdf(1.0),
@@ -367,9 +486,9 @@ pub fn collision_probability(g: &Gaussian, obstacle: &Ellipsoid, method: &RiskMe
             }
             check_dims(g, obstacle)?;
             let e = shape_matrix(obstacle)?;
-            let (factor, _, _) = covariance_factor(&g.cov)?;
+            let cf = covariance_factor(&g.cov)?;
             let d = &g.mean - &obstacle.center;
-            Ok(monte_carlo::estimate(&d, &factor, &e, samples, seed))
+            Ok(monte_carlo::estimate(&d, &cf.factor, &e, samples, seed))
         }
     }
 }
@@ -397,10 +516,13 @@ impl PathRisk {
 }
 
 fn argmax(v: &[f64]) -> Option<usize> {
-    v.iter().enumerate().fold(None, |best: Option<(usize, f64)>, (i, &x)| match best {
-        Some((_, b)) if x <= b || x.is_nan() => best,
-        _ => Some((i, x)),
-    }).map(|(i, _)| i)
+    v.iter()
+        .enumerate()
+        .fold(None, |best: Option<(usize, f64)>, (i, &x)| match best {
+            Some((_, b)) if x <= b || x.is_nan() => best,
+            _ => Some((i, x)),
+        })
+        .map(|(i, _)| i)
 }
 
 /// `1 - prod_t (1 - p_t)` without losing tiny `p`: `-expm1(sum_t ln(1 - p_t))`.
@@ -414,7 +536,11 @@ fn union_of_independent(p: &[f64]) -> f64 {
 /// The (obstacle, step) pairs are evaluated in parallel. With [`RiskMethod::MonteCarlo`] each
 /// pair draws from its own stream, seeded from `(seed, obstacle, step)`, so the estimates at
 /// different steps are independent and the result does not depend on the thread count.
-pub fn path_risk(tube: &FlowTube, obstacles: &[Ellipsoid], method: &RiskMethod) -> Result<PathRisk, RiskError> {
+pub fn path_risk(
+    tube: &FlowTube,
+    obstacles: &[Ellipsoid],
+    method: &RiskMethod,
+) -> Result<PathRisk, RiskError> {
     let steps = tube.steps.len();
     let flat: Vec<f64> = (0..obstacles.len() * steps)
         .into_par_iter()
@@ -437,7 +563,11 @@ pub fn path_risk(tube: &FlowTube, obstacles: &[Ellipsoid], method: &RiskMethod) 
     };
     let per_obstacle: Vec<f64> = per_step.iter().map(|p| union_of_independent(p)).collect();
     let total = per_obstacle.iter().sum();
-    Ok(PathRisk { per_step, per_obstacle, total })
+    Ok(PathRisk {
+        per_step,
+        per_obstacle,
+        total,
+    })
 }
 
 #[cfg(test)]
@@ -446,7 +576,10 @@ mod tests {
 
     fn gaussian(mean: &[f64], cov: &[f64]) -> Gaussian {
         let n = mean.len();
-        Gaussian { mean: DVector::from_column_slice(mean), cov: DMatrix::from_row_slice(n, n, cov) }
+        Gaussian {
+            mean: DVector::from_column_slice(mean),
+            cov: DMatrix::from_row_slice(n, n, cov),
+        }
     }
 
     #[test]
@@ -455,8 +588,16 @@ mod tests {
         let g = gaussian(&[0.05, -0.02], &[9e-4, 4e-4, 4e-4, 3.6e-3]);
         let o = Ellipsoid::planar([0.2, 0.05], [0.1, 0.05], 0.5);
         let f = reduce(&g, &o).unwrap();
-        let mean: f64 = f.offset + f.terms.iter().map(|t| t.weight * (1.0 + t.noncentrality)).sum::<f64>();
-        let var: f64 = f.terms.iter().map(|t| 2.0 * t.weight * t.weight * (1.0 + 2.0 * t.noncentrality)).sum();
+        let mean: f64 = f.offset
+            + f.terms
+                .iter()
+                .map(|t| t.weight * (1.0 + t.noncentrality))
+                .sum::<f64>();
+        let var: f64 = f
+            .terms
+            .iter()
+            .map(|t| 2.0 * t.weight * t.weight * (1.0 + 2.0 * t.noncentrality))
+            .sum();
         let es = &o.shape * &g.cov;
         let d = &g.mean - &o.center;
         let m_ref = es.trace() + d.dot(&(&o.shape * &d));
@@ -487,7 +628,14 @@ mod tests {
         let o = Ellipsoid::planar([0.0, 0.0], [0.2, 0.1], 0.3);
         let inside = gaussian(&[0.05, 0.0], &[0.0; 4]);
         let outside = gaussian(&[0.5, 0.0], &[0.0; 4]);
-        for m in [RiskMethod::Exact, RiskMethod::Ltz, RiskMethod::MonteCarlo { samples: 100, seed: 1 }] {
+        for m in [
+            RiskMethod::Exact,
+            RiskMethod::Ltz,
+            RiskMethod::MonteCarlo {
+                samples: 100,
+                seed: 1,
+            },
+        ] {
             assert_eq!(collision_probability(&inside, &o, &m).unwrap(), 1.0);
             assert_eq!(collision_probability(&outside, &o, &m).unwrap(), 0.0);
         }
@@ -506,19 +654,32 @@ mod tests {
             collision_probability(&asym, &o, &RiskMethod::Ltz),
             Err(RiskError::NotSymmetric { what: "covariance" })
         ));
-        let g3 = gaussian(&[0.0, 0.0, 0.0], &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2]);
+        let g3 = gaussian(
+            &[0.0, 0.0, 0.0],
+            &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2],
+        );
         assert!(matches!(
             collision_probability(&g3, &o, &RiskMethod::Exact),
             Err(RiskError::DimensionMismatch { .. })
         ));
-        let flat = Ellipsoid { center: DVector::zeros(2), shape: DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]) };
+        let flat = Ellipsoid {
+            center: DVector::zeros(2),
+            shape: DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]),
+        };
         let g = gaussian(&[0.0, 0.0], &[1e-2, 0.0, 0.0, 1e-2]);
         assert!(matches!(
             collision_probability(&g, &flat, &RiskMethod::Exact),
             Err(RiskError::ShapeNotPositiveDefinite { .. })
         ));
         assert_eq!(
-            collision_probability(&g, &o, &RiskMethod::MonteCarlo { samples: 0, seed: 0 }),
+            collision_probability(
+                &g,
+                &o,
+                &RiskMethod::MonteCarlo {
+                    samples: 0,
+                    seed: 0
+                }
+            ),
             Err(RiskError::NoSamples)
         );
     }
@@ -533,9 +694,15 @@ mod tests {
 
     #[test]
     fn method_names_round_trip_through_serde() {
-        assert_eq!(serde_json::to_string(&RiskMethod::Exact).unwrap(), "\"exact\"");
+        assert_eq!(
+            serde_json::to_string(&RiskMethod::Exact).unwrap(),
+            "\"exact\""
+        );
         assert_eq!(serde_json::to_string(&RiskMethod::Ltz).unwrap(), "\"ltz\"");
-        let mc = RiskMethod::MonteCarlo { samples: 10, seed: 3 };
+        let mc = RiskMethod::MonteCarlo {
+            samples: 10,
+            seed: 3,
+        };
         let s = serde_json::to_string(&mc).unwrap();
         assert_eq!(s, r#"{"mc":{"samples":10,"seed":3}}"#);
         assert_eq!(serde_json::from_str::<RiskMethod>(&s).unwrap(), mc);

@@ -1,8 +1,12 @@
-//! Adaptive Gauss-Kronrod (10-point Gauss, 21-point Kronrod) quadrature over a list of
+//! Adaptive Gauss-Kronrod quadrature (10/21-point and 3/7-point pairs) over a list of
 //! breakpoints, with global error control: the piece with the largest error estimate is
 //! bisected until the summed estimate is below the requested relative tolerance. The 21-point
 //! rule (exact to degree 31) integrates a smooth peak over several of its widths in one piece,
 //! which is what the exact method's breakpoints hand it.
+//!
+//! The rules' constants are QUADPACK's (Piessens et al., 1983), kept to their published digits.
+
+#![allow(clippy::excessive_precision)]
 
 /// A Gauss-Kronrod pair on [-1, 1]: the non-negative half of the Kronrod abscissae (centre
 /// last), their Kronrod weights, and the Gauss weights at the same abscissae (zero where an
@@ -14,16 +18,9 @@ pub(crate) struct Rule {
     wg: &'static [f64],
 }
 
-impl Rule {
-    /// Number of nodes.
-    pub fn len(&self) -> usize {
-        2 * self.x.len() - 1
-    }
-}
-
 /// 10-point Gauss, 21-point Kronrod (exact to degree 31): the work-horse for pieces that carry
 /// the mass.
-pub(crate) const K21: Rule = Rule {
+pub(crate) static K21: Rule = Rule {
     x: &[
         0.995_657_163_025_808_080_735_527_280_689_003,
         0.973_906_528_517_171_720_077_964_012_084_452,
@@ -67,9 +64,19 @@ pub(crate) const K21: Rule = Rule {
 
 /// 3-point Gauss, 7-point Kronrod (exact to degree 11): for tail pieces, whose share of the
 /// integral is so small that a few per cent of it is within the tolerance.
-pub(crate) const K7: Rule = Rule {
-    x: &[0.960_491_268_708_020_283_423_507_092_5, 0.774_596_669_241_483_377_035_853_079_9, 0.434_243_749_346_802_558_002_071_502_8, 0.0],
-    wk: &[0.104_656_226_026_467_265_193_823_857_1, 0.268_488_089_868_333_440_728_569_276_2, 0.401_397_414_775_962_222_905_051_818_6, 0.450_916_538_658_474_142_345_109_108_0],
+pub(crate) static K7: Rule = Rule {
+    x: &[
+        0.960_491_268_708_020_283_423_507_092_5,
+        0.774_596_669_241_483_377_035_853_079_9,
+        0.434_243_749_346_802_558_002_071_502_8,
+        0.0,
+    ],
+    wk: &[
+        0.104_656_226_026_467_265_193_823_857_1,
+        0.268_488_089_868_333_440_728_569_276_2,
+        0.401_397_414_775_962_222_905_051_818_6,
+        0.450_916_538_658_474_142_345_109_108_0,
+    ],
     wg: &[0.0, 5.0 / 9.0, 0.0, 8.0 / 9.0],
 };
 
@@ -85,7 +92,6 @@ struct Piece {
 }
 
 fn apply<F: FnMut(f64) -> [f64; 2]>(rule: &'static Rule, f: &mut F, a: f64, b: f64) -> Piece {
-    super::special::PIECES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let m = rule.x.len() - 1;
     let c = 0.5 * (a + b);
     let h = 0.5 * (b - a);
@@ -93,10 +99,10 @@ fn apply<F: FnMut(f64) -> [f64; 2]>(rule: &'static Rule, f: &mut F, a: f64, b: f
     let mut resk = [fc[0] * rule.wk[m], fc[1] * rule.wk[m]];
     let mut resg = fc[0] * rule.wg[m];
     let mut fv = [[0.0f64; 2]; 10];
-    for j in 0..m {
+    for (j, fvj) in fv.iter_mut().enumerate().take(m) {
         let f1 = f(c - h * rule.x[j]);
         let f2 = f(c + h * rule.x[j]);
-        fv[j] = [f1[0], f2[0]];
+        *fvj = [f1[0], f2[0]];
         resk[0] += rule.wk[j] * (f1[0] + f2[0]);
         resk[1] += rule.wk[j] * (f1[1] + f2[1]);
         resg += rule.wg[j] * (f1[0] + f2[0]);
@@ -106,8 +112,8 @@ fn apply<F: FnMut(f64) -> [f64; 2]>(rule: &'static Rule, f: &mut F, a: f64, b: f
     // integrand's mean absolute deviation and raised to the power 1.5.
     let mean = 0.5 * resk[0];
     let mut resasc = rule.wk[m] * (fc[0] - mean).abs();
-    for j in 0..m {
-        resasc += rule.wk[j] * ((fv[j][0] - mean).abs() + (fv[j][1] - mean).abs());
+    for (wk, fvj) in rule.wk.iter().zip(&fv).take(m) {
+        resasc += wk * ((fvj[0] - mean).abs() + (fvj[1] - mean).abs());
     }
     resasc *= h.abs();
     let mut err = ((resk[0] - resg) * h).abs();
@@ -116,7 +122,13 @@ fn apply<F: FnMut(f64) -> [f64; 2]>(rule: &'static Rule, f: &mut F, a: f64, b: f
     }
     let val = [resk[0] * h, resk[1] * h];
     err = err.max(50.0 * f64::EPSILON * val[0].abs());
-    Piece { a, b, rule, val, err }
+    Piece {
+        a,
+        b,
+        rule,
+        val,
+        err,
+    }
 }
 
 /// Integral of `f` over the given pieces `(a, b, rule)`, until the summed error estimate of
@@ -138,7 +150,11 @@ pub(crate) fn integrate<F: FnMut(f64) -> [f64; 2]>(
         let total: f64 = pieces.iter().map(|p| p.val[0]).sum();
         let err: f64 = pieces.iter().map(|p| p.err).sum();
         let done = err <= (rel_tol * total.abs()).max(abs_tol) || pieces.len() >= MAX_PIECES;
-        let worst = pieces.iter().enumerate().max_by(|x, y| x.1.err.total_cmp(&y.1.err)).map(|(i, p)| (i, *p));
+        let worst = pieces
+            .iter()
+            .enumerate()
+            .max_by(|x, y| x.1.err.total_cmp(&y.1.err))
+            .map(|(i, p)| (i, *p));
         let split = match worst {
             Some((i, w)) if !done => {
                 let mid = 0.5 * (w.a + w.b);
@@ -153,7 +169,6 @@ pub(crate) fn integrate<F: FnMut(f64) -> [f64; 2]>(
                 pieces.push(apply(w.rule, &mut f, mid, w.b));
             }
             None => {
-                if std::env::var("RISK_DEBUG").is_ok() { for p in &pieces { eprintln!("  [{:.6}, {:.6}] val {:.3e} err {:.1e}", p.a, p.b, p.val[0], p.err); } }
                 return [total, pieces.iter().map(|p| p.val[1]).sum()];
             }
         }
@@ -170,13 +185,25 @@ mod tests {
             let m = rule.x.len() - 1;
             let moment = |k: i32, w: &[f64]| -> f64 {
                 w[m] * if k == 0 { 1.0 } else { 0.0 }
-                    + (0..m).map(|j| w[j] * (rule.x[j].powi(k) + (-rule.x[j]).powi(k))).sum::<f64>()
+                    + (0..m)
+                        .map(|j| w[j] * (rule.x[j].powi(k) + (-rule.x[j]).powi(k)))
+                        .sum::<f64>()
             };
             for k in 0..=kdeg {
-                let exact = if k % 2 == 0 { 2.0 / (k as f64 + 1.0) } else { 0.0 };
-                assert!((moment(k, rule.wk) - exact).abs() < 1e-15, "Kronrod degree {k}");
+                let exact = if k % 2 == 0 {
+                    2.0 / (k as f64 + 1.0)
+                } else {
+                    0.0
+                };
+                assert!(
+                    (moment(k, rule.wk) - exact).abs() < 1e-15,
+                    "Kronrod degree {k}"
+                );
                 if k <= gdeg {
-                    assert!((moment(k, rule.wg) - exact).abs() < 1e-15, "Gauss degree {k}");
+                    assert!(
+                        (moment(k, rule.wg) - exact).abs() < 1e-15,
+                        "Gauss degree {k}"
+                    );
                 }
             }
             // And the piece evaluation itself on a polynomial of the top degree.
@@ -192,7 +219,15 @@ mod tests {
         // widths either side, as the exact method lays them.
         let s = 1e-4;
         let f = |x: f64| [(-0.5 * ((x - 0.3) / s).powi(2)).exp(), 0.0];
-        let pts = [0.0, 0.3 - 8.0 * s, 0.3 - 4.0 * s, 0.3, 0.3 + 4.0 * s, 0.3 + 8.0 * s, 1.0];
+        let pts = [
+            0.0,
+            0.3 - 8.0 * s,
+            0.3 - 4.0 * s,
+            0.3,
+            0.3 + 4.0 * s,
+            0.3 + 8.0 * s,
+            1.0,
+        ];
         let pieces: Vec<_> = pts.windows(2).map(|w| (w[0], w[1], &K21)).collect();
         let v = integrate(f, &pieces, 1e-12, 0.0)[0];
         let exact = s * (2.0 * std::f64::consts::PI).sqrt();

@@ -1,54 +1,149 @@
-//! Special functions for the risk module: normal tails that keep their relative accuracy
-//! far into the tail, the probability of a symmetric band under a shifted normal, and the
-//! (non)central chi-square distribution functions built on the regularised incomplete gamma
-//! function.
+//! Special functions for the risk module: the error function and its scaled complement
+//! (which keep their relative accuracy far into the tail), the probability of a symmetric
+//! band under a shifted normal, and the (non)central chi-square distribution functions built
+//! on the regularised incomplete gamma function.
 //!
-//! `erf`, `erfc` and `lgamma` come from `libm` (a port of musl's, accurate to about one ulp);
-//! everything else is written from the textbook definitions referenced at each function.
+//! The error functions use W. J. Cody's rational Chebyshev approximations ("Rational Chebyshev
+//! approximations for the error function", Math. Comp. 23, 1969; the coefficients of his
+//! public-domain CALERF), because the exact method evaluates them in its inner loop and they
+//! give `erfcx` without any exponential: `erfc` then costs one `exp` instead of libm's two.
+//! `lgamma` comes from `libm`.
+
+#![allow(clippy::excessive_precision)] // Cody's coefficients, to his published digits.
 
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
 /// `ln sqrt(2 pi)`.
 pub(crate) const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
 
+/// `1/sqrt(pi)`.
+const FRAC_1_SQRT_PI: f64 = 0.564_189_583_547_756_286_948_079_451_560_8;
+
+/// Where Cody's first interval (a rational approximation of `erf`) ends.
+const CODY_THRESH: f64 = 0.468_75;
+
+/// `erf(x)` for `0 <= x <= 0.46875`: `x A(x^2) / B(x^2)`.
+fn erf_small(x: f64) -> f64 {
+    const A: [f64; 5] = [
+        3.161_123_743_870_565_6,
+        113.864_154_151_050_16,
+        377.485_237_685_302_02,
+        3_209.377_589_138_469_5,
+        0.185_777_706_184_603_15,
+    ];
+    const B: [f64; 4] = [
+        23.601_290_952_344_12,
+        244.024_637_934_444_17,
+        1_282.616_526_077_372_3,
+        2_844.236_833_439_170_6,
+    ];
+    let z = x * x;
+    let mut num = A[4] * z;
+    let mut den = z;
+    for i in 0..3 {
+        num = (num + A[i]) * z;
+        den = (den + B[i]) * z;
+    }
+    x * (num + A[3]) / (den + B[3])
+}
+
+/// `erfcx(x) = exp(x^2) erfc(x)` for `x > 0.46875`: Cody's second (up to 4) and third
+/// intervals, both rational in `x` or `1/x^2` with no exponential.
+fn erfcx_large(x: f64) -> f64 {
+    if x <= 4.0 {
+        const C: [f64; 9] = [
+            0.564_188_496_988_670_09,
+            8.883_149_794_388_376,
+            66.119_190_637_141_63,
+            298.635_138_197_400_13,
+            881.952_221_241_769_1,
+            1_712.047_612_634_070_6,
+            2_051.078_377_826_071_5,
+            1_230.339_354_797_997_2,
+            2.153_115_354_744_038_5e-8,
+        ];
+        const D: [f64; 8] = [
+            15.744_926_110_709_835,
+            117.693_950_891_312_5,
+            537.181_101_862_009_9,
+            1_621.389_574_566_690_2,
+            3_290.799_235_733_459_6,
+            4_362.619_090_143_247,
+            3_439.367_674_143_721_6,
+            1_230.339_354_803_749_4,
+        ];
+        let mut num = C[8] * x;
+        let mut den = x;
+        for i in 0..7 {
+            num = (num + C[i]) * x;
+            den = (den + D[i]) * x;
+        }
+        (num + C[7]) / (den + D[7])
+    } else {
+        const P: [f64; 6] = [
+            0.305_326_634_961_232_34,
+            0.360_344_899_949_804_44,
+            0.125_781_726_111_229_25,
+            0.016_083_785_148_742_277,
+            6.587_491_615_298_378e-4,
+            0.016_315_387_137_302_098,
+        ];
+        const Q: [f64; 5] = [
+            2.568_520_192_289_822_4,
+            1.872_952_849_923_460_5,
+            0.527_905_102_951_428_4,
+            0.060_518_341_312_441_32,
+            0.002_335_204_976_268_691_8,
+        ];
+        if x >= 6.71e7 {
+            return FRAC_1_SQRT_PI / x;
+        }
+        let z = 1.0 / (x * x);
+        let mut num = P[5] * z;
+        let mut den = z;
+        for i in 0..4 {
+            num = (num + P[i]) * z;
+            den = (den + Q[i]) * z;
+        }
+        (FRAC_1_SQRT_PI - z * (num + P[4]) / (den + Q[4])) / x
+    }
+}
+
+/// `exp(-x^2)` with `x^2` split into its rounded value and the exact rounding error (one fused
+/// multiply-add), so that large `x` do not lose `x^2 * 2^-53` to the rounding of the square.
+fn exp_neg_sq(x: f64) -> f64 {
+    let hi = x * x;
+    let lo = x.mul_add(x, -hi);
+    (-hi).exp() * (1.0 - lo)
+}
+
 /// Scaled complementary error function `erfcx(x) = exp(x^2) erfc(x)` for `x >= 0`.
-///
-/// Below 26 `erfc` is still a normal number, so the product is formed directly; `x^2` is split
-/// into a rounded part and its exact rounding error (one fused multiply-add) so that `exp(x^2)`
-/// does not inherit the `x^2 * 2^-53` absolute error of the rounded square. Above 26 the
-/// asymptotic series `1/(x sqrt(pi)) * sum (-1)^n (2n-1)!! / (2x^2)^n` is used: its terms
-/// fall by at least `1/(2 * 26^2)` each, so ten terms are far below double precision.
 pub(crate) fn erfcx(x: f64) -> f64 {
     debug_assert!(x >= 0.0);
-    if x < 26.0 {
-        let hi = x * x;
-        let lo = x.mul_add(x, -hi);
-        libm::erfc(x) * hi.exp() * (1.0 + lo)
+    if x <= CODY_THRESH {
+        (x * x).exp() * (1.0 - erf_small(x))
     } else {
-        let t = 1.0 / (2.0 * x * x);
-        let mut term = 1.0;
-        let mut sum = 1.0;
-        for n in 1..12 {
-            term *= -((2 * n - 1) as f64) * t;
-            sum += term;
-        }
-        sum / (x * PI.sqrt())
+        erfcx_large(x)
     }
 }
 
-/// `ln P(Z > x)` for a standard normal `Z`, accurate in both tails.
-pub(crate) fn ln_norm_sf(x: f64) -> f64 {
-    if x >= 0.0 {
-        // P(Z > x) = exp(-x^2/2) erfcx(x/sqrt2)/2, so the logarithm never underflows.
-        -0.5 * x * x + (0.5 * erfcx(x * FRAC_1_SQRT_2)).ln()
+/// `erfc(x)` for `x >= 0` (the tests' reference formulas use it).
+#[cfg(test)]
+pub(crate) fn erfc(x: f64) -> f64 {
+    if x <= CODY_THRESH {
+        1.0 - erf_small(x)
     } else {
-        (-0.5 * libm::erfc(-x * FRAC_1_SQRT_2)).ln_1p()
+        exp_neg_sq(x) * erfcx_large(x)
     }
 }
 
-/// `P(Z > x)` for a standard normal `Z`.
-pub(crate) fn norm_sf(x: f64) -> f64 {
-    0.5 * libm::erfc(x * FRAC_1_SQRT_2)
+/// `erf(x)` for `x >= 0`.
+pub(crate) fn erf(x: f64) -> f64 {
+    if x <= CODY_THRESH {
+        erf_small(x)
+    } else {
+        1.0 - exp_neg_sq(x) * erfcx_large(x)
+    }
 }
 
 /// The probability of the band `|Z + u| <= r` (`Z` standard normal, `r >= 0`) written as
@@ -80,19 +175,19 @@ impl Band {
 ///
 /// The density of the band's edge is `phi(a) + phi(b) = phi(a)(1 + e^{-2ur})`, which gives
 /// `dlog` without leaving the scaled representation.
-pub static EVALS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-pub static DEVALS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-pub static PIECES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
 pub(crate) fn band(u: f64, r: f64) -> Band {
-    DEVALS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let u = u.abs();
     let a = u - r;
     let b = u + r;
     let e = (-2.0 * u * r).exp();
     if a < 0.0 {
-        let p = 0.5 * (libm::erf(b * FRAC_1_SQRT_2) + libm::erf(-a * FRAC_1_SQRT_2));
+        let p = 0.5 * (erf(b * FRAC_1_SQRT_2) + erf(-a * FRAC_1_SQRT_2));
         let dens = (-0.5 * a * a - LN_SQRT_2PI).exp() * (1.0 + e);
-        Band { mant: p, expo: 0.0, dlog: dens / p }
+        Band {
+            mant: p,
+            expo: 0.0,
+            dlog: dens / p,
+        }
     } else {
         let xa = a * FRAC_1_SQRT_2;
         let xb = b * FRAC_1_SQRT_2;
@@ -101,29 +196,41 @@ pub(crate) fn band(u: f64, r: f64) -> Band {
         let c = -(-2.0 * u * r).exp_m1() + e * ((ea - eb) / ea);
         // Q(a) = exp(-a^2/2) * ea / 2; Mills ratio Q(a)/phi(a) = sqrt(pi/2) * ea.
         let mills = (PI / 2.0).sqrt() * ea;
-        Band { mant: 0.5 * ea * c, expo: -0.5 * a * a, dlog: (1.0 + e) / (mills * c) }
+        Band {
+            mant: 0.5 * ea * c,
+            expo: -0.5 * a * a,
+            dlog: (1.0 + e) / (mills * c),
+        }
     }
 }
 
 /// The band probability alone, `(mant, expo)` with `P = mant * exp(expo)`: the integrand's
-/// version of [`band`]. While `erfc(a/sqrt2)` is a normal number (`a < 37`) the two tails are
-/// differenced directly, `P = (erfc(a') - erfc(b'))/2`; this loses relative accuracy only when
-/// the band is narrower than ~1e-8 (`2ur` tiny), near the rim of the ellipse where the
-/// integrand carries no mass, and saves the scaled form's extra exponentials.
+/// version of [`band`]. In the upper-tail case `P = e^{-a^2/2} [erfcx(a') - e^{-2ur}
+/// erfcx(b')]/2`; the bracket is differenced directly once `2ur > 1/2`, where it cannot lose
+/// more than a few bits, and through [`band`]'s cancellation-free form below that (a band
+/// narrower than ~1/u, near the rim of the ellipse).
 pub(crate) fn band_value(u: f64, r: f64) -> (f64, f64) {
-    EVALS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let u = u.abs();
     let a = u - r;
     let b = u + r;
     if a < 0.0 {
-        (0.5 * (libm::erf(b * FRAC_1_SQRT_2) + libm::erf(-a * FRAC_1_SQRT_2)), 0.0)
-    } else if a < 26.0 * std::f64::consts::SQRT_2 {
-        // Past 2ur = 40 the far edge's tail is below e^-40 of the near one's.
-        let far = if 2.0 * u * r > 40.0 { 0.0 } else { libm::erfc(b * FRAC_1_SQRT_2) };
-        (0.5 * (libm::erfc(a * FRAC_1_SQRT_2) - far), 0.0)
+        (
+            0.5 * (erf(b * FRAC_1_SQRT_2) + erf(-a * FRAC_1_SQRT_2)),
+            0.0,
+        )
     } else {
-        let bd = band(u, r);
-        (bd.mant, bd.expo)
+        let two_ur = 2.0 * u * r;
+        let ea = erfcx(a * FRAC_1_SQRT_2);
+        let mant = if two_ur > 40.0 {
+            // The far edge's tail is below e^-40 of the near one's.
+            0.5 * ea
+        } else if two_ur > 0.5 {
+            0.5 * (ea - (-two_ur).exp() * erfcx(b * FRAC_1_SQRT_2))
+        } else {
+            let eb = erfcx(b * FRAC_1_SQRT_2);
+            0.5 * ea * (-(-two_ur).exp_m1() + (-two_ur).exp() * ((ea - eb) / ea))
+        };
+        (mant, -0.5 * a * a)
     }
 }
 
@@ -297,15 +404,43 @@ mod tests {
         ((a - b) / b).abs()
     }
 
+    /// `ln P(Z > x)`, through erfcx in the upper tail so that it never underflows.
+    fn ln_norm_sf(x: f64) -> f64 {
+        if x >= 0.0 {
+            -0.5 * x * x + (0.5 * erfcx(x * FRAC_1_SQRT_2)).ln()
+        } else {
+            (-0.5 * erfc(-x * FRAC_1_SQRT_2)).ln_1p()
+        }
+    }
+
+    fn norm_sf(x: f64) -> f64 {
+        if x >= 0.0 {
+            0.5 * erfc(x * FRAC_1_SQRT_2)
+        } else {
+            1.0 - 0.5 * erfc(-x * FRAC_1_SQRT_2)
+        }
+    }
+
     #[test]
-    fn erfcx_is_continuous_across_the_switch_and_matches_known_values() {
+    fn error_functions_match_libm_and_known_values() {
         // erfcx(1) = e * erfc(1) = 0.42758357615580700...
-        assert!(rel(erfcx(1.0), 0.427_583_576_155_807) < 1e-14);
+        assert!(rel(erfcx(1.0), 0.427_583_576_155_807) < 1e-15);
         // erfcx(30) ~ 1/(30 sqrt(pi)) (1 - 1/1800 + 3/3240000 ...) = 0.018795888861416751...
-        assert!(rel(erfcx(30.0), 0.018_795_888_861_416_751) < 1e-13);
-        let below = erfcx(26.0 - 1e-12);
-        let above = erfcx(26.0);
-        assert!(rel(below, above) < 1e-13);
+        assert!(rel(erfcx(30.0), 0.018_795_888_861_416_751) < 1e-15);
+        // Against libm (musl) across the intervals and their joins.
+        let mut x = 0.0;
+        while x < 26.0 {
+            assert!(
+                rel(erf(x).max(1e-300), libm::erf(x).max(1e-300)) < 4e-16,
+                "erf {x}"
+            );
+            assert!(rel(erfc(x), libm::erfc(x)) < 1e-14, "erfc {x}");
+            x += 0.003_1;
+        }
+        for x in [CODY_THRESH, 4.0] {
+            let (lo, hi) = (erfcx(x * (1.0 - 1e-15)), erfcx(x * (1.0 + 1e-15)));
+            assert!(rel(lo, hi) < 1e-14, "join at {x}");
+        }
     }
 
     #[test]
@@ -357,7 +492,13 @@ mod tests {
     #[test]
     fn noncentral_chi_square_matches_its_two_dof_closed_form() {
         // chi2_1(d) <= x  <=>  |Z + sqrt d| <= sqrt x.
-        for &(d, x) in &[(0.5f64, 0.3f64), (4.0, 2.0), (30.0, 5.0), (200.0, 150.0), (9.0, 40.0)] {
+        for &(d, x) in &[
+            (0.5f64, 0.3f64),
+            (4.0, 2.0),
+            (30.0, 5.0),
+            (200.0, 150.0),
+            (9.0, 40.0),
+        ] {
             let b = band(d.sqrt(), x.sqrt());
             let exact = b.mant * b.expo.exp();
             assert!(rel(ncx2_cdf(1.0, d, x), exact) < 1e-10, "cdf d={d} x={x}");
