@@ -38,6 +38,10 @@ pub struct Trial {
     pub first_cost: Option<f64>,
     /// Cost of the same problem with the obstacles removed.
     pub floor_cost: Option<f64>,
+    /// Cost of the cheapest plan around uniformly inflated obstacles that Monte Carlo
+    /// finds within the bound (see `MissionPlanner::margin_reference`).
+    pub reference_cost: Option<f64>,
+    pub reference_margin: Option<f64>,
 }
 
 /// Median and 90th percentile (nearest rank).
@@ -80,6 +84,9 @@ pub struct MethodSummary {
     pub cost_over_floor: Option<Spread>,
     /// Median of cost / cost of the first (margin-free) candidate, per trial.
     pub cost_over_first: Option<Spread>,
+    /// Cost over the Monte-Carlo-tuned margin reference, per trial.
+    pub cost_over_reference: Option<Spread>,
+    pub reference_margin: Option<Spread>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -93,6 +100,9 @@ pub struct BenchReport {
     pub summaries: Vec<MethodSummary>,
     pub trials: Vec<Trial>,
 }
+
+/// Largest obstacle inflation the margin reference tries, in position units.
+const REFERENCE_MAX_MARGIN: f64 = 0.3;
 
 /// One validator configuration under test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -123,6 +133,7 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
         let start = StartDistribution::Uniform { mean: DVector::from_column_slice(&mean), halfwidth: DVector::from_column_slice(&m.uniform_halfwidth) };
         let mut planner = MissionPlanner::new(mission).with_start(start);
         let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
+        let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
         for v in variants {
             planner.risk_method = v.risk_method;
@@ -145,6 +156,8 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
                 cost: last.map(|it| it.candidate.cost),
                 first_cost: outcome.iterations.first().map(|it| it.candidate.cost),
                 floor_cost,
+                reference_cost: reference.as_ref().map(|r| r.1.cost),
+                reference_margin: reference.as_ref().map(|r| r.0),
             });
             progress(out.len(), total);
         }
@@ -185,5 +198,7 @@ fn summarise(method: &str, delta: f64, all: &[Trial]) -> MethodSummary {
         cost: collect(&|t| t.cost),
         cost_over_floor: collect(&|t| Some(t.cost? / t.floor_cost?)),
         cost_over_first: collect(&|t| Some(t.cost? / t.first_cost?)),
+        cost_over_reference: collect(&|t| Some(t.cost? / t.reference_cost?)),
+        reference_margin: collect(&|t| t.reference_margin),
     }
 }

@@ -41,6 +41,13 @@ impl Ellipsoid {
         Self::from_semi_axes(DVector::from_column_slice(&center), &semi_axes, &r)
     }
 
+    /// The same ellipsoid with every semi-axis longer by `margin`.
+    pub fn inflated(&self, margin: f64) -> Self {
+        let (len, dirs) = self.axes();
+        let grown: Vec<f64> = len.iter().map(|a| a + margin).collect();
+        Self::from_semi_axes(self.center.clone(), &grown, &dirs)
+    }
+
     pub fn dim(&self) -> usize {
         self.center.len()
     }
@@ -147,6 +154,14 @@ impl Ellipsoid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inflating_lengthens_every_semi_axis() {
+        let e = Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 0.4).inflated(0.03);
+        let (len, dirs) = e.axes();
+        assert!((len[0] - 0.15).abs() < 1e-12 && (len[1] - 0.09).abs() < 1e-12);
+        assert!((dirs[(1, 0)] / dirs[(0, 0)] - 0.4f64.tan()).abs() < 1e-9);
+    }
 
     #[test]
     fn signed_distance_to_circle_and_ellipse() {

@@ -137,6 +137,41 @@ impl<'a> MissionPlanner<'a> {
         g.generate(&[])
     }
 
+    /// A reference for the cost the risk bound really forces: the cheapest nominal plan
+    /// around obstacles inflated by a uniform margin, with the margin found by bisection as
+    /// the smallest whose plan the Monte Carlo check finds within the bound. No validator
+    /// is involved, so this measures what the validator's conservatism costs. Returns the
+    /// margin and the plan, or `None` when no margin up to `max_margin` is safe.
+    pub fn margin_reference(&self, seed: u64, max_margin: f64) -> Option<(f64, Candidate)> {
+        let delta = self.mission.risk_bound;
+        let plan = |margin: f64| -> Option<Candidate> {
+            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+            self.first_guesses().into_iter().find_map(|guess| {
+                let mut g = self.generator_from(guess);
+                g.obstacles = &inflated;
+                g.generate(&[]).ok()
+            })
+        };
+        let safe = |c: &Candidate| self.monte_carlo(&c.controls, seed).rate <= delta;
+        let mut best = plan(max_margin).filter(|c| safe(c)).map(|c| (max_margin, c))?;
+        if let Some(c) = plan(0.0).filter(|c| safe(c)) {
+            return Some((0.0, c));
+        }
+        let (mut lo, mut hi) = (0.0, max_margin);
+        // 1 mm is far below what the start spread (centimetres) resolves.
+        while hi - lo > 1e-3 {
+            let mid = 0.5 * (lo + hi);
+            match plan(mid).filter(|c| safe(c)) {
+                Some(c) => {
+                    hi = mid;
+                    best = (mid, c);
+                }
+                None => lo = mid,
+            }
+        }
+        Some(best)
+    }
+
     /// The independent Monte Carlo check, with a seed derived apart from the validator's.
     pub fn monte_carlo(&self, controls: &[DVector<f64>], seed: u64) -> MonteCarloRate {
         let samples = self.mission.planner.mc_samples;

@@ -101,3 +101,39 @@ fn a_goal_half_covered_by_an_obstacle_is_never_called_safe() {
     assert_ne!(outcome.status, PlanStatus::Safe, "risk {:?}", outcome.last().map(|i| i.risk.total));
     assert!(outcome.reason.is_some());
 }
+
+#[test]
+fn margin_reference_is_safe_under_monte_carlo_and_above_the_floor() {
+    let m = dubins();
+    let planner = MissionPlanner::new(&m);
+    let (margin, reference) = planner.margin_reference(0, 0.3).expect("some margin is safe");
+    assert!(margin > 0.0, "the bare obstacles cannot be safe for this start spread");
+    let mc = planner.monte_carlo(&reference.controls, 0);
+    assert!(mc.rate <= m.risk_bound);
+    assert!(reference.cost > planner.plan_without_obstacles().unwrap().cost);
+}
+
+#[test]
+fn bench_reports_every_variant_and_trial() {
+    use laplass::bench::{dubins as bench, Variant};
+    use laplass::risk::RiskMethod;
+    use laplass::validator::SafetyDirection;
+    let m = dubins();
+    let variants = [
+        Variant { risk_method: RiskMethod::Exact, safety_direction: SafetyDirection::LargestAxis },
+        Variant { risk_method: RiskMethod::Ltz, safety_direction: SafetyDirection::MostLikelyCollision },
+    ];
+    let mut calls = 0;
+    let report = bench(&m, 2, &variants, 9, |_, _| calls += 1).unwrap();
+    assert_eq!(calls, 4);
+    assert_eq!(report.trials.len(), 4);
+    let labels: Vec<&str> = report.summaries.iter().map(|s| s.method.as_str()).collect();
+    assert_eq!(labels, ["exact", "ltz+mlc"]);
+    for s in &report.summaries {
+        assert_eq!(s.trials, 2);
+        assert!(s.plan_ms.unwrap().median > 0.0);
+    }
+    // The two trials start from different initial conditions, the same for each variant.
+    assert_ne!(report.trials[0].start, report.trials[2].start);
+    assert_eq!(report.trials[0].start, report.trials[1].start);
+}

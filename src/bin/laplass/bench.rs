@@ -104,6 +104,8 @@ fn print_table(r: &BenchReport) {
         ("cost", Box::new(|s| spread(s.cost, 3))),
         ("cost / cost without obstacles", Box::new(|s| spread(s.cost_over_floor, 3))),
         ("cost / first candidate's cost", Box::new(|s| spread(s.cost_over_first, 3))),
+        ("cost / MC-tuned margin reference", Box::new(|s| spread(s.cost_over_reference, 3))),
+        ("reference margin", Box::new(|s| spread(s.reference_margin, 3))),
     ];
     print!("{:<34}", "");
     for s in &r.summaries {
