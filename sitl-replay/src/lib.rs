@@ -13,10 +13,16 @@ pub mod blackbird;
 pub mod synth;
 /// Seeded link-fault injection (loss, duplicates, reordering, delay, corruption).
 pub mod link;
+/// The autopilot side of the protocols: commands, parameters, mission, offboard (pure).
+pub mod autopilot;
 /// The replay schedule: which telemetry message when, from which log sample (pure).
 pub mod replay;
 /// The replay's socket I/O around the schedule and the fault model.
 pub mod runner;
+/// The `--sim` vehicle: simulator + telemetry from the simulated state (pure).
+pub mod simvehicle;
+/// The mission file's obstacles and goal, and the collision/goal monitor.
+pub mod mission_file;
 /// The JSON run summary.
 pub mod summary;
 /// `.tlog` reading and writing.

@@ -1,15 +1,20 @@
 //! `sitl-replay`: a fake vehicle for ground-station tests.
 //!
 //! `sitl-replay --log DIR --connect ADDR` replays a Blackbird flight (official layout) as
-//! MAVLink 2 telemetry over UDP, timed by the log; see `sitl_replay::replay` for what is sent
-//! at which rate. `sitl-replay info DIR` prints what a flight directory holds.
+//! MAVLink 2 telemetry over UDP, timed by the log, and answers the ground station like a PX4
+//! autopilot (`sitl_replay::autopilot`); see `sitl_replay::replay` for what is sent at which
+//! rate. With `--sim` the vehicle is a quadrotor simulation started from the log at
+//! `--start-at` that flies the received setpoints. `sitl-replay info DIR` prints what a flight
+//! directory holds; `sitl-replay synth --out DIR` writes a synthetic flight.
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use sitl_replay::blackbird;
 use sitl_replay::link::FaultConfig;
 use sitl_replay::replay::{ReplayConfig, Schedule};
-use sitl_replay::runner::{self, FaultDirection, RunConfig};
+use sitl_replay::mission_file;
+use sitl_replay::runner::{self, FaultDirection, RunConfig, Source};
+use sitl_replay::simvehicle::SimVehicle;
 use sitl_replay::summary::{FlightInfo, ReplayInfo, Summary, SCHEMA_VERSION};
 use std::path::{Path, PathBuf};
 use tracing::info;
@@ -36,6 +41,16 @@ enum Command {
         /// A flight directory (<traj>/<yaw>/maxSpeedXpY) or a directory above flights.
         dir: PathBuf,
     },
+    /// Write a synthetic flight (simulated, Blackbird layout and rates) for machines without
+    /// the real logs; prints the flight directory to pass to --log.
+    Synth {
+        /// Directory to write under (the flight goes to DIR/<traj>/<yaw>/maxSpeedXpY).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Seed of the process and sensor noise (same seed, same flight).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -58,9 +73,24 @@ struct ReplayArgs {
     /// Skip this many log seconds from the first pose.
     #[arg(long, default_value_t = 0.0, value_name = "SECONDS")]
     start_at: f64,
-    /// Replay only this many log seconds after --start-at.
+    /// Replay only this many log seconds after --start-at (with --sim: stop after this many
+    /// simulated seconds; without it the simulation runs until interrupted).
     #[arg(long, value_name = "SECONDS")]
     duration: Option<f64>,
+    /// Closed loop: simulate the quadrotor from the logged state at --start-at and fly the
+    /// setpoints received; telemetry comes from the simulation.
+    #[arg(long)]
+    sim: bool,
+    /// With --sim: process noise as a multiple of the default gusty-indoor level (0 = none).
+    #[arg(long, default_value_t = 0.0, value_name = "SCALE")]
+    noise: f64,
+    /// With --sim: floor height (NED z, m). Default: the flight's lowest logged point.
+    #[arg(long, value_name = "Z")]
+    ground_z: Option<f64>,
+    /// A LaPlaSS mission file (YAML): report collisions with its obstacles and when its goal
+    /// box is reached (summary and STATUSTEXT).
+    #[arg(long, value_name = "FILE")]
+    mission: Option<PathBuf>,
     /// Subtract the flight's flightNormalizationOffset.csv from positions (no effect when the
     /// flight has none). By default positions are sent exactly as logged.
     #[arg(long)]
@@ -80,13 +110,14 @@ struct ReplayArgs {
     /// Probability of flipping one bit of a frame.
     #[arg(long, default_value_t = 0.0, value_name = "P")]
     corrupt: f64,
-    /// Seed for the link faults (same seed, same faults).
+    /// Seed for the link faults and the --sim process noise (same seed, same run).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Which frames the faults hit.
     #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
     fault_direction: FaultDirection,
-    /// Write every frame received from the ground station to this .tlog.
+    /// Write every frame received from the ground station to this .tlog. Default:
+    /// sitl-replay-<unix time>.tlog next to --summary, or in the current directory.
     #[arg(long, value_name = "FILE")]
     tlog: Option<PathBuf>,
     /// Write a JSON summary of the run here on exit.
@@ -112,6 +143,12 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Info { dir }) => info_cmd(&dir),
+        Some(Command::Synth { out, seed }) => {
+            let dir = sitl_replay::synth::write_synthetic_flight(&out, seed)
+                .with_context(|| format!("cannot write the synthetic flight under {}", out.display()))?;
+            println!("{}", dir.display());
+            Ok(())
+        }
         None => replay_cmd(cli.replay),
     }
 }
@@ -196,13 +233,38 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         },
         ..Default::default()
     };
-    let schedule = Schedule::new(flight, &replay)?;
+    let mission = match &args.mission {
+        Some(p) => Some(mission_file::load(p)?),
+        None => None,
+    };
+    let source = if args.sim {
+        let v = SimVehicle::from_log(&flight, args.start_at, args.ground_z, args.noise, args.seed, args.speed)?;
+        let s = v.start();
+        info!(
+            "simulating from {:.3} s into the log: position {:?}, {}",
+            s.log_time_s,
+            s.position,
+            if s.on_ground { "on the ground" } else { "in the air" }
+        );
+        Source::Sim(v)
+    } else {
+        Source::Replay(Schedule::new(flight, &replay)?)
+    };
+    let tlog = args.tlog.clone().unwrap_or_else(|| {
+        let name = format!("sitl-replay-{}.tlog", std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()));
+        match args.summary.as_ref().and_then(|p| p.parent()) {
+            Some(dir) if !dir.as_os_str().is_empty() => dir.join(name),
+            _ => PathBuf::from(name),
+        }
+    });
     let cfg = RunConfig {
+        mission,
+        duration_s: if args.sim { args.duration } else { None },
         endpoint,
         faults,
         fault_direction: args.fault_direction,
         seed: args.seed,
-        tlog: args.tlog,
+        tlog: Some(tlog),
         system_id: args.system_id,
         component_id: args.component_id,
     };
@@ -210,7 +272,7 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let summary = rt.block_on(runner::run(schedule, &cfg, summary))?;
+    let summary = rt.block_on(runner::run(source, &cfg, summary))?;
     info!(
         "done ({}): sent {} frames, received {} frames",
         summary.replay.ended_by,

@@ -88,6 +88,27 @@ impl Stream {
         (1e6 / self.rate_hz()).round() as i64
     }
 
+    /// The MAVLink message id the stream sends (SET_MESSAGE_INTERVAL and REQUEST_MESSAGE
+    /// name streams by it).
+    pub fn message_id(self) -> u32 {
+        match self {
+            Stream::Heartbeat => 0,
+            Stream::SysStatus => 1,
+            Stream::SystemTime => 2,
+            Stream::Attitude => 30,
+            Stream::AttitudeQuaternion => 31,
+            Stream::LocalPositionNed => 32,
+            Stream::Odometry => 331,
+            Stream::EscStatus => 291,
+            Stream::HighresImu => 105,
+        }
+    }
+
+    /// The stream that sends message `id`.
+    pub fn from_message_id(id: u32) -> Option<Stream> {
+        Stream::ALL.into_iter().find(|s| s.message_id() == id)
+    }
+
     /// The MAVLink message name the stream sends.
     pub fn message_name(self) -> &'static str {
         match self {
@@ -177,6 +198,10 @@ pub struct Schedule {
     loop_index: u64,
     /// Next tick of each active stream, µs after the window start.
     next_tick: Vec<(Stream, i64)>,
+    /// Period of each stream in `next_tick` [log µs]; `None`: stopped (SET_MESSAGE_INTERVAL -1).
+    periods: Vec<Option<i64>>,
+    /// Tick of the last event returned [µs after the window start].
+    cursor: i64,
 }
 
 impl Schedule {
@@ -211,8 +236,10 @@ impl Schedule {
                 _ => true,
             })
             .map(|s| (s, 0))
-            .collect();
+            .collect::<Vec<_>>();
         Ok(Schedule {
+            periods: streams.iter().map(|(s, _)| Some(s.period_us())).collect(),
+            cursor: 0,
             velocities: flight.velocities_ned(),
             rates: flight.body_rates(),
             window_start: flight.start_us() + start_us,
@@ -248,6 +275,40 @@ impl Schedule {
     /// The playback speed.
     pub fn speed(&self) -> f64 {
         self.speed
+    }
+
+    /// Changes a stream's rate (SET_MESSAGE_INTERVAL): `interval_us` is wall time (the ground
+    /// station's clock), so the log-time period is `interval × speed`; 0 restores the default
+    /// rate and -1 stops the stream. Returns false for a stream this flight does not send.
+    pub fn set_interval(&mut self, stream: Stream, interval_us: i64) -> bool {
+        let Some(k) = self.next_tick.iter().position(|(s, _)| *s == stream) else { return false };
+        self.periods[k] = match interval_us {
+            -1 => None,
+            0 => Some(stream.period_us()),
+            n => Some(((n as f64) * self.speed).round().max(1.0) as i64),
+        };
+        // Continue from where the replay is, at the new rate.
+        self.next_tick[k].1 = if self.periods[k].is_some() { self.cursor } else { i64::MAX };
+        true
+    }
+
+    /// The message of `stream` at `elapsed_us` log µs into the replay (REQUEST_MESSAGE).
+    pub fn build_at(&self, stream: Stream, elapsed_us: u64) -> Option<MavMessage> {
+        let tick = (elapsed_us as i64) % self.window_len.max(1);
+        self.build(stream, self.window_start + tick).map(|(m, _)| m)
+    }
+
+    /// The logged pose and velocity at `elapsed_us` log µs into the replay, and whether the
+    /// rotors were stopped then (known only for flights with rpm).
+    pub fn state_at(&self, elapsed_us: u64) -> (blackbird::Pose, [f64; 3], bool) {
+        let tick = (elapsed_us as i64) % self.window_len.max(1);
+        let t = self.window_start + tick;
+        let i = self.flight.pose_index_at(t).unwrap_or(0);
+        let stopped = match self.flight.rpm.as_deref() {
+            Some(rpm) => self.flight.rpm_index_at(t).is_some_and(|j| rpm[j].rpm.iter().all(|r| *r <= ARMED_RPM)),
+            None => false,
+        };
+        (self.flight.poses[i], self.velocities[i], stopped)
     }
 
     /// Boot clock for a log sample in the current pass.
@@ -442,6 +503,10 @@ impl Iterator for Schedule {
     type Item = Event;
 
     fn next(&mut self) -> Option<Event> {
+        if self.periods.iter().all(Option::is_none) {
+            // Every stream stopped by SET_MESSAGE_INTERVAL: nothing will ever be due.
+            return None;
+        }
         loop {
             // The stream due first; ties go to the stream listed first in `Stream`.
             let (k, &(stream, tick)) = self
@@ -457,10 +522,19 @@ impl Iterator for Schedule {
                     return None;
                 }
                 self.loop_index += 1;
-                self.next_tick.iter_mut().for_each(|(_, t)| *t = 0);
+                for ((_, t), p) in self.next_tick.iter_mut().zip(&self.periods) {
+                    *t = if p.is_some() { 0 } else { i64::MAX };
+                }
+                self.cursor = 0;
                 continue;
             }
-            self.next_tick[k].1 = tick + stream.period_us();
+            let Some(period) = self.periods[k] else {
+                // Only stopped streams are left in this pass.
+                self.next_tick[k].1 = i64::MAX;
+                continue;
+            };
+            self.next_tick[k].1 = tick + period;
+            self.cursor = tick;
             if let Some((msg, sample_t_us)) = self.build(stream, self.window_start + tick) {
                 return Some(Event {
                     elapsed_us: (self.loop_index as i64 * self.window_len + tick) as u64,

@@ -1,17 +1,24 @@
 //! The replay's I/O: sends a [`Schedule`]'s telemetry over UDP on time, through the link-fault
 //! model, and records what the ground station sends back (tlog + counts for the summary).
 //!
-//! All decisions live in the pure parts ([`crate::replay::Schedule`] for what and when,
-//! [`crate::link::FaultyLink`] for the faults); this module only owns the socket and the clock.
+//! All decisions live in the pure parts ([`crate::replay::Schedule`] or
+//! [`crate::simvehicle::SimVehicle`] for what and when, [`crate::autopilot::Autopilot`] for
+//! the answers to the ground station, [`crate::link::FaultyLink`] for the faults); this module
+//! only owns the socket and the clock, and records the path and the mission monitor's events.
 //! Frames are encoded and decoded here rather than through `mavlink`'s connection types, because
 //! the fault model and the tlog need the raw bytes of each frame.
 
+use crate::autopilot::{Action, Autopilot, AutopilotConfig, Mode, VehicleView};
 use crate::link::{FaultConfig, FaultyLink};
-use crate::replay::{Event, Schedule};
-use crate::summary::{Summary, TlogInfo};
+use crate::mission_file::{MissionGeometry, Monitor, MonitorEvent};
+use crate::quadrotor::QuadrotorParams;
+use crate::replay::{Event, Schedule, Stream};
+use crate::simvehicle::SimVehicle;
+use crate::summary::{PathPoint, SimInfo, Summary, TlogInfo};
 use crate::tlog::TlogWriter;
 use anyhow::{bail, Context};
-use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
@@ -93,6 +100,10 @@ pub struct RunConfig {
     /// Our MAVLink system and component ids (1 / 1 = the vehicle's autopilot).
     pub system_id: u8,
     pub component_id: u8,
+    /// The mission whose obstacles and goal are monitored.
+    pub mission: Option<MissionGeometry>,
+    /// Simulated seconds after which `--sim` ends (None: until interrupted).
+    pub duration_s: Option<f64>,
 }
 
 fn unix_us() -> u64 {
@@ -111,8 +122,10 @@ struct Inbox {
 }
 
 impl Inbox {
-    /// Splits a datagram into CRC-valid frames; logs and counts them; counts leftovers.
-    fn handle(&mut self, data: &[u8]) -> anyhow::Result<()> {
+    /// Splits a datagram into CRC-valid frames (MAVLink 1 or 2); logs and counts them; counts
+    /// leftovers. Returns the decoded messages.
+    fn handle(&mut self, data: &[u8]) -> anyhow::Result<Vec<(MavHeader, MavMessage)>> {
+        let mut decoded = Vec::new();
         let mut reader = MavlinkReader::new(data);
         let mut consumed = 0;
         // The reader skips bytes that do not form a CRC-valid frame and ends with an EOF error.
@@ -129,7 +142,11 @@ impl Inbox {
                     .with_context(|| format!("writing the tlog {}", path.display()))?;
             }
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-                Ok(msg) => *self.by_type.entry(msg.message_name()).or_default() += 1,
+                Ok(msg) => {
+                    *self.by_type.entry(msg.message_name()).or_default() += 1;
+                    let header = MavHeader { system_id: raw.system_id(), component_id: raw.component_id(), sequence: raw.sequence() };
+                    decoded.push((header, msg));
+                }
                 Err(e) => {
                     debug!("frame with id {} did not decode: {e}", raw.message_id());
                     self.undecodable += 1;
@@ -141,13 +158,61 @@ impl Inbox {
             self.malformed += 1;
             debug!("dropped {} bytes of a {}-byte datagram that are not a valid frame", data.len() - consumed, data.len());
         }
-        Ok(())
+        Ok(decoded)
     }
 }
 
-/// Replays `schedule` to `cfg.endpoint`, returning `summary` completed with what happened.
-/// Ends at the end of the window (never, with looping) or on SIGINT/SIGTERM.
-pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) -> anyhow::Result<Summary> {
+/// What produces the telemetry and what the setpoints move.
+// One per run; boxing the larger variant buys nothing.
+#[allow(clippy::large_enum_variant)]
+pub enum Source {
+    /// A logged flight: telemetry from the log; setpoints are recorded but move nothing.
+    Replay(Schedule),
+    /// The closed-loop simulator flying the autopilot's guidance.
+    Sim(SimVehicle),
+}
+
+/// Where the run is in vehicle time, for the summary's path and the mission monitor.
+struct Tracker {
+    path: Vec<PathPoint>,
+    /// Decimation interval [µs of vehicle time]; doubles when the path gets long.
+    every_us: u64,
+    next_us: u64,
+    monitor: Option<Monitor>,
+}
+
+/// The path kept at 10 Hz until this many points, then thinned by half (and so on).
+const MAX_PATH_POINTS: usize = 20_000;
+
+impl Tracker {
+    fn update(&mut self, t_us: u64, p: [f64; 3], ap: &mut Vec<(MavSeverity, String)>) {
+        if t_us >= self.next_us {
+            self.path.push(PathPoint { t_s: t_us as f64 * 1e-6, x: p[0], y: p[1], z: p[2] });
+            self.next_us = t_us + self.every_us;
+            if self.path.len() >= MAX_PATH_POINTS {
+                self.path = self.path.iter().step_by(2).cloned().collect();
+                self.every_us *= 2;
+            }
+        }
+        if let Some(m) = &mut self.monitor {
+            for e in m.update(t_us as f64 * 1e-6, p) {
+                let text = match e {
+                    MonitorEvent::Entered { name, .. } => (MavSeverity::MAV_SEVERITY_CRITICAL, format!("Collision: inside obstacle {name}")),
+                    MonitorEvent::Exited { name, max_penetration_m, .. } => {
+                        (MavSeverity::MAV_SEVERITY_WARNING, format!("Left obstacle {name} (max depth {max_penetration_m:.2} m)"))
+                    }
+                    MonitorEvent::GoalReached => (MavSeverity::MAV_SEVERITY_INFO, "Goal reached".to_owned()),
+                };
+                ap.push(text);
+            }
+        }
+    }
+}
+
+/// Runs the vehicle against `cfg.endpoint`, returning `summary` completed with what happened.
+/// A replay ends at the end of its window (never, with looping); a simulation after
+/// `duration_s` of simulated time, if given. Both end on SIGINT/SIGTERM.
+pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> anyhow::Result<Summary> {
     let (socket, mut peer) = match &cfg.endpoint {
         Endpoint::UdpOut(addr) => {
             let target = tokio::net::lookup_host(addr.as_str())
@@ -166,14 +231,16 @@ pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) 
             (s, None)
         }
     };
-    info!(
-        "replaying {} ({} streams) from {} to {} at {}x",
-        schedule.flight().name,
-        schedule.streams().len(),
-        socket.local_addr()?,
-        cfg.endpoint,
-        schedule.speed()
-    );
+    let (speed, streams) = match &source {
+        Source::Replay(s) => {
+            info!("replaying {} ({} streams) from {} to {} at {}x", s.flight().name, s.streams().len(), socket.local_addr()?, cfg.endpoint, s.speed());
+            (s.speed(), s.streams())
+        }
+        Source::Sim(v) => {
+            info!("simulating from {} to {} at {}x", socket.local_addr()?, cfg.endpoint, v.speed());
+            (v.speed(), Stream::ALL.to_vec())
+        }
+    };
 
     let clean = FaultConfig::default();
     let (out_faults, in_faults) = match cfg.fault_direction {
@@ -186,7 +253,10 @@ pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) 
 
     let tlog = match &cfg.tlog {
         Some(path) => {
-            let f = File::create(path).with_context(|| format!("cannot create the tlog {}", path.display()))?;
+            let f = File::create(path).with_context(|| {
+                format!("cannot create the tlog {}; pass --tlog FILE in a writable directory", path.display())
+            })?;
+            info!("recording received frames to {}", path.display());
             Some((path.clone(), TlogWriter::new(BufWriter::new(f))))
         }
         None => None,
@@ -209,49 +279,190 @@ pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) 
     let stop = shutdown_signal()?;
     tokio::pin!(stop);
 
-    let speed = schedule.speed();
-    let wall_us = |e: &Event| (e.elapsed_us as f64 / speed) as u64;
     let t0 = Instant::now();
     let now_us = || t0.elapsed().as_micros() as u64;
-    let mut pending = schedule.next();
+
+    // The vehicle's state as the autopilot sees it, and its initial arming and mode.
+    let view_of = |source: &Source, elapsed_us: u64| -> VehicleView {
+        match source {
+            Source::Replay(s) => {
+                let (pose, _, stopped) = s.state_at(elapsed_us);
+                let q = pose.q_body_to_ned;
+                VehicleView {
+                    position: Vector3::from(pose.position_ned),
+                    attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+                    on_ground: stopped,
+                }
+            }
+            Source::Sim(v) => v.view(),
+        }
+    };
+    let v0 = view_of(&source, 0);
+    let (armed0, mode0) = match &source {
+        // The Blackbird flights were flown by an offboard tracker; armed while rotors turn.
+        Source::Replay(_) => (!v0.on_ground, Mode::Offboard),
+        // In the air the vehicle holds where the log left it; on the ground it waits disarmed.
+        Source::Sim(_) => (!v0.on_ground, Mode::Hold),
+    };
+    let mut ap = Autopilot::new(AutopilotConfig {
+        system_id: cfg.system_id,
+        component_id: cfg.component_id,
+        streams: streams.iter().map(|s| s.message_id()).collect(),
+        rpm_max: QuadrotorParams::blackbird().rpm_max,
+        home: v0.position,
+        armed: armed0,
+        mode: mode0,
+        t0_us: 0,
+    });
+    let mut tracker = Tracker {
+        path: Vec::new(),
+        every_us: 100_000,
+        next_us: 0,
+        monitor: cfg.mission.clone().map(Monitor::new),
+    };
+    let mut notes: Vec<(MavSeverity, String)> = Vec::new();
+
+    let wall_us = |e: &Event| (e.elapsed_us as f64 / speed) as u64;
+    let mut pending = match &mut source {
+        Source::Replay(s) => s.next(),
+        Source::Sim(_) => None,
+    };
     let mut last_elapsed_us = 0u64;
     let mut interrupted = false;
+    let sim_end_us = cfg.duration_s.map(|d| (d * 1e6) as u64);
+
+    // Frames to send, built from autopilot actions and telemetry.
+    let mut outbox: Vec<MavMessage> = Vec::new();
 
     loop {
         let now = now_us();
-        while let Some(ev) = pending.take_if(|e| wall_us(e) <= now) {
-            last_elapsed_us = ev.elapsed_us;
-            let mut msg = ev.msg;
-            if let MavMessage::SYS_STATUS(s) = &mut msg {
-                // Report link health the way an autopilot does: frames that failed to parse.
-                s.errors_comm = inbox.malformed.min(u16::MAX as u64) as u16;
+        // 1. Move the vehicle to now and collect its telemetry.
+        let mut done = false;
+        match &mut source {
+            Source::Replay(schedule) => {
+                while let Some(ev) = pending.take_if(|e| wall_us(e) <= now) {
+                    last_elapsed_us = ev.elapsed_us;
+                    outbox.push(ev.msg);
+                    pending = schedule.next();
+                }
+                if pending.is_none() {
+                    done = true;
+                }
             }
-            let header = MavHeader {
-                system_id: cfg.system_id as u32,
-                component_id: cfg.component_id,
-                sequence,
-            };
+            Source::Sim(v) => {
+                let target = (now as f64 * speed) as u64;
+                let target = sim_end_us.map_or(target, |e| target.min(e));
+                // Fly the guidance in slices of at most 2 ms, so a setpoint change or the
+                // autopilot's reaction to the state is never more than one slice late.
+                while v.time_us() < target {
+                    let view = v.view();
+                    let sp = ap.guidance(now, &view);
+                    v.sim_mut().set_setpoint(sp);
+                    let dt = (target - v.time_us()).min(2_000);
+                    v.sim_mut().step(dt as f64 * 1e-6);
+                    let p = v.sim().state().position;
+                    tracker.update(v.time_us(), [p.x, p.y, p.z], &mut notes);
+                }
+                last_elapsed_us = v.time_us();
+                outbox.extend(v.due().into_iter().map(|(_, m)| m));
+                if sim_end_us.is_some_and(|e| v.time_us() >= e) {
+                    done = true;
+                }
+            }
+        }
+        let view = view_of(&source, last_elapsed_us);
+        if let Source::Replay(_) = &source {
+            let p = view.position;
+            tracker.update(last_elapsed_us, [p.x, p.y, p.z], &mut notes);
+        }
+
+        // 2. What arrived, through the autopilot.
+        let mut actions = Vec::new();
+        for data in in_link.poll(now) {
+            for (header, msg) in inbox.handle(&data)? {
+                actions.extend(ap.handle(now, &header, &msg, &view));
+            }
+        }
+        actions.extend(ap.tick(now, &view));
+        for (sev, text) in notes.drain(..) {
+            actions.push(Action::Send(MavMessage::STATUSTEXT(mavlink::dialects::ardupilotmega::STATUSTEXT_DATA {
+                severity: sev,
+                text: text.as_str().into(),
+                id: 0,
+                chunk_seq: 0,
+            })));
+            info!("STATUSTEXT: {text}");
+        }
+        for a in actions {
+            match a {
+                Action::Send(m) => outbox.push(m),
+                Action::SetInterval { message_id, interval_us } => {
+                    if let Some(stream) = Stream::from_message_id(message_id) {
+                        let ok = match &mut source {
+                            Source::Replay(s) => s.set_interval(stream, interval_us),
+                            Source::Sim(v) => v.set_interval(stream, interval_us),
+                        };
+                        info!("{} interval {} µs ({})", stream.message_name(), interval_us, if ok { "applied" } else { "not sent by this flight" });
+                    }
+                }
+                Action::SendNow { message_id } => {
+                    if let Some(stream) = Stream::from_message_id(message_id) {
+                        let m = match &source {
+                            Source::Replay(s) => s.build_at(stream, last_elapsed_us),
+                            Source::Sim(v) => Some(v.build(stream)),
+                        };
+                        outbox.extend(m);
+                    }
+                }
+            }
+        }
+
+        // 3. Encode and hand to the link.
+        for mut msg in outbox.drain(..) {
+            match &mut msg {
+                MavMessage::SYS_STATUS(s) => {
+                    // Report link health the way an autopilot does: frames that failed to parse.
+                    s.errors_comm = inbox.malformed.min(u16::MAX as u64) as u16;
+                }
+                // A replay reports the log's state until a ground station (or a failsafe)
+                // changes it; the simulator always reports the autopilot's.
+                MavMessage::HEARTBEAT(h) if matches!(source, Source::Sim(_)) || ap.commanded() => {
+                    let (base, custom, state) = ap.heartbeat_fields();
+                    h.base_mode = base;
+                    h.custom_mode = custom;
+                    h.system_status = state;
+                }
+                _ => {}
+            }
+            let header = MavHeader { system_id: cfg.system_id as u32, component_id: cfg.component_id, sequence };
             sequence = sequence.wrapping_add(1);
             let mut frame = Vec::with_capacity(300);
             mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
             *sent.entry(msg.message_name()).or_default() += 1;
             out_link.submit(now, frame);
-            pending = schedule.next();
         }
         for frame in out_link.poll(now) {
             unsent += send(&socket, peer, &frame).await;
         }
-        for data in in_link.poll(now) {
-            inbox.handle(&data)?;
-        }
-        if pending.is_none() && out_link.is_idle() && in_link.is_idle() {
+        if done && out_link.is_idle() && in_link.is_idle() {
             break;
         }
-        let next = [pending.as_ref().map(wall_us), out_link.next_due(), in_link.next_due()]
-            .into_iter()
-            .flatten()
-            .min();
-        let sleep = tokio::time::sleep_until(t0 + Duration::from_micros(next.unwrap_or(now + 1_000_000)));
+
+        // 4. Sleep until something is due: telemetry, a link delivery, an autopilot timer, or
+        // at most 5 ms (the autopilot's failsafes and the simulator's slices).
+        let mut next = now + 5_000;
+        if let Some(e) = &pending {
+            next = next.min(wall_us(e));
+        }
+        if let Source::Sim(v) = &source {
+            if let Some(t) = v.next_due_us() {
+                next = next.min((t as f64 / speed) as u64);
+            }
+        }
+        for t in [out_link.next_due(), in_link.next_due(), ap.next_deadline()].into_iter().flatten() {
+            next = next.min(t);
+        }
+        let sleep = tokio::time::sleep_until(t0 + Duration::from_micros(next.max(now)));
         tokio::select! {
             _ = sleep => {}
             r = socket.recv_from(&mut buf) => match r {
@@ -286,12 +497,11 @@ pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) 
 
     if let Some((path, w)) = &mut inbox.tlog {
         w.flush().with_context(|| format!("writing the tlog {}", path.display()))?;
-        summary.tlog = Some(TlogInfo {
-            path: path.display().to_string(),
-            records: w.records(),
-        });
+        summary.tlog = Some(TlogInfo { path: path.display().to_string(), records: w.records() });
     }
-    summary.replay.loops_completed = schedule.loops_completed();
+    if let Source::Replay(schedule) = &source {
+        summary.replay.loops_completed = schedule.loops_completed();
+    }
     summary.replay.log_seconds = last_elapsed_us as f64 * 1e-6;
     summary.replay.wall_seconds = wall_seconds;
     summary.replay.unsent = unsent;
@@ -317,6 +527,22 @@ pub async fn run(mut schedule: Schedule, cfg: &RunConfig, mut summary: Summary) 
     summary.link.incoming_faults = (!in_faults.is_clean()).then_some(in_faults);
     summary.link.outgoing = out_link.stats();
     summary.link.incoming = in_link.stats();
+    summary.autopilot = Some(ap.report());
+    summary.path = tracker.path;
+    if let Some(m) = &tracker.monitor {
+        summary.collisions = m.collisions.clone();
+        summary.goal = m.goal();
+    }
+    if let Source::Sim(v) = &source {
+        let s = v.sim().state();
+        summary.sim = Some(SimInfo {
+            start: v.start().clone(),
+            sim_seconds: v.time_us() as f64 * 1e-6,
+            final_position: s.position.into(),
+            final_velocity: s.velocity.into(),
+            on_ground: v.sim().on_ground(),
+        });
+    }
     Ok(summary)
 }
 

@@ -6,7 +6,10 @@
 //! summary still deserialises into a newer [`Summary`]. [`SCHEMA_VERSION`] is bumped only if an
 //! existing field changes meaning.
 
+use crate::autopilot::AutopilotReport;
 use crate::link::{FaultConfig, FaultStats};
+use crate::mission_file::{Collision, GoalReport};
+use crate::simvehicle::SimStart;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -31,6 +34,39 @@ pub struct Summary {
     pub link: LinkInfo,
     /// The tlog of received frames, if one was written.
     pub tlog: Option<TlogInfo>,
+    /// What the autopilot did: commands and results, mode changes, STATUSTEXT, parameters,
+    /// setpoint statistics, mission transfers and items, the ground station's heartbeat.
+    pub autopilot: Option<AutopilotReport>,
+    /// The flown path (vehicle time, NED), 10 Hz, thinned by halves on long runs.
+    pub path: Vec<PathPoint>,
+    /// Stays inside the `--mission` obstacles.
+    pub collisions: Vec<Collision>,
+    /// Whether and when the `--mission` goal box was reached.
+    pub goal: Option<GoalReport>,
+    /// The `--sim` run: its start and end.
+    pub sim: Option<SimInfo>,
+}
+
+/// One point of the flown path.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct PathPoint {
+    /// Vehicle time [s]: log seconds into the replay, or simulated seconds.
+    pub t_s: f64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// The `--sim` run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default)]
+pub struct SimInfo {
+    pub start: SimStart,
+    pub sim_seconds: f64,
+    pub final_position: [f64; 3],
+    pub final_velocity: [f64; 3],
+    pub on_ground: bool,
 }
 
 /// The flight replayed.

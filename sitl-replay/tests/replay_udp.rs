@@ -35,6 +35,8 @@ fn spawn(log: &Path, port: u16, extra: &[&str]) -> Child {
         .arg("--connect")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .args(extra)
+        // Runs without --tlog write their default tlog into the current directory.
+        .current_dir(std::env::temp_dir())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -168,7 +170,8 @@ fn replays_clover_with_the_logged_values_and_rates() {
         log_s,
         speed,
     );
-    assert!(!types.contains_key("HIGHRES_IMU"), "clover has no IMU file");
+    // The real clover has no IMU file (the synthetic fallback has one).
+    assert_eq!(types.contains_key("HIGHRES_IMU"), !real, "HIGHRES_IMU only for flights with IMU data");
     // One sender, consecutive sequence numbers: nothing lost or reordered on loopback.
     let lost = rx.windows(2).filter(|w| w[1].seq != w[0].seq.wrapping_add(1)).count();
     assert!(lost <= rx.len() / 100, "{lost} sequence gaps in {} frames", rx.len());
@@ -181,6 +184,7 @@ fn replays_clover_with_the_logged_values_and_rates() {
         rpm.iter().enumerate().map(|(i, r)| (boot_us(&flight, r.t_us, speed), i)).collect();
 
     let mut checked = (0, 0, 0);
+    let mut armed_heartbeats = 0usize;
     for r in &rx {
         match &r.msg {
             MavMessage::ODOMETRY(m) => {
@@ -206,13 +210,17 @@ fn replays_clover_with_the_logged_values_and_rates() {
             }
             MavMessage::HEARTBEAT(m) => {
                 assert_eq!(m.mavtype, MavType::MAV_TYPE_QUADROTOR);
-                // Rotors turn throughout the pose window of the clover flight.
-                assert!(m.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+                // Rotors turn throughout the pose window of the clover flight; the synthetic
+                // fallback starts and ends on the ground with the rotors off.
+                let armed = m.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                assert!(armed || !real);
+                armed_heartbeats += armed as usize;
             }
             _ => {}
         }
     }
     assert!(checked.0 > 100 && checked.1 > 100 && checked.2 > 50, "{checked:?}");
+    assert!(armed_heartbeats > 5, "the rotors turn for most of the flight");
     // Positions move: the vehicle is flying a trajectory, not a constant.
     let xs: Vec<f32> = types["LOCAL_POSITION_NED"]
         .iter()

@@ -2,6 +2,8 @@
 //! fallback flight for machines without them.
 #![allow(dead_code)]
 
+pub mod gcs;
+
 use sitl_replay::blackbird::{self, Flight, Pose, RotorRpm};
 use std::path::{Path, PathBuf};
 
@@ -65,17 +67,24 @@ pub fn write_hover_flight(root: &Path) -> PathBuf {
     dir
 }
 
-/// A flight to test with: the real one when present, else the fallback written to `tmp`
-/// (saying so on the test output). Returns the directory and whether it is real.
+/// A flight to test with: the real one when present, else a synthetic flight from the
+/// simulator (`sitl-replay synth`, i.e. [`sitl_replay::synth::write_synthetic_flight`])
+/// written to `tmp`, saying so on the test output. Returns the directory and whether it is real.
 pub fn flight_or_fallback(name: &str, tmp: &Path) -> (PathBuf, bool) {
     match real_flight(name) {
         Some(d) => (d, true),
         None => {
             println!(
-                "NOTE: Blackbird fixture {name} not found under {}; testing with a synthetic hover flight instead",
+                "NOTE: Blackbird fixture {name} not found under {}; testing with a synthetic flight (sitl-replay synth) instead",
                 fixtures_dir().display()
             );
-            (write_hover_flight(tmp), false)
+            (synthetic_flight(tmp), false)
         }
     }
+}
+
+/// The synthetic flight of seed 0 (take-off from the ground at NED z -0.88, a clover-like
+/// loop, landing; rotor rpm and IMU) written under `tmp`; returns its flight directory.
+pub fn synthetic_flight(tmp: &Path) -> PathBuf {
+    sitl_replay::synth::write_synthetic_flight(tmp, 0).expect("write the synthetic flight")
 }
