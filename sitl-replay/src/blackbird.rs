@@ -492,19 +492,40 @@ fn ns_to_us(ns: i64) -> i64 {
     (ns + 500).div_euclid(1000)
 }
 
-/// Reads `csv/blackbird_slash_rotor_rpm.csv`.
-pub fn read_rotor_rpm(path: &Path) -> Result<Vec<RotorRpm>, LoadError> {
-    let mut rows: Vec<RotorRpm> = Vec::new();
+/// Reads a ROS-bag CSV of timestamped rows: checks the header and each row's field count,
+/// converts `rosbagTimestamp` to µs and requires it to increase, then `parse`s the rest of the
+/// row (given its time); an empty file is an error.
+fn read_rosbag_rows<T>(
+    path: &Path,
+    header: &str,
+    row_fields: usize,
+    what: &str,
+    t_us_of: fn(&T) -> i64,
+    mut parse: impl FnMut(&RowCtx, &csv::StringRecord, i64) -> Result<T, LoadError>,
+) -> Result<Vec<T>, LoadError> {
+    let mut rows: Vec<T> = Vec::new();
     let mut saw_header = false;
     for_each_record(path, |line, rec| {
         let ctx = RowCtx { path, line };
         if !saw_header {
             saw_header = true;
-            return check_header(&ctx, rec, RPM_HEADER);
+            return check_header(&ctx, rec, header);
         }
-        ctx.expect_fields(rec, RPM_ROW_FIELDS, "ROS-bag rotor_rpm row")?;
+        ctx.expect_fields(rec, row_fields, what)?;
         let t_us = ns_to_us(ctx.int(rec, 0, "rosbagTimestamp")?);
-        ctx.increasing(rows.last().map(|r| r.t_us), t_us, 0, "rosbagTimestamp")?;
+        ctx.increasing(rows.last().map(t_us_of), t_us, 0, "rosbagTimestamp")?;
+        rows.push(parse(&ctx, rec, t_us)?);
+        Ok(())
+    })?;
+    if rows.is_empty() {
+        return Err(LoadError::Empty { path: path.to_owned() });
+    }
+    Ok(rows)
+}
+
+/// Reads `csv/blackbird_slash_rotor_rpm.csv`.
+pub fn read_rotor_rpm(path: &Path) -> Result<Vec<RotorRpm>, LoadError> {
+    read_rosbag_rows(path, RPM_HEADER, RPM_ROW_FIELDS, "ROS-bag rotor_rpm row", |r: &RotorRpm| r.t_us, |ctx, rec, t_us| {
         let field = RPM_ROW_FIELDS - 1;
         let list = &rec[field];
         let inner = list
@@ -530,45 +551,21 @@ pub fn read_rotor_rpm(path: &Path) -> Result<Vec<RotorRpm>, LoadError> {
         if n != 4 {
             return Err(ctx.err(Some(field), "rpm", format!("expected 4 values, found {n} in `{list}`")));
         }
-        rows.push(RotorRpm { t_us, rpm });
-        Ok(())
-    })?;
-    if rows.is_empty() {
-        return Err(LoadError::Empty { path: path.to_owned() });
-    }
-    Ok(rows)
+        Ok(RotorRpm { t_us, rpm })
+    })
 }
 
 /// Reads `csv/blackbird_slash_imu.csv`.
 pub fn read_imu(path: &Path) -> Result<Vec<Imu>, LoadError> {
     const NAMES: [&str; 6] = ["gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z"];
     const FIELDS: [usize; 6] = [14, 15, 16, 19, 20, 21];
-    let mut rows: Vec<Imu> = Vec::new();
-    let mut saw_header = false;
-    for_each_record(path, |line, rec| {
-        let ctx = RowCtx { path, line };
-        if !saw_header {
-            saw_header = true;
-            return check_header(&ctx, rec, IMU_HEADER);
-        }
-        ctx.expect_fields(rec, IMU_ROW_FIELDS, "ROS-bag imu row")?;
-        let t_us = ns_to_us(ctx.int(rec, 0, "rosbagTimestamp")?);
-        ctx.increasing(rows.last().map(|r| r.t_us), t_us, 0, "rosbagTimestamp")?;
+    read_rosbag_rows(path, IMU_HEADER, IMU_ROW_FIELDS, "ROS-bag imu row", |r: &Imu| r.t_us, |ctx, rec, t_us| {
         let mut v = [0.0; 6];
         for k in 0..6 {
             v[k] = ctx.float(rec, FIELDS[k], NAMES[k])?;
         }
-        rows.push(Imu {
-            t_us,
-            gyro_imu: [v[0], v[1], v[2]],
-            accel_imu: [v[3], v[4], v[5]],
-        });
-        Ok(())
-    })?;
-    if rows.is_empty() {
-        return Err(LoadError::Empty { path: path.to_owned() });
-    }
-    Ok(rows)
+        Ok(Imu { t_us, gyro_imu: [v[0], v[1], v[2]], accel_imu: [v[3], v[4], v[5]] })
+    })
 }
 
 /// Reads `flightNormalizationOffset.csv` (one `x,y,z` row).
@@ -680,10 +677,9 @@ fn neighbours(n: usize, i: usize) -> (usize, usize) {
     }
 }
 
-/// NED velocity [m/s] at every pose by central differences of position (one-sided at the
-/// ends; zero for a single pose). Central differences are centred on the sample time, so the
-/// velocity carries no half-step lag.
-pub fn velocities_ned(poses: &[Pose]) -> Vec<[f64; 3]> {
+/// `diff(pose_a, pose_b, dt)` at every pose over its [`neighbours`] `a`, `b` (`dt` = `t_b - t_a`
+/// [s]); zero for a single pose.
+fn central_differences(poses: &[Pose], diff: impl Fn(&Pose, &Pose, f64) -> [f64; 3]) -> Vec<[f64; 3]> {
     (0..poses.len())
         .map(|i| {
             let (a, b) = neighbours(poses.len(), i);
@@ -691,36 +687,38 @@ pub fn velocities_ned(poses: &[Pose]) -> Vec<[f64; 3]> {
                 return [0.0; 3];
             }
             let dt = (poses[b].t_us - poses[a].t_us) as f64 * 1e-6;
-            let (pa, pb) = (poses[a].position_ned, poses[b].position_ned);
-            [(pb[0] - pa[0]) / dt, (pb[1] - pa[1]) / dt, (pb[2] - pa[2]) / dt]
+            diff(&poses[a], &poses[b], dt)
         })
         .collect()
+}
+
+/// NED velocity [m/s] at every pose by central differences of position (one-sided at the
+/// ends; zero for a single pose). Central differences are centred on the sample time, so the
+/// velocity carries no half-step lag.
+pub fn velocities_ned(poses: &[Pose]) -> Vec<[f64; 3]> {
+    central_differences(poses, |a, b, dt| {
+        let (pa, pb) = (a.position_ned, b.position_ned);
+        [(pb[0] - pa[0]) / dt, (pb[1] - pa[1]) / dt, (pb[2] - pa[2]) / dt]
+    })
 }
 
 /// Body-frame angular velocity [rad/s] at every pose from central differences of attitude:
 /// ω = axis·angle of `q_a* ⊗ q_b` over `t_b - t_a`. Robust to sign flips (the shorter rotation
 /// is taken).
 pub fn body_rates(poses: &[Pose]) -> Vec<[f64; 3]> {
-    (0..poses.len())
-        .map(|i| {
-            let (a, b) = neighbours(poses.len(), i);
-            if a == b {
-                return [0.0; 3];
-            }
-            let dt = (poses[b].t_us - poses[a].t_us) as f64 * 1e-6;
-            let mut dq = quat_mul(quat_conj(poses[a].q_body_to_ned), poses[b].q_body_to_ned);
-            if dq[0] < 0.0 {
-                dq = dq.map(|c| -c);
-            }
-            let s = (dq[1] * dq[1] + dq[2] * dq[2] + dq[3] * dq[3]).sqrt();
-            if s < 1e-12 {
-                return [0.0; 3];
-            }
-            let angle = 2.0 * s.atan2(dq[0]);
-            let k = angle / (s * dt);
-            [dq[1] * k, dq[2] * k, dq[3] * k]
-        })
-        .collect()
+    central_differences(poses, |a, b, dt| {
+        let mut dq = quat_mul(quat_conj(a.q_body_to_ned), b.q_body_to_ned);
+        if dq[0] < 0.0 {
+            dq = dq.map(|c| -c);
+        }
+        let s = (dq[1] * dq[1] + dq[2] * dq[2] + dq[3] * dq[3]).sqrt();
+        if s < 1e-12 {
+            return [0.0; 3];
+        }
+        let angle = 2.0 * s.atan2(dq[0]);
+        let k = angle / (s * dt);
+        [dq[1] * k, dq[2] * k, dq[3] * k]
+    })
 }
 
 /// Index of the last sample whose time is at or before `t_us`, given the sorted times.

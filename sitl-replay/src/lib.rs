@@ -17,6 +17,8 @@ pub mod link;
 pub mod autopilot;
 /// The replay schedule: which telemetry message when, from which log sample (pure).
 pub mod replay;
+/// The telemetry messages, built from a vehicle snapshot (shared by the replay and `--sim`).
+pub mod telemetry;
 /// The replay's socket I/O around the schedule and the fault model.
 pub mod runner;
 /// The `--sim` vehicle: simulator + telemetry from the simulated state (pure).

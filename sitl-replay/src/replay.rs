@@ -28,12 +28,8 @@
 //! [`ReplayConfig::subtract_offset`] the flight's `flightNormalizationOffset.csv` is subtracted.
 
 use crate::blackbird::{self, Flight};
-use mavlink::dialects::ardupilotmega::{
-    HighresImuUpdatedFlags, MavAutopilot, MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavState,
-    MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA,
-    ESC_STATUS_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, SYSTEM_TIME_DATA,
-    SYS_STATUS_DATA,
-};
+use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
+use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
 
 /// A rotor turning faster than this [rpm] counts as spinning, so the vehicle reports armed.
 /// In flight the Blackbird rotors stay above ~1,300 rpm; at rest the log says exactly 0.
@@ -304,10 +300,7 @@ impl Schedule {
         let tick = (elapsed_us as i64) % self.window_len.max(1);
         let t = self.window_start + tick;
         let i = self.flight.pose_index_at(t).unwrap_or(0);
-        let stopped = match self.flight.rpm.as_deref() {
-            Some(rpm) => self.flight.rpm_index_at(t).is_some_and(|j| rpm[j].rpm.iter().all(|r| *r <= ARMED_RPM)),
-            None => false,
-        };
+        let stopped = self.rpm_at(t).is_some_and(|s| s.rpm.iter().all(|r| *r <= ARMED_RPM));
         (self.flight.poses[i], self.velocities[i], stopped)
     }
 
@@ -317,185 +310,55 @@ impl Schedule {
         boot_time_us(elapsed, self.speed)
     }
 
+    /// The latest rpm sample at or before absolute log time `t`.
+    fn rpm_at(&self, t: i64) -> Option<&blackbird::RotorRpm> {
+        Some(&self.flight.rpm.as_deref()?[self.flight.rpm_index_at(t)?])
+    }
+
+    /// Whether `sample_t_us` is fresh at `t` and inside the window.
+    fn fresh(&self, sample_t_us: i64, t: i64) -> bool {
+        sample_t_us >= self.window_start && t - sample_t_us <= STALE_US
+    }
+
     /// Builds the message for `stream` at absolute log time `t`, or `None` when the stream has
     /// no fresh sample there. Returns the message and the time of the sample it used.
     fn build(&self, stream: Stream, t: i64) -> Option<(MavMessage, i64)> {
         let f = &self.flight;
         let i = f.pose_index_at(t)?;
         let pose = &f.poses[i];
-        let boot_us = self.boot_us(pose.t_us);
-        let boot_ms = (boot_us / 1000) as u32;
-        let q = pose.q_body_to_ned;
-        let w = self.rates[i];
-        let msg = match stream {
-            Stream::Heartbeat => {
-                let armed = match f.rpm.as_deref() {
-                    // Without rotor data we cannot tell when the motors ran; the log is of a
-                    // flight, so report armed throughout.
-                    None => true,
-                    Some(rpm) => f
-                        .rpm_index_at(t)
-                        .is_some_and(|j| rpm[j].rpm.iter().any(|r| *r > ARMED_RPM)),
-                };
-                let mut base = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-                    | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
-                    | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
-                if armed {
-                    base |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-                }
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
-                    mavtype: MavType::MAV_TYPE_QUADROTOR,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                    base_mode: base,
-                    system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
-                    mavlink_version: 3,
-                })
-            }
-            Stream::SysStatus => {
-                let mut sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_EXTERNAL_GROUND_TRUTH
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
-                if f.imu.is_some() {
-                    sensors |= MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                        | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
-                }
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
-                    load: 0,
-                    // The logs have no battery data: UINT16_MAX / -1 mean "unknown" in MAVLink.
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
-                    battery_remaining: -1,
-                    // Filled in by the runner from what it actually received.
-                    drop_rate_comm: 0,
-                    errors_comm: 0,
-                    errors_count1: 0,
-                    errors_count2: 0,
-                    errors_count3: 0,
-                    errors_count4: 0,
-                    onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
-                })
-            }
-            Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: pose.t_us as u64,
-                time_boot_ms: boot_ms,
-            }),
-            Stream::Attitude => {
-                let [roll, pitch, yaw] = blackbird::quat_to_euler(q);
-                MavMessage::ATTITUDE(ATTITUDE_DATA {
-                    time_boot_ms: boot_ms,
-                    roll: roll as f32,
-                    pitch: pitch as f32,
-                    yaw: yaw as f32,
-                    rollspeed: w[0] as f32,
-                    pitchspeed: w[1] as f32,
-                    yawspeed: w[2] as f32,
-                })
-            }
-            Stream::AttitudeQuaternion => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: boot_ms,
-                q1: q[0] as f32,
-                q2: q[1] as f32,
-                q3: q[2] as f32,
-                q4: q[3] as f32,
-                rollspeed: w[0] as f32,
-                pitchspeed: w[1] as f32,
-                yawspeed: w[2] as f32,
-                repr_offset_q: [1.0, 0.0, 0.0, 0.0],
-            }),
-            Stream::LocalPositionNed => {
-                let p = pose.position_ned;
-                let v = self.velocities[i];
-                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms: boot_ms,
-                    x: p[0] as f32,
-                    y: p[1] as f32,
-                    z: p[2] as f32,
-                    vx: v[0] as f32,
-                    vy: v[1] as f32,
-                    vz: v[2] as f32,
-                })
-            }
-            Stream::Odometry => {
-                let p = pose.position_ned;
-                let v = blackbird::ned_to_body(q, self.velocities[i]);
-                // NaN in the first covariance element means "unknown" in MAVLink.
-                let mut unknown = [0f32; 21];
-                unknown[0] = f32::NAN;
-                MavMessage::ODOMETRY(ODOMETRY_DATA {
-                    time_usec: boot_us,
-                    x: p[0] as f32,
-                    y: p[1] as f32,
-                    z: p[2] as f32,
-                    q: q.map(|c| c as f32),
-                    vx: v[0] as f32,
-                    vy: v[1] as f32,
-                    vz: v[2] as f32,
-                    rollspeed: w[0] as f32,
-                    pitchspeed: w[1] as f32,
-                    yawspeed: w[2] as f32,
-                    pose_covariance: unknown,
-                    velocity_covariance: unknown,
-                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    reset_counter: 0,
-                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
-                    quality: 100,
-                })
-            }
-            Stream::EscStatus => {
-                let rpm = f.rpm.as_deref()?;
-                let s = &rpm[f.rpm_index_at(t)?];
-                if s.t_us < self.window_start || t - s.t_us > STALE_US {
-                    return None;
-                }
-                let msg = MavMessage::ESC_STATUS(ESC_STATUS_DATA {
-                    time_usec: self.boot_us(s.t_us),
-                    rpm: s.rpm.map(|r| r.round() as i32),
-                    // Not logged; NaN marks them unknown.
-                    voltage: [f32::NAN; 4],
-                    current: [f32::NAN; 4],
-                    index: 0,
-                });
-                return Some((msg, s.t_us));
-            }
-            Stream::HighresImu => {
-                let imu = f.imu.as_deref()?;
-                let s = &imu[f.imu_index_at(t)?];
-                if s.t_us < self.window_start || t - s.t_us > STALE_US {
-                    return None;
-                }
-                let (g, a) = (s.gyro_body(), s.accel_body());
-                let msg = MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
-                    time_usec: self.boot_us(s.t_us),
-                    xacc: a[0] as f32,
-                    yacc: a[1] as f32,
-                    zacc: a[2] as f32,
-                    xgyro: g[0] as f32,
-                    ygyro: g[1] as f32,
-                    zgyro: g[2] as f32,
-                    xmag: 0.0,
-                    ymag: 0.0,
-                    zmag: 0.0,
-                    abs_pressure: 0.0,
-                    diff_pressure: 0.0,
-                    pressure_alt: 0.0,
-                    temperature: 0.0,
-                    // Only accel and gyro are real; the flags tell receivers to ignore the rest.
-                    fields_updated: HighresImuUpdatedFlags::from_bits_truncate(0x3f),
-                    id: 0,
-                });
-                return Some((msg, s.t_us));
-            }
+        let rpm = self.rpm_at(t);
+        // Without rotor data we cannot tell when the motors ran; the log is of a flight, so
+        // report armed throughout.
+        let armed = f.rpm.is_none() || rpm.is_some_and(|s| s.rpm.iter().any(|r| *r > ARMED_RPM));
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED;
+        if armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        let rpm = rpm.filter(|s| self.fresh(s.t_us, t));
+        let imu = f.imu.as_deref().and_then(|imu| Some(&imu[f.imu_index_at(t)?])).filter(|s| self.fresh(s.t_us, t));
+        let sample_t_us = match stream {
+            Stream::EscStatus => rpm?.t_us,
+            Stream::HighresImu => imu?.t_us,
+            _ => pose.t_us,
         };
-        Some((msg, pose.t_us))
+        let snapshot = VehicleSnapshot {
+            time_boot_us: self.boot_us(pose.t_us),
+            // The log's own Unix time of the pose.
+            time_unix_us: pose.t_us as u64,
+            position_ned: pose.position_ned,
+            velocity_ned: self.velocities[i],
+            q_body_to_ned: pose.q_body_to_ned,
+            body_rates: self.rates[i],
+            rotor_rpm: rpm.map(|s| RpmSample { time_boot_us: self.boot_us(s.t_us), rpm: s.rpm.map(f64::from) }),
+            imu: imu.map(|s| ImuSample { time_boot_us: self.boot_us(s.t_us), gyro: s.gyro_body(), specific_force: s.accel_body() }),
+            base_mode,
+            custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
+            system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
+            has_imu: f.imu.is_some(),
+        };
+        Some((telemetry::encode(stream, &snapshot)?, sample_t_us))
     }
 }
 
@@ -552,6 +415,7 @@ impl Iterator for Schedule {
 mod tests {
     use super::*;
     use crate::blackbird::{Imu, Pose, RotorRpm};
+    use mavlink::dialects::ardupilotmega::MavType;
     use std::collections::BTreeMap;
 
     /// 10 s at 100 Hz moving north at 1 m/s; rotors off for the first 2 s; IMU at 100 Hz.

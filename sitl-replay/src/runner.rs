@@ -122,6 +122,19 @@ struct Inbox {
 }
 
 impl Inbox {
+    /// An empty inbox, recording to `tlog` if given.
+    fn new(tlog: Option<(PathBuf, TlogWriter<BufWriter<File>>)>) -> Self {
+        Inbox {
+            tlog,
+            by_type: HashMap::new(),
+            unknown_names: HashMap::new(),
+            frames: 0,
+            malformed: 0,
+            undecodable: 0,
+            system_ids: BTreeSet::new(),
+        }
+    }
+
     /// Splits a datagram into CRC-valid frames (MAVLink 1 or 2); logs and counts them; counts
     /// leftovers. Returns the decoded messages.
     fn handle(&mut self, data: &[u8]) -> anyhow::Result<Vec<(MavHeader, MavMessage)>> {
@@ -261,15 +274,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         }
         None => None,
     };
-    let mut inbox = Inbox {
-        tlog,
-        by_type: HashMap::new(),
-        unknown_names: HashMap::new(),
-        frames: 0,
-        malformed: 0,
-        undecodable: 0,
-        system_ids: BTreeSet::new(),
-    };
+    let mut inbox = Inbox::new(tlog);
     let mut peers: BTreeSet<SocketAddr> = BTreeSet::new();
     let mut sent: HashMap<&'static str, u64> = HashMap::new();
     let mut unsent = 0u64;
@@ -602,15 +607,7 @@ mod tests {
 
     #[test]
     fn inbox_counts_frames_and_garbage() {
-        let mut inbox = Inbox {
-            tlog: None,
-            by_type: HashMap::new(),
-            unknown_names: HashMap::new(),
-            frames: 0,
-            malformed: 0,
-            undecodable: 0,
-            system_ids: BTreeSet::new(),
-        };
+        let mut inbox = Inbox::new(None);
         let mut frame = Vec::new();
         let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::default());
         mavlink::write_v2_msg(&mut frame, MavHeader { system_id: 255, component_id: 190, sequence: 0 }, &hb).unwrap();

@@ -9,16 +9,12 @@
 //! noise: no sockets, no clocks.
 
 use crate::autopilot::VehicleView;
-use crate::blackbird::{self, Flight};
+use crate::blackbird::Flight;
 use crate::replay::{Stream, PX4_CUSTOM_MODE_OFFBOARD};
 use crate::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
-use mavlink::dialects::ardupilotmega::{
-    HighresImuUpdatedFlags, MavAutopilot, MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavState,
-    MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA,
-    ESC_STATUS_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, SYSTEM_TIME_DATA,
-    SYS_STATUS_DATA,
-};
-use nalgebra::{UnitQuaternion, Vector3, Vector4};
+use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
+use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// Where and how the simulation starts, for the summary.
@@ -184,149 +180,34 @@ impl SimVehicle {
         (self.sim.time() * 1e6 / self.speed) as u64
     }
 
-    /// The current value of `stream` (also for REQUEST_MESSAGE).
-    pub fn build(&self, stream: Stream) -> MavMessage {
+    /// The simulated state as telemetry sees it.
+    pub fn snapshot(&self) -> VehicleSnapshot {
         let st: &QuadState = self.sim.state();
         let boot_us = self.boot_us();
-        let boot_ms = (boot_us / 1000) as u32;
         let q = st.attitude;
-        let qa = [q.w, q.i, q.j, q.k];
-        let w = st.body_rates;
-        match stream {
-            Stream::Heartbeat => {
-                // The runner replaces mode and armed state with the autopilot's.
-                MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                    custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
-                    mavtype: MavType::MAV_TYPE_QUADROTOR,
-                    autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                    base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                    system_status: MavState::MAV_STATE_STANDBY,
-                    mavlink_version: 3,
-                })
-            }
-            Stream::SysStatus => {
-                let sensors = MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_EXTERNAL_GROUND_TRUTH
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
-                    load: 0,
-                    // No battery model: "unknown" in MAVLink.
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
-                    battery_remaining: -1,
-                    drop_rate_comm: 0,
-                    errors_comm: 0,
-                    errors_count1: 0,
-                    errors_count2: 0,
-                    errors_count3: 0,
-                    errors_count4: 0,
-                    onboard_control_sensors_present_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_enabled_extended: MavSysStatusSensorExtended::empty(),
-                    onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
-                })
-            }
-            Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_micros() as u64),
-                time_boot_ms: boot_ms,
-            }),
-            Stream::Attitude => {
-                let [roll, pitch, yaw] = blackbird::quat_to_euler(qa);
-                MavMessage::ATTITUDE(ATTITUDE_DATA {
-                    time_boot_ms: boot_ms,
-                    roll: roll as f32,
-                    pitch: pitch as f32,
-                    yaw: yaw as f32,
-                    rollspeed: w.x as f32,
-                    pitchspeed: w.y as f32,
-                    yawspeed: w.z as f32,
-                })
-            }
-            Stream::AttitudeQuaternion => MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: boot_ms,
-                q1: qa[0] as f32,
-                q2: qa[1] as f32,
-                q3: qa[2] as f32,
-                q4: qa[3] as f32,
-                rollspeed: w.x as f32,
-                pitchspeed: w.y as f32,
-                yawspeed: w.z as f32,
-                repr_offset_q: [1.0, 0.0, 0.0, 0.0],
-            }),
-            Stream::LocalPositionNed => MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                time_boot_ms: boot_ms,
-                x: st.position.x as f32,
-                y: st.position.y as f32,
-                z: st.position.z as f32,
-                vx: st.velocity.x as f32,
-                vy: st.velocity.y as f32,
-                vz: st.velocity.z as f32,
-            }),
-            Stream::Odometry => {
-                let vb = q.inverse() * st.velocity;
-                let mut unknown = [0f32; 21];
-                unknown[0] = f32::NAN;
-                MavMessage::ODOMETRY(ODOMETRY_DATA {
-                    time_usec: boot_us,
-                    x: st.position.x as f32,
-                    y: st.position.y as f32,
-                    z: st.position.z as f32,
-                    q: qa.map(|c| c as f32),
-                    vx: vb.x as f32,
-                    vy: vb.y as f32,
-                    vz: vb.z as f32,
-                    rollspeed: w.x as f32,
-                    pitchspeed: w.y as f32,
-                    yawspeed: w.z as f32,
-                    pose_covariance: unknown,
-                    velocity_covariance: unknown,
-                    frame_id: MavFrame::MAV_FRAME_LOCAL_NED,
-                    child_frame_id: MavFrame::MAV_FRAME_BODY_FRD,
-                    reset_counter: 0,
-                    estimator_type: MavEstimatorType::MAV_ESTIMATOR_TYPE_MOCAP,
-                    quality: 100,
-                })
-            }
-            Stream::EscStatus => {
-                let r: Vector4<f64> = st.rotor_rpm;
-                MavMessage::ESC_STATUS(ESC_STATUS_DATA {
-                    time_usec: boot_us,
-                    rpm: [r[0], r[1], r[2], r[3]].map(|x| x.round() as i32),
-                    voltage: [f32::NAN; 4],
-                    current: [f32::NAN; 4],
-                    index: 0,
-                })
-            }
-            Stream::HighresImu => {
-                let a = self.sim.specific_force_body();
-                MavMessage::HIGHRES_IMU(HIGHRES_IMU_DATA {
-                    time_usec: boot_us,
-                    xacc: a.x as f32,
-                    yacc: a.y as f32,
-                    zacc: a.z as f32,
-                    xgyro: w.x as f32,
-                    ygyro: w.y as f32,
-                    zgyro: w.z as f32,
-                    xmag: 0.0,
-                    ymag: 0.0,
-                    zmag: 0.0,
-                    abs_pressure: 0.0,
-                    diff_pressure: 0.0,
-                    pressure_alt: 0.0,
-                    temperature: 0.0,
-                    fields_updated: HighresImuUpdatedFlags::from_bits_truncate(0x3f),
-                    id: 0,
-                })
-            }
+        let w: [f64; 3] = st.body_rates.into();
+        let r = st.rotor_rpm;
+        VehicleSnapshot {
+            time_boot_us: boot_us,
+            // The simulator has no log time: the wall clock.
+            time_unix_us: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64),
+            position_ned: st.position.into(),
+            velocity_ned: st.velocity.into(),
+            q_body_to_ned: [q.w, q.i, q.j, q.k],
+            body_rates: w,
+            rotor_rpm: Some(RpmSample { time_boot_us: boot_us, rpm: [r[0], r[1], r[2], r[3]] }),
+            imu: Some(ImuSample { time_boot_us: boot_us, gyro: w, specific_force: self.sim.specific_force_body().into() }),
+            // The runner replaces mode and armed state with the autopilot's.
+            base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
+            system_status: MavState::MAV_STATE_STANDBY,
+            has_imu: true,
         }
+    }
+
+    /// The current value of `stream` (also for REQUEST_MESSAGE).
+    pub fn build(&self, stream: Stream) -> MavMessage {
+        telemetry::encode(stream, &self.snapshot()).expect("the simulator fills every stream's data")
     }
 }
 

@@ -29,18 +29,7 @@ fn gcs_socket() -> UdpSocket {
 }
 
 fn spawn(log: &Path, port: u16, extra: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_sitl-replay"))
-        .arg("--log")
-        .arg(log)
-        .arg("--connect")
-        .arg(format!("udpout:127.0.0.1:{port}"))
-        .args(extra)
-        // Runs without --tlog write their default tlog into the current directory.
-        .current_dir(std::env::temp_dir())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start sitl-replay")
+    gcs::vehicle_command(log, port, extra).stderr(Stdio::piped()).spawn().expect("start sitl-replay")
 }
 
 /// Decodes every frame in a datagram.

@@ -25,33 +25,31 @@ struct Cmd {
 
 impl Autopilot {
     pub(super) fn on_command(&mut self, now_us: u64, from: (u8, u8), msg: &MavMessage, v: &VehicleView, out: &mut Vec<Action>) {
-        let cmd = match msg {
-            MavMessage::COMMAND_LONG(c) => {
-                if c.target_component != 0 && c.target_component != self.cfg.component_id {
-                    self.report.not_for_us += 1;
-                    return;
-                }
+        let (target_component, cmd) = match msg {
+            MavMessage::COMMAND_LONG(c) => (
+                c.target_component,
                 Cmd {
                     via: "COMMAND_LONG",
                     command: c.command,
                     params: [c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7],
                     confirmation: c.confirmation,
-                }
-            }
-            MavMessage::COMMAND_INT(c) => {
-                if c.target_component != 0 && c.target_component != self.cfg.component_id {
-                    self.report.not_for_us += 1;
-                    return;
-                }
+                },
+            ),
+            MavMessage::COMMAND_INT(c) => (
+                c.target_component,
                 Cmd {
                     via: "COMMAND_INT",
                     command: c.command,
                     params: [c.param1, c.param2, c.param3, c.param4, c.x as f32, c.y as f32, c.z],
                     confirmation: 0,
-                }
-            }
+                },
+            ),
             _ => return,
         };
+        if target_component != 0 && target_component != self.cfg.component_id {
+            self.report.not_for_us += 1;
+            return;
+        }
         let changes_state = matches!(
             cmd.command,
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM | MavCmd::MAV_CMD_DO_SET_MODE | MavCmd::MAV_CMD_NAV_LAND

@@ -166,19 +166,23 @@ pub fn gcs_heartbeat() -> MavMessage {
     })
 }
 
-/// Starts `sitl-replay` with `args`, sending to `port`, in a temporary working directory.
-pub fn spawn_vehicle(log: &Path, port: u16, args: &[&str]) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_sitl-replay"))
-        .arg("--log")
+/// `sitl-replay` with `args`, sending to `port`, in a temporary working directory (runs
+/// without --tlog write their default tlog into the current directory), stdout discarded.
+pub fn vehicle_command(log: &Path, port: u16, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_sitl-replay"));
+    c.arg("--log")
         .arg(log)
         .arg("--connect")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .args(args)
         .current_dir(std::env::temp_dir())
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start sitl-replay")
+        .stdout(Stdio::null());
+    c
+}
+
+/// Starts [`vehicle_command`], its stderr shown.
+pub fn spawn_vehicle(log: &Path, port: u16, args: &[&str]) -> Child {
+    vehicle_command(log, port, args).stderr(Stdio::inherit()).spawn().expect("start sitl-replay")
 }
 
 /// Ends the vehicle with SIGTERM (it then writes its summary) and waits for it.
