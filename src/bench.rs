@@ -13,7 +13,7 @@ use crate::model::{sample_seed, StartDistribution};
 use crate::plan::MissionPlanner;
 use crate::planner::PlanStatus;
 use crate::risk::{RiskError, RiskMethod};
-use crate::validator::SafetyDirection;
+use crate::validator::{RiskEstimate, SafetyDirection};
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -107,17 +107,23 @@ const REFERENCE_MAX_MARGIN: f64 = 0.3;
 /// One validator configuration under test.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Variant {
+    pub risk_estimate: RiskEstimate,
+    /// Used by the flow-tube estimate only.
     pub risk_method: RiskMethod,
     pub safety_direction: SafetyDirection,
 }
 
 impl Variant {
-    /// `exact`, `ltz`, ... with `+mlc` when safety constraints use the most likely
-    /// collision point instead of the paper's largest axis.
+    /// `exact`, `ltz` (flow-tube estimates) or `samples`, with `+mlc` when safety
+    /// constraints use the most likely collision point instead of the paper's largest axis.
     pub fn label(&self) -> String {
+        let risk = match self.risk_estimate {
+            RiskEstimate::FlowTube => self.risk_method.name(),
+            RiskEstimate::Samples => "samples",
+        };
         match self.safety_direction {
-            SafetyDirection::LargestAxis => self.risk_method.name().to_string(),
-            SafetyDirection::MostLikelyCollision => format!("{}+mlc", self.risk_method.name()),
+            SafetyDirection::LargestAxis => risk.to_string(),
+            SafetyDirection::MostLikelyCollision => format!("{risk}+mlc"),
         }
     }
 }
@@ -137,6 +143,7 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
         for v in variants {
             planner.risk_method = v.risk_method;
+            planner.risk_estimate = v.risk_estimate;
             planner.safety_direction = v.safety_direction;
             let outcome = planner.plan(trial_seed)?;
             let last = outcome.last();

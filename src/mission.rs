@@ -48,6 +48,7 @@
 //! | `planner.max_iterations` | generate-and-test iterations before giving up, at least 1 | 20 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`] | `exact` |
+//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
 //! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `largest_axis` |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
 //!
@@ -97,7 +98,7 @@
 use crate::obstacle::Ellipsoid;
 use crate::polytope::Polytope;
 pub use crate::risk::RiskMethod;
-use crate::validator::SafetyDirection;
+use crate::validator::{RiskEstimate, SafetyDirection};
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
@@ -238,6 +239,8 @@ pub struct PlannerSettings {
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
     pub safety_direction: SafetyDirection,
+    /// What the validator's path risk is computed from.
+    pub risk_estimate: RiskEstimate,
     /// Trajectories of the independent Monte Carlo check of the final plan.
     pub mc_samples: usize,
 }
@@ -252,6 +255,7 @@ impl Default for PlannerSettings {
             seed: 0,
             risk_method: RiskMethod::Exact,
             safety_direction: SafetyDirection::LargestAxis,
+            risk_estimate: RiskEstimate::FlowTube,
             mc_samples: 100_000,
         }
     }
@@ -442,6 +446,7 @@ struct RawPlanner {
     seed: Option<u64>,
     risk_method: Option<RiskMethod>,
     safety_direction: Option<SafetyDirection>,
+    risk_estimate: Option<RiskEstimate>,
     mc_samples: Option<Spanned<usize>>,
 }
 
@@ -749,6 +754,7 @@ impl Checker<'_> {
             seed: raw.seed.unwrap_or(defaults.seed),
             risk_method: raw.risk_method.unwrap_or(defaults.risk_method),
             safety_direction: raw.safety_direction.unwrap_or(defaults.safety_direction),
+            risk_estimate: raw.risk_estimate.unwrap_or(defaults.risk_estimate),
             mc_samples: self.setting(
                 &raw.mc_samples,
                 "planner.mc_samples",

@@ -10,7 +10,7 @@ use crate::obstacle::Ellipsoid;
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
 use crate::planner::{generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
 use crate::risk::{RiskError, RiskMethod};
-use crate::validator::{empirical_collision_rate, MonteCarloRate, SafetyDirection, Validator};
+use crate::validator::{empirical_collision_rate, MonteCarloRate, RiskEstimate, SafetyDirection, Validator};
 use nalgebra::DVector;
 use serde::Serialize;
 
@@ -24,6 +24,8 @@ pub struct MissionPlanner<'a> {
     pub risk_method: RiskMethod,
     /// How safety constraints are built; the mission's unless changed.
     pub safety_direction: SafetyDirection,
+    /// What the validator's path risk is computed from; the mission's unless changed.
+    pub risk_estimate: RiskEstimate,
     model: DubinsCar,
     obstacles: Vec<Ellipsoid>,
     start: StartDistribution,
@@ -39,8 +41,9 @@ impl<'a> MissionPlanner<'a> {
             halfwidth: DVector::from_column_slice(&mission.start.uniform_halfwidth),
         };
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
-        let (risk_method, safety_direction) = (mission.planner.risk_method, mission.planner.safety_direction);
-        Self { mission, risk_method, safety_direction, model, obstacles, start }
+        let p = &mission.planner;
+        let (risk_method, safety_direction, risk_estimate) = (p.risk_method, p.safety_direction, p.risk_estimate);
+        Self { mission, risk_method, safety_direction, risk_estimate, model, obstacles, start }
     }
 
     /// The same problem from another start distribution (another initial condition).
@@ -124,6 +127,7 @@ impl<'a> MissionPlanner<'a> {
             risk_bound: self.mission.risk_bound,
             samples: p.samples,
             risk_method: self.risk_method,
+            risk_estimate: self.risk_estimate,
             seed,
         };
         let settings = LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction };
@@ -192,6 +196,7 @@ pub struct PlanReport {
     pub risk_bound: f64,
     pub risk_method: String,
     pub safety_direction: SafetyDirection,
+    pub risk_estimate: RiskEstimate,
     /// Trajectories the validator samples per candidate.
     pub samples: usize,
     /// The validator's estimate for the final candidate.
@@ -290,6 +295,7 @@ impl PlanReport {
             risk_bound: m.risk_bound,
             risk_method: planner.risk_method.name().to_string(),
             safety_direction: planner.safety_direction,
+            risk_estimate: planner.risk_estimate,
             samples: m.planner.samples,
             risk: last.map(|i| i.risk.total),
             risk_per_obstacle: last.map(|i| i.risk.per_obstacle.clone()).unwrap_or_default(),

@@ -5,7 +5,7 @@
 //! and, when the risk exceeds the bound, computes a safety constraint at the riskiest step.
 
 use crate::flow_tube::{FlowTube, Gaussian};
-use crate::model::{StartDistribution, StochasticModel};
+use crate::model::{Samples, StartDistribution, StochasticModel};
 use crate::obstacle::Ellipsoid;
 use crate::risk::{path_risk, PathRisk, RiskError, RiskMethod};
 use nalgebra::{DVector, SymmetricEigen};
@@ -21,7 +21,24 @@ pub struct Validator<'a, M: StochasticModel> {
     /// Trajectories sampled per validation (`N ~ 10^4` in the paper).
     pub samples: usize,
     pub risk_method: RiskMethod,
+    pub risk_estimate: RiskEstimate,
     pub seed: u64,
+}
+
+/// What the validator's path risk is computed from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum RiskEstimate {
+    /// The paper's: the Gaussian of each step of the flow tube against each obstacle,
+    /// combined over steps as if independent, `R_k = 1 - prod_t (1 - p_{k,t})`.
+    #[default]
+    FlowTube,
+    /// The share of the sampled trajectories that enter obstacle `k` at some step, plus
+    /// two binomial standard errors, so that a plan called safe is safe with ~97.5 %
+    /// confidence. Successive steps of one trajectory are strongly correlated (the start
+    /// spread persists), which the independence of `FlowTube` ignores, so `FlowTube`
+    /// over-counts; this estimate does not, at the price of Monte Carlo error.
+    Samples,
 }
 
 /// One validation of one candidate.
@@ -52,12 +69,58 @@ impl<M: StochasticModel> Validator<'_, M> {
         let t1 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t2 = Instant::now();
-        let future = FlowTube { steps: tube.steps[1..].to_vec() };
-        let risk = path_risk(&future, self.obstacles, &self.risk_method)?;
+        let risk = match self.risk_estimate {
+            RiskEstimate::FlowTube => {
+                let future = FlowTube { steps: tube.steps[1..].to_vec() };
+                path_risk(&future, self.obstacles, &self.risk_method)?
+            }
+            RiskEstimate::Samples => sampled_path_risk(&samples, self.obstacles),
+        };
         let t3 = Instant::now();
         let safe = risk.total <= self.risk_bound;
         Ok(Validation { tube, risk, safe, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
     }
+}
+
+/// Path risk from the sampled trajectories themselves (see [`RiskEstimate::Samples`]):
+/// `per_step[k][s]` is the share of samples inside obstacle `k` at step `s + 1`, and
+/// `per_obstacle[k]` the share that enter it at some step, raised by two standard errors.
+fn sampled_path_risk(samples: &Samples, obstacles: &[Ellipsoid]) -> PathRisk {
+    use rayon::prelude::*;
+    let (n, steps) = (samples.count, samples.steps);
+    let (per_step, per_obstacle): (Vec<Vec<f64>>, Vec<f64>) = obstacles
+        .par_iter()
+        .map(|o| {
+            let mut inside = vec![0usize; steps - 1];
+            let mut entered = 0usize;
+            // The quadratic form on plain slices: this runs steps x samples times.
+            let (c, d) = (o.center.as_slice(), samples.dim);
+            let e: Vec<f64> = o.shape.transpose().as_slice().to_vec(); // row-major
+            let level = |x: &[f64]| {
+                let mut q = 0.0;
+                for a in 0..d {
+                    let da = x[a] - c[a];
+                    q += da * (0..d).map(|b| e[a * d + b] * (x[b] - c[b])).sum::<f64>();
+                }
+                q
+            };
+            for i in 0..n {
+                let mut hit = false;
+                for (t, count) in inside.iter_mut().enumerate() {
+                    if level(samples.at(i, t + 1)) <= 1.0 {
+                        *count += 1;
+                        hit = true;
+                    }
+                }
+                entered += hit as usize;
+            }
+            let p = entered as f64 / n as f64;
+            let upper = (p + 2.0 * (p * (1.0 - p) / n as f64).sqrt()).min(1.0);
+            (inside.iter().map(|&c| c as f64 / n as f64).collect(), upper)
+        })
+        .unzip();
+    let total = per_obstacle.iter().sum();
+    PathRisk { per_step, per_obstacle, total }
 }
 
 /// A safety constraint: the nominal state at `step` must lie in the half-space

@@ -117,11 +117,11 @@ fn margin_reference_is_safe_under_monte_carlo_and_above_the_floor() {
 fn bench_reports_every_variant_and_trial() {
     use laplass::bench::{dubins as bench, Variant};
     use laplass::risk::RiskMethod;
-    use laplass::validator::SafetyDirection;
+    use laplass::validator::{RiskEstimate, SafetyDirection};
     let m = dubins();
     let variants = [
-        Variant { risk_method: RiskMethod::Exact, safety_direction: SafetyDirection::LargestAxis },
-        Variant { risk_method: RiskMethod::Ltz, safety_direction: SafetyDirection::MostLikelyCollision },
+        Variant { risk_estimate: RiskEstimate::FlowTube, risk_method: RiskMethod::Exact, safety_direction: SafetyDirection::LargestAxis },
+        Variant { risk_estimate: RiskEstimate::FlowTube, risk_method: RiskMethod::Ltz, safety_direction: SafetyDirection::MostLikelyCollision },
     ];
     let mut calls = 0;
     let report = bench(&m, 2, &variants, 9, |_, _| calls += 1).unwrap();

@@ -2,7 +2,7 @@
 
 use clap::{Args, Subcommand};
 use laplass::bench::{BenchReport, Spread, Variant};
-use laplass::validator::SafetyDirection;
+use laplass::validator::{RiskEstimate, SafetyDirection};
 use laplass::mission;
 use laplass::risk::RiskMethod;
 use std::path::PathBuf;
@@ -26,9 +26,10 @@ struct DubinsArgs {
     mission: PathBuf,
     #[arg(long, default_value_t = 100)]
     trials: usize,
-    /// Run one validator only (default: exact and ltz side by side).
-    #[arg(long, value_parser = ["exact", "ltz"])]
-    risk: Option<String>,
+    /// Validators to compare: `exact` and `ltz` assess the flow tube (the paper's
+    /// method), `samples` counts colliding samples (default: all three side by side).
+    #[arg(long, value_parser = ["exact", "ltz", "samples"], num_args = 1.., value_delimiter = ',')]
+    risk: Vec<String>,
     /// Safety-constraint rules to compare (default: the paper's `largest-axis` and
     /// `most-likely-collision`, side by side).
     #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
@@ -48,11 +49,15 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     let mission = mission::load(&a.mission)?;
-    let methods = match a.risk.as_deref() {
-        Some("exact") => vec![RiskMethod::Exact],
-        Some(_) => vec![RiskMethod::Ltz],
-        None => vec![RiskMethod::Exact, RiskMethod::Ltz],
-    };
+    let risks = if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
+    let methods: Vec<(RiskEstimate, RiskMethod)> = risks
+        .iter()
+        .map(|r| match r.as_str() {
+            "ltz" => (RiskEstimate::FlowTube, RiskMethod::Ltz),
+            "samples" => (RiskEstimate::Samples, RiskMethod::Exact),
+            _ => (RiskEstimate::FlowTube, RiskMethod::Exact),
+        })
+        .collect();
     let directions = if a.safety_direction.is_empty() {
         vec![SafetyDirection::LargestAxis, SafetyDirection::MostLikelyCollision]
     } else {
@@ -60,7 +65,9 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     };
     let variants: Vec<Variant> = directions
         .iter()
-        .flat_map(|&safety_direction| methods.iter().map(move |&risk_method| Variant { risk_method, safety_direction }))
+        .flat_map(|&safety_direction| {
+            methods.iter().map(move |&(risk_estimate, risk_method)| Variant { risk_estimate, risk_method, safety_direction })
+        })
         .collect();
     let bar = indicatif::ProgressBar::new((a.trials * variants.len()) as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
@@ -89,7 +96,8 @@ fn print_table(r: &BenchReport) {
         r.threads
     );
     println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
-    println!(" `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
+    println!(" `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
+ `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
     let rows: Vec<(&str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>)> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
@@ -109,13 +117,13 @@ fn print_table(r: &BenchReport) {
     ];
     print!("{:<34}", "");
     for s in &r.summaries {
-        print!("{:>20}", s.method);
+        print!("{:>17}", s.method);
     }
     println!();
     for (name, f) in rows {
         print!("{name:<34}");
         for s in &r.summaries {
-            print!("{:>20}", f(s));
+            print!("{:>17}", f(s));
         }
         println!();
     }

@@ -25,6 +25,10 @@ pub struct PlanArgs {
     /// Risk method of the validator (default: the mission's `planner.risk_method`).
     #[arg(long, value_parser = ["exact", "ltz"])]
     risk: Option<String>,
+    /// What the validator's path risk is computed from (default: the mission's
+    /// `planner.risk_estimate`).
+    #[arg(long, value_enum)]
+    risk_estimate: Option<laplass::validator::RiskEstimate>,
     /// How safety constraints are built (default: the mission's `planner.safety_direction`).
     #[arg(long, value_enum)]
     safety_direction: Option<laplass::validator::SafetyDirection>,
@@ -41,6 +45,9 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
         Some("ltz") => planner.risk_method = RiskMethod::Ltz,
         Some(_) => planner.risk_method = RiskMethod::Exact,
         None => {}
+    }
+    if let Some(e) = args.risk_estimate {
+        planner.risk_estimate = e;
     }
     if let Some(d) = args.safety_direction {
         planner.safety_direction = d;
@@ -73,7 +80,11 @@ fn print_summary(r: &PlanReport) {
     println!("mission     {}", r.mission);
     println!("status      {}{}", status.as_str().unwrap_or("?"), r.reason.as_ref().map(|s| format!(" ({s})")).unwrap_or_default());
     if let Some(risk) = r.risk {
-        println!("risk        {risk:.4} ({} validator, {} samples per candidate) against bound {}", r.risk_method, r.samples, r.risk_bound);
+        let how = match r.risk_estimate {
+            laplass::validator::RiskEstimate::FlowTube => format!("flow tube, {} risk", r.risk_method),
+            laplass::validator::RiskEstimate::Samples => "share of colliding samples + 2 se".to_string(),
+        };
+        println!("risk        {risk:.4} ({how}; {} samples per candidate) against bound {}", r.samples, r.risk_bound);
     }
     if let (Some(mc), Some(se)) = (r.mc_risk, r.mc_std_error) {
         println!("mc risk     {mc:.4} ± {se:.4} ({} rollouts of the true model, seed {})", r.mc_samples, r.mc_seed);
