@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod flow_tube;
+pub mod learn;
 pub mod mission;
 pub mod model;
 pub mod obstacle;
