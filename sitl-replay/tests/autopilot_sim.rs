@@ -155,9 +155,11 @@ fn gcs_session_in_closed_loop() {
         // Stream stops: hold after 0.5 s, said in STATUSTEXT.
         g.stream = None;
         let t_stop = Instant::now();
+        // The 0.5 s count from the last setpoint sent, up to one stream period before t_stop.
+        let last_sent = *g.stream_sent.last().expect("setpoints were streamed");
         let hold = g.wait_for(Duration::from_secs(3), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("holding")));
-        let dt = t_stop.elapsed().as_secs_f64();
-        println!("stream stop -> hold STATUSTEXT after {dt:.3} s");
+        let dt = last_sent.elapsed().as_secs_f64();
+        println!("last setpoint -> hold STATUSTEXT after {dt:.3} s");
         assert!(hold.is_some() && (0.45..1.5).contains(&dt), "{dt}");
         g.pump(Duration::from_millis(1200));
         assert_eq!(g.last_heartbeat(), Some((true, HOLD)));
@@ -170,7 +172,8 @@ fn gcs_session_in_closed_loop() {
         let lost = g.wait_for(Duration::from_secs(8), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("Data link lost")));
         let dt = t_silent.elapsed().as_secs_f64();
         println!("heartbeat stop -> data-link failsafe after {dt:.3} s");
-        assert!(lost.is_some() && (4.5..6.5).contains(&dt), "{dt}");
+        // 5 s from the last heartbeat, which went out up to one 1 Hz period before t_silent.
+        assert!(lost.is_some() && (3.9..6.5).contains(&dt), "{dt}");
         assert!(lost.is_some_and(|m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("landing"))));
         g.pump(Duration::from_millis(1100));
         assert_eq!(g.last_heartbeat().map(|h| h.1), Some(LAND));
