@@ -62,6 +62,21 @@ impl Ellipsoid {
         self.level(x) <= 1.0
     }
 
+    /// [`Ellipsoid::contains`] for a point given as a slice, without allocating: the Monte
+    /// Carlo loops call it for every sample at every step.
+    pub fn contains_point(&self, x: &[f64]) -> bool {
+        let (c, d) = (self.center.as_slice(), x.len());
+        let mut q = 0.0;
+        for a in 0..d {
+            let da = x[a] - c[a];
+            for b in 0..d {
+                // `shape` is column-major and symmetric.
+                q += da * self.shape[(a, b)] * (x[b] - c[b]);
+            }
+        }
+        q <= 1.0
+    }
+
     /// Semi-axis lengths and their directions (columns), longest first.
     pub fn axes(&self) -> (DVector<f64>, DMatrix<f64>) {
         let eig = SymmetricEigen::new(self.shape.clone());
@@ -154,6 +169,15 @@ impl Ellipsoid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn contains_point_agrees_with_contains() {
+        let e = Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 0.46);
+        for (x, y) in [(0.5, 0.25), (0.6, 0.3), (0.61, 0.25), (0.4, 0.3), (0.5, 0.32)] {
+            let p = DVector::from_vec(vec![x, y]);
+            assert_eq!(e.contains_point(p.as_slice()), e.contains(&p), "({x}, {y})");
+        }
+    }
 
     #[test]
     fn inflating_lengthens_every_semi_axis() {

@@ -93,21 +93,10 @@ fn sampled_path_risk(samples: &Samples, obstacles: &[Ellipsoid]) -> PathRisk {
         .map(|o| {
             let mut inside = vec![0usize; steps - 1];
             let mut entered = 0usize;
-            // The quadratic form on plain slices: this runs steps x samples times.
-            let (c, d) = (o.center.as_slice(), samples.dim);
-            let e: Vec<f64> = o.shape.transpose().as_slice().to_vec(); // row-major
-            let level = |x: &[f64]| {
-                let mut q = 0.0;
-                for a in 0..d {
-                    let da = x[a] - c[a];
-                    q += da * (0..d).map(|b| e[a * d + b] * (x[b] - c[b])).sum::<f64>();
-                }
-                q
-            };
             for i in 0..n {
                 let mut hit = false;
                 for (t, count) in inside.iter_mut().enumerate() {
-                    if level(samples.at(i, t + 1)) <= 1.0 {
+                    if o.contains_point(samples.at(i, t + 1)) {
                         *count += 1;
                         hit = true;
                     }
@@ -262,10 +251,7 @@ pub fn empirical_collision_rate<M: StochasticModel>(
             (0..n)
                 .into_par_iter()
                 .filter(|&i| {
-                    (1..s.steps).any(|t| {
-                        let x = DVector::from_column_slice(s.at(i, t));
-                        obstacles.iter().any(|o| o.contains(&x))
-                    })
+                    (1..s.steps).any(|t| obstacles.iter().any(|o| o.contains_point(s.at(i, t))))
                 })
                 .count()
         })

@@ -85,6 +85,9 @@ fn spread(s: Option<Spread>, digits: usize) -> String {
     s.map_or("-".into(), |s| format!("{:.*} / {:.*}", digits, s.median, digits, s.p90))
 }
 
+/// A table row: its label and how to print a variant's value.
+type Row = (&'static str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>);
+
 fn print_table(r: &BenchReport) {
     println!(
         "{}: {} trials per validator, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} threads",
@@ -98,7 +101,7 @@ fn print_table(r: &BenchReport) {
     println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
     println!(" `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
  `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
-    let rows: Vec<(&str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>)> = vec![
+    let rows: Vec<Row> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
