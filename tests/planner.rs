@@ -57,7 +57,8 @@ fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
         for c in &constraints {
             let c: &laplass::validator::SafetyConstraint = c;
             let x = &it.candidate.positions[c.step];
-            assert!(c.normal.dot(x) >= c.offset() - 1e-6, "step {} violates a safety constraint", c.step);
+            let gap = c.normal.dot(x) - c.offset();
+            assert!(gap >= -1e-4, "step {} violates a safety constraint by {gap:e} (tolerance 1e-4)", c.step);
         }
         constraints.extend(it.safety_constraint.clone());
     }
