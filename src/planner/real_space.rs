@@ -105,10 +105,10 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
                 let (q, n) = if (&p - &o.center).norm() > 1e-12 {
                     o.radial_boundary_point(&p)
                 } else {
-                    // At the centre every direction is as good; leave by the nearest side.
-                    let (q, _) = o.closest_boundary_point(&p);
-                    let n = (&o.shape * (&q - &o.center)).normalize();
-                    (q, n)
+                    // At the centre every direction is as good; leave along the minor axis.
+                    let (len, dirs) = o.axes();
+                    let minor = dirs.column(dirs.ncols() - 1).into_owned();
+                    (&o.center + &minor * len[len.len() - 1], minor)
                 };
                 // n^T p >= n^T q
                 rows.push(self.state_row(t, &-&n, -n.dot(&q), RowKind::ObstacleSeparation(k)));
