@@ -446,3 +446,19 @@ fn missing_required_key() {
         "required key missing from the top level",
     );
 }
+
+/// `sitl-replay` reads the obstacles and goal of the same files with its own small reader
+/// (it cannot depend on this crate, which depends on it). Both must build the same shapes.
+#[test]
+fn sitl_replay_reads_the_same_obstacles_and_goal() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/dubins.yaml");
+    let ours = laplass::mission::load(&path).unwrap();
+    let theirs = sitl_replay::mission_file::load(&path).unwrap();
+    assert_eq!(ours.obstacles.len(), theirs.obstacles.len());
+    for (a, b) in ours.obstacles.iter().zip(&theirs.obstacles) {
+        assert!((&a.ellipsoid.center - &b.center).amax() < 1e-12);
+        assert!((&a.ellipsoid.shape - &b.q).amax() < 1e-9 * a.ellipsoid.shape.amax(), "{} vs {}", a.ellipsoid.shape, b.q);
+    }
+    let (lo, hi) = theirs.goal.clone().expect("a goal box");
+    assert_eq!((lo, hi), (ours.goal.aabb.min.clone(), ours.goal.aabb.max.clone()));
+}
