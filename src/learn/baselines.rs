@@ -27,7 +27,7 @@
 //! the pose one step ahead. 1-step predictions from it are optimistic for every model alike.
 
 use nalgebra::{DMatrix, DVector};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::dataset::{
     attitude_error_rad, Dataset, Normalization, Segment, Split, StateLayout, CONTROL_DIM,
@@ -45,6 +45,22 @@ pub trait Predictor {
     /// States `x_{t+1} .. x_{t+k}` (physical units) from `x_t`, with `prev` = `x_{t-1}` and
     /// `controls` = `u_t .. u_{t+k-1}` [rpm].
     fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>>;
+    /// [`Predictor::rollout`] of many starts at once; models that batch (the networks)
+    /// override it.
+    fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
+        starts
+            .iter()
+            .map(|s| self.rollout(s.prev, s.x0, s.controls))
+            .collect()
+    }
+}
+
+/// The arguments of one [`Predictor::rollout`].
+#[derive(Debug, Clone, Copy)]
+pub struct RolloutStart<'a> {
+    pub prev: &'a [f64],
+    pub x0: &'a [f64],
+    pub controls: &'a [[f64; 4]],
 }
 
 /// Why a baseline could not be fitted or evaluated.
@@ -236,7 +252,7 @@ impl Predictor for ConstantVelocity {
 }
 
 /// Errors of k-step predictions over a split.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HorizonError {
     /// Steps ahead.
     pub steps: usize,
@@ -253,7 +269,7 @@ pub struct HorizonError {
 }
 
 /// One model's errors at every horizon.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelEvaluation {
     pub model: String,
     pub layout: StateLayout,
@@ -291,8 +307,14 @@ pub fn evaluate(
         }
         let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| layout.state(s)).collect();
         let us: Vec<[f64; 4]> = seg.samples.iter().map(|s| s.control()).collect();
-        for t in 1..n - kmax {
-            let pred = model.rollout(&xs[t - 1], &xs[t], &us[t..t + kmax]);
+        let args: Vec<RolloutStart> = (1..n - kmax)
+            .map(|t| RolloutStart {
+                prev: &xs[t - 1],
+                x0: &xs[t],
+                controls: &us[t..t + kmax],
+            })
+            .collect();
+        for (t, pred) in (1..n - kmax).zip(model.rollout_batch(&args)) {
             for (h, &k) in horizons.iter().enumerate() {
                 let (p, truth) = (&pred[k - 1], &xs[t + k]);
                 let (pp, pt) = (layout.position(p), layout.position(truth));

@@ -123,7 +123,7 @@ impl Split {
 }
 
 /// Which state vector the models see.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 pub enum StateLayout {
     /// The paper's pose: `x, y, z` [m, NED], `roll, pitch, yaw` [rad], yaw unwrapped.
     Pose6,
@@ -249,7 +249,7 @@ pub struct Segment {
     pub split: Split,
     /// Grid index of the first sample within its flight's grid.
     pub first_step: usize,
-    /// Samples `dt` apart.
+    /// Samples [`Dataset::dt_s`] apart.
     pub samples: Vec<Sample>,
 }
 
@@ -279,6 +279,8 @@ pub struct Dataset {
     pub flights: Vec<FlightSummary>,
     /// All segments, grouped by flight, in time order.
     pub segments: Vec<Segment>,
+    /// Grid steps per model step (1 unless [`Dataset::with_model_step`] made it coarser).
+    pub model_step: usize,
 }
 
 /// Why a dataset could not be built.
@@ -349,12 +351,60 @@ impl Dataset {
             config: config.clone(),
             flights: summaries,
             segments,
+            model_step: 1,
         })
     }
 
-    /// Grid step in seconds.
+    /// Time between consecutive samples of a segment, in seconds: the grid step times
+    /// [`Dataset::model_step`].
     pub fn dt_s(&self) -> f64 {
-        self.config.dt_s()
+        self.config.dt_s() * self.model_step as f64
+    }
+
+    /// The same data seen by a model that steps `step` grid steps at a time.
+    ///
+    /// Why: a planner with a horizon of seconds needs a model step much longer than the 10 ms
+    /// alignment grid (30 steps of 100 ms for 3 s), and the derived velocities and body rates
+    /// must still come from the fine grid, where a central difference looks only one grid step
+    /// ahead. Each segment is decimated into `step` segments, one per phase (samples
+    /// `p, p + step, p + 2·step, ...`), so no sample is thrown away; the control of a coarse
+    /// sample is the mean of the `step` fine controls it spans (each fine control is already
+    /// the time average over its grid step, so this is the average over the coarse step), and
+    /// a coarse sample is kept only when all of them exist. Splits are inherited, so the
+    /// train / validation / test separation and the gaps between them are unchanged.
+    pub fn with_model_step(&self, step: usize) -> Dataset {
+        let step = step.max(1);
+        let mut segments = Vec::new();
+        for seg in &self.segments {
+            for phase in 0..step.min(seg.samples.len()) {
+                let samples: Vec<Sample> = (phase..)
+                    .step_by(step)
+                    .take_while(|&j| j + step <= seg.samples.len())
+                    .map(|j| {
+                        let span = &seg.samples[j..j + step];
+                        let mut s = span[0].clone();
+                        for c in 0..CONTROL_DIM {
+                            s.rpm[c] = span.iter().map(|q| q.rpm[c]).sum::<f64>() / step as f64;
+                        }
+                        s
+                    })
+                    .collect();
+                if samples.len() >= 2 {
+                    segments.push(Segment {
+                        flight: seg.flight.clone(),
+                        split: seg.split,
+                        first_step: seg.first_step + phase * self.model_step,
+                        samples,
+                    });
+                }
+            }
+        }
+        Dataset {
+            config: self.config.clone(),
+            flights: self.flights.clone(),
+            segments,
+            model_step: self.model_step * step,
+        }
     }
 
     /// Segments of one split.
