@@ -1,7 +1,6 @@
 //! Training data pipeline and baselines on the real clover flight (`../shared/blackbird`, or
 //! `$LAPLASS_BLACKBIRD`); where that is absent, on a synthetic flight in the same layout.
 
-use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use laplass::learn::baselines::{evaluate, evaluate_baselines, Arx, ConstantVelocity, HORIZONS};
@@ -9,41 +8,8 @@ use laplass::learn::dataset::{
     load_dataset, Dataset, DatasetConfig, DatasetError, Split, StateLayout, CONTROL_DIM,
 };
 
-fn blackbird_root() -> PathBuf {
-    std::env::var_os("LAPLASS_BLACKBIRD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/blackbird"))
-        })
-}
-
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("laplass-dataset-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("create temp dir");
-    d
-}
-
-/// The clover flight directory, and whether it is the real one.
-fn clover_dir() -> &'static (PathBuf, bool) {
-    static DIR: OnceLock<(PathBuf, bool)> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let real = blackbird_root().join("clover/yawForward/maxSpeed5p0");
-        if real.join("groundTruthPoses.csv").is_file() {
-            (real, true)
-        } else {
-            let dir = temp_dir("synth");
-            let flight = sitl_replay::synth::write_synthetic_flight(&dir, 7)
-                .expect("write synthetic flight");
-            println!(
-                "no Blackbird clover flight at {}: using a synthetic flight written to {}",
-                real.display(),
-                flight.display()
-            );
-            (flight, false)
-        }
-    })
-}
+mod common;
+use common::{blackbird_root, clover_dir, temp_dir};
 
 fn dataset() -> &'static Dataset {
     static DATA: OnceLock<Dataset> = OnceLock::new();

@@ -17,6 +17,8 @@ pub struct BenchArgs {
 enum Experiment {
     /// The Dubins benchmark: many initial conditions, exact and LTZ validators side by side.
     Dubins(DubinsArgs),
+    /// The validator's sampling of a learned model, against the machine's matmul rate.
+    Sampler(crate::bench_sampler::SamplerArgs),
 }
 
 #[derive(Args)]
@@ -44,6 +46,7 @@ struct DubinsArgs {
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.experiment {
         Experiment::Dubins(a) => dubins(a),
+        Experiment::Sampler(a) => crate::bench_sampler::run(a),
     }
 }
 

@@ -1,4 +1,4 @@
-//! `laplass`: the offline tools (plan, risk, bench).
+//! `laplass`: the offline tools (plan, risk, train, eval-model, bench).
 //!
 //! Exit status: 0 on success, 1 on bad input or failure (the message says what to fix),
 //! 2 when `plan` ran but found no safe plan.
@@ -6,8 +6,11 @@
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod bench_sampler;
+mod eval_model;
 mod plan;
 mod risk;
+mod train;
 
 #[derive(Parser)]
 #[command(name = "laplass", version, about = "Risk-bounded trajectory planning (LaPlaSS) offline tools")]
@@ -22,6 +25,10 @@ enum Command {
     Plan(plan::PlanArgs),
     /// Collision probability of a Gaussian N(mean, cov) with an ellipsoid.
     Risk(risk::RiskArgs),
+    /// Train the learned dynamics (state and control VAEs, latent linear map) on flight logs.
+    Train(train::TrainArgs),
+    /// Evaluate a trained model against the baselines on the test split.
+    EvalModel(eval_model::EvalArgs),
     /// Run the paper's experiments.
     Bench(bench::BenchArgs),
 }
@@ -31,6 +38,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Plan(args) => plan::run(args),
         Command::Risk(args) => risk::run(args).map(|()| std::process::ExitCode::SUCCESS),
+        Command::Train(args) => train::run(args).map(|()| std::process::ExitCode::SUCCESS),
+        Command::EvalModel(args) => eval_model::run(args).map(|()| std::process::ExitCode::SUCCESS),
         Command::Bench(args) => bench::run(args).map(|()| std::process::ExitCode::SUCCESS),
     };
     match result {

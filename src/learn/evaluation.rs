@@ -1,0 +1,130 @@
+//! What `laplass eval-model` measures, and the noise calibration training ends with.
+//!
+//! - Prediction errors of the accurate model and the latent linear model next to the two
+//!   baselines of [`super::baselines`], fitted on the same train split, at the same model
+//!   step, on the test split at 1, 10 and 50 model steps.
+//! - Calibration: from each start, many sampled predictions of the position `k` steps ahead;
+//!   a Gaussian fitted to them defines the predicted 90 % region (Mahalanobis distance below
+//!   the chi-square quantile with 3 degrees of freedom); the share of true positions inside
+//!   is what a well-calibrated model gets to 90 %. The position, because that is what the
+//!   validator's flow tube is fitted to and what obstacles are checked against.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::baselines::{evaluate, Arx, BaselineError, ConstantVelocity, HORIZONS};
+use super::dataset::{Dataset, Split};
+use super::model::{AccuratePredictor, Calibration, Evaluation, LearnedModel, LinearPredictor};
+
+/// Chi-square quantile, 3 degrees of freedom, probability 0.9.
+const CHI2_3_090: f64 = 6.251_388_631_170_325;
+/// Sampled predictions per start.
+const SAMPLES_PER_START: usize = 100;
+/// Starts used at most (evenly spread over the split), bounding the cost of one calibration.
+const MAX_STARTS: usize = 600;
+
+/// Share of true positions `steps` model steps ahead inside the predicted 90 % region, on
+/// `split` of `data` (already at the model's step).
+pub fn calibration(
+    model: &LearnedModel,
+    data: &Dataset,
+    split: Split,
+    steps: usize,
+    seed: u64,
+) -> Result<Calibration, BaselineError> {
+    let layout = model.layout();
+    let mut starts: Vec<(Vec<f64>, Vec<[f64; 4]>, [f64; 3])> = Vec::new();
+    for seg in data.segments(split) {
+        let n = seg.samples.len();
+        for t in 0..n.saturating_sub(steps) {
+            let controls = seg.samples[t..t + steps].iter().map(|s| s.control()).collect();
+            let truth = layout.position(&layout.state(&seg.samples[t + steps]));
+            starts.push((layout.state(&seg.samples[t]), controls, truth));
+        }
+    }
+    if starts.is_empty() {
+        return Err(BaselineError::NoStarts { split, horizon: steps });
+    }
+    let stride = starts.len().div_ceil(MAX_STARTS);
+    let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
+    let x0s: Vec<&[f64]> = starts
+        .iter()
+        .flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START))
+        .collect();
+    let us: Vec<&[[f64; 4]]> = starts
+        .iter()
+        .flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START))
+        .collect();
+    let pos = model.sample_positions(&x0s, &us, seed);
+    let per_row = (steps + 1) * 3;
+    let mut inside = 0;
+    for (i, (_, _, truth)) in starts.iter().enumerate() {
+        let end = |j: usize| {
+            let o = (i * SAMPLES_PER_START + j) * per_row + steps * 3;
+            Vector3::new(pos[o], pos[o + 1], pos[o + 2])
+        };
+        let mean = (0..SAMPLES_PER_START).map(end).sum::<Vector3<f64>>() / SAMPLES_PER_START as f64;
+        let mut cov = Matrix3::zeros();
+        for j in 0..SAMPLES_PER_START {
+            let d = end(j) - mean;
+            cov += d * d.transpose();
+        }
+        cov /= (SAMPLES_PER_START - 1) as f64;
+        let d = Vector3::from(*truth) - mean;
+        // a degenerate spread holds nothing but its mean: count it as outside
+        if let Some(ch) = cov.cholesky() {
+            if d.dot(&ch.solve(&d)) <= CHI2_3_090 {
+                inside += 1;
+            }
+        }
+    }
+    Ok(Calibration {
+        steps,
+        level: 0.9,
+        share: inside as f64 / starts.len() as f64,
+        starts: starts.len(),
+        samples_per_start: SAMPLES_PER_START,
+    })
+}
+
+/// The noise scale that makes the 1-step 90 % region hold 90 % of the validation positions:
+/// bisection on its logarithm between 1e-3 and 1e3 (the share grows with the scale; the same
+/// draws are used at every trial, so it grows monotonically).
+pub fn fit_noise_scale(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<f64, BaselineError> {
+    let (mut lo, mut hi) = (1e-3f64.ln(), 1e3f64.ln());
+    let share = |model: &mut LearnedModel, log_s: f64| -> Result<f64, BaselineError> {
+        model.meta.noise_scale = log_s.exp();
+        Ok(calibration(model, data, Split::Validation, 1, seed)?.share)
+    };
+    if share(model, hi)? < 0.9 {
+        return Ok(hi.exp());
+    }
+    for _ in 0..12 {
+        let mid = 0.5 * (lo + hi);
+        if share(model, mid)? < 0.9 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    model.meta.noise_scale = hi.exp();
+    Ok(hi.exp())
+}
+
+/// Everything `laplass eval-model` reports, on the test split of `data` (the 10 ms dataset,
+/// built with the model's dataset settings).
+pub fn evaluate_model(model: &LearnedModel, data: &Dataset, seed: u64) -> Result<Evaluation, BaselineError> {
+    let coarse = data.with_model_step(model.meta.grid_steps_per_step);
+    let layout = model.layout();
+    let arx = Arx::fit(&coarse, layout, Arx::DEFAULT_RIDGE)?;
+    let cv = ConstantVelocity::new(layout, coarse.dt_s());
+    Ok(Evaluation {
+        accurate: evaluate(&AccuratePredictor(model), &coarse, Split::Test, &HORIZONS)?,
+        latent_linear: evaluate(&LinearPredictor(model), &coarse, Split::Test, &HORIZONS)?,
+        arx: evaluate(&arx, &coarse, Split::Test, &HORIZONS)?,
+        constant_velocity: evaluate(&cv, &coarse, Split::Test, &HORIZONS)?,
+        calibration: [1, 10]
+            .into_iter()
+            .map(|k| calibration(model, &coarse, Split::Test, k, seed))
+            .collect::<Result<_, _>>()?,
+    })
+}

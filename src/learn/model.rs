@@ -1,0 +1,486 @@
+//! A trained model on disk and in memory: `models/NAME/` holds
+//!
+//! - `accurate.safetensors`: the state and control VAEs and the latent dynamics
+//!   ([`AccurateNetworks`]), in the safetensors format tch's `VarStore` reads;
+//! - `latent_linear.safetensors`: the latent linear map `A, B, c` ([`LatentLinear`]);
+//! - `metadata.msgpack`: [`ModelMetadata`] with rmp-serde: dimensions, normalisation, the data
+//!   and settings used, the calibration of the noise and the evaluation metrics.
+//!
+//! [`LearnedModel`] runs the networks without gradients, batched: deterministic rollouts (the
+//! mean prediction, for evaluation and the planner's decoding) and sampled ones (for the
+//! validator and the calibration). The device is the first CUDA GPU when libtorch finds one,
+//! else the CPU.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
+use serde::{Deserialize, Serialize};
+use tch::{nn, Device, Kind, Tensor};
+
+use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
+use super::dataset::{DatasetConfig, Normalization, StateLayout, CONTROL_DIM};
+use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
+use crate::model::sample_seed;
+
+/// Bumped when the files change incompatibly.
+pub const FORMAT_VERSION: u32 = 1;
+pub const ACCURATE_FILE: &str = "accurate.safetensors";
+pub const LINEAR_FILE: &str = "latent_linear.safetensors";
+pub const METADATA_FILE: &str = "metadata.msgpack";
+
+/// Everything about a model that is not a weight.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ModelMetadata {
+    pub format_version: u32,
+    pub architecture: Architecture,
+    pub layout: StateLayout,
+    /// Train-split statistics the networks' inputs and outputs are normalised with.
+    pub normalization: Normalization,
+    /// Model time step [s] (the dataset's grid step times `grid_steps_per_step`).
+    pub dt_s: f64,
+    pub grid_steps_per_step: usize,
+    /// Multiplies every latent standard deviation when sampling, fitted on the validation
+    /// split so that the 90 % region of the 1-step prediction holds 90 % of next states.
+    pub noise_scale: f64,
+    /// Per-channel range of the train states (physical units): the region the model knows.
+    pub state_min: Vec<f64>,
+    pub state_max: Vec<f64>,
+    /// Per-rotor range of the train controls [rpm]: the rotor speeds the model has seen.
+    pub control_min: Vec<f64>,
+    pub control_max: Vec<f64>,
+    pub data: DataRecord,
+    pub settings: super::train::TrainSettings,
+    pub training: TrainingRecord,
+    pub evaluation: Option<Evaluation>,
+}
+
+/// Which data a model was trained on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DataRecord {
+    /// The flight directories as given on the command line.
+    pub flights: Vec<PathBuf>,
+    pub dataset: DatasetConfig,
+    /// Samples (model steps, all phases) per split: train, validation, test.
+    pub samples: [usize; 3],
+}
+
+/// How training went.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainingRecord {
+    pub epochs_run: usize,
+    pub best_epoch: usize,
+    /// Validation prediction loss (normalised MSE) of the kept weights.
+    pub best_validation_loss: f64,
+    pub linear_validation_loss: f64,
+    /// Whether the operator stopped it before the last epoch.
+    pub stopped_early: bool,
+    pub seconds: f64,
+    pub device: String,
+    /// Per epoch: (train loss, validation prediction loss).
+    pub history: Vec<(f64, f64)>,
+}
+
+/// Test-split metrics, as `laplass eval-model` reports them.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Evaluation {
+    pub accurate: ModelEvaluation,
+    pub latent_linear: ModelEvaluation,
+    pub arx: ModelEvaluation,
+    pub constant_velocity: ModelEvaluation,
+    pub calibration: Vec<Calibration>,
+}
+
+/// Share of true states inside the model's predicted region.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Calibration {
+    pub steps: usize,
+    /// Nominal probability of the region (0.9).
+    pub level: f64,
+    /// Observed share of true positions inside it.
+    pub share: f64,
+    pub starts: usize,
+    pub samples_per_start: usize,
+}
+
+/// Why a model could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("{}: no such model directory; train one with `laplass train --data DIR --out {}`, or pass the committed models/blackbird-full", .0.display(), .0.display())]
+    Missing(PathBuf),
+    #[error("{}: {message}", .path.display())]
+    File { path: PathBuf, message: String },
+}
+
+fn file_error(path: &Path, message: impl std::fmt::Display) -> ModelError {
+    ModelError::File {
+        path: path.to_owned(),
+        message: message.to_string(),
+    }
+}
+
+/// The device libtorch computes on: a GPU when it finds one.
+pub fn default_device() -> Device {
+    Device::cuda_if_available()
+}
+
+/// The networks, their variable stores and the device.
+pub(crate) struct Networks {
+    pub accurate_vs: nn::VarStore,
+    pub linear_vs: nn::VarStore,
+    pub accurate: AccurateNetworks,
+    pub linear: LatentLinear,
+}
+
+impl Networks {
+    pub fn new(a: &Architecture, device: Device) -> Networks {
+        let accurate_vs = nn::VarStore::new(device);
+        let linear_vs = nn::VarStore::new(device);
+        let accurate = AccurateNetworks::new(accurate_vs.root(), a);
+        let linear = LatentLinear::new(linear_vs.root() / "latent_linear", a);
+        Networks {
+            accurate_vs,
+            linear_vs,
+            accurate,
+            linear,
+        }
+    }
+
+    pub fn device(&self) -> Device {
+        self.accurate_vs.device()
+    }
+}
+
+/// A trained model, ready to predict and sample.
+pub struct LearnedModel {
+    pub meta: ModelMetadata,
+    /// tch tensors are `Send` but not `Sync`; the validator's model trait is shared between
+    /// threads, so calls take turns (each call is one batched computation anyway).
+    nets: Mutex<Networks>,
+}
+
+impl std::fmt::Debug for LearnedModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnedModel")
+            .field("meta", &self.meta)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Which latent step a rollout uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dynamics {
+    /// The accurate model's residual network.
+    Accurate,
+    /// The planner's latent linear map.
+    Linear,
+}
+
+impl LearnedModel {
+    pub(crate) fn from_parts(meta: ModelMetadata, nets: Networks) -> LearnedModel {
+        LearnedModel {
+            meta,
+            nets: Mutex::new(nets),
+        }
+    }
+
+    /// Reads `dir` (see the module docs) onto [`default_device`].
+    pub fn load(dir: &Path) -> Result<LearnedModel, ModelError> {
+        if !dir.is_dir() {
+            return Err(ModelError::Missing(dir.to_owned()));
+        }
+        let meta_path = dir.join(METADATA_FILE);
+        let bytes = std::fs::read(&meta_path).map_err(|e| file_error(&meta_path, e))?;
+        let meta: ModelMetadata = rmp_serde::from_slice(&bytes).map_err(|e| {
+            file_error(
+                &meta_path,
+                format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"),
+            )
+        })?;
+        if meta.format_version != FORMAT_VERSION {
+            return Err(file_error(
+                &meta_path,
+                format!(
+                    "model format version {} but this laplass reads version {FORMAT_VERSION}; retrain the model with this version's `laplass train`",
+                    meta.format_version
+                ),
+            ));
+        }
+        let mut nets = Networks::new(&meta.architecture, default_device());
+        for (vs, name) in [
+            (&mut nets.accurate_vs, ACCURATE_FILE),
+            (&mut nets.linear_vs, LINEAR_FILE),
+        ] {
+            let path = dir.join(name);
+            vs.load(&path).map_err(|e| {
+                file_error(&path, format!("cannot load the weights ({e}); the directory must be written by `laplass train` with the same architecture as its metadata"))
+            })?;
+        }
+        Ok(LearnedModel::from_parts(meta, nets))
+    }
+
+    /// Writes the model into `dir`, all or nothing: the files go to a sibling temporary
+    /// directory first, which then replaces `dir`.
+    pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
+        save_parts(&self.meta, &self.nets.lock().unwrap(), dir)
+    }
+
+    pub fn layout(&self) -> StateLayout {
+        self.meta.layout
+    }
+
+    pub fn state_dim(&self) -> usize {
+        self.meta.architecture.state_dim
+    }
+
+    pub(crate) fn with_networks<T>(&self, f: impl FnOnce(&Networks) -> T) -> T {
+        let nets = self.nets.lock().unwrap_or_else(|e| e.into_inner());
+        tch::no_grad(|| f(&nets))
+    }
+
+    /// Normalised rows as a `[rows, dim]` tensor on `device`.
+    fn tensor(rows: &[Vec<f64>], dim: usize, device: Device) -> Tensor {
+        let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().map(|&v| v as f32)).collect();
+        Tensor::from_slice(&flat)
+            .view([rows.len() as i64, dim as i64])
+            .to_device(device)
+    }
+
+    fn states_tensor(&self, xs: &[&[f64]], device: Device) -> Tensor {
+        let n = &self.meta.normalization;
+        let rows: Vec<Vec<f64>> = xs.iter().map(|x| n.normalize_state(x)).collect();
+        Self::tensor(&rows, self.state_dim(), device)
+    }
+
+    /// `[rows, steps, 4]` normalised controls.
+    fn controls_tensor(&self, us: &[&[[f64; 4]]], device: Device) -> Tensor {
+        let n = &self.meta.normalization;
+        let steps = us.first().map_or(0, |u| u.len());
+        let rows: Vec<Vec<f64>> = us
+            .iter()
+            .flat_map(|u| u.iter().map(|u| n.normalize_control(u)))
+            .collect();
+        Self::tensor(&rows, CONTROL_DIM, device).view([us.len() as i64, steps as i64, CONTROL_DIM as i64])
+    }
+
+    /// Physical states from a `[..., state_dim]` tensor of normalised ones, as rows.
+    fn rows(&self, x: &Tensor) -> Vec<Vec<f64>> {
+        let d = self.state_dim();
+        let flat: Vec<f32> = Vec::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))
+            .expect("a float tensor");
+        let n = &self.meta.normalization;
+        flat.chunks(d)
+            .map(|c| n.denormalize_state(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>()))
+            .collect()
+    }
+
+    /// Mean predictions: every start encoded to its latent mean, controls to theirs, rolled
+    /// with `dynamics`, decoded. All starts must have the same number of controls. Returns,
+    /// per start, the states after each control (physical units).
+    pub fn predict(&self, x0s: &[&[f64]], controls: &[&[[f64; 4]]], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
+        if x0s.is_empty() {
+            return Vec::new();
+        }
+        let steps = controls[0].len();
+        assert!(controls.iter().all(|u| u.len() == steps), "every start needs the same number of controls");
+        let x = self.with_networks(|nets| {
+            let dev = nets.device();
+            let (z0, _) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
+            let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
+            let z = latent_rollout(nets, dynamics, &z0, &mu_u);
+            nets.accurate.state.decode(&z.narrow(1, 1, steps as i64))
+        });
+        let rows = self.rows(&x);
+        rows.chunks(steps.max(1)).map(|c| c.to_vec()).collect()
+    }
+
+    /// Sampled rollouts, the accurate model as the validator sees it: row `r` starts from
+    /// `x0s[r]` with controls `controls[r]` (or `controls[0]` for every row when only one
+    /// sequence is given, encoded once), its start latent drawn from the state encoder's
+    /// distribution and each control latent from the control encoder's, with standard
+    /// deviations times [`ModelMetadata::noise_scale`]. The draws of row `r` come from
+    /// `sample_seed(seed, r)`, so a row does not depend on the batch it is in. Returns the
+    /// positions of every step including the start, `[row][step][3]` flattened.
+    pub fn sample_positions(&self, x0s: &[&[f64]], controls: &[&[[f64; 4]]], seed: u64) -> Vec<f64> {
+        let rows = x0s.len();
+        let steps = controls.first().map_or(0, |u| u.len());
+        let a = self.meta.architecture;
+        let (nz, nu) = (a.latent_state, a.latent_control);
+        // one stream per row: the start latent first, then each step's control latent
+        let per_row = nz + steps * nu;
+        let mut eps = vec![0f32; rows * per_row];
+        use rayon::prelude::*;
+        eps.par_chunks_mut(per_row.max(1)).enumerate().for_each(|(r, chunk)| {
+            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, r as u64));
+            for v in chunk {
+                *v = StandardNormal.sample(&mut rng);
+            }
+        });
+        let scale = self.meta.noise_scale;
+        let positions = self.with_networks(|nets| {
+            let dev = nets.device();
+            let eps = Tensor::from_slice(&eps).view([rows as i64, per_row as i64]).to_device(dev);
+            let eps_x = eps.narrow(1, 0, nz as i64);
+            let eps_u = eps.narrow(1, nz as i64, (steps * nu) as i64).view([rows as i64, steps as i64, nu as i64]);
+            let (mu_x, lv_x) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
+            let z0 = reparameterise(&mu_x, &lv_x, &eps_x, scale);
+            let (mu_u, lv_u) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
+            let zu = reparameterise(&mu_u, &lv_u, &eps_u, scale);
+            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu);
+            let x = nets.accurate.state.decode(&z);
+            // positions are the first three channels of both layouts
+            let n = &self.meta.normalization;
+            let mean = Tensor::from_slice(&n.state_mean[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
+            let std = Tensor::from_slice(&n.state_std[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
+            (x.narrow(-1, 0, 3) * std + mean).to_device(Device::Cpu)
+        });
+        let flat: Vec<f32> = Vec::try_from(positions.flatten(0, -1)).expect("a float tensor");
+        flat.into_iter().map(f64::from).collect()
+    }
+
+    /// Latent means of states (for the planner's encoding of the problem).
+    pub fn encode_states(&self, xs: &[&[f64]]) -> Vec<Vec<f64>> {
+        self.encode_with(xs.len(), |nets, dev| nets.accurate.state.encode(&self.states_tensor(xs, dev)).0)
+    }
+
+    /// Latent means of controls.
+    pub fn encode_controls(&self, us: &[[f64; 4]]) -> Vec<Vec<f64>> {
+        let seq = [us];
+        self.encode_with(us.len(), |nets, dev| {
+            nets.accurate.control.encode(&self.controls_tensor(&seq, dev)).0.squeeze_dim(0)
+        })
+    }
+
+    fn encode_with(&self, n: usize, f: impl FnOnce(&Networks, Device) -> Tensor) -> Vec<Vec<f64>> {
+        let z = self.with_networks(|nets| f(nets, nets.device()).to_device(Device::Cpu));
+        let flat: Vec<f32> = Vec::try_from(z.flatten(0, -1)).expect("a float tensor");
+        let d = flat.len() / n.max(1);
+        flat.chunks(d.max(1)).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+    }
+
+    /// Decodes latent controls to rotor speeds [rpm].
+    pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<[f64; 4]> {
+        let nu = self.meta.architecture.latent_control;
+        let z = Self::tensor(zs, nu, Device::Cpu);
+        let u = self.with_networks(|nets| nets.accurate.control.decode(&z.to_device(nets.device())).to_device(Device::Cpu));
+        let flat: Vec<f32> = Vec::try_from(u.flatten(0, -1)).expect("a float tensor");
+        let n = &self.meta.normalization;
+        flat.chunks(CONTROL_DIM)
+            .map(|c| {
+                let v = n.denormalize_control(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>());
+                [v[0], v[1], v[2], v[3]]
+            })
+            .collect()
+    }
+
+    /// Decodes latent states to physical states.
+    pub fn decode_states(&self, zs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let nz = self.meta.architecture.latent_state;
+        let z = Self::tensor(zs, nz, Device::Cpu);
+        let x = self.with_networks(|nets| nets.accurate.state.decode(&z.to_device(nets.device())));
+        self.rows(&x)
+    }
+
+    /// The latent linear map as `(A, B, c)` row-major.
+    pub fn linear_map(&self) -> (Vec<Vec<f64>>, Vec<Vec<f64>>, Vec<f64>) {
+        self.with_networks(|nets| {
+            let m = |t: &Tensor| -> Vec<Vec<f64>> {
+                let rows = t.size()[0] as usize;
+                let flat: Vec<f32> = Vec::try_from(t.to_device(Device::Cpu).flatten(0, -1)).unwrap();
+                flat.chunks(flat.len() / rows).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+            };
+            let c: Vec<f32> = Vec::try_from(nets.linear.c.to_device(Device::Cpu)).unwrap();
+            (m(&nets.linear.a), m(&nets.linear.b), c.into_iter().map(f64::from).collect())
+        })
+    }
+}
+
+/// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls),
+/// returning `[rows, steps + 1, nz]` with the start first.
+pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, zu: &Tensor) -> Tensor {
+    let steps = zu.size()[1];
+    let rows = z0.size()[0];
+    let mut zs = vec![z0.shallow_clone()];
+    for k in 0..steps {
+        let u = zu.select(1, k).expand([rows, zu.size()[2]], false);
+        let z = zs.last().unwrap();
+        let next = match dynamics {
+            Dynamics::Accurate => nets.accurate.dynamics.step(z, &u),
+            Dynamics::Linear => nets.linear.step(z, &u),
+        };
+        zs.push(next);
+    }
+    Tensor::stack(&zs, 1)
+}
+
+pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> Result<(), ModelError> {
+    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| file_error(parent, e))?;
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
+    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).map_err(|e| file_error(&tmp, e))?;
+    let write = || -> Result<(), ModelError> {
+        nets.accurate_vs.save(tmp.join(ACCURATE_FILE)).map_err(|e| file_error(&tmp.join(ACCURATE_FILE), e))?;
+        nets.linear_vs.save(tmp.join(LINEAR_FILE)).map_err(|e| file_error(&tmp.join(LINEAR_FILE), e))?;
+        let bytes = rmp_serde::to_vec_named(meta).map_err(|e| file_error(&tmp.join(METADATA_FILE), e))?;
+        std::fs::write(tmp.join(METADATA_FILE), bytes).map_err(|e| file_error(&tmp.join(METADATA_FILE), e))?;
+        if dir.exists() {
+            std::fs::remove_dir_all(dir).map_err(|e| file_error(dir, e))?;
+        }
+        std::fs::rename(&tmp, dir).map_err(|e| file_error(dir, e))
+    };
+    let result = write();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+/// The accurate model as a [`Predictor`] (mean rollouts).
+pub struct AccuratePredictor<'a>(pub &'a LearnedModel);
+/// The latent linear model as a [`Predictor`].
+pub struct LinearPredictor<'a>(pub &'a LearnedModel);
+
+fn batch_rollout(model: &LearnedModel, starts: &[RolloutStart<'_>], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
+    // chunks bound the memory of one pass (rows x steps x width floats)
+    let mut out = Vec::with_capacity(starts.len());
+    for chunk in starts.chunks(4096) {
+        let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
+        let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
+        out.extend(model.predict(&x0s, &us, dynamics));
+    }
+    out
+}
+
+impl Predictor for AccuratePredictor<'_> {
+    fn name(&self) -> String {
+        "accurate_vae".into()
+    }
+    fn layout(&self) -> StateLayout {
+        self.0.layout()
+    }
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
+        self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
+    }
+    fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
+        batch_rollout(self.0, starts, Dynamics::Accurate)
+    }
+}
+
+impl Predictor for LinearPredictor<'_> {
+    fn name(&self) -> String {
+        "latent_linear".into()
+    }
+    fn layout(&self) -> StateLayout {
+        self.0.layout()
+    }
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
+        self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
+    }
+    fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
+        batch_rollout(self.0, starts, Dynamics::Linear)
+    }
+}

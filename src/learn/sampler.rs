@@ -1,0 +1,139 @@
+//! The learned model as the validator's [`StochasticModel`]: 10^4 trajectories in one batched
+//! pass (see [`LearnedModel::sample_positions`] for how the draws are made).
+
+use nalgebra::DVector;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+use super::dataset::CONTROL_DIM;
+use super::model::LearnedModel;
+use crate::model::{sample_seed, Samples, StartDistribution, StochasticModel};
+
+/// Keeps the start-state draws apart from the latent draws made with the same seed.
+const START_STREAM: u64 = 0x5354_4152_54;
+
+impl StochasticModel for LearnedModel {
+    fn state_dim(&self) -> usize {
+        self.meta.architecture.state_dim
+    }
+
+    fn control_dim(&self) -> usize {
+        CONTROL_DIM
+    }
+
+    fn position_dim(&self) -> usize {
+        3
+    }
+
+    fn sample(&self, start: &StartDistribution, controls: &[DVector<f64>], count: usize, seed: u64) -> Samples {
+        let StartDistribution::Uniform { mean, halfwidth } = start;
+        let starts: Vec<Vec<f64>> = (0..count)
+            .map(|i| {
+                if halfwidth.iter().all(|&h| h == 0.0) {
+                    return mean.as_slice().to_vec();
+                }
+                let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed ^ START_STREAM, i as u64));
+                mean.iter()
+                    .zip(halfwidth.iter())
+                    .map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m })
+                    .collect()
+            })
+            .collect();
+        let us: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
+        let data = self.sample_positions(&x0s, &[us.as_slice()], seed);
+        Samples {
+            count,
+            steps: controls.len() + 1,
+            dim: 3,
+            data,
+        }
+    }
+}
+
+/// What `laplass bench sampler` measures: the validator's sampling of the learned model, and
+/// the machine's own matrix-multiply rate in the same run, so the two can be compared as a
+/// ratio.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SamplerBench {
+    pub samples: usize,
+    pub steps: usize,
+    pub repeats: usize,
+    pub threads: i32,
+    pub device: String,
+    /// Median wall time of one `sample` call [s].
+    pub sample_median_s: f64,
+    pub trajectory_steps_per_s: f64,
+    /// Network multiply-adds of one trajectory step (latent dynamics + state decoder).
+    pub macs_per_step: usize,
+    /// `2 * macs * samples * steps / time`.
+    pub achieved_gflops: f64,
+    /// Median rate of a 1024^3 f32 matmul (the machine's dense peak through libtorch).
+    pub matmul_gflops: f64,
+    /// Median rate of the network's own layer shape, `[samples, width] x [width, width]`.
+    pub layer_matmul_gflops: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median seconds of `f` over `repeats` calls after one warm-up call.
+fn time_median(repeats: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    median(
+        (0..repeats.max(1))
+            .map(|_| {
+                let t = std::time::Instant::now();
+                f();
+                t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+/// Times `samples` trajectories of `steps` steps from the train-mean state with the
+/// train-mean rotor speeds (values do not change the work), `repeats` times.
+pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats: usize) -> SamplerBench {
+    let n = &model.meta.normalization;
+    let mut x0 = n.state_mean.clone();
+    if model.layout() == super::dataset::StateLayout::Full {
+        let q = &mut x0[6..10];
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-9);
+        q.iter_mut().for_each(|v| *v /= norm);
+    }
+    let start = StartDistribution::Uniform {
+        halfwidth: DVector::zeros(x0.len()),
+        mean: DVector::from_vec(x0),
+    };
+    let controls = vec![DVector::from_column_slice(&n.control_mean); steps];
+    let mut seed = 0;
+    let t = time_median(repeats, || {
+        seed += 1;
+        std::hint::black_box(model.sample(&start, &controls, samples, seed));
+    });
+    let macs = model.meta.architecture.sampling_macs_per_step();
+    let matmul = |m: i64, k: i64, n: i64| {
+        let a = tch::Tensor::randn([m, k], (tch::Kind::Float, tch::Device::Cpu));
+        let b = tch::Tensor::randn([k, n], (tch::Kind::Float, tch::Device::Cpu));
+        let t = time_median(repeats, || {
+            let _ = std::hint::black_box(a.matmul(&b));
+        });
+        2.0 * (m * k * n) as f64 / t / 1e9
+    };
+    let w = model.meta.architecture.width as i64;
+    SamplerBench {
+        samples,
+        steps,
+        repeats,
+        threads: tch::get_num_threads(),
+        device: format!("{:?}", super::model::default_device()),
+        sample_median_s: t,
+        trajectory_steps_per_s: (samples * steps) as f64 / t,
+        macs_per_step: macs,
+        achieved_gflops: 2.0 * (macs * samples * steps) as f64 / t / 1e9,
+        matmul_gflops: matmul(1024, 1024, 1024),
+        layer_matmul_gflops: matmul(samples as i64, w, w),
+    }
+}
