@@ -200,9 +200,50 @@ impl FaultyLink {
     }
 }
 
+/// A scheduled link cut: nothing gets through in either direction for `for_us`, starting
+/// `after_us` after [`LinkCut::trigger`] (the runner triggers it when the vehicle first enters
+/// offboard, so a test cuts the link mid-flight however long the ground station took to get
+/// there). Clock-free like [`FaultyLink`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LinkCut {
+    pub after_us: u64,
+    pub for_us: u64,
+    /// When the cut starts (set by the trigger).
+    pub start_us: Option<u64>,
+    /// Frames dropped by the cut, vehicle to ground station and back.
+    pub dropped_out: u64,
+    pub dropped_in: u64,
+}
+
+impl LinkCut {
+    pub fn new(after_us: u64, for_us: u64) -> Self {
+        LinkCut { after_us, for_us, ..Default::default() }
+    }
+
+    /// Starts the countdown at `now_us`; later calls change nothing.
+    pub fn trigger(&mut self, now_us: u64) {
+        self.start_us.get_or_insert(now_us + self.after_us);
+    }
+
+    /// Whether the link is cut at `now_us`.
+    pub fn is_cut(&self, now_us: u64) -> bool {
+        self.start_us.is_some_and(|s| now_us >= s && now_us < s + self.for_us)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cut_window_follows_the_trigger() {
+        let mut c = LinkCut::new(1_000, 5_000);
+        assert!(!c.is_cut(0), "not triggered yet");
+        c.trigger(10_000);
+        c.trigger(20_000);
+        assert_eq!(c.start_us, Some(11_000));
+        assert!(!c.is_cut(10_999) && c.is_cut(11_000) && c.is_cut(15_999) && !c.is_cut(16_000));
+    }
 
     /// Sends `n` numbered frames 1 ms apart and returns the numbers in arrival order.
     fn run(config: FaultConfig, seed: u64, n: u32) -> (Vec<u32>, FaultStats) {

@@ -113,6 +113,21 @@ struct ReplayArgs {
     /// Seed for the link faults and the --sim process noise (same seed, same run).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Cut the link completely (both directions) this many seconds after the vehicle first
+    /// enters offboard, for --cut-for seconds.
+    #[arg(long, value_name = "SECONDS", requires = "cut_for")]
+    cut_after_offboard: Option<f64>,
+    /// How long the --cut-after-offboard cut lasts.
+    #[arg(long, value_name = "SECONDS", requires = "cut_after_offboard")]
+    cut_for: Option<f64>,
+    /// Refuse every arming command (MAV_RESULT_DENIED, STATUSTEXT with REASON), as a vehicle
+    /// failing its pre-arm checks does.
+    #[arg(long, value_name = "REASON")]
+    deny_arming: Option<String>,
+    /// With --sim: start at rest, level, at this NED position (metres, N,E,D) instead of the
+    /// logged one; only the log's heading is kept.
+    #[arg(long, value_name = "N,E,D", value_delimiter = ',', num_args = 3, allow_negative_numbers = true, requires = "sim")]
+    place: Option<Vec<f64>>,
     /// Which frames the faults hit.
     #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
     fault_direction: FaultDirection,
@@ -196,6 +211,13 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         delay_ms: args.delay_ms,
     };
     faults.validate().map_err(anyhow::Error::msg)?;
+    let cut = match (args.cut_after_offboard, args.cut_for) {
+        (Some(a), Some(f)) => {
+            anyhow::ensure!(a >= 0.0 && f > 0.0 && a.is_finite() && f.is_finite(), "--cut-after-offboard must be >= 0 and --cut-for > 0 seconds, got {a} and {f}");
+            Some(sitl_replay::link::LinkCut::new((a * 1e6) as u64, (f * 1e6) as u64))
+        }
+        _ => None,
+    };
 
     let dir = blackbird::find_flight_dir(&log)?;
     let flight = blackbird::load_flight(&dir)?;
@@ -238,7 +260,8 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let source = if args.sim {
-        let v = SimVehicle::from_log(&flight, args.start_at, args.ground_z, args.noise, args.seed, args.speed)?;
+        let place = args.place.as_ref().map(|p| [p[0], p[1], p[2]]);
+        let v = SimVehicle::from_log_placed(&flight, args.start_at, place, args.ground_z, args.noise, args.seed, args.speed)?;
         let s = v.start();
         info!(
             "simulating from {:.3} s into the log: position {:?}, {}",
@@ -267,6 +290,8 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         tlog: Some(tlog),
         system_id: args.system_id,
         component_id: args.component_id,
+        deny_arming: args.deny_arming.clone(),
+        cut,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

@@ -9,7 +9,7 @@
 //! the fault model and the tlog need the raw bytes of each frame.
 
 use crate::autopilot::{Action, Autopilot, AutopilotConfig, Mode, VehicleView};
-use crate::link::{FaultConfig, FaultyLink};
+use crate::link::{FaultConfig, FaultyLink, LinkCut};
 use crate::mission_file::{MissionGeometry, Monitor, MonitorEvent};
 use crate::quadrotor::QuadrotorParams;
 use crate::replay::{Event, Schedule, Stream};
@@ -104,6 +104,10 @@ pub struct RunConfig {
     pub mission: Option<MissionGeometry>,
     /// Simulated seconds after which `--sim` ends (None: until interrupted).
     pub duration_s: Option<f64>,
+    /// Refuse arming with this reason (`--deny-arming`).
+    pub deny_arming: Option<String>,
+    /// Cut the link completely for a while once the vehicle first enters offboard.
+    pub cut: Option<LinkCut>,
 }
 
 fn unix_us() -> u64 {
@@ -318,7 +322,9 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         armed: armed0,
         mode: mode0,
         t0_us: 0,
+        deny_arming: cfg.deny_arming.clone(),
     });
+    let mut cut = cfg.cut;
     let mut tracker = Tracker {
         path: Vec::new(),
         every_us: 100_000,
@@ -382,6 +388,12 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         }
 
         // 2. What arrived, through the autopilot.
+        if let Some(c) = &mut cut {
+            if ap.mode() == Mode::Offboard && c.start_us.is_none() {
+                c.trigger(now);
+                info!("link cut scheduled: {:.1} s from now, for {:.1} s", c.after_us as f64 * 1e-6, c.for_us as f64 * 1e-6);
+            }
+        }
         let mut actions = Vec::new();
         for data in in_link.poll(now) {
             for (header, msg) in inbox.handle(&data)? {
@@ -444,7 +456,10 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
             let mut frame = Vec::with_capacity(300);
             mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
             *sent.entry(msg.message_name()).or_default() += 1;
-            out_link.submit(now, frame);
+            match &mut cut {
+                Some(c) if c.is_cut(now) => c.dropped_out += 1,
+                _ => out_link.submit(now, frame),
+            }
         }
         for frame in out_link.poll(now) {
             unsent += send(&socket, peer, &frame).await;
@@ -479,7 +494,11 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                     if peers.insert(from) {
                         info!("ground station at {from}");
                     }
-                    in_link.submit(now_us(), buf[..n].to_vec());
+                    let t = now_us();
+                    match &mut cut {
+                        Some(c) if c.is_cut(t) => c.dropped_in += 1,
+                        _ => in_link.submit(t, buf[..n].to_vec()),
+                    }
                 }
                 // ICMP errors from an earlier send can surface here; they say nothing about
                 // what arrives, so keep going.
@@ -532,6 +551,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     summary.link.incoming_faults = (!in_faults.is_clean()).then_some(in_faults);
     summary.link.outgoing = out_link.stats();
     summary.link.incoming = in_link.stats();
+    summary.link.cut = cut;
     summary.autopilot = Some(ap.report());
     summary.path = tracker.path;
     if let Some(m) = &tracker.monitor {

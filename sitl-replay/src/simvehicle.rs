@@ -58,6 +58,24 @@ impl SimVehicle {
     /// as the floor, since the flights start and end on it. `noise` scales
     /// [`ProcessNoise::moderate`] (0: deterministic).
     pub fn from_log(flight: &Flight, start_at_s: f64, ground_z: Option<f64>, noise: f64, seed: u64, speed: f64) -> anyhow::Result<Self> {
+        Self::from_log_placed(flight, start_at_s, None, ground_z, noise, seed, speed)
+    }
+
+    /// [`from_log`](Self::from_log), but with `place` (NED [m]) given the vehicle starts
+    /// there at rest and level, keeping only the log's heading: a ground station's test can
+    /// then put the vehicle where its mission starts.
+    pub fn from_log_placed(
+        flight: &Flight,
+        start_at_s: f64,
+        place: Option<[f64; 3]>,
+        ground_z: Option<f64>,
+        noise: f64,
+        seed: u64,
+        speed: f64,
+    ) -> anyhow::Result<Self> {
+        if let Some(p) = place {
+            anyhow::ensure!(p.iter().all(|c| c.is_finite()), "--place needs three finite numbers N,E,D, got {p:?}");
+        }
         anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be a positive number, got {speed}");
         anyhow::ensure!(noise >= 0.0 && noise.is_finite(), "--noise is a scale of the default process noise and must be >= 0, got {noise}");
         let t = flight.start_us() + (start_at_s * 1e6).round() as i64;
@@ -78,14 +96,18 @@ impl SimVehicle {
             ..SimConfig::default()
         };
         let q = pose.q_body_to_ned;
-        let attitude = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
-        let p = Vector3::from(pose.position_ned);
+        let logged = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+        let (p, attitude, v) = match place {
+            Some(p) => (Vector3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, logged.euler_angles().2), [0.0; 3]),
+            None => (Vector3::from(pose.position_ned), logged, v),
+        };
         let sim = Simulation::from_log_state(cfg, p, attitude, Vector3::from(v));
+        let a = sim.state().attitude;
         let start = SimStart {
             log_time_s: (pose.t_us - flight.start_us()) as f64 * 1e-6,
-            position: pose.position_ned,
+            position: p.into(),
             velocity: v,
-            attitude: q,
+            attitude: [a.w, a.i, a.j, a.k],
             ground_z: Some(floor),
             on_ground: sim.on_ground(),
             seed,
@@ -220,6 +242,28 @@ mod tests {
         let cfg = SimConfig::default();
         let sim = Simulation::from_log_state(cfg, Vector3::new(0.0, 0.0, -1.0), UnitQuaternion::identity(), Vector3::zeros());
         SimVehicle::new(sim, 1.0)
+    }
+
+    #[test]
+    fn placed_vehicle_starts_at_rest_and_level_with_the_log_heading() {
+        let yaw = 0.7f64;
+        // Tilted and moving in the log; the placement keeps only the heading.
+        let q = UnitQuaternion::from_euler_angles(0.2, -0.1, yaw);
+        let poses = (0..100)
+            .map(|i| crate::blackbird::Pose {
+                t_us: i * 10_000,
+                position_ned: [i as f64 * 0.02, 0.0, -1.0],
+                q_body_to_ned: [q.w, q.i, q.j, q.k],
+            })
+            .collect();
+        let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
+        let v = SimVehicle::from_log_placed(&f, 0.0, Some([3.0, -2.0, -2.5]), None, 0.0, 0, 1.0).unwrap();
+        let s = v.sim().state();
+        assert_eq!(s.position, Vector3::new(3.0, -2.0, -2.5));
+        assert_eq!(s.velocity, Vector3::zeros());
+        assert!((s.attitude.euler_angles().2 - yaw).abs() < 1e-9);
+        assert!(!v.start().on_ground && v.start().position == [3.0, -2.0, -2.5]);
+        assert!(SimVehicle::from_log_placed(&f, 0.0, Some([f64::NAN, 0.0, 0.0]), None, 0.0, 0, 1.0).is_err());
     }
 
     #[test]

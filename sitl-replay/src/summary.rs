@@ -136,6 +136,8 @@ pub struct LinkInfo {
     pub incoming_faults: Option<FaultConfig>,
     pub outgoing: FaultStats,
     pub incoming: FaultStats,
+    /// The link cut, when one was asked for (`start_us` None: never triggered).
+    pub cut: Option<crate::link::LinkCut>,
 }
 
 /// The tlog written.

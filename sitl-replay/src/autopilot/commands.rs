@@ -99,6 +99,10 @@ impl Autopilot {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 let arm = p[0] >= 0.5;
                 if arm {
+                    if let (false, Some(reason)) = (self.armed, self.cfg.deny_arming.clone()) {
+                        self.say(now_us, MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Arming denied: {reason}"), out);
+                        return MavResult::MAV_RESULT_DENIED;
+                    }
                     if !self.armed {
                         self.set_armed(now_us, true, v, "command");
                         self.say(now_us, MavSeverity::MAV_SEVERITY_INFO, "Armed by ground station", out);

@@ -136,6 +136,9 @@ pub struct AutopilotConfig {
     pub mode: Mode,
     /// The time origin of the records [µs].
     pub t0_us: u64,
+    /// Refuse every arming command with this reason (a vehicle failing its pre-arm checks),
+    /// so ground stations can be tested against a denial.
+    pub deny_arming: Option<String>,
 }
 
 /// One command and what became of it.

@@ -19,6 +19,7 @@ fn ap() -> Autopilot {
         armed: false,
         mode: Mode::Hold,
         t0_us: 0,
+        deny_arming: None,
     })
 }
 
@@ -228,4 +229,17 @@ fn ftp_gets_a_nak_and_long_texts_are_chunked() {
     let mut out = Vec::new();
     a.say(0, MavSeverity::MAV_SEVERITY_INFO, &"x".repeat(120), &mut out);
     assert_eq!(out.len(), 3);
+}
+
+#[test]
+fn arming_denied_with_the_configured_reason() {
+    let mut a = Autopilot::new(AutopilotConfig { deny_arming: Some("battery too low".into()), ..ap().cfg });
+    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &ground());
+    let acks: Vec<_> = out.iter().filter_map(|x| match x { Action::Send(MavMessage::COMMAND_ACK(k)) => Some(k.result), _ => None }).collect();
+    assert_eq!(acks, vec![MavResult::MAV_RESULT_DENIED]);
+    assert!(!a.armed());
+    assert!(a.report().statustext.iter().any(|s| s.text.contains("battery too low")), "{:?}", a.report().statustext);
+    // Disarming stays allowed: it is the safe direction.
+    let out = a.handle(MS, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7], 0), &ground());
+    assert!(out.iter().any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
 }
