@@ -1,0 +1,33 @@
+//! `laplass-gcs`: the LaPlaSS ground station. It connects to a vehicle over MAVLink, waits
+//! for its state, plans a risk-bounded trajectory from that state, shows the plan to the
+//! operator, and on confirmation flies it in offboard as a stream of position, velocity and
+//! acceleration setpoints while watching the vehicle against the plan's flow tube.
+//!
+//! The protocol logic is pure and tested without sockets (in the spirit of tokio's
+//! mini-redis: connection, frames and commands kept apart):
+//!
+//! | module | what |
+//! |---|---|
+//! | [`link`] | our 1 Hz heartbeat, vehicle discovery, link loss after 3 s and recovery |
+//! | [`command`] | COMMAND_LONG / COMMAND_ACK with timeouts, resends (`confirmation` + 1), IN_PROGRESS |
+//! | [`mission`] | mission upload: MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK |
+//! | [`setpoint`] | the plan as a smooth reference and the setpoint schedule on a fixed grid |
+//! | [`telemetry`] | position, attitude, rotor speeds; SET_MESSAGE_INTERVAL rates; STATUSTEXT |
+//! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D now, latent later) |
+//! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
+//! | [`report`] | the end report (text and JSON) |
+//! | [`connection`] | the thin I/O layer: mavlink's async connection, signing, the tlog |
+//! | [`session`] | the event loop and the mission flow over a connection |
+//! | [`sim`] | `--sim`: starting the `sitl-replay` vehicle on loopback |
+
+pub mod command;
+pub mod connection;
+pub mod link;
+pub mod mission;
+pub mod monitor;
+pub mod planning;
+pub mod report;
+pub mod session;
+pub mod setpoint;
+pub mod sim;
+pub mod telemetry;

@@ -1,0 +1,144 @@
+//! `laplass-gcs --mission FILE`: plan from the vehicle's live state and fly the plan.
+//! See the library documentation (`laplass_gcs`) for the modules.
+
+use anyhow::Context;
+use clap::Parser;
+use laplass_gcs::connection::{read_signing_key, Connection};
+use laplass_gcs::planning::{Planner, RealSpace2d};
+use laplass_gcs::report::Ending;
+use laplass_gcs::session::{Operator, Session, Settings, UploadMode};
+use laplass_gcs::sim;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(name = "laplass-gcs", version, about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink")]
+struct Cli {
+    /// The mission (YAML, see `laplass::mission`); checked before anything connects.
+    #[arg(long, value_name = "FILE")]
+    mission: PathBuf,
+    /// Where the vehicle is: udpin:HOST:PORT listens (where vehicles and routers send to
+    /// ground stations), udpout:HOST:PORT sends, tcpout:HOST:PORT connects.
+    #[arg(long, value_name = "ADDR", default_value = "udpin:0.0.0.0:14550")]
+    connect: String,
+    /// Start the sitl-replay vehicle in closed loop on loopback, at rest at the mission's
+    /// start, from the flight in LOG_DIR (default: the Blackbird clover flight, else a
+    /// synthetic one).
+    #[arg(long, value_name = "LOG_DIR", num_args = 0..=1, default_missing_value = "")]
+    sim: Option<PathBuf>,
+    /// With --sim: write the vehicle's JSON summary (what it received, when) here.
+    #[arg(long, value_name = "FILE", requires = "sim")]
+    sim_summary: Option<PathBuf>,
+    /// Answer yes to every question (for scripts). Without it and without a terminal,
+    /// nothing is armed or flown.
+    #[arg(long)]
+    yes: bool,
+    /// Fly a new plan without asking when the vehicle leaves the flow tube.
+    #[arg(long)]
+    auto_replan: bool,
+    /// How the plan goes to the vehicle.
+    #[arg(long, value_enum, default_value_t = UploadMode::Setpoints)]
+    upload: UploadMode,
+    /// Setpoint stream rate [Hz].
+    #[arg(long, value_name = "HZ", default_value_t = 50.0)]
+    rate: f64,
+    /// Write the end report as JSON here.
+    #[arg(long, value_name = "FILE")]
+    report: Option<PathBuf>,
+    /// The telemetry log of this run (both directions). Default laplass-gcs-<unix time>.tlog.
+    #[arg(long, value_name = "FILE")]
+    tlog: Option<PathBuf>,
+    /// Sign outgoing frames with this MAVLink 2 key (64 hex digits or 32 bytes) and accept
+    /// only signed frames.
+    #[arg(long, value_name = "FILE")]
+    signing_key: Option<PathBuf>,
+    /// With --signing-key: also accept unsigned frames from the vehicle.
+    #[arg(long, requires = "signing_key")]
+    accept_unsigned: bool,
+    /// Seconds to listen for the vehicle before giving up.
+    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    wait: f64,
+    /// Seed of the planner's sampling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn main() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let code = match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    };
+    std::process::exit(code);
+}
+
+fn run(cli: Cli) -> anyhow::Result<i32> {
+    // Everything that can be wrong with the input is found before anything connects.
+    let mission = laplass::mission::load(&cli.mission)?;
+    anyhow::ensure!(cli.rate > 20.0 && cli.rate <= 500.0, "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}", cli.rate);
+    anyhow::ensure!(cli.wait > 0.0 && cli.wait.is_finite(), "--wait must be a positive number of seconds, got {}", cli.wait);
+    let key = cli.signing_key.as_deref().map(read_signing_key).transpose()?;
+    let tlog = cli.tlog.clone().unwrap_or_else(|| {
+        let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        PathBuf::from(format!("laplass-gcs-{t}.tlog"))
+    });
+    let planner: Arc<dyn Planner + Sync> = Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed });
+
+    // --sim: a vehicle on loopback, placed at the mission's start 1.5 m up.
+    let scratch = tempfile_dir()?;
+    let (address, vehicle) = match &cli.sim {
+        Some(dir) => {
+            let bin = sim::sitl_replay_binary()?;
+            let dir = (!dir.as_os_str().is_empty()).then_some(dir.as_path());
+            let log = sim::flight_dir(dir, &bin, &scratch)?;
+            let port = sim::free_port()?;
+            let start = [mission.start.mean[0], mission.start.mean[1], -1.5];
+            let v = sim::start(&bin, &log, port, start, &cli.mission, cli.sim_summary.as_deref(), &scratch)?;
+            (format!("udpin:127.0.0.1:{port}"), Some(v))
+        }
+        None => (cli.connect.clone(), None),
+    };
+
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
+    let report = rt.block_on(async {
+        let conn = Connection::open(&address, &tlog, key, cli.accept_unsigned).await?;
+        let settings = Settings {
+            operator: Operator::detect(cli.yes),
+            auto_replan: cli.auto_replan,
+            upload: cli.upload,
+            rate_hz: cli.rate,
+            discover_timeout: Duration::from_secs_f64(cli.wait),
+            recovery_timeout: Duration::from_secs(15),
+            takeoff_height_m: 1.0,
+            max_replans: 3,
+            address: address.clone(),
+        };
+        Session::new(conn, settings).run(&mission, planner).await
+    })?;
+    print!("{}", report.text());
+    if let Some(p) = &cli.report {
+        let json = serde_json::to_string_pretty(&report)?;
+        std::fs::write(p, json + "\n").with_context(|| format!("cannot write the report {}", p.display()))?;
+    }
+    if report.ending == Ending::Failed {
+        eprintln!("error: {}", report.reason);
+    }
+    drop(vehicle);
+    let _ = std::fs::remove_dir_all(&scratch);
+    Ok(report.ending.exit_code())
+}
+
+/// A private scratch directory for --sim (the synthetic flight, the vehicle's tlog).
+fn tempfile_dir() -> anyhow::Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("laplass-gcs-{}", std::process::id()));
+    std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
+    Ok(d)
+}

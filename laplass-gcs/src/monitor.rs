@@ -1,0 +1,167 @@
+//! Watching a flight against its plan: tracking error against the reference, distance from
+//! the nominal path, how many standard deviations out of the flow tube the vehicle is,
+//! clearance to each obstacle, and whether it is in the goal box. Pure.
+
+use crate::planning::FlightPlan;
+use crate::setpoint::Reference;
+use laplass::mission::Mission;
+use laplass::obstacle::Ellipsoid;
+use nalgebra::DVector;
+use serde::Serialize;
+
+/// The vehicle has left the flow tube when its Mahalanobis distance from the tube's
+/// Gaussian exceeds this: sqrt of the 99 % quantile of χ² with 2 degrees of freedom.
+pub const TUBE_LIMIT_SIGMA: f64 = 3.035;
+
+/// One look at the flight.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Progress {
+    /// Seconds since the plan started.
+    pub t_s: f64,
+    /// Share of the plan's duration elapsed (capped at 1).
+    pub fraction: f64,
+    /// Distance from where the reference is now [m, 3-D].
+    pub tracking_error_m: f64,
+    /// Distance from the nominal path [m, x-y].
+    pub path_distance_m: f64,
+    /// Mahalanobis distance from the flow tube at this time.
+    pub tube_sigma: f64,
+    /// Smallest signed distance to any obstacle [m] (negative: inside).
+    pub clearance_m: f64,
+    pub in_goal: bool,
+}
+
+/// Aggregates over the flight.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FlightStats {
+    pub samples: usize,
+    pub max_tracking_error_m: f64,
+    pub rms_tracking_error_m: f64,
+    pub max_path_distance_m: f64,
+    pub max_tube_sigma: f64,
+    /// Per obstacle, by name: the smallest clearance seen [m].
+    pub min_clearance_m: Vec<(String, f64)>,
+    /// Samples inside an obstacle.
+    pub collision_samples: usize,
+    pub goal_reached: bool,
+}
+
+/// See the module documentation.
+pub struct Monitor {
+    reference: Reference,
+    plan: FlightPlan,
+    obstacles: Vec<(String, Ellipsoid)>,
+    goal: (Vec<f64>, Vec<f64>),
+    sum_sq: f64,
+    pub stats: FlightStats,
+}
+
+impl Monitor {
+    pub fn new(mission: &Mission, plan: &FlightPlan) -> Self {
+        let obstacles: Vec<(String, Ellipsoid)> = mission
+            .obstacles
+            .iter()
+            .enumerate()
+            .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), o.ellipsoid.clone()))
+            .collect();
+        let stats = FlightStats { min_clearance_m: obstacles.iter().map(|(n, _)| (n.clone(), f64::INFINITY)).collect(), ..Default::default() };
+        Monitor {
+            reference: Reference::new(plan.knots.clone(), plan.dt),
+            plan: plan.clone(),
+            obstacles,
+            goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
+            sum_sq: 0.0,
+            stats,
+        }
+    }
+
+    /// Follows a new plan (a replan), keeping the flight's figures so far.
+    pub fn replace_plan(&mut self, plan: &FlightPlan) {
+        self.reference = Reference::new(plan.knots.clone(), plan.dt);
+        self.plan = plan.clone();
+    }
+
+    pub fn reference(&self) -> &Reference {
+        &self.reference
+    }
+
+    /// Whether `p` (x-y) is in the goal box.
+    pub fn in_goal(&self, p: [f64; 3]) -> bool {
+        (0..2).all(|i| p[i] >= self.goal.0[i] && p[i] <= self.goal.1[i])
+    }
+
+    /// Takes the vehicle's position `t_s` seconds after the plan started.
+    pub fn update(&mut self, t_s: f64, p: [f64; 3]) -> Progress {
+        let r = self.reference.at(t_s);
+        let tracking = (0..3).map(|i| (p[i] - r.p[i]).powi(2)).sum::<f64>().sqrt();
+        let path = self.reference.distance_xy(p);
+        let k = ((t_s / self.plan.dt).round().max(0.0) as usize).min(self.plan.tube.len().saturating_sub(1));
+        let tube_sigma = self.plan.tube.get(k).map_or(0.0, |s| s.mahalanobis([p[0], p[1]]));
+        let here = DVector::from_vec(vec![p[0], p[1]]);
+        let mut clearance = f64::INFINITY;
+        for (j, (_, e)) in self.obstacles.iter().enumerate() {
+            let c = e.signed_distance(&here);
+            clearance = clearance.min(c);
+            let m = &mut self.stats.min_clearance_m[j].1;
+            *m = m.min(c);
+        }
+        let in_goal = self.in_goal(p);
+        let s = &mut self.stats;
+        s.samples += 1;
+        self.sum_sq += tracking * tracking;
+        s.rms_tracking_error_m = (self.sum_sq / s.samples as f64).sqrt();
+        s.max_tracking_error_m = s.max_tracking_error_m.max(tracking);
+        s.max_path_distance_m = s.max_path_distance_m.max(path);
+        s.max_tube_sigma = s.max_tube_sigma.max(tube_sigma);
+        s.collision_samples += usize::from(clearance < 0.0);
+        s.goal_reached |= in_goal;
+        let d = self.reference.duration_s();
+        Progress {
+            t_s,
+            fraction: if d > 0.0 { (t_s / d).clamp(0.0, 1.0) } else { 1.0 },
+            tracking_error_m: tracking,
+            path_distance_m: path,
+            tube_sigma,
+            clearance_m: clearance,
+            in_goal,
+        }
+    }
+}
+
+/// Whether a look says the vehicle has left the tube (time for a replan).
+pub fn left_tube(p: &Progress) -> bool {
+    p.tube_sigma > TUBE_LIMIT_SIGMA
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planning::{LiveState, Planner, RealSpace2d};
+
+    #[test]
+    fn on_the_plan_is_in_the_tube_and_off_it_is_not() {
+        let m = laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml"))).unwrap();
+        let plan = RealSpace2d { mission: m.clone(), seed: 0 }
+            .plan(&LiveState { position_ned: [0.0, 0.0, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], rotor_rpm: None })
+            .unwrap();
+        let mut mon = Monitor::new(&m, &plan);
+        for k in 0..=20 {
+            let t = k as f64 * 0.1;
+            let p = mon.reference().at(t).p;
+            let g = mon.update(t, p);
+            assert!(g.tracking_error_m < 1e-12 && g.path_distance_m < 1e-9 && !left_tube(&g), "{g:?}");
+        }
+        assert!(mon.stats.goal_reached && mon.stats.collision_samples == 0);
+        let planned_min = plan.summary.clearance.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
+        let seen_min = mon.stats.min_clearance_m.iter().map(|c| c.1).fold(f64::INFINITY, f64::min);
+        assert!((seen_min - planned_min).abs() < 0.05, "{seen_min} vs {planned_min}");
+        // 30 cm off to the side halfway is far outside a tube a few centimetres wide.
+        let mut p = mon.reference().at(1.0).p;
+        p[1] += 0.3;
+        let g = mon.update(1.0, p);
+        assert!(left_tube(&g) && (g.path_distance_m - 0.3).abs() < 0.1, "{g:?}");
+        // Inside the first obstacle.
+        let g = mon.update(1.0, [0.5, 0.25, -1.5]);
+        assert!(g.clearance_m < 0.0 && mon.stats.collision_samples == 1);
+    }
+}

@@ -1,0 +1,812 @@
+//! The mission flow over a live connection: the event loop that keeps the heartbeat, the
+//! setpoint stream and the link watch going while the protocol state machines
+//! ([`crate::command`], [`crate::mission`], [`crate::link`]) exchange messages, and the steps
+//! of a flight built on it (discover, wait for state, plan, ask, offboard, arm, fly, hold).
+
+use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, Step};
+use crate::connection::{Connection, Incoming};
+use crate::link::{Link, LinkEvent, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
+use crate::mission::{self, MissionUpload, UploadResult};
+use crate::monitor::{self, Monitor};
+use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
+use crate::report::{Ending, PlanRecord, Report};
+use crate::setpoint::{self, Reference, RefState, Schedule};
+use crate::telemetry::{StatusTexts, VehicleState, INTERVALS};
+use anyhow::Context;
+use laplass::mission::Mission;
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
+use sitl_replay::autopilot::Mode;
+use std::io::IsTerminal;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::Notify;
+use tokio::time::Instant;
+use tracing::{info, warn};
+
+/// How uploads go to the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum UploadMode {
+    /// Stream SET_POSITION_TARGET_LOCAL_NED in offboard.
+    Setpoints,
+    /// Upload MISSION_ITEM_INT waypoints through the mission protocol.
+    Mission,
+}
+
+/// Who answers the questions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Operator {
+    /// `--yes`.
+    Yes,
+    /// A person at a terminal.
+    Terminal,
+    /// Neither: every question is answered no, so nothing is ever armed.
+    Nobody,
+}
+
+impl Operator {
+    pub fn detect(yes: bool) -> Self {
+        if yes {
+            Operator::Yes
+        } else if std::io::stdin().is_terminal() {
+            Operator::Terminal
+        } else {
+            Operator::Nobody
+        }
+    }
+}
+
+/// Settings of a run.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub operator: Operator,
+    pub auto_replan: bool,
+    pub upload: UploadMode,
+    pub rate_hz: f64,
+    /// How long to listen for the vehicle before giving up.
+    pub discover_timeout: Duration,
+    /// How long to wait for the link to come back after a loss, to report the state.
+    pub recovery_timeout: Duration,
+    /// Height to climb to when the vehicle starts on the ground [m].
+    pub takeoff_height_m: f64,
+    pub max_replans: usize,
+    pub address: String,
+}
+
+/// What the stream sends.
+#[derive(Debug, Clone)]
+enum Source {
+    Hold([f64; 3]),
+    Plan { reference: Reference, start_us: u64 },
+}
+
+struct Stream {
+    schedule: Schedule,
+    source: Source,
+    /// Send times of the first setpoint after each source change, for latency figures.
+    first_sent_us: Option<u64>,
+}
+
+/// Why a step stopped the flow.
+#[derive(Debug)]
+pub enum Stop {
+    Interrupted,
+    LinkLost,
+    Failed(anyhow::Error),
+}
+
+impl From<anyhow::Error> for Stop {
+    fn from(e: anyhow::Error) -> Self {
+        Stop::Failed(e)
+    }
+}
+
+type Flow<T> = Result<T, Stop>;
+
+/// See the module documentation.
+pub struct Session {
+    conn: Connection,
+    t0: Instant,
+    settings: Settings,
+    link: Link,
+    state: VehicleState,
+    texts: StatusTexts,
+    command: Option<CommandClient>,
+    command_outcome: Option<Outcome>,
+    upload: Option<MissionUpload>,
+    stream: Option<Stream>,
+    all_setpoints: Vec<u64>,
+    commands: Vec<CommandRecord>,
+    /// Something a waiting step may care about happened (an ACK, a mission reply, a loss).
+    woke: bool,
+    interrupted: Arc<AtomicBool>,
+    interrupt: Arc<Notify>,
+    fail_on_loss: bool,
+}
+
+impl Session {
+    pub fn new(conn: Connection, settings: Settings) -> Self {
+        let interrupted = Arc::new(AtomicBool::new(false));
+        let interrupt = Arc::new(Notify::new());
+        let (flag, notify) = (interrupted.clone(), interrupt.clone());
+        tokio::spawn(async move {
+            while tokio::signal::ctrl_c().await.is_ok() {
+                flag.store(true, Ordering::SeqCst);
+                notify.notify_one();
+            }
+        });
+        Session {
+            conn,
+            t0: Instant::now(),
+            settings,
+            link: Link::new(),
+            state: VehicleState::default(),
+            texts: StatusTexts::default(),
+            command: None,
+            command_outcome: None,
+            upload: None,
+            stream: None,
+            all_setpoints: Vec::new(),
+            commands: Vec::new(),
+            woke: false,
+            interrupted,
+            interrupt,
+            fail_on_loss: false,
+        }
+    }
+
+    fn now_us(&self) -> u64 {
+        self.t0.elapsed().as_micros() as u64
+    }
+
+    fn at(&self, us: u64) -> Instant {
+        self.t0 + Duration::from_micros(us)
+    }
+
+    fn target(&self) -> (u8, u8) {
+        self.link.vehicle().map_or((1, 1), |v| (v.system_id, v.component_id))
+    }
+
+    /// Runs the loop until `deadline`, or earlier when something happened that a waiting
+    /// step checks (then `woke` is set).
+    async fn pump(&mut self, deadline: Instant) -> Flow<()> {
+        loop {
+            if self.interrupted.load(Ordering::SeqCst) {
+                return Err(Stop::Interrupted);
+            }
+            let now = self.now_us();
+            self.timed(now).await?;
+            if self.fail_on_loss && self.link.is_lost() {
+                return Err(Stop::LinkLost);
+            }
+            if std::mem::take(&mut self.woke) {
+                return Ok(());
+            }
+            let mut wake = self.link.next_deadline();
+            if let Some(s) = &self.stream {
+                wake = wake.min(s.schedule.next_due_us());
+            }
+            if let Some(c) = &self.command {
+                wake = wake.min(c.deadline_us());
+            }
+            if let Some(u) = &self.upload {
+                wake = wake.min(u.deadline_us());
+            }
+            let wake = self.at(wake).min(deadline);
+            if Instant::now() >= deadline {
+                return Ok(());
+            }
+            let got = tokio::select! {
+                r = self.conn.recv_until(wake) => r?,
+                _ = self.interrupt.notified() => None,
+            };
+            if let Some(m) = got {
+                self.handle(m).await?;
+            }
+        }
+    }
+
+    /// Heartbeat, stream, link watch, command and mission timers.
+    async fn timed(&mut self, now: u64) -> Flow<()> {
+        if let Some(hb) = self.link.gcs_heartbeat_due(now) {
+            self.conn.send(&hb).await?;
+        }
+        if let Some(e) = self.link.tick(now) {
+            self.show_link_event(&e);
+            self.woke = true;
+        }
+        let target = self.target();
+        let mut setpoint = None;
+        if let Some(s) = &mut self.stream {
+            if s.schedule.due(now) {
+                let r = match &s.source {
+                    Source::Hold(p) => RefState { p: *p, v: [0.0; 3], a: [0.0; 3] },
+                    Source::Plan { reference, start_us } => reference.at(now.saturating_sub(*start_us) as f64 * 1e-6),
+                };
+                s.first_sent_us.get_or_insert(now);
+                setpoint = Some(setpoint::position_target((now / 1000) as u32, &r, target));
+            }
+        }
+        if let Some(m) = setpoint {
+            self.all_setpoints.push(now);
+            self.conn.send(&m).await?;
+        }
+        if let Some(c) = &mut self.command {
+            match c.tick(now) {
+                Some(Step::Send(m)) => {
+                    info!("no COMMAND_ACK for {} yet: resending ({} of {})", c.spec().name(), c.transmissions(), command::MAX_RESENDS + 1);
+                    self.conn.send(&m).await?;
+                }
+                Some(Step::Done(o)) => self.finish_command(now, o),
+                _ => {}
+            }
+        }
+        if let Some(u) = &mut self.upload {
+            if let Some(m) = u.tick(now) {
+                self.conn.send(&m).await?;
+            }
+            if u.result().is_some() {
+                self.woke = true;
+            }
+        }
+        Ok(())
+    }
+
+    fn finish_command(&mut self, now: u64, o: Outcome) {
+        if let Some(c) = self.command.take() {
+            // The final outcome is recorded by `record`; it is `o`.
+            let mut r = c.record(now).unwrap_or(CommandRecord { command: c.spec().name(), params: c.spec().params.to_vec(), transmissions: c.transmissions(), result: String::new(), t_s: 0.0, duration_ms: 0.0 });
+            r.result = command::describe(&o);
+            self.commands.push(r);
+        }
+        self.command_outcome = Some(o);
+        self.woke = true;
+    }
+
+    async fn handle(&mut self, m: Incoming) -> Flow<()> {
+        let now = self.now_us();
+        if let MavMessage::HEARTBEAT(h) = &m.msg {
+            if let Some(e) = self.link.on_heartbeat(now, &m.header, h, m.version) {
+                self.show_link_event(&e);
+                self.woke = true;
+            }
+            return Ok(());
+        }
+        if !self.link.is_from_vehicle(&m.header) {
+            return Ok(());
+        }
+        if self.state.update(now, &m.msg) {
+            self.woke |= matches!(m.msg, MavMessage::LOCAL_POSITION_NED(_));
+            return Ok(());
+        }
+        match &m.msg {
+            MavMessage::STATUSTEXT(s) => {
+                if let Some(t) = self.texts.on_chunk(now, s) {
+                    if t.is_problem() {
+                        warn!("vehicle says [{}] {}", t.severity, t.text);
+                    } else {
+                        info!("vehicle says [{}] {}", t.severity, t.text);
+                    }
+                }
+            }
+            MavMessage::COMMAND_ACK(a) => {
+                if let Some(c) = &mut self.command {
+                    match c.on_ack(now, &m.header, a, (GCS_SYSTEM_ID, GCS_COMPONENT_ID)) {
+                        Some(Step::Progress(p)) => info!("{}: in progress ({p} %)", c.spec().name()),
+                        Some(Step::Done(o)) => self.finish_command(now, o),
+                        _ => {}
+                    }
+                }
+            }
+            _ => {
+                if let Some(u) = &mut self.upload {
+                    if let Some(reply) = u.on_message(now, &m.header, &m.msg) {
+                        self.conn.send(&reply).await?;
+                    }
+                    if u.result().is_some() {
+                        self.woke = true;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn show_link_event(&self, e: &LinkEvent) {
+        match e {
+            LinkEvent::Discovered { vehicle, .. } => info!(
+                "vehicle {}/{} found: {} {} (MAVLink {})",
+                vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavtype, vehicle.mavlink_version
+            ),
+            LinkEvent::Lost { silent_s, .. } => warn!("LINK LOST: no heartbeat from the vehicle for {silent_s:.1} s"),
+            LinkEvent::Regained { after_s, state, .. } => warn!("link regained after {after_s:.1} s: vehicle is {state}"),
+        }
+    }
+
+    /// Sends a command and waits for its end. Never resent once answered.
+    pub async fn command(&mut self, spec: CommandSpec) -> Flow<Outcome> {
+        let now = self.now_us();
+        let (c, first) = CommandClient::start(now, spec);
+        self.command = Some(c);
+        self.command_outcome = None;
+        self.conn.send(&first).await?;
+        loop {
+            self.pump(Instant::now() + Duration::from_secs(60)).await?;
+            if let Some(o) = self.command_outcome.take() {
+                return Ok(o);
+            }
+        }
+    }
+
+    /// A command that must be accepted; a refusal becomes an error with the vehicle's reason.
+    async fn command_ok(&mut self, spec: CommandSpec, what: &str, next: &str) -> Flow<()> {
+        let name = spec.name();
+        let since = self.now_us() as f64 * 1e-6;
+        match self.command(spec).await? {
+            Outcome::Accepted => Ok(()),
+            o => {
+                // Autopilots send the reason as STATUSTEXT right after the ACK.
+                self.pump(Instant::now() + Duration::from_millis(300)).await?;
+                self.pump(Instant::now() + Duration::from_millis(300)).await.ok();
+                let reason = self.texts.latest_problem_since(since).map(|t| format!(": vehicle says \"{}\"", t.text)).unwrap_or_default();
+                let code = match &o {
+                    Outcome::Refused { result, result_param2 } => format!(" (result {:?} = {}, result_param2 {result_param2})", result, *result as u8),
+                    _ => String::new(),
+                };
+                Err(Stop::Failed(anyhow::anyhow!("{what}: {name} {}{code}{reason}; {next}", command::describe(&o))))
+            }
+        }
+    }
+
+    fn set_mode_spec(&self, mode: Mode) -> CommandSpec {
+        let c = mode.custom_mode();
+        let (main, sub) = ((c >> 16) & 0xff, (c >> 24) & 0xff);
+        // param1 1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: params 2 and 3 are PX4's main and sub mode.
+        CommandSpec::new(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0], self.target())
+    }
+
+    /// Waits for the vehicle's heartbeat.
+    pub async fn discover(&mut self) -> Flow<()> {
+        let end = Instant::now() + self.settings.discover_timeout;
+        while self.link.vehicle().is_none() {
+            if Instant::now() >= end {
+                return Err(Stop::Failed(anyhow::anyhow!(
+                    "no vehicle heard on {} in {:.0} s: check that the vehicle (or router) sends to this address and port, that nothing else listens there, and that --signing-key matches the vehicle's",
+                    self.settings.address,
+                    self.settings.discover_timeout.as_secs_f64()
+                )));
+            }
+            self.pump(end).await?;
+        }
+        Ok(())
+    }
+
+    /// Asks for the telemetry rates; a refusal is shown, not fatal (the defaults may do).
+    pub async fn request_rates(&mut self) -> Flow<()> {
+        let target = self.target();
+        for (id, name, interval) in INTERVALS {
+            let spec = CommandSpec::new(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [id as f32, interval, 0.0, 0.0, 0.0, 0.0, 0.0], target);
+            match self.command(spec).await? {
+                Outcome::Accepted => info!("{name} every {:.0} ms", interval / 1000.0),
+                o => warn!("{name} at {:.0} ms refused ({}); using the vehicle's default rate", interval / 1000.0, command::describe(&o)),
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits for position, attitude (and rotor speeds when `need_rpm`), then for the vehicle
+    /// to be still enough to plan from.
+    pub async fn wait_for_state(&mut self, need_rpm: bool, timeout: Duration) -> Flow<LiveState> {
+        let end = Instant::now() + timeout;
+        loop {
+            let missing = self.state.missing(self.now_us(), need_rpm);
+            if missing.is_empty() {
+                break;
+            }
+            if Instant::now() >= end {
+                return Err(Stop::Failed(anyhow::anyhow!(
+                    "the vehicle sends no {} (waited {:.0} s); enable those streams on the vehicle",
+                    missing.join(", "),
+                    timeout.as_secs_f64()
+                )));
+            }
+            self.pump(end).await?;
+        }
+        if !self.state.has_rpm(self.now_us()) {
+            info!("no rotor speeds (ESC_STATUS) heard; the 2-D planner does not need them");
+        }
+        // The 2-D model starts from rest: wait for the vehicle to stop moving.
+        let end = Instant::now() + timeout;
+        while self.state.speed().unwrap_or(0.0) > 0.3 {
+            if Instant::now() >= end {
+                return Err(Stop::Failed(anyhow::anyhow!(
+                    "the vehicle is still moving at {:.2} m/s after {:.0} s; hold it still before planning",
+                    self.state.speed().unwrap_or(0.0),
+                    timeout.as_secs_f64()
+                )));
+            }
+            self.pump(end).await?;
+        }
+        Ok(self.live_state())
+    }
+
+    fn live_state(&self) -> LiveState {
+        let (p, v, _) = self.state.position.expect("checked by wait_for_state");
+        LiveState {
+            position_ned: p,
+            velocity_ned: v,
+            attitude: self.state.attitude.map_or([1.0, 0.0, 0.0, 0.0], |a| a.0),
+            rotor_rpm: self.state.rotor_rpm.map(|r| r.0),
+        }
+    }
+
+    /// Plans on a worker thread while the loop keeps the link (and any stream) going.
+    pub async fn plan(&mut self, planner: Arc<dyn Planner + Sync>, state: LiveState) -> Flow<Result<FlightPlan, PlanError>> {
+        info!("planning from ({:.2}, {:.2}, {:.2}) with {}", state.position_ned[0], state.position_ned[1], state.position_ned[2], planner.name());
+        let mut job = tokio::task::spawn_blocking(move || planner.plan(&state));
+        loop {
+            tokio::select! {
+                r = &mut job => return Ok(r.context("the planner thread panicked")?),
+                r = self.pump(Instant::now() + Duration::from_secs(3600)) => r?,
+            }
+        }
+    }
+
+    /// Asks the operator; the link and stream keep running while a person thinks.
+    pub async fn ask(&mut self, question: &str) -> Flow<bool> {
+        match self.settings.operator {
+            Operator::Yes => {
+                eprintln!("{question} [y/N] yes (--yes)");
+                Ok(true)
+            }
+            Operator::Nobody => {
+                eprintln!("{question} [y/N] no: no terminal to ask on and no --yes, so nothing is armed or flown");
+                Ok(false)
+            }
+            Operator::Terminal => {
+                eprint!("{question} [y/N] ");
+                let mut job = tokio::task::spawn_blocking(|| {
+                    let mut s = String::new();
+                    std::io::stdin().read_line(&mut s).map(|_| s)
+                });
+                loop {
+                    tokio::select! {
+                        r = &mut job => {
+                            let line = r.context("the prompt thread panicked")?.context("cannot read the answer from the terminal")?;
+                            return Ok(matches!(line.trim().to_lowercase().as_str(), "y" | "yes"));
+                        }
+                        r = self.pump(Instant::now() + Duration::from_secs(3600)) => r?,
+                    }
+                }
+            }
+        }
+    }
+
+    fn start_stream(&mut self, source: Source) {
+        let now = self.now_us();
+        match &mut self.stream {
+            // Keep the grid: the vehicle sees one steady stream across source changes.
+            Some(s) => {
+                s.source = source;
+                s.first_sent_us = None;
+            }
+            None => self.stream = Some(Stream { schedule: Schedule::new(now, self.settings.rate_hz), source, first_sent_us: None }),
+        }
+    }
+
+    fn stop_stream(&mut self) {
+        self.stream = None;
+    }
+
+    /// Stops the stream and commands a hold (the abort).
+    async fn hold(&mut self) -> Flow<()> {
+        self.stop_stream();
+        let spec = self.set_mode_spec(Mode::Hold);
+        match self.command(spec).await? {
+            Outcome::Accepted => info!("vehicle holding position"),
+            o => warn!("HOLD refused ({}): take over manually", command::describe(&o)),
+        }
+        Ok(())
+    }
+
+    fn position(&self) -> [f64; 3] {
+        self.state.position_ned().unwrap_or([0.0; 3])
+    }
+
+    /// Offboard with a hold stream, then arming (asked separately) and a climb when the vehicle
+    /// is on the ground. Returns the altitude (NED z) to fly at.
+    async fn enter_offboard_and_arm(&mut self) -> Flow<Option<f64>> {
+        let here = self.position();
+        let armed = self.link.status().is_some_and(|s| s.armed);
+        self.start_stream(Source::Hold(here));
+        // PX4 enters offboard only after the stream has run above 2 Hz for a while.
+        self.pump_for(Duration::from_millis(500)).await?;
+        let spec = self.set_mode_spec(Mode::Offboard);
+        if let Err(e) = self.command_ok(spec, "the vehicle refused offboard", "check the vehicle's STATUSTEXT and that nothing else controls it").await {
+            self.stop_stream();
+            return Err(e);
+        }
+        info!("vehicle in OFFBOARD");
+        if armed {
+            info!("vehicle already armed");
+            return Ok(Some(here[2]));
+        }
+        if !self.ask("Arm the vehicle?").await? {
+            self.stop_stream();
+            return Ok(None);
+        }
+        let spec = CommandSpec::new(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
+        if let Err(e) = self.command_ok(spec, "arming refused", "fix what the vehicle reports and run again (the ground station does not retry arming)").await {
+            self.stop_stream();
+            return Err(e);
+        }
+        info!("armed");
+        let z = here[2] - self.settings.takeoff_height_m;
+        let up = [here[0], here[1], z];
+        self.start_stream(Source::Hold(up));
+        let end = Instant::now() + Duration::from_secs(15);
+        while (self.position()[2] - z).abs() > 0.1 || self.state.speed().unwrap_or(1.0) > 0.2 {
+            if Instant::now() >= end {
+                return Err(Stop::Failed(anyhow::anyhow!("the vehicle did not climb to {:.2} m (NED z) in 15 s", z)));
+            }
+            self.pump(end).await?;
+        }
+        Ok(Some(z))
+    }
+
+    async fn pump_for(&mut self, d: Duration) -> Flow<()> {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            self.pump(end).await?;
+        }
+        Ok(())
+    }
+
+    /// Uploads `plan` as waypoints.
+    async fn upload_mission(&mut self, plan: &FlightPlan) -> Flow<String> {
+        let items = mission::waypoints(&plan.knots, 0.1);
+        let n = items.len();
+        let (u, count) = MissionUpload::start(self.now_us(), items, self.target());
+        self.upload = Some(u);
+        self.conn.send(&count).await?;
+        loop {
+            self.pump(Instant::now() + Duration::from_secs(60)).await?;
+            let Some(u) = &self.upload else { unreachable!("set above") };
+            if let Some(r) = u.result().cloned() {
+                let resends = u.total_resends;
+                self.upload = None;
+                return match r {
+                    UploadResult::Accepted => Ok(format!("{n} waypoints uploaded, MAV_MISSION_ACCEPTED ({resends} resends)")),
+                    UploadResult::Rejected(e) => Err(Stop::Failed(anyhow::anyhow!("the vehicle rejected the mission: {e:?}; check the waypoints against its limits"))),
+                    UploadResult::TimedOut { waiting_for } => Err(Stop::Failed(anyhow::anyhow!("mission upload failed: no {waiting_for} after {} resends; check the link", mission::MAX_RESENDS))),
+                };
+            }
+        }
+    }
+
+    /// The whole flow. Returns the report; errors become a `Failed` report too.
+    pub async fn run(mut self, mission: &Mission, planner: Arc<dyn Planner + Sync>) -> anyhow::Result<Report> {
+        let mut plans: Vec<PlanRecord> = Vec::new();
+        let mut monitor_stats = None;
+        let mut replans = 0;
+        let mut upload_note = None;
+        let r = self.fly(mission, planner, &mut plans, &mut monitor_stats, &mut replans, &mut upload_note).await;
+        let (ending, reason) = match r {
+            Ok(x) => x,
+            Err(Stop::Interrupted) => {
+                warn!("interrupted: stopping the stream and commanding a hold");
+                self.interrupted.store(false, Ordering::SeqCst);
+                self.fail_on_loss = false;
+                if self.link.is_up() {
+                    let _ = self.hold().await;
+                }
+                (Ending::Aborted, "interrupted by the operator; setpoints stopped, hold commanded".to_owned())
+            }
+            Err(Stop::LinkLost) => {
+                self.stop_stream();
+                self.fail_on_loss = false;
+                let reason = self.after_link_loss().await;
+                (Ending::Aborted, reason)
+            }
+            Err(Stop::Failed(e)) => {
+                self.stop_stream();
+                (Ending::Failed, format!("{e:#}"))
+            }
+        };
+        let final_position = self.state.position_ned();
+        let setpoints = (!self.all_setpoints.is_empty()).then(|| setpoint::StreamStats::from_times(&self.all_setpoints, (1e6 / self.settings.rate_hz) as u64));
+        let min_clearance_m = monitor_stats.as_ref().map(|f: &monitor::FlightStats| f.min_clearance_m.iter().map(|c| c.1).fold(f64::INFINITY, f64::min));
+        let reached = monitor_stats.as_ref().is_some_and(|f| f.goal_reached) && ending == Ending::Reached;
+        let link_events = self.link.events().to_vec();
+        let vehicle = self.link.vehicle().cloned();
+        let statustext = self.texts.all.clone();
+        let commands = std::mem::take(&mut self.commands);
+        let tlog = self.conn.tlog_path().display().to_string();
+        let traffic = self.conn.close()?;
+        Ok(Report {
+            mission: mission.name.clone(),
+            ending,
+            reason,
+            reached,
+            vehicle,
+            plans,
+            replans,
+            min_clearance_m,
+            flight: monitor_stats,
+            final_position,
+            setpoints,
+            link_events,
+            commands,
+            mission_upload: upload_note,
+            statustext,
+            tlog,
+            traffic,
+        })
+    }
+
+    /// After a loss mid-flight: wait for the link, report the state, make sure the vehicle
+    /// holds. Never arms.
+    async fn after_link_loss(&mut self) -> String {
+        warn!("link lost during the flight: setpoints stopped; waiting up to {:.0} s for the link", self.settings.recovery_timeout.as_secs_f64());
+        let end = Instant::now() + self.settings.recovery_timeout;
+        while self.link.is_lost() && Instant::now() < end {
+            if self.pump(end).await.is_err() {
+                break;
+            }
+        }
+        if self.link.is_lost() {
+            return format!("link lost during the flight and not back within {:.0} s; the vehicle's own failsafe is in charge", self.settings.recovery_timeout.as_secs_f64());
+        }
+        let status = self.link.status().map(|s| s.describe()).unwrap_or_default();
+        let held = match self.link.status() {
+            Some(s) if s.armed && s.mode() != Some(Mode::Hold) => match self.hold().await {
+                Ok(()) => ", hold commanded",
+                Err(_) => ", hold could not be commanded",
+            },
+            _ => "",
+        };
+        format!("link lost during the flight; back, vehicle {status}{held}; not re-armed, flight not resumed")
+    }
+
+    async fn fly(
+        &mut self,
+        mission: &Mission,
+        planner: Arc<dyn Planner + Sync>,
+        plans: &mut Vec<PlanRecord>,
+        stats: &mut Option<monitor::FlightStats>,
+        replans: &mut usize,
+        upload_note: &mut Option<String>,
+    ) -> Flow<(Ending, String)> {
+        self.discover().await?;
+        self.request_rates().await?;
+        let state = self.wait_for_state(planner.needs_rotor_speeds(), Duration::from_secs(10)).await?;
+        let state_us = self.state.position.map_or(0, |p| p.2);
+        let on_ground = self.link.status().is_some_and(|s| !s.armed);
+        // A vehicle on the ground flies the plan at the take-off height.
+        let mut plan_state = state.clone();
+        if on_ground {
+            plan_state.position_ned[2] -= self.settings.takeoff_height_m;
+        }
+        let plan = match self.plan(planner.clone(), plan_state).await? {
+            Ok(p) => p,
+            Err(e) => return Err(Stop::Failed(anyhow::anyhow!("cannot plan: {e}"))),
+        };
+        eprintln!("{}", plan.summary.lines().join("\n"));
+        plans.push(PlanRecord { summary: plan.summary.clone(), state_to_first_setpoint_ms: None });
+        let question = match self.settings.upload {
+            UploadMode::Setpoints => "Fly this plan (offboard, setpoint stream)?",
+            UploadMode::Mission => "Upload this plan as a mission?",
+        };
+        if !self.ask(question).await? {
+            return Ok((Ending::Declined, "the operator did not confirm; nothing was sent to the vehicle besides telemetry requests".into()));
+        }
+        if self.settings.upload == UploadMode::Mission {
+            let note = self.upload_mission(&plan).await?;
+            info!("{note}");
+            *upload_note = Some(note.clone());
+            return Ok((Ending::Uploaded, format!("{note}; start it from the vehicle (this ground station flies plans only as setpoints)")));
+        }
+        // From here a lost link ends the flight.
+        self.fail_on_loss = true;
+        let Some(z) = self.enter_offboard_and_arm().await? else {
+            return Ok((Ending::Declined, "the operator did not confirm arming; the setpoint stream was stopped".into()));
+        };
+        let mut plan = plan;
+        if (plan.knots[0][2] - z).abs() > 1e-9 {
+            for k in &mut plan.knots {
+                k[2] = z;
+            }
+        }
+        let mut state_us = state_us;
+        let mut mon = Monitor::new(mission, &plan);
+        let bar = progress_bar();
+        loop {
+            let start = self.now_us();
+            self.start_stream(Source::Plan { reference: mon.reference().clone(), start_us: start });
+            let duration = mon.reference().duration_s();
+            let mut last_pos_us = 0;
+            let mut left = None;
+            let mut reached_at = None;
+            loop {
+                self.pump(Instant::now() + Duration::from_millis(100)).await?;
+                if let (Some(s), Some(rec)) = (&self.stream, plans.last_mut()) {
+                    if let (Some(f), None) = (s.first_sent_us, rec.state_to_first_setpoint_ms) {
+                        rec.state_to_first_setpoint_ms = Some(f.saturating_sub(state_us) as f64 * 1e-3);
+                    }
+                }
+                let Some((p, _, t)) = self.state.position else { continue };
+                if t == last_pos_us {
+                    continue;
+                }
+                last_pos_us = t;
+                let t_s = t.saturating_sub(start) as f64 * 1e-6;
+                let g = mon.update(t_s, p);
+                bar.set_position((g.fraction * 100.0) as u64);
+                bar.set_message(format!(
+                    "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}",
+                    t_s, duration, g.tracking_error_m, g.path_distance_m, g.tube_sigma, g.clearance_m, if g.in_goal { "  IN GOAL" } else { "" }
+                ));
+                if monitor::left_tube(&g) && t_s < duration {
+                    left = Some(g);
+                    break;
+                }
+                if g.in_goal && t_s >= duration {
+                    reached_at.get_or_insert(t_s);
+                }
+                // Settle for up to 5 s after the plan's end, and 0.5 s inside the goal.
+                if reached_at.is_some_and(|r| t_s >= r + 0.5) || t_s > duration + 5.0 {
+                    break;
+                }
+            }
+            let Some(g) = left else {
+                bar.finish_and_clear();
+                *stats = Some(mon.stats.clone());
+                self.fail_on_loss = false;
+                self.hold().await?;
+                return Ok(if reached_at.is_some() {
+                    (Ending::Reached, "goal box reached; vehicle holding there".into())
+                } else {
+                    (Ending::NotReached, format!("plan flown; the vehicle ended at {:?}, outside the goal box; holding", self.position()))
+                });
+            };
+            // Off the tube: stop where it is and plan again from there.
+            let here = self.position();
+            self.start_stream(Source::Hold(here));
+            warn!("left the flow tube ({:.1}σ > {:.2}σ at {:.1} s): holding and replanning", g.tube_sigma, monitor::TUBE_LIMIT_SIGMA, g.t_s);
+            *stats = Some(mon.stats.clone());
+            if *replans >= self.settings.max_replans {
+                bar.finish_and_clear();
+                self.fail_on_loss = false;
+                self.hold().await?;
+                return Ok((Ending::Aborted, format!("left the flow tube again after {replans} replans; holding")));
+            }
+            *replans += 1;
+            state_us = self.state.position.map_or(0, |p| p.2);
+            let live = LiveState { position_ned: here, ..self.live_state() };
+            let next = match self.plan(planner.clone(), live).await? {
+                Ok(p) => p,
+                Err(e) => {
+                    bar.finish_and_clear();
+                    self.fail_on_loss = false;
+                    self.hold().await?;
+                    return Ok((Ending::Aborted, format!("replanning failed: {e}; holding")));
+                }
+            };
+            eprintln!("{}", next.summary.lines().join("\n"));
+            plans.push(PlanRecord { summary: next.summary.clone(), state_to_first_setpoint_ms: None });
+            if !self.settings.auto_replan && !self.ask("Fly the new plan?").await? {
+                bar.finish_and_clear();
+                self.fail_on_loss = false;
+                self.hold().await?;
+                return Ok((Ending::Aborted, "the operator declined the replan; holding".into()));
+            }
+            mon.replace_plan(&next);
+        }
+    }
+}
+
+fn progress_bar() -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(100);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos:>3}% {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar
+}

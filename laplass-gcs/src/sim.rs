@@ -1,0 +1,100 @@
+//! `--sim [LOG_DIR]`: the `sitl-replay` vehicle in closed-loop mode on loopback, placed at
+//! the mission's start at rest, so the whole flow runs on one machine.
+
+use anyhow::Context;
+use std::net::UdpSocket;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The Blackbird flight the vehicle starts from by default (it has rotor speeds).
+pub const CLOVER: &str = "clover/yawForward/maxSpeed5p0";
+
+/// Where to find `sitl-replay`: `$LAPLASS_SITL_REPLAY`, else beside this executable (cargo
+/// puts both in the same target directory), else on `PATH`.
+pub fn sitl_replay_binary() -> anyhow::Result<PathBuf> {
+    if let Some(p) = std::env::var_os("LAPLASS_SITL_REPLAY") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe().context("cannot find this executable's directory")?;
+    // Test executables live one level further down, in deps/.
+    for dir in exe.ancestors().skip(1).take(2) {
+        let p = dir.join("sitl-replay");
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    let on_path = std::env::var_os("PATH").and_then(|paths| std::env::split_paths(&paths).map(|d| d.join("sitl-replay")).find(|p| p.is_file()));
+    on_path.context("cannot find the sitl-replay binary for --sim; build it with `cargo build -p sitl-replay` (it must sit next to laplass-gcs) or set LAPLASS_SITL_REPLAY")
+}
+
+/// The flight to start from: `dir` if given, else the clover flight under
+/// `$LAPLASS_BLACKBIRD` or the repository's `../shared/blackbird`, else a synthetic flight
+/// written by `sitl-replay synth` into `scratch`.
+pub fn flight_dir(dir: Option<&Path>, bin: &Path, scratch: &Path) -> anyhow::Result<PathBuf> {
+    if let Some(d) = dir {
+        return Ok(d.to_owned());
+    }
+    let root = std::env::var_os("LAPLASS_BLACKBIRD")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
+    let clover = root.join(CLOVER);
+    if clover.join("groundTruthPoses.csv").is_file() {
+        return Ok(clover);
+    }
+    tracing::info!("no Blackbird clover flight under {}; using a synthetic flight", root.display());
+    let out = Command::new(bin).arg("synth").arg("--out").arg(scratch).output().with_context(|| format!("cannot run {}", bin.display()))?;
+    anyhow::ensure!(out.status.success(), "sitl-replay synth failed: {}", String::from_utf8_lossy(&out.stderr));
+    Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
+}
+
+/// A free UDP port on loopback (bound and released; the vehicle sends there).
+pub fn free_port() -> anyhow::Result<u16> {
+    Ok(UdpSocket::bind("127.0.0.1:0").context("cannot open a UDP socket on loopback")?.local_addr()?.port())
+}
+
+/// The running vehicle; stopped (SIGTERM, so it writes its summary) when dropped.
+pub struct SimVehicle {
+    child: Child,
+}
+
+/// Starts the vehicle at rest at `place` (NED), sending to `127.0.0.1:port`, monitoring
+/// `mission`'s obstacles and goal, writing its summary to `summary` if given.
+pub fn start(bin: &Path, log: &Path, port: u16, place: [f64; 3], mission: &Path, summary: Option<&Path>, scratch: &Path) -> anyhow::Result<SimVehicle> {
+    let mut c = Command::new(bin);
+    c.arg("--log")
+        .arg(log)
+        .arg("--connect")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .arg("--sim")
+        .arg(format!("--place={},{},{}", place[0], place[1], place[2]))
+        // The floor well below: the vehicle starts in the air, whatever height the log had.
+        .arg("--ground-z=10")
+        .arg("--mission")
+        .arg(mission)
+        .arg("--tlog")
+        .arg(scratch.join("sitl-replay.tlog"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    if let Some(s) = summary {
+        c.arg("--summary").arg(s);
+    }
+    let child = c.spawn().with_context(|| format!("cannot start {}", bin.display()))?;
+    tracing::info!("started the simulated vehicle (sitl-replay, pid {}) from {}", child.id(), log.display());
+    Ok(SimVehicle { child })
+}
+
+impl Drop for SimVehicle {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
+        let end = Instant::now() + Duration::from_secs(5);
+        while Instant::now() < end {
+            if matches!(self.child.try_wait(), Ok(Some(_))) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
