@@ -25,8 +25,8 @@ struct Cli {
     /// Start the sitl-replay vehicle in closed loop on loopback, at rest at the mission's
     /// start, from the flight in LOG_DIR (default: the Blackbird clover flight, else a
     /// synthetic one).
-    #[arg(long, value_name = "LOG_DIR", num_args = 0..=1, default_missing_value = "")]
-    sim: Option<PathBuf>,
+    #[arg(long, value_name = "LOG_DIR")]
+    sim: Option<Option<PathBuf>>,
     /// With --sim: write the vehicle's JSON summary (what it received, when) here.
     #[arg(long, value_name = "FILE", requires = "sim")]
     sim_summary: Option<PathBuf>,
@@ -97,8 +97,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     let (address, vehicle) = match &cli.sim {
         Some(dir) => {
             let bin = sim::sitl_replay_binary()?;
-            let dir = (!dir.as_os_str().is_empty()).then_some(dir.as_path());
-            let log = sim::flight_dir(dir, &bin, &scratch)?;
+            let log = sim::flight_dir(dir.as_deref(), &bin, &scratch)?;
             let port = sim::free_port()?;
             let start = [mission.start.mean[0], mission.start.mean[1], -1.5];
             let v = sim::start(&bin, &log, port, start, &cli.mission, cli.sim_summary.as_deref(), &scratch)?;

@@ -24,7 +24,7 @@ pub struct Progress {
     pub tracking_error_m: f64,
     /// Distance from the nominal path [m, x-y].
     pub path_distance_m: f64,
-    /// Mahalanobis distance from the flow tube at this time.
+    /// Mahalanobis distance from the nearest step of the flow tube.
     pub tube_sigma: f64,
     /// Smallest signed distance to any obstacle [m] (negative: inside).
     pub clearance_m: f64,
@@ -95,8 +95,12 @@ impl Monitor {
         let r = self.reference.at(t_s);
         let tracking = (0..3).map(|i| (p[i] - r.p[i]).powi(2)).sum::<f64>().sqrt();
         let path = self.reference.distance_xy(p);
-        let k = ((t_s / self.plan.dt).round().max(0.0) as usize).min(self.plan.tube.len().saturating_sub(1));
-        let tube_sigma = self.plan.tube.get(k).map_or(0.0, |s| s.mahalanobis([p[0], p[1]]));
+        // Inside the tube means inside the ellipse of some step, not of the step the clock
+        // says: a quadrotor cannot jump to the Dubins model's speed at once and lags behind
+        // the timed reference by a few tenths of a second, while collision risk depends on
+        // where it is. The lag shows in the tracking error instead.
+        let tube_sigma = self.plan.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
+        let tube_sigma = if tube_sigma.is_finite() { tube_sigma } else { 0.0 };
         let here = DVector::from_vec(vec![p[0], p[1]]);
         let mut clearance = f64::INFINITY;
         for (j, (_, e)) in self.obstacles.iter().enumerate() {
@@ -160,6 +164,10 @@ mod tests {
         p[1] += 0.3;
         let g = mon.update(1.0, p);
         assert!(left_tube(&g) && (g.path_distance_m - 0.3).abs() < 0.1, "{g:?}");
+        // Lagging along the path stays inside the tube (but shows as tracking error).
+        let behind = mon.reference().at(0.5).p;
+        let g = mon.update(1.0, behind);
+        assert!(!left_tube(&g) && g.tracking_error_m > 0.1, "{g:?}");
         // Inside the first obstacle.
         let g = mon.update(1.0, [0.5, 0.25, -1.5]);
         assert!(g.clearance_m < 0.0 && mon.stats.collision_samples == 1);

@@ -727,6 +727,7 @@ impl Session {
             let mut last_pos_us = 0;
             let mut left = None;
             let mut reached_at = None;
+            let mut settling = false;
             loop {
                 self.pump(Instant::now() + Duration::from_millis(100)).await?;
                 if let (Some(s), Some(rec)) = (&self.stream, plans.last_mut()) {
@@ -749,6 +750,17 @@ impl Session {
                 if monitor::left_tube(&g) && t_s < duration {
                     left = Some(g);
                     break;
+                }
+                if t_s >= duration && !settling {
+                    // The cheapest plan ends on the goal box's edge, where any tracking error
+                    // is outside. Finish at the box's centre: a straight line inside the box,
+                    // which the mission keeps clear of obstacles.
+                    settling = true;
+                    let last = *mon.reference().knots().last().expect("a plan has knots");
+                    if mon.in_goal(last) {
+                        let (lo, hi) = (&mission.goal.aabb.min, &mission.goal.aabb.max);
+                        self.start_stream(Source::Hold([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), last[2]]));
+                    }
                 }
                 if g.in_goal && t_s >= duration {
                     reached_at.get_or_insert(t_s);

@@ -126,7 +126,7 @@ struct ReplayArgs {
     deny_arming: Option<String>,
     /// With --sim: start at rest, level, at this NED position (metres, N,E,D) instead of the
     /// logged one; only the log's heading is kept.
-    #[arg(long, value_name = "N,E,D", value_delimiter = ',', num_args = 3, allow_negative_numbers = true, requires = "sim")]
+    #[arg(long, value_name = "N,E,D", value_delimiter = ',', allow_negative_numbers = true, requires = "sim")]
     place: Option<Vec<f64>>,
     /// Which frames the faults hit.
     #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
@@ -260,7 +260,11 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let source = if args.sim {
-        let place = args.place.as_ref().map(|p| [p[0], p[1], p[2]]);
+        let place = match args.place.as_deref() {
+            Some(&[n, e, d]) => Some([n, e, d]),
+            Some(p) => anyhow::bail!("--place takes three numbers N,E,D (metres, NED), got {}", p.len()),
+            None => None,
+        };
         let v = SimVehicle::from_log_placed(&flight, args.start_at, place, args.ground_z, args.noise, args.seed, args.speed)?;
         let s = v.start();
         info!(
