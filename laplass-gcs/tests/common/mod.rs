@@ -1,0 +1,145 @@
+//! Helpers for the ground-station tests: the sitl-replay vehicle (built once, optimised, with
+//! the test profile), the ground-station command, free loopback ports and JSON files.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// Builds `sitl-replay` (another package, so cargo does not build it for these tests) and
+/// returns its path.
+pub fn sitl_replay() -> PathBuf {
+    static BIN: OnceLock<PathBuf> = OnceLock::new();
+    BIN.get_or_init(|| {
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let out = Command::new(cargo)
+            .args(["build", "--profile", "test", "-p", "sitl-replay", "--bin", "sitl-replay", "--message-format=json"])
+            .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+            .stderr(Stdio::inherit())
+            .output()
+            .expect("run cargo build -p sitl-replay");
+        assert!(out.status.success(), "building sitl-replay failed");
+        let text = String::from_utf8_lossy(&out.stdout);
+        let exe = text
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| v["executable"].as_str().map(PathBuf::from))
+            .last()
+            .expect("cargo reported the sitl-replay executable");
+        exe
+    })
+    .clone()
+}
+
+pub fn mission(name: &str) -> PathBuf {
+    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions")).join(name)
+}
+
+/// The Blackbird clover flight if present, else a synthetic flight written under `tmp`.
+pub fn flight(tmp: &Path) -> PathBuf {
+    let root = std::env::var_os("LAPLASS_BLACKBIRD").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
+    let clover = root.join("clover/yawForward/maxSpeed5p0");
+    if clover.join("groundTruthPoses.csv").is_file() {
+        return clover;
+    }
+    println!("NOTE: no Blackbird clover flight under {}; using a synthetic flight", root.display());
+    let out = Command::new(sitl_replay()).arg("synth").arg("--out").arg(tmp).output().unwrap();
+    assert!(out.status.success());
+    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+}
+
+pub fn free_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `laplass-gcs` with `args`, run in `dir`, finding sitl-replay for --sim.
+pub fn gcs(dir: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_laplass-gcs"));
+    c.args(args).current_dir(dir).env("LAPLASS_SITL_REPLAY", sitl_replay()).stdin(Stdio::null());
+    c
+}
+
+/// The vehicle on loopback sending to `port`, monitoring `mission`, summary to `summary`.
+pub fn vehicle(tmp: &Path, port: u16, mission: &Path, summary: &Path, args: &[&str]) -> Child {
+    Command::new(sitl_replay())
+        .arg("--log")
+        .arg(flight(tmp))
+        .arg("--connect")
+        .arg(format!("udpout:127.0.0.1:{port}"))
+        .arg("--sim")
+        .arg("--mission")
+        .arg(mission)
+        .arg("--summary")
+        .arg(summary)
+        .arg("--tlog")
+        .arg(tmp.join("vehicle.tlog"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start sitl-replay")
+}
+
+/// SIGTERM (the vehicle then writes its summary) and wait.
+pub fn stop(child: &mut Child) {
+    let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
+    let end = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < end {
+        if child.try_wait().unwrap().is_some() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    panic!("sitl-replay did not exit on SIGTERM");
+}
+
+pub fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Runs the ground station to its end (killed after `limit`); returns (exit code, stdout, stderr).
+pub fn run(mut c: Command, limit: Duration) -> (i32, String, String) {
+    use std::io::Read;
+    let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start laplass-gcs");
+    let mut so = child.stdout.take().unwrap();
+    let mut se = child.stderr.take().unwrap();
+    let t_out = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = so.read_to_string(&mut s);
+        s
+    });
+    let t_err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = se.read_to_string(&mut s);
+        s
+    });
+    let end = Instant::now() + limit;
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break Some(st);
+        }
+        if Instant::now() >= end {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (so, se) = (t_out.join().unwrap(), t_err.join().unwrap());
+    println!("--- laplass-gcs stdout ---\n{so}--- stderr ---\n{se}");
+    let code = status.expect("laplass-gcs ran past its time limit").code().unwrap_or(-1);
+    (code, so, se)
+}
+
+/// The vehicle's recorded commands: (command, result).
+pub fn commands(summary: &serde_json::Value) -> Vec<(String, String, u64)> {
+    summary["autopilot"]["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| (c["command"].as_str().unwrap().to_owned(), c["result"].as_str().unwrap().to_owned(), c["confirmation"].as_u64().unwrap()))
+        .collect()
+}

@@ -1,0 +1,58 @@
+//! End to end with `--sim`: the ground station starts the sitl-replay vehicle at the Dubins
+//! mission's start, plans from its live state, switches it to offboard, streams the plan and
+//! reaches the goal box. Checked from both sides: the ground station's report and the
+//! vehicle's own summary (mode changes, setpoints as received, goal, collisions), and the
+//! tlog read back record by record.
+
+mod common;
+
+use common::*;
+use std::time::Duration;
+
+#[test]
+fn flies_the_dubins_mission_with_yes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (report, summary, tlog) = (tmp.path().join("report.json"), tmp.path().join("vehicle.json"), tmp.path().join("gcs.tlog"));
+    let m = mission("dubins.yaml");
+    let c = gcs(
+        tmp.path(),
+        &["--mission", m.to_str().unwrap(), "--sim", "--yes", "--report", report.to_str().unwrap(), "--sim-summary", summary.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()],
+    );
+    let (code, stdout, stderr) = run(c, Duration::from_secs(50));
+    assert_eq!(code, 0, "exit code");
+    assert!(stderr.contains("risk") && stderr.contains("clearance") && stderr.contains("[y/N] yes (--yes)"), "the plan summary and the question are shown");
+    assert!(stdout.contains("goal        reached"));
+
+    let r = json(&report);
+    assert_eq!(r["ending"], "reached");
+    assert_eq!(r["reached"], true);
+    let min_clearance = r["min_clearance_m"].as_f64().unwrap();
+    assert!(min_clearance > 0.0, "touched an obstacle: {min_clearance}");
+    let plan = &r["plans"][0]["summary"];
+    assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
+    let sp = &r["setpoints"];
+    println!("ground station: {} setpoints at {:.2} Hz, jitter {:.2} ms std, {:.2} ms max", sp["count"], sp["rate_hz"].as_f64().unwrap(), sp["jitter_std_ms"].as_f64().unwrap(), sp["jitter_max_ms"].as_f64().unwrap());
+
+    // The vehicle's side (written when the ground station stopped it).
+    let s = json(&summary);
+    let ap = &s["autopilot"];
+    let to_offboard = ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command");
+    assert!(to_offboard, "vehicle entered offboard: {}", ap["mode_changes"]);
+    let v = &ap["setpoints"];
+    let (rate, std, p95, max) = (v["rate_hz"].as_f64().unwrap(), v["interval_std_ms"].as_f64().unwrap(), v["interval_p95_ms"].as_f64().unwrap(), v["interval_max_ms"].as_f64().unwrap());
+    println!("vehicle: {} setpoints at {rate:.2} Hz, interval std {std:.2} ms, p95 {p95:.2} ms, max {max:.2} ms", v["count"]);
+    assert!(rate > 45.0 && rate < 55.0, "promised 50 Hz, vehicle saw {rate:.2} Hz");
+    assert!(std < 5.0, "jitter at the vehicle {std:.2} ms std");
+    assert_eq!(v["rejected"], 0);
+    assert_eq!(s["goal"]["reached"], true, "the vehicle's own monitor saw the goal box");
+    assert_eq!(s["collisions"].as_array().unwrap().len(), 0);
+    assert_eq!(ap["armed"], true);
+    assert_eq!(ap["mode"], "HOLD", "holds at the goal");
+
+    // The tlog: both directions, every record a whole frame.
+    let f = std::fs::File::open(&tlog).unwrap();
+    let recs: Vec<_> = sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+    let from = |sys: u8| recs.iter().filter(|r| r.frame[5] == sys).count();
+    assert!(from(255) > 100 && from(1) > 100, "ours {} theirs {}", from(255), from(1));
+    assert_eq!(recs.len() as u64, r["traffic"]["tlog_records"].as_u64().unwrap());
+}
