@@ -8,7 +8,7 @@
 //! which ground stations reuse for commands. Nothing here resends a command that was
 //! answered, whatever the answer: a denied arm stays denied until the operator asks again.
 
-use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA, COMMAND_LONG_DATA};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavResult, COMMAND_ACK_DATA};
 use mavlink::MavHeader;
 use serde::Serialize;
 
@@ -33,20 +33,7 @@ impl CommandSpec {
     }
 
     fn message(&self, confirmation: u8) -> MavMessage {
-        let p = self.params;
-        MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-            param1: p[0],
-            param2: p[1],
-            param3: p[2],
-            param4: p[3],
-            param5: p[4],
-            param6: p[5],
-            param7: p[6],
-            command: self.command,
-            target_system: self.target_system,
-            target_component: self.target_component,
-            confirmation,
-        })
+        sitl_replay::messages::command_long(self.command, self.params, (self.target_system, self.target_component), confirmation)
     }
 
     /// The command's name without the `MAV_CMD_` prefix.

@@ -203,17 +203,7 @@ impl Link {
     }
 }
 
-/// The ground station's heartbeat.
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
+pub use sitl_replay::messages::gcs_heartbeat;
 
 #[cfg(test)]
 mod tests {

@@ -5,7 +5,7 @@ use anyhow::Context;
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The Blackbird flight the vehicle starts from by default (it has rotor speeds).
 pub const CLOVER: &str = "clover/yawForward/maxSpeed5p0";
@@ -86,15 +86,6 @@ pub fn start(bin: &Path, log: &Path, port: u16, place: [f64; 3], mission: &Path,
 
 impl Drop for SimVehicle {
     fn drop(&mut self) {
-        let _ = Command::new("kill").arg("-TERM").arg(self.child.id().to_string()).status();
-        let end = Instant::now() + Duration::from_secs(5);
-        while Instant::now() < end {
-            if matches!(self.child.try_wait(), Ok(Some(_))) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        sitl_replay::runner::terminate(&mut self.child, Duration::from_secs(5));
     }
 }

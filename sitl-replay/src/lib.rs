@@ -29,3 +29,5 @@ pub mod mission_file;
 pub mod summary;
 /// `.tlog` reading and writing.
 pub mod tlog;
+/// Ground-station messages shared with `laplass-gcs` and the tests.
+pub mod messages;

@@ -603,6 +603,23 @@ fn shutdown_signal() -> anyhow::Result<impl std::future::Future<Output = ()>> {
     })
 }
 
+/// Ends a `sitl-replay` process started by a ground station or a test the way
+/// [`shutdown_signal`] expects: SIGTERM, so it writes its summary and tlog, then waits up to
+/// `wait`. Returns false if it had to be killed.
+pub fn terminate(child: &mut std::process::Child, wait: Duration) -> bool {
+    let _ = std::process::Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
+    let end = std::time::Instant::now() + wait;
+    while std::time::Instant::now() < end {
+        if matches!(child.try_wait(), Ok(Some(_))) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    false
+}
+
 /// Checks an endpoint string early so a typo fails before the log is loaded.
 pub fn parse_endpoint(s: &str) -> anyhow::Result<Endpoint> {
     match s.parse() {

@@ -83,16 +83,7 @@ pub fn vehicle(tmp: &Path, port: u16, mission: &Path, summary: &Path, args: &[&s
 
 /// SIGTERM (the vehicle then writes its summary) and wait.
 pub fn stop(child: &mut Child) {
-    let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
-    let end = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < end {
-        if child.try_wait().unwrap().is_some() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    panic!("sitl-replay did not exit on SIGTERM");
+    assert!(sitl_replay::runner::terminate(child, Duration::from_secs(10)), "sitl-replay did not exit on SIGTERM");
 }
 
 pub fn json(path: &Path) -> serde_json::Value {

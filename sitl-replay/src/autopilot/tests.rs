@@ -32,19 +32,7 @@ fn ground() -> VehicleView {
 }
 
 fn long(command: MavCmd, p: [f32; 7], confirmation: u8) -> MavMessage {
-    MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-        param1: p[0],
-        param2: p[1],
-        param3: p[2],
-        param4: p[3],
-        param5: p[4],
-        param6: p[5],
-        param7: p[6],
-        command,
-        target_system: 1,
-        target_component: 1,
-        confirmation,
-    })
+    crate::messages::command_long(command, p, (1, 1), confirmation)
 }
 
 fn set_mode(main: u8, sub: u8) -> MavMessage {

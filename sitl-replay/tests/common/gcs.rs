@@ -3,9 +3,7 @@
 //! setpoint stream sent while it waits for messages (single-threaded, so timing is explicit).
 #![allow(dead_code)]
 
-use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavState, MavType, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage, MavModeFlag, MavResult};
 use mavlink::{MavHeader, MavlinkReader};
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
@@ -108,19 +106,7 @@ impl Gcs {
     /// 500 ms, at most 5 times).
     pub fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
         for confirmation in 0..5u8 {
-            self.send(&MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
-                param1: p[0],
-                param2: p[1],
-                param3: p[2],
-                param4: p[3],
-                param5: p[4],
-                param6: p[5],
-                param7: p[6],
-                command,
-                target_system: 1,
-                target_component: 1,
-                confirmation,
-            }));
+            self.send(&sitl_replay::messages::command_long(command, p, (1, 1), confirmation));
             if let Some(MavMessage::COMMAND_ACK(a)) =
                 self.wait_for(Duration::from_millis(500), |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == command))
             {
@@ -155,17 +141,7 @@ impl Gcs {
     }
 }
 
-pub fn gcs_heartbeat() -> MavMessage {
-    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 0,
-        mavtype: MavType::MAV_TYPE_GCS,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-        base_mode: MavModeFlag::empty(),
-        system_status: MavState::MAV_STATE_ACTIVE,
-        mavlink_version: 3,
-    })
-}
-
+pub use sitl_replay::messages::gcs_heartbeat;
 /// `sitl-replay` with `args`, sending to `port`, in a temporary working directory (runs
 /// without --tlog write their default tlog into the current directory), stdout discarded.
 pub fn vehicle_command(log: &Path, port: u16, args: &[&str]) -> Command {
@@ -187,14 +163,5 @@ pub fn spawn_vehicle(log: &Path, port: u16, args: &[&str]) -> Child {
 
 /// Ends the vehicle with SIGTERM (it then writes its summary) and waits for it.
 pub fn stop_vehicle(child: &mut Child) {
-    let _ = Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
-    let end = Instant::now() + Duration::from_secs(10);
-    while Instant::now() < end {
-        if child.try_wait().unwrap().is_some() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    panic!("sitl-replay did not exit on SIGTERM");
+    assert!(sitl_replay::runner::terminate(child, Duration::from_secs(10)), "sitl-replay did not exit on SIGTERM");
 }
