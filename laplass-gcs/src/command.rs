@@ -55,6 +55,8 @@ pub enum Outcome {
 }
 
 /// What [`CommandClient::on_ack`] and [`CommandClient::tick`] ask the caller to do.
+// One per exchange step, used at once; boxing the message would only add an allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Step {
     /// Send this (the first transmission or a resend).

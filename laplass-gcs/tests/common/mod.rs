@@ -21,13 +21,11 @@ pub fn sitl_replay() -> PathBuf {
             .expect("run cargo build -p sitl-replay");
         assert!(out.status.success(), "building sitl-replay failed");
         let text = String::from_utf8_lossy(&out.stdout);
-        let exe = text
-            .lines()
+        text.lines()
+            .rev()
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter_map(|v| v["executable"].as_str().map(PathBuf::from))
-            .last()
-            .expect("cargo reported the sitl-replay executable");
-        exe
+            .find_map(|v| v["executable"].as_str().map(PathBuf::from))
+            .expect("cargo reported the sitl-replay executable")
     })
     .clone()
 }
