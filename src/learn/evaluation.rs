@@ -86,27 +86,57 @@ pub fn calibration(
     })
 }
 
-/// The noise scale that makes the 1-step 90 % region hold 90 % of the validation positions:
-/// bisection on its logarithm between 1e-3 and 1e3 (the share grows with the scale; the same
-/// draws are used at every trial, so it grows monotonically).
-pub fn fit_noise_scale(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<f64, BaselineError> {
-    let (mut lo, mut hi) = (1e-3f64.ln(), 1e3f64.ln());
-    let share = |model: &mut LearnedModel, log_s: f64| -> Result<f64, BaselineError> {
-        model.meta.noise_scale = log_s.exp();
-        Ok(calibration(model, data, Split::Validation, 1, seed)?.share)
+/// Horizon [model steps] at which the process noise is calibrated: 1 s, a third of a
+/// typical planning horizon, where the process noise dominates the encoders' spread.
+pub const PROCESS_NOISE_HORIZON: usize = 10;
+
+/// Fits the two noise parameters on `split` of `data` (at the model's step): the encoder
+/// noise scale for the 1-step share and the process noise for the
+/// [`PROCESS_NOISE_HORIZON`]-step share, both to 90 %. Each share grows with its parameter
+/// (the same draws are used at every trial), so each is a bisection on the logarithm; the
+/// process noise changes the 1-step share a little, so the pair is fitted twice in turn.
+pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<(), BaselineError> {
+    let share = |model: &LearnedModel, steps: usize| -> Result<f64, BaselineError> {
+        Ok(calibration(model, data, Split::Validation, steps, seed)?.share)
     };
-    if share(model, hi)? < 0.9 {
+    model.meta.process_noise = 0.0;
+    for _ in 0..2 {
+        let s = bisect_log(1e-3, 1e3, |v| {
+            model.meta.noise_scale = v;
+            share(model, 1)
+        })?;
+        model.meta.noise_scale = s;
+        model.meta.process_noise = 0.0;
+        if share(model, PROCESS_NOISE_HORIZON)? >= 0.9 {
+            break; // the encoders' spread already covers the longer horizon
+        }
+        let w = bisect_log(1e-4, 1e1, |v| {
+            model.meta.process_noise = v;
+            share(model, PROCESS_NOISE_HORIZON)
+        })?;
+        model.meta.process_noise = w;
+    }
+    Ok(())
+}
+
+/// The smallest `v` in `[lo, hi]` (to about 2 %) with `share(v) >= 0.9`, `hi` if none is.
+fn bisect_log(
+    lo: f64,
+    hi: f64,
+    mut share: impl FnMut(f64) -> Result<f64, BaselineError>,
+) -> Result<f64, BaselineError> {
+    let (mut lo, mut hi) = (lo.ln(), hi.ln());
+    if share(hi.exp())? < 0.9 {
         return Ok(hi.exp());
     }
-    for _ in 0..12 {
+    while hi - lo > 0.02 {
         let mid = 0.5 * (lo + hi);
-        if share(model, mid)? < 0.9 {
+        if share(mid.exp())? < 0.9 {
             lo = mid;
         } else {
             hi = mid;
         }
     }
-    model.meta.noise_scale = hi.exp();
     Ok(hi.exp())
 }
 
@@ -122,7 +152,7 @@ pub fn evaluate_model(model: &LearnedModel, data: &Dataset, seed: u64) -> Result
         latent_linear: evaluate(&LinearPredictor(model), &coarse, Split::Test, &HORIZONS)?,
         arx: evaluate(&arx, &coarse, Split::Test, &HORIZONS)?,
         constant_velocity: evaluate(&cv, &coarse, Split::Test, &HORIZONS)?,
-        calibration: [1, 10]
+        calibration: [1, PROCESS_NOISE_HORIZON, 30]
             .into_iter()
             .map(|k| calibration(model, &coarse, Split::Test, k, seed))
             .collect::<Result<_, _>>()?,

@@ -42,9 +42,17 @@ pub struct ModelMetadata {
     /// Model time step [s] (the dataset's grid step times `grid_steps_per_step`).
     pub dt_s: f64,
     pub grid_steps_per_step: usize,
-    /// Multiplies every latent standard deviation when sampling, fitted on the validation
-    /// split so that the 90 % region of the 1-step prediction holds 90 % of next states.
+    /// Multiplies every encoder standard deviation when sampling, fitted on the validation
+    /// split so that the 90 % region of the 1-step prediction holds 90 % of next positions.
     pub noise_scale: f64,
+    /// Standard deviation of the latent process noise added after every sampled latent step
+    /// (isotropic, latent units), fitted on the validation split for the 10-step prediction.
+    /// Why: the encoders' spread is what one step is uncertain about; it does not grow with
+    /// the horizon the way a disturbed vehicle's spread does, so without it the tube of a
+    /// 30-step plan is too narrow (measured in models/README.md). Absent in files written
+    /// before it existed: no process noise.
+    #[serde(default)]
+    pub process_noise: f64,
     /// Per-channel range of the train states (physical units): the region the model knows.
     pub state_min: Vec<f64>,
     pub state_max: Vec<f64>,
@@ -289,7 +297,7 @@ impl LearnedModel {
             let dev = nets.device();
             let (z0, _) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
             let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
-            let z = latent_rollout(nets, dynamics, &z0, &mu_u);
+            let z = latent_rollout(nets, dynamics, &z0, &mu_u, None);
             nets.accurate.state.decode(&z.narrow(1, 1, steps as i64))
         });
         let rows = self.rows(&x);
@@ -300,7 +308,8 @@ impl LearnedModel {
     /// `x0s[r]` with controls `controls[r]` (or `controls[0]` for every row when only one
     /// sequence is given, encoded once), its start latent drawn from the state encoder's
     /// distribution and each control latent from the control encoder's, with standard
-    /// deviations times [`ModelMetadata::noise_scale`]. The draws of row `r` come from
+    /// deviations times [`ModelMetadata::noise_scale`], and [`ModelMetadata::process_noise`]
+    /// added to the latent after every step. The draws of row `r` come from
     /// `sample_seed(seed, r)`, so a row does not depend on the batch it is in. Returns the
     /// positions of every step including the start, `[row][step][3]` flattened.
     pub fn sample_positions(&self, x0s: &[&[f64]], controls: &[&[[f64; 4]]], seed: u64) -> Vec<f64> {
@@ -308,8 +317,9 @@ impl LearnedModel {
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
         let (nz, nu) = (a.latent_state, a.latent_control);
-        // one stream per row: the start latent first, then each step's control latent
-        let per_row = nz + steps * nu;
+        // one stream per row: the start latent, each step's control latent, each step's
+        // process noise
+        let per_row = nz + steps * (nu + nz);
         let mut eps = vec![0f32; rows * per_row];
         use rayon::prelude::*;
         eps.par_chunks_mut(per_row.max(1)).enumerate().for_each(|(r, chunk)| {
@@ -324,11 +334,15 @@ impl LearnedModel {
             let eps = Tensor::from_slice(&eps).view([rows as i64, per_row as i64]).to_device(dev);
             let eps_x = eps.narrow(1, 0, nz as i64);
             let eps_u = eps.narrow(1, nz as i64, (steps * nu) as i64).view([rows as i64, steps as i64, nu as i64]);
+            let eps_w = eps
+                .narrow(1, (nz + steps * nu) as i64, (steps * nz) as i64)
+                .view([rows as i64, steps as i64, nz as i64])
+                * self.meta.process_noise;
             let (mu_x, lv_x) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
             let z0 = reparameterise(&mu_x, &lv_x, &eps_x, scale);
             let (mu_u, lv_u) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
             let zu = reparameterise(&mu_u, &lv_u, &eps_u, scale);
-            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu);
+            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu, Some(&eps_w));
             let x = nets.accurate.state.decode(&z);
             // positions are the first three channels of both layouts
             let n = &self.meta.normalization;
@@ -398,8 +412,15 @@ impl LearnedModel {
 }
 
 /// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls),
-/// returning `[rows, steps + 1, nz]` with the start first.
-pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, zu: &Tensor) -> Tensor {
+/// adding `process[:, k]` (`[rows, steps, nz]`) after step k when given; returns
+/// `[rows, steps + 1, nz]` with the start first.
+pub(crate) fn latent_rollout(
+    nets: &Networks,
+    dynamics: Dynamics,
+    z0: &Tensor,
+    zu: &Tensor,
+    process: Option<&Tensor>,
+) -> Tensor {
     let steps = zu.size()[1];
     let rows = z0.size()[0];
     let mut zs = vec![z0.shallow_clone()];
@@ -410,7 +431,10 @@ pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, z
             Dynamics::Accurate => nets.accurate.dynamics.step(z, &u),
             Dynamics::Linear => nets.linear.step(z, &u),
         };
-        zs.push(next);
+        zs.push(match process {
+            Some(w) => next + w.select(1, k),
+            None => next,
+        });
     }
     Tensor::stack(&zs, 1)
 }

@@ -18,9 +18,10 @@
 //! 2. **Latent linear map** `z' = A z_x + B z_u + c`, the accurate networks frozen: started at
 //!    the least-squares fit of one-step latent pairs (encoder means), then trained on the
 //!    m-step linearity loss (linear rollout of the encoded start against the encoded states).
-//! 3. **Noise calibration**: the scale of the sampled latent standard deviations that puts
-//!    90 % of the validation next-state positions inside the predicted 90 % region (see
-//!    [`super::evaluation::calibration`]).
+//! 3. **Noise calibration** on the validation split (see [`super::evaluation::fit_noise`]):
+//!    the scale of the encoders' standard deviations that puts 90 % of the next-step
+//!    positions inside the predicted 90 % region, and the latent process noise that does the
+//!    same 10 steps ahead.
 //!
 //! Everything is in normalised coordinates, and reproducible from the seed on a given
 //! device and thread count.
@@ -83,12 +84,12 @@ impl Default for TrainSettings {
         TrainSettings {
             layout: StateLayout::Full,
             grid_steps_per_step: 10,
-            latent_state: 9,
+            latent_state: 16,
             latent_control: 7,
             layers: 2,
             width: 64,
             horizon: 20,
-            epochs: 60,
+            epochs: 120,
             linear_epochs: 20,
             batch: 512,
             learning_rate: 1e-3,
@@ -227,7 +228,7 @@ fn accurate_losses(nets: &Networks, x: &Tensor, u: &Tensor, w: &LossWeights, sam
     let reconstruction = a.state.decode(&z_x).mse_loss(x, tch::Reduction::Mean)
         + a.control.decode(&z_u).mse_loss(&u, tch::Reduction::Mean);
     let z0 = z_x.select(1, 0);
-    let rolled = latent_rollout(nets, Dynamics::Accurate, &z0, &z_u).narrow(1, 1, m);
+    let rolled = latent_rollout(nets, Dynamics::Accurate, &z0, &z_u, None).narrow(1, 1, m);
     let prediction = a.state.decode(&rolled).mse_loss(&x.narrow(1, 1, m), tch::Reduction::Mean);
     let latent = rolled.mse_loss(&mu_x.narrow(1, 1, m).detach(), tch::Reduction::Mean);
     let kl = kl_to_standard_normal(&mu_x, &lv_x) + kl_to_standard_normal(&mu_u, &lv_u);
@@ -240,7 +241,7 @@ fn accurate_losses(nets: &Networks, x: &Tensor, u: &Tensor, w: &LossWeights, sam
 
 fn linear_loss(nets: &Networks, mu_x: &Tensor, mu_u: &Tensor) -> Tensor {
     let m = mu_u.size()[1];
-    let rolled = latent_rollout(nets, Dynamics::Linear, &mu_x.select(1, 0), mu_u).narrow(1, 1, m);
+    let rolled = latent_rollout(nets, Dynamics::Linear, &mu_x.select(1, 0), mu_u, None).narrow(1, 1, m);
     rolled.mse_loss(&mu_x.narrow(1, 1, m), tch::Reduction::Mean)
 }
 
@@ -297,6 +298,9 @@ pub fn train(
         if stop.load(Ordering::Relaxed) {
             break;
         }
+        // cosine decay to a tenth: large steps early, fine ones for the last digits
+        let progress_frac = (epoch - 1) as f64 / settings.epochs.max(1) as f64;
+        opt.set_lr(settings.learning_rate * (0.1 + 0.45 * (1.0 + (std::f64::consts::PI * progress_frac).cos())));
         order.shuffle(&mut rng);
         let perm = Tensor::from_slice(&order).to_device(device);
         let (mut sum, mut seen) = (0.0, 0);
@@ -406,6 +410,7 @@ pub fn train(
         dt_s: coarse.dt_s(),
         grid_steps_per_step: settings.grid_steps_per_step,
         noise_scale: 1.0,
+        process_noise: 0.0,
         state_min,
         state_max,
         control_min,
@@ -439,7 +444,7 @@ pub fn train(
         validation_loss: f64::NAN,
         best_validation_loss: f64::NAN,
     });
-    model.meta.noise_scale = evaluation::fit_noise_scale(&mut model, &coarse, settings.seed)?;
+    evaluation::fit_noise(&mut model, &coarse, settings.seed)?;
 
     progress(Progress {
         phase: Phase::Evaluation,
