@@ -17,7 +17,7 @@ fn dubins_mission() -> mission::Mission {
 
 fn benches(c: &mut Criterion) {
     let mission = dubins_mission();
-    let planner = MissionPlanner::new(&mission);
+    let planner = MissionPlanner::new(&mission).expect("a Dubins mission");
     let outcome = planner.plan(0).unwrap();
     let controls = outcome.last().unwrap().candidate.controls.clone();
     let (model, start) = (planner.stochastic_model(), planner.start_distribution().clone());

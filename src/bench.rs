@@ -8,6 +8,8 @@
 //! validator seed is derived from the bench seed and `i`, identical for every method, so
 //! the methods see the same samples.
 
+pub mod latent;
+
 use crate::mission::Mission;
 use crate::model::{sample_seed, StartDistribution};
 use crate::plan::MissionPlanner;
@@ -137,7 +139,7 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
         let m = &mission.start;
         let mean: Vec<f64> = m.mean.iter().zip(&m.uniform_halfwidth).map(|(c, h)| if *h > 0.0 { c + rng.random_range(-h..*h) } else { *c }).collect();
         let start = StartDistribution::Uniform { mean: DVector::from_column_slice(&mean), halfwidth: DVector::from_column_slice(&m.uniform_halfwidth) };
-        let mut planner = MissionPlanner::new(mission).with_start(start);
+        let mut planner = MissionPlanner::new(mission).expect("a Dubins mission needs no model files").with_start(start);
         let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
         let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);

@@ -10,6 +10,7 @@ pub mod learn;
 pub mod mission;
 pub mod model;
 pub mod obstacle;
+pub mod physics;
 pub mod risk;
 pub mod plan;
 pub mod planner;

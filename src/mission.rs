@@ -51,20 +51,43 @@
 //! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
 //! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `largest_axis` |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
+//! | `planner.safety_encoding` | learned models: how safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
 //!
 //! Every number must be finite. Keys not listed here are errors, at any depth, so that a
 //! misspelt optional key is not silently replaced by its default.
 //!
 //! ## Models
 //!
-//! `model` is a mapping whose first key is `kind`; the other keys depend on the kind. Only
-//! one kind exists so far:
+//! `model` is a mapping whose first key is `kind`; the other keys depend on the kind:
 //!
 //! - `kind: dubins`, the paper's Dubins car: state `(x, y)`, control `(v, theta)` (speed and
 //!   heading), `x += dt (v + w_v) cos(theta + w_theta)`, `y += dt (v + w_v) sin(theta + w_theta)`.
 //!   `dt > 0` is the time step; `noise.v` and `noise.theta` are the intervals `[low, high]`
 //!   (`low <= high`) of the uniform noises `w_v` and `w_theta`. Positions, and so obstacles,
 //!   are the 2-D `(x, y)`.
+//! - `kind: learned`, a model trained by `laplass train` (`missions/avoid.yaml`):
+//!   `path: DIR` is its directory, **relative to the directory of the mission file** (so a
+//!   mission plans the same from any working directory; `models/blackbird-full` is
+//!   `../models/blackbird-full` from `missions/`). The state is the model's layout: the full
+//!   layout `x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r` (13 entries in every state vector),
+//!   the pose layout `x, y, z, roll, pitch, yaw` (6). **Positions are NED in metres: x north,
+//!   y east, z down** (1.5 m above the origin is `z = -1.5`); velocities NED [m/s], the
+//!   quaternion body FRD to NED, rates body [rad/s]. Controls are the four rotor speeds [rpm]
+//!   (FL, FR, RR, RL); obstacles are 3-D. The planner plans in the latent space (see
+//!   [`crate::planner::latent`]). Checked against the model's metadata:
+//!   - the start must lie in the region the model was trained on: every channel within its
+//!     train range widened by [`TRAINED_MARGIN`] of it (the quaternion may be given with either
+//!     sign), the quaternion of unit norm and its half-widths 0;
+//!   - `bounds.control` inside the rotor speeds seen in training;
+//!   - the goal box must overlap the trained positions;
+//!   - `goal.box` and `bounds.state` must give `[-1, 1]` for the quaternion channels (a box of
+//!     quaternion components is not a set of attitudes). A channel whose interval covers its
+//!     whole train range does not restrict it (see the latent planner for how such channels
+//!     are encoded).
+//!
+//!   The cost is `w sum_t ||z_u,t - z_u,trim||^2` on the latent controls, `w` the mean of
+//!   `cost.control_weights`. `planner.safety_encoding` (`decoder_jacobian` or `bounding_box`,
+//!   see [`SafetyEncoding`]) applies to learned models only.
 //!
 //! ## Obstacles
 //!
@@ -95,9 +118,12 @@
 //! to be read by hand. The field path of a deserialisation error comes from
 //! `serde_path_to_error`.
 
+use crate::learn::dataset::{StateLayout, CONTROL_NAMES};
+use crate::learn::model::ModelMetadata;
 use crate::obstacle::Ellipsoid;
 use crate::polytope::Polytope;
 pub use crate::risk::RiskMethod;
+pub use crate::planner::latent::SafetyEncoding;
 use crate::validator::{RiskEstimate, SafetyDirection};
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
@@ -143,6 +169,33 @@ pub enum ModelSpec {
         noise_v: (f64, f64),
         noise_theta: (f64, f64),
     },
+    /// A model learned from flight logs (`laplass train`), planned in its latent space.
+    Learned(LearnedSpec),
+}
+
+/// What a mission needs to know of a learned model: where it is and what it was trained on
+/// (from its metadata; the weights are loaded by the planner).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedSpec {
+    /// The model directory, resolved against the mission file's directory.
+    pub dir: PathBuf,
+    pub layout: StateLayout,
+    /// Model step [s].
+    pub dt: f64,
+    /// Per-channel range of the train states: the region the model knows.
+    pub state_min: Vec<f64>,
+    pub state_max: Vec<f64>,
+    /// Per-rotor range of the train rotor speeds [rpm].
+    pub control_min: Vec<f64>,
+    pub control_max: Vec<f64>,
+}
+
+impl LearnedSpec {
+    /// Whether the interval `[lo, hi]` on state channel `k` leaves every trained value
+    /// allowed, so that the channel is not restricted by it.
+    pub fn unrestricted(&self, k: usize, lo: f64, hi: f64) -> bool {
+        lo <= self.state_min[k] && hi >= self.state_max[k]
+    }
 }
 
 impl ModelSpec {
@@ -150,6 +203,7 @@ impl ModelSpec {
     pub fn kind(&self) -> &'static str {
         match self {
             ModelSpec::Dubins { .. } => "dubins",
+            ModelSpec::Learned(_) => "learned",
         }
     }
 
@@ -157,6 +211,7 @@ impl ModelSpec {
     pub fn state_names(&self) -> &'static [&'static str] {
         match self {
             ModelSpec::Dubins { .. } => &["x", "y"],
+            ModelSpec::Learned(l) => l.layout.channel_names(),
         }
     }
 
@@ -164,6 +219,7 @@ impl ModelSpec {
     pub fn control_names(&self) -> &'static [&'static str] {
         match self {
             ModelSpec::Dubins { .. } => &["v", "theta"],
+            ModelSpec::Learned(_) => &CONTROL_NAMES,
         }
     }
 
@@ -171,6 +227,15 @@ impl ModelSpec {
     pub fn position_indices(&self) -> &'static [usize] {
         match self {
             ModelSpec::Dubins { .. } => &[0, 1],
+            ModelSpec::Learned(_) => &[0, 1, 2],
+        }
+    }
+
+    /// Time step [s].
+    pub fn dt(&self) -> f64 {
+        match self {
+            ModelSpec::Dubins { dt, .. } => *dt,
+            ModelSpec::Learned(l) => l.dt,
         }
     }
 
@@ -243,6 +308,8 @@ pub struct PlannerSettings {
     pub risk_estimate: RiskEstimate,
     /// Trajectories of the independent Monte Carlo check of the final plan.
     pub mc_samples: usize,
+    /// How a learned model's planner puts safety constraints into the latent space.
+    pub safety_encoding: SafetyEncoding,
 }
 
 impl Default for PlannerSettings {
@@ -257,9 +324,14 @@ impl Default for PlannerSettings {
             safety_direction: SafetyDirection::LargestAxis,
             risk_estimate: RiskEstimate::FlowTube,
             mc_samples: 100_000,
+            safety_encoding: SafetyEncoding::default(),
         }
     }
 }
+
+/// How far beyond the trained range of a channel, as a share of that range, a learned
+/// model's start may lie: a network extrapolates a little way, not far.
+pub const TRAINED_MARGIN: f64 = 0.1;
 
 /// Why a mission could not be loaded.
 #[derive(Debug, thiserror::Error)]
@@ -309,7 +381,8 @@ pub fn parse(text: &str, origin: &str) -> Result<Mission, MissionError> {
         })
     })
     .map_err(|e| yaml_error(origin, &e, path.as_ref()))?;
-    Checker { origin }.mission(raw)
+    let base = Path::new(origin).parent().unwrap_or(Path::new(""));
+    Checker { origin, base }.mission(raw)
 }
 
 // The file as written. Every value a semantic check may reject is `Spanned`, so that the
@@ -338,9 +411,10 @@ struct RawMission {
 /// of the mapping straight to the variant keeps them.
 enum RawModel {
     Dubins(RawDubins),
+    Learned(RawLearned),
 }
 
-const MODEL_KINDS: &str = "dubins";
+const MODEL_KINDS: &str = "dubins, learned";
 
 impl<'de> Deserialize<'de> for RawModel {
     fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
@@ -366,6 +440,7 @@ impl<'de> Deserialize<'de> for RawModel {
                 let rest = MapAccessDeserializer::new(map);
                 match kind.as_str() {
                     "dubins" => RawDubins::deserialize(rest).map(RawModel::Dubins),
+                    "learned" => RawLearned::deserialize(rest).map(RawModel::Learned),
                     other => Err(de::Error::custom(format!(
                         "unknown model kind `{other}` (known kinds: {MODEL_KINDS})"
                     ))),
@@ -382,6 +457,12 @@ impl<'de> Deserialize<'de> for RawModel {
 struct RawDubins {
     dt: Spanned<f64>,
     noise: RawDubinsNoise,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLearned {
+    path: Spanned<PathBuf>,
 }
 
 #[derive(Deserialize)]
@@ -448,6 +529,7 @@ struct RawPlanner {
     safety_direction: Option<SafetyDirection>,
     risk_estimate: Option<RiskEstimate>,
     mc_samples: Option<Spanned<usize>>,
+    safety_encoding: Option<Spanned<SafetyEncoding>>,
 }
 
 /// A syntax or type error from the YAML reader, with the path `serde_path_to_error`
@@ -543,6 +625,8 @@ struct Space {
 /// The semantic checks, each reporting the line of the value it rejects.
 struct Checker<'a> {
     origin: &'a str,
+    /// What relative paths in the mission are resolved against: the file's directory.
+    base: &'a Path,
 }
 
 impl Checker<'_> {
@@ -683,8 +767,16 @@ impl Checker<'_> {
             None => vec![1.0; model.control_dim()],
         };
 
-        Ok(Mission {
-            name: raw.name,
+        let planner = self.planner(&raw.planner)?;
+        if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.safety_encoding, &model) {
+            return Err(self.error(
+                &e.referenced,
+                "planner.safety_encoding",
+                "applies to `kind: learned` models only (how safety constraints enter the latent space); a Dubins mission plans in real space",
+            ));
+        }
+        let mission = Mission {
+            name: raw.name.clone(),
             origin: self.origin.to_string(),
             start: Start {
                 mean,
@@ -700,9 +792,13 @@ impl Checker<'_> {
             state_bounds,
             control_bounds,
             control_weights,
-            planner: self.planner(&raw.planner)?,
+            planner,
             model,
-        })
+        };
+        if let ModelSpec::Learned(spec) = &mission.model {
+            self.learned_checks(spec, &raw, &mission)?;
+        }
+        Ok(mission)
     }
 
     fn model(&self, raw: &RawModel) -> Result<ModelSpec, MissionError> {
@@ -717,7 +813,103 @@ impl Checker<'_> {
                 noise_v: self.interval(&m.noise.v, "model.noise.v")?,
                 noise_theta: self.interval(&m.noise.theta, "model.noise.theta")?,
             }),
+            RawModel::Learned(m) => {
+                let dir = self.base.join(&m.path.value);
+                let meta = ModelMetadata::read(&dir)
+                    .map_err(|e| self.error(&m.path.referenced, "model.path", e.to_string()))?;
+                Ok(ModelSpec::Learned(LearnedSpec {
+                    dir,
+                    layout: meta.layout,
+                    dt: meta.dt_s,
+                    state_min: meta.state_min,
+                    state_max: meta.state_max,
+                    control_min: meta.control_min,
+                    control_max: meta.control_max,
+                }))
+            }
         }
+    }
+
+    /// What a learned model cannot take: a start outside the region it was trained on (with
+    /// a margin of [`TRAINED_MARGIN`] of each channel's range), a spread on quaternion
+    /// components, rotor speeds it has never seen, a box on quaternion components, a goal
+    /// outside the trained positions.
+    fn learned_checks(&self, spec: &LearnedSpec, raw: &RawMission, m: &Mission) -> Result<(), MissionError> {
+        let names = spec.layout.channel_names();
+        let quaternion = spec.layout.quaternion_channels();
+        let margin = |k: usize| TRAINED_MARGIN * (spec.state_max[k] - spec.state_min[k]);
+        let outside = |x: &[f64]| {
+            (0..x.len()).find(|&k| x[k] < spec.state_min[k] - margin(k) || x[k] > spec.state_max[k] + margin(k))
+        };
+        let mut start = m.start.mean.clone();
+        if let Some(q) = quaternion {
+            let norm = q.iter().map(|&i| start[i] * start[i]).sum::<f64>().sqrt();
+            if (norm - 1.0).abs() > 1e-3 {
+                return Err(self.error(
+                    &raw.start.mean.referenced,
+                    "start.mean",
+                    format!("the attitude quaternion (qw, qx, qy, qz) has norm {norm:.4}; it must be a unit quaternion"),
+                ));
+            }
+            // q and -q are the same attitude; the trained range holds one of them.
+            let flipped = start.iter().enumerate().map(|(k, &v)| if q.contains(&k) { -v } else { v }).collect::<Vec<_>>();
+            if outside(&start).is_some_and(|k| q.contains(&k)) && outside(&flipped).is_none_or(|k| !q.contains(&k)) {
+                start = flipped;
+            }
+            if let Some(&k) = q.iter().find(|&&k| m.start.uniform_halfwidth[k] != 0.0) {
+                return Err(self.error(
+                    &raw.start.uniform_halfwidth.referenced,
+                    "start.uniform_halfwidth",
+                    format!("the {} half-width is {}; a spread on quaternion components leaves the unit sphere, so quaternion half-widths must be 0", names[k], m.start.uniform_halfwidth[k]),
+                ));
+            }
+        }
+        if let Some(k) = outside(&start) {
+            return Err(self.error(
+                &raw.start.mean.referenced,
+                "start.mean",
+                format!(
+                    "{} = {} lies outside the region the model was trained on ([{}, {}] plus a margin of {:.0} % of that range); the model cannot be trusted there: start inside the trained region or retrain on data that covers it",
+                    names[k], start[k], short(spec.state_min[k]), short(spec.state_max[k]), 100.0 * TRAINED_MARGIN
+                ),
+            ));
+        }
+        let c = &m.control_bounds;
+        for k in 0..c.min.len() {
+            if c.min[k] < spec.control_min[k] || c.max[k] > spec.control_max[k] {
+                return Err(self.error(
+                    &raw.bounds.control.min.referenced,
+                    "bounds.control",
+                    format!(
+                        "{} range [{}, {}] rpm goes outside the rotor speeds seen in training ([{}, {}] rpm); the model has never seen those rotor speeds: keep the bounds inside that range",
+                        CONTROL_NAMES[k], c.min[k], c.max[k], short(spec.control_min[k]), short(spec.control_max[k])
+                    ),
+                ));
+            }
+        }
+        if let Some(q) = quaternion {
+            for (field, b, at) in [("goal.box", &m.goal.aabb, &raw.goal.bbox.referenced), ("bounds.state", &m.state_bounds, &raw.bounds.state.min.referenced)] {
+                if let Some(&k) = q.iter().find(|&&k| b.min[k] > -1.0 || b.max[k] < 1.0) {
+                    return Err(self.error(
+                        at,
+                        field,
+                        format!("restricts {} to [{}, {}]; a box on quaternion components is not a set of attitudes, so give [-1, 1] for qw, qx, qy and qz", names[k], b.min[k], b.max[k]),
+                    ));
+                }
+            }
+        }
+        let g = &m.goal.aabb;
+        if let Some(k) = (0..3).find(|&k| g.max[k] < spec.state_min[k] - margin(k) || g.min[k] > spec.state_max[k] + margin(k)) {
+            return Err(self.error(
+                &raw.goal.bbox.referenced,
+                "goal.box",
+                format!(
+                    "its {} range [{}, {}] lies outside the positions the model was trained on ([{}, {}] plus a {:.0} % margin); move the goal inside the trained region",
+                    names[k], g.min[k], g.max[k], short(spec.state_min[k]), short(spec.state_max[k]), 100.0 * TRAINED_MARGIN
+                ),
+            ));
+        }
+        Ok(())
     }
 
     fn planner(&self, raw: &RawPlanner) -> Result<PlannerSettings, MissionError> {
@@ -762,6 +954,7 @@ impl Checker<'_> {
                 |n| n >= 1,
                 "must be at least 1",
             )?,
+            safety_encoding: raw.safety_encoding.as_ref().map_or(defaults.safety_encoding, |e| e.value),
         })
     }
 
@@ -1064,7 +1257,7 @@ mod tests {
             names: names.to_vec(),
             what: "a test position".to_string(),
         };
-        Checker { origin: "test" }.obstacle(0, &raw, &space)
+        Checker { origin: "test", base: Path::new("") }.obstacle(0, &raw, &space)
     }
 
     #[test]

@@ -1,14 +1,18 @@
 //! From a mission to a plan: builds the model, the validator and the candidate generator
-//! the mission names, runs generate and test, and checks the result by an independent
-//! Monte Carlo of the true model.
+//! the mission names (real space for the Dubins car, the latent space for a learned model),
+//! runs generate and test, and checks the result by an independent Monte Carlo of the true
+//! model.
 
 use crate::flow_tube::Gaussian;
-use crate::mission::{Mission, ModelSpec};
+use crate::learn::model::{Dynamics, LearnedModel, ModelError};
+use crate::mission::{LearnedSpec, Mission, ModelSpec};
 use crate::model::dubins::DubinsCar;
-use crate::model::{sample_seed, NominalModel, StartDistribution};
+use crate::model::{sample_seed, StartDistribution, StochasticModel};
 use crate::obstacle::Ellipsoid;
+use crate::physics::PhysicsCheck;
+use crate::planner::latent::{LatentPlan, LatentPlanner, LatentTimings, SafetyEncoding};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
-use crate::planner::{generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
+use crate::planner::{generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
 use crate::risk::{RiskError, RiskMethod};
 use crate::validator::{empirical_collision_rate, MonteCarloRate, RiskEstimate, SafetyDirection, Validator};
 use nalgebra::DVector;
@@ -16,6 +20,12 @@ use serde::Serialize;
 
 /// Salt that separates the Monte Carlo check's seed from the validator's.
 const MC_SEED_SALT: u64 = 0x6d63_5f63_6865_636b;
+
+/// The model a mission plans with.
+pub enum Vehicle {
+    Dubins(DubinsCar),
+    Learned(Box<LearnedModel>),
+}
 
 /// A mission ready to plan.
 pub struct MissionPlanner<'a> {
@@ -26,15 +36,31 @@ pub struct MissionPlanner<'a> {
     pub safety_direction: SafetyDirection,
     /// What the validator's path risk is computed from; the mission's unless changed.
     pub risk_estimate: RiskEstimate,
-    model: DubinsCar,
+    /// How a learned model's safety constraints enter the latent space; the mission's unless
+    /// changed.
+    pub safety_encoding: SafetyEncoding,
+    vehicle: Vehicle,
     obstacles: Vec<Ellipsoid>,
     start: StartDistribution,
 }
 
+/// What the latent generator adds to a plan's outcome.
+#[derive(Debug, Clone)]
+pub struct LatentDetails {
+    pub trim_rpm: f64,
+    pub timings: LatentTimings,
+    /// The last candidate's latent plan.
+    pub plan: Option<LatentPlan>,
+    /// See [`LatentPlanner::constant_map_gap`].
+    pub constant_map_gap: Vec<f64>,
+}
+
 impl<'a> MissionPlanner<'a> {
-    pub fn new(mission: &'a Mission) -> Self {
-        let model = match &mission.model {
-            ModelSpec::Dubins { dt, noise_v, noise_theta } => DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta },
+    /// Builds the mission's model (for a learned model: loads its weights).
+    pub fn new(mission: &'a Mission) -> Result<Self, ModelError> {
+        let vehicle = match &mission.model {
+            ModelSpec::Dubins { dt, noise_v, noise_theta } => Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta }),
+            ModelSpec::Learned(spec) => Vehicle::Learned(Box::new(LearnedModel::load(&spec.dir)?)),
         };
         let start = StartDistribution::Uniform {
             mean: DVector::from_column_slice(&mission.start.mean),
@@ -43,7 +69,31 @@ impl<'a> MissionPlanner<'a> {
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
         let p = &mission.planner;
         let (risk_method, safety_direction, risk_estimate) = (p.risk_method, p.safety_direction, p.risk_estimate);
-        Self { mission, risk_method, safety_direction, risk_estimate, model, obstacles, start }
+        Ok(Self { mission, risk_method, safety_direction, risk_estimate, safety_encoding: p.safety_encoding, vehicle, obstacles, start })
+    }
+
+    /// The Dubins car of a Dubins mission.
+    ///
+    /// # Panics
+    /// On a learned mission: the real-space helpers that call this exist for the Dubins
+    /// benchmark only.
+    pub fn dubins(&self) -> &DubinsCar {
+        match &self.vehicle {
+            Vehicle::Dubins(m) => m,
+            Vehicle::Learned(_) => panic!("{}: the real-space planner applies to `kind: dubins` missions only", self.mission.origin),
+        }
+    }
+
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    /// The learned model and its spec, for a learned mission.
+    pub fn learned(&self) -> Option<(&LearnedModel, &LearnedSpec)> {
+        match (&self.vehicle, &self.mission.model) {
+            (Vehicle::Learned(m), ModelSpec::Learned(s)) => Some((m, s)),
+            _ => None,
+        }
     }
 
     /// The same problem from another start distribution (another initial condition).
@@ -53,7 +103,7 @@ impl<'a> MissionPlanner<'a> {
     }
 
     pub fn stochastic_model(&self) -> &DubinsCar {
-        &self.model
+        self.dubins()
     }
 
     pub fn start_distribution(&self) -> &StartDistribution {
@@ -71,7 +121,7 @@ impl<'a> MissionPlanner<'a> {
 
     /// The real-space generator, starting from the straight line to the goal's centre.
     pub fn generator(&self) -> RealSpacePlanner<'_, DubinsCar> {
-        let guess = self.model.straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+        let guess = self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
         self.generator_from(guess)
     }
 
@@ -98,14 +148,14 @@ impl<'a> MissionPlanner<'a> {
             }
         }
         routes.sort_by(|a, b| a.0.total_cmp(&b.0));
-        routes.into_iter().map(|(_, points)| self.model.polyline_guess(&points, m.horizon)).collect()
+        routes.into_iter().map(|(_, points)| self.dubins().polyline_guess(&points, m.horizon)).collect()
     }
 
     /// The real-space generator from the first guess `guess`.
     pub fn generator_from(&self, guess: Vec<DVector<f64>>) -> RealSpacePlanner<'_, DubinsCar> {
         let m = self.mission;
         RealSpacePlanner {
-            model: &self.model,
+            model: self.dubins(),
             guess,
             x0: self.start.mean().clone(),
             goal: m.goal.region.clone(),
@@ -117,11 +167,10 @@ impl<'a> MissionPlanner<'a> {
         }
     }
 
-    /// Generate and test with the validator seeded by `seed`.
-    pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
+    fn validator<'m, M: StochasticModel>(&'m self, model: &'m M, seed: u64) -> Validator<'m, M> {
         let p = &self.mission.planner;
-        let validator = Validator {
-            model: &self.model,
+        Validator {
+            model,
             start: self.start.clone(),
             obstacles: &self.obstacles,
             risk_bound: self.mission.risk_bound,
@@ -129,9 +178,55 @@ impl<'a> MissionPlanner<'a> {
             risk_method: self.risk_method,
             risk_estimate: self.risk_estimate,
             seed,
-        };
-        let settings = LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction };
-        generate_and_test_from(self.first_guesses().into_iter().map(|g| self.generator_from(g)), &validator, &settings)
+        }
+    }
+
+    fn loop_settings(&self) -> LoopSettings {
+        let p = &self.mission.planner;
+        LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction }
+    }
+
+    /// Generate and test with the validator seeded by `seed`.
+    pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
+        self.plan_with_details(seed).map(|(outcome, _)| outcome)
+    }
+
+    /// [`Self::plan`], with what the latent generator adds for a learned mission.
+    pub fn plan_with_details(&self, seed: u64) -> Result<(PlanOutcome, Option<LatentDetails>), RiskError> {
+        match &self.vehicle {
+            Vehicle::Dubins(model) => {
+                let generators = self.first_guesses().into_iter().map(|g| self.generator_from(g));
+                Ok((generate_and_test_from(generators, &self.validator(model, seed), &self.loop_settings())?, None))
+            }
+            Vehicle::Learned(model) => {
+                let t = std::time::Instant::now();
+                let mut generator = self.latent_generator().expect("a learned mission");
+                let setup = t.elapsed();
+                let mut outcome = generate_and_test(&mut generator, &self.validator(model.as_ref(), seed), &self.loop_settings())?;
+                // The problem is encoded before the loop starts; it is part of planning.
+                outcome.timings.generate += setup;
+                outcome.timings.total += setup;
+                let details = LatentDetails { trim_rpm: generator.trim_rpm, timings: generator.timings, plan: generator.last.clone(), constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default() };
+                Ok((outcome, Some(details)))
+            }
+        }
+    }
+
+    /// The latent generator of a learned mission, the problem encoded.
+    pub fn latent_generator(&self) -> Option<LatentPlanner<'_>> {
+        let (model, spec) = self.learned()?;
+        let m = self.mission;
+        Some(LatentPlanner::new(
+            model,
+            spec,
+            self.start.mean().iter().copied().collect(),
+            m.goal.aabb.clone(),
+            m.state_bounds.clone(),
+            m.control_bounds.clone(),
+            m.horizon,
+            &m.control_weights,
+            self.safety_encoding,
+        ))
     }
 
     /// The cheapest nominal plan when the obstacles are removed: a floor for the cost.
@@ -179,7 +274,41 @@ impl<'a> MissionPlanner<'a> {
     /// The independent Monte Carlo check, with a seed derived apart from the validator's.
     pub fn monte_carlo(&self, controls: &[DVector<f64>], seed: u64) -> MonteCarloRate {
         let samples = self.mission.planner.mc_samples;
-        empirical_collision_rate(&self.model, &self.start, controls, &self.obstacles, samples, Self::mc_seed(seed))
+        let seed = Self::mc_seed(seed);
+        match &self.vehicle {
+            Vehicle::Dubins(m) => empirical_collision_rate(m, &self.start, controls, &self.obstacles, samples, seed),
+            Vehicle::Learned(m) => empirical_collision_rate(m.as_ref(), &self.start, controls, &self.obstacles, samples, seed),
+        }
+    }
+
+    /// The plan's rotor speeds flown open loop `runs` times in the quadrotor physics (see
+    /// [`crate::physics`]), compared with the learned model's mean rollout; `None` for a
+    /// Dubins mission.
+    pub fn physics_check(&self, controls: &[DVector<f64>], runs: usize, seed: u64) -> Option<PhysicsCheck> {
+        let (model, spec) = self.learned()?;
+        let m = self.mission;
+        let reference: Vec<[f64; 3]> = self.model_rollout(model, controls).iter().map(|x| spec.layout.position(x)).collect();
+        Some(crate::physics::fly_open_loop(
+            spec.layout,
+            &m.start.mean,
+            &m.start.uniform_halfwidth,
+            controls,
+            spec.dt,
+            &self.obstacles,
+            &m.goal.aabb,
+            &reference,
+            runs,
+            seed,
+        ))
+    }
+
+    /// The learned model's mean (accurate) rollout of `controls` from the start, `0..=T`.
+    fn model_rollout(&self, model: &LearnedModel, controls: &[DVector<f64>]) -> Vec<Vec<f64>> {
+        let x0 = self.mission.start.mean.clone();
+        let us: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let mut states = vec![x0.clone()];
+        states.extend(model.predict(&[&x0], &[&us], Dynamics::Accurate).remove(0));
+        states
     }
 
     pub fn mc_seed(seed: u64) -> u64 {
@@ -228,6 +357,74 @@ pub struct PlanReport {
     pub flow_tube: Vec<TubeStep>,
     pub safety_constraints: Vec<SafetyConstraintReport>,
     pub history: Vec<IterationReport>,
+    /// A learned mission's latent plan: see [`LatentReport`].
+    pub latent: Option<LatentReport>,
+    /// A learned mission's rotor speeds flown open loop in the quadrotor physics.
+    pub physics: Option<PhysicsCheck>,
+}
+
+/// What planning in the latent space adds to the report. `controls` are the planned rotor
+/// speeds [rpm] and `states` the decoded latent plan (the nominal states).
+#[derive(Debug, Clone, Serialize)]
+pub struct LatentReport {
+    pub model_dir: String,
+    pub safety_encoding: SafetyEncoding,
+    /// Equal rotor speed at which the model holds the start's altitude, the centre of the
+    /// cost [rpm].
+    pub trim_rpm: f64,
+    pub timings_ms: LatentTimingsMs,
+    /// Rotor-speed entries the decoder put outside `bounds.control`, clamped onto it.
+    pub clamped_rotor_speeds: usize,
+    /// The learned (accurate) model's mean rollout of `controls` from the start, `0..=T`.
+    pub model_states: Vec<Vec<f64>>,
+    /// Per step, how far the model's rollout lands from the decoded latent plan: the price of
+    /// the approximately linear latent space [m, and m/s].
+    pub position_gap: Vec<f64>,
+    pub velocity_gap: Vec<f64>,
+    /// The same position gap for the first latent plan, from the paper's constant map before
+    /// any correction of its offsets [m].
+    pub constant_map_gap: Vec<f64>,
+    /// Whether the model's rollout (not the latent plan) ends in the goal region.
+    pub model_goal_reached: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LatentTimingsMs {
+    pub encode: f64,
+    pub qp: f64,
+    pub decode: f64,
+}
+
+impl LatentReport {
+    pub fn new(planner: &MissionPlanner<'_>, details: &LatentDetails, outcome: &PlanOutcome) -> Option<Self> {
+        let (model, spec) = planner.learned()?;
+        let last = outcome.last();
+        let model_states = last.map(|i| planner.model_rollout(model, &i.candidate.controls)).unwrap_or_default();
+        let gap = |channels: [usize; 3]| -> Vec<f64> {
+            let Some(i) = last else { return Vec::new() };
+            model_states
+                .iter()
+                .zip(&i.candidate.states)
+                .map(|(a, b)| channels.iter().map(|&k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+                .collect()
+        };
+        let b = &planner.mission.control_bounds;
+        let clamped = details.plan.as_ref().map_or(0, |p| {
+            p.decoded_rpm.iter().flat_map(|u| (0..4).map(move |k| (u[k], k))).filter(|&(v, k)| v < b.min[k] || v > b.max[k]).count()
+        });
+        Some(LatentReport {
+            model_dir: spec.dir.display().to_string(),
+            safety_encoding: planner.safety_encoding,
+            trim_rpm: details.trim_rpm,
+            timings_ms: LatentTimingsMs { encode: ms(details.timings.encode), qp: ms(details.timings.qp), decode: ms(details.timings.decode) },
+            clamped_rotor_speeds: clamped,
+            position_gap: gap([0, 1, 2]),
+            velocity_gap: spec.layout.velocity_channels().map(gap).unwrap_or_default(),
+            constant_map_gap: details.constant_map_gap.clone(),
+            model_goal_reached: model_states.last().is_some_and(|x| planner.mission.goal.aabb.contains(x)),
+            model_states,
+        })
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -282,11 +479,12 @@ impl PlanReport {
     pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, mc: Option<MonteCarloRate>) -> Self {
         let m = planner.mission;
         let last = outcome.last();
-        let states = last.map(|i| planner.model.rollout(planner.start.mean(), &i.candidate.controls)).unwrap_or_default();
+        let states = last.map(|i| i.candidate.states.clone()).unwrap_or_default();
+        let positions = last.map(|i| i.candidate.positions.clone()).unwrap_or_default();
         let clearance = planner
             .obstacles
             .iter()
-            .map(|o| states.iter().skip(1).map(|x| o.signed_distance(x)).fold(f64::INFINITY, f64::min))
+            .map(|o| positions.iter().skip(1).map(|p| o.signed_distance(p)).fold(f64::INFINITY, f64::min))
             .collect();
         PlanReport {
             mission: m.name.clone(),
@@ -344,58 +542,140 @@ impl PlanReport {
                 .iter()
                 .map(|i| IterationReport { cost: i.candidate.cost, risk: i.risk.total, positions: rows(&i.candidate.positions) })
                 .collect(),
+            latent: None,
+            physics: None,
         }
     }
 }
 
+/// A view of a plan: a name, axis labels and the linear map `P` (2 x position dimension)
+/// from positions to the plot's coordinates.
+struct View {
+    name: &'static str,
+    axes: (String, String),
+    projection: nalgebra::DMatrix<f64>,
+}
+
+impl View {
+    fn point(&self, v: &[f64]) -> [f64; 2] {
+        let p = &self.projection * DVector::from_column_slice(v);
+        [p[0], p[1]]
+    }
+
+    /// `N(P mu, P S P^T)`: the marginal of a Gaussian in the view.
+    fn gaussian(&self, g: &Gaussian) -> Gaussian {
+        Gaussian { mean: &self.projection * &g.mean, cov: &self.projection * &g.cov * self.projection.transpose() }
+    }
+
+    /// The shadow of an ellipsoid `{(x - c)^T Q (x - c) <= 1}`: the ellipse of shape
+    /// `(P Q^-1 P^T)^-1` about `P c`.
+    fn ellipsoid(&self, o: &Ellipsoid) -> Ellipsoid {
+        let inv = o.shape.clone().try_inverse().expect("an obstacle's shape is positive definite");
+        let shape = (&self.projection * inv * self.projection.transpose()).try_inverse().expect("a projection of full rank");
+        Ellipsoid::from_matrix(&self.projection * &o.center, shape)
+    }
+
+    /// The views of a mission: the plane itself in 2-D; for NED positions in 3-D a top view
+    /// (east right, north up) and a side view (north right, altitude `-z` up).
+    fn of(mission: &Mission) -> Vec<View> {
+        let names = mission.model.state_names();
+        if mission.model.position_dim() == 2 {
+            return vec![View { name: "", axes: (names[0].to_string(), names[1].to_string()), projection: nalgebra::DMatrix::identity(2, 2) }];
+        }
+        vec![
+            View {
+                name: "top view",
+                axes: ("east y [m]".to_string(), "north x [m]".to_string()),
+                projection: nalgebra::DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 0.0, 1.0, 0.0, 0.0]),
+            },
+            View {
+                name: "side view",
+                axes: ("north x [m]".to_string(), "altitude -z [m]".to_string()),
+                projection: nalgebra::DMatrix::from_row_slice(2, 3, &[1.0, 0.0, 0.0, 0.0, 0.0, -1.0]),
+            },
+        ]
+    }
+}
+
 impl PlanReport {
-    /// The plot of this plan: one top view for a planar mission.
+    /// The plot of this plan: one top view for a planar mission, top and side views for a
+    /// 3-D one.
     pub fn scenes(&self, mission: &Mission) -> Vec<crate::svg::Scene> {
         use crate::svg::{HalfPlane, Scene};
-        let xy = |v: &[f64]| [v[0], v[1]];
-        let names = &self.state_names;
+        let dim = mission.model.position_dim();
         let goal = &mission.goal.aabb;
-        let scene = Scene {
-            title: format!(
-                "{}: {} (risk {:.3} / bound {}, {} iterations)",
-                self.mission,
-                serde_json::to_value(self.status).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
-                self.risk.unwrap_or(f64::NAN),
-                self.risk_bound,
-                self.iterations
-            ),
-            axis_labels: (names[0].clone(), names[1].clone()),
-            window: (xy(&mission.state_bounds.min), xy(&mission.state_bounds.max)),
-            obstacles: mission
-                .obstacles
-                .iter()
-                .enumerate()
-                .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), o.ellipsoid.clone()))
-                .collect(),
-            goal_box: Some((xy(&goal.min), xy(&goal.max))),
-            start: self.states.first().map(|s| xy(s)),
-            earlier_paths: self.history.iter().rev().skip(1).rev().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect(),
-            path: self.states.iter().map(|s| xy(s)).collect(),
-            tube: self
-                .flow_tube
-                .iter()
-                .skip(1)
-                .map(|t| Gaussian {
-                    mean: DVector::from_column_slice(&t.mean),
-                    cov: nalgebra::DMatrix::from_row_iterator(t.cov.len(), t.cov.len(), t.cov.iter().flatten().copied()),
-                })
-                .collect(),
-            safety: self
-                .safety_constraints
-                .iter()
-                .map(|c| HalfPlane {
-                    label: format!("#{} t={} β={:.1}", c.iteration + 1, c.step, c.beta),
-                    normal: xy(&c.normal),
-                    point: xy(&c.point),
-                    anchor: xy(&c.boundary_point),
-                })
-                .collect(),
-        };
-        vec![scene]
+        let bounds = &mission.state_bounds;
+        View::of(mission)
+            .into_iter()
+            .map(|view| {
+                let xy = |v: &[f64]| view.point(&v[..dim]);
+                // The window and the goal box are the projections of the boxes' corners.
+                let corners = |lo: &[f64], hi: &[f64]| -> ([f64; 2], [f64; 2]) {
+                    let mut min = [f64::INFINITY; 2];
+                    let mut max = [f64::NEG_INFINITY; 2];
+                    for mask in 0..1usize << dim {
+                        let c: Vec<f64> = (0..dim).map(|k| if mask >> k & 1 == 1 { hi[k] } else { lo[k] }).collect();
+                        let p = view.point(&c);
+                        for k in 0..2 {
+                            min[k] = min[k].min(p[k]);
+                            max[k] = max[k].max(p[k]);
+                        }
+                    }
+                    (min, max)
+                };
+                let status = serde_json::to_value(self.status).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+                let title = format!(
+                    "{}{}{}: {} (risk {:.3} / bound {}, {} iterations)",
+                    self.mission,
+                    if view.name.is_empty() { "" } else { ", " },
+                    view.name,
+                    status,
+                    self.risk.unwrap_or(f64::NAN),
+                    self.risk_bound,
+                    self.iterations
+                );
+                Scene {
+                    title,
+                    axis_labels: view.axes.clone(),
+                    window: corners(&bounds.min[..dim], &bounds.max[..dim]),
+                    obstacles: mission
+                        .obstacles
+                        .iter()
+                        .enumerate()
+                        .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), view.ellipsoid(&o.ellipsoid)))
+                        .collect(),
+                    goal_box: Some(corners(&goal.min[..dim], &goal.max[..dim])),
+                    start: self.states.first().map(|s| xy(s)),
+                    earlier_paths: self.history.iter().rev().skip(1).rev().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect(),
+                    path: self.states.iter().map(|s| xy(s)).collect(),
+                    tube: self
+                        .flow_tube
+                        .iter()
+                        .skip(1)
+                        .map(|t| {
+                            view.gaussian(&Gaussian {
+                                mean: DVector::from_column_slice(&t.mean),
+                                cov: nalgebra::DMatrix::from_row_iterator(t.cov.len(), t.cov.len(), t.cov.iter().flatten().copied()),
+                            })
+                        })
+                        .collect(),
+                    safety: self
+                        .safety_constraints
+                        .iter()
+                        .filter_map(|c| {
+                            // A plane seen edge-on only where its normal lies in the view.
+                            let n = view.point(&c.normal);
+                            let len = (n[0] * n[0] + n[1] * n[1]).sqrt();
+                            (len > 0.3).then(|| HalfPlane {
+                                label: format!("#{} t={} β={:.1}", c.iteration + 1, c.step, c.beta),
+                                normal: [n[0] / len, n[1] / len],
+                                point: xy(&c.point),
+                                anchor: xy(&c.boundary_point),
+                            })
+                        })
+                        .collect(),
+                }
+            })
+            .collect()
     }
 }

@@ -19,7 +19,7 @@ fn edited(f: impl FnOnce(&str) -> String) -> Mission {
 #[test]
 fn dubins_plan_is_safe_under_independent_monte_carlo() {
     let m = dubins();
-    let planner = MissionPlanner::new(&m);
+    let planner = MissionPlanner::new(&m).unwrap();
     for seed in [0, 1, 2] {
         let outcome = planner.plan(seed).unwrap();
         assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
@@ -40,7 +40,7 @@ fn dubins_plan_is_safe_under_independent_monte_carlo() {
 #[test]
 fn planning_is_reproducible_from_the_seed() {
     let m = dubins();
-    let planner = MissionPlanner::new(&m);
+    let planner = MissionPlanner::new(&m).unwrap();
     let a = planner.plan(5).unwrap();
     let b = planner.plan(5).unwrap();
     assert_eq!(a.iterations.len(), b.iterations.len());
@@ -51,7 +51,7 @@ fn planning_is_reproducible_from_the_seed() {
 #[test]
 fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
     let m = dubins();
-    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
+    let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     let mut constraints = Vec::new();
     for it in &outcome.iterations {
         for c in &constraints {
@@ -67,7 +67,7 @@ fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
 #[test]
 fn obstacles_cost_something_and_the_floor_is_below() {
     let m = dubins();
-    let planner = MissionPlanner::new(&m);
+    let planner = MissionPlanner::new(&m).unwrap();
     let outcome = planner.plan(0).unwrap();
     let floor = planner.plan_without_obstacles().unwrap();
     let cost = outcome.last().unwrap().candidate.cost;
@@ -79,7 +79,7 @@ fn obstacles_cost_something_and_the_floor_is_below() {
 fn an_unreachable_goal_is_reported_infeasible_with_the_reason() {
     // At most 0.2 m/s for 2 s cannot cover the 1.1 m to the goal.
     let m = edited(|t| t.replace("control: {min: [0.0, -3.14159], max: [2.0, 3.14159]}", "control: {min: [0.0, -3.14159], max: [0.2, 3.14159]}"));
-    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
+    let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Infeasible);
     let reason = outcome.reason.unwrap();
     assert!(reason.contains("goal"), "{reason}");
@@ -98,7 +98,7 @@ fn a_goal_half_covered_by_an_obstacle_is_never_called_safe() {
         )
         .replace("max_iterations: 20", "max_iterations: 6")
     });
-    let outcome = MissionPlanner::new(&m).plan(0).unwrap();
+    let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     assert_ne!(outcome.status, PlanStatus::Safe, "risk {:?}", outcome.last().map(|i| i.risk.total));
     assert!(outcome.reason.is_some());
 }
@@ -106,7 +106,7 @@ fn a_goal_half_covered_by_an_obstacle_is_never_called_safe() {
 #[test]
 fn margin_reference_is_safe_under_monte_carlo_and_above_the_floor() {
     let m = dubins();
-    let planner = MissionPlanner::new(&m);
+    let planner = MissionPlanner::new(&m).unwrap();
     let (margin, reference) = planner.margin_reference(0, 0.3).expect("some margin is safe");
     assert!(margin > 0.0, "the bare obstacles cannot be safe for this start spread");
     let mc = planner.monte_carlo(&reference.controls, 0);

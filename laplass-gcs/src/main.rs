@@ -90,6 +90,14 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         PathBuf::from(format!("laplass-gcs-{t}.tlog"))
     });
+    if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
+        anyhow::bail!(
+            "{}: the ground station flies `kind: dubins` missions only so far (this one is `kind: {}`); plan it offline with `laplass plan --mission {}`",
+            mission.origin,
+            mission.model.kind(),
+            mission.origin
+        );
+    }
     let planner: Arc<dyn Planner + Sync> = Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed });
 
     // --sim: a vehicle on loopback, placed at the mission's start 1.5 m up.

@@ -144,16 +144,14 @@ impl Planner for RealSpace2d {
         }
         // The mission's start spread stays: it stands for where the vehicle may really be.
         let start = StartDistribution::Uniform { mean: here, halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth) };
-        let planner = MissionPlanner::new(m).with_start(start);
+        let planner = MissionPlanner::new(m).map_err(|e| PlanError::Failed(e.to_string()))?.with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let report = PlanReport::new(&planner, &outcome, self.seed, None);
         let status = serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
         if outcome.status != PlanStatus::Safe {
             return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
         }
-        let dt = match &m.model {
-            laplass::mission::ModelSpec::Dubins { dt, .. } => *dt,
-        };
+        let dt = m.model.dt();
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = report
             .flow_tube

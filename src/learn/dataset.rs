@@ -198,6 +198,14 @@ impl StateLayout {
         }
     }
 
+    /// Indices of the attitude quaternion channels, where the layout has them.
+    pub fn quaternion_channels(self) -> Option<[usize; 4]> {
+        match self {
+            StateLayout::Pose6 => None,
+            StateLayout::Full => Some([6, 7, 8, 9]),
+        }
+    }
+
     /// Indices of the NED velocity channels, where the layout has them.
     pub fn velocity_channels(self) -> Option<[usize; 3]> {
         match self {

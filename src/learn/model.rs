@@ -65,6 +65,34 @@ pub struct ModelMetadata {
     pub evaluation: Option<Evaluation>,
 }
 
+impl ModelMetadata {
+    /// Reads only the metadata of the model in `dir`: enough to check a mission against the
+    /// model (dimensions, trained region) without loading any weights.
+    pub fn read(dir: &Path) -> Result<ModelMetadata, ModelError> {
+        if !dir.is_dir() {
+            return Err(ModelError::Missing(dir.to_owned()));
+        }
+        let meta_path = dir.join(METADATA_FILE);
+        let bytes = std::fs::read(&meta_path).map_err(|e| file_error(&meta_path, e))?;
+        let meta: ModelMetadata = rmp_serde::from_slice(&bytes).map_err(|e| {
+            file_error(
+                &meta_path,
+                format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"),
+            )
+        })?;
+        if meta.format_version != FORMAT_VERSION {
+            return Err(file_error(
+                &meta_path,
+                format!(
+                    "model format version {} but this laplass reads version {FORMAT_VERSION}; retrain the model with this version's `laplass train`",
+                    meta.format_version
+                ),
+            ));
+        }
+        Ok(meta)
+    }
+}
+
 /// Which data a model was trained on.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct DataRecord {
@@ -196,26 +224,7 @@ impl LearnedModel {
 
     /// Reads `dir` (see the module docs) onto [`default_device`].
     pub fn load(dir: &Path) -> Result<LearnedModel, ModelError> {
-        if !dir.is_dir() {
-            return Err(ModelError::Missing(dir.to_owned()));
-        }
-        let meta_path = dir.join(METADATA_FILE);
-        let bytes = std::fs::read(&meta_path).map_err(|e| file_error(&meta_path, e))?;
-        let meta: ModelMetadata = rmp_serde::from_slice(&bytes).map_err(|e| {
-            file_error(
-                &meta_path,
-                format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"),
-            )
-        })?;
-        if meta.format_version != FORMAT_VERSION {
-            return Err(file_error(
-                &meta_path,
-                format!(
-                    "model format version {} but this laplass reads version {FORMAT_VERSION}; retrain the model with this version's `laplass train`",
-                    meta.format_version
-                ),
-            ));
-        }
+        let meta = ModelMetadata::read(dir)?;
         let mut nets = Networks::new(&meta.architecture, default_device());
         for (vs, name) in [
             (&mut nets.accurate_vs, ACCURATE_FILE),
@@ -354,6 +363,26 @@ impl LearnedModel {
         flat.into_iter().map(f64::from).collect()
     }
 
+    /// The accurate model's mean rollout from `x0` with rotor speeds `controls`, in the latent
+    /// space: the latent states `z_0 ..= z_T` (what [`Self::predict`] decodes) and the latent
+    /// means of the controls.
+    pub fn latent_mean_rollout(&self, x0: &[f64], controls: &[[f64; 4]]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        let nz = self.meta.architecture.latent_state;
+        let nu = self.meta.architecture.latent_control;
+        let (z, zu) = self.with_networks(|nets| {
+            let dev = nets.device();
+            let (z0, _) = nets.accurate.state.encode(&self.states_tensor(&[x0], dev));
+            let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(&[controls], dev));
+            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &mu_u, None);
+            (z.to_device(Device::Cpu), mu_u.to_device(Device::Cpu))
+        });
+        let rows = |t: Tensor, d: usize| -> Vec<Vec<f64>> {
+            let flat: Vec<f32> = Vec::try_from(t.flatten(0, -1)).expect("a float tensor");
+            flat.chunks(d).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+        };
+        (rows(z, nz), rows(zu, nu))
+    }
+
     /// Latent means of states (for the planner's encoding of the problem).
     pub fn encode_states(&self, xs: &[&[f64]]) -> Vec<Vec<f64>> {
         self.encode_with(xs.len(), |nets, dev| nets.accurate.state.encode(&self.states_tensor(xs, dev)).0)
@@ -395,6 +424,40 @@ impl LearnedModel {
         let z = Self::tensor(zs, nz, Device::Cpu);
         let x = self.with_networks(|nets| nets.accurate.state.decode(&z.to_device(nets.device())));
         self.rows(&x)
+    }
+
+    /// Decoded positions of latent states and their Jacobians `d position / d z`, one
+    /// `[dx, dy, dz]` column per latent coordinate, by central differences in one batched decoder pass. Differences rather
+    /// than autograd because the decoder runs in f32 without gradients everywhere else and a
+    /// step of 1e-3 latent units (latents are scaled to about unit spread by the KL term)
+    /// keeps the f32 rounding of the decoded metres about 1e-4 of the derivative.
+    pub fn decode_positions_with_jacobians(&self, zs: &[Vec<f64>]) -> Vec<([f64; 3], Vec<[f64; 3]>)> {
+        const H: f64 = 1e-3;
+        let nz = self.meta.architecture.latent_state;
+        let mut batch = Vec::with_capacity(zs.len() * (2 * nz + 1));
+        for z in zs {
+            batch.push(z.clone());
+            for k in 0..nz {
+                for s in [H, -H] {
+                    let mut p = z.clone();
+                    p[k] += s;
+                    batch.push(p);
+                }
+            }
+        }
+        let x = self.decode_states(&batch);
+        x.chunks(2 * nz + 1)
+            .map(|c| {
+                let p = self.layout().position(&c[0]);
+                let jac = (0..nz)
+                    .map(|k| {
+                        let (a, b) = (&c[1 + 2 * k], &c[2 + 2 * k]);
+                        [0, 1, 2].map(|i| (a[i] - b[i]) / (2.0 * H))
+                    })
+                    .collect();
+                (p, jac)
+            })
+            .collect()
     }
 
     /// The latent linear map as `(A, B, c)` row-major.

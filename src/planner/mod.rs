@@ -4,6 +4,7 @@
 //! The loop knows nothing of the model or the space the candidate is planned in; a
 //! [`CandidateGenerator`] (real space here, the latent space for learned models) does.
 
+pub mod latent;
 pub mod qp;
 pub mod real_space;
 
@@ -18,7 +19,10 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Clone)]
 pub struct Candidate {
     pub controls: Vec<DVector<f64>>,
-    /// Nominal positions `0..=T` (noise-free rollout of the controls).
+    /// Nominal states `0..=T`: what the generator expects the controls to do (the
+    /// noise-free rollout in real space, the decoded latent plan in the latent space).
+    pub states: Vec<DVector<f64>>,
+    /// The position part of `states`, the space the validator's safety constraints live in.
     pub positions: Vec<DVector<f64>>,
     pub cost: f64,
     /// QP solves it took (sequential convexification counts each).

@@ -282,6 +282,6 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         self.guess = controls.clone();
         let positions = states.iter().map(|x| self.position(x)).collect();
         let cost = control_cost(&controls, &self.control_weights);
-        Ok(Candidate { controls, positions, cost, qp_solves })
+        Ok(Candidate { controls, states, positions, cost, qp_solves })
     }
 }

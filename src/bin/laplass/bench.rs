@@ -19,6 +19,28 @@ enum Experiment {
     Dubins(DubinsArgs),
     /// The validator's sampling of a learned model, against the machine's matmul rate.
     Sampler(crate::bench_sampler::SamplerArgs),
+    /// Planning a learned mission in the latent space: end-to-end time and its breakdown.
+    Latent(LatentArgs),
+}
+
+#[derive(Args)]
+struct LatentArgs {
+    /// The learned mission to plan.
+    #[arg(long, default_value = "missions/avoid.yaml")]
+    mission: PathBuf,
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Safety-constraint encodings to compare (default: both, side by side).
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
+    safety_encoding: Vec<laplass::planner::latent::SafetyEncoding>,
+    /// Independent Monte Carlo rollouts per plan (0: no check).
+    #[arg(long, default_value_t = 20_000)]
+    mc_samples: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the full report (summaries and every trial) as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -47,11 +69,77 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     match args.experiment {
         Experiment::Dubins(a) => dubins(a),
         Experiment::Sampler(a) => crate::bench_sampler::run(a),
+        Experiment::Latent(a) => latent(a),
     }
+}
+
+fn latent(a: LatentArgs) -> anyhow::Result<()> {
+    use laplass::planner::latent::SafetyEncoding;
+    let mission = mission::load(&a.mission)?;
+    if !matches!(mission.model, laplass::mission::ModelSpec::Learned(_)) {
+        anyhow::bail!("{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`", a.mission.display(), mission.model.kind());
+    }
+    let encodings = if a.safety_encoding.is_empty() { vec![SafetyEncoding::DecoderJacobian, SafetyEncoding::BoundingBox] } else { a.safety_encoding.clone() };
+    let bar = indicatif::ProgressBar::new((a.trials * encodings.len()) as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
+    let report = laplass::bench::latent::latent(&mission, a.trials, &encodings, a.seed, a.mc_samples, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "{}: {} trials per encoding, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} rayon / {} torch threads",
+        report.mission,
+        a.trials,
+        report.risk_bound,
+        report.samples,
+        report.mc_samples,
+        report.threads,
+        report.torch_threads
+    );
+    println!("(median / 90th percentile; times over all trials, risks over the trials reported safe)");
+    type LatentRow = (&'static str, Box<dyn Fn(&laplass::bench::latent::LatentSummary) -> String>);
+    let rows: Vec<LatentRow> = vec![
+        ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
+        ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
+        ("plan time, end to end [ms]", Box::new(|s| spread(s.plan_ms, 1))),
+        ("  encode [ms]", Box::new(|s| spread(s.encode_ms, 1))),
+        ("  QP [ms]", Box::new(|s| spread(s.qp_ms, 1))),
+        ("  decode [ms]", Box::new(|s| spread(s.decode_ms, 1))),
+        ("  sampling [ms]", Box::new(|s| spread(s.sample_ms, 1))),
+        ("  flow-tube fit [ms]", Box::new(|s| spread(s.fit_ms, 1))),
+        ("  risk [ms]", Box::new(|s| spread(s.risk_ms, 1))),
+        ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("validator risk", Box::new(|s| spread(s.risk, 4))),
+        ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
+        ("final gap, latent plan to model [m]", Box::new(|s| spread(s.final_position_gap, 3))),
+    ];
+    print!("{:<38}", "");
+    for s in &report.summaries {
+        print!("{:>20}", serde_json::to_value(s.safety_encoding)?.as_str().unwrap_or("?"));
+    }
+    println!();
+    for (name, f) in rows {
+        print!("{name:<38}");
+        for s in &report.summaries {
+            print!("{:>20}", f(s));
+        }
+        println!();
+    }
+    let mut reasons: Vec<(String, &str)> = report.trials.iter().filter_map(|t| t.reason.as_deref().map(|r| (format!("{:?}", t.safety_encoding), r))).collect();
+    reasons.dedup();
+    for (e, r) in reasons.iter().take(6) {
+        println!("not safe ({e}): {r}");
+    }
+    Ok(())
 }
 
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     let mission = mission::load(&a.mission)?;
+    if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
+        anyhow::bail!("{}: `bench dubins` repeats Dubins missions (`model.kind: dubins`); for a learned one use `bench latent`", a.mission.display());
+    }
     let risks = if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
     let methods: Vec<(RiskEstimate, RiskMethod)> = risks
         .iter()

@@ -3,7 +3,7 @@
 use anyhow::Context;
 use clap::Args;
 use laplass::mission;
-use laplass::plan::{MissionPlanner, PlanReport};
+use laplass::plan::{LatentReport, MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
 use laplass::risk::RiskMethod;
 use std::path::PathBuf;
@@ -32,6 +32,14 @@ pub struct PlanArgs {
     /// How safety constraints are built (default: the mission's `planner.safety_direction`).
     #[arg(long, value_enum)]
     safety_direction: Option<laplass::validator::SafetyDirection>,
+    /// Learned missions: how safety constraints enter the latent space (default: the
+    /// mission's `planner.safety_encoding`).
+    #[arg(long, value_enum)]
+    safety_encoding: Option<laplass::planner::latent::SafetyEncoding>,
+    /// Learned missions: open-loop flights of the plan in the quadrotor physics, with
+    /// process noise (0: none).
+    #[arg(long, default_value_t = 1000)]
+    physics_runs: usize,
 }
 
 /// Exit status when the planner ran but found no safe plan.
@@ -39,7 +47,7 @@ pub const NOT_SAFE: u8 = 2;
 
 pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     let mission = mission::load(&args.mission)?;
-    let mut planner = MissionPlanner::new(&mission);
+    let mut planner = MissionPlanner::new(&mission)?;
     let seed = args.seed.unwrap_or(mission.planner.seed);
     match args.risk.as_deref() {
         Some("ltz") => planner.risk_method = RiskMethod::Ltz,
@@ -52,9 +60,18 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     if let Some(d) = args.safety_direction {
         planner.safety_direction = d;
     }
-    let outcome = planner.plan(seed).context("assessing the risk of a candidate")?;
+    if let Some(e) = args.safety_encoding {
+        planner.safety_encoding = e;
+    }
+    let (outcome, latent) = planner.plan_with_details(seed).context("assessing the risk of a candidate")?;
     let mc = outcome.last().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
-    let report = PlanReport::new(&planner, &outcome, seed, mc);
+    let mut report = PlanReport::new(&planner, &outcome, seed, mc);
+    if let Some(details) = &latent {
+        report.latent = LatentReport::new(&planner, details, &outcome);
+        if args.physics_runs > 0 {
+            report.physics = outcome.last().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
+        }
+    }
 
     if let Some(path) = &args.svg {
         let svg = laplass::svg::render(&report.scenes(&mission)).map_err(|e| anyhow::anyhow!("drawing the plot: {e}"))?;
@@ -102,5 +119,30 @@ fn print_summary(r: &PlanReport) {
     }
     for (k, c) in r.clearance.iter().enumerate() {
         println!("clearance   obstacle {k}: {c:.4}");
+    }
+    if let Some(l) = &r.latent {
+        println!(
+            "latent      encode {:.1} ms, QP {:.1} ms, decode {:.1} ms; trim {:.0} rpm; {} rotor speeds clamped to bounds.control",
+            l.timings_ms.encode, l.timings_ms.qp, l.timings_ms.decode, l.trim_rpm, l.clamped_rotor_speeds
+        );
+        let max = l.position_gap.iter().copied().fold(0.0, f64::max);
+        let last = l.position_gap.last().copied().unwrap_or(f64::NAN);
+        println!(
+            "model gap   the model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m); goal {} by the model's rollout",
+            if l.model_goal_reached { "reached" } else { "NOT reached" }
+        );
+        let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
+        println!("            (the first latent plan, the paper's constant map uncorrected, landed up to {first:.3} m from the model's rollout)");
+    }
+    if let Some(p) = &r.physics {
+        let last = p.gap_to_reference.last().copied().unwrap_or(f64::NAN);
+        println!(
+            "physics     {} open-loop runs with noise: collision rate {:.4} ± {:.4}, goal reached by {:.1} %; mean position {last:.3} m from the model's rollout at the end, mean tilt {:.1} deg",
+            p.runs,
+            p.collision_rate,
+            p.collision_std_error,
+            100.0 * p.goal_rate,
+            p.mean_tilt_deg.last().copied().unwrap_or(f64::NAN)
+        );
     }
 }

@@ -1,0 +1,148 @@
+//! Ground truth that is not the planner's model: a plan's rotor speeds flown open loop in the
+//! rigid-body quadrotor simulation of `sitl-replay` (Blackbird's physical parameters, RK4 at
+//! 1 ms, first-order rotors), many times with process noise, and the collision rate counted
+//! the way the planner's risk is: a run collides when its position is inside an obstacle at
+//! some model step `1..=T`.
+//!
+//! Open loop means what the planner hands over: rotor speeds held over each model step, no
+//! feedback. A quadrotor is open-loop unstable in attitude, so small model errors grow; the
+//! report shows how far the physics and the learned model part, step by step, rather than
+//! hiding it.
+
+use crate::learn::dataset::StateLayout;
+use crate::model::sample_seed;
+use crate::obstacle::Ellipsoid;
+use nalgebra::{DVector, Quaternion, UnitQuaternion, Vector3, Vector4};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use rayon::prelude::*;
+use serde::Serialize;
+use sitl_replay::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
+use sitl_replay::quadrotor::controller::Setpoint;
+
+/// Salt of the physics runs' seeds, apart from the validator's and the Monte Carlo check's.
+const PHYSICS_SEED_SALT: u64 = 0x7068_7973_6963_73;
+
+/// What the open-loop flights showed.
+#[derive(Debug, Clone, Serialize)]
+pub struct PhysicsCheck {
+    pub runs: usize,
+    /// The process noise: force [N], torque [N m], rotor command [rpm] standard deviations.
+    pub noise: NoiseLevels,
+    /// Share of runs inside some obstacle at some model step.
+    pub collision_rate: f64,
+    pub collision_std_error: f64,
+    /// Share of runs whose position at the last step is inside the goal box.
+    pub goal_rate: f64,
+    /// Mean position of the runs at each model step `0..=T` [m, NED].
+    pub mean_positions: Vec<[f64; 3]>,
+    /// Per step, the distance of the runs' mean position from the reference path given to
+    /// [`fly_open_loop`] (the learned model's mean rollout) [m].
+    pub gap_to_reference: Vec<f64>,
+    /// Per step, the runs' mean tilt (angle of the body z axis from the vertical) [deg].
+    pub mean_tilt_deg: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct NoiseLevels {
+    pub force_std_n: f64,
+    pub torque_std_nm: f64,
+    pub rotor_rpm_std: f64,
+}
+
+/// The simulator's state for a state vector of `layout` (a 6-D pose starts at rest); rotors
+/// already at `rpm`, the first command, so the run does not begin with a spin-up the plan
+/// never asked for.
+fn quad_state(layout: StateLayout, x: &[f64], rpm: [f64; 4]) -> QuadState {
+    let p = layout.position(x);
+    let q = layout.attitude(x);
+    let velocity = layout.velocity_channels().map_or(Vector3::zeros(), |v| Vector3::new(x[v[0]], x[v[1]], x[v[2]]));
+    let body_rates = match layout {
+        StateLayout::Full => Vector3::new(x[10], x[11], x[12]),
+        StateLayout::Pose6 => Vector3::zeros(),
+    };
+    QuadState {
+        position: Vector3::new(p[0], p[1], p[2]),
+        velocity,
+        attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+        body_rates,
+        rotor_rpm: Vector4::from_column_slice(&rpm),
+    }
+}
+
+/// Flies `rotor_speeds` (one row per model step of `dt` seconds) open loop `runs` times, each
+/// from a start drawn uniformly from `start ± halfwidth` with its own noise seed derived from
+/// `seed`, and compares the runs with `reference` (positions `0..=T`).
+#[allow(clippy::too_many_arguments)]
+pub fn fly_open_loop(
+    layout: StateLayout,
+    start: &[f64],
+    halfwidth: &[f64],
+    rotor_speeds: &[DVector<f64>],
+    dt: f64,
+    obstacles: &[Ellipsoid],
+    goal: &crate::mission::AxisBox,
+    reference: &[[f64; 3]],
+    runs: usize,
+    seed: u64,
+) -> PhysicsCheck {
+    let noise = ProcessNoise::moderate();
+    let steps = rotor_speeds.len();
+    let first = rotor_speeds.first().map_or([0.0; 4], |u| [u[0], u[1], u[2], u[3]]);
+    let flights: Vec<(Vec<[f64; 3]>, Vec<f64>)> = (0..runs)
+        .into_par_iter()
+        .map(|i| {
+            let run_seed = sample_seed(sample_seed(seed, PHYSICS_SEED_SALT), i as u64);
+            let mut rng = Pcg64Mcg::seed_from_u64(run_seed);
+            let x0: Vec<f64> = start.iter().zip(halfwidth).map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m }).collect();
+            let cfg = SimConfig { noise: noise.clone(), ground_z: None, seed: run_seed, ..SimConfig::default() };
+            let mut sim = Simulation::new(cfg, quad_state(layout, &x0, first));
+            let record = |s: &Simulation| {
+                let st = s.state();
+                let up = st.attitude * Vector3::z();
+                ([st.position.x, st.position.y, st.position.z], up.z.clamp(-1.0, 1.0).acos().to_degrees())
+            };
+            let mut positions = Vec::with_capacity(steps + 1);
+            let mut tilts = Vec::with_capacity(steps + 1);
+            let (p, tilt) = record(&sim);
+            positions.push(p);
+            tilts.push(tilt);
+            for u in rotor_speeds {
+                sim.set_setpoint(Setpoint::RotorSpeeds(Vector4::new(u[0], u[1], u[2], u[3])));
+                sim.step(dt);
+                let (p, tilt) = record(&sim);
+                positions.push(p);
+                tilts.push(tilt);
+            }
+            (positions, tilts)
+        })
+        .collect();
+    let n = runs.max(1) as f64;
+    let hits = flights.iter().filter(|(p, _)| p.iter().skip(1).any(|q| obstacles.iter().any(|o| o.contains_point(q)))).count();
+    let in_goal = flights
+        .iter()
+        .filter(|(p, _)| {
+            let last = p.last().expect("a start");
+            (0..3).all(|k| goal.min[k] <= last[k] && last[k] <= goal.max[k])
+        })
+        .count();
+    let mean_positions: Vec<[f64; 3]> =
+        (0..=steps).map(|t| [0, 1, 2].map(|k| flights.iter().map(|(p, _)| p[t][k]).sum::<f64>() / n)).collect();
+    let mean_tilt_deg = (0..=steps).map(|t| flights.iter().map(|(_, a)| a[t]).sum::<f64>() / n).collect();
+    let gap_to_reference = mean_positions
+        .iter()
+        .zip(reference)
+        .map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+        .collect();
+    let rate = hits as f64 / n;
+    PhysicsCheck {
+        runs,
+        noise: NoiseLevels { force_std_n: noise.force_std.x, torque_std_nm: noise.torque_std.x, rotor_rpm_std: noise.rotor_rpm_std },
+        collision_rate: rate,
+        collision_std_error: (rate * (1.0 - rate) / n).sqrt(),
+        goal_rate: in_goal as f64 / n,
+        mean_positions,
+        gap_to_reference,
+        mean_tilt_deg,
+    }
+}
