@@ -1,0 +1,168 @@
+//! Planning in the latent space of the committed Blackbird model (`models/blackbird-full`).
+//!
+//! The tests that need the model skip, saying so, ONLY when `models/blackbird-full` is absent
+//! (a checkout without the committed model); with the model present every assertion runs.
+
+use laplass::mission::{self, Mission};
+use laplass::plan::{LatentReport, MissionPlanner, PlanReport};
+use laplass::planner::PlanStatus;
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn model_present() -> bool {
+    let dir = root().join("models/blackbird-full");
+    if dir.is_dir() {
+        return true;
+    }
+    println!("SKIPPED: no committed model at {}; the latent planner tests need it", dir.display());
+    false
+}
+
+/// A mission file's text with `from` replaced by `to` (which must occur), parsed as if it
+/// were `missions/NAME`.
+fn variant(name: &str, from: &str, to: &str) -> Result<Mission, mission::MissionError> {
+    let text = std::fs::read_to_string(root().join("missions").join(name)).unwrap();
+    assert!(text.contains(from), "{name} has no `{from}`");
+    let origin = root().join("missions").join(format!("variant-of-{name}"));
+    mission::parse(&text.replacen(from, to, 1), &origin.display().to_string())
+}
+
+/// Plans `missions/NAME` and checks what every latent plan must satisfy.
+fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
+    if !model_present() {
+        return;
+    }
+    let mut m = mission::load(&root().join("missions").join(name)).unwrap();
+    // 3 * 10^4 independent rollouts: a standard error of about 1e-3 at delta 0.05.
+    m.planner.mc_samples = 30_000;
+    let planner = MissionPlanner::new(&m).unwrap();
+    let (outcome, details) = planner.plan_with_details(0).unwrap();
+    assert_eq!(outcome.status, PlanStatus::Safe, "{name}: {:?}", outcome.reason);
+    let last = outcome.last().unwrap();
+    let mc = planner.monte_carlo(&last.candidate.controls, 0);
+    assert!(
+        mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
+        "{name}: Monte Carlo risk {} ± {} above delta {}",
+        mc.rate,
+        mc.std_error(),
+        m.risk_bound
+    );
+    for (t, u) in last.candidate.controls.iter().enumerate() {
+        for k in 0..4 {
+            assert!(
+                m.control_bounds.min[k] <= u[k] && u[k] <= m.control_bounds.max[k],
+                "{name}: rotor {k} at step {t} is {} rpm, outside [{}, {}]",
+                u[k],
+                m.control_bounds.min[k],
+                m.control_bounds.max[k]
+            );
+        }
+    }
+    let report = PlanReport::new(&planner, &outcome, 0, Some(mc));
+    assert_eq!(report.goal_reached, Some(true), "{name}: the decoded nominal path misses the goal");
+    assert_eq!(report.states.len(), m.horizon + 1);
+    assert_eq!(report.states[0].len(), 13);
+    // The latent report: one gap per step, and the start itself has none.
+    let latent = LatentReport::new(&planner, details.as_ref().unwrap(), &outcome).unwrap();
+    assert_eq!(latent.position_gap.len(), m.horizon + 1);
+    assert!(latent.position_gap[0] < 1e-9);
+    assert!(latent.position_gap.iter().all(|g| g.is_finite()));
+}
+
+#[test]
+fn avoid_gives_a_safe_plan() {
+    plan_is_safe_within_limits_and_reaches_the_goal("avoid.yaml");
+}
+
+#[test]
+fn avoid2_gives_a_safe_plan() {
+    plan_is_safe_within_limits_and_reaches_the_goal("avoid2.yaml");
+}
+
+#[test]
+fn a_missing_model_directory_is_named() {
+    let err = variant("avoid.yaml", "path: ../models/blackbird-full", "path: ../models/no-such-model").unwrap_err().to_string();
+    assert!(err.contains("model.path") && err.contains("no such model directory") && err.contains("no-such-model"), "{err}");
+    assert!(err.contains(":12:"), "the line of model.path: {err}");
+}
+
+#[test]
+fn a_pose_sized_start_is_refused_for_the_full_model() {
+    if !model_present() {
+        return;
+    }
+    let err = variant(
+        "avoid.yaml",
+        "mean: [-0.523, -1.072, -1.547, 1.344, 0.99, -0.246, 0.7543, -0.2757, -0.2664, 0.5329, -0.495, 0.355, -3.572]",
+        "mean: [-0.523, -1.072, -1.547, 0.0, 0.0, 0.0]",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("start.mean") && err.contains("has 6 entries") && err.contains("13"), "{err}");
+}
+
+#[test]
+fn a_start_outside_the_trained_region_is_refused() {
+    if !model_present() {
+        return;
+    }
+    // 30 m north: far beyond the clover flight's few metres.
+    let err = variant("avoid.yaml", "mean: [-0.523,", "mean: [30.0,").unwrap_err().to_string();
+    assert!(err.contains("start.mean") && err.contains("outside the region the model was trained on"), "{err}");
+}
+
+#[test]
+fn rotor_speeds_never_seen_in_training_are_refused() {
+    if !model_present() {
+        return;
+    }
+    let err = variant("avoid.yaml", "max: [12900, 15100, 13500, 14900]", "max: [12900, 15100, 13500, 40000]").unwrap_err().to_string();
+    assert!(err.contains("bounds.control") && err.contains("rotor speeds seen in training"), "{err}");
+}
+
+#[test]
+fn a_box_on_quaternion_components_is_refused() {
+    if !model_present() {
+        return;
+    }
+    let err = variant(
+        "avoid.yaml",
+        "min: [2.1, -1.5, -1.8, -10, -10, -10, -1, -1, -1, -1,",
+        "min: [2.1, -1.5, -1.8, -10, -10, -10, 0.5, -1, -1, -1,",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("goal.box") && err.contains("qw"), "{err}");
+}
+
+#[test]
+fn a_goal_out_of_reach_in_the_horizon_is_infeasible_with_the_reason() {
+    if !model_present() {
+        return;
+    }
+    let m = variant("avoid.yaml", "horizon: 30", "horizon: 3").unwrap();
+    let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
+    assert_eq!(outcome.status, PlanStatus::Infeasible);
+    let reason = outcome.reason.unwrap();
+    assert!(reason.contains("goal") && reason.contains("fastest speed in the training data"), "{reason}");
+}
+
+#[test]
+fn a_learned_mission_path_is_resolved_against_the_mission_file() {
+    if !model_present() {
+        return;
+    }
+    // The same text read from another working directory names the same model.
+    let text = std::fs::read_to_string(root().join("missions/avoid.yaml")).unwrap();
+    let origin = root().join("missions/avoid.yaml");
+    let m = mission::parse(&text, &origin.display().to_string()).unwrap();
+    match &m.model {
+        mission::ModelSpec::Learned(spec) => {
+            assert_eq!(spec.dir.canonicalize().unwrap(), Path::new(&root()).join("models/blackbird-full").canonicalize().unwrap())
+        }
+        other => panic!("expected a learned model, got {other:?}"),
+    }
+}
