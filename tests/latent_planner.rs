@@ -109,8 +109,9 @@ fn a_start_outside_the_trained_region_is_refused() {
     if !model_present() {
         return;
     }
-    // 30 m north: far beyond the clover flight's few metres.
-    let err = variant("avoid.yaml", "mean: [-0.523,", "mean: [30.0,").unwrap_err().to_string();
+    // 1.05 m up: inside bounds.state, but below every altitude of the clover flight
+    // (1.17-1.79 m) by more than the margin.
+    let err = variant("avoid.yaml", "-1.072, -1.547, 1.344", "-1.072, -1.05, 1.344").unwrap_err().to_string();
     assert!(err.contains("start.mean") && err.contains("outside the region the model was trained on"), "{err}");
 }
 
