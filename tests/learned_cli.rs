@@ -1,0 +1,89 @@
+//! `laplass train`, `laplass eval-model` and `laplass bench sampler` from the command line,
+//! on the committed model and the clover flight (or its synthetic stand-in, see
+//! `tests/common`).
+
+use std::path::Path;
+use std::process::Command;
+
+mod common;
+use common::{clover_dir, temp_dir};
+
+fn laplass() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_laplass"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+const COMMITTED: &str = "models/blackbird-full";
+
+#[test]
+fn eval_model_reports_every_model_and_horizon_as_json() {
+    let out = laplass()
+        .args(["eval-model", "--model", COMMITTED, "--json", "--data"])
+        .arg(&clover_dir().0)
+        .output()
+        .expect("run laplass");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    for m in ["accurate", "latent_linear", "arx", "constant_velocity"] {
+        let h = v[m]["horizons"].as_array().unwrap_or_else(|| panic!("{m} horizons"));
+        let steps: Vec<u64> = h.iter().map(|h| h["steps"].as_u64().unwrap()).collect();
+        assert_eq!(steps, [1, 10, 50], "{m}");
+        assert!(h.iter().all(|h| h["position_rms_m"].as_f64().unwrap() >= 0.0));
+    }
+    let shares: Vec<f64> = v["calibration"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["share"].as_f64().unwrap())
+        .collect();
+    assert!(shares.iter().all(|s| (0.0..=1.0).contains(s)), "{shares:?}");
+    if clover_dir().1 {
+        // the committed model's claims (models/README.md), on the real test split
+        let rms = |m: &str, k: usize| v[m]["horizons"][k]["position_rms_m"].as_f64().unwrap();
+        for k in [1, 2] {
+            assert!(rms("accurate", k) < rms("arx", k) && rms("accurate", k) < rms("constant_velocity", k));
+        }
+        assert!((0.80..=0.97).contains(&shares[0]), "1-step calibration {}", shares[0]);
+    }
+}
+
+#[test]
+fn a_missing_model_is_an_error_that_says_what_to_do() {
+    let out = laplass()
+        .args(["eval-model", "--model", "models/no-such-model", "--data"])
+        .arg(&clover_dir().0)
+        .output()
+        .expect("run laplass");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("models/no-such-model") && err.contains("laplass train"), "{err}");
+}
+
+#[test]
+fn train_refuses_a_model_step_off_the_grid_and_writes_nothing() {
+    let dir = temp_dir("cli-train").join("m");
+    let out = laplass()
+        .args(["train", "--step-ms", "15", "--out"])
+        .arg(&dir)
+        .arg("--data")
+        .arg(&clover_dir().0)
+        .output()
+        .expect("run laplass");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--step-ms 15"));
+    assert!(!dir.exists());
+}
+
+#[test]
+fn bench_sampler_prints_rates() {
+    assert!(Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED).is_dir());
+    let out = laplass()
+        .args(["bench", "sampler", "--model", COMMITTED, "--samples", "500", "--steps", "5", "--repeats", "1", "--json"])
+        .output()
+        .expect("run laplass");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert!(v["trajectory_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["matmul_gflops"].as_f64().unwrap() > 0.0);
+}
