@@ -144,6 +144,11 @@ struct ReplayArgs {
     /// Our MAVLink component id (1 = autopilot).
     #[arg(long, default_value_t = 1)]
     component_id: u8,
+    /// MAVLink version of the frames we send. 1 is what older autopilots and radios speak:
+    /// messages with ids above 255 (ODOMETRY, ESC_STATUS) do not exist there and are not
+    /// sent, and extension fields are left off. Frames of either version are read.
+    #[arg(long, value_name = "1|2", default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=2))]
+    mavlink: u8,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -296,6 +301,7 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         component_id: args.component_id,
         deny_arming: args.deny_arming.clone(),
         cut,
+        mavlink_version: args.mavlink,
     };
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()

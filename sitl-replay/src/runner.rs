@@ -108,6 +108,8 @@ pub struct RunConfig {
     pub deny_arming: Option<String>,
     /// Cut the link completely for a while once the vehicle first enters offboard.
     pub cut: Option<LinkCut>,
+    /// MAVLink version of the frames sent (1 or 2).
+    pub mavlink_version: u8,
 }
 
 fn unix_us() -> u64 {
@@ -282,6 +284,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     let mut peers: BTreeSet<SocketAddr> = BTreeSet::new();
     let mut sent: HashMap<&'static str, u64> = HashMap::new();
     let mut unsent = 0u64;
+    let mut v2_only = 0u64;
     let mut sequence: u8 = 0;
     let mut buf = vec![0u8; 65_536];
 
@@ -451,10 +454,19 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                 }
                 _ => {}
             }
+            if cfg.mavlink_version == 1 && msg.message_id() > 255 {
+                // No MAVLink 1 frame can carry it, so a MAVLink 1 autopilot does not send it.
+                v2_only += 1;
+                continue;
+            }
             let header = MavHeader { system_id: cfg.system_id as u32, component_id: cfg.component_id, sequence };
             sequence = sequence.wrapping_add(1);
             let mut frame = Vec::with_capacity(300);
-            mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
+            if cfg.mavlink_version == 1 {
+                mavlink::write_v1_msg(&mut frame, header, &msg).context("encoding a MAVLink 1 frame")?;
+            } else {
+                mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
+            }
             *sent.entry(msg.message_name()).or_default() += 1;
             match &mut cut {
                 Some(c) if c.is_cut(now) => c.dropped_out += 1,
@@ -529,6 +541,8 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     summary.replay.log_seconds = last_elapsed_us as f64 * 1e-6;
     summary.replay.wall_seconds = wall_seconds;
     summary.replay.unsent = unsent;
+    summary.replay.mavlink_version = cfg.mavlink_version;
+    summary.replay.v2_only_not_sent = v2_only;
     summary.replay.ended_by = if interrupted {
         "interrupted".into()
     } else if summary.replay.ended_by.is_empty() {

@@ -104,6 +104,10 @@ pub struct ReplayInfo {
     pub ended_by: String,
     /// Telemetry frames that could not be sent (no peer yet in `udpin` mode, or a socket error).
     pub unsent: u64,
+    /// MAVLink version of the frames sent (`--mavlink`).
+    pub mavlink_version: u8,
+    /// With MAVLink 1: messages left out because their id does not fit a MAVLink 1 frame.
+    pub v2_only_not_sent: u64,
 }
 
 /// What arrived from the ground station.
