@@ -2,42 +2,22 @@
 //! native binding with the MAVSDK C++ library inside, no separate server) as the ground
 //! station against `sitl-replay --sim`. The Python side is `tests/interop/mavsdk_gcs.py`:
 //! it connects, receives position and attitude, uploads and downloads a mission, arms, and
-//! starts offboard. The virtual environment lives in `target/interop-venv` (created and filled
-//! from `tests/interop/requirements.txt` on first use). If Python or the package cannot be
-//! installed, the test says so and passes without running.
+//! starts offboard. The Python comes from `tests/interop/venv.rs` (a virtual environment in
+//! `target/interop-venv`); if Python or the package cannot be installed, the test says so and
+//! passes without running.
 
 mod common;
 
 use common::gcs::{spawn_vehicle, stop_vehicle};
 use common::synthetic_flight;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-const INTEROP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/interop");
+#[path = "interop/venv.rs"]
+mod venv;
 
-/// A Python with `mavsdk` importable, or why there is none.
-fn python_with_mavsdk() -> Result<PathBuf, String> {
-    let venv = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target/interop-venv"));
-    let py = venv.join("bin/python");
-    let has = |py: &Path| Command::new(py).args(["-c", "import mavsdk.asyncio"]).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
-    if has(&py) {
-        return Ok(py);
-    }
-    let system = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
-    let made = Command::new(&system).arg("-m").arg("venv").arg(&venv).status();
-    if !made.is_ok_and(|s| s.success()) {
-        return Err(format!("cannot create a virtual environment with `{system} -m venv` (set PYTHON to a Python 3 with venv)"));
-    }
-    let pip = Command::new(&py)
-        .args(["-m", "pip", "install", "--quiet", "-r"])
-        .arg(Path::new(INTEROP).join("requirements.txt"))
-        .status();
-    if !pip.is_ok_and(|s| s.success()) || !has(&py) {
-        return Err(format!("`pip install -r tests/interop/requirements.txt` failed in {}", venv.display()));
-    }
-    Ok(py)
-}
+use venv::{python_with_mavsdk, INTEROP};
 
 #[test]
 fn mavsdk_connects_uploads_arms_and_starts_offboard() {

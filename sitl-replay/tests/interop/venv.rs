@@ -1,0 +1,36 @@
+//! The Python that runs the MAVSDK interop scripts beside this file, shared by the
+//! sitl-replay and laplass-gcs tests (included with `#[path]`; both crates sit side by side
+//! in the workspace, so the paths below hold for either).
+//!
+//! The virtual environment lives in the workspace's `target/interop-venv`, created and
+//! filled from `requirements.txt` on first use and reused after.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+/// This folder: the scripts and `requirements.txt`.
+pub const INTEROP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sitl-replay/tests/interop");
+
+/// A Python with `mavsdk` importable, or why there is none (the test then says so and
+/// passes without running, so machines without Python or PyPI still build and test).
+pub fn python_with_mavsdk() -> Result<PathBuf, String> {
+    let venv = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target/interop-venv"));
+    let py = venv.join("bin/python");
+    let has = |py: &Path| Command::new(py).args(["-c", "import mavsdk.asyncio"]).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
+    if has(&py) {
+        return Ok(py);
+    }
+    let system = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let made = Command::new(&system).arg("-m").arg("venv").arg(&venv).status();
+    if !made.is_ok_and(|s| s.success()) {
+        return Err(format!("cannot create a virtual environment with `{system} -m venv` (set PYTHON to a Python 3 with venv)"));
+    }
+    let pip = Command::new(&py)
+        .args(["-m", "pip", "install", "--quiet", "-r"])
+        .arg(Path::new(INTEROP).join("requirements.txt"))
+        .status();
+    if !pip.is_ok_and(|s| s.success()) || !has(&py) {
+        return Err(format!("`pip install -r sitl-replay/tests/interop/requirements.txt` failed in {}", venv.display()));
+    }
+    Ok(py)
+}
