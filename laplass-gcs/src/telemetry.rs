@@ -7,7 +7,15 @@ use serde::Serialize;
 
 /// Message id and interval [µs] requested with MAV_CMD_SET_MESSAGE_INTERVAL: position fast
 /// enough to watch a 50 Hz setpoint stream, attitude likewise, rotor speeds for the model.
-pub const INTERVALS: [(u32, &str, f32); 3] = [
+///
+/// And the vehicle's HEARTBEAT at 4 Hz: the link counts as lost after 3 s without one
+/// ([`crate::link::LOSS_TIMEOUT_US`]). At the usual 1 Hz that is two or three heartbeats,
+/// and a lossy radio link (20 % frame loss) loses two in a row once in 25 and three once in
+/// 125, so a flight of a minute would see a false loss more often than not. At 4 Hz the 3 s
+/// window holds 12 heartbeats, all 12 lost with probability 0.2^12 ≈ 4e-9. A vehicle that
+/// refuses keeps its 1 Hz (a warning says so) and the 3 s rule stays as it is.
+pub const INTERVALS: [(u32, &str, f32); 4] = [
+    (0, "HEARTBEAT", 250_000.0),
     (32, "LOCAL_POSITION_NED", 20_000.0),
     (31, "ATTITUDE_QUATERNION", 20_000.0),
     (291, "ESC_STATUS", 40_000.0),

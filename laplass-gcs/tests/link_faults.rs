@@ -1,5 +1,6 @@
 //! Link faults between the ground station and the sitl-replay vehicle: with 20 % loss,
-//! duplicates and reordering in both directions the flight still completes; a link cut in
+//! duplicates and reordering in both directions the flight still completes, with no false
+//! link loss; a link cut in
 //! the middle of the flight makes the ground station declare the loss within 3 s of the last
 //! heartbeat, the vehicle holds, and after the link returns the ground station reports the
 //! state and does not re-arm or resume.
@@ -31,6 +32,12 @@ fn completes_with_loss_duplicates_and_reordering() {
     // Lost ACKs were answered by resends with confirmation > 0, never executed twice.
     let resent = commands(&s).iter().filter(|c| c.2 > 0).count();
     println!("command resends seen by the vehicle: {resent}");
+    // No false link loss: the 3 s rule holds 12 heartbeats once the vehicle sends them at
+    // 4 Hz, as the ground station asks (see laplass_gcs::telemetry::INTERVALS).
+    let hb = r["commands"].as_array().unwrap().iter().find(|c| c["command"] == "SET_MESSAGE_INTERVAL" && c["params"][0] == 0.0).expect("HEARTBEAT interval requested");
+    assert_eq!((hb["params"][1].as_f64(), hb["result"].as_str()), (Some(250_000.0), Some("ACCEPTED")), "{hb}");
+    let lost: Vec<_> = r["link_events"].as_array().unwrap().iter().filter(|e| e["event"] == "lost").collect();
+    assert!(lost.is_empty(), "link declared lost under 20 % loss: {lost:?}");
 }
 
 #[test]
