@@ -121,7 +121,11 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             address: address.clone(),
         };
         Session::new(conn, settings).run(&mission, planner).await
-    })?;
+    });
+    // A prompt's blocking read of the terminal cannot be cancelled (after Ctrl-C at a
+    // question); dropping the runtime would wait for it, so leave it behind.
+    rt.shutdown_background();
+    let report = report?;
     print!("{}", report.text());
     if let Some(p) = &cli.report {
         let json = serde_json::to_string_pretty(&report)?;

@@ -44,9 +44,88 @@ impl Ending {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PlanRecord {
     pub summary: PlanSummary,
-    /// From the telemetry sample planned from to the plan's first setpoint [ms]
-    /// (None: not flown). Includes operator answers and mode changes when they come between.
-    pub state_to_first_setpoint_ms: Option<f64>,
+    /// From the vehicle's state to the plan's first setpoint (None: not flown).
+    pub timing: Option<PlanTiming>,
+}
+
+/// Where the time went from the vehicle's state to the plan's first setpoint, on the ground
+/// station's clock (seconds since it started; durations in ms).
+///
+/// The requirement "planning time plus at most 20 ms" is about the ground station, so what
+/// a person or the vehicle takes in between (the operator's answers; the offboard switch,
+/// arming and climb) is measured and taken out: `overhead_ms` = `total_ms` − `planning_ms`
+/// − `operator_ms` − `vehicle_setup_ms`. It includes `stream_wait_ms`, from the plan's
+/// stream start to its first setpoint (the stream restarts its grid for a new plan, so this
+/// is the event loop's reaction time, not a wait for the next slot).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PlanTiming {
+    /// Arrival of the LOCAL_POSITION_NED sample the plan started from.
+    pub state_s: f64,
+    /// The planner call (on its worker thread), start and end.
+    pub plan_start_s: f64,
+    pub plan_end_s: f64,
+    /// The plan's first setpoint handed to the socket.
+    pub first_setpoint_s: f64,
+    pub total_ms: f64,
+    pub planning_ms: f64,
+    pub operator_ms: f64,
+    pub vehicle_setup_ms: f64,
+    /// From the plan's stream start to its first setpoint (part of the overhead).
+    pub stream_wait_ms: f64,
+    pub overhead_ms: f64,
+}
+
+/// Collects a [`PlanTiming`] as the flow goes (times in µs on the session clock). Pure.
+#[derive(Debug, Clone, Default)]
+pub struct PlanClock {
+    state_us: u64,
+    plan_us: (u64, u64),
+    operator_us: u64,
+    setup_us: u64,
+    stream_start_us: u64,
+}
+
+impl PlanClock {
+    /// The plan starts from the state that arrived at `state_us`.
+    pub fn new(state_us: u64) -> Self {
+        PlanClock { state_us, ..Default::default() }
+    }
+
+    pub fn planned(&mut self, start_us: u64, end_us: u64) {
+        self.plan_us = (start_us, end_us);
+    }
+
+    /// Time spent waiting for the operator.
+    pub fn operator(&mut self, us: u64) {
+        self.operator_us += us;
+    }
+
+    /// Time the vehicle took to switch mode, arm and climb (operator time not included).
+    pub fn vehicle_setup(&mut self, us: u64) {
+        self.setup_us += us;
+    }
+
+    pub fn stream_started(&mut self, at_us: u64) {
+        self.stream_start_us = at_us;
+    }
+
+    pub fn finish(&self, first_setpoint_us: u64) -> PlanTiming {
+        let ms = |us: u64| us as f64 * 1e-3;
+        let total = first_setpoint_us.saturating_sub(self.state_us);
+        let planning = self.plan_us.1.saturating_sub(self.plan_us.0);
+        PlanTiming {
+            state_s: self.state_us as f64 * 1e-6,
+            plan_start_s: self.plan_us.0 as f64 * 1e-6,
+            plan_end_s: self.plan_us.1 as f64 * 1e-6,
+            first_setpoint_s: first_setpoint_us as f64 * 1e-6,
+            total_ms: ms(total),
+            planning_ms: ms(planning),
+            operator_ms: ms(self.operator_us),
+            vehicle_setup_ms: ms(self.setup_us),
+            stream_wait_ms: ms(first_setpoint_us.saturating_sub(self.stream_start_us)),
+            overhead_ms: ms(total.saturating_sub(planning + self.operator_us + self.setup_us)),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -96,6 +175,18 @@ impl Report {
                 line(format!("clearance   {n}: {c:.3} m"));
             }
         }
+        for (k, t) in self.plans.iter().enumerate().filter_map(|(k, p)| Some((k, p.timing.as_ref()?))) {
+            line(format!(
+                "latency     plan {}: state to first setpoint {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (of which stream slot {:.1})",
+                k + 1,
+                t.total_ms,
+                t.planning_ms,
+                t.operator_ms,
+                t.vehicle_setup_ms,
+                t.overhead_ms,
+                t.stream_wait_ms
+            ));
+        }
         line(format!("replans     {}", self.replans));
         if let Some(st) = &self.setpoints {
             line(format!(
@@ -124,6 +215,22 @@ impl Report {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plan_timing_takes_out_the_operator_and_the_vehicle() {
+        let mut c = PlanClock::new(1_000_000);
+        c.planned(1_000_300, 1_140_300);
+        c.operator(2_000_000);
+        c.vehicle_setup(500_000);
+        c.stream_started(3_650_000);
+        let t = c.finish(3_655_000);
+        for (got, want) in [(t.state_s, 1.0), (t.plan_start_s, 1.0003), (t.plan_end_s, 1.1403), (t.first_setpoint_s, 3.655)] {
+            assert!((got - want).abs() < 1e-12, "{t:?}");
+        }
+        assert!((t.total_ms - 2655.0).abs() < 1e-9 && (t.planning_ms - 140.0).abs() < 1e-9);
+        assert!((t.overhead_ms - 15.0).abs() < 1e-9 && (t.stream_wait_ms - 5.0).abs() < 1e-9, "{t:?}");
+        assert!((t.total_ms - t.planning_ms - t.operator_ms - t.vehicle_setup_ms - t.overhead_ms).abs() < 1e-9);
+    }
 
     #[test]
     fn exit_codes_tell_the_endings_apart() {

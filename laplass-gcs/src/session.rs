@@ -9,7 +9,7 @@ use crate::link::{Link, LinkEvent, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
 use crate::monitor::{self, Monitor};
 use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
-use crate::report::{Ending, PlanRecord, Report};
+use crate::report::{Ending, PlanClock, PlanRecord, Report};
 use crate::setpoint::{self, Reference, RefState, Schedule};
 use crate::telemetry::{StatusTexts, VehicleState, INTERVALS};
 use anyhow::Context;
@@ -122,6 +122,11 @@ pub struct Session {
     interrupted: Arc<AtomicBool>,
     interrupt: Arc<Notify>,
     fail_on_loss: bool,
+    /// Time spent waiting for the operator's answers so far [µs].
+    operator_us: u64,
+    /// Whether anything that moves the vehicle went out (a setpoint or a mode change), so an
+    /// abort before that leaves the vehicle alone.
+    took_control: bool,
 }
 
 impl Session {
@@ -152,6 +157,8 @@ impl Session {
             interrupted,
             interrupt,
             fail_on_loss: false,
+            operator_us: 0,
+            took_control: false,
         }
     }
 
@@ -454,6 +461,13 @@ impl Session {
 
     /// Asks the operator; the link and stream keep running while a person thinks.
     pub async fn ask(&mut self, question: &str) -> Flow<bool> {
+        let since = self.now_us();
+        let answer = self.answer(question).await;
+        self.operator_us += self.now_us() - since;
+        answer
+    }
+
+    async fn answer(&mut self, question: &str) -> Flow<bool> {
         match self.settings.operator {
             Operator::Yes => {
                 eprintln!("{question} [y/N] yes (--yes)");
@@ -484,9 +498,14 @@ impl Session {
 
     fn start_stream(&mut self, source: Source) {
         let now = self.now_us();
+        self.took_control = true;
         match &mut self.stream {
-            // Keep the grid: the vehicle sees one steady stream across source changes.
+            // Keep the grid for a hold: the vehicle sees one steady stream. A new plan goes
+            // out at once (the state it started from is already a planning time old).
             Some(s) => {
+                if matches!(source, Source::Plan { .. }) {
+                    s.schedule.restart(now);
+                }
                 s.source = source;
                 s.first_sent_us = None;
             }
@@ -594,13 +613,17 @@ impl Session {
         let (ending, reason) = match r {
             Ok(x) => x,
             Err(Stop::Interrupted) => {
-                warn!("interrupted: stopping the stream and commanding a hold");
                 self.interrupted.store(false, Ordering::SeqCst);
                 self.fail_on_loss = false;
-                if self.link.is_up() {
-                    let _ = self.hold().await;
+                if !self.took_control {
+                    warn!("interrupted before anything was sent that moves the vehicle");
+                    (Ending::Aborted, "interrupted by the operator before the flight; nothing was sent that moves the vehicle".to_owned())
+                } else {
+                    warn!("interrupted: stopping the stream and commanding a hold");
+                    let held = self.link.is_up() && self.hold().await.is_ok();
+                    let what = if held { "hold commanded" } else { "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge" };
+                    (Ending::Aborted, format!("interrupted by the operator; setpoints stopped, {what}"))
                 }
-                (Ending::Aborted, "interrupted by the operator; setpoints stopped, hold commanded".to_owned())
             }
             Err(Stop::LinkLost) => {
                 self.stop_stream();
@@ -687,12 +710,16 @@ impl Session {
         if on_ground {
             plan_state.position_ned[2] -= self.settings.takeoff_height_m;
         }
+        let mut clock = PlanClock::new(state_us);
+        let plan_start = self.now_us();
         let plan = match self.plan(planner.clone(), plan_state).await? {
             Ok(p) => p,
             Err(e) => return Err(Stop::Failed(anyhow::anyhow!("cannot plan: {e}"))),
         };
+        clock.planned(plan_start, self.now_us());
         eprintln!("{}", plan.summary.lines().join("\n"));
-        plans.push(PlanRecord { summary: plan.summary.clone(), state_to_first_setpoint_ms: None });
+        plans.push(PlanRecord { summary: plan.summary.clone(), timing: None });
+        let operator_before = self.operator_us;
         let question = match self.settings.upload {
             UploadMode::Setpoints => "Fly this plan (offboard, setpoint stream)?",
             UploadMode::Mission => "Upload this plan as a mission?",
@@ -708,21 +735,24 @@ impl Session {
         }
         // From here a lost link ends the flight.
         self.fail_on_loss = true;
+        let (setup_start, operator_in_setup) = (self.now_us(), self.operator_us);
         let Some(z) = self.enter_offboard_and_arm().await? else {
             return Ok((Ending::Declined, "the operator did not confirm arming; the setpoint stream was stopped".into()));
         };
+        clock.vehicle_setup((self.now_us() - setup_start).saturating_sub(self.operator_us - operator_in_setup));
+        clock.operator(self.operator_us - operator_before);
         let mut plan = plan;
         if (plan.knots[0][2] - z).abs() > 1e-9 {
             for k in &mut plan.knots {
                 k[2] = z;
             }
         }
-        let mut state_us = state_us;
         let mut mon = Monitor::new(mission, &plan);
         let bar = progress_bar();
         loop {
             let start = self.now_us();
             self.start_stream(Source::Plan { reference: mon.reference().clone(), start_us: start });
+            clock.stream_started(start);
             let duration = mon.reference().duration_s();
             let mut last_pos_us = 0;
             let mut left = None;
@@ -731,8 +761,8 @@ impl Session {
             loop {
                 self.pump(Instant::now() + Duration::from_millis(100)).await?;
                 if let (Some(s), Some(rec)) = (&self.stream, plans.last_mut()) {
-                    if let (Some(f), None) = (s.first_sent_us, rec.state_to_first_setpoint_ms) {
-                        rec.state_to_first_setpoint_ms = Some(f.saturating_sub(state_us) as f64 * 1e-3);
+                    if let (Some(f), None) = (s.first_sent_us, &rec.timing) {
+                        rec.timing = Some(clock.finish(f));
                     }
                 }
                 let Some((p, _, t)) = self.state.position else { continue };
@@ -793,9 +823,12 @@ impl Session {
                 return Ok((Ending::Aborted, format!("left the flow tube again after {replans} replans; holding")));
             }
             *replans += 1;
-            state_us = self.state.position.map_or(0, |p| p.2);
+            clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
             let live = LiveState { position_ned: here, ..self.live_state() };
-            let next = match self.plan(planner.clone(), live).await? {
+            let plan_start = self.now_us();
+            let next = self.plan(planner.clone(), live).await?;
+            clock.planned(plan_start, self.now_us());
+            let next = match next {
                 Ok(p) => p,
                 Err(e) => {
                     bar.finish_and_clear();
@@ -805,8 +838,11 @@ impl Session {
                 }
             };
             eprintln!("{}", next.summary.lines().join("\n"));
-            plans.push(PlanRecord { summary: next.summary.clone(), state_to_first_setpoint_ms: None });
-            if !self.settings.auto_replan && !self.ask("Fly the new plan?").await? {
+            plans.push(PlanRecord { summary: next.summary.clone(), timing: None });
+            let operator_before = self.operator_us;
+            let fly_it = self.settings.auto_replan || self.ask("Fly the new plan?").await?;
+            clock.operator(self.operator_us - operator_before);
+            if !fly_it {
                 bar.finish_and_clear();
                 self.fail_on_loss = false;
                 self.hold().await?;

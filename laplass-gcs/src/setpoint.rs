@@ -146,6 +146,14 @@ impl Schedule {
         true
     }
 
+    /// Moves the grid so a tick is due at `now_us` and every period after it. For a new plan:
+    /// its first setpoint goes out at once instead of up to a period later, at the cost of
+    /// one short interval at the vehicle.
+    pub fn restart(&mut self, now_us: u64) {
+        self.start_us = now_us;
+        self.next_k = 0;
+    }
+
     /// Rate and jitter of the send times so far.
     pub fn stats(&self) -> StreamStats {
         StreamStats::from_times(&self.sent, self.period_us)
@@ -227,6 +235,16 @@ mod tests {
         let st = StreamStats::from_times(&[0, 20_000, 40_000, 61_000], 20_000);
         assert_eq!(st.count, 4);
         assert!((st.jitter_max_ms - 1.0).abs() < 1e-9 && (st.rate_hz - 3e3 / 61.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn restart_makes_a_tick_due_now_and_keeps_the_period() {
+        let mut s = Schedule::new(0, 50.0);
+        assert!(s.due(0));
+        s.restart(300);
+        assert!(!s.due(299) && s.due(300));
+        assert!(!s.due(20_299) && s.due(20_300));
+        assert_eq!(s.next_due_us(), 40_300);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! mission's start, plans from its live state, switches it to offboard, streams the plan and
 //! reaches the goal box. Checked from both sides: the ground station's report and the
 //! vehicle's own summary (mode changes, setpoints as received, goal, collisions), and the
-//! tlog read back record by record.
+//! tlog read back record by record. And the same flight with a vehicle that speaks MAVLink 1.
 
 mod common;
 
@@ -30,6 +30,7 @@ fn flies_the_dubins_mission_with_yes() {
     assert!(min_clearance > 0.0, "touched an obstacle: {min_clearance}");
     let plan = &r["plans"][0]["summary"];
     assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
+    check_timing(&r["plans"][0]["timing"]);
     let sp = &r["setpoints"];
     println!("ground station: {} setpoints at {:.2} Hz, jitter {:.2} ms std, {:.2} ms max", sp["count"], sp["rate_hz"].as_f64().unwrap(), sp["jitter_std_ms"].as_f64().unwrap(), sp["jitter_max_ms"].as_f64().unwrap());
 
@@ -55,4 +56,50 @@ fn flies_the_dubins_mission_with_yes() {
     let from = |sys: u8| recs.iter().filter(|r| r.frame[5] == sys).count();
     assert!(from(255) > 100 && from(1) > 100, "ours {} theirs {}", from(255), from(1));
     assert_eq!(recs.len() as u64, r["traffic"]["tlog_records"].as_u64().unwrap());
+}
+
+/// The report's account of the time from the vehicle's state to the first setpoint adds up
+/// and runs forward (what it is, not how fast: timing is printed, not asserted).
+fn check_timing(t: &serde_json::Value) {
+    let f = |k: &str| t[k].as_f64().unwrap_or_else(|| panic!("timing.{k} missing: {t}"));
+    println!(
+        "state to first setpoint: {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (stream slot {:.1})",
+        f("total_ms"), f("planning_ms"), f("operator_ms"), f("vehicle_setup_ms"), f("overhead_ms"), f("stream_wait_ms")
+    );
+    assert!(f("state_s") <= f("plan_start_s") && f("plan_start_s") <= f("plan_end_s") && f("plan_end_s") <= f("first_setpoint_s"), "{t}");
+    assert!(((f("first_setpoint_s") - f("state_s")) * 1e3 - f("total_ms")).abs() < 1e-2, "{t}");
+    assert!(((f("plan_end_s") - f("plan_start_s")) * 1e3 - f("planning_ms")).abs() < 1e-2, "{t}");
+    let parts = f("planning_ms") + f("operator_ms") + f("vehicle_setup_ms") + f("overhead_ms");
+    assert!((parts - f("total_ms")).abs() < 1e-2, "the parts add up to the total: {t}");
+    assert!(f("overhead_ms") >= f("stream_wait_ms") && f("stream_wait_ms") >= 0.0, "{t}");
+    // The vehicle hovered in the air: offboard switch only, no arming or climb, and --yes.
+    assert!(f("vehicle_setup_ms") > 0.0, "{t}");
+}
+
+#[test]
+fn flies_with_a_mavlink1_vehicle() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report, tlog) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
+    let m = mission("dubins.yaml");
+    let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10", "--mavlink", "1"]);
+    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--report", report.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()]);
+    let (code, _, _) = run(c, Duration::from_secs(50));
+    stop(&mut v);
+    let r = json(&report);
+    assert_eq!(code, 0, "{}", r["reason"]);
+    assert_eq!(r["reached"], true);
+    assert_eq!(r["vehicle"]["mavlink_version"], 1);
+    let s = json(&summary);
+    assert_eq!(s["replay"]["mavlink_version"], 1);
+    assert!(s["replay"]["v2_only_not_sent"].as_u64().unwrap() > 0, "ODOMETRY and ESC_STATUS have no MAVLink 1 form");
+    assert_eq!(s["goal"]["reached"], true);
+    assert_eq!(s["collisions"].as_array().unwrap().len(), 0);
+    assert!(s["autopilot"]["setpoints"]["rate_hz"].as_f64().unwrap() > 45.0);
+    // Every frame from the vehicle was MAVLink 1 (0xFE), every one of ours MAVLink 2 (0xFD).
+    let f = std::fs::File::open(&tlog).unwrap();
+    let recs: Vec<_> = sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+    let theirs: Vec<_> = recs.iter().filter(|r| r.frame[0] == 0xFE).collect();
+    assert!(theirs.len() > 100 && theirs.iter().all(|r| r.frame[3] == 1), "{} MAVLink 1 frames, all from system 1", theirs.len());
+    assert!(recs.iter().filter(|r| r.frame[0] == 0xFD).all(|r| r.frame[5] == 255), "no MAVLink 2 frame came from the vehicle");
 }
