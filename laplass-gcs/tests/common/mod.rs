@@ -89,8 +89,16 @@ pub fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap()
 }
 
-/// Runs the ground station to its end (killed after `limit`); returns (exit code, stdout, stderr).
-pub fn run(mut c: Command, limit: Duration) -> (i32, String, String) {
+/// Runs the ground station to its end (killed after `limit`); returns (exit code, stdout,
+/// stderr), printing both.
+pub fn run(c: Command, limit: Duration) -> (i32, String, String) {
+    let (code, so, se) = run_quietly(c, limit);
+    println!("--- laplass-gcs stdout ---\n{so}--- stderr ---\n{se}");
+    (code.expect("laplass-gcs ran past its time limit"), so, se)
+}
+
+/// [`run`] without printing; the exit code is None when it ran past `limit`.
+pub fn run_quietly(mut c: Command, limit: Duration) -> (Option<i32>, String, String) {
     use std::io::Read;
     let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start laplass-gcs");
     let mut so = child.stdout.take().unwrap();
@@ -118,9 +126,7 @@ pub fn run(mut c: Command, limit: Duration) -> (i32, String, String) {
         std::thread::sleep(Duration::from_millis(20));
     };
     let (so, se) = (t_out.join().unwrap(), t_err.join().unwrap());
-    println!("--- laplass-gcs stdout ---\n{so}--- stderr ---\n{se}");
-    let code = status.expect("laplass-gcs ran past its time limit").code().unwrap_or(-1);
-    (code, so, se)
+    (status.map(|s| s.code().unwrap_or(-1)), so, se)
 }
 
 /// The vehicle's recorded commands: (command, result).

@@ -1,0 +1,98 @@
+//! Repeated closed-loop flights of the Dubins mission: the issue's "collision rate at most
+//! delta, goal reached in at least 90 %" over many runs, not one.
+//!
+//! Each flight has its own seed for the vehicle's process noise (`sitl-replay --sim --noise`)
+//! and for the planner's sampling, so the runs differ the way real flights would. Collisions
+//! and the goal are the vehicle's own record (its mission monitor), not the ground station's.
+//! Ignored by default (about 10 s a flight):
+//!
+//! ```text
+//! cargo test -p laplass-gcs --test repeated_flights -- --ignored --nocapture
+//! ```
+//!
+//! `LAPLASS_FLIGHTS` (default 20) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
+//! sitl-replay's gusty-indoor level), and `LAPLASS_FLIGHT_LOSS` link faults in both directions
+//! (loss, duplicates and reordering each with that probability; default 0), which also counts
+//! false link losses.
+
+mod common;
+
+use common::*;
+use std::time::Duration;
+
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    match std::env::var(name) {
+        Ok(v) => v.parse().unwrap_or_else(|_| panic!("{name}={v} is not a number")),
+        Err(_) => default,
+    }
+}
+
+/// Wilson score interval (95 %) for `k` of `n`.
+fn wilson(k: usize, n: usize) -> (f64, f64) {
+    let (k, n, z) = (k as f64, n as f64, 1.96f64);
+    let p = k / n;
+    let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / (1.0 + z * z / n);
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+#[test]
+#[ignore = "minutes: run with --ignored"]
+fn collision_rate_and_goal_share_over_repeated_flights() {
+    let n: usize = env_or("LAPLASS_FLIGHTS", 20);
+    let noise: f64 = env_or("LAPLASS_FLIGHT_NOISE", 1.0);
+    let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
+    let m = mission("dubins.yaml");
+    let delta = laplass::mission::load(&m).unwrap().risk_bound;
+    let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
+    let mut overheads = Vec::new();
+    println!("{n} flights, noise {noise}, link faults {loss}, risk bound {delta}");
+    println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms");
+    for k in 0..n {
+        let tmp = tempfile::tempdir().unwrap();
+        let port = free_port();
+        let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
+        let seed = (1000 + k).to_string();
+        let (noise, loss) = (noise.to_string(), loss.to_string());
+        let mut args = vec!["--place=0,0,-1.5", "--ground-z=10", "--noise", &noise, "--seed", &seed];
+        if loss != "0" {
+            args.extend(["--loss", &loss, "--dup", &loss, "--reorder", &loss]);
+        }
+        let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
+        let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--seed", &seed, "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+        let (code, _, stderr) = run_quietly(c, Duration::from_secs(60));
+        stop(&mut v);
+        let s = json(&summary);
+        let r = json(&report);
+        let hit = !s["collisions"].as_array().unwrap().is_empty();
+        let goal = s["goal"]["reached"].as_bool().unwrap();
+        let losses = r["link_events"].as_array().unwrap().iter().filter(|e| e["event"] == "lost").count();
+        let overhead = r["plans"][0]["timing"]["overhead_ms"].as_f64();
+        collided += usize::from(hit);
+        reached += usize::from(goal);
+        false_losses += losses;
+        overheads.extend(overhead);
+        println!(
+            "{k:>6}  {:<11}  {:<12}  {:<10}  {:>13}  {losses:>11}  {:>11}",
+            r["ending"].as_str().unwrap_or("?"),
+            goal,
+            s["collisions"].as_array().unwrap().len(),
+            r["min_clearance_m"].as_f64().map_or("-".into(), |c| format!("{c:.3}")),
+            overhead.map_or("-".into(), |o| format!("{o:.1}"))
+        );
+        if code != Some(0) {
+            println!("        exit {code:?}: {}\n        {}", r["reason"], stderr.lines().rev().take(3).collect::<Vec<_>>().join(" | "));
+        }
+    }
+    let (c_lo, c_hi) = wilson(collided, n);
+    let (g_lo, g_hi) = wilson(reached, n);
+    overheads.sort_by(f64::total_cmp);
+    println!("collision rate {collided}/{n} = {:.3} (95 % {c_lo:.3}..{c_hi:.3}); risk bound {delta}", collided as f64 / n as f64);
+    println!("goal reached   {reached}/{n} = {:.3} (95 % {g_lo:.3}..{g_hi:.3}); required 0.9", reached as f64 / n as f64);
+    println!("link losses declared: {false_losses}");
+    if let (Some(lo), Some(hi)) = (overheads.first(), overheads.last()) {
+        println!("state-to-setpoint overhead beyond planning: {lo:.1}..{hi:.1} ms, median {:.1} ms", overheads[overheads.len() / 2]);
+    }
+    assert!(collided as f64 / n as f64 <= delta, "collision rate above the risk bound");
+    assert!(reached as f64 / n as f64 >= 0.9, "goal reached in fewer than 90 % of flights");
+}
