@@ -49,6 +49,9 @@ pub struct Validation {
     /// Path risk over steps `1..=T`: `per_step[k][s]` is step `s + 1`. The start is not
     /// counted: no plan can change it.
     pub risk: PathRisk,
+    /// The share of colliding samples plus two standard errors ([`RiskEstimate::Samples`])
+    /// when [`Validator::validate_strictly`] checked a flow-tube estimate with it.
+    pub sampled_risk: Option<f64>,
     pub safe: bool,
     pub sample_time: Duration,
     pub fit_time: Duration,
@@ -63,7 +66,21 @@ impl Validation {
 }
 
 impl<M: StochasticModel> Validator<'_, M> {
+    /// Algorithm 1: the candidate is safe when its estimated path risk is within the bound.
     pub fn validate(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
+        self.run(controls, false)
+    }
+
+    /// As [`Validator::validate`], but a flow-tube estimate must be confirmed: the
+    /// candidate is safe only when the share of its samples that collide (plus two
+    /// standard errors, as [`RiskEstimate::Samples`]) is within the bound too. The flow
+    /// tube's Gaussian steps are an approximation that can err either way; near the bound
+    /// that error decides. For the `Samples` estimate this is `validate`.
+    pub fn validate_strictly(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
+        self.run(controls, true)
+    }
+
+    fn run(&self, controls: &[nalgebra::DVector<f64>], strictly: bool) -> Result<Validation, RiskError> {
         let t0 = Instant::now();
         let samples = self.model.sample(&self.start, controls, self.samples, self.seed);
         let t1 = Instant::now();
@@ -76,9 +93,10 @@ impl<M: StochasticModel> Validator<'_, M> {
             }
             RiskEstimate::Samples => sampled_path_risk(&samples, self.obstacles),
         };
+        let sampled_risk = (strictly && self.risk_estimate == RiskEstimate::FlowTube).then(|| sampled_path_risk(&samples, self.obstacles).total);
         let t3 = Instant::now();
-        let safe = risk.total <= self.risk_bound;
-        Ok(Validation { tube, risk, safe, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
+        let safe = risk.total <= self.risk_bound && sampled_risk.is_none_or(|r| r <= self.risk_bound);
+        Ok(Validation { tube, risk, sampled_risk, safe, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
     }
 }
 
@@ -216,6 +234,14 @@ impl SafetyConstraint {
         let normal = (&obstacle.shape * (&x_k - &obstacle.center)).normalize();
         let variance = normal.dot(&(&g.cov * &normal));
         Some((x_k, normal, variance, Construction::MostLikelyCollision))
+    }
+
+    /// The same constraint with its offset from the boundary point scaled by `scale`:
+    /// `point = boundary_point + scale sqrt(beta lambda) normal`, which is the constraint
+    /// built with `beta` replaced by `scale^2 beta` (the recorded `beta` says so).
+    pub fn scaled(&self, scale: f64) -> Self {
+        let point = &self.boundary_point + (&self.point - &self.boundary_point) * scale;
+        SafetyConstraint { point, beta: self.beta * scale * scale, ..self.clone() }
     }
 
     /// `normal^T point`: the constraint reads `normal^T x >= offset()`.
@@ -361,5 +387,20 @@ mod tests {
         let a = SafetyConstraint::compute(1, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
         let b = SafetyConstraint::compute(1, 0, &g, &o, 9.2, SafetyDirection::LargestAxis);
         assert!(b.offset() > a.offset());
+    }
+
+    #[test]
+    fn scaling_the_offset_is_building_with_a_scaled_beta() {
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        let g = gaussian([-2.0, 0.3], [0.04, 0.01, 0.01, 0.02]);
+        for rule in [SafetyDirection::LargestAxis, SafetyDirection::MostLikelyCollision] {
+            let c = SafetyConstraint::compute(1, 0, &g, &o, 9.2, rule);
+            let half = SafetyConstraint::compute(1, 0, &g, &o, 9.2 * 0.25, rule);
+            let s = c.scaled(0.5);
+            assert!((s.point - &half.point).norm() < 1e-12 && (s.beta - half.beta).abs() < 1e-12);
+            assert!((c.scaled(1.0).point - &c.point).norm() < 1e-15 && c.scaled(1.0).beta == c.beta);
+            // Scale 0 puts the hyperplane through the boundary point.
+            assert!((c.scaled(0.0).offset() - c.normal.dot(&c.boundary_point)).abs() < 1e-12);
+        }
     }
 }
