@@ -19,7 +19,7 @@ fn benches(c: &mut Criterion) {
     let mission = dubins_mission();
     let planner = MissionPlanner::new(&mission);
     let outcome = planner.plan(0).unwrap();
-    let controls = outcome.last().unwrap().candidate.controls.clone();
+    let controls = outcome.plan().unwrap().candidate.controls.clone();
     let (model, start) = (planner.stochastic_model(), planner.start_distribution().clone());
 
     c.bench_function("dubins/sample_10k_x20", |b| b.iter(|| black_box(model.sample(&start, &controls, 10_000, 1))));

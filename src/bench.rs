@@ -26,7 +26,12 @@ pub struct Trial {
     pub start: Vec<f64>,
     pub status: PlanStatus,
     pub plan_ms: f64,
+    /// Of which the refinement post-step.
+    pub refine_ms: f64,
+    /// Iterations of the paper's loop.
     pub iterations: usize,
+    /// Candidates the refinement post-step tried (0 when it did not run).
+    pub refine_iterations: usize,
     /// First guesses tried (see `MissionPlanner::first_guesses`).
     pub starts: usize,
     pub qp_solves: usize,
@@ -34,6 +39,8 @@ pub struct Trial {
     pub mc_risk: Option<f64>,
     pub mc_std_error: Option<f64>,
     pub cost: Option<f64>,
+    /// Cost of the loop's plan, before refinement.
+    pub unrefined_cost: Option<f64>,
     /// Cost of the first candidate: nominal obstacle avoidance, no risk margin.
     pub first_cost: Option<f64>,
     /// Cost of the same problem with the obstacles removed.
@@ -73,15 +80,23 @@ pub struct MethodSummary {
     /// The same, allowing three Monte Carlo standard errors.
     pub mc_safe_within_3se: f64,
     pub plan_ms: Option<Spread>,
+    pub refine_ms: Option<Spread>,
     pub iterations: Option<Spread>,
+    pub refine_iterations: Option<Spread>,
     pub starts: Option<Spread>,
     pub qp_solves: Option<Spread>,
     pub risk: Option<Spread>,
     pub mc_risk: Option<Spread>,
     pub mc_risk_max: Option<f64>,
     pub cost: Option<Spread>,
+    /// Cost of the same problem with the obstacles removed: the floor.
+    pub floor_cost: Option<Spread>,
+    /// Cost of the Monte-Carlo-tuned margin reference.
+    pub reference_cost: Option<Spread>,
     /// Median of cost / cost without obstacles, per trial.
     pub cost_over_floor: Option<Spread>,
+    /// Cost over the loop's plan's cost (what refinement saved), per trial.
+    pub cost_over_unrefined: Option<Spread>,
     /// Median of cost / cost of the first (margin-free) candidate, per trial.
     pub cost_over_first: Option<Spread>,
     /// Cost over the Monte-Carlo-tuned margin reference, per trial.
@@ -95,6 +110,8 @@ pub struct BenchReport {
     pub risk_bound: f64,
     pub samples: usize,
     pub mc_samples: usize,
+    /// Candidates refinement may try after the loop's plan (0: refinement off).
+    pub refine_iterations: usize,
     pub seed: u64,
     pub threads: usize,
     pub summaries: Vec<MethodSummary>,
@@ -146,7 +163,7 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
             planner.risk_estimate = v.risk_estimate;
             planner.safety_direction = v.safety_direction;
             let outcome = planner.plan(trial_seed)?;
-            let last = outcome.last();
+            let last = outcome.plan();
             let mc = last.map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
             out.push(Trial {
                 trial: i,
@@ -154,13 +171,16 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
                 start: mean.clone(),
                 status: outcome.status,
                 plan_ms: outcome.timings.total.as_secs_f64() * 1e3,
+                refine_ms: outcome.timings.refine.as_secs_f64() * 1e3,
                 iterations: outcome.iterations.len(),
+                refine_iterations: outcome.refinement.as_ref().map_or(0, |r| r.trials.len()),
                 starts: outcome.starts,
-                qp_solves: outcome.iterations.iter().map(|it| it.candidate.qp_solves).sum(),
+                qp_solves: outcome.qp_solves(),
                 risk: last.map(|it| it.risk.total),
                 mc_risk: mc.map(|r| r.rate),
                 mc_std_error: mc.map(|r| r.std_error()),
                 cost: last.map(|it| it.candidate.cost),
+                unrefined_cost: outcome.last().map(|it| it.candidate.cost),
                 first_cost: outcome.iterations.first().map(|it| it.candidate.cost),
                 floor_cost,
                 reference_cost: reference.as_ref().map(|r| r.1.cost),
@@ -175,6 +195,7 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
         risk_bound: mission.risk_bound,
         samples: mission.planner.samples,
         mc_samples: mission.planner.mc_samples,
+        refine_iterations: if mission.planner.refine { mission.planner.refine_iterations } else { 0 },
         seed,
         threads: rayon::current_num_threads(),
         summaries,
@@ -196,13 +217,18 @@ fn summarise(method: &str, delta: f64, all: &[Trial]) -> MethodSummary {
         mc_safe: share(mc_ok, safe.len()),
         mc_safe_within_3se: share(mc_ok_3se, safe.len()),
         plan_ms: Spread::of(trials.iter().map(|t| t.plan_ms).collect()),
+        refine_ms: Spread::of(trials.iter().map(|t| t.refine_ms).collect()),
         iterations: collect(&|t| Some(t.iterations as f64)),
+        refine_iterations: collect(&|t| Some(t.refine_iterations as f64)),
         starts: collect(&|t| Some(t.starts as f64)),
         qp_solves: collect(&|t| Some(t.qp_solves as f64)),
         risk: collect(&|t| t.risk),
         mc_risk: collect(&|t| t.mc_risk),
         mc_risk_max: safe.iter().filter_map(|t| t.mc_risk).fold(None, |m, r| Some(m.map_or(r, |m: f64| m.max(r)))),
         cost: collect(&|t| t.cost),
+        floor_cost: collect(&|t| t.floor_cost),
+        reference_cost: collect(&|t| t.reference_cost),
+        cost_over_unrefined: collect(&|t| Some(t.cost? / t.unrefined_cost?)),
         cost_over_floor: collect(&|t| Some(t.cost? / t.floor_cost?)),
         cost_over_first: collect(&|t| Some(t.cost? / t.first_cost?)),
         cost_over_reference: collect(&|t| Some(t.cost? / t.reference_cost?)),

@@ -46,6 +46,8 @@
 //! | `planner.beta0` | initial `beta` of the safety constraints (4.6: the 90 % confidence ellipse in 2-D), `> 0` | 4.6 |
 //! | `planner.beta_growth` | factor by which `beta` grows each time a new candidate is still unsafe, `> 1` | 1.5 |
 //! | `planner.max_iterations` | generate-and-test iterations before giving up, at least 1 | 20 |
+//! | `planner.refine` | after the paper's loop finds a safe plan, back its safety constraints off towards the risk bound (our addition, see [`crate::planner::refine`]); `false` stops at the loop's plan, as the paper does | `true` |
+//! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`] | `exact` |
 //! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
@@ -235,6 +237,10 @@ pub struct PlannerSettings {
     /// Factor by which `beta` grows each time a new candidate is still unsafe.
     pub beta_growth: f64,
     pub max_iterations: usize,
+    /// Whether the refinement post-step runs after the paper's loop.
+    pub refine: bool,
+    /// Candidates the refinement post-step may try.
+    pub refine_iterations: usize,
     pub seed: u64,
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
@@ -252,6 +258,8 @@ impl Default for PlannerSettings {
             beta0: 4.6,
             beta_growth: 1.5,
             max_iterations: 20,
+            refine: true,
+            refine_iterations: 4,
             seed: 0,
             risk_method: RiskMethod::Exact,
             safety_direction: SafetyDirection::LargestAxis,
@@ -443,6 +451,8 @@ struct RawPlanner {
     beta0: Option<Spanned<f64>>,
     beta_growth: Option<Spanned<f64>>,
     max_iterations: Option<Spanned<usize>>,
+    refine: Option<bool>,
+    refine_iterations: Option<Spanned<usize>>,
     seed: Option<u64>,
     risk_method: Option<RiskMethod>,
     safety_direction: Option<SafetyDirection>,
@@ -750,6 +760,14 @@ impl Checker<'_> {
                 defaults.max_iterations,
                 |n| n >= 1,
                 "must be at least 1",
+            )?,
+            refine: raw.refine.unwrap_or(defaults.refine),
+            refine_iterations: self.setting(
+                &raw.refine_iterations,
+                "planner.refine_iterations",
+                defaults.refine_iterations,
+                |n| n >= 1,
+                "must be at least 1 (`refine: false` switches refinement off)",
             )?,
             seed: raw.seed.unwrap_or(defaults.seed),
             risk_method: raw.risk_method.unwrap_or(defaults.risk_method),

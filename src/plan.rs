@@ -8,7 +8,7 @@ use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, NominalModel, StartDistribution};
 use crate::obstacle::Ellipsoid;
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
-use crate::planner::{generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
+use crate::planner::{generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus, RefineTrial};
 use crate::risk::{RiskError, RiskMethod};
 use crate::validator::{empirical_collision_rate, MonteCarloRate, RiskEstimate, SafetyDirection, Validator};
 use nalgebra::DVector;
@@ -130,7 +130,13 @@ impl<'a> MissionPlanner<'a> {
             risk_estimate: self.risk_estimate,
             seed,
         };
-        let settings = LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction };
+        let settings = LoopSettings {
+            max_iterations: p.max_iterations,
+            beta0: p.beta0,
+            beta_growth: p.beta_growth,
+            safety_direction: self.safety_direction,
+            refine_iterations: if p.refine { p.refine_iterations } else { 0 },
+        };
         generate_and_test_from(self.first_guesses().into_iter().map(|g| self.generator_from(g)), &validator, &settings)
     }
 
@@ -209,9 +215,17 @@ pub struct PlanReport {
     pub mc_seed: u64,
     pub seed: u64,
     pub cost: Option<f64>,
+    /// Cost of the same problem with the obstacles removed: a floor for `cost`.
+    pub floor_cost: Option<f64>,
+    /// Iterations of the paper's generate-and-test loop.
     pub iterations: usize,
+    /// Candidates the refinement post-step tried after the loop (0 when it did not run).
+    pub refine_iterations: usize,
+    /// The refinement post-step, when it ran.
+    pub refinement: Option<RefinementReport>,
     /// First guesses the planner started from before this plan (see `first_guesses`).
     pub starts: usize,
+    /// QP solves of the loop and the refinement.
     pub qp_solves: usize,
     pub plan_ms: f64,
     pub timings_ms: TimingsMs,
@@ -226,8 +240,21 @@ pub struct PlanReport {
     /// Nominal states `0..=T`.
     pub states: Vec<Vec<f64>>,
     pub flow_tube: Vec<TubeStep>,
+    /// The safety constraints as the plan was planned under them: as the loop added them,
+    /// with their offsets scaled by the refinement's `scale` (and `beta` by its square).
     pub safety_constraints: Vec<SafetyConstraintReport>,
+    /// The loop's candidates.
     pub history: Vec<IterationReport>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RefinementReport {
+    /// The common scale of the safety constraints' offsets of the plan (1: the loop's plan).
+    pub scale: f64,
+    /// Cost and validator risk of the loop's plan, before refinement.
+    pub unrefined_cost: f64,
+    pub unrefined_risk: f64,
+    pub trials: Vec<RefineTrial>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -236,6 +263,8 @@ pub struct TimingsMs {
     pub sample: f64,
     pub fit: f64,
     pub risk: f64,
+    /// The refinement post-step (its parts are counted in the others too).
+    pub refine: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -281,7 +310,7 @@ fn ms(d: std::time::Duration) -> f64 {
 impl PlanReport {
     pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, mc: Option<MonteCarloRate>) -> Self {
         let m = planner.mission;
-        let last = outcome.last();
+        let last = outcome.plan();
         let states = last.map(|i| planner.model.rollout(planner.start.mean(), &i.candidate.controls)).unwrap_or_default();
         let clearance = planner
             .obstacles
@@ -305,15 +334,24 @@ impl PlanReport {
             mc_seed: MissionPlanner::mc_seed(seed),
             seed,
             cost: last.map(|i| i.candidate.cost),
+            floor_cost: planner.plan_without_obstacles().ok().map(|c| c.cost),
             iterations: outcome.iterations.len(),
+            refine_iterations: outcome.refinement.as_ref().map_or(0, |r| r.trials.len()),
+            refinement: outcome.refinement.as_ref().zip(outcome.last()).map(|(r, loop_plan)| RefinementReport {
+                scale: r.scale,
+                unrefined_cost: loop_plan.candidate.cost,
+                unrefined_risk: loop_plan.risk.total,
+                trials: r.trials.clone(),
+            }),
             starts: outcome.starts,
-            qp_solves: outcome.iterations.iter().map(|i| i.candidate.qp_solves).sum(),
+            qp_solves: outcome.qp_solves(),
             plan_ms: ms(outcome.timings.total),
             timings_ms: TimingsMs {
                 generate: ms(outcome.timings.generate),
                 sample: ms(outcome.timings.sample),
                 fit: ms(outcome.timings.fit),
                 risk: ms(outcome.timings.risk),
+                refine: ms(outcome.timings.refine),
             },
             goal_reached: states.last().map(|x| m.goal.region.contains(x)),
             clearance,
@@ -327,7 +365,7 @@ impl PlanReport {
                 .iter()
                 .enumerate()
                 .filter_map(|(k, i)| {
-                    i.safety_constraint.as_ref().map(|c| SafetyConstraintReport {
+                    i.safety_constraint.as_ref().map(|c| c.scaled(outcome.plan_scale())).map(|c| SafetyConstraintReport {
                         iteration: k,
                         step: c.step,
                         obstacle: c.obstacle,
@@ -374,7 +412,12 @@ impl PlanReport {
                 .collect(),
             goal_box: Some((xy(&goal.min), xy(&goal.max))),
             start: self.states.first().map(|s| xy(s)),
-            earlier_paths: self.history.iter().rev().skip(1).rev().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect(),
+            // The loop's last candidate is the plan unless refinement replaced it.
+            earlier_paths: {
+                let replaced = self.refinement.as_ref().is_some_and(|r| r.scale != 1.0);
+                let shown = if replaced { self.history.len() } else { self.history.len().saturating_sub(1) };
+                self.history[..shown].iter().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect()
+            },
             path: self.states.iter().map(|s| xy(s)).collect(),
             tube: self
                 .flow_tube

@@ -263,6 +263,32 @@ fn unknown_key_in_the_model() {
 }
 
 #[test]
+fn refinement_switch_that_is_not_a_boolean() {
+    assert_rejected("refine_not_bool.yaml", 35, "planner.refine", "boolean");
+}
+
+#[test]
+fn refinement_with_no_candidates() {
+    assert_rejected(
+        "refine_iterations_zero.yaml",
+        35,
+        "planner.refine_iterations",
+        "is 0; must be at least 1 (`refine: false` switches refinement off)",
+    );
+}
+
+#[test]
+fn refinement_can_be_switched_off() {
+    let m = mission::parse(
+        &mission_with("  []\n", "planner: {refine: false, refine_iterations: 2}\n"),
+        "inline",
+    )
+    .unwrap();
+    assert_eq!((m.planner.refine, m.planner.refine_iterations), (false, 2));
+    assert!(mission::PlannerSettings::default().refine);
+}
+
+#[test]
 fn unknown_key_in_the_planner() {
     assert_rejected("unknown_key_planner.yaml", 35, "planner.seeds", "`seed`");
 }

@@ -32,6 +32,15 @@ fn plan_json_and_svg() {
     assert!(v["mc_samples"].as_u64().unwrap() >= 100_000);
     assert_ne!(v["mc_seed"], v["seed"]);
     assert!(v["cost"].as_f64().unwrap() > 0.0);
+    // The floor: the same problem without obstacles costs less.
+    assert!(v["floor_cost"].as_f64().unwrap() < v["cost"].as_f64().unwrap());
+    // Refinement ran after the loop's safe plan and says what it tried.
+    let refinement = &v["refinement"];
+    let tried = v["refine_iterations"].as_u64().unwrap();
+    assert_eq!(refinement["trials"].as_array().unwrap().len() as u64, tried);
+    assert!(tried >= 1 && refinement["unrefined_cost"].as_f64().unwrap() >= v["cost"].as_f64().unwrap());
+    let scale = refinement["scale"].as_f64().unwrap();
+    assert!(scale > 0.0 && scale <= 1.0);
     assert!(v["iterations"].as_u64().unwrap() >= 1);
     assert!(v["plan_ms"].as_f64().unwrap() > 0.0);
     assert_eq!(v["controls"].as_array().unwrap().len(), 20);
@@ -80,4 +89,19 @@ fn infeasible_plan_exits_2_with_the_reason() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "infeasible");
     assert!(v["reason"].as_str().unwrap().contains("goal"));
+}
+
+#[test]
+fn refine_false_leaves_the_loops_plan() {
+    let m = scratch("no_refine.yaml");
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/dubins.yaml")).unwrap();
+    std::fs::write(&m, text.replace("max_iterations: 20}", "max_iterations: 20, refine: false}")).unwrap();
+    let out = laplass().args(["plan", "--json", "--seed", "3", "--mission"]).arg(&m).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["refine_iterations"], 0);
+    assert!(v["refinement"].is_null());
+    // The plan is the loop's last candidate.
+    let history = v["history"].as_array().unwrap();
+    assert_eq!(history.last().unwrap()["cost"], v["cost"]);
 }

@@ -138,3 +138,101 @@ fn bench_reports_every_variant_and_trial() {
     assert_ne!(report.trials[0].start, report.trials[2].start);
     assert_eq!(report.trials[0].start, report.trials[1].start);
 }
+
+/// The paper's loop alone: the same mission with `planner.refine: false`.
+fn without_refinement(m: &Mission) -> Mission {
+    let mut m = m.clone();
+    m.planner.refine = false;
+    m
+}
+
+#[test]
+fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
+    use laplass::validator::{RiskEstimate, SafetyDirection, Validator};
+    let m = dubins();
+    let mut planner = MissionPlanner::new(&m);
+    for (estimate, direction) in [(RiskEstimate::FlowTube, SafetyDirection::LargestAxis), (RiskEstimate::Samples, SafetyDirection::MostLikelyCollision)] {
+        planner.risk_estimate = estimate;
+        planner.safety_direction = direction;
+        for seed in [0, 1, 2, 3] {
+            let outcome = planner.plan(seed).unwrap();
+            assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
+            let refinement = outcome.refinement.as_ref().expect("refinement runs after a safe plan");
+            assert!(refinement.trials.len() <= m.planner.refine_iterations);
+            for t in &refinement.trials {
+                let within = |r: Option<f64>| r.is_some_and(|r| r <= m.risk_bound);
+                assert_eq!(t.safe, within(t.risk) && (t.sampled_risk.is_none() || within(t.sampled_risk)), "seed {seed}: {t:?}");
+                assert_eq!(t.sampled_risk.is_some(), t.risk.is_some() && estimate == RiskEstimate::FlowTube);
+            }
+            // The plan, validated again from scratch with the planner's validator seed.
+            let plan = outcome.plan().unwrap();
+            let validator = Validator {
+                model: planner.stochastic_model(),
+                start: planner.start_distribution().clone(),
+                obstacles: planner.obstacles(),
+                risk_bound: m.risk_bound,
+                samples: m.planner.samples,
+                risk_method: planner.risk_method,
+                risk_estimate: planner.risk_estimate,
+                seed,
+            };
+            // A refined plan must pass the strict check refinement applies.
+            let refined = refinement.plan.is_some();
+            let again = if refined { validator.validate_strictly(&plan.candidate.controls) } else { validator.validate(&plan.candidate.controls) }.unwrap();
+            assert!(again.safe, "{estimate:?} seed {seed}: the refined plan's risk is {}", again.risk.total);
+            assert_eq!(again.risk.total, plan.risk.total);
+            assert!(m.goal.region.contains(plan.candidate.positions.last().unwrap()));
+            // The plan keeps to the constraints it was planned under: the loop's, scaled.
+            for c in outcome.safety_constraints() {
+                let c = c.scaled(outcome.plan_scale());
+                let gap = c.normal.dot(&plan.candidate.positions[c.step]) - c.offset();
+                assert!(gap >= -1e-4, "seed {seed}: step {} misses its scaled constraint by {gap:e}", c.step);
+            }
+        }
+    }
+}
+
+#[test]
+fn refinement_costs_no_more_than_the_loops_plan_and_moves_towards_the_bound() {
+    use laplass::validator::{RiskEstimate, SafetyDirection};
+    let m = dubins();
+    let mut planner = MissionPlanner::new(&m);
+    planner.risk_estimate = RiskEstimate::Samples;
+    planner.safety_direction = SafetyDirection::MostLikelyCollision;
+    let mut cheaper = 0;
+    for seed in [0, 1, 2, 3] {
+        let outcome = planner.plan(seed).unwrap();
+        let (plan, loop_plan) = (outcome.plan().unwrap(), outcome.last().unwrap());
+        assert!(plan.candidate.cost <= loop_plan.candidate.cost, "seed {seed}");
+        if outcome.refinement.as_ref().unwrap().plan.is_some() {
+            assert!(plan.candidate.cost < loop_plan.candidate.cost && outcome.plan_scale() < 1.0);
+            assert!(plan.risk.total > loop_plan.risk.total, "seed {seed}: a cheaper plan that is also safer?");
+            cheaper += 1;
+        } else {
+            assert_eq!(outcome.plan_scale(), 1.0);
+        }
+    }
+    // The loop's plans here sit well below delta; refinement must find cheaper ones.
+    assert!(cheaper >= 3, "refinement improved only {cheaper} of 4 plans");
+}
+
+#[test]
+fn refine_false_reproduces_the_loop_alone() {
+    let m = dubins();
+    let off = without_refinement(&m);
+    for seed in [0, 4] {
+        let refined = MissionPlanner::new(&m).plan(seed).unwrap();
+        let alone = MissionPlanner::new(&off).plan(seed).unwrap();
+        assert!(alone.refinement.is_none());
+        assert_eq!(alone.plan_scale(), 1.0);
+        // Refinement only comes after the loop: the loop's candidates are the same.
+        assert_eq!(alone.iterations.len(), refined.iterations.len());
+        for (a, b) in alone.iterations.iter().zip(&refined.iterations) {
+            assert_eq!(a.candidate.controls, b.candidate.controls);
+            assert_eq!(a.risk.total, b.risk.total);
+        }
+        let plan = alone.plan().unwrap();
+        assert_eq!(plan.candidate.controls, alone.last().unwrap().candidate.controls);
+        assert_eq!(alone.qp_solves(), alone.iterations.iter().map(|i| i.candidate.qp_solves).sum::<usize>());
+    }
+}

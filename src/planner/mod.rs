@@ -3,6 +3,10 @@
 //!
 //! The loop knows nothing of the model or the space the candidate is planned in; a
 //! [`CandidateGenerator`] (real space here, the latent space for learned models) does.
+//!
+//! After the loop's first safe candidate, an optional post-step of ours, [`refine`], backs
+//! the safety constraints off towards the risk bound (the paper stops at that candidate);
+//! [`LoopSettings::refine_iterations`] `= 0` leaves the paper's loop alone.
 
 pub mod qp;
 pub mod real_space;
@@ -36,7 +40,10 @@ pub enum GenerateError {
 
 /// Proposes candidates under a growing list of safety constraints.
 pub trait CandidateGenerator {
+    /// The next candidate, starting from the last one generated (or the first guess).
     fn generate(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError>;
+    /// Makes `controls` the starting point of the next [`CandidateGenerator::generate`].
+    fn restart_from(&mut self, controls: &[DVector<f64>]);
 }
 
 /// Settings of the outer loop (the mission's `planner` section).
@@ -48,6 +55,9 @@ pub struct LoopSettings {
     /// Factor applied to `beta` each time a new candidate is still unsafe.
     pub beta_growth: f64,
     pub safety_direction: SafetyDirection,
+    /// Candidates the refinement post-step may try after the loop's safe plan; 0 runs
+    /// the paper's loop alone. See [`refine`].
+    pub refine_iterations: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -74,7 +84,35 @@ pub struct Timings {
     pub sample: Duration,
     pub fit: Duration,
     pub risk: Duration,
+    /// The refinement post-step, all its parts together (they count in the others too).
+    pub refine: Duration,
     pub total: Duration,
+}
+
+/// One candidate the refinement post-step tried.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RefineTrial {
+    /// The common factor applied to every safety constraint's offset.
+    pub scale: f64,
+    /// Cost and validator risk of the candidate; `None` when no candidate was found.
+    pub cost: Option<f64>,
+    pub risk: Option<f64>,
+    /// The share of the validator's samples that collide, plus two standard errors, that
+    /// must confirm a flow-tube risk (see [`Validator::validate_strictly`]); absent for
+    /// the `samples` estimate.
+    pub sampled_risk: Option<f64>,
+    pub safe: bool,
+    pub qp_solves: usize,
+}
+
+/// What the refinement post-step did (see [`refine`]).
+#[derive(Debug, Clone)]
+pub struct Refinement {
+    pub trials: Vec<RefineTrial>,
+    /// The cheapest candidate the validator called safe, when cheaper than the loop's plan.
+    pub plan: Option<Iteration>,
+    /// The offset scale of `plan`'s safety constraints (1 when `plan` is `None`).
+    pub scale: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -82,8 +120,11 @@ pub struct PlanOutcome {
     pub status: PlanStatus,
     /// Why the plan is infeasible, or stopped.
     pub reason: Option<String>,
+    /// The paper's generate-and-test iterations.
     pub iterations: Vec<Iteration>,
-    /// The tube of the last validated candidate.
+    /// The refinement post-step, when it ran (only after a safe plan).
+    pub refinement: Option<Refinement>,
+    /// The tube of [`PlanOutcome::plan`].
     pub tube: Option<FlowTube>,
     /// First guesses tried (see [`generate_and_test_from`]); 1 for a single run.
     pub starts: usize,
@@ -92,18 +133,55 @@ pub struct PlanOutcome {
 }
 
 impl PlanOutcome {
-    /// The last validated candidate: the plan when `status` is `Safe`.
+    /// The last candidate of the paper's loop: its plan when `status` is `Safe`.
     pub fn last(&self) -> Option<&Iteration> {
         self.iterations.last()
     }
+    /// The plan: the refined candidate when refinement found a cheaper safe one, else
+    /// the last candidate of the loop.
+    pub fn plan(&self) -> Option<&Iteration> {
+        self.refinement.as_ref().and_then(|r| r.plan.as_ref()).or_else(|| self.last())
+    }
+    /// Every safety constraint the loop added.
     pub fn safety_constraints(&self) -> Vec<SafetyConstraint> {
         self.iterations.iter().filter_map(|i| i.safety_constraint.clone()).collect()
+    }
+    /// QP solves of the loop and the refinement together.
+    pub fn qp_solves(&self) -> usize {
+        let refined = self.refinement.as_ref().map_or(0, |r| r.trials.iter().map(|t| t.qp_solves).sum());
+        self.iterations.iter().map(|i| i.candidate.qp_solves).sum::<usize>() + refined
+    }
+    /// The offset scale of the constraints [`PlanOutcome::plan`] was planned under.
+    pub fn plan_scale(&self) -> f64 {
+        self.refinement.as_ref().map_or(1.0, |r| r.scale)
     }
 }
 
 /// Runs generate and test until the candidate is safe, no candidate exists, or the
-/// iterations run out.
+/// iterations run out ([`paper_loop`]), then, when the plan is safe and
+/// `settings.refine_iterations > 0`, the refinement post-step ([`refine`]).
 pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
+    generator: &mut G,
+    validator: &Validator<'_, M>,
+    settings: &LoopSettings,
+) -> Result<PlanOutcome, RiskError> {
+    let start = Instant::now();
+    let mut outcome = paper_loop(generator, validator, settings)?;
+    if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 {
+        let t = Instant::now();
+        let safety = outcome.safety_constraints();
+        let (refinement, tube) = refine(generator, validator, &safety, &outcome.iterations, settings.refine_iterations, &mut outcome.timings)?;
+        outcome.timings.refine = t.elapsed();
+        outcome.timings.total = start.elapsed();
+        outcome.tube = tube.or(outcome.tube);
+        outcome.refinement = Some(refinement);
+    }
+    Ok(outcome)
+}
+
+/// The paper's generate-and-test loop, as the paper describes it: it stops at the first
+/// candidate the validator calls safe.
+pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
     generator: &mut G,
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
@@ -116,7 +194,7 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     let mut beta = settings.beta0;
     let finish = |status, reason, iterations, tube, mut timings: Timings| {
         timings.total = start.elapsed();
-        Ok(PlanOutcome { status, reason, iterations, tube, starts: 1, timings })
+        Ok(PlanOutcome { status, reason, iterations, refinement: None, tube, starts: 1, timings })
     };
 
     for i in 0..settings.max_iterations {
@@ -155,6 +233,135 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     finish(PlanStatus::IterationLimit, Some(reason), iterations, tube, timings)
 }
 
+/// Refinement stops once a safe candidate's validator risk is at least this share of
+/// `delta`: the last few per cent of risk buy well under one per cent of cost.
+const REFINE_ACCEPT: f64 = 0.9;
+/// The share of `delta` each refinement step aims at, inside the accepted band.
+const REFINE_AIM: f64 = 0.95;
+
+/// A candidate of the refinement's bracket: its scale, controls and risk.
+struct Bracket {
+    scale: f64,
+    risk: f64,
+    controls: Vec<DVector<f64>>,
+}
+
+/// Refinement, a post-step of ours after the paper's loop (the paper stops at the first
+/// safe candidate). The loop is conservative: `beta` only grows and every constraint
+/// stays, so its safe plan usually has a risk well below `delta` and costs more than the
+/// bound forces. Refinement backs all safety constraints off together: the offset of
+/// each from its boundary point is multiplied by a common scale `s` (`s = 1` is the
+/// loop's plan; `s^2 beta` replaces `beta`), the candidate for `s` is planned and
+/// validated as in the loop, and `s` is searched between the largest scale known unsafe
+/// and the smallest known safe, for at most `max_iterations` candidates, until the
+/// validator's risk lies in `[REFINE_ACCEPT delta, delta]`. The cheapest candidate called
+/// safe is kept, and only when it is cheaper than the loop's plan.
+///
+/// Safe here means safe by [`Validator::validate_strictly`]: driving the risk to the bound
+/// also drives it to where the flow tube's Gaussian approximation errs either way, so a
+/// flow-tube estimate must be confirmed by the share of its own samples that collide.
+///
+/// `iterations` is the loop's history (the last entry is its safe plan); `safety` its
+/// constraints. Returns what was tried and the tube of the refined plan, if any.
+pub fn refine<G: CandidateGenerator, M: StochasticModel>(
+    generator: &mut G,
+    validator: &Validator<'_, M>,
+    safety: &[SafetyConstraint],
+    iterations: &[Iteration],
+    max_iterations: usize,
+    timings: &mut Timings,
+) -> Result<(Refinement, Option<FlowTube>), RiskError> {
+    let delta = validator.risk_bound;
+    let safe = iterations.last().expect("refinement starts from a safe plan");
+    let mut refinement = Refinement { trials: Vec::new(), plan: None, scale: 1.0 };
+    let mut tube = None;
+    if safety.is_empty() {
+        return Ok((refinement, tube));
+    }
+    let mut best_cost = safe.candidate.cost;
+    // Scale 0 puts every constraint through its boundary point, which the obstacle
+    // separation already keeps the nominal path behind: its candidate is about the
+    // loop's first, which stands in for it.
+    let first = &iterations[0];
+    let mut lo = Bracket { scale: 0.0, risk: first.risk.total, controls: first.candidate.controls.clone() };
+    let mut hi = Bracket { scale: 1.0, risk: safe.risk.total, controls: safe.candidate.controls.clone() };
+    // Every `(scale, risk)` known, for the search.
+    let mut known = vec![(lo.scale, lo.risk), (hi.scale, hi.risk)];
+    for _ in 0..max_iterations {
+        if hi.risk >= REFINE_ACCEPT * delta {
+            break;
+        }
+        let scale = next_scale(&known, lo.scale, hi.scale, REFINE_AIM * delta);
+        let scaled: Vec<SafetyConstraint> = safety.iter().map(|c| c.scaled(scale)).collect();
+        // Start from the bracket's candidates blended at `scale`, near the candidate
+        // sought. Started from the safe plan, whose constraints the trial only loosens,
+        // sequential convexification stalls: the active goal row makes each step's true
+        // rollout miss the goal by a second-order amount that the exact penalty prices
+        // above the small gain, and the safe plan comes back unchanged.
+        let w = (scale - lo.scale) / (hi.scale - lo.scale);
+        let blend: Vec<DVector<f64>> = lo.controls.iter().zip(&hi.controls).map(|(a, b)| a * (1.0 - w) + b * w).collect();
+        let t = Instant::now();
+        generator.restart_from(&blend);
+        let generated = generator.generate(&scaled);
+        timings.generate += t.elapsed();
+        let Ok(candidate) = generated else {
+            // No candidate this close to the obstacles: search nearer the safe scale.
+            refinement.trials.push(RefineTrial { scale, cost: None, risk: None, sampled_risk: None, safe: false, qp_solves: 0 });
+            lo = Bracket { scale, controls: blend, ..lo };
+            continue;
+        };
+        let validation = validator.validate_strictly(&candidate.controls)?;
+        timings.sample += validation.sample_time;
+        timings.fit += validation.fit_time;
+        timings.risk += validation.risk_time;
+        refinement.trials.push(RefineTrial {
+            scale,
+            cost: Some(candidate.cost),
+            risk: Some(validation.risk.total),
+            sampled_risk: validation.sampled_risk,
+            safe: validation.safe,
+            qp_solves: candidate.qp_solves,
+        });
+        // The risk the search steers by: the larger estimate when the samples confirm.
+        let risk = validation.sampled_risk.map_or(validation.risk.total, |r| r.max(validation.risk.total));
+        known.push((scale, risk));
+        let bracket = Bracket { scale, risk, controls: candidate.controls.clone() };
+        if !validation.safe {
+            lo = bracket;
+            continue;
+        }
+        hi = bracket;
+        if candidate.cost < best_cost {
+            best_cost = candidate.cost;
+            refinement.scale = scale;
+            refinement.plan = Some(Iteration { candidate, risk: validation.risk, safety_constraint: None });
+            tube = Some(validation.tube);
+        }
+    }
+    Ok((refinement, tube))
+}
+
+/// The next scale to try inside the bracket `(lo, hi)`, aiming at risk `aim`, from the
+/// `(scale, risk)` pairs `known`: the secant in `(s^2, ln risk)` through the two known
+/// risks nearest the aim. The risk of a Gaussian beyond a hyperplane offset by `s`
+/// standard deviations falls like `exp(-s^2 / 2)`, hence the variables; the curve is not
+/// that straight, and the nearest pair is where the secant is best. The step is kept a
+/// tenth of the bracket away from either end, so that the bracket shrinks even where the
+/// secant is poor.
+fn next_scale(known: &[(f64, f64)], lo: f64, hi: f64, aim: f64) -> f64 {
+    let ln = |r: f64| r.max(1e-12).ln();
+    let mut nearest: Vec<(f64, f64)> = known.iter().map(|&(s, r)| (s * s, ln(r))).collect();
+    nearest.sort_by(|a, b| (a.1 - ln(aim)).abs().total_cmp(&(b.1 - ln(aim)).abs()));
+    let margin = 0.1 * (hi - lo);
+    let secant = match nearest[..] {
+        [(u0, l0), (u1, l1), ..] if l0 != l1 && u0 != u1 => Some((u0 + (ln(aim) - l0) * (u1 - u0) / (l1 - l0)).max(0.0).sqrt()),
+        _ => None,
+    };
+    // A secant rising with the scale says nothing: bisect.
+    let s = secant.filter(|_| (nearest[1].1 - nearest[0].1) * (nearest[1].0 - nearest[0].0) < 0.0).unwrap_or(0.5 * (lo + hi));
+    s.clamp(lo + margin, hi - margin)
+}
+
 /// Generate and test from each generator (each with its own first guess) in turn until
 /// one gives a safe plan. Sequential convexification is local: from one first guess it can
 /// settle in a gap between obstacles too narrow for the flow tube, and a safety constraint
@@ -176,6 +383,7 @@ pub fn generate_and_test_from<G: CandidateGenerator, M: StochasticModel>(
         total.sample += t.sample;
         total.fit += t.fit;
         total.risk += t.risk;
+        total.refine += t.refine;
         total.total += t.total;
         if outcome.status == PlanStatus::Safe {
             return Ok(PlanOutcome { starts, timings: total, ..outcome });
@@ -187,4 +395,35 @@ pub fn generate_and_test_from<G: CandidateGenerator, M: StochasticModel>(
         outcome.reason = outcome.reason.map(|r| format!("{r} (and no safe plan from {} other first guesses)", starts - 1));
     }
     Ok(PlanOutcome { starts, timings: total, ..outcome })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::next_scale;
+
+    #[test]
+    fn next_scale_hits_the_aim_when_ln_risk_is_linear_in_the_squared_scale() {
+        // ln r(s) = ln 0.8 - 5 s^2: r(0) = 0.8, r(1) = 0.8 e^-5 ≈ 0.0054.
+        let r = |s: f64| 0.8 * (-5.0 * s * s).exp();
+        let s = next_scale(&[(0.0, r(0.0)), (1.0, r(1.0))], 0.0, 1.0, 0.097);
+        assert!((r(s) - 0.097).abs() < 1e-12, "r({s}) = {}", r(s));
+        // From any two points of the curve; the pair nearest the aim is used.
+        let known = [(0.0, r(0.0)), (0.4, r(0.4)), (0.9, r(0.9)), (1.0, r(1.0))];
+        assert!((next_scale(&known, 0.4, 0.9, 0.097) - s).abs() < 1e-12);
+        // Extrapolating from one side of the aim is fine too.
+        let known = [(0.0, r(0.0)), (0.5, r(0.5)), (0.55, r(0.55)), (1.0, r(1.0))];
+        assert!((next_scale(&known, 0.55, 1.0, 0.097) - s).abs() < 1e-12);
+    }
+
+    #[test]
+    fn next_scale_stays_inside_the_bracket() {
+        // An aim beyond either end is clamped a tenth of the bracket inside it.
+        assert!((next_scale(&[(0.2, 0.5), (0.7, 0.01)], 0.2, 0.7, 0.9) - 0.25).abs() < 1e-12);
+        assert!((next_scale(&[(0.2, 0.5), (0.7, 0.01)], 0.2, 0.7, 1e-6) - 0.65).abs() < 1e-12);
+        // Risk rising with the scale (the model says nothing): the midpoint.
+        assert!((next_scale(&[(0.2, 0.01), (0.7, 0.02)], 0.2, 0.7, 0.05) - 0.45).abs() < 1e-12);
+        // A zero risk is no trouble.
+        let s = next_scale(&[(0.0, 0.9), (1.0, 0.0)], 0.0, 1.0, 0.097);
+        assert!(s > 0.1 && s < 0.9, "{s}");
+    }
 }

@@ -284,4 +284,8 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         let cost = control_cost(&controls, &self.control_weights);
         Ok(Candidate { controls, positions, cost, qp_solves })
     }
+
+    fn restart_from(&mut self, controls: &[DVector<f64>]) {
+        self.guess = controls.to_vec();
+    }
 }

@@ -36,6 +36,9 @@ struct DubinsArgs {
     safety_direction: Vec<SafetyDirection>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Stop at the paper's loop's first safe plan (the mission's `planner.refine: false`).
+    #[arg(long)]
+    no_refine: bool,
     /// Print the full report (summaries and every trial) as JSON.
     #[arg(long)]
     json: bool,
@@ -48,7 +51,10 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
-    let mission = mission::load(&a.mission)?;
+    let mut mission = mission::load(&a.mission)?;
+    if a.no_refine {
+        mission.planner.refine = false;
+    }
     let risks = if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
     let methods: Vec<(RiskEstimate, RiskMethod)> = risks
         .iter()
@@ -98,6 +104,10 @@ fn print_table(r: &BenchReport) {
         r.mc_samples,
         r.threads
     );
+    match r.refine_iterations {
+        0 => println!("refinement off: each plan is the paper's loop's first safe candidate"),
+        n => println!("refinement on: up to {n} candidates after the loop's safe plan, safety offsets scaled towards delta"),
+    }
     println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
     println!(" `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
  `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
@@ -106,15 +116,20 @@ fn print_table(r: &BenchReport) {
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
         ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 1))),
+        ("  of which refinement [ms]", Box::new(|s| spread(s.refine_ms, 1))),
         ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("refinement candidates", Box::new(|s| spread(s.refine_iterations, 0))),
         ("first guesses tried", Box::new(|s| spread(s.starts, 0))),
         ("QP solves (last start)", Box::new(|s| spread(s.qp_solves, 0))),
         ("validator risk", Box::new(|s| spread(s.risk, 4))),
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
         ("Monte Carlo risk, max", Box::new(|s| s.mc_risk_max.map_or("-".into(), |v| format!("{v:.4}")))),
         ("cost", Box::new(|s| spread(s.cost, 3))),
+        ("cost without obstacles (floor)", Box::new(|s| spread(s.floor_cost, 3))),
+        ("MC-tuned margin reference cost", Box::new(|s| spread(s.reference_cost, 3))),
         ("cost / cost without obstacles", Box::new(|s| spread(s.cost_over_floor, 3))),
         ("cost / first candidate's cost", Box::new(|s| spread(s.cost_over_first, 3))),
+        ("cost / loop's cost (unrefined)", Box::new(|s| spread(s.cost_over_unrefined, 3))),
         ("cost / MC-tuned margin reference", Box::new(|s| spread(s.cost_over_reference, 3))),
         ("reference margin", Box::new(|s| spread(s.reference_margin, 3))),
     ];

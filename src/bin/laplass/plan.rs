@@ -53,7 +53,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
         planner.safety_direction = d;
     }
     let outcome = planner.plan(seed).context("assessing the risk of a candidate")?;
-    let mc = outcome.last().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
+    let mc = outcome.plan().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
     let report = PlanReport::new(&planner, &outcome, seed, mc);
 
     if let Some(path) = &args.svg {
@@ -90,12 +90,19 @@ fn print_summary(r: &PlanReport) {
         println!("mc risk     {mc:.4} ± {se:.4} ({} rollouts of the true model, seed {})", r.mc_samples, r.mc_seed);
     }
     if let Some(cost) = r.cost {
-        println!("cost        {cost:.4}");
+        let floor = r.floor_cost.map_or(String::new(), |f| format!(" (without obstacles: {f:.4})"));
+        println!("cost        {cost:.4}{floor}");
     }
     println!("iterations  {} ({} QP solves; first guesses tried: {})", r.iterations, r.qp_solves, r.starts);
+    if let Some(f) = &r.refinement {
+        println!(
+            "refinement  {} candidates; safety offsets scaled by {:.3} (loop's plan: cost {:.4}, risk {:.4})",
+            r.refine_iterations, f.scale, f.unrefined_cost, f.unrefined_risk
+        );
+    }
     println!(
-        "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1})",
-        r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk
+        "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1}; refinement {:.1} of it all)",
+        r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk, r.timings_ms.refine
     );
     if let Some(g) = r.goal_reached {
         println!("goal        {}", if g { "reached by the nominal path" } else { "NOT reached by the nominal path" });
