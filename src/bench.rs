@@ -112,6 +112,8 @@ pub struct BenchReport {
     pub mc_samples: usize,
     /// Candidates refinement may try after the loop's plan (0: refinement off).
     pub refine_iterations: usize,
+    /// The label of the variant the mission's own planner settings give.
+    pub mission_method: String,
     pub seed: u64,
     pub threads: usize,
     pub summaries: Vec<MethodSummary>,
@@ -196,6 +198,12 @@ pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64,
         samples: mission.planner.samples,
         mc_samples: mission.planner.mc_samples,
         refine_iterations: if mission.planner.refine { mission.planner.refine_iterations } else { 0 },
+        mission_method: Variant {
+            risk_estimate: mission.planner.risk_estimate,
+            risk_method: mission.planner.risk_method,
+            safety_direction: mission.planner.safety_direction,
+        }
+        .label(),
         seed,
         threads: rayon::current_num_threads(),
         summaries,

@@ -50,12 +50,19 @@
 //! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`] | `exact` |
-//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
-//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `largest_axis` |
+//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `samples` (not the paper's: see below) |
+//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `most_likely_collision` (not the paper's: see below) |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
 //!
 //! Every number must be finite. Keys not listed here are errors, at any depth, so that a
 //! misspelt optional key is not silently replaced by its default.
+//!
+//! The planner's defaults are not all the paper's: `risk_estimate: samples`,
+//! `safety_direction: most_likely_collision` and `refine: true` plan within a few per cent
+//! of the cost the risk bound forces on `missions/dubins.yaml` (`laplass bench dubins`
+//! compares every combination), where the paper's flow tube over-counts the risk and its
+//! largest-axis constraints bend the path more than needed. `risk_estimate: flow_tube`,
+//! `safety_direction: largest_axis` and `refine: false` give the paper's planner.
 //!
 //! ## Models
 //!
@@ -262,8 +269,8 @@ impl Default for PlannerSettings {
             refine_iterations: 4,
             seed: 0,
             risk_method: RiskMethod::Exact,
-            safety_direction: SafetyDirection::LargestAxis,
-            risk_estimate: RiskEstimate::FlowTube,
+            safety_direction: SafetyDirection::MostLikelyCollision,
+            risk_estimate: RiskEstimate::Samples,
             mc_samples: 100_000,
         }
     }

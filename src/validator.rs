@@ -31,13 +31,14 @@ pub struct Validator<'a, M: StochasticModel> {
 pub enum RiskEstimate {
     /// The paper's: the Gaussian of each step of the flow tube against each obstacle,
     /// combined over steps as if independent, `R_k = 1 - prod_t (1 - p_{k,t})`.
-    #[default]
     FlowTube,
     /// The share of the sampled trajectories that enter obstacle `k` at some step, plus
     /// two binomial standard errors, so that a plan called safe is safe with ~97.5 %
     /// confidence. Successive steps of one trajectory are strongly correlated (the start
     /// spread persists), which the independence of `FlowTube` ignores, so `FlowTube`
-    /// over-counts; this estimate does not, at the price of Monte Carlo error.
+    /// over-counts; this estimate does not, at the price of Monte Carlo error. The
+    /// default (see the mission format).
+    #[default]
     Samples,
 }
 
@@ -152,13 +153,13 @@ pub struct SafetyConstraint {
 #[serde(rename_all = "snake_case")]
 pub enum SafetyDirection {
     /// The paper's rule: along the largest axis of the confidence ellipsoid.
-    #[default]
     LargestAxis,
     /// The obstacle point of smallest Mahalanobis distance from the mean, where a
     /// collision is most likely; the hyperplane is tangent to the obstacle there. The
     /// paper's rule assumes one axis dominates the covariance; when it does not (a tube
     /// dominated by an isotropic start spread), the largest axis is decided by sampling
-    /// noise and can point anywhere.
+    /// noise and can point anywhere. The default (see the mission format).
+    #[default]
     MostLikelyCollision,
 }
 

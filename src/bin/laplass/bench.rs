@@ -104,6 +104,7 @@ fn print_table(r: &BenchReport) {
         r.mc_samples,
         r.threads
     );
+    println!("the mission's planner settings are `{}`; the paper's are `exact` (or `ltz`) without refinement", r.mission_method);
     match r.refine_iterations {
         0 => println!("refinement off: each plan is the paper's loop's first safe candidate"),
         n => println!("refinement on: up to {n} candidates after the loop's safe plan, safety offsets scaled towards delta"),
