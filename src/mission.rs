@@ -46,14 +46,23 @@
 //! | `planner.beta0` | initial `beta` of the safety constraints (4.6: the 90 % confidence ellipse in 2-D), `> 0` | 4.6 |
 //! | `planner.beta_growth` | factor by which `beta` grows each time a new candidate is still unsafe, `> 1` | 1.5 |
 //! | `planner.max_iterations` | generate-and-test iterations before giving up, at least 1 | 20 |
+//! | `planner.refine` | after the paper's loop finds a safe plan, back its safety constraints off towards the risk bound (our addition, see [`crate::planner::refine`]); `false` stops at the loop's plan, as the paper does | `true` |
+//! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`] | `exact` |
-//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
-//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `largest_axis` |
+//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `samples` (not the paper's: see below) |
+//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `most_likely_collision` (not the paper's: see below) |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
 //!
 //! Every number must be finite. Keys not listed here are errors, at any depth, so that a
 //! misspelt optional key is not silently replaced by its default.
+//!
+//! The planner's defaults are not all the paper's: `risk_estimate: samples`,
+//! `safety_direction: most_likely_collision` and `refine: true` plan within a few per cent
+//! of the cost the risk bound forces on `missions/dubins.yaml` (`laplass bench dubins`
+//! compares every combination), where the paper's flow tube over-counts the risk and its
+//! largest-axis constraints bend the path more than needed. `risk_estimate: flow_tube`,
+//! `safety_direction: largest_axis` and `refine: false` give the paper's planner.
 //!
 //! ## Models
 //!
@@ -235,6 +244,10 @@ pub struct PlannerSettings {
     /// Factor by which `beta` grows each time a new candidate is still unsafe.
     pub beta_growth: f64,
     pub max_iterations: usize,
+    /// Whether the refinement post-step runs after the paper's loop.
+    pub refine: bool,
+    /// Candidates the refinement post-step may try.
+    pub refine_iterations: usize,
     pub seed: u64,
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
@@ -252,10 +265,12 @@ impl Default for PlannerSettings {
             beta0: 4.6,
             beta_growth: 1.5,
             max_iterations: 20,
+            refine: true,
+            refine_iterations: 4,
             seed: 0,
             risk_method: RiskMethod::Exact,
-            safety_direction: SafetyDirection::LargestAxis,
-            risk_estimate: RiskEstimate::FlowTube,
+            safety_direction: SafetyDirection::MostLikelyCollision,
+            risk_estimate: RiskEstimate::Samples,
             mc_samples: 100_000,
         }
     }
@@ -443,6 +458,8 @@ struct RawPlanner {
     beta0: Option<Spanned<f64>>,
     beta_growth: Option<Spanned<f64>>,
     max_iterations: Option<Spanned<usize>>,
+    refine: Option<bool>,
+    refine_iterations: Option<Spanned<usize>>,
     seed: Option<u64>,
     risk_method: Option<RiskMethod>,
     safety_direction: Option<SafetyDirection>,
@@ -750,6 +767,14 @@ impl Checker<'_> {
                 defaults.max_iterations,
                 |n| n >= 1,
                 "must be at least 1",
+            )?,
+            refine: raw.refine.unwrap_or(defaults.refine),
+            refine_iterations: self.setting(
+                &raw.refine_iterations,
+                "planner.refine_iterations",
+                defaults.refine_iterations,
+                |n| n >= 1,
+                "must be at least 1 (`refine: false` switches refinement off)",
             )?,
             seed: raw.seed.unwrap_or(defaults.seed),
             risk_method: raw.risk_method.unwrap_or(defaults.risk_method),
