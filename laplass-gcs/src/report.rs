@@ -70,6 +70,8 @@ pub struct PlanTiming {
     pub planning_ms: f64,
     pub operator_ms: f64,
     pub vehicle_setup_ms: f64,
+    /// From the state's arrival to the planner call (part of the overhead).
+    pub state_age_ms: f64,
     /// From the plan's stream start to its first setpoint (part of the overhead).
     pub stream_wait_ms: f64,
     pub overhead_ms: f64,
@@ -122,6 +124,7 @@ impl PlanClock {
             planning_ms: ms(planning),
             operator_ms: ms(self.operator_us),
             vehicle_setup_ms: ms(self.setup_us),
+            state_age_ms: ms(self.plan_us.0.saturating_sub(self.state_us)),
             stream_wait_ms: ms(first_setpoint_us.saturating_sub(self.stream_start_us)),
             overhead_ms: ms(total.saturating_sub(planning + self.operator_us + self.setup_us)),
         }
@@ -177,13 +180,14 @@ impl Report {
         }
         for (k, t) in self.plans.iter().enumerate().filter_map(|(k, p)| Some((k, p.timing.as_ref()?))) {
             line(format!(
-                "latency     plan {}: state to first setpoint {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (of which stream slot {:.1})",
+                "latency     plan {}: state to first setpoint {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (state age {:.1}, stream start {:.1})",
                 k + 1,
                 t.total_ms,
                 t.planning_ms,
                 t.operator_ms,
                 t.vehicle_setup_ms,
                 t.overhead_ms,
+                t.state_age_ms,
                 t.stream_wait_ms
             ));
         }
@@ -228,7 +232,7 @@ mod tests {
             assert!((got - want).abs() < 1e-12, "{t:?}");
         }
         assert!((t.total_ms - 2655.0).abs() < 1e-9 && (t.planning_ms - 140.0).abs() < 1e-9);
-        assert!((t.overhead_ms - 15.0).abs() < 1e-9 && (t.stream_wait_ms - 5.0).abs() < 1e-9, "{t:?}");
+        assert!((t.overhead_ms - 15.0).abs() < 1e-9 && (t.stream_wait_ms - 5.0).abs() < 1e-9 && (t.state_age_ms - 0.3).abs() < 1e-9, "{t:?}");
         assert!((t.total_ms - t.planning_ms - t.operator_ms - t.vehicle_setup_ms - t.overhead_ms).abs() < 1e-9);
     }
 

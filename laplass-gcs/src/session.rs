@@ -434,6 +434,12 @@ impl Session {
             }
             self.pump(end).await?;
         }
+        // Plan from a sample that has just arrived (a lossy link can leave the last one tens
+        // of milliseconds old), so the plan starts from the freshest state there is.
+        let last = self.state.position.map(|p| p.2);
+        while self.state.position.map(|p| p.2) == last && Instant::now() < end {
+            self.pump(end).await?;
+        }
         Ok(self.live_state())
     }
 

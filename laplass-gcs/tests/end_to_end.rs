@@ -63,15 +63,16 @@ fn flies_the_dubins_mission_with_yes() {
 fn check_timing(t: &serde_json::Value) {
     let f = |k: &str| t[k].as_f64().unwrap_or_else(|| panic!("timing.{k} missing: {t}"));
     println!(
-        "state to first setpoint: {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (stream slot {:.1})",
-        f("total_ms"), f("planning_ms"), f("operator_ms"), f("vehicle_setup_ms"), f("overhead_ms"), f("stream_wait_ms")
+        "state to first setpoint: {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (state age {:.1}, stream start {:.1})",
+        f("total_ms"), f("planning_ms"), f("operator_ms"), f("vehicle_setup_ms"), f("overhead_ms"), f("state_age_ms"), f("stream_wait_ms")
     );
     assert!(f("state_s") <= f("plan_start_s") && f("plan_start_s") <= f("plan_end_s") && f("plan_end_s") <= f("first_setpoint_s"), "{t}");
     assert!(((f("first_setpoint_s") - f("state_s")) * 1e3 - f("total_ms")).abs() < 1e-2, "{t}");
     assert!(((f("plan_end_s") - f("plan_start_s")) * 1e3 - f("planning_ms")).abs() < 1e-2, "{t}");
     let parts = f("planning_ms") + f("operator_ms") + f("vehicle_setup_ms") + f("overhead_ms");
     assert!((parts - f("total_ms")).abs() < 1e-2, "the parts add up to the total: {t}");
-    assert!(f("overhead_ms") >= f("stream_wait_ms") && f("stream_wait_ms") >= 0.0, "{t}");
+    assert!(f("overhead_ms") >= f("state_age_ms") + f("stream_wait_ms") - 1e-2 && f("stream_wait_ms") >= 0.0, "{t}");
+    assert!(((f("plan_start_s") - f("state_s")) * 1e3 - f("state_age_ms")).abs() < 1e-2, "{t}");
     // The vehicle hovered in the air: offboard switch only, no arming or climb, and --yes.
     assert!(f("vehicle_setup_ms") > 0.0, "{t}");
 }

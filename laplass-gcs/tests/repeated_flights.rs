@@ -47,7 +47,7 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
     let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
     let mut overheads = Vec::new();
     println!("{n} flights, noise {noise}, link faults {loss}, risk bound {delta}");
-    println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms");
+    println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms (state age)");
     for k in 0..n {
         let tmp = tempfile::tempdir().unwrap();
         let port = free_port();
@@ -68,17 +68,19 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         let goal = s["goal"]["reached"].as_bool().unwrap();
         let losses = r["link_events"].as_array().unwrap().iter().filter(|e| e["event"] == "lost").count();
         let overhead = r["plans"][0]["timing"]["overhead_ms"].as_f64();
+        let state_age = r["plans"][0]["timing"]["state_age_ms"].as_f64();
         collided += usize::from(hit);
         reached += usize::from(goal);
         false_losses += losses;
         overheads.extend(overhead);
         println!(
-            "{k:>6}  {:<11}  {:<12}  {:<10}  {:>13}  {losses:>11}  {:>11}",
+            "{k:>6}  {:<11}  {:<12}  {:<10}  {:>13}  {losses:>11}  {:>11} ({})",
             r["ending"].as_str().unwrap_or("?"),
             goal,
             s["collisions"].as_array().unwrap().len(),
             r["min_clearance_m"].as_f64().map_or("-".into(), |c| format!("{c:.3}")),
-            overhead.map_or("-".into(), |o| format!("{o:.1}"))
+            overhead.map_or("-".into(), |o| format!("{o:.1}")),
+            state_age.map_or("-".into(), |o| format!("{o:.1}"))
         );
         if code != Some(0) {
             println!("        exit {code:?}: {}\n        {}", r["reason"], stderr.lines().rev().take(3).collect::<Vec<_>>().join(" | "));
