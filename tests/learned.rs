@@ -139,21 +139,6 @@ fn sampler_is_reproducible_and_rows_do_not_depend_on_the_batch() {
 }
 
 #[test]
-fn training_is_reproducible_from_the_seed() {
-    let stop = AtomicBool::new(false);
-    let again = train(dataset(), vec![clover_dir().0.clone()], &short_settings(), tch::Device::Cpu, &stop, &mut |_| {})
-        .expect("second training");
-    let first = trained();
-    assert_eq!(again.meta.training.history, first.meta.training.history);
-    assert_eq!(again.linear_map(), first.linear_map());
-    let (x0, us) = test_window(10);
-    assert_eq!(
-        again.predict(&[&x0], &[&us], Dynamics::Accurate),
-        first.predict(&[&x0], &[&us], Dynamics::Accurate)
-    );
-}
-
-#[test]
 fn a_stopped_training_still_returns_a_complete_model() {
     let stop = AtomicBool::new(true);
     let s = TrainSettings { epochs: 50, linear_epochs: 2, ..short_settings() };

@@ -75,6 +75,25 @@ fn train_refuses_a_model_step_off_the_grid_and_writes_nothing() {
     assert!(!dir.exists());
 }
 
+/// Two processes, because libtorch's generator is global: two trainings running at once in
+/// one process (as parallel tests do) draw from it in turn.
+#[test]
+fn train_is_reproducible_from_the_seed() {
+    let run = |tag: &str| {
+        let dir = temp_dir(tag).join("m");
+        let out = laplass()
+            .args(["train", "--epochs", "2", "--linear-epochs", "1", "--width", "16", "--horizon", "5", "--seed", "9", "--out"])
+            .arg(&dir)
+            .arg("--data")
+            .arg(&clover_dir().0)
+            .output()
+            .expect("run laplass");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        std::fs::read(dir.join("accurate.safetensors")).expect("weights written")
+    };
+    assert!(run("seed-a") == run("seed-b"), "two runs with the same seed wrote different weights");
+}
+
 #[test]
 fn bench_sampler_prints_rates() {
     assert!(Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED).is_dir());
