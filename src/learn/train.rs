@@ -288,6 +288,8 @@ pub fn train(
 
     // Phase 1: the accurate model.
     let mut opt = nn::Adam::default().build(&nets.accurate_vs, settings.learning_rate)?;
+    // `VarStore::copy` fills variables that exist: build the same networks in the store that
+    // keeps the best epoch's weights
     let mut best_vs = nn::VarStore::new(device);
     let _shadow = super::networks::AccurateNetworks::new(best_vs.root(), &arch);
     best_vs.copy(&nets.accurate_vs)?;
@@ -367,7 +369,7 @@ pub fn train(
         })
     };
     let mut best_lin = val_linear(&nets);
-    let mut best_lin_vs = nn::VarStore::new(device);
+    let mut best_lin_vs = nn::VarStore::new(device); // as best_vs, for the linear map
     let _lin_shadow = super::networks::LatentLinear::new(best_lin_vs.root() / "latent_linear", &arch);
     best_lin_vs.copy(&nets.linear_vs)?;
     for epoch in 1..=settings.linear_epochs {
