@@ -13,7 +13,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::baselines::{evaluate, Arx, BaselineError, ConstantVelocity, HORIZONS};
 use super::dataset::{Dataset, Split};
-use super::model::{AccuratePredictor, Calibration, Evaluation, LearnedModel, LinearPredictor};
+use super::model::{Calibration, Dynamics, Evaluation, LearnedModel, MeanPredictor};
 
 /// Chi-square quantile, 3 degrees of freedom, probability 0.9.
 const CHI2_3_090: f64 = 6.251_388_631_170_325;
@@ -148,8 +148,8 @@ pub fn evaluate_model(model: &LearnedModel, data: &Dataset, seed: u64) -> Result
     let arx = Arx::fit(&coarse, layout, Arx::DEFAULT_RIDGE)?;
     let cv = ConstantVelocity::new(layout, coarse.dt_s());
     Ok(Evaluation {
-        accurate: evaluate(&AccuratePredictor(model), &coarse, Split::Test, &HORIZONS)?,
-        latent_linear: evaluate(&LinearPredictor(model), &coarse, Split::Test, &HORIZONS)?,
+        accurate: evaluate(&MeanPredictor { model, dynamics: Dynamics::Accurate }, &coarse, Split::Test, &HORIZONS)?,
+        latent_linear: evaluate(&MeanPredictor { model, dynamics: Dynamics::Linear }, &coarse, Split::Test, &HORIZONS)?,
         arx: evaluate(&arx, &coarse, Split::Test, &HORIZONS)?,
         constant_velocity: evaluate(&cv, &coarse, Split::Test, &HORIZONS)?,
         calibration: [1, PROCESS_NOISE_HORIZON, 30]

@@ -463,48 +463,33 @@ pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> R
     result
 }
 
-/// The accurate model as a [`Predictor`] (mean rollouts).
-pub struct AccuratePredictor<'a>(pub &'a LearnedModel);
-/// The latent linear model as a [`Predictor`].
-pub struct LinearPredictor<'a>(pub &'a LearnedModel);
-
-fn batch_rollout(model: &LearnedModel, starts: &[RolloutStart<'_>], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
-    // chunks bound the memory of one pass (rows x steps x width floats)
-    let mut out = Vec::with_capacity(starts.len());
-    for chunk in starts.chunks(4096) {
-        let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
-        let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
-        out.extend(model.predict(&x0s, &us, dynamics));
-    }
-    out
+/// Mean rollouts of the learned model with one of its latent steps, as a [`Predictor`].
+pub struct MeanPredictor<'a> {
+    pub model: &'a LearnedModel,
+    pub dynamics: Dynamics,
 }
 
-impl Predictor for AccuratePredictor<'_> {
+impl Predictor for MeanPredictor<'_> {
     fn name(&self) -> String {
-        "accurate_vae".into()
+        match self.dynamics {
+            Dynamics::Accurate => "accurate_vae".into(),
+            Dynamics::Linear => "latent_linear".into(),
+        }
     }
     fn layout(&self) -> StateLayout {
-        self.0.layout()
+        self.model.layout()
     }
     fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
         self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
     }
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
-        batch_rollout(self.0, starts, Dynamics::Accurate)
-    }
-}
-
-impl Predictor for LinearPredictor<'_> {
-    fn name(&self) -> String {
-        "latent_linear".into()
-    }
-    fn layout(&self) -> StateLayout {
-        self.0.layout()
-    }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
-        self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
-    }
-    fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
-        batch_rollout(self.0, starts, Dynamics::Linear)
+        // chunks bound the memory of one pass (rows x steps x width floats)
+        let mut out = Vec::with_capacity(starts.len());
+        for chunk in starts.chunks(4096) {
+            let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
+            let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
+            out.extend(self.model.predict(&x0s, &us, self.dynamics));
+        }
+        out
     }
 }
