@@ -43,18 +43,28 @@
 //! | `bounds.state`, `bounds.control` | boxes `{min, max}` on every nominal state and control, `min <= max` | required |
 //! | `cost.control_weights` | `J = sum_t sum_i w_i u_{t,i}^2`, one weight `>= 0` per control coordinate | all ones |
 //! | `planner.samples` | trajectories the validator samples per candidate (`N`), at least 2 | 10000 |
+//! | `planner.screening_samples` | trajectories of a first, screening pass of each validation, 0 for none: a candidate whose collision share less three standard errors already exceeds the bound is judged unsafe from them; a safe verdict always rests on all `planner.samples` (our addition, see [`crate::validator::Validator`]); only with `risk_estimate: samples` | 0 |
 //! | `planner.beta0` | initial `beta` of the safety constraints (4.6: the 90 % confidence ellipse in 2-D), `> 0` | 4.6 |
 //! | `planner.beta_growth` | factor by which `beta` grows each time a new candidate is still unsafe, `> 1` | 1.5 |
 //! | `planner.max_iterations` | generate-and-test iterations before giving up, at least 1 | 20 |
+//! | `planner.refine` | after the paper's loop finds a safe plan, back its safety constraints off towards the risk bound (our addition, see [`crate::planner::refine`]); `false` stops at the loop's plan, as the paper does | `true` |
+//! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`] | `exact` |
-//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `flow_tube` |
-//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `largest_axis` |
+//! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`] | `samples` (not the paper's: see below) |
+//! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`] | `most_likely_collision` (not the paper's: see below) |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
-//! | `planner.safety_encoding` | learned models: how safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
+//! | `planner.constraint_encoding` | learned models: how the goal, state-bound and safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
 //!
 //! Every number must be finite. Keys not listed here are errors, at any depth, so that a
 //! misspelt optional key is not silently replaced by its default.
+//!
+//! The planner's defaults are not all the paper's: `risk_estimate: samples`,
+//! `safety_direction: most_likely_collision` and `refine: true` plan within a few per cent
+//! of the cost the risk bound forces on `missions/dubins.yaml` (`laplass bench dubins`
+//! compares every combination), where the paper's flow tube over-counts the risk and its
+//! largest-axis constraints bend the path more than needed. `risk_estimate: flow_tube`,
+//! `safety_direction: largest_axis` and `refine: false` give the paper's planner.
 //!
 //! ## Models
 //!
@@ -86,8 +96,8 @@
 //!     are encoded).
 //!
 //!   The cost is `w sum_t ||z_u,t - z_u,trim||^2` on the latent controls, `w` the mean of
-//!   `cost.control_weights`. `planner.safety_encoding` (`decoder_jacobian` or `bounding_box`,
-//!   see [`SafetyEncoding`]) applies to learned models only.
+//!   `cost.control_weights`. `planner.constraint_encoding` (`decoder_jacobian` or `bounding_box`,
+//!   see [`ConstraintEncoding`]) applies to learned models only.
 //!
 //! ## Obstacles
 //!
@@ -123,7 +133,7 @@ use crate::learn::model::ModelMetadata;
 use crate::obstacle::Ellipsoid;
 use crate::polytope::Polytope;
 pub use crate::risk::RiskMethod;
-pub use crate::planner::latent::SafetyEncoding;
+pub use crate::planner::latent::ConstraintEncoding;
 use crate::validator::{RiskEstimate, SafetyDirection};
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
@@ -295,11 +305,17 @@ pub struct Obstacle {
 pub struct PlannerSettings {
     /// Trajectories sampled per validation (`N`).
     pub samples: usize,
+    /// Trajectories of the validator's screening pass (0: none).
+    pub screening_samples: usize,
     /// Initial `beta` of the safety constraints.
     pub beta0: f64,
     /// Factor by which `beta` grows each time a new candidate is still unsafe.
     pub beta_growth: f64,
     pub max_iterations: usize,
+    /// Whether the refinement post-step runs after the paper's loop.
+    pub refine: bool,
+    /// Candidates the refinement post-step may try.
+    pub refine_iterations: usize,
     pub seed: u64,
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
@@ -309,22 +325,25 @@ pub struct PlannerSettings {
     /// Trajectories of the independent Monte Carlo check of the final plan.
     pub mc_samples: usize,
     /// How a learned model's planner puts safety constraints into the latent space.
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
 }
 
 impl Default for PlannerSettings {
     fn default() -> Self {
         Self {
             samples: 10_000,
+            screening_samples: 0,
             beta0: 4.6,
             beta_growth: 1.5,
             max_iterations: 20,
+            refine: true,
+            refine_iterations: 4,
             seed: 0,
             risk_method: RiskMethod::Exact,
-            safety_direction: SafetyDirection::LargestAxis,
-            risk_estimate: RiskEstimate::FlowTube,
+            safety_direction: SafetyDirection::MostLikelyCollision,
+            risk_estimate: RiskEstimate::Samples,
             mc_samples: 100_000,
-            safety_encoding: SafetyEncoding::default(),
+            constraint_encoding: ConstraintEncoding::default(),
         }
     }
 }
@@ -521,15 +540,18 @@ struct RawCost {
 #[serde(deny_unknown_fields)]
 struct RawPlanner {
     samples: Option<Spanned<usize>>,
+    screening_samples: Option<Spanned<usize>>,
     beta0: Option<Spanned<f64>>,
     beta_growth: Option<Spanned<f64>>,
     max_iterations: Option<Spanned<usize>>,
+    refine: Option<bool>,
+    refine_iterations: Option<Spanned<usize>>,
     seed: Option<u64>,
     risk_method: Option<RiskMethod>,
     safety_direction: Option<SafetyDirection>,
     risk_estimate: Option<RiskEstimate>,
     mc_samples: Option<Spanned<usize>>,
-    safety_encoding: Option<Spanned<SafetyEncoding>>,
+    constraint_encoding: Option<Spanned<ConstraintEncoding>>,
 }
 
 /// A syntax or type error from the YAML reader, with the path `serde_path_to_error`
@@ -768,10 +790,10 @@ impl Checker<'_> {
         };
 
         let planner = self.planner(&raw.planner)?;
-        if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.safety_encoding, &model) {
+        if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.constraint_encoding, &model) {
             return Err(self.error(
                 &e.referenced,
-                "planner.safety_encoding",
+                "planner.constraint_encoding",
                 "applies to `kind: learned` models only (how safety constraints enter the latent space); a Dubins mission plans in real space",
             ));
         }
@@ -922,6 +944,13 @@ impl Checker<'_> {
                 |n| n >= 2,
                 "must be at least 2 (a covariance needs two samples)",
             )?,
+            screening_samples: self.setting(
+                &raw.screening_samples,
+                "planner.screening_samples",
+                defaults.screening_samples,
+                |n| n == 0 || n >= 2,
+                "must be 0 (no screening) or at least 2",
+            )?,
             beta0: self.setting(
                 &raw.beta0,
                 "planner.beta0",
@@ -943,6 +972,14 @@ impl Checker<'_> {
                 |n| n >= 1,
                 "must be at least 1",
             )?,
+            refine: raw.refine.unwrap_or(defaults.refine),
+            refine_iterations: self.setting(
+                &raw.refine_iterations,
+                "planner.refine_iterations",
+                defaults.refine_iterations,
+                |n| n >= 1,
+                "must be at least 1 (`refine: false` switches refinement off)",
+            )?,
             seed: raw.seed.unwrap_or(defaults.seed),
             risk_method: raw.risk_method.unwrap_or(defaults.risk_method),
             safety_direction: raw.safety_direction.unwrap_or(defaults.safety_direction),
@@ -954,7 +991,7 @@ impl Checker<'_> {
                 |n| n >= 1,
                 "must be at least 1",
             )?,
-            safety_encoding: raw.safety_encoding.as_ref().map_or(defaults.safety_encoding, |e| e.value),
+            constraint_encoding: raw.constraint_encoding.as_ref().map_or(defaults.constraint_encoding, |e| e.value),
         })
     }
 

@@ -10,9 +10,9 @@ use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, StartDistribution, StochasticModel};
 use crate::obstacle::Ellipsoid;
 use crate::physics::PhysicsCheck;
-use crate::planner::latent::{LatentPlan, LatentPlanner, LatentTimings, SafetyEncoding};
+use crate::planner::latent::{ConstraintEncoding, LatentPlanner, LatentTimings};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
-use crate::planner::{generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus};
+use crate::planner::{generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus, RefineTrial};
 use crate::risk::{RiskError, RiskMethod};
 use crate::validator::{empirical_collision_rate, MonteCarloRate, RiskEstimate, SafetyDirection, Validator};
 use nalgebra::DVector;
@@ -38,7 +38,7 @@ pub struct MissionPlanner<'a> {
     pub risk_estimate: RiskEstimate,
     /// How a learned model's safety constraints enter the latent space; the mission's unless
     /// changed.
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
     vehicle: Vehicle,
     obstacles: Vec<Ellipsoid>,
     start: StartDistribution,
@@ -49,8 +49,6 @@ pub struct MissionPlanner<'a> {
 pub struct LatentDetails {
     pub trim_rpm: f64,
     pub timings: LatentTimings,
-    /// The last candidate's latent plan.
-    pub plan: Option<LatentPlan>,
     /// See [`LatentPlanner::constant_map_gap`].
     pub constant_map_gap: Vec<f64>,
 }
@@ -69,7 +67,7 @@ impl<'a> MissionPlanner<'a> {
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
         let p = &mission.planner;
         let (risk_method, safety_direction, risk_estimate) = (p.risk_method, p.safety_direction, p.risk_estimate);
-        Ok(Self { mission, risk_method, safety_direction, risk_estimate, safety_encoding: p.safety_encoding, vehicle, obstacles, start })
+        Ok(Self { mission, risk_method, safety_direction, risk_estimate, constraint_encoding: p.constraint_encoding, vehicle, obstacles, start })
     }
 
     /// The Dubins car of a Dubins mission.
@@ -175,6 +173,7 @@ impl<'a> MissionPlanner<'a> {
             obstacles: &self.obstacles,
             risk_bound: self.mission.risk_bound,
             samples: p.samples,
+            screening_samples: p.screening_samples,
             risk_method: self.risk_method,
             risk_estimate: self.risk_estimate,
             seed,
@@ -183,7 +182,13 @@ impl<'a> MissionPlanner<'a> {
 
     fn loop_settings(&self) -> LoopSettings {
         let p = &self.mission.planner;
-        LoopSettings { max_iterations: p.max_iterations, beta0: p.beta0, beta_growth: p.beta_growth, safety_direction: self.safety_direction }
+        LoopSettings {
+            max_iterations: p.max_iterations,
+            beta0: p.beta0,
+            beta_growth: p.beta_growth,
+            safety_direction: self.safety_direction,
+            refine_iterations: if p.refine { p.refine_iterations } else { 0 },
+        }
     }
 
     /// Generate and test with the validator seeded by `seed`.
@@ -206,7 +211,11 @@ impl<'a> MissionPlanner<'a> {
                 // The problem is encoded before the loop starts; it is part of planning.
                 outcome.timings.generate += setup;
                 outcome.timings.total += setup;
-                let details = LatentDetails { trim_rpm: generator.trim_rpm, timings: generator.timings, plan: generator.last.clone(), constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default() };
+                let details = LatentDetails {
+                    trim_rpm: generator.trim_rpm,
+                    timings: generator.timings,
+                    constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default(),
+                };
                 Ok((outcome, Some(details)))
             }
         }
@@ -225,12 +234,17 @@ impl<'a> MissionPlanner<'a> {
             m.control_bounds.clone(),
             m.horizon,
             &m.control_weights,
-            self.safety_encoding,
+            self.constraint_encoding,
         ))
     }
 
     /// The cheapest nominal plan when the obstacles are removed: a floor for the cost.
+    /// (The latent generator knows obstacles only through safety constraints, so its
+    /// first candidate is that plan.)
     pub fn plan_without_obstacles(&self) -> Result<Candidate, GenerateError> {
+        if let Some(mut g) = self.latent_generator() {
+            return g.generate(&[]);
+        }
         let mut g = self.generator();
         g.obstacles = &[];
         g.generate(&[])
@@ -338,9 +352,17 @@ pub struct PlanReport {
     pub mc_seed: u64,
     pub seed: u64,
     pub cost: Option<f64>,
+    /// Cost of the same problem with the obstacles removed: a floor for `cost`.
+    pub floor_cost: Option<f64>,
+    /// Iterations of the paper's generate-and-test loop.
     pub iterations: usize,
+    /// Candidates the refinement post-step tried after the loop (0 when it did not run).
+    pub refine_iterations: usize,
+    /// The refinement post-step, when it ran.
+    pub refinement: Option<RefinementReport>,
     /// First guesses the planner started from before this plan (see `first_guesses`).
     pub starts: usize,
+    /// QP solves of the loop and the refinement.
     pub qp_solves: usize,
     pub plan_ms: f64,
     pub timings_ms: TimingsMs,
@@ -355,7 +377,10 @@ pub struct PlanReport {
     /// Nominal states `0..=T`.
     pub states: Vec<Vec<f64>>,
     pub flow_tube: Vec<TubeStep>,
+    /// The safety constraints as the plan was planned under them: as the loop added them,
+    /// with their offsets scaled by the refinement's `scale` (and `beta` by its square).
     pub safety_constraints: Vec<SafetyConstraintReport>,
+    /// The loop's candidates.
     pub history: Vec<IterationReport>,
     /// A learned mission's latent plan: see [`LatentReport`].
     pub latent: Option<LatentReport>,
@@ -363,68 +388,82 @@ pub struct PlanReport {
     pub physics: Option<PhysicsCheck>,
 }
 
-/// What planning in the latent space adds to the report. `controls` are the planned rotor
-/// speeds [rpm] and `states` the decoded latent plan (the nominal states).
+/// What planning in the latent space adds to the report. The report's `controls` are the
+/// planned rotor speeds [rpm] and its `states` the learned model's mean rollout of them from
+/// the start (the nominal states the validator's tube is about).
 #[derive(Debug, Clone, Serialize)]
 pub struct LatentReport {
     pub model_dir: String,
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
     /// Equal rotor speed at which the model holds the start's altitude, the centre of the
     /// cost [rpm].
     pub trim_rpm: f64,
     pub timings_ms: LatentTimingsMs,
     /// Rotor-speed entries the decoder put outside `bounds.control`, clamped onto it.
     pub clamped_rotor_speeds: usize,
-    /// The learned (accurate) model's mean rollout of `controls` from the start, `0..=T`.
-    pub model_states: Vec<Vec<f64>>,
-    /// Per step, how far the model's rollout lands from the decoded latent plan: the price of
-    /// the approximately linear latent space [m, and m/s].
+    /// The latent plan (the last QP's latent states), decoded, `0..=T`.
+    pub planned_states: Vec<Vec<f64>>,
+    /// Per step, how far the learned model's rollout lands from the decoded latent plan:
+    /// the price of the approximately linear latent space [m, and m/s].
     pub position_gap: Vec<f64>,
     pub velocity_gap: Vec<f64>,
-    /// The same position gap for the first latent plan, from the paper's constant map before
-    /// any correction of its offsets [m].
+    /// The same position gap for the paper's plan (the constant linear map, the first
+    /// guess of sequential convexification) [m].
     pub constant_map_gap: Vec<f64>,
-    /// Whether the model's rollout (not the latent plan) ends in the goal region.
-    pub model_goal_reached: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct LatentTimingsMs {
     pub encode: f64,
+    pub linearise: f64,
     pub qp: f64,
-    pub decode: f64,
+    pub rollout: f64,
 }
 
 impl LatentReport {
     pub fn new(planner: &MissionPlanner<'_>, details: &LatentDetails, outcome: &PlanOutcome) -> Option<Self> {
-        let (model, spec) = planner.learned()?;
-        let last = outcome.last();
-        let model_states = last.map(|i| planner.model_rollout(model, &i.candidate.controls)).unwrap_or_default();
+        let (_, spec) = planner.learned()?;
+        let plan = outcome.plan().map(|i| &i.candidate);
+        let rows = |states: Option<&Vec<DVector<f64>>>| -> Vec<Vec<f64>> {
+            states.map(|s| s.iter().map(|x| x.iter().copied().collect()).collect()).unwrap_or_default()
+        };
+        let states = rows(plan.map(|c| &c.states));
+        let planned_states = rows(plan.and_then(|c| c.planned_states.as_ref()));
         let gap = |channels: [usize; 3]| -> Vec<f64> {
-            let Some(i) = last else { return Vec::new() };
-            model_states
-                .iter()
-                .zip(&i.candidate.states)
-                .map(|(a, b)| channels.iter().map(|&k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
-                .collect()
+            states.iter().zip(&planned_states).map(|(a, b)| channels.iter().map(|&k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()).collect()
         };
         let b = &planner.mission.control_bounds;
-        let clamped = details.plan.as_ref().map_or(0, |p| {
-            p.decoded_rpm.iter().flat_map(|u| (0..4).map(move |k| (u[k], k))).filter(|&(v, k)| v < b.min[k] || v > b.max[k]).count()
+        // A decoded rotor speed lands exactly on a limit only when it was clamped there.
+        let clamped = plan.map_or(0, |c| {
+            c.controls.iter().flat_map(|u| (0..4).map(move |k| (u[k], k))).filter(|&(v, k)| v == b.min[k] || v == b.max[k]).count()
         });
         Some(LatentReport {
             model_dir: spec.dir.display().to_string(),
-            safety_encoding: planner.safety_encoding,
+            constraint_encoding: planner.constraint_encoding,
             trim_rpm: details.trim_rpm,
-            timings_ms: LatentTimingsMs { encode: ms(details.timings.encode), qp: ms(details.timings.qp), decode: ms(details.timings.decode) },
+            timings_ms: LatentTimingsMs {
+                encode: ms(details.timings.encode),
+                linearise: ms(details.timings.linearise),
+                qp: ms(details.timings.qp),
+                rollout: ms(details.timings.rollout),
+            },
             clamped_rotor_speeds: clamped,
             position_gap: gap([0, 1, 2]),
             velocity_gap: spec.layout.velocity_channels().map(gap).unwrap_or_default(),
             constant_map_gap: details.constant_map_gap.clone(),
-            model_goal_reached: model_states.last().is_some_and(|x| planner.mission.goal.aabb.contains(x)),
-            model_states,
+            planned_states,
         })
     }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct RefinementReport {
+    /// The common scale of the safety constraints' offsets of the plan (1: the loop's plan).
+    pub scale: f64,
+    /// Cost and validator risk of the loop's plan, before refinement.
+    pub unrefined_cost: f64,
+    pub unrefined_risk: f64,
+    pub trials: Vec<RefineTrial>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -433,6 +472,8 @@ pub struct TimingsMs {
     pub sample: f64,
     pub fit: f64,
     pub risk: f64,
+    /// The refinement post-step (its parts are counted in the others too).
+    pub refine: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -478,7 +519,7 @@ fn ms(d: std::time::Duration) -> f64 {
 impl PlanReport {
     pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, mc: Option<MonteCarloRate>) -> Self {
         let m = planner.mission;
-        let last = outcome.last();
+        let last = outcome.plan();
         let states = last.map(|i| i.candidate.states.clone()).unwrap_or_default();
         let positions = last.map(|i| i.candidate.positions.clone()).unwrap_or_default();
         let clearance = planner
@@ -503,15 +544,24 @@ impl PlanReport {
             mc_seed: MissionPlanner::mc_seed(seed),
             seed,
             cost: last.map(|i| i.candidate.cost),
+            floor_cost: planner.plan_without_obstacles().ok().map(|c| c.cost),
             iterations: outcome.iterations.len(),
+            refine_iterations: outcome.refinement.as_ref().map_or(0, |r| r.trials.len()),
+            refinement: outcome.refinement.as_ref().zip(outcome.last()).map(|(r, loop_plan)| RefinementReport {
+                scale: r.scale,
+                unrefined_cost: loop_plan.candidate.cost,
+                unrefined_risk: loop_plan.risk.total,
+                trials: r.trials.clone(),
+            }),
             starts: outcome.starts,
-            qp_solves: outcome.iterations.iter().map(|i| i.candidate.qp_solves).sum(),
+            qp_solves: outcome.qp_solves(),
             plan_ms: ms(outcome.timings.total),
             timings_ms: TimingsMs {
                 generate: ms(outcome.timings.generate),
                 sample: ms(outcome.timings.sample),
                 fit: ms(outcome.timings.fit),
                 risk: ms(outcome.timings.risk),
+                refine: ms(outcome.timings.refine),
             },
             goal_reached: states.last().map(|x| m.goal.region.contains(x)),
             clearance,
@@ -525,7 +575,7 @@ impl PlanReport {
                 .iter()
                 .enumerate()
                 .filter_map(|(k, i)| {
-                    i.safety_constraint.as_ref().map(|c| SafetyConstraintReport {
+                    i.safety_constraint.as_ref().map(|c| c.scaled(outcome.plan_scale())).map(|c| SafetyConstraintReport {
                         iteration: k,
                         step: c.step,
                         obstacle: c.obstacle,
@@ -646,7 +696,12 @@ impl PlanReport {
                         .collect(),
                     goal_box: Some(corners(&goal.min[..dim], &goal.max[..dim])),
                     start: self.states.first().map(|s| xy(s)),
-                    earlier_paths: self.history.iter().rev().skip(1).rev().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect(),
+                    // The loop's last candidate is the plan unless refinement replaced it.
+                    earlier_paths: {
+                        let replaced = self.refinement.as_ref().is_some_and(|r| r.scale != 1.0);
+                        let shown = if replaced { self.history.len() } else { self.history.len().saturating_sub(1) };
+                        self.history[..shown].iter().map(|h| h.positions.iter().map(|p| xy(p)).collect()).collect()
+                    },
                     path: self.states.iter().map(|s| xy(s)).collect(),
                     tube: self
                         .flow_tube

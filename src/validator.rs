@@ -20,6 +20,8 @@ pub struct Validator<'a, M: StochasticModel> {
     pub risk_bound: f64,
     /// Trajectories sampled per validation (`N ~ 10^4` in the paper).
     pub samples: usize,
+    /// Trajectories of a first, screening pass (0: none; see [`Validator::validate`]).
+    pub screening_samples: usize,
     pub risk_method: RiskMethod,
     pub risk_estimate: RiskEstimate,
     pub seed: u64,
@@ -31,13 +33,14 @@ pub struct Validator<'a, M: StochasticModel> {
 pub enum RiskEstimate {
     /// The paper's: the Gaussian of each step of the flow tube against each obstacle,
     /// combined over steps as if independent, `R_k = 1 - prod_t (1 - p_{k,t})`.
-    #[default]
     FlowTube,
     /// The share of the sampled trajectories that enter obstacle `k` at some step, plus
     /// two binomial standard errors, so that a plan called safe is safe with ~97.5 %
     /// confidence. Successive steps of one trajectory are strongly correlated (the start
     /// spread persists), which the independence of `FlowTube` ignores, so `FlowTube`
-    /// over-counts; this estimate does not, at the price of Monte Carlo error.
+    /// over-counts; this estimate does not, at the price of Monte Carlo error. The
+    /// default (see the mission format).
+    #[default]
     Samples,
 }
 
@@ -49,7 +52,13 @@ pub struct Validation {
     /// Path risk over steps `1..=T`: `per_step[k][s]` is step `s + 1`. The start is not
     /// counted: no plan can change it.
     pub risk: PathRisk,
+    /// The share of colliding samples plus two standard errors ([`RiskEstimate::Samples`])
+    /// when [`Validator::validate_strictly`] checked a flow-tube estimate with it.
+    pub sampled_risk: Option<f64>,
     pub safe: bool,
+    /// Trajectories the verdict rests on: [`Validator::samples`], or the screening pass's
+    /// when it already showed the candidate unsafe.
+    pub samples: usize,
     pub sample_time: Duration,
     pub fit_time: Duration,
     pub risk_time: Duration,
@@ -63,9 +72,69 @@ impl Validation {
 }
 
 impl<M: StochasticModel> Validator<'_, M> {
+    /// Algorithm 1: the candidate is safe when its estimated path risk is within the bound.
     pub fn validate(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
+        self.run(controls, false)
+    }
+
+    /// As [`Validator::validate`], but a flow-tube estimate must be confirmed: the
+    /// candidate is safe only when the share of its samples that collide (plus two
+    /// standard errors, as [`RiskEstimate::Samples`]) is within the bound too. The flow
+    /// tube's Gaussian steps are an approximation that can err either way; near the bound
+    /// that error decides. For the `Samples` estimate this is `validate`.
+    pub fn validate_strictly(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
+        self.run(controls, true)
+    }
+
+    fn run(&self, controls: &[nalgebra::DVector<f64>], strictly: bool) -> Result<Validation, RiskError> {
+        let t = Instant::now();
+        if let Some(unsafe_) = self.screen(controls) {
+            return Ok(unsafe_);
+        }
+        let screening = t.elapsed();
+        let mut validation = self.run_with(controls, self.samples, strictly)?;
+        validation.sample_time += screening;
+        Ok(validation)
+    }
+
+    /// The screening pass, for the `Samples` estimate with `screening_samples` set: the
+    /// first `screening_samples` trajectories (the same as the full pass's first rows:
+    /// every row has its own seed), and, when even the lower end of their collision share
+    /// (each obstacle's share less three standard errors) exceeds the bound, the verdict
+    /// unsafe from them, with their tube for the safety constraint. Far from the bound,
+    /// as every candidate but the last usually is, a fifth of the samples tells as much as
+    /// all of them; a safe verdict always rests on the full `samples`, so screening never
+    /// makes a plan safe that the full pass would not.
+    fn screen(&self, controls: &[nalgebra::DVector<f64>]) -> Option<Validation> {
+        let n = self.screening_samples;
+        if n == 0 || n >= self.samples || self.risk_estimate != RiskEstimate::Samples {
+            return None;
+        }
         let t0 = Instant::now();
-        let samples = self.model.sample(&self.start, controls, self.samples, self.seed);
+        let samples = self.model.sample(&self.start, controls, n, self.seed);
+        let t1 = Instant::now();
+        let lower: f64 = self
+            .obstacles
+            .iter()
+            .map(|o| {
+                let p = collisions(&samples, o).1 as f64 / n as f64;
+                (p - 3.0 * (p * (1.0 - p) / n as f64).sqrt()).max(0.0)
+            })
+            .sum();
+        if lower <= self.risk_bound {
+            return None;
+        }
+        let t2 = Instant::now();
+        let tube = FlowTube::fit(&samples);
+        let t3 = Instant::now();
+        let risk = sampled_path_risk(&samples, self.obstacles);
+        let t4 = Instant::now();
+        Some(Validation { tube, risk, sampled_risk: None, safe: false, samples: n, sample_time: t1 - t0, fit_time: t3 - t2, risk_time: (t2 - t1) + (t4 - t3) })
+    }
+
+    fn run_with(&self, controls: &[nalgebra::DVector<f64>], count: usize, strictly: bool) -> Result<Validation, RiskError> {
+        let t0 = Instant::now();
+        let samples = self.model.sample(&self.start, controls, count, self.seed);
         let t1 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t2 = Instant::now();
@@ -76,10 +145,29 @@ impl<M: StochasticModel> Validator<'_, M> {
             }
             RiskEstimate::Samples => sampled_path_risk(&samples, self.obstacles),
         };
+        let sampled_risk = (strictly && self.risk_estimate == RiskEstimate::FlowTube).then(|| sampled_path_risk(&samples, self.obstacles).total);
         let t3 = Instant::now();
-        let safe = risk.total <= self.risk_bound;
-        Ok(Validation { tube, risk, safe, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
+        let safe = risk.total <= self.risk_bound && sampled_risk.is_none_or(|r| r <= self.risk_bound);
+        Ok(Validation { tube, risk, sampled_risk, safe, samples: count, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
     }
+}
+
+/// For one obstacle: per step `1..T`, the samples inside it, and the samples that enter it
+/// at some step.
+fn collisions(samples: &Samples, o: &Ellipsoid) -> (Vec<usize>, usize) {
+    let mut inside = vec![0usize; samples.steps - 1];
+    let mut entered = 0usize;
+    for i in 0..samples.count {
+        let mut hit = false;
+        for (t, count) in inside.iter_mut().enumerate() {
+            if o.contains_point(samples.at(i, t + 1)) {
+                *count += 1;
+                hit = true;
+            }
+        }
+        entered += hit as usize;
+    }
+    (inside, entered)
 }
 
 /// Path risk from the sampled trajectories themselves (see [`RiskEstimate::Samples`]):
@@ -87,22 +175,11 @@ impl<M: StochasticModel> Validator<'_, M> {
 /// `per_obstacle[k]` the share that enter it at some step, raised by two standard errors.
 fn sampled_path_risk(samples: &Samples, obstacles: &[Ellipsoid]) -> PathRisk {
     use rayon::prelude::*;
-    let (n, steps) = (samples.count, samples.steps);
+    let n = samples.count;
     let (per_step, per_obstacle): (Vec<Vec<f64>>, Vec<f64>) = obstacles
         .par_iter()
         .map(|o| {
-            let mut inside = vec![0usize; steps - 1];
-            let mut entered = 0usize;
-            for i in 0..n {
-                let mut hit = false;
-                for (t, count) in inside.iter_mut().enumerate() {
-                    if o.contains_point(samples.at(i, t + 1)) {
-                        *count += 1;
-                        hit = true;
-                    }
-                }
-                entered += hit as usize;
-            }
+            let (inside, entered) = collisions(samples, o);
             let p = entered as f64 / n as f64;
             let upper = (p + 2.0 * (p * (1.0 - p) / n as f64).sqrt()).min(1.0);
             (inside.iter().map(|&c| c as f64 / n as f64).collect(), upper)
@@ -134,13 +211,13 @@ pub struct SafetyConstraint {
 #[serde(rename_all = "snake_case")]
 pub enum SafetyDirection {
     /// The paper's rule: along the largest axis of the confidence ellipsoid.
-    #[default]
     LargestAxis,
     /// The obstacle point of smallest Mahalanobis distance from the mean, where a
     /// collision is most likely; the hyperplane is tangent to the obstacle there. The
     /// paper's rule assumes one axis dominates the covariance; when it does not (a tube
     /// dominated by an isotropic start spread), the largest axis is decided by sampling
-    /// noise and can point anywhere.
+    /// noise and can point anywhere. The default (see the mission format).
+    #[default]
     MostLikelyCollision,
 }
 
@@ -218,6 +295,14 @@ impl SafetyConstraint {
         Some((x_k, normal, variance, Construction::MostLikelyCollision))
     }
 
+    /// The same constraint with its offset from the boundary point scaled by `scale`:
+    /// `point = boundary_point + scale sqrt(beta lambda) normal`, which is the constraint
+    /// built with `beta` replaced by `scale^2 beta` (the recorded `beta` says so).
+    pub fn scaled(&self, scale: f64) -> Self {
+        let point = &self.boundary_point + (&self.point - &self.boundary_point) * scale;
+        SafetyConstraint { point, beta: self.beta * scale * scale, ..self.clone() }
+    }
+
     /// `normal^T point`: the constraint reads `normal^T x >= offset()`.
     pub fn offset(&self) -> f64 {
         self.normal.dot(&self.point)
@@ -278,6 +363,42 @@ impl MonteCarloRate {
 mod tests {
     use super::*;
     use nalgebra::DMatrix;
+
+    /// A Dubins car driving 2 m east in 20 steps, past one round obstacle at `(x, y)`.
+    fn screened_validation(obstacle: [f64; 2], screening_samples: usize) -> Validation {
+        let model = crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) };
+        let obstacles = [Ellipsoid::planar(obstacle, [0.3, 0.3], 0.0)];
+        let validator = Validator {
+            model: &model,
+            start: StartDistribution::Uniform { mean: DVector::zeros(2), halfwidth: DVector::from_element(2, 0.05) },
+            obstacles: &obstacles,
+            risk_bound: 0.05,
+            samples: 4000,
+            screening_samples,
+            risk_method: RiskMethod::Exact,
+            risk_estimate: RiskEstimate::Samples,
+            seed: 7,
+        };
+        validator.validate(&vec![DVector::from_vec(vec![1.0, 0.0]); 20]).unwrap()
+    }
+
+    #[test]
+    fn screening_judges_a_clearly_unsafe_candidate_from_its_first_samples() {
+        let v = screened_validation([1.0, 0.0], 500);
+        assert!(!v.safe);
+        assert_eq!(v.samples, 500);
+        assert!(v.risk.total > 0.5, "{}", v.risk.total);
+    }
+
+    #[test]
+    fn screening_changes_nothing_near_or_below_the_bound() {
+        // Far off the path: safe, so the verdict rests on every sample, as without screening.
+        let (screened, full) = (screened_validation([1.0, 1.5], 500), screened_validation([1.0, 1.5], 0));
+        assert!(screened.safe && full.safe);
+        assert_eq!((screened.samples, full.samples), (4000, 4000));
+        assert_eq!(screened.risk.total, full.risk.total);
+        assert_eq!(screened.tube.steps[20].mean, full.tube.steps[20].mean);
+    }
 
     fn gaussian(mean: [f64; 2], cov: [f64; 4]) -> Gaussian {
         Gaussian { mean: DVector::from_column_slice(&mean), cov: DMatrix::from_row_slice(2, 2, &cov) }
@@ -361,5 +482,20 @@ mod tests {
         let a = SafetyConstraint::compute(1, 0, &g, &o, 4.6, SafetyDirection::LargestAxis);
         let b = SafetyConstraint::compute(1, 0, &g, &o, 9.2, SafetyDirection::LargestAxis);
         assert!(b.offset() > a.offset());
+    }
+
+    #[test]
+    fn scaling_the_offset_is_building_with_a_scaled_beta() {
+        let o = Ellipsoid::planar([0.0, 0.0], [1.0, 1.0], 0.0);
+        let g = gaussian([-2.0, 0.3], [0.04, 0.01, 0.01, 0.02]);
+        for rule in [SafetyDirection::LargestAxis, SafetyDirection::MostLikelyCollision] {
+            let c = SafetyConstraint::compute(1, 0, &g, &o, 9.2, rule);
+            let half = SafetyConstraint::compute(1, 0, &g, &o, 9.2 * 0.25, rule);
+            let s = c.scaled(0.5);
+            assert!((s.point - &half.point).norm() < 1e-12 && (s.beta - half.beta).abs() < 1e-12);
+            assert!((c.scaled(1.0).point - &c.point).norm() < 1e-15 && c.scaled(1.0).beta == c.beta);
+            // Scale 0 puts the hyperplane through the boundary point.
+            assert!((c.scaled(0.0).offset() - c.normal.dot(&c.boundary_point)).abs() < 1e-12);
+        }
     }
 }

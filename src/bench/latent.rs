@@ -1,6 +1,6 @@
 //! `laplass bench latent`: end-to-end planning time of a learned mission in the latent space,
-//! with its breakdown (encoding, QP, decoding, sampling, flow-tube fit, risk) and the number of
-//! iterations, for each safety-constraint encoding side by side. Trial `i` plans the mission
+//! with its breakdown (encoding, linearisation, QP, rollouts, sampling, flow-tube fit, risk) and the number of
+//! iterations, for each constraint encoding side by side. Trial `i` plans the mission
 //! as it is with its own validator seed, so the spread is that of the sampling, and checks the
 //! plan by the independent Monte Carlo of the learned model.
 
@@ -8,7 +8,7 @@ use super::Spread;
 use crate::mission::Mission;
 use crate::model::sample_seed;
 use crate::plan::MissionPlanner;
-use crate::planner::latent::SafetyEncoding;
+use crate::planner::latent::ConstraintEncoding;
 use crate::planner::PlanStatus;
 use crate::risk::RiskError;
 use serde::Serialize;
@@ -17,7 +17,7 @@ use serde::Serialize;
 #[derive(Debug, Clone, Serialize)]
 pub struct LatentTrial {
     pub trial: usize,
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
     pub status: PlanStatus,
     pub reason: Option<String>,
     pub iterations: usize,
@@ -28,18 +28,21 @@ pub struct LatentTrial {
     pub plan_ms: f64,
     pub encode_ms: f64,
     pub qp_ms: f64,
-    pub decode_ms: f64,
+    pub linearise_ms: f64,
+    pub rollout_ms: f64,
+    /// QP solves of the loop (sequential convexification counts each).
+    pub qp_solves: usize,
     pub sample_ms: f64,
     pub fit_ms: f64,
     pub risk_ms: f64,
-    /// Decoded latent plan against the model's rollout, at the last step [m].
+    /// The learned model's rollout against the decoded latent plan, at the last step [m].
     pub final_position_gap: Option<f64>,
 }
 
 /// Medians (and 90th percentiles) over the trials of one encoding.
 #[derive(Debug, Clone, Serialize)]
 pub struct LatentSummary {
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
     pub trials: usize,
     pub reported_safe: f64,
     /// Share of the trials reported safe whose Monte Carlo risk is within delta + 3 se.
@@ -47,7 +50,9 @@ pub struct LatentSummary {
     pub plan_ms: Option<Spread>,
     pub encode_ms: Option<Spread>,
     pub qp_ms: Option<Spread>,
-    pub decode_ms: Option<Spread>,
+    pub linearise_ms: Option<Spread>,
+    pub rollout_ms: Option<Spread>,
+    pub qp_solves: Option<Spread>,
     pub sample_ms: Option<Spread>,
     pub fit_ms: Option<Spread>,
     pub risk_ms: Option<Spread>,
@@ -86,7 +91,7 @@ fn ms(d: std::time::Duration) -> f64 {
 pub fn latent(
     mission: &Mission,
     trials: usize,
-    encodings: &[SafetyEncoding],
+    encodings: &[ConstraintEncoding],
     seed: u64,
     mc_samples: usize,
     mut progress: impl FnMut(usize, usize),
@@ -95,10 +100,10 @@ pub fn latent(
     m.planner.mc_samples = mc_samples.max(1);
     let mut planner = MissionPlanner::new(&m)?;
     let mut out = Vec::new();
-    let run = |planner: &MissionPlanner<'_>, i: usize, encoding: SafetyEncoding| -> Result<LatentTrial, RiskError> {
+    let run = |planner: &MissionPlanner<'_>, i: usize, encoding: ConstraintEncoding| -> Result<LatentTrial, RiskError> {
         let trial_seed = sample_seed(seed, i as u64);
         let (outcome, details) = planner.plan_with_details(trial_seed)?;
-        let last = outcome.last();
+        let last = outcome.plan();
         let mc = last.filter(|_| mc_samples > 0).map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
         let t = &outcome.timings;
         let lt = details.as_ref().map(|d| d.timings).unwrap_or_default();
@@ -108,7 +113,7 @@ pub fn latent(
             .and_then(|r| r.position_gap.last().copied());
         Ok(LatentTrial {
             trial: i,
-            safety_encoding: encoding,
+            constraint_encoding: encoding,
             status: outcome.status,
             reason: outcome.reason.clone(),
             iterations: outcome.iterations.len(),
@@ -118,7 +123,9 @@ pub fn latent(
             plan_ms: ms(t.total),
             encode_ms: ms(lt.encode),
             qp_ms: ms(lt.qp),
-            decode_ms: ms(lt.decode),
+            linearise_ms: ms(lt.linearise),
+            rollout_ms: ms(lt.rollout),
+            qp_solves: outcome.qp_solves(),
             sample_ms: ms(t.sample),
             fit_ms: ms(t.fit),
             risk_ms: ms(t.risk),
@@ -128,7 +135,7 @@ pub fn latent(
     let total = trials * encodings.len();
     for i in 0..trials {
         for &e in encodings {
-            planner.safety_encoding = e;
+            planner.constraint_encoding = e;
             out.push(run(&planner, i, e)?);
             progress(out.len(), total);
         }
@@ -146,22 +153,24 @@ pub fn latent(
     })
 }
 
-fn summarise(encoding: SafetyEncoding, delta: f64, all: &[LatentTrial]) -> LatentSummary {
-    let trials: Vec<&LatentTrial> = all.iter().filter(|t| t.safety_encoding == encoding).collect();
+fn summarise(encoding: ConstraintEncoding, delta: f64, all: &[LatentTrial]) -> LatentSummary {
+    let trials: Vec<&LatentTrial> = all.iter().filter(|t| t.constraint_encoding == encoding).collect();
     let safe: Vec<&&LatentTrial> = trials.iter().filter(|t| t.status == PlanStatus::Safe).collect();
     let share = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
     let mc_ok = safe.iter().filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se)).count();
     let over_all = |f: &dyn Fn(&LatentTrial) -> f64| Spread::of(trials.iter().map(|t| f(t)).collect());
     let over_safe = |f: &dyn Fn(&LatentTrial) -> Option<f64>| Spread::of(safe.iter().filter_map(|t| f(t)).collect());
     LatentSummary {
-        safety_encoding: encoding,
+        constraint_encoding: encoding,
         trials: trials.len(),
         reported_safe: share(safe.len(), trials.len()),
         mc_safe_within_3se: share(mc_ok, safe.len()),
         plan_ms: over_all(&|t| t.plan_ms),
         encode_ms: over_all(&|t| t.encode_ms),
         qp_ms: over_all(&|t| t.qp_ms),
-        decode_ms: over_all(&|t| t.decode_ms),
+        linearise_ms: over_all(&|t| t.linearise_ms),
+        rollout_ms: over_all(&|t| t.rollout_ms),
+        qp_solves: over_all(&|t| t.qp_solves as f64),
         sample_ms: over_all(&|t| t.sample_ms),
         fit_ms: over_all(&|t| t.fit_ms),
         risk_ms: over_all(&|t| t.risk_ms),

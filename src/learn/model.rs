@@ -383,6 +383,15 @@ impl LearnedModel {
         (rows(z, nz), rows(zu, nu))
     }
 
+    /// One step of the accurate latent dynamics for each row: `z' = z + g(z, z_u)` from the
+    /// latent states `zs` and latent controls `zus` (the planner linearises it).
+    pub fn latent_steps(&self, zs: &[Vec<f64>], zus: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let nz = self.meta.architecture.latent_state;
+        let nu = self.meta.architecture.latent_control;
+        let (z, zu) = (Self::tensor(zs, nz, Device::Cpu), Self::tensor(zus, nu, Device::Cpu));
+        self.encode_with(zs.len(), |nets, dev| nets.accurate.dynamics.step(&z.to_device(dev), &zu.to_device(dev)))
+    }
+
     /// Latent means of states (for the planner's encoding of the problem).
     pub fn encode_states(&self, xs: &[&[f64]]) -> Vec<Vec<f64>> {
         self.encode_with(xs.len(), |nets, dev| nets.accurate.state.encode(&self.states_tensor(xs, dev)).0)
@@ -526,48 +535,33 @@ pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> R
     result
 }
 
-/// The accurate model as a [`Predictor`] (mean rollouts).
-pub struct AccuratePredictor<'a>(pub &'a LearnedModel);
-/// The latent linear model as a [`Predictor`].
-pub struct LinearPredictor<'a>(pub &'a LearnedModel);
-
-fn batch_rollout(model: &LearnedModel, starts: &[RolloutStart<'_>], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
-    // chunks bound the memory of one pass (rows x steps x width floats)
-    let mut out = Vec::with_capacity(starts.len());
-    for chunk in starts.chunks(4096) {
-        let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
-        let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
-        out.extend(model.predict(&x0s, &us, dynamics));
-    }
-    out
+/// Mean rollouts of the learned model with one of its latent steps, as a [`Predictor`].
+pub struct MeanPredictor<'a> {
+    pub model: &'a LearnedModel,
+    pub dynamics: Dynamics,
 }
 
-impl Predictor for AccuratePredictor<'_> {
+impl Predictor for MeanPredictor<'_> {
     fn name(&self) -> String {
-        "accurate_vae".into()
+        match self.dynamics {
+            Dynamics::Accurate => "accurate_vae".into(),
+            Dynamics::Linear => "latent_linear".into(),
+        }
     }
     fn layout(&self) -> StateLayout {
-        self.0.layout()
+        self.model.layout()
     }
     fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
         self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
     }
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
-        batch_rollout(self.0, starts, Dynamics::Accurate)
-    }
-}
-
-impl Predictor for LinearPredictor<'_> {
-    fn name(&self) -> String {
-        "latent_linear".into()
-    }
-    fn layout(&self) -> StateLayout {
-        self.0.layout()
-    }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
-        self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
-    }
-    fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
-        batch_rollout(self.0, starts, Dynamics::Linear)
+        // chunks bound the memory of one pass (rows x steps x width floats)
+        let mut out = Vec::with_capacity(starts.len());
+        for chunk in starts.chunks(4096) {
+            let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
+            let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
+            out.extend(self.model.predict(&x0s, &us, self.dynamics));
+        }
+        out
     }
 }

@@ -41,14 +41,15 @@
 //!
 //! # Safety constraints
 //!
-//! [`SafetyEncoding::BoundingBox`] is the paper's rule: the half-space intersected with the
+//! [`ConstraintEncoding::BoundingBox`] is the paper's rule: the half-space intersected with the
 //! environment (the position part of the state bounds) is a polytope, encoded like the others.
-//! [`SafetyEncoding::DecoderJacobian`] states the half-space on the decoded position instead,
+//! [`ConstraintEncoding::DecoderJacobian`] states the half-space on the decoded position instead,
 //! linearised at the previous candidate's latent state at that step,
 //! `n^T (p(z̄) + J (z - z̄)) >= offset`: exact to first order where the bounding box of a
 //! large polytope constrains almost nothing. `laplass bench latent` measures both.
 
-use super::qp::{LinearDynamics, QpSolution, RowKind, StepConstraint, TrajectoryQp};
+use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
+use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::learn::dataset::StateLayout;
 use crate::learn::model::{Dynamics, LearnedModel};
@@ -57,32 +58,40 @@ use crate::validator::SafetyConstraint;
 use nalgebra::{DMatrix, DVector};
 use std::time::{Duration, Instant};
 
-/// How the validator's safety constraints enter the latent QP.
+/// How the goal, the state bounds and the safety constraints enter the latent QP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
-pub enum SafetyEncoding {
-    /// The paper's: the latent bounding box of the encoded vertices of the half-space
-    /// intersected with the environment bounds.
+pub enum ConstraintEncoding {
+    /// The paper's: each constraint's polytope (intersected with the environment bounds for
+    /// a safety half-space) by the latent bounding box of its encoded vertices.
     BoundingBox,
-    /// The half-space on the decoded position, linearised through the decoder's position
-    /// Jacobian at the previous candidate.
+    /// Each constraint stated on the decoded position, linearised through the decoder's
+    /// position Jacobian at the current rollout.
     #[default]
     DecoderJacobian,
 }
 
-/// Price of a unit of latent constraint violation (latents have about unit spread).
+/// Price of a unit of constraint violation (metres for position rows, latent units for
+/// latent boxes; latents have about unit spread).
 const VIOLATION_WEIGHT: f64 = 1e4;
-/// Slack (latent units) above which a soft row counts as violated.
-const SLACK_TOLERANCE: f64 = 1e-4;
-/// QP solves per candidate: each corrects the latent dynamics' offsets along the accurate
-/// model's rollout of the last solution (see [`LatentPlanner::correct`]) and re-linearises the
-/// goal and safety rows there.
-const CORRECTIONS: usize = 12;
-/// Trust-region radius of a corrected QP, as a share of each latent control's box width.
+/// Sequential convexification's QP solves per candidate, at most.
+const SCP_ITERATIONS: usize = 25;
+/// Initial trust-region radius, as a share of each latent control's box width.
 const TRUST_FRACTION: f64 = 0.15;
-/// Largest distance [m] between the decoded latent plan and the accurate model's rollout at
-/// which a candidate is accepted without a further correction.
-const GAP_TOLERANCE: f64 = 0.05;
+/// Convergence threshold of sequential convexification (see [`TrustRegion::judge`]).
+const SCP_TOLERANCE: f64 = 1e-3;
+/// The goal's position box is tightened by this much [m] (at most a quarter of its width),
+/// so that a converged plan, which may miss its rows by a little, ends inside the real one.
+const GOAL_MARGIN: f64 = 0.03;
+/// Safety constraints are moved out by this much [m] in the QP (see
+/// [`LatentPlanner::position_rows`]).
+const SAFETY_MARGIN: f64 = 0.01;
+/// Position bounds with more slack than this [m] at the linearisation point stay out of the
+/// QP until a rollout comes that close.
+const LAZY_MARGIN: f64 = 0.3;
+/// Violation [m] of a safety constraint or a bound by the final rollout that is reported
+/// as infeasible.
+const FEASIBILITY_TOLERANCE: f64 = 1e-3;
 
 /// An axis-aligned box in the latent space.
 #[derive(Debug, Clone, PartialEq)]
@@ -123,11 +132,15 @@ impl LatentBox {
 /// Wall-clock time the generator spent, by part.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LatentTimings {
-    /// Encoding the problem and the safety constraints (and the decoder Jacobians).
+    /// Encoding the problem and the constraints (the latent boxes, or the decoder
+    /// Jacobians of the position rows at every linearisation).
     pub encode: Duration,
+    /// Linearising the learned latent dynamics along each rollout.
+    pub linearise: Duration,
     pub qp: Duration,
-    /// Decoding the latent plan into rotor speeds and states.
-    pub decode: Duration,
+    /// Decoding latent controls into rotor speeds and rolling them through the learned
+    /// model's mean.
+    pub rollout: Duration,
 }
 
 /// A latent plan and what it decodes to.
@@ -152,7 +165,7 @@ pub struct LatentPlanner<'a> {
     pub state_bounds: AxisBox,
     pub control_bounds: AxisBox,
     pub horizon: usize,
-    pub safety_encoding: SafetyEncoding,
+    pub constraint_encoding: ConstraintEncoding,
     /// Equal rotor speed at which the model holds the start's altitude [rpm].
     pub trim_rpm: f64,
     pub z0: DVector<f64>,
@@ -163,12 +176,16 @@ pub struct LatentPlanner<'a> {
     pub control_box: LatentBox,
     pub dynamics: LinearDynamics,
     pub weight: f64,
-    /// The last candidate's latent plan.
+    /// The latent plan of the last accepted QP solution (at first the paper's plan).
     pub last: Option<LatentPlan>,
+    /// Latent controls (relative to the trim) the next candidate starts from: the last
+    /// candidate's, or what [`CandidateGenerator::restart_from`] set; `None` before the
+    /// first, which starts from the paper's plan.
+    guess: Option<Vec<DVector<f64>>>,
     /// Bounding boxes of the safety constraints seen so far, by index.
     safety_boxes: Vec<LatentBox>,
-    /// Per step `0..=T`, the distance [m] between the first latent plan (the paper's constant
-    /// map, no correction) decoded and the accurate model's rollout of its rotor speeds.
+    /// Per step `0..=T`, the distance [m] between the paper's plan (the constant linear map)
+    /// decoded and the learned model's rollout of its rotor speeds.
     pub constant_map_gap: Option<Vec<f64>>,
     pub timings: LatentTimings,
 }
@@ -266,7 +283,7 @@ impl<'a> LatentPlanner<'a> {
         control_bounds: AxisBox,
         horizon: usize,
         control_weights: &[f64],
-        safety_encoding: SafetyEncoding,
+        constraint_encoding: ConstraintEncoding,
     ) -> Self {
         let t = Instant::now();
         let layout = model.layout();
@@ -315,7 +332,7 @@ impl<'a> LatentPlanner<'a> {
             state_bounds,
             control_bounds,
             horizon,
-            safety_encoding,
+            constraint_encoding,
             trim_rpm: trim,
             z0,
             zu_trim,
@@ -325,6 +342,7 @@ impl<'a> LatentPlanner<'a> {
             dynamics,
             weight,
             last: None,
+            guess: None,
             safety_boxes: Vec::new(),
             constant_map_gap: None,
             timings,
@@ -376,47 +394,12 @@ impl<'a> LatentPlanner<'a> {
         Ok(Self::encode_box(self.model, &states))
     }
 
-    /// Position half-spaces `n^T p(z_step) >= offset` on the decoded position, linearised
-    /// through the decoder at `zbar`: `n^T (p(z̄) + J (z - z̄)) >= offset`.
-    fn linearised_rows(&self, rows: &[(usize, [f64; 3], f64, RowKind)], zbar: &[DVector<f64>]) -> Vec<StepConstraint> {
-        let points: Vec<Vec<f64>> = rows.iter().map(|(step, ..)| zbar[*step].iter().copied().collect()).collect();
-        let linearised = self.model.decode_positions_with_jacobians(&points);
-        rows.iter()
-            .zip(linearised)
-            .map(|((step, n, offset, kind), (p, jac))| {
-                let g = DVector::from_iterator(jac.len(), jac.iter().map(|col| (0..3).map(|k| n[k] * col[k]).sum::<f64>()));
-                let np: f64 = (0..3).map(|k| n[k] * p[k]).sum();
-                // -g^T z <= -offset + n^T p - g^T z̄
-                StepConstraint { step: *step, a: -&g, b: -offset + np - g.dot(&zbar[*step]), kind: kind.clone() }
-            })
-            .collect()
-    }
-
-    /// The decoder-Jacobian safety rows, linearised at the latent states `zbar`.
-    fn jacobian_rows(&self, safety: &[SafetyConstraint], zbar: &[DVector<f64>]) -> Vec<StepConstraint> {
-        let rows: Vec<(usize, [f64; 3], f64, RowKind)> =
-            safety.iter().enumerate().map(|(i, c)| (c.step, [c.normal[0], c.normal[1], c.normal[2]], c.offset(), RowKind::Safety(i))).collect();
-        self.linearised_rows(&rows, zbar)
-    }
-
-    /// The goal's position box at step `T` on the decoded position, linearised at `zbar`.
-    fn goal_rows_at(&self, zbar: &[DVector<f64>]) -> Vec<StepConstraint> {
-        let g = &self.goal;
-        let rows: Vec<(usize, [f64; 3], f64, RowKind)> = (0..3)
-            .flat_map(|k| {
-                let mut e = [0.0; 3];
-                e[k] = 1.0;
-                let m = e.map(|v| -v);
-                [(self.horizon, e, g.min[k], RowKind::Goal), (self.horizon, m, -g.max[k], RowKind::Goal)]
-            })
-            .collect();
-        self.linearised_rows(&rows, zbar)
-    }
-
-    fn qp(&self, rows: Vec<StepConstraint>, trust: Option<(Vec<DVector<f64>>, DVector<f64>)>) -> TrajectoryQp {
+    /// The QP about the latent controls `v` under `dynamics`, with a trust region of
+    /// `radius` about `reference` when given.
+    fn qp(&self, dynamics: LinearDynamics, rows: Vec<StepConstraint>, trust: Option<(Vec<DVector<f64>>, DVector<f64>)>) -> TrajectoryQp {
         TrajectoryQp {
             x0: self.z0.clone(),
-            dynamics: self.dynamics.clone(),
+            dynamics,
             control_min: self.control_box.lo.clone(),
             control_max: self.control_box.hi.clone(),
             control_weights: DVector::from_element(self.zu_trim.len(), self.weight),
@@ -426,20 +409,192 @@ impl<'a> LatentPlanner<'a> {
         }
     }
 
-    /// The first infeasibility the slack shows, in words.
-    fn explain(&self, rows: &[StepConstraint], solution: &QpSolution, safety: &[SafetyConstraint]) -> Option<String> {
-        let (r, slack) = rows.iter().zip(&solution.slack).filter(|(_, s)| **s > SLACK_TOLERANCE).max_by(|a, b| a.1.total_cmp(b.1))?;
-        let what = match &r.kind {
-            RowKind::Goal => "the latent goal box cannot be reached within the horizon and the latent control box".to_string(),
-            RowKind::StateBound => format!("the latent box of bounds.state cannot be kept at step {}", r.step),
+    /// The learned model's mean rollout of the latent controls `v` (relative to the trim):
+    /// decoded into rotor speeds, clamped onto the rotor limits, and flown from the start
+    /// exactly as the validator's samples are, noise aside.
+    fn rollout(&mut self, v: Vec<DVector<f64>>) -> Rollout {
+        let t = Instant::now();
+        let zu: Vec<Vec<f64>> = v.iter().map(|v| (v + &self.zu_trim).iter().copied().collect()).collect();
+        let decoded_rpm = self.model.decode_controls(&zu);
+        let rpm = self.clamped(&decoded_rpm);
+        let us: Vec<[f64; 4]> = rpm.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let (z, zu) = self.model.latent_mean_rollout(&self.x0, &us);
+        let mut states = vec![self.x0.clone()];
+        states.extend(self.model.decode_states(&z[1..]));
+        self.timings.rollout += t.elapsed();
+        Rollout { v, decoded_rpm, rpm, zu: zu.iter().map(|z| dvec(z)).collect(), z: z.iter().map(|z| dvec(z)).collect(), states }
+    }
+
+    /// The learned model's latent dynamics linearised along `roll`, in the QP's variables:
+    /// `z_{t+1} ≈ A_t z_t + B_t v_t + c_t`, exact at `roll`. `A_t` and `∂g/∂z_u` are the
+    /// residual network's Jacobians; `B_t` chains the latter with the Jacobian of the
+    /// controls' round trip `v -> rotor speeds (clamped) -> latent mean` that the validator's
+    /// samples go through. Central differences, in two batched passes (see
+    /// [`LearnedModel::decode_positions_with_jacobians`] for the step).
+    fn linearise(&mut self, roll: &Rollout) -> LinearDynamics {
+        const H: f64 = 1e-3;
+        let t0 = Instant::now();
+        let (nz, nu) = (self.z0.len(), self.zu_trim.len());
+        let steps = roll.v.len();
+        // The round trip's Jacobian, d z_u / d v, per step.
+        let mut controls = Vec::with_capacity(steps * 2 * nu);
+        for v in &roll.v {
+            for k in 0..nu {
+                for s in [H, -H] {
+                    let mut p = v + &self.zu_trim;
+                    p[k] += s;
+                    controls.push(p.iter().copied().collect::<Vec<f64>>());
+                }
+            }
+        }
+        let rpm: Vec<[f64; 4]> = self.clamped(&self.model.decode_controls(&controls)).iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let encoded = self.model.encode_controls(&rpm);
+        let round_trip: Vec<DMatrix<f64>> = encoded
+            .chunks(2 * nu)
+            .map(|c| DMatrix::from_fn(nu, nu, |i, k| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H)))
+            .collect();
+        // The step's Jacobians in z and z_u.
+        let mut zs = Vec::with_capacity(steps * 2 * (nz + nu));
+        let mut zus = Vec::with_capacity(zs.capacity());
+        for t in 0..steps {
+            let (z, zu) = (&roll.z[t], &roll.zu[t]);
+            for k in 0..nz + nu {
+                for s in [H, -H] {
+                    let (mut a, mut b) = (z.clone(), zu.clone());
+                    if k < nz {
+                        a[k] += s;
+                    } else {
+                        b[k - nz] += s;
+                    }
+                    zs.push(a.iter().copied().collect::<Vec<f64>>());
+                    zus.push(b.iter().copied().collect::<Vec<f64>>());
+                }
+            }
+        }
+        let next = self.model.latent_steps(&zs, &zus);
+        let mut dynamics = LinearDynamics { a: Vec::with_capacity(steps), b: Vec::with_capacity(steps), c: Vec::with_capacity(steps) };
+        for (t, c) in next.chunks(2 * (nz + nu)).enumerate() {
+            let d = |k: usize, i: usize| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H);
+            let a = DMatrix::from_fn(nz, nz, |i, k| d(k, i));
+            let b_zu = DMatrix::from_fn(nz, nu, |i, k| d(nz + k, i));
+            let b = b_zu * &round_trip[t];
+            let c = &roll.z[t + 1] - &a * &roll.z[t] - &b * &roll.v[t];
+            dynamics.a.push(a);
+            dynamics.b.push(b);
+            dynamics.c.push(c);
+        }
+        self.timings.linearise += t0.elapsed();
+        dynamics
+    }
+
+    /// The position rows of the problem: the goal's position box at `T`, the position part
+    /// of the state bounds at every step, and the safety constraints. `tightened` moves the
+    /// goal's rows in by [`GOAL_MARGIN`] and the safety constraints out by
+    /// [`SAFETY_MARGIN`], for the QP: a converged plan may miss its rows by a little, and
+    /// should still meet the real ones.
+    fn position_rows(&self, safety: &[SafetyConstraint], tightened: bool) -> Vec<PositionRow> {
+        let mut rows = Vec::new();
+        let axis = |k: usize, sign: f64| -> [f64; 3] {
+            let mut n = [0.0; 3];
+            n[k] = sign;
+            n
+        };
+        let (g, b) = (&self.goal, &self.state_bounds);
+        for k in 0..3 {
+            let margin = if tightened { GOAL_MARGIN.min(0.25 * (g.max[k] - g.min[k])) } else { 0.0 };
+            rows.push(PositionRow { step: self.horizon, n: axis(k, 1.0), offset: g.min[k] + margin, kind: RowKind::Goal });
+            rows.push(PositionRow { step: self.horizon, n: axis(k, -1.0), offset: -(g.max[k] - margin), kind: RowKind::Goal });
+        }
+        for step in 1..=self.horizon {
+            for k in 0..3 {
+                rows.push(PositionRow { step, n: axis(k, 1.0), offset: b.min[k], kind: RowKind::StateBound });
+                rows.push(PositionRow { step, n: axis(k, -1.0), offset: -b.max[k], kind: RowKind::StateBound });
+            }
+        }
+        for (i, c) in safety.iter().enumerate() {
+            let offset = c.offset() + if tightened { SAFETY_MARGIN } else { 0.0 };
+            rows.push(PositionRow { step: c.step, n: [c.normal[0], c.normal[1], c.normal[2]], offset, kind: RowKind::Safety(i) });
+        }
+        rows
+    }
+
+    /// The latent rows of the paper's encoding: the latent boxes of the goal (at `T`), of
+    /// the state bounds (every step), and of the safety constraints (encoded as they come).
+    fn latent_box_rows(&mut self, safety: &[SafetyConstraint]) -> Result<Vec<StepConstraint>, GenerateError> {
+        while self.safety_boxes.len() < safety.len() {
+            let b = self.safety_box(&safety[self.safety_boxes.len()])?;
+            self.safety_boxes.push(b);
+        }
+        let mut rows = self.goal_box.rows(self.horizon, RowKind::Goal);
+        for step in 1..=self.horizon {
+            rows.extend(self.state_box.rows(step, RowKind::StateBound));
+        }
+        for (i, (c, b)) in safety.iter().zip(&self.safety_boxes).enumerate() {
+            rows.extend(b.rows(c.step, RowKind::Safety(i)));
+        }
+        Ok(rows)
+    }
+
+    /// The penalised objective of `roll`: its cost plus `rho` times the violation of every
+    /// row by the learned model's rollout (metres for position rows, latent units for
+    /// latent ones).
+    fn merit(&self, roll: &Rollout, position_rows: &[PositionRow], latent_rows: &[StepConstraint]) -> f64 {
+        let positions = roll.positions(self.layout());
+        let violation: f64 = position_rows.iter().map(|r| r.violation(&positions)).sum::<f64>()
+            + latent_rows.iter().map(|r| (r.a.dot(&roll.z[r.step]) - r.b).max(0.0)).sum::<f64>();
+        control_cost(&roll.v, &DVector::from_element(self.zu_trim.len(), self.weight)) + VIOLATION_WEIGHT * violation
+    }
+
+    /// The position rows that can matter at `roll`, linearised through the decoder there
+    /// (see [`PositionRow::linearised`]): the goal and safety rows, and the state bounds
+    /// within [`LAZY_MARGIN`] of being active.
+    fn linearised_rows(&mut self, roll: &Rollout, rows: &[PositionRow]) -> Vec<StepConstraint> {
+        let t = Instant::now();
+        let positions = roll.positions(self.layout());
+        let kept: Vec<&PositionRow> = rows
+            .iter()
+            .filter(|r| !matches!(r.kind, RowKind::StateBound) || r.violation(&positions) > 0.0 || r.slack(&positions) < LAZY_MARGIN)
+            .collect();
+        let mut steps: Vec<usize> = kept.iter().map(|r| r.step).collect();
+        steps.sort_unstable();
+        steps.dedup();
+        let points: Vec<Vec<f64>> = steps.iter().map(|&s| roll.z[s].iter().copied().collect()).collect();
+        let jacobians = self.model.decode_positions_with_jacobians(&points);
+        let out = kept
+            .iter()
+            .map(|r| {
+                let (p, jac) = &jacobians[steps.binary_search(&r.step).expect("a linearised step")];
+                r.linearised(&roll.z[r.step], p, jac)
+            })
+            .collect();
+        self.timings.encode += t.elapsed();
+        out
+    }
+
+    /// The first constraint the learned model's rollout `roll` violates, in words.
+    fn explain(&self, roll: &Rollout, rows: &[PositionRow], safety: &[SafetyConstraint]) -> Option<String> {
+        let positions = roll.positions(self.layout());
+        let goal = &self.goal;
+        let end = positions[self.horizon];
+        if (0..3).any(|k| end[k] < goal.min[k] || end[k] > goal.max[k]) {
+            return Some(format!(
+                "the goal region cannot be reached within the horizon and the rotor limits: the learned model's rollout of the best plan ends at [{:.2}, {:.2}, {:.2}]",
+                end[0], end[1], end[2]
+            ));
+        }
+        let (r, v) = rows
+            .iter()
+            .filter(|r| !matches!(r.kind, RowKind::Goal))
+            .map(|r| (r, r.violation(&positions)))
+            .filter(|(_, v)| *v > FEASIBILITY_TOLERANCE)
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        Some(match &r.kind {
             RowKind::Safety(i) => format!(
-                "safety constraint {i} (obstacle {}, step {}) cannot be met together with the goal and bounds in the latent space",
+                "safety constraint {i} (obstacle {}, step {}) cannot be met together with the goal and the bounds: missed by {v:.3} m",
                 safety[*i].obstacle, safety[*i].step
             ),
-            RowKind::ObstacleSeparation(k) => format!("obstacle {k} at step {}", r.step),
-        };
-        let violated = solution.slack.iter().filter(|s| **s > SLACK_TOLERANCE).count();
-        Some(format!("{what} (latent slack {slack:.3e}; {violated} latent row(s) violated)"))
+            _ => format!("the position bounds of bounds.state cannot be kept at step {}: left by {v:.3} m", r.step),
+        })
     }
 
     /// Checks the goal's distance against the fastest speed in the training data.
@@ -456,17 +611,6 @@ impl<'a> LatentPlanner<'a> {
             )));
         }
         Ok(())
-    }
-
-    /// Decodes a QP solution (see the module docs).
-    fn decode(&self, solution: &QpSolution) -> LatentPlan {
-        let controls: Vec<DVector<f64>> = solution.controls.iter().map(|v| v + &self.zu_trim).collect();
-        let zu: Vec<Vec<f64>> = controls.iter().map(|z| z.iter().copied().collect()).collect();
-        let decoded_rpm = self.model.decode_controls(&zu);
-        let zs: Vec<Vec<f64>> = solution.states[1..].iter().map(|z| z.iter().copied().collect()).collect();
-        let mut decoded_states = vec![self.x0.clone()];
-        decoded_states.extend(self.model.decode_states(&zs));
-        LatentPlan { states: solution.states.clone(), controls, decoded_rpm, decoded_states }
     }
 
     /// The first restricted channel of the state bounds the decoded nominal path leaves.
@@ -489,84 +633,95 @@ impl CandidateGenerator for LatentPlanner<'_> {
     fn generate(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError> {
         self.reachable()?;
         let t = Instant::now();
-        let mut box_rows = Vec::new();
-        if self.safety_encoding == SafetyEncoding::BoundingBox {
-            while self.safety_boxes.len() < safety.len() {
-                let b = self.safety_box(&safety[self.safety_boxes.len()])?;
-                self.safety_boxes.push(b);
-            }
-            for (i, (c, b)) in safety.iter().zip(&self.safety_boxes).enumerate() {
-                box_rows.extend(b.rows(c.step, RowKind::Safety(i)));
-            }
-        }
+        let position_rows = match self.constraint_encoding {
+            ConstraintEncoding::DecoderJacobian => self.position_rows(safety, true),
+            // The paper's encoding states every constraint as a latent box; the position
+            // rows are only checked on the final rollout.
+            ConstraintEncoding::BoundingBox => Vec::new(),
+        };
+        let latent_rows = match self.constraint_encoding {
+            ConstraintEncoding::DecoderJacobian => Vec::new(),
+            ConstraintEncoding::BoundingBox => self.latent_box_rows(safety)?,
+        };
         self.timings.encode += t.elapsed();
 
         let mut qp_solves = 0;
-        let mut plan: Option<(LatentPlan, f64, f64)> = None;
-        for _ in 0..CORRECTIONS {
-            // The paper's latent goal box for the very first plan; after it, the goal's
-            // position box on the decoded position, linearised at the latest plan: the box
-            // holds the final latent state near the start's velocity and attitude, which the
-            // corrected dynamics cannot meet (measured: `missions/avoid.yaml` is infeasible
-            // with it after one correction), while the goal restricts the position only.
-            let latest = plan.as_ref().map(|p| p.0.states.clone()).or(self.last.as_ref().map(|l| l.states.clone()));
-            let t = Instant::now();
-            let mut rows = match &latest {
-                None => self.goal_box.rows(self.horizon, RowKind::Goal),
-                Some(zbar) => self.goal_rows_at(zbar),
-            };
-            for step in 1..=self.horizon {
-                rows.extend(self.state_box.rows(step, RowKind::StateBound));
+        let v0 = match self.guess.take() {
+            Some(v) => v,
+            None => {
+                qp_solves += 1;
+                self.paper_plan()?
             }
-            match (&latest, self.safety_encoding) {
-                (_, SafetyEncoding::BoundingBox) => rows.extend(box_rows.iter().cloned()),
-                (Some(zbar), SafetyEncoding::DecoderJacobian) => rows.extend(self.jacobian_rows(safety, zbar)),
-                (None, SafetyEncoding::DecoderJacobian) => {}
-            }
-            self.timings.encode += t.elapsed();
+        };
+        let mut roll = self.rollout(v0);
+        let mut region = TrustRegion::new(&self.control_box.hi - &self.control_box.lo, TRUST_FRACTION, SCP_TOLERANCE);
+        for _ in 0..SCP_ITERATIONS {
+            let merit = self.merit(&roll, &position_rows, &latent_rows);
+            let dynamics = self.linearise(&roll);
+            let mut rows = latent_rows.clone();
+            rows.extend(self.linearised_rows(&roll, &position_rows));
             let t = Instant::now();
-            // The corrected offsets hold along the last solution only: a trust region on the
-            // latent controls about it keeps the next step where they still mean something.
-            let trust = plan.as_ref().map(|p| {
-                let reference: Vec<DVector<f64>> = p.0.controls.iter().map(|z| z - &self.zu_trim).collect();
-                (reference, (&self.control_box.hi - &self.control_box.lo) * TRUST_FRACTION)
-            });
-            let solution = self.qp(rows.clone(), trust).solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
+            let solution = self
+                .qp(dynamics, rows, Some((roll.v.clone(), region.radius.clone())))
+                .solve_condensed()
+                .map_err(|e| GenerateError::Solver(e.to_string()))?;
             self.timings.qp += t.elapsed();
             qp_solves += 1;
-            if let Some(why) = self.explain(&rows, &solution, safety) {
-                return Err(GenerateError::Infeasible(why));
-            }
-            let t = Instant::now();
-            let decoded = self.decode(&solution);
-            let gap = self.correct(&solution, &decoded);
-            self.timings.decode += t.elapsed();
-            let reached = self.goal.contains(decoded.decoded_states.last().expect("a final state"));
-            plan = Some((decoded, solution.cost, gap));
-            if reached && gap <= GAP_TOLERANCE {
+            let predicted = merit - solution.objective(VIOLATION_WEIGHT);
+            let moved = largest_move(&solution.controls, &roll.v);
+            // A rejected step is retried at half and a quarter of its length on the
+            // rollout alone before the QP is solved again: the open-loop dynamics compound
+            // over the horizon, so steps are often rejected, and a rollout costs a tenth of a
+            // QP. The linear model is affine along the segment, so its prediction at
+            // `alpha` is the blend of the two plans, and by convexity the QP's objective
+            // falls by at least `alpha * predicted` there.
+            let mut alpha = 1.0;
+            let mut next = self.rollout(solution.controls.clone());
+            let finished = loop {
+                let actual = merit - self.merit(&next, &position_rows, &latent_rows);
+                if std::env::var_os("LAPLASS_DEBUG_SCP").is_some() {
+                    eprintln!("scp alpha {alpha} merit {merit:.4} predicted {predicted:.4} actual {actual:.4} radius {:.3} moved {:.3} cost {:.3}", region.radius.amax(), moved.amax(), solution.cost);
+                }
+                match region.judge(merit, alpha * predicted, actual, &(&moved * alpha)) {
+                    Verdict::Accept { done } => {
+                        let planned: Vec<DVector<f64>> = roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b - a) * alpha).collect();
+                        self.last = Some(self.latent_plan(&planned, &next));
+                        roll = next;
+                        break done;
+                    }
+                    Verdict::Reject { done: true } => break true,
+                    Verdict::Reject { done: false } if alpha > 0.25 => {
+                        alpha *= 0.5;
+                        next = self.rollout(roll.v.iter().zip(&solution.controls).map(|(a, b)| a + (b - a) * alpha).collect());
+                    }
+                    Verdict::Reject { done: false } => break false,
+                }
+            };
+            if finished {
                 break;
             }
         }
-        let (decoded, cost, gap) = plan.expect("at least one QP");
-        let last = decoded.decoded_states.last().expect("a final state");
-        if !self.goal.contains(last) || gap > GAP_TOLERANCE {
-            let p = self.layout().position(last);
-            return Err(GenerateError::Infeasible(format!(
-                "after {CORRECTIONS} corrections of the latent dynamics the decoded plan {} (final position [{:.2}, {:.2}, {:.2}]) and lands up to {gap:.3} m from the accurate model's rollout",
-                if self.goal.contains(last) { "ends in the goal region" } else { "misses the goal region" },
-                p[0],
-                p[1],
-                p[2]
-            )));
-        }
-        if let Some(why) = self.leaves_state_bounds(&decoded.decoded_states) {
+        self.guess = Some(roll.v.clone());
+
+        // Judge the plan on the learned model's rollout against the physical constraints,
+        // whichever encoding planned it.
+        let all_rows = self.position_rows(safety, false);
+        if let Some(why) = self.explain(&roll, &all_rows, safety) {
             return Err(GenerateError::Infeasible(why));
         }
-        let states: Vec<DVector<f64>> = decoded.decoded_states.iter().map(|x| dvec(x)).collect();
-        let positions = decoded.decoded_states.iter().map(|x| dvec(&self.layout().position(x))).collect();
-        let controls = self.clamped(&decoded.decoded_rpm);
-        self.last = Some(decoded);
-        Ok(Candidate { controls, states, positions, cost, qp_solves })
+        if let Some(why) = self.leaves_state_bounds(&roll.states) {
+            return Err(GenerateError::Infeasible(why));
+        }
+        let cost = control_cost(&roll.v, &DVector::from_element(self.zu_trim.len(), self.weight));
+        let states: Vec<DVector<f64>> = roll.states.iter().map(|x| dvec(x)).collect();
+        let positions = roll.positions(self.layout()).iter().map(|p| dvec(p)).collect();
+        let planned_states = self.last.as_ref().map(|p| p.decoded_states.iter().map(|x| dvec(x)).collect());
+        Ok(Candidate { controls: roll.rpm, states, positions, planned_states, cost, qp_solves })
+    }
+
+    fn restart_from(&mut self, controls: &[DVector<f64>]) {
+        let rpm: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        self.guess = Some(self.model.encode_controls(&rpm).iter().map(|z| dvec(z) - &self.zu_trim).collect());
     }
 }
 
@@ -577,31 +732,101 @@ impl LatentPlanner<'_> {
         rpm.iter().map(|u| DVector::from_iterator(4, (0..4).map(|k| u[k].clamp(b.min[k], b.max[k])))).collect()
     }
 
-    /// Rolls the decoded (clamped) rotor speeds through the accurate model in the latent space
-    /// and sets the dynamics' offsets `c_t` so that the QP's model, with the same latent
-    /// controls, reproduces that rollout exactly:
-    /// `c_t = z^acc_{t+1} - A z^acc_t - B v_t`. `A` and `B` stay the paper's constant linear
-    /// map; only the offsets follow the accurate model along the last candidate. Without this
-    /// the constant map's error compounds over 30 steps into metres (measured: 4.6 m on
-    /// `missions/avoid.yaml`), and no safety constraint placed on the latent plan says anything
-    /// about where the validator's samples go. Returns the largest distance between the
-    /// decoded latent plan and the accurate rollout's decoded positions before the correction.
-    fn correct(&mut self, solution: &QpSolution, decoded: &LatentPlan) -> f64 {
-        let us: Vec<[f64; 4]> = self.clamped(&decoded.decoded_rpm).iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
-        let (z_acc, _) = self.model.latent_mean_rollout(&self.x0, &us);
-        let z_acc: Vec<DVector<f64>> = z_acc.iter().map(|z| dvec(z)).collect();
-        let accurate = self.model.decode_states(&z_acc[1..].iter().map(|z| z.iter().copied().collect()).collect::<Vec<_>>());
-        let mut per_step = vec![0.0];
-        per_step.extend(
-            accurate.iter().zip(&decoded.decoded_states[1..]).map(|(a, b)| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()),
-        );
-        let gap = per_step.iter().copied().fold(0.0, f64::max);
-        self.constant_map_gap.get_or_insert(per_step);
-        let d = &mut self.dynamics;
-        for t in 0..self.horizon {
-            d.c[t] = &z_acc[t + 1] - &d.a[t] * &z_acc[t] - &d.b[t] * &solution.controls[t];
+    /// The paper's plan: the latent QP with the constant linear map and the latent boxes of
+    /// the goal and the state bounds. It is the first guess of sequential convexification;
+    /// how far the learned model's rollout of its rotor speeds lands from it is kept as
+    /// [`LatentPlanner::constant_map_gap`]. Returns its latent controls.
+    fn paper_plan(&mut self) -> Result<Vec<DVector<f64>>, GenerateError> {
+        let mut rows = self.goal_box.rows(self.horizon, RowKind::Goal);
+        for step in 1..=self.horizon {
+            rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
-        gap
+        let t = Instant::now();
+        let solution = self.qp(self.dynamics.clone(), rows, None).solve_condensed().map_err(|e| GenerateError::Solver(e.to_string()))?;
+        self.timings.qp += t.elapsed();
+        let roll = self.rollout(solution.controls.clone());
+        let plan = self.latent_plan(&solution.states, &roll);
+        self.constant_map_gap = Some(position_gap(self.layout(), &plan.decoded_states, &roll.states));
+        self.last = Some(plan);
+        Ok(solution.controls)
+    }
+
+    /// The latent plan `states` (`z_0 ..= z_T`), decoded, with `roll`, the rollout of its
+    /// controls.
+    fn latent_plan(&mut self, states: &[DVector<f64>], roll: &Rollout) -> LatentPlan {
+        let t = Instant::now();
+        let zs: Vec<Vec<f64>> = states[1..].iter().map(|z| z.iter().copied().collect()).collect();
+        let mut decoded_states = vec![self.x0.clone()];
+        decoded_states.extend(self.model.decode_states(&zs));
+        self.timings.rollout += t.elapsed();
+        LatentPlan {
+            states: states.to_vec(),
+            controls: roll.v.iter().map(|v| v + &self.zu_trim).collect(),
+            decoded_rpm: roll.decoded_rpm.clone(),
+            decoded_states,
+        }
+    }
+}
+
+/// Per step, the distance between the positions of two state sequences [m].
+pub fn position_gap(layout: StateLayout, a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<f64> {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            let (p, q) = (layout.position(x), layout.position(y));
+            (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>().sqrt()
+        })
+        .collect()
+}
+
+/// The learned model's mean rollout of a candidate's latent controls.
+#[derive(Debug, Clone)]
+struct Rollout {
+    /// The QP's variables: latent controls relative to the trim's.
+    v: Vec<DVector<f64>>,
+    /// Rotor speeds decoded from `v`, before clamping [rpm].
+    decoded_rpm: Vec<[f64; 4]>,
+    /// The same, clamped onto the rotor limits: the candidate's controls.
+    rpm: Vec<DVector<f64>>,
+    /// The latent controls the model steps with: the means of `rpm` encoded.
+    zu: Vec<DVector<f64>>,
+    /// Latent states `z_0 ..= z_T`.
+    z: Vec<DVector<f64>>,
+    /// Decoded states `0..=T` (the start itself first).
+    states: Vec<Vec<f64>>,
+}
+
+impl Rollout {
+    fn positions(&self, layout: StateLayout) -> Vec<[f64; 3]> {
+        self.states.iter().map(|x| layout.position(x)).collect()
+    }
+}
+
+/// A constraint on the decoded position at one step, `n^T p(z_step) >= offset`.
+#[derive(Debug, Clone)]
+struct PositionRow {
+    step: usize,
+    n: [f64; 3],
+    offset: f64,
+    kind: RowKind,
+}
+
+impl PositionRow {
+    fn slack(&self, positions: &[[f64; 3]]) -> f64 {
+        (0..3).map(|k| self.n[k] * positions[self.step][k]).sum::<f64>() - self.offset
+    }
+
+    fn violation(&self, positions: &[[f64; 3]]) -> f64 {
+        (-self.slack(positions)).max(0.0)
+    }
+
+    /// The row linearised through the decoder at `zbar` (decoded position `p`, Jacobian
+    /// columns `jac`): `n^T (p + J (z - zbar)) >= offset`, as the QP's
+    /// `-(J^T n)^T z <= -offset + n^T p - (J^T n)^T zbar`.
+    fn linearised(&self, zbar: &DVector<f64>, p: &[f64; 3], jac: &[[f64; 3]]) -> StepConstraint {
+        let g = DVector::from_iterator(jac.len(), jac.iter().map(|col| (0..3).map(|k| self.n[k] * col[k]).sum::<f64>()));
+        let np: f64 = (0..3).map(|k| self.n[k] * p[k]).sum();
+        StepConstraint { step: self.step, a: -&g, b: -self.offset + np - g.dot(zbar), kind: self.kind.clone() }
     }
 }
 

@@ -15,6 +15,13 @@
 //!
 //! The same QP serves any linear model: a linearisation about a previous candidate
 //! (real-space planning) or the learned latent linear map.
+//!
+//! Two formulations of the one problem: [`TrajectoryQp::solve`] keeps the states as
+//! variables with the dynamics as equality rows (sparse; right for small states with many
+//! rows, as in real space), and [`TrajectoryQp::solve_condensed`] eliminates them, so that
+//! each soft row becomes a dense row on the controls (right for the latent space's dense
+//! 16 x 16 dynamics and few rows: the KKT system shrinks from states plus controls to
+//! controls alone).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT};
@@ -150,7 +157,6 @@ impl TrajectoryQp {
                 p_v.push(2.0 * self.control_weights[k]);
             }
         }
-        let p = CscMatrix::new_from_triplets(nvar, nvar, p_i.clone(), p_i, p_v);
         let mut q = vec![0.0; nvar];
         for r in 0..ns {
             q[si(r)] = self.violation_weight;
@@ -181,9 +187,80 @@ impl TrajectoryQp {
             rows.push(e, row.b);
             rows.push([(si(r), -1.0)], 0.0);
         }
-        // Control box, tightened by the trust region.
-        for t in 0..t_len {
-            for k in 0..m {
+        self.push_control_box(&mut rows, ui);
+        let n_ineq = rows.b.len() - n_eq;
+        let z = self.run_clarabel(nvar, p_i, p_v, q, rows, &[ZeroConeT(n_eq), NonnegativeConeT(n_ineq)])?;
+        let mut states = vec![self.x0.clone()];
+        states.extend((1..=t_len).map(|t| DVector::from_iterator(n, (0..n).map(|k| z[xi(t, k)]))));
+        let controls: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
+        let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
+        let cost = control_cost(&controls, &self.control_weights);
+        Ok(QpSolution { states, controls, cost, slack })
+    }
+
+    /// Solves the same QP with the states eliminated: variables `[u_0..u_{T-1}, s]`. With
+    /// `x_t = d_t + sum_{s<t} G_{t,s} u_s` (`d` the rollout of zero controls), a soft row
+    /// `a^T x_k <= b` is `sum_{s<k} (G_{k,s}^T a)^T u_s <= b - a^T d_k`, and the
+    /// coefficients come from the adjoint sweep `lambda_k = a`,
+    /// `lambda_s = A_s^T lambda_{s+1}`, `G_{k,s}^T a = B_s^T lambda_{s+1}`.
+    pub fn solve_condensed(&self) -> Result<QpSolution, QpError> {
+        let t_len = self.dynamics.horizon();
+        let m = self.control_min.len();
+        let ns = self.rows.len();
+        let ui = |t: usize, k: usize| t * m + k;
+        let si = |r: usize| m * t_len + r;
+        let nvar = m * t_len + ns;
+        for row in &self.rows {
+            if row.step == 0 || row.step > t_len {
+                return Err(QpError::BadStep { step: row.step, horizon: t_len });
+            }
+        }
+        let d = self.rollout(&vec![DVector::zeros(m); t_len]);
+
+        let p_i: Vec<usize> = (0..t_len * m).collect();
+        let p_v: Vec<f64> = (0..t_len).flat_map(|_| (0..m).map(|k| 2.0 * self.control_weights[k])).collect();
+        let mut q = vec![0.0; nvar];
+        for r in 0..ns {
+            q[si(r)] = self.violation_weight;
+        }
+        let mut rows = Rows { i: vec![], j: vec![], v: vec![], b: vec![] };
+        for (r, row) in self.rows.iter().enumerate() {
+            let mut e: Vec<(usize, f64)> = Vec::with_capacity(row.step * m + 1);
+            let mut lambda = row.a.clone();
+            for s in (0..row.step).rev() {
+                let g = self.dynamics.b[s].tr_mul(&lambda);
+                e.extend((0..m).map(|k| (ui(s, k), g[k])));
+                lambda = self.dynamics.a[s].tr_mul(&lambda);
+            }
+            e.push((si(r), -1.0));
+            rows.push(e, row.b - row.a.dot(&d[row.step]));
+            rows.push([(si(r), -1.0)], 0.0);
+        }
+        self.push_control_box(&mut rows, ui);
+        let n_ineq = rows.b.len();
+        let z = self.run_clarabel(nvar, p_i, p_v, q, rows, &[NonnegativeConeT(n_ineq)])?;
+        let controls: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
+        let states = self.rollout(&controls);
+        let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
+        let cost = control_cost(&controls, &self.control_weights);
+        Ok(QpSolution { states, controls, cost, slack })
+    }
+
+    /// `x_0 ..= x_T` under the QP's dynamics.
+    fn rollout(&self, controls: &[DVector<f64>]) -> Vec<DVector<f64>> {
+        let d = &self.dynamics;
+        let mut states = vec![self.x0.clone()];
+        for (t, u) in controls.iter().enumerate() {
+            let next = &d.a[t] * &states[t] + &d.b[t] * u + &d.c[t];
+            states.push(next);
+        }
+        states
+    }
+
+    /// The control box `u_min <= u_t <= u_max`, tightened by the trust region.
+    fn push_control_box(&self, rows: &mut Rows, ui: impl Fn(usize, usize) -> usize) {
+        for t in 0..self.dynamics.horizon() {
+            for k in 0..self.control_min.len() {
                 let (mut lo, mut hi) = (self.control_min[k], self.control_max[k]);
                 if let Some((reference, radius)) = &self.trust_region {
                     lo = lo.max(reference[t][k] - radius[k]);
@@ -193,24 +270,21 @@ impl TrajectoryQp {
                 rows.push([(ui(t, k), -1.0)], -lo);
             }
         }
-        let n_ineq = rows.b.len() - n_eq;
+    }
 
+    /// Solves `min 0.5 z^T P z + q^T z, A z + s = b, s in cones` (`P` diagonal, given by
+    /// its nonzero entries) and returns `z`.
+    fn run_clarabel(&self, nvar: usize, p_i: Vec<usize>, p_v: Vec<f64>, q: Vec<f64>, rows: Rows, cones: &[clarabel::solver::SupportedConeT<f64>]) -> Result<Vec<f64>, QpError> {
+        let p = CscMatrix::new_from_triplets(nvar, nvar, p_i.clone(), p_i, p_v);
         let a = CscMatrix::new_from_triplets(rows.b.len(), nvar, rows.i, rows.j, rows.v);
-        let cones = [ZeroConeT(n_eq), NonnegativeConeT(n_ineq)];
         let settings = DefaultSettingsBuilder::default().verbose(false).build().expect("valid clarabel settings");
-        let mut solver = DefaultSolver::new(&p, &q, &a, &rows.b, &cones, settings).map_err(|_| QpError::Solver(SolverStatus::NumericalError))?;
+        let mut solver = DefaultSolver::new(&p, &q, &a, &rows.b, cones, settings).map_err(|_| QpError::Solver(SolverStatus::NumericalError))?;
         solver.solve();
         let status = solver.solution.status;
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
             return Err(QpError::Solver(status));
         }
-        let z = &solver.solution.x;
-        let mut states = vec![self.x0.clone()];
-        states.extend((1..=t_len).map(|t| DVector::from_iterator(n, (0..n).map(|k| z[xi(t, k)]))));
-        let controls: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
-        let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
-        let cost = control_cost(&controls, &self.control_weights);
-        Ok(QpSolution { states, controls, cost, slack })
+        Ok(solver.solution.x.clone())
     }
 }
 
@@ -277,6 +351,41 @@ mod tests {
         q.trust_region = Some((vec![DVector::zeros(1); 4], DVector::from_element(1, 0.05)));
         let sol = q.solve().unwrap();
         assert!(sol.controls.iter().all(|u| u[0].abs() <= 0.05 + 1e-7));
+    }
+
+    #[test]
+    fn the_condensed_formulation_solves_the_same_problem() {
+        // Dense, time-varying dynamics (3 states, 2 controls), a goal row, a half-space and
+        // a trust region, with one row that cannot be met: both formulations agree on
+        // controls, states, cost and slack.
+        let t_len = 6;
+        let f = |t: usize, i: usize, j: usize| ((t * 7 + i * 3 + j * 5) % 11) as f64 / 11.0 - 0.45;
+        let a: Vec<DMatrix<f64>> = (0..t_len).map(|t| DMatrix::identity(3, 3) + DMatrix::from_fn(3, 3, |i, j| 0.2 * f(t, i, j))).collect();
+        let b: Vec<DMatrix<f64>> = (0..t_len).map(|t| DMatrix::from_fn(3, 2, |i, j| f(t + 1, i, j))).collect();
+        let c: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_fn(3, |i, _| 0.1 * f(t + 2, i, 0))).collect();
+        let row = |step: usize, a: [f64; 3], b: f64| StepConstraint { step, a: DVector::from_row_slice(&a), b, kind: RowKind::Goal };
+        let q = TrajectoryQp {
+            x0: DVector::from_row_slice(&[0.3, -0.2, 0.1]),
+            dynamics: LinearDynamics { a, b, c },
+            control_min: DVector::from_element(2, -1.0),
+            control_max: DVector::from_element(2, 1.0),
+            control_weights: DVector::from_row_slice(&[1.0, 2.0]),
+            rows: vec![row(6, [-1.0, 0.0, 0.0], -1.5), row(3, [0.0, 1.0, 1.0], -0.4), row(1, [1.0, 0.0, 0.0], -50.0)],
+            trust_region: Some((vec![DVector::zeros(2); t_len], DVector::from_element(2, 0.8))),
+            violation_weight: 1e3,
+        };
+        let (sparse, dense) = (q.solve().unwrap(), q.solve_condensed().unwrap());
+        for (u, v) in sparse.controls.iter().zip(&dense.controls) {
+            assert!((u - v).amax() < 1e-5, "{u} against {v}");
+        }
+        for (x, y) in sparse.states.iter().zip(&dense.states) {
+            assert!((x - y).amax() < 1e-5, "{x} against {y}");
+        }
+        assert!((sparse.cost - dense.cost).abs() < 1e-5);
+        assert!(dense.slack[2] > 1.0, "the unreachable row keeps its slack: {:?}", dense.slack);
+        for (s, d) in sparse.slack.iter().zip(&dense.slack) {
+            assert!((s - d).abs() < 1e-5);
+        }
     }
 
     #[test]

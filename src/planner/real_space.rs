@@ -9,6 +9,7 @@
 //! start from the previous one, which is why the loop's later iterations are cheap.
 
 use super::qp::{control_cost, LinearDynamics, QpSolution, RowKind, StepConstraint, TrajectoryQp};
+use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::model::NominalModel;
 use crate::obstacle::Ellipsoid;
@@ -199,7 +200,7 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         let horizon = self.guess.len();
         let (umin, umax) = self.control_bounds.clone();
         let range = &umax - &umin;
-        let mut radius = &range * self.settings.trust_fraction;
+        let mut region = TrustRegion::new(range.clone(), self.settings.trust_fraction, self.settings.tolerance);
         let rho = self.settings.violation_weight;
         let fixed = self.fixed_rows(horizon, safety);
 
@@ -213,41 +214,22 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
             rows.extend(self.separation_rows(&states));
             let merit = control_cost(&controls, &self.control_weights) + rho * Self::violation(&rows, &states);
 
-            let (solution, solves) = self.solve_lazily(&states, &controls, &rows, &radius)?;
+            let (solution, solves) = self.solve_lazily(&states, &controls, &rows, &region.radius)?;
             qp_solves += solves;
             let predicted = merit - solution.objective(rho);
             let new_states = self.model.rollout(&self.x0, &solution.controls);
             let new_merit = control_cost(&solution.controls, &self.control_weights) + rho * Self::violation(&rows, &new_states);
-            let actual = merit - new_merit;
-            // Largest move of each control coordinate over the horizon.
-            let moved = solution.controls.iter().zip(&controls).fold(DVector::zeros(range.len()), |m: DVector<f64>, (a, b)| {
-                m.zip_map(&(a - b), |m, d| m.max(d.abs()))
-            });
-            let step = moved.component_div(&range).amax();
-
-            // Trust-region ratio test: accept a step that achieves a fair share of the
-            // decrease the linear model promised. Stop once the model promises almost
-            // nothing more: near the optimum the active goal row makes every full step
-            // overshoot by a second-order amount, and chasing it costs QP solves for
-            // digits no plan needs.
-            let converged = predicted <= self.settings.tolerance * (1.0 + merit.abs());
-            if actual >= 0.1 * predicted || converged {
-                controls = solution.controls;
-                states = new_states;
-                if actual >= 0.75 * predicted {
-                    radius = (&radius * 2.0).zip_map(&range, |r, full| r.min(full));
+            let moved = largest_move(&solution.controls, &controls);
+            match region.judge(merit, predicted, merit - new_merit, &moved) {
+                Verdict::Accept { done } => {
+                    controls = solution.controls;
+                    states = new_states;
+                    if done {
+                        break;
+                    }
                 }
-                if converged || step < self.settings.tolerance {
-                    break;
-                }
-            } else {
-                // Halve the step actually taken, not the radius: when the trust region was
-                // not what limited the step, halving the radius alone would solve the same
-                // QP again.
-                radius = radius.zip_zip_map(&moved, &range, |r, m, full| 0.5 * r.min(m).max(full * self.settings.tolerance));
-                if radius.component_div(&range).amax() < self.settings.tolerance {
-                    break;
-                }
+                Verdict::Reject { done: true } => break,
+                Verdict::Reject { done: false } => {}
             }
         }
 
@@ -282,6 +264,10 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         self.guess = controls.clone();
         let positions = states.iter().map(|x| self.position(x)).collect();
         let cost = control_cost(&controls, &self.control_weights);
-        Ok(Candidate { controls, states, positions, cost, qp_solves })
+        Ok(Candidate { controls, states, positions, planned_states: None, cost, qp_solves })
+    }
+
+    fn restart_from(&mut self, controls: &[DVector<f64>]) {
+        self.guess = controls.to_vec();
     }
 }

@@ -32,7 +32,7 @@ struct LatentArgs {
     trials: usize,
     /// Safety-constraint encodings to compare (default: both, side by side).
     #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
-    safety_encoding: Vec<laplass::planner::latent::SafetyEncoding>,
+    constraint_encoding: Vec<laplass::planner::latent::ConstraintEncoding>,
     /// Independent Monte Carlo rollouts per plan (0: no check).
     #[arg(long, default_value_t = 20_000)]
     mc_samples: usize,
@@ -60,6 +60,9 @@ struct DubinsArgs {
     safety_direction: Vec<SafetyDirection>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Stop at the paper's loop's first safe plan (the mission's `planner.refine: false`).
+    #[arg(long)]
+    no_refine: bool,
     /// Print the full report (summaries and every trial) as JSON.
     #[arg(long)]
     json: bool,
@@ -74,12 +77,12 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn latent(a: LatentArgs) -> anyhow::Result<()> {
-    use laplass::planner::latent::SafetyEncoding;
+    use laplass::planner::latent::ConstraintEncoding;
     let mission = mission::load(&a.mission)?;
     if !matches!(mission.model, laplass::mission::ModelSpec::Learned(_)) {
         anyhow::bail!("{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`", a.mission.display(), mission.model.kind());
     }
-    let encodings = if a.safety_encoding.is_empty() { vec![SafetyEncoding::DecoderJacobian, SafetyEncoding::BoundingBox] } else { a.safety_encoding.clone() };
+    let encodings = if a.constraint_encoding.is_empty() { vec![ConstraintEncoding::DecoderJacobian, ConstraintEncoding::BoundingBox] } else { a.constraint_encoding.clone() };
     let bar = indicatif::ProgressBar::new((a.trials * encodings.len()) as u64);
     bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
     let report = laplass::bench::latent::latent(&mission, a.trials, &encodings, a.seed, a.mc_samples, |done, _| bar.set_position(done as u64))?;
@@ -105,19 +108,21 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
         ("plan time, end to end [ms]", Box::new(|s| spread(s.plan_ms, 1))),
         ("  encode [ms]", Box::new(|s| spread(s.encode_ms, 1))),
+        ("  linearise [ms]", Box::new(|s| spread(s.linearise_ms, 1))),
         ("  QP [ms]", Box::new(|s| spread(s.qp_ms, 1))),
-        ("  decode [ms]", Box::new(|s| spread(s.decode_ms, 1))),
+        ("  rollouts [ms]", Box::new(|s| spread(s.rollout_ms, 1))),
         ("  sampling [ms]", Box::new(|s| spread(s.sample_ms, 1))),
         ("  flow-tube fit [ms]", Box::new(|s| spread(s.fit_ms, 1))),
         ("  risk [ms]", Box::new(|s| spread(s.risk_ms, 1))),
         ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("QP solves", Box::new(|s| spread(s.qp_solves, 0))),
         ("validator risk", Box::new(|s| spread(s.risk, 4))),
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
         ("final gap, latent plan to model [m]", Box::new(|s| spread(s.final_position_gap, 3))),
     ];
     print!("{:<38}", "");
     for s in &report.summaries {
-        print!("{:>20}", serde_json::to_value(s.safety_encoding)?.as_str().unwrap_or("?"));
+        print!("{:>20}", serde_json::to_value(s.constraint_encoding)?.as_str().unwrap_or("?"));
     }
     println!();
     for (name, f) in rows {
@@ -127,7 +132,7 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
         }
         println!();
     }
-    let mut reasons: Vec<(String, &str)> = report.trials.iter().filter_map(|t| t.reason.as_deref().map(|r| (format!("{:?}", t.safety_encoding), r))).collect();
+    let mut reasons: Vec<(String, &str)> = report.trials.iter().filter_map(|t| t.reason.as_deref().map(|r| (format!("{:?}", t.constraint_encoding), r))).collect();
     reasons.dedup();
     for (e, r) in reasons.iter().take(6) {
         println!("not safe ({e}): {r}");
@@ -136,9 +141,12 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
 }
 
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
-    let mission = mission::load(&a.mission)?;
+    let mut mission = mission::load(&a.mission)?;
     if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
         anyhow::bail!("{}: `bench dubins` repeats Dubins missions (`model.kind: dubins`); for a learned one use `bench latent`", a.mission.display());
+    }
+    if a.no_refine {
+        mission.planner.refine = false;
     }
     let risks = if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
     let methods: Vec<(RiskEstimate, RiskMethod)> = risks
@@ -189,6 +197,11 @@ fn print_table(r: &BenchReport) {
         r.mc_samples,
         r.threads
     );
+    println!("the mission's planner settings are `{}`; the paper's are `exact` (or `ltz`) without refinement", r.mission_method);
+    match r.refine_iterations {
+        0 => println!("refinement off: each plan is the paper's loop's first safe candidate"),
+        n => println!("refinement on: up to {n} candidates after the loop's safe plan, safety offsets scaled towards delta"),
+    }
     println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
     println!(" `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
  `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
@@ -197,15 +210,21 @@ fn print_table(r: &BenchReport) {
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
         ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 1))),
+        ("  of which refinement [ms]", Box::new(|s| spread(s.refine_ms, 1))),
         ("iterations", Box::new(|s| spread(s.iterations, 0))),
+        ("QP solves", Box::new(|s| spread(s.qp_solves, 0))),
+        ("refinement candidates", Box::new(|s| spread(s.refine_iterations, 0))),
         ("first guesses tried", Box::new(|s| spread(s.starts, 0))),
         ("QP solves (last start)", Box::new(|s| spread(s.qp_solves, 0))),
         ("validator risk", Box::new(|s| spread(s.risk, 4))),
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
         ("Monte Carlo risk, max", Box::new(|s| s.mc_risk_max.map_or("-".into(), |v| format!("{v:.4}")))),
         ("cost", Box::new(|s| spread(s.cost, 3))),
+        ("cost without obstacles (floor)", Box::new(|s| spread(s.floor_cost, 3))),
+        ("MC-tuned margin reference cost", Box::new(|s| spread(s.reference_cost, 3))),
         ("cost / cost without obstacles", Box::new(|s| spread(s.cost_over_floor, 3))),
         ("cost / first candidate's cost", Box::new(|s| spread(s.cost_over_first, 3))),
+        ("cost / loop's cost (unrefined)", Box::new(|s| spread(s.cost_over_unrefined, 3))),
         ("cost / MC-tuned margin reference", Box::new(|s| spread(s.cost_over_reference, 3))),
         ("reference margin", Box::new(|s| spread(s.reference_margin, 3))),
     ];

@@ -33,9 +33,9 @@ pub struct PlanArgs {
     #[arg(long, value_enum)]
     safety_direction: Option<laplass::validator::SafetyDirection>,
     /// Learned missions: how safety constraints enter the latent space (default: the
-    /// mission's `planner.safety_encoding`).
+    /// mission's `planner.constraint_encoding`).
     #[arg(long, value_enum)]
-    safety_encoding: Option<laplass::planner::latent::SafetyEncoding>,
+    constraint_encoding: Option<laplass::planner::latent::ConstraintEncoding>,
     /// Learned missions: open-loop flights of the plan in the quadrotor physics, with
     /// process noise (0: none).
     #[arg(long, default_value_t = 1000)]
@@ -60,16 +60,16 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     if let Some(d) = args.safety_direction {
         planner.safety_direction = d;
     }
-    if let Some(e) = args.safety_encoding {
-        planner.safety_encoding = e;
+    if let Some(e) = args.constraint_encoding {
+        planner.constraint_encoding = e;
     }
     let (outcome, latent) = planner.plan_with_details(seed).context("assessing the risk of a candidate")?;
-    let mc = outcome.last().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
+    let mc = outcome.plan().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
     let mut report = PlanReport::new(&planner, &outcome, seed, mc);
     if let Some(details) = &latent {
         report.latent = LatentReport::new(&planner, details, &outcome);
         if args.physics_runs > 0 {
-            report.physics = outcome.last().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
+            report.physics = outcome.plan().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
         }
     }
 
@@ -107,12 +107,19 @@ fn print_summary(r: &PlanReport) {
         println!("mc risk     {mc:.4} ± {se:.4} ({} rollouts of the true model, seed {})", r.mc_samples, r.mc_seed);
     }
     if let Some(cost) = r.cost {
-        println!("cost        {cost:.4}");
+        let floor = r.floor_cost.map_or(String::new(), |f| format!(" (without obstacles: {f:.4})"));
+        println!("cost        {cost:.4}{floor}");
     }
     println!("iterations  {} ({} QP solves; first guesses tried: {})", r.iterations, r.qp_solves, r.starts);
+    if let Some(f) = &r.refinement {
+        println!(
+            "refinement  {} candidates; safety offsets scaled by {:.3} (loop's plan: cost {:.4}, risk {:.4})",
+            r.refine_iterations, f.scale, f.unrefined_cost, f.unrefined_risk
+        );
+    }
     println!(
-        "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1})",
-        r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk
+        "plan time   {:.1} ms (generate {:.1}, sample {:.1}, fit {:.1}, risk {:.1}; refinement {:.1} of it all)",
+        r.plan_ms, r.timings_ms.generate, r.timings_ms.sample, r.timings_ms.fit, r.timings_ms.risk, r.timings_ms.refine
     );
     if let Some(g) = r.goal_reached {
         println!("goal        {}", if g { "reached by the nominal path" } else { "NOT reached by the nominal path" });
@@ -121,18 +128,16 @@ fn print_summary(r: &PlanReport) {
         println!("clearance   obstacle {k}: {c:.4}");
     }
     if let Some(l) = &r.latent {
+        let t = &l.timings_ms;
         println!(
-            "latent      encode {:.1} ms, QP {:.1} ms, decode {:.1} ms; trim {:.0} rpm; {} rotor speeds clamped to bounds.control",
-            l.timings_ms.encode, l.timings_ms.qp, l.timings_ms.decode, l.trim_rpm, l.clamped_rotor_speeds
+            "latent      encode {:.1} ms, linearise {:.1} ms, QP {:.1} ms, rollouts {:.1} ms; trim {:.0} rpm; {} rotor speeds clamped to bounds.control",
+            t.encode, t.linearise, t.qp, t.rollout, l.trim_rpm, l.clamped_rotor_speeds
         );
         let max = l.position_gap.iter().copied().fold(0.0, f64::max);
         let last = l.position_gap.last().copied().unwrap_or(f64::NAN);
-        println!(
-            "model gap   the model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m); goal {} by the model's rollout",
-            if l.model_goal_reached { "reached" } else { "NOT reached" }
-        );
+        println!("model gap   the learned model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
         let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
-        println!("            (the first latent plan, the paper's constant map uncorrected, landed up to {first:.3} m from the model's rollout)");
+        println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its rotor speeds)");
     }
     if let Some(p) = &r.physics {
         let last = p.gap_to_reference.last().copied().unwrap_or(f64::NAN);
