@@ -1,7 +1,10 @@
 # The Blackbird quadrotor (the paper's case study) with the learned model of the clover
 # flight, planned in the model's latent space: from a state the vehicle flew in the clover
 # flight (row 1050 of its groundTruthPoses.csv: 1.7 m/s north-east, banked, yawing) to a
-# goal box about 3 m north, past an ellipsoidal obstacle on the direct path, in 3 s.
+# goal box about 3 m north, in 3 s, past an ellipsoidal pillar on the path the plan takes
+# without it (`laplass plan` prints that plan's cost as "without obstacles"; the model
+# carries the vehicle north-east first, as the clover flight did, so that path is not the
+# straight line).
 # Positions are NED in metres: x north, y east, z DOWN (z = -1.5 is 1.5 m above the origin).
 # State (the model's full layout): x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r.
 # Rotor-speed limits: per rotor, the range of the 100 ms mean rotor speeds the model was
@@ -20,11 +23,13 @@ goal:
 horizon: 30
 risk_bound: 0.05
 obstacles:
-  - {name: pillar, center: [0.9, -1.0, -1.5], semi_axes: [0.3, 0.3, 0.8]}
+  - {name: pillar, center: [1.0, -0.25, -1.55], semi_axes: [0.25, 0.25, 0.8]}
 bounds:
   state:
     min: [-4.0, -3.5, -2.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
     max: [4.0, 3.0, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
   control: {min: [8400, 9000, 8900, 9100], max: [12900, 15100, 13500, 14900]}
 cost: {control_weights: [1.0, 1.0, 1.0, 1.0]}
-planner: {samples: 10000, beta0: 4.6, max_iterations: 20}
+# Refinement is off: its extra validations would not fit the 2 s a plan may take; the
+# screening pass judges the clearly unsafe candidates from 2000 of the 10^4 samples.
+planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}

@@ -39,9 +39,15 @@ fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
     // 3 * 10^4 independent rollouts: a standard error of about 1e-3 at delta 0.05.
     m.planner.mc_samples = 30_000;
     let planner = MissionPlanner::new(&m).unwrap();
+    // Every obstacle lies on the path the planner takes without obstacles.
+    let free = planner.plan_without_obstacles().unwrap();
+    for (k, o) in planner.obstacles().iter().enumerate() {
+        assert!(free.positions.iter().any(|p| o.contains(p)), "{name}: obstacle {k} is not on the plan without obstacles");
+    }
     let (outcome, details) = planner.plan_with_details(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Safe, "{name}: {:?}", outcome.reason);
-    let last = outcome.last().unwrap();
+    assert!(outcome.iterations.len() > 1, "{name}: the obstacles must make the loop add safety constraints");
+    let last = outcome.plan().unwrap();
     let mc = planner.monte_carlo(&last.candidate.controls, 0);
     assert!(
         mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
@@ -65,11 +71,16 @@ fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
     assert_eq!(report.goal_reached, Some(true), "{name}: the decoded nominal path misses the goal");
     assert_eq!(report.states.len(), m.horizon + 1);
     assert_eq!(report.states[0].len(), 13);
-    // The latent report: one gap per step, and the start itself has none.
+    // The latent report: one gap per step, and the start itself has none. Sequential
+    // convexification ends where the latent plan and the learned model's rollout agree;
+    // the paper's constant map, the first guess, lands metres away.
     let latent = LatentReport::new(&planner, details.as_ref().unwrap(), &outcome).unwrap();
     assert_eq!(latent.position_gap.len(), m.horizon + 1);
     assert!(latent.position_gap[0] < 1e-9);
-    assert!(latent.position_gap.iter().all(|g| g.is_finite()));
+    let gap = latent.position_gap.iter().copied().fold(0.0, f64::max);
+    assert!(gap < 0.05, "{name}: the latent plan lands up to {gap} m from the model's rollout");
+    let first = latent.constant_map_gap.iter().copied().fold(0.0, f64::max);
+    assert!(first > 10.0 * gap, "{name}: constant map gap {first} against {gap}");
 }
 
 #[test]
@@ -83,10 +94,42 @@ fn avoid2_gives_a_safe_plan() {
 }
 
 #[test]
+fn refinement_restarts_the_latent_generator_and_keeps_the_plan_safe() {
+    if !model_present() {
+        return;
+    }
+    let m = variant("avoid.yaml", "refine: false", "refine: true").unwrap();
+    let planner = MissionPlanner::new(&m).unwrap();
+    let outcome = planner.plan(0).unwrap();
+    assert_eq!(outcome.status, PlanStatus::Safe, "{:?}", outcome.reason);
+    let refinement = outcome.refinement.as_ref().expect("refinement ran");
+    assert!(refinement.trials.iter().all(|t| t.safe == t.risk.is_some_and(|r| r <= m.risk_bound)));
+    assert!(outcome.plan().unwrap().risk.total <= m.risk_bound);
+}
+
+#[test]
+fn the_papers_bounding_box_encoding_is_reported_not_safe_on_avoid() {
+    // Measured, not tuned away: the latent goal box (velocity and attitude held at the
+    // start's, as the vertices must fix them) is out of the model's reach, so the plan is
+    // refused with the reason instead of being returned with the goal ignored.
+    if !model_present() {
+        return;
+    }
+    let m = mission::load(&root().join("missions/avoid.yaml")).unwrap();
+    let mut planner = MissionPlanner::new(&m).unwrap();
+    planner.constraint_encoding = laplass::planner::latent::ConstraintEncoding::BoundingBox;
+    let outcome = planner.plan(0).unwrap();
+    assert_ne!(outcome.status, PlanStatus::Safe);
+    assert!(outcome.reason.as_deref().is_some_and(|r| r.contains("goal")), "{:?}", outcome.reason);
+}
+
+#[test]
 fn a_missing_model_directory_is_named() {
     let err = variant("avoid.yaml", "path: ../models/blackbird-full", "path: ../models/no-such-model").unwrap_err().to_string();
     assert!(err.contains("model.path") && err.contains("no such model directory") && err.contains("no-such-model"), "{err}");
-    assert!(err.contains(":12:"), "the line of model.path: {err}");
+    let text = std::fs::read_to_string(root().join("missions/avoid.yaml")).unwrap();
+    let line = 1 + text.lines().position(|l| l.contains("path: ../models/blackbird-full")).unwrap();
+    assert!(err.contains(&format!(":{line}:")), "the line of model.path, {line}: {err}");
 }
 
 #[test]

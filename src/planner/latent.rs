@@ -679,9 +679,6 @@ impl CandidateGenerator for LatentPlanner<'_> {
             let mut next = self.rollout(solution.controls.clone());
             let finished = loop {
                 let actual = merit - self.merit(&next, &position_rows, &latent_rows);
-                if std::env::var_os("LAPLASS_DEBUG_SCP").is_some() {
-                    eprintln!("scp alpha {alpha} merit {merit:.4} predicted {predicted:.4} actual {actual:.4} radius {:.3} moved {:.3} cost {:.3}", region.radius.amax(), moved.amax(), solution.cost);
-                }
                 match region.judge(merit, alpha * predicted, actual, &(&moved * alpha)) {
                     Verdict::Accept { done } => {
                         let planned: Vec<DVector<f64>> = roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b - a) * alpha).collect();

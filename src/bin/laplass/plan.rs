@@ -135,7 +135,9 @@ fn print_summary(r: &PlanReport) {
         );
         let max = l.position_gap.iter().copied().fold(0.0, f64::max);
         let last = l.position_gap.last().copied().unwrap_or(f64::NAN);
-        println!("model gap   the learned model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
+        if !l.position_gap.is_empty() {
+            println!("model gap   the learned model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
+        }
         let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
         println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its rotor speeds)");
     }
