@@ -2,7 +2,7 @@
 # flight, planned in the model's latent space: from a state the vehicle flew in the clover
 # flight (row 1050 of its groundTruthPoses.csv: 1.7 m/s north-east, banked, yawing) to a
 # goal box about 3 m north, in 3 s, past two ellipsoidal pillars, both on the path the plan
-# takes without them (at about 0.3 s and 1.2 s along it; the model carries the vehicle
+# takes without them (at about 0.45 s and 2 s along it; the model carries the vehicle
 # north-east first, as the clover flight did, so that path is not the straight line).
 # The same start and goal as missions/avoid.yaml.
 # Positions are NED in metres: x north, y east, z DOWN (z = -1.5 is 1.5 m above the origin).
@@ -23,8 +23,8 @@ goal:
 horizon: 30
 risk_bound: 0.05
 obstacles:
-  - {name: first, center: [0.45, -0.15, -1.55], semi_axes: [0.2, 0.2, 0.8]}
-  - {name: second, center: [1.7, 0.3, -1.55], semi_axes: [0.2, 0.2, 0.8]}
+  - {name: first, center: [1.0, -0.25, -1.55], semi_axes: [0.2, 0.2, 0.8]}
+  - {name: second, center: [1.2, 1.35, -1.55], semi_axes: [0.2, 0.2, 0.8]}
 bounds:
   state:
     min: [-4.0, -3.5, -2.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]

@@ -89,9 +89,13 @@ const SAFETY_MARGIN: f64 = 0.01;
 /// Position bounds with more slack than this [m] at the linearisation point stay out of the
 /// QP until a rollout comes that close.
 const LAZY_MARGIN: f64 = 0.3;
-/// Violation [m] of a safety constraint or a bound by the final rollout that is reported
-/// as infeasible.
-const FEASIBILITY_TOLERANCE: f64 = 1e-3;
+/// Violation [m] of a safety constraint or a bound by the final rollout above which the
+/// candidate is reported infeasible. Sequential convexification stops when the QP promises
+/// little more, which can leave a row missed by millimetres; a safety constraint is the
+/// validator's proxy, offset `sqrt(beta)` tube deviations (decimetres) from the obstacle,
+/// and the validator tests the candidate anyway, so a centimetre is no reason to give up.
+/// The goal is checked exactly (its rows are tightened instead).
+const FEASIBILITY_TOLERANCE: f64 = 0.02;
 
 /// An axis-aligned box in the latent space.
 #[derive(Debug, Clone, PartialEq)]
