@@ -124,6 +124,11 @@ struct ReplayArgs {
     /// failing its pre-arm checks does.
     #[arg(long, value_name = "REASON")]
     deny_arming: Option<String>,
+    /// Neither take SET_ACTUATOR_CONTROL_TARGET (rotor-speed feed-forward, controls 0-3 =
+    /// rpm / 21000) nor advertise it in AUTOPILOT_VERSION, as PX4 and ArduPilot; by default
+    /// both.
+    #[arg(long)]
+    no_actuator_target: bool,
     /// With --sim: start at rest, level, at this NED position (metres, N,E,D) instead of the
     /// logged one; only the log's heading is kept.
     #[arg(long, value_name = "N,E,D", value_delimiter = ',', allow_negative_numbers = true, requires = "sim")]
@@ -300,6 +305,7 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         system_id: args.system_id,
         component_id: args.component_id,
         deny_arming: args.deny_arming.clone(),
+        actuator_targets: !args.no_actuator_target,
         cut,
         mavlink_version: args.mavlink,
     };

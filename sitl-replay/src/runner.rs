@@ -106,6 +106,8 @@ pub struct RunConfig {
     pub duration_s: Option<f64>,
     /// Refuse arming with this reason (`--deny-arming`).
     pub deny_arming: Option<String>,
+    /// Take SET_ACTUATOR_CONTROL_TARGET and advertise it (false: `--no-actuator-target`).
+    pub actuator_targets: bool,
     /// Cut the link completely for a while once the vehicle first enters offboard.
     pub cut: Option<LinkCut>,
     /// MAVLink version of the frames sent (1 or 2).
@@ -326,6 +328,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         mode: mode0,
         t0_us: 0,
         deny_arming: cfg.deny_arming.clone(),
+        actuator_targets: cfg.actuator_targets,
     });
     let mut cut = cfg.cut;
     let mut tracker = Tracker {

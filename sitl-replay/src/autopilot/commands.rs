@@ -231,8 +231,10 @@ impl Autopilot {
         let px4 = (1u32 << 24) | (15 << 16) | 255; // 1.15.0, release
         let mut custom = [0u8; 8];
         custom[..8].copy_from_slice(b"sitlrepl");
+        let actuator = if self.cfg.actuator_targets { super::offboard::CAPABILITY_SET_ACTUATOR_TARGET } else { C::empty() };
         MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-            capabilities: C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+            capabilities: actuator
+                | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
                 | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | C::MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE

@@ -129,6 +129,9 @@ pub struct AutopilotConfig {
     pub streams: BTreeSet<u32>,
     /// Top rotor speed [rpm], the scale of SET_ACTUATOR_CONTROL_TARGET.
     pub rpm_max: f64,
+    /// Take SET_ACTUATOR_CONTROL_TARGET and say so in AUTOPILOT_VERSION
+    /// ([`offboard::CAPABILITY_SET_ACTUATOR_TARGET`]); false: neither, as most autopilots.
+    pub actuator_targets: bool,
     /// Home (where the run starts) [m, NED].
     pub home: Vector3<f64>,
     /// Armed and mode at start.
@@ -465,6 +468,10 @@ impl Autopilot {
                 Ok(t) => self.stream.push(now_us, "SET_ATTITUDE_TARGET", Setpoint::Attitude(t)),
                 Err(e) => self.reject_setpoint(now_us, "SET_ATTITUDE_TARGET", &e, &mut out),
             },
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) if !self.cfg.actuator_targets => {
+                let e = offboard::Rejected::Mask("actuator targets are not taken by this vehicle (see AUTOPILOT_VERSION)".into());
+                self.reject_setpoint(now_us, "SET_ACTUATOR_CONTROL_TARGET", &e, &mut out);
+            }
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(m) => match offboard::rotor_feed_forward(&m.controls, self.cfg.rpm_max) {
                 Ok(ff) => self.stream.push_rotor_ff(now_us, ff),
                 Err(e) => self.reject_setpoint(now_us, "SET_ACTUATOR_CONTROL_TARGET", &e, &mut out),

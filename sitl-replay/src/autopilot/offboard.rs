@@ -1,18 +1,31 @@
 //! Offboard setpoints, as PX4 takes them: SET_POSITION_TARGET_LOCAL_NED and
 //! SET_ATTITUDE_TARGET become [`Setpoint`]s for the simulator's controller, and
-//! SET_ACTUATOR_CONTROL_TARGET is a rotor-speed feed-forward on top of a position target.
+//! SET_ACTUATOR_CONTROL_TARGET is a rotor-speed feed-forward on top of a position target:
+//! controls 0-3 are the rotors' speeds as a share 0..1 of the top speed `rpm_max` (the
+//! simulated Blackbird's 21000 rpm), the normalised throttle MAVLink gives single-direction
+//! motors. The vehicle says it takes them with [`CAPABILITY_SET_ACTUATOR_TARGET`] in
+//! AUTOPILOT_VERSION (sitl-replay `--no-actuator-target` clears it and ignores them).
 //! [`SetpointStream`] keeps the arrival times, which decide whether offboard may be entered
 //! (the stream must run above 2 Hz) and when it counts as lost, and give the summary's rate
 //! and jitter statistics.
 
 use crate::quadrotor::{AttitudeTarget, PositionTarget, Setpoint};
 use mavlink::dialects::ardupilotmega::{
-    AttitudeTargetTypemask, MavFrame, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, MavFrame, MavProtocolCapability, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+
+/// The AUTOPILOT_VERSION capability bit that says the autopilot takes
+/// SET_ACTUATOR_CONTROL_TARGET: bit 1024, `MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET` in
+/// MAVLink until 2022, when it was marked reserved (mavlink/mavlink#1784: neither PX4 nor
+/// ArduPilot set it), so the mavlink crate calls it `RESERVED3`. No other capability bit or
+/// standard message says whether a vehicle takes actuator targets; this one is what the bit
+/// meant, and a real autopilot leaves it clear, so a ground station that checks it sends
+/// them only to a vehicle that asks for them on purpose (this one).
+pub const CAPABILITY_SET_ACTUATOR_TARGET: MavProtocolCapability = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_RESERVED3;
 
 /// The stream must run faster than this for offboard to be entered [Hz] (PX4).
 pub const MIN_RATE_HZ: f64 = 2.0;
@@ -195,12 +208,15 @@ impl SetpointStream {
         self.latest.as_ref().map(|l| now_us.saturating_sub(l.t_us))
     }
 
-    /// The last setpoint, with the rotor feed-forward attached when it is at most `max_age_us`
-    /// old and the setpoint is a position target.
+    /// The last setpoint, with the rotor feed-forward attached when the setpoint is a position
+    /// target, the feed-forward is at most `max_age_us` old and it came with that target (a
+    /// ground station sends it right after its position target, so it arrived no earlier):
+    /// a stream that goes on with positions only (a hold after the plan) drops it.
     pub fn current(&self, now_us: u64, max_age_us: u64) -> Option<Setpoint> {
-        let mut sp = self.latest.as_ref()?.setpoint.clone();
+        let latest = self.latest.as_ref()?;
+        let mut sp = latest.setpoint.clone();
         if let (Setpoint::Position(p), Some((t, ff))) = (&mut sp, self.rotor_ff) {
-            if now_us.saturating_sub(t) <= max_age_us {
+            if now_us.saturating_sub(t) <= max_age_us && t >= latest.t_us {
                 p.rotor_ff = Some(ff);
             }
         }
@@ -267,6 +283,23 @@ mod tests {
         assert!(attitude_target(&SET_ATTITUDE_TARGET_DATA { thrust: 1.5, ..a }, UnitQuaternion::identity()).is_err());
         assert!(rotor_feed_forward(&[0.5, 0.5, 0.5, 2.0, 0.0, 0.0, 0.0, 0.0], 20_000.0).is_err());
         assert_eq!(rotor_feed_forward(&[0.5; 8], 20_000.0).unwrap(), Vector4::repeat(10_000.0));
+    }
+
+    #[test]
+    fn rotor_feed_forward_goes_with_its_position_target() {
+        let sp = Setpoint::Position(PositionTarget::hold(Vector3::zeros(), 0.0));
+        let ff = |s: &SetpointStream, now| match s.current(now, 500_000) {
+            Some(Setpoint::Position(p)) => p.rotor_ff,
+            o => panic!("{o:?}"),
+        };
+        let mut s = SetpointStream::default();
+        s.push(0, "SET_POSITION_TARGET_LOCAL_NED", sp.clone());
+        s.push_rotor_ff(100, Vector4::repeat(10_000.0));
+        assert_eq!(ff(&s, 1_000), Some(Vector4::repeat(10_000.0)));
+        assert_eq!(ff(&s, 600_200), None, "too old");
+        // The next position target without one: positions only from here.
+        s.push(20_000, "SET_POSITION_TARGET_LOCAL_NED", sp);
+        assert_eq!(ff(&s, 20_100), None);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use super::*;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavResult, PositionTargetTypemask, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    MavCmd, MavFrame, MavProtocolCapability, MavResult, PositionTargetTypemask, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
     PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 
@@ -20,6 +20,7 @@ fn ap() -> Autopilot {
         mode: Mode::Hold,
         t0_us: 0,
         deny_arming: None,
+        actuator_targets: true,
     })
 }
 
@@ -230,4 +231,31 @@ fn arming_denied_with_the_configured_reason() {
     // Disarming stays allowed: it is the safe direction.
     let out = a.handle(MS, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7], 0), &ground());
     assert!(out.iter().any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
+}
+
+#[test]
+fn actuator_targets_are_advertised_and_taken_unless_switched_off() {
+    use mavlink::dialects::ardupilotmega::SET_ACTUATOR_CONTROL_TARGET_DATA;
+    let caps = |a: &mut Autopilot| {
+        let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+        match &out[1] {
+            Action::Send(MavMessage::AUTOPILOT_VERSION(v)) => v.capabilities,
+            o => panic!("{o:?}"),
+        }
+    };
+    let act = MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA { controls: [0.5, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0], target_system: 1, target_component: 1, ..Default::default() });
+    let mut on = ap();
+    assert!(caps(&mut on).contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET));
+    assert!(on.handle(0, &GCS, &act, &air()).is_empty());
+    let st = on.report().setpoints;
+    assert_eq!((st.by_type.get("SET_ACTUATOR_CONTROL_TARGET"), st.rejected), (Some(&1), 0));
+
+    let mut off = Autopilot::new(AutopilotConfig { actuator_targets: false, ..ap().cfg });
+    let c = caps(&mut off);
+    assert!(!c.contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET) && c.contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED));
+    let out = off.handle(0, &GCS, &act, &air());
+    assert!(!out.is_empty() && out.iter().all(|o| matches!(o, Action::Send(MavMessage::STATUSTEXT(_)))), "says once why: {out:?}");
+    assert!(off.handle(MS, &GCS, &act, &air()).is_empty());
+    let st = off.report().setpoints;
+    assert_eq!((st.by_type.get("SET_ACTUATOR_CONTROL_TARGET"), st.rejected), (None, 2));
 }
