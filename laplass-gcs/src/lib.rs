@@ -11,17 +11,19 @@
 //! | [`link`] | our 1 Hz heartbeat, vehicle discovery, link loss after 3 s and recovery |
 //! | [`command`] | COMMAND_LONG / COMMAND_ACK with timeouts, resends (`confirmation` + 1), IN_PROGRESS |
 //! | [`mission`] | mission upload: MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK |
-//! | [`setpoint`] | the plan as a smooth reference and the setpoint schedule on a fixed grid |
+//! | [`setpoint`] | the plan as a smooth reference, its rotor speeds, and the setpoint stream on a fixed grid (positions; rotor speeds as SET_ACTUATOR_CONTROL_TARGET where the vehicle takes them) |
 //! | [`telemetry`] | position, attitude, rotor speeds; SET_MESSAGE_INTERVAL rates; STATUSTEXT |
 //! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D now, latent later) |
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: mavlink's async connection, signing, the tlog |
+//! | [`keys`] | the abort key at the terminal in flight (non-canonical mode, restored on drop) |
 //! | [`session`] | the event loop and the mission flow over a connection |
 //! | [`sim`] | `--sim`: starting the `sitl-replay` vehicle on loopback |
 
 pub mod command;
 pub mod connection;
+pub mod keys;
 pub mod link;
 pub mod mission;
 pub mod monitor;

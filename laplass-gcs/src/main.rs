@@ -59,6 +59,11 @@ struct Cli {
     /// Seconds to listen for the vehicle before giving up.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     wait: f64,
+    /// The vehicle's top rotor speed [rpm]: the 1.0 of SET_ACTUATOR_CONTROL_TARGET's rotor
+    /// controls. Planned rotor speeds go out only with it and only to a vehicle whose
+    /// AUTOPILOT_VERSION says it takes them (sitl-replay: 21000, the Blackbird's).
+    #[arg(long, value_name = "RPM")]
+    rotor_rpm_max: Option<f64>,
     /// Seed of the planner's sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -84,6 +89,9 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     // Everything that can be wrong with the input is found before anything connects.
     let mission = laplass::mission::load(&cli.mission)?;
     anyhow::ensure!(cli.rate > 20.0 && cli.rate <= 500.0, "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}", cli.rate);
+    if let Some(r) = cli.rotor_rpm_max {
+        anyhow::ensure!(r > 0.0 && r.is_finite(), "--rotor-rpm-max must be a positive rotor speed in rpm, got {r}");
+    }
     anyhow::ensure!(cli.wait > 0.0 && cli.wait.is_finite(), "--wait must be a positive number of seconds, got {}", cli.wait);
     let key = cli.signing_key.as_deref().map(read_signing_key).transpose()?;
     let tlog = cli.tlog.clone().unwrap_or_else(|| {
@@ -119,6 +127,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             takeoff_height_m: 1.0,
             max_replans: 3,
             address: address.clone(),
+            rotor_rpm_max: cli.rotor_rpm_max,
         };
         Session::new(conn, settings).run(&mission, planner).await
     });

@@ -89,6 +89,11 @@ pub struct FlightPlan {
     pub dt: f64,
     /// The flow tube at the knots (x-y).
     pub tube: Vec<TubeStep>,
+    /// Planned rotor speeds at the knots [rpm], one row per knot in the vehicle's rotor order
+    /// (as its ESC_STATUS reports them), from a planner whose model has them (the latent
+    /// quadrotor planner); None for the 2-D planner. Streamed as SET_ACTUATOR_CONTROL_TARGET
+    /// where the vehicle accepts it (see [`crate::setpoint::Stream`]).
+    pub rotor_rpm: Option<Vec<[f64; 4]>>,
     pub summary: PlanSummary,
 }
 
@@ -175,7 +180,7 @@ impl Planner for RealSpace2d {
             plan_ms: report.plan_ms,
             start: [x, y],
         };
-        Ok(FlightPlan { knots, dt, tube, summary })
+        Ok(FlightPlan { knots, dt, tube, rotor_rpm: None, summary })
     }
 }
 

@@ -147,6 +147,10 @@ pub struct Report {
     pub final_position: Option<[f64; 3]>,
     /// The setpoint stream as sent (the vehicle's own summary has it as received).
     pub setpoints: Option<StreamStats>,
+    /// SET_ACTUATOR_CONTROL_TARGETs sent (the planned rotor speeds, with the positions).
+    pub actuator_setpoints: usize,
+    /// What became of the plans' rotor speeds (None: no plan had any).
+    pub rotor_speeds: Option<String>,
     pub link_events: Vec<LinkEvent>,
     pub commands: Vec<CommandRecord>,
     pub mission_upload: Option<String>,
@@ -197,6 +201,9 @@ impl Report {
                 "setpoints   {} sent at {:.1} Hz (period {:.1} ms, jitter {:.2} ms std, {:.2} ms max)",
                 st.count, st.rate_hz, st.period_ms, st.jitter_std_ms, st.jitter_max_ms
             ));
+        }
+        if let Some(r) = &self.rotor_speeds {
+            line(format!("rotors      planned speeds {r}; {} SET_ACTUATOR_CONTROL_TARGET sent", self.actuator_setpoints));
         }
         for e in &self.link_events {
             line(match e {

@@ -2,15 +2,20 @@
 //! setpoint stream and the link watch going while the protocol state machines
 //! ([`crate::command`], [`crate::mission`], [`crate::link`]) exchange messages, and the steps
 //! of a flight built on it (discover, wait for state, plan, ask, offboard, arm, fly, hold).
+//!
+//! Abort: Ctrl-C anywhere, and in flight a key at the terminal ([`crate::keys`]); either
+//! stops the stream and commands a hold once the vehicle was moved, and leaves it alone
+//! before that.
 
 use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, Step};
 use crate::connection::{Connection, Incoming};
+use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
 use crate::link::{Link, LinkEvent, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
 use crate::monitor::{self, Monitor};
 use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
 use crate::report::{Ending, PlanClock, PlanRecord, Report};
-use crate::setpoint::{self, Reference, RefState, Schedule};
+use crate::setpoint::{self, RotorSchedule, Source, Stream};
 use crate::telemetry::{StatusTexts, VehicleState, INTERVALS};
 use anyhow::Context;
 use laplass::mission::Mission;
@@ -71,20 +76,9 @@ pub struct Settings {
     pub takeoff_height_m: f64,
     pub max_replans: usize,
     pub address: String,
-}
-
-/// What the stream sends.
-#[derive(Debug, Clone)]
-enum Source {
-    Hold([f64; 3]),
-    Plan { reference: Reference, start_us: u64 },
-}
-
-struct Stream {
-    schedule: Schedule,
-    source: Source,
-    /// Send times of the first setpoint after each source change, for latency figures.
-    first_sent_us: Option<u64>,
+    /// The vehicle's top rotor speed [rpm]: the 1.0 of SET_ACTUATOR_CONTROL_TARGET's controls
+    /// (`--rotor-rpm-max`). Without it planned rotor speeds are not sent.
+    pub rotor_rpm_max: Option<f64>,
 }
 
 /// Why a step stopped the flow.
@@ -116,11 +110,21 @@ pub struct Session {
     upload: Option<MissionUpload>,
     stream: Option<Stream>,
     all_setpoints: Vec<u64>,
+    /// SET_ACTUATOR_CONTROL_TARGETs sent, over every stream.
+    actuator_setpoints: usize,
+    /// The vehicle's AUTOPILOT_VERSION capabilities (None: not heard).
+    capabilities: Option<u64>,
+    /// What became of planned rotor speeds, for the report (None: no plan had any).
+    rotor_note: Option<String>,
     commands: Vec<CommandRecord>,
     /// Something a waiting step may care about happened (an ACK, a mission reply, a loss).
     woke: bool,
     interrupted: Arc<AtomicBool>,
     interrupt: Arc<Notify>,
+    /// The interrupt came from the abort key, not Ctrl-C.
+    by_key: Arc<AtomicBool>,
+    /// The abort key's watch on the terminal, while flying.
+    keys: Option<KeyWatch>,
     fail_on_loss: bool,
     /// Time spent waiting for the operator's answers so far [µs].
     operator_us: u64,
@@ -152,10 +156,15 @@ impl Session {
             upload: None,
             stream: None,
             all_setpoints: Vec::new(),
+            actuator_setpoints: 0,
+            capabilities: None,
+            rotor_note: None,
             commands: Vec::new(),
             woke: false,
             interrupted,
             interrupt,
+            by_key: Arc::new(AtomicBool::new(false)),
+            keys: None,
             fail_on_loss: false,
             operator_us: 0,
             took_control: false,
@@ -191,7 +200,7 @@ impl Session {
             }
             let mut wake = self.link.next_deadline();
             if let Some(s) = &self.stream {
-                wake = wake.min(s.schedule.next_due_us());
+                wake = wake.min(s.next_due_us());
             }
             if let Some(c) = &self.command {
                 wake = wake.min(c.deadline_us());
@@ -223,20 +232,13 @@ impl Session {
             self.woke = true;
         }
         let target = self.target();
-        let mut setpoint = None;
-        if let Some(s) = &mut self.stream {
-            if s.schedule.due(now) {
-                let r = match &s.source {
-                    Source::Hold(p) => RefState { p: *p, v: [0.0; 3], a: [0.0; 3] },
-                    Source::Plan { reference, start_us } => reference.at(now.saturating_sub(*start_us) as f64 * 1e-6),
-                };
-                s.first_sent_us.get_or_insert(now);
-                setpoint = Some(setpoint::position_target((now / 1000) as u32, &r, target));
+        let due = self.stream.as_mut().map(|s| s.tick(now, target)).unwrap_or_default();
+        for m in &due {
+            match m {
+                MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) => self.actuator_setpoints += 1,
+                _ => self.all_setpoints.push(now),
             }
-        }
-        if let Some(m) = setpoint {
-            self.all_setpoints.push(now);
-            self.conn.send(&m).await?;
+            self.conn.send(m).await?;
         }
         if let Some(c) = &mut self.command {
             match c.tick(now) {
@@ -287,6 +289,10 @@ impl Session {
             return Ok(());
         }
         match &m.msg {
+            MavMessage::AUTOPILOT_VERSION(v) => {
+                self.capabilities = Some(v.capabilities.bits());
+                self.woke = true;
+            }
             MavMessage::STATUSTEXT(s) => {
                 if let Some(t) = self.texts.on_chunk(now, s) {
                     if t.is_problem() {
@@ -401,6 +407,38 @@ impl Session {
         Ok(())
     }
 
+    /// Asks for AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE), whose capability bits say
+    /// whether the vehicle takes SET_ACTUATOR_CONTROL_TARGET. Not hearing it is not fatal:
+    /// the capabilities stay unknown and only positions are streamed.
+    pub async fn request_capabilities(&mut self) -> Flow<()> {
+        const AUTOPILOT_VERSION_ID: f32 = 148.0;
+        let spec = CommandSpec::new(MavCmd::MAV_CMD_REQUEST_MESSAGE, [AUTOPILOT_VERSION_ID, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
+        // The message follows the ACK and may be lost on its own: ask twice.
+        for _ in 0..2 {
+            match self.command(spec.clone()).await? {
+                Outcome::Accepted => {}
+                o => {
+                    info!("the vehicle does not send AUTOPILOT_VERSION ({}): its capabilities are unknown", command::describe(&o));
+                    return Ok(());
+                }
+            }
+            let end = Instant::now() + Duration::from_secs(1);
+            while self.capabilities.is_none() && Instant::now() < end {
+                self.pump(end).await?;
+            }
+            if self.capabilities.is_some() {
+                return Ok(());
+            }
+        }
+        info!("no AUTOPILOT_VERSION after two requests: the vehicle's capabilities are unknown");
+        Ok(())
+    }
+
+    /// The scale at which planned rotor speeds go out, or why they do not.
+    fn actuator_scale(&self) -> Result<f64, String> {
+        setpoint::actuator_scale(self.capabilities, self.settings.rotor_rpm_max)
+    }
+
     /// Waits for position, attitude (and rotor speeds when `need_rpm`), then for the vehicle
     /// to be still enough to plan from.
     pub async fn wait_for_state(&mut self, need_rpm: bool, timeout: Duration) -> Flow<LiveState> {
@@ -468,9 +506,27 @@ impl Session {
     /// Asks the operator; the link and stream keep running while a person thinks.
     pub async fn ask(&mut self, question: &str) -> Flow<bool> {
         let since = self.now_us();
+        // A question reads whole lines: the terminal goes back to normal while it is open.
+        let watching = self.keys.take().is_some();
         let answer = self.answer(question).await;
+        if watching {
+            self.watch_keys();
+        }
         self.operator_us += self.now_us() - since;
         answer
+    }
+
+    /// Starts the abort key's watch when stdin is a terminal (it says how to abort).
+    fn watch_keys(&mut self) {
+        if self.keys.is_some() {
+            return;
+        }
+        let (flag, notify, by_key) = (self.interrupted.clone(), self.interrupt.clone(), self.by_key.clone());
+        self.keys = KeyWatch::start(move || {
+            by_key.store(true, Ordering::SeqCst);
+            flag.store(true, Ordering::SeqCst);
+            notify.notify_one();
+        });
     }
 
     async fn answer(&mut self, question: &str) -> Flow<bool> {
@@ -506,17 +562,31 @@ impl Session {
         let now = self.now_us();
         self.took_control = true;
         match &mut self.stream {
-            // Keep the grid for a hold: the vehicle sees one steady stream. A new plan goes
-            // out at once (the state it started from is already a planning time old).
-            Some(s) => {
-                if matches!(source, Source::Plan { .. }) {
-                    s.schedule.restart(now);
-                }
-                s.source = source;
-                s.first_sent_us = None;
-            }
-            None => self.stream = Some(Stream { schedule: Schedule::new(now, self.settings.rate_hz), source, first_sent_us: None }),
+            Some(s) => s.set_source(now, source),
+            None => self.stream = Some(Stream::new(now, self.settings.rate_hz, source, self.actuator_scale().ok())),
         }
+    }
+
+    /// The stream source for a plan starting at `start_us`, with its rotor speeds when it
+    /// has them (they go out when the stream's actuator targets are enabled; the report
+    /// says what became of them).
+    fn plan_source(&mut self, plan: &FlightPlan, reference: &setpoint::Reference, start_us: u64) -> Flow<Source> {
+        let rotors = match &plan.rotor_rpm {
+            None => None,
+            Some(rpm) => {
+                let s = RotorSchedule::new(rpm.clone(), plan.dt, plan.knots.len()).map_err(|e| Stop::Failed(anyhow::anyhow!("the planner's plan is malformed: {e}")))?;
+                let note = match self.actuator_scale() {
+                    Ok(max) => format!("sent as SET_ACTUATOR_CONTROL_TARGET, controls 0-3 = rpm / {max:.0}"),
+                    Err(why) => format!("not sent: {why}"),
+                };
+                if self.rotor_note.as_deref() != Some(&note) {
+                    info!("planned rotor speeds {note}");
+                    self.rotor_note = Some(note);
+                }
+                Some(s)
+            }
+        };
+        Ok(Source::Plan { reference: reference.clone(), rotors, start_us })
     }
 
     fn stop_stream(&mut self) {
@@ -616,19 +686,26 @@ impl Session {
         let mut replans = 0;
         let mut upload_note = None;
         let r = self.fly(mission, planner, &mut plans, &mut monitor_stats, &mut replans, &mut upload_note).await;
+        // The terminal back to normal before anything else is shown or asked.
+        self.keys = None;
         let (ending, reason) = match r {
             Ok(x) => x,
             Err(Stop::Interrupted) => {
                 self.interrupted.store(false, Ordering::SeqCst);
                 self.fail_on_loss = false;
-                if !self.took_control {
-                    warn!("interrupted before anything was sent that moves the vehicle");
-                    (Ending::Aborted, "interrupted by the operator before the flight; nothing was sent that moves the vehicle".to_owned())
+                let (what, how) = if self.by_key.load(Ordering::SeqCst) {
+                    ("aborted", format!("aborted by the operator ({ABORT_KEYS_TEXT})"))
                 } else {
-                    warn!("interrupted: stopping the stream and commanding a hold");
+                    ("interrupted", "interrupted by the operator".to_owned())
+                };
+                if !self.took_control {
+                    warn!("{what} before anything was sent that moves the vehicle");
+                    (Ending::Aborted, format!("{how} before the flight; nothing was sent that moves the vehicle"))
+                } else {
+                    warn!("{what}: stopping the stream and commanding a hold");
                     let held = self.link.is_up() && self.hold().await.is_ok();
                     let what = if held { "hold commanded" } else { "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge" };
-                    (Ending::Aborted, format!("interrupted by the operator; setpoints stopped, {what}"))
+                    (Ending::Aborted, format!("{how}; setpoints stopped, {what}"))
                 }
             }
             Err(Stop::LinkLost) => {
@@ -664,6 +741,8 @@ impl Session {
             flight: monitor_stats,
             final_position,
             setpoints,
+            actuator_setpoints: self.actuator_setpoints,
+            rotor_speeds: self.rotor_note.take(),
             link_events,
             commands,
             mission_upload: upload_note,
@@ -742,6 +821,11 @@ impl Session {
         // From here a lost link ends the flight.
         self.fail_on_loss = true;
         let (setup_start, operator_in_setup) = (self.now_us(), self.operator_us);
+        self.watch_keys();
+        if self.keys.is_some() {
+            eprintln!("press {ABORT_KEYS_TEXT} to abort: stops the setpoints and commands a hold (Ctrl-C does the same)");
+        }
+        self.request_capabilities().await?;
         let Some(z) = self.enter_offboard_and_arm().await? else {
             return Ok((Ending::Declined, "the operator did not confirm arming; the setpoint stream was stopped".into()));
         };
@@ -754,10 +838,13 @@ impl Session {
             }
         }
         let mut mon = Monitor::new(mission, &plan);
+        let mut flying = plan;
         let bar = progress_bar();
+        let abort_hint = if self.keys.is_some() { format!("  [{ABORT_KEYS_TEXT}: abort]") } else { String::new() };
         loop {
             let start = self.now_us();
-            self.start_stream(Source::Plan { reference: mon.reference().clone(), start_us: start });
+            let source = self.plan_source(&flying, mon.reference(), start)?;
+            self.start_stream(source);
             clock.stream_started(start);
             let duration = mon.reference().duration_s();
             let mut last_pos_us = 0;
@@ -767,7 +854,7 @@ impl Session {
             loop {
                 self.pump(Instant::now() + Duration::from_millis(100)).await?;
                 if let (Some(s), Some(rec)) = (&self.stream, plans.last_mut()) {
-                    if let (Some(f), None) = (s.first_sent_us, &rec.timing) {
+                    if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
                         rec.timing = Some(clock.finish(f));
                     }
                 }
@@ -780,7 +867,7 @@ impl Session {
                 let g = mon.update(t_s, p);
                 bar.set_position((g.fraction * 100.0) as u64);
                 bar.set_message(format!(
-                    "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}",
+                    "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",
                     t_s, duration, g.tracking_error_m, g.path_distance_m, g.tube_sigma, g.clearance_m, if g.in_goal { "  IN GOAL" } else { "" }
                 ));
                 if monitor::left_tube(&g) && t_s < duration {
@@ -855,6 +942,7 @@ impl Session {
                 return Ok((Ending::Aborted, "the operator declined the replan; holding".into()));
             }
             mon.replace_plan(&next);
+            flying = next;
         }
     }
 }

@@ -1,8 +1,12 @@
 //! Setpoints: the planned states as a smooth reference ([`Reference`]: position, velocity
-//! and acceleration at any time) and the stream schedule ([`Schedule`]: a fixed grid on the
-//! monotonic clock), encoded as SET_POSITION_TARGET_LOCAL_NED.
+//! and acceleration at any time), the planned rotor speeds ([`RotorSchedule`]), the stream
+//! schedule ([`Schedule`]: a fixed grid on the monotonic clock) and the stream itself
+//! ([`Stream`]: what goes out at each tick), encoded as SET_POSITION_TARGET_LOCAL_NED and,
+//! where the vehicle takes them, SET_ACTUATOR_CONTROL_TARGET. Pure: times in, messages out.
 
-use mavlink::dialects::ardupilotmega::{MavFrame, MavMessage, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA};
+use mavlink::dialects::ardupilotmega::{
+    MavFrame, MavMessage, PositionTargetTypemask, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
 use serde::Serialize;
 
 /// A reference state [m, m/s, m/s², NED].
@@ -114,6 +118,168 @@ pub fn position_target(time_boot_ms: u32, r: &RefState, target: (u8, u8)) -> Mav
         target_component: target.1,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
     })
+}
+
+/// Planned rotor speeds every `dt` [rpm], one row per plan knot, in the vehicle's rotor order
+/// (the order of its ESC_STATUS; sitl-replay's is 1 front-left, 2 front-right, 3 rear-right,
+/// 4 rear-left). Linear between knots, the last row past the end.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RotorSchedule {
+    rpm: Vec<[f64; 4]>,
+    dt: f64,
+}
+
+impl RotorSchedule {
+    /// The rotor speeds of a plan with `knots` positions every `dt`; they must match the
+    /// knots one for one and be finite and non-negative.
+    pub fn new(rpm: Vec<[f64; 4]>, dt: f64, knots: usize) -> Result<Self, String> {
+        if rpm.len() != knots {
+            return Err(format!("the plan has {} rotor-speed rows for {knots} positions; a planner must give one per step", rpm.len()));
+        }
+        if let Some(k) = rpm.iter().position(|r| r.iter().any(|x| !(x.is_finite() && *x >= 0.0))) {
+            return Err(format!("the plan's rotor speeds at step {k} are {:?}: not finite and non-negative rpm", rpm[k]));
+        }
+        assert!(dt > 0.0, "a schedule needs a positive step");
+        Ok(RotorSchedule { rpm, dt })
+    }
+
+    /// The rotor speeds `t` seconds after the start [rpm].
+    pub fn at(&self, t: f64) -> [f64; 4] {
+        let n = self.rpm.len();
+        let x = (t.max(0.0) / self.dt).min((n - 1) as f64);
+        let k = (x.floor() as usize).min(n.saturating_sub(2));
+        if n == 1 {
+            return self.rpm[0];
+        }
+        let s = x - k as f64;
+        std::array::from_fn(|i| (1.0 - s) * self.rpm[k][i] + s * self.rpm[k + 1][i])
+    }
+}
+
+/// SET_ACTUATOR_CONTROL_TARGET (group 0) with the rotor speeds as controls 0-3, each
+/// `rpm / rpm_max` clamped to 0..1: the normalised throttle of a single-direction motor in
+/// MAVLink, and what sitl-replay reads as a rotor-speed feed-forward
+/// (`sitl_replay::autopilot::offboard::rotor_feed_forward`). Controls 4-7 are 0.
+pub fn actuator_target(time_usec: u64, rpm: &[f64; 4], rpm_max: f64, target: (u8, u8)) -> MavMessage {
+    let mut controls = [0.0f32; 8];
+    for (c, r) in controls.iter_mut().zip(rpm) {
+        *c = (r / rpm_max).clamp(0.0, 1.0) as f32;
+    }
+    MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA {
+        time_usec,
+        group_mlx: 0,
+        target_system: target.0,
+        target_component: target.1,
+        controls,
+    })
+}
+
+/// Whether the planned rotor speeds can go out, and at what scale: the vehicle must say it
+/// takes SET_ACTUATOR_CONTROL_TARGET (the capability bit
+/// [`sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET`] of its
+/// AUTOPILOT_VERSION), and the top rotor speed that control 1.0 means must be given
+/// (`--rotor-rpm-max`), since MAVLink has no standard parameter for it. Err says why not
+/// and what to do.
+pub fn actuator_scale(capabilities: Option<u64>, rpm_max: Option<f64>) -> Result<f64, String> {
+    let bit = sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET.bits();
+    match (capabilities, rpm_max) {
+        (None, _) => Err("the vehicle sent no AUTOPILOT_VERSION, so it is not known to take SET_ACTUATOR_CONTROL_TARGET; only positions are streamed".into()),
+        (Some(c), _) if c & bit == 0 => Err("the vehicle's AUTOPILOT_VERSION does not have the SET_ACTUATOR_TARGET capability; only positions are streamed".into()),
+        (Some(_), None) => Err("the vehicle takes SET_ACTUATOR_CONTROL_TARGET but its top rotor speed is not known; pass --rotor-rpm-max RPM (the speed that control 1.0 means) to send them".into()),
+        (Some(_), Some(m)) if !(m > 0.0 && m.is_finite()) => Err(format!("--rotor-rpm-max {m} is not a positive speed")),
+        (Some(_), Some(m)) => Ok(m),
+    }
+}
+
+/// What the stream sends.
+#[derive(Debug, Clone)]
+pub enum Source {
+    /// Hold this position (no rotor speeds: the vehicle's own controller knows how to hover).
+    Hold([f64; 3]),
+    /// Fly a plan that started at `start_us`, with its rotor speeds when it has them.
+    Plan { reference: Reference, rotors: Option<RotorSchedule>, start_us: u64 },
+}
+
+/// The setpoint stream: on each tick of its [`Schedule`], the position target of its
+/// [`Source`] and, when the source has rotor speeds and actuator targets are enabled (the
+/// vehicle accepts them, and the scale is known), a SET_ACTUATOR_CONTROL_TARGET at the same
+/// instant, so the vehicle pairs each feed-forward with the setpoint it belongs to.
+#[derive(Debug, Clone)]
+pub struct Stream {
+    schedule: Schedule,
+    source: Source,
+    /// `rpm_max` of SET_ACTUATOR_CONTROL_TARGET (None: actuator targets are not sent).
+    actuator_rpm_max: Option<f64>,
+    /// Send time of the first setpoint after the last source change, for latency figures.
+    first_sent_us: Option<u64>,
+    position_sent: Vec<u64>,
+    actuator_sent: usize,
+}
+
+impl Stream {
+    /// A stream at `rate_hz` from `now_us`; `actuator_rpm_max` enables actuator targets.
+    pub fn new(now_us: u64, rate_hz: f64, source: Source, actuator_rpm_max: Option<f64>) -> Self {
+        if let Some(m) = actuator_rpm_max {
+            assert!(m > 0.0 && m.is_finite(), "the top rotor speed must be positive");
+        }
+        Stream { schedule: Schedule::new(now_us, rate_hz), source, actuator_rpm_max, first_sent_us: None, position_sent: Vec::new(), actuator_sent: 0 }
+    }
+
+    /// Switches to `source`. A hold keeps the grid (the vehicle sees one steady stream); a new
+    /// plan goes out at once (the state it started from is already a planning time old).
+    pub fn set_source(&mut self, now_us: u64, source: Source) {
+        if matches!(source, Source::Plan { .. }) {
+            self.schedule.restart(now_us);
+        }
+        self.source = source;
+        self.first_sent_us = None;
+    }
+
+    pub fn next_due_us(&self) -> u64 {
+        self.schedule.next_due_us()
+    }
+
+    pub fn first_sent_us(&self) -> Option<u64> {
+        self.first_sent_us
+    }
+
+    /// Whether SET_ACTUATOR_CONTROL_TARGET goes out with plans that have rotor speeds.
+    pub fn actuator_enabled(&self) -> bool {
+        self.actuator_rpm_max.is_some()
+    }
+
+    /// The messages due at `now_us`: none, a position target, or a position target and an
+    /// actuator target.
+    pub fn tick(&mut self, now_us: u64, target: (u8, u8)) -> Vec<MavMessage> {
+        if !self.schedule.due(now_us) {
+            return Vec::new();
+        }
+        let (r, rpm) = match &self.source {
+            Source::Hold(p) => (RefState { p: *p, v: [0.0; 3], a: [0.0; 3] }, None),
+            Source::Plan { reference, rotors, start_us } => {
+                let t = now_us.saturating_sub(*start_us) as f64 * 1e-6;
+                (reference.at(t), rotors.as_ref().map(|s| s.at(t)))
+            }
+        };
+        self.first_sent_us.get_or_insert(now_us);
+        self.position_sent.push(now_us);
+        let mut out = vec![position_target((now_us / 1000) as u32, &r, target)];
+        if let (Some(rpm), Some(max)) = (rpm, self.actuator_rpm_max) {
+            self.actuator_sent += 1;
+            out.push(actuator_target(now_us, &rpm, max, target));
+        }
+        out
+    }
+
+    /// Send times of the position targets so far [µs].
+    pub fn position_sent(&self) -> &[u64] {
+        &self.position_sent
+    }
+
+    /// Actuator targets sent so far.
+    pub fn actuator_sent(&self) -> usize {
+        self.actuator_sent
+    }
 }
 
 /// The stream's send times: tick `k` is due at `start + k · period`. A late wake-up sends
@@ -245,6 +411,98 @@ mod tests {
         assert!(!s.due(299) && s.due(300));
         assert!(!s.due(20_299) && s.due(20_300));
         assert_eq!(s.next_due_us(), 40_300);
+    }
+
+    fn line_plan(rotors: Option<RotorSchedule>) -> Source {
+        let knots: Vec<[f64; 3]> = (0..=10).map(|k| [0.1 * k as f64, 0.0, -1.5]).collect();
+        Source::Plan { reference: Reference::new(knots, 0.1), rotors, start_us: 0 }
+    }
+
+    fn names(m: &[MavMessage]) -> Vec<&'static str> {
+        m.iter()
+            .map(|m| match m {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(_) => "position",
+                MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) => "actuator",
+                _ => "other",
+            })
+            .collect()
+    }
+
+    #[test]
+    fn rotor_schedule_interpolates_and_checks_its_rows() {
+        let s = RotorSchedule::new(vec![[1000.0; 4], [2000.0, 2000.0, 3000.0, 0.0], [2000.0; 4]], 0.1, 3).unwrap();
+        assert_eq!(s.at(0.0), [1000.0; 4]);
+        assert_eq!(s.at(0.05), [1500.0, 1500.0, 2000.0, 500.0]);
+        assert_eq!(s.at(0.2), [2000.0; 4]);
+        assert_eq!(s.at(7.0), [2000.0; 4], "holds the last row past the end");
+        assert!(RotorSchedule::new(vec![[1000.0; 4]; 2], 0.1, 3).unwrap_err().contains("one per step"));
+        assert!(RotorSchedule::new(vec![[f64::NAN; 4]], 0.1, 1).unwrap_err().contains("step 0"));
+    }
+
+    #[test]
+    fn stream_sends_rotor_speeds_with_the_positions_when_enabled() {
+        let rotors = RotorSchedule::new((0..=10).map(|k| [10_000.0 + 100.0 * k as f64; 4]).collect(), 0.1, 11).unwrap();
+        let mut s = Stream::new(0, 50.0, line_plan(Some(rotors.clone())), Some(20_000.0));
+        let mut instants = 0;
+        for now in (0..1_000_000).step_by(1_000) {
+            let out = s.tick(now, (1, 1));
+            if out.is_empty() {
+                continue;
+            }
+            instants += 1;
+            // Both at the same instant, position first, the actuator target scaled by rpm_max.
+            assert_eq!(names(&out), ["position", "actuator"], "at {now} µs");
+            match &out[1] {
+                MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => {
+                    let want = (rotors.at(now as f64 * 1e-6)[0] / 20_000.0) as f32;
+                    assert!((a.controls[0] - want).abs() < 1e-6 && a.controls[3] == a.controls[0] && a.controls[4..] == [0.0; 4], "{a:?}");
+                    assert_eq!((a.time_usec, a.group_mlx, a.target_system), (now, 0, 1));
+                }
+                m => panic!("{m:?}"),
+            }
+        }
+        assert_eq!(instants, 50);
+        assert_eq!((s.position_sent().len(), s.actuator_sent()), (50, 50));
+        // A hold has no rotor speeds: positions only, on the same grid.
+        s.set_source(1_000_000, Source::Hold([1.0, 0.0, -1.5]));
+        assert_eq!(names(&s.tick(1_000_000, (1, 1))), ["position"]);
+        assert_eq!(s.actuator_sent(), 50);
+    }
+
+    #[test]
+    fn stream_sends_positions_only_when_not_enabled_or_without_rotor_speeds() {
+        let rotors = RotorSchedule::new(vec![[10_000.0; 4]; 11], 0.1, 11).unwrap();
+        // The vehicle does not take actuator targets (or their scale is unknown).
+        let mut off = Stream::new(0, 50.0, line_plan(Some(rotors)), None);
+        // A plan without rotor speeds (the 2-D planner's) on a stream that could send them.
+        let mut none = Stream::new(0, 50.0, line_plan(None), Some(20_000.0));
+        for now in (0..1_000_000).step_by(1_000) {
+            for s in [&mut off, &mut none] {
+                let out = s.tick(now, (1, 1));
+                assert!(out.is_empty() || names(&out) == ["position"], "at {now} µs: {:?}", names(&out));
+            }
+        }
+        assert_eq!((off.position_sent().len(), off.actuator_sent()), (50, 0));
+        assert_eq!((none.position_sent().len(), none.actuator_sent()), (50, 0));
+        assert!(!off.actuator_enabled() && none.actuator_enabled());
+    }
+
+    #[test]
+    fn actuator_targets_need_the_capability_and_the_scale() {
+        let bit = sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET.bits();
+        assert_eq!(actuator_scale(Some(bit | 4), Some(21_000.0)), Ok(21_000.0));
+        assert!(actuator_scale(None, Some(21_000.0)).unwrap_err().contains("no AUTOPILOT_VERSION"));
+        assert!(actuator_scale(Some(4), Some(21_000.0)).unwrap_err().contains("does not have the SET_ACTUATOR_TARGET capability"));
+        assert!(actuator_scale(Some(bit), None).unwrap_err().contains("pass --rotor-rpm-max"));
+        assert!(actuator_scale(Some(bit), Some(-1.0)).is_err());
+    }
+
+    #[test]
+    fn actuator_target_clamps_to_the_unit_range() {
+        match actuator_target(5, &[0.0, 10_500.0, 30_000.0, 21_000.0], 21_000.0, (1, 1)) {
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => assert_eq!(a.controls, [0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+            m => panic!("{m:?}"),
+        }
     }
 
     #[test]

@@ -1,15 +1,17 @@
 //! The operator's prompts through a pseudo-terminal (expectrl), as a person at a terminal
 //! sees and answers them: the plan summary, "fly?" and, for a vehicle on the ground, "arm?"
 //! asked separately after the offboard switch. Any answer but yes is no and never arms;
-//! Ctrl-C at a question leaves the vehicle alone; Ctrl-C in flight stops the stream and
-//! commands a hold. Each is checked from both sides: what the terminal showed and the
-//! vehicle's own record of what it received.
+//! Ctrl-C at a question leaves the vehicle alone; Ctrl-C or the abort key in flight stops
+//! the stream and commands a hold, and the terminal is back in line mode afterwards. Each is
+//! checked from both sides: what the terminal showed and the vehicle's own record of what
+//! it received.
 
 mod common;
 
 use common::*;
 use expectrl::process::unix::WaitStatus;
 use expectrl::session::OsSession;
+use expectrl::process::Termios;
 use expectrl::{ControlCode, Eof, Expect, Session};
 use std::path::Path;
 use std::process::Command;
@@ -27,7 +29,7 @@ struct Terminal {
 impl Terminal {
     fn start(dir: &Path, args: &[&str]) -> Terminal {
         let mut c = Command::new(env!("CARGO_BIN_EXE_laplass-gcs"));
-        c.args(args).current_dir(dir);
+        c.args(args).current_dir(dir).env("LAPLASS_SITL_REPLAY", sitl_replay());
         let mut p = Session::spawn(c).expect("start laplass-gcs on a pseudo-terminal");
         p.set_expect_timeout(Some(Duration::from_secs(30)));
         Terminal { p, seen: String::new() }
@@ -49,6 +51,16 @@ impl Terminal {
 
     fn ctrl_c(&mut self) {
         self.p.send(ControlCode::EndOfText).unwrap();
+    }
+
+    /// A key press, without Enter.
+    fn key(&mut self, k: &str) {
+        self.p.send(k).unwrap();
+    }
+
+    /// Whether the terminal echoes typed text (line mode does; the abort key's watch not).
+    fn echo(&self) -> bool {
+        self.p.get_process().is_echo().unwrap()
     }
 
     /// Reads to the end; returns the exit code and the whole transcript.
@@ -211,6 +223,49 @@ fn ctrl_c_in_flight_stops_the_stream_and_commands_a_hold() {
     // The vehicle's side: a HOLD by command after the offboard flight, no setpoint after it.
     let ap = &s["autopilot"];
     let changes = ap["mode_changes"].as_array().unwrap();
+    let last = changes.last().unwrap();
+    assert_eq!((last["to"].as_str(), last["reason"].as_str()), (Some("HOLD"), Some("command")), "{changes:?}");
+    let hold_t = last["t_s"].as_f64().unwrap();
+    let last_sp = ap["setpoints"]["last_s"].as_f64().unwrap();
+    assert!(last_sp <= hold_t, "setpoint at {last_sp:.3} s after the hold at {hold_t:.3} s");
+    assert_eq!(s["goal"]["reached"], false);
+    assert_eq!(ap["mode"], "HOLD");
+}
+
+#[test]
+fn abort_key_in_flight_stops_the_stream_and_commands_a_hold() {
+    // The whole flow with --sim: the ground station starts the vehicle itself.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let m = mission("dubins.yaml");
+    let (report, summary) = (dir.join("report.json"), dir.join("vehicle.json"));
+    let mut t = Terminal::start(dir, &["--mission", m.to_str().unwrap(), "--sim", "--sim-summary", summary.to_str().unwrap(), "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+    // expectrl starts its terminal without echo; a person's terminal echoes, and the watch
+    // must give that back.
+    t.p.get_process_mut().set_echo(true).unwrap();
+    t.expect(FLY);
+    assert!(t.echo(), "line mode at the question");
+    t.answer("y");
+    t.expect("press a or Esc to abort");
+    t.expect("vehicle already armed");
+    assert!(!t.echo(), "the watch reads single keys in flight");
+    // Into the 2 s plan, well before the goal.
+    std::thread::sleep(Duration::from_millis(700));
+    t.key("a");
+    t.expect("aborted: stopping the stream and commanding a hold");
+    t.expect("== laplass-gcs report");
+    assert!(t.echo(), "the terminal is back in line mode once the flight ends");
+    let (code, seen) = t.finish();
+    assert_eq!(code, 2, "aborted");
+    assert!(seen.contains("[a or Esc: abort]"), "the progress line names the key");
+    let (r, s) = (json(&report), json(&summary));
+    assert_eq!(r["ending"], "aborted");
+    assert_eq!(r["reached"], false);
+    assert!(r["reason"].as_str().unwrap().contains("aborted by the operator (a or Esc); setpoints stopped, hold commanded"), "{}", r["reason"]);
+    // The vehicle's side: a HOLD by command after the offboard flight, no setpoint after it.
+    let ap = &s["autopilot"];
+    let changes = ap["mode_changes"].as_array().unwrap();
+    assert!(changes.iter().any(|c| c["to"] == "OFFBOARD"), "{changes:?}");
     let last = changes.last().unwrap();
     assert_eq!((last["to"].as_str(), last["reason"].as_str()), (Some("HOLD"), Some("command")), "{changes:?}");
     let hold_t = last["t_s"].as_f64().unwrap();
