@@ -10,7 +10,13 @@
 //! cargo test -p laplass-gcs --test repeated_flights -- --ignored --nocapture
 //! ```
 //!
-//! `LAPLASS_FLIGHTS` (default 20) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
+//! The collision rate is judged by its one-sided 95 % upper confidence bound (Clopper-Pearson),
+//! not by the observed share: 0 collisions in N flights bounds the rate below
+//! 1 − 0.05^(1/N) (about 3/N, the rule of three), which is below the Dubins mission's
+//! delta = 0.1 from N = 29 on. Hence the default N of 30; fewer flights cannot show the
+//! bound holds, and the test says how many would.
+//!
+//! `LAPLASS_FLIGHTS` (default 30) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
 //! sitl-replay's gusty-indoor level), and `LAPLASS_FLIGHT_LOSS` link faults in both directions
 //! (loss, duplicates and reordering each with that probability; default 0), which also counts
 //! false link losses.
@@ -27,6 +33,55 @@ fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     }
 }
 
+/// P(X ≤ k) for X ~ Binomial(n, p).
+fn binomial_cdf(k: usize, n: usize, p: f64) -> f64 {
+    if p >= 1.0 {
+        return if k >= n { 1.0 } else { 0.0 };
+    }
+    let mut term = (1.0 - p).powi(n as i32);
+    let mut sum = term;
+    for i in 0..k.min(n) {
+        term *= (n - i) as f64 / (i + 1) as f64 * p / (1.0 - p);
+        sum += term;
+    }
+    sum.min(1.0)
+}
+
+/// One-sided upper confidence bound (level 1 − `alpha`) on a rate from `k` events in `n`
+/// trials, Clopper-Pearson: the p at which seeing `k` or fewer has probability `alpha`.
+/// For k = 0 it is 1 − alpha^(1/n).
+fn clopper_pearson_upper(k: usize, n: usize, alpha: f64) -> f64 {
+    if k >= n {
+        return 1.0;
+    }
+    let (mut lo, mut hi) = (k as f64 / n as f64, 1.0);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if binomial_cdf(k, n, mid) > alpha {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi
+}
+
+/// The fewest flights with no collision whose upper bound is below `delta`.
+fn flights_to_bound(delta: f64, alpha: f64) -> usize {
+    (alpha.ln() / (1.0 - delta).ln()).floor() as usize + 1
+}
+
+#[test]
+fn upper_bounds_of_a_rate() {
+    assert!((clopper_pearson_upper(0, 30, 0.05) - (1.0 - 0.05f64.powf(1.0 / 30.0))).abs() < 1e-9);
+    assert!((clopper_pearson_upper(0, 30, 0.05) - 0.0950).abs() < 1e-4, "about the rule of three, 3/30");
+    // 1 of 30: (1 − p)^30 + 30 p (1 − p)^29 = 0.05 at p = 0.1486.
+    assert!((clopper_pearson_upper(1, 30, 0.05) - 0.1486).abs() < 1e-3);
+    assert_eq!(clopper_pearson_upper(5, 5, 0.05), 1.0);
+    assert_eq!(flights_to_bound(0.1, 0.05), 29);
+    assert!(clopper_pearson_upper(0, 29, 0.05) < 0.1 && clopper_pearson_upper(0, 28, 0.05) > 0.1);
+}
+
 /// Wilson score interval (95 %) for `k` of `n`.
 fn wilson(k: usize, n: usize) -> (f64, f64) {
     let (k, n, z) = (k as f64, n as f64, 1.96f64);
@@ -39,7 +94,8 @@ fn wilson(k: usize, n: usize) -> (f64, f64) {
 #[test]
 #[ignore = "minutes: run with --ignored"]
 fn collision_rate_and_goal_share_over_repeated_flights() {
-    let n: usize = env_or("LAPLASS_FLIGHTS", 20);
+    let n: usize = env_or("LAPLASS_FLIGHTS", 30);
+    assert!(n > 0, "LAPLASS_FLIGHTS must be at least 1");
     let noise: f64 = env_or("LAPLASS_FLIGHT_NOISE", 1.0);
     let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
     let m = mission("dubins.yaml");
@@ -87,14 +143,24 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         }
     }
     let (c_lo, c_hi) = wilson(collided, n);
+    let c_upper = clopper_pearson_upper(collided, n, 0.05);
     let (g_lo, g_hi) = wilson(reached, n);
     overheads.sort_by(f64::total_cmp);
     println!("collision rate {collided}/{n} = {:.3} (95 % {c_lo:.3}..{c_hi:.3}); risk bound {delta}", collided as f64 / n as f64);
+    println!(
+        "collision rate one-sided 95 % upper bound (Clopper-Pearson) {c_upper:.4} {} delta {delta}",
+        if c_upper <= delta { "<=" } else { ">" }
+    );
     println!("goal reached   {reached}/{n} = {:.3} (95 % {g_lo:.3}..{g_hi:.3}); required 0.9", reached as f64 / n as f64);
     println!("link losses declared: {false_losses}");
     if let (Some(lo), Some(hi)) = (overheads.first(), overheads.last()) {
         println!("state-to-setpoint overhead beyond planning: {lo:.1}..{hi:.1} ms, median {:.1} ms", overheads[overheads.len() / 2]);
     }
     assert!(collided as f64 / n as f64 <= delta, "collision rate above the risk bound");
+    assert!(
+        c_upper <= delta,
+        "{collided} collisions in {n} flights do not bound the collision rate below delta {delta} (95 % upper bound {c_upper:.4}); with no collision that takes at least {} flights (LAPLASS_FLIGHTS)",
+        flights_to_bound(delta, 0.05)
+    );
     assert!(reached as f64 / n as f64 >= 0.9, "goal reached in fewer than 90 % of flights");
 }
