@@ -206,6 +206,26 @@ impl LearnedSpec {
     pub fn unrestricted(&self, k: usize, lo: f64, hi: f64) -> bool {
         lo <= self.state_min[k] && hi >= self.state_max[k]
     }
+
+    /// The first channel of the state `x` outside the region the model was trained on,
+    /// each channel's train range widened by [`TRAINED_MARGIN`] of it.
+    pub fn outside_trained_region(&self, x: &[f64]) -> Option<usize> {
+        let margin = |k: usize| TRAINED_MARGIN * (self.state_max[k] - self.state_min[k]);
+        (0..x.len()).find(|&k| x[k] < self.state_min[k] - margin(k) || x[k] > self.state_max[k] + margin(k))
+    }
+
+    /// `x` with its attitude quaternion negated when only the negation lies in the trained
+    /// range: `q` and `-q` are the same attitude, and the training data holds one of them.
+    pub fn with_trained_quaternion_sign(&self, x: &[f64]) -> Vec<f64> {
+        let Some(q) = self.layout.quaternion_channels() else { return x.to_vec() };
+        let flipped: Vec<f64> = x.iter().enumerate().map(|(k, &v)| if q.contains(&k) { -v } else { v }).collect();
+        let quaternion_outside = |x: &[f64]| self.outside_trained_region(x).is_some_and(|k| q.contains(&k));
+        if quaternion_outside(x) && !quaternion_outside(&flipped) {
+            flipped
+        } else {
+            x.to_vec()
+        }
+    }
 }
 
 impl ModelSpec {
@@ -860,9 +880,7 @@ impl Checker<'_> {
         let names = spec.layout.channel_names();
         let quaternion = spec.layout.quaternion_channels();
         let margin = |k: usize| TRAINED_MARGIN * (spec.state_max[k] - spec.state_min[k]);
-        let outside = |x: &[f64]| {
-            (0..x.len()).find(|&k| x[k] < spec.state_min[k] - margin(k) || x[k] > spec.state_max[k] + margin(k))
-        };
+        let outside = |x: &[f64]| spec.outside_trained_region(x);
         let mut start = m.start.mean.clone();
         if let Some(q) = quaternion {
             let norm = q.iter().map(|&i| start[i] * start[i]).sum::<f64>().sqrt();
@@ -873,11 +891,7 @@ impl Checker<'_> {
                     format!("the attitude quaternion (qw, qx, qy, qz) has norm {norm:.4}; it must be a unit quaternion"),
                 ));
             }
-            // q and -q are the same attitude; the trained range holds one of them.
-            let flipped = start.iter().enumerate().map(|(k, &v)| if q.contains(&k) { -v } else { v }).collect::<Vec<_>>();
-            if outside(&start).is_some_and(|k| q.contains(&k)) && outside(&flipped).is_none_or(|k| !q.contains(&k)) {
-                start = flipped;
-            }
+            start = spec.with_trained_quaternion_sign(&start);
             if let Some(&k) = q.iter().find(|&&k| m.start.uniform_halfwidth[k] != 0.0) {
                 return Err(self.error(
                     &raw.start.uniform_halfwidth.referenced,

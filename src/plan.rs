@@ -24,7 +24,7 @@ const MC_SEED_SALT: u64 = 0x6d63_5f63_6865_636b;
 /// The model a mission plans with.
 pub enum Vehicle {
     Dubins(DubinsCar),
-    Learned(Box<LearnedModel>),
+    Learned(std::sync::Arc<LearnedModel>),
 }
 
 /// A mission ready to plan.
@@ -51,14 +51,30 @@ pub struct LatentDetails {
     pub timings: LatentTimings,
     /// See [`LatentPlanner::constant_map_gap`].
     pub constant_map_gap: Vec<f64>,
+    /// See [`LatentPlanner::start_decoding_gap`].
+    pub start_decoding_gap: f64,
 }
 
 impl<'a> MissionPlanner<'a> {
     /// Builds the mission's model (for a learned model: loads its weights).
     pub fn new(mission: &'a Mission) -> Result<Self, ModelError> {
-        let vehicle = match &mission.model {
-            ModelSpec::Dubins { dt, noise_v, noise_theta } => Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta }),
-            ModelSpec::Learned(spec) => Vehicle::Learned(Box::new(LearnedModel::load(&spec.dir)?)),
+        let model = match &mission.model {
+            ModelSpec::Dubins { .. } => None,
+            ModelSpec::Learned(spec) => Some(std::sync::Arc::new(LearnedModel::load(&spec.dir)?)),
+        };
+        Ok(Self::with_model(mission, model))
+    }
+
+    /// As [`Self::new`], with a learned mission's model already loaded (`None` for a Dubins
+    /// mission): a ground station plans many times with one model.
+    ///
+    /// # Panics
+    /// When `model` is `None` for a learned mission.
+    pub fn with_model(mission: &'a Mission, model: Option<std::sync::Arc<LearnedModel>>) -> Self {
+        let vehicle = match (&mission.model, model) {
+            (ModelSpec::Dubins { dt, noise_v, noise_theta }, _) => Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta }),
+            (ModelSpec::Learned(_), Some(m)) => Vehicle::Learned(m),
+            (ModelSpec::Learned(spec), None) => panic!("{}: a learned mission needs its model ({})", mission.origin, spec.dir.display()),
         };
         let start = StartDistribution::Uniform {
             mean: DVector::from_column_slice(&mission.start.mean),
@@ -67,7 +83,7 @@ impl<'a> MissionPlanner<'a> {
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
         let p = &mission.planner;
         let (risk_method, safety_direction, risk_estimate) = (p.risk_method, p.safety_direction, p.risk_estimate);
-        Ok(Self { mission, risk_method, safety_direction, risk_estimate, constraint_encoding: p.constraint_encoding, vehicle, obstacles, start })
+        Self { mission, risk_method, safety_direction, risk_estimate, constraint_encoding: p.constraint_encoding, vehicle, obstacles, start }
     }
 
     /// The Dubins car of a Dubins mission.
@@ -215,6 +231,7 @@ impl<'a> MissionPlanner<'a> {
                     trim_rpm: generator.trim_rpm,
                     timings: generator.timings,
                     constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default(),
+                    start_decoding_gap: generator.start_decoding_gap,
                 };
                 Ok((outcome, Some(details)))
             }
@@ -302,10 +319,11 @@ impl<'a> MissionPlanner<'a> {
         let (model, spec) = self.learned()?;
         let m = self.mission;
         let reference: Vec<[f64; 3]> = self.model_rollout(model, controls).iter().map(|x| spec.layout.position(x)).collect();
+        let StartDistribution::Uniform { mean, halfwidth } = &self.start;
         Some(crate::physics::fly_open_loop(
             spec.layout,
-            &m.start.mean,
-            &m.start.uniform_halfwidth,
+            mean.as_slice(),
+            halfwidth.as_slice(),
             controls,
             spec.dt,
             &self.obstacles,
@@ -318,7 +336,7 @@ impl<'a> MissionPlanner<'a> {
 
     /// The learned model's mean (accurate) rollout of `controls` from the start, `0..=T`.
     fn model_rollout(&self, model: &LearnedModel, controls: &[DVector<f64>]) -> Vec<Vec<f64>> {
-        let x0 = self.mission.start.mean.clone();
+        let x0: Vec<f64> = self.start.mean().iter().copied().collect();
         let us: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         let mut states = vec![x0.clone()];
         states.extend(model.predict(&[&x0], &[&us], Dynamics::Accurate).remove(0));
@@ -410,6 +428,10 @@ pub struct LatentReport {
     /// The same position gap for the paper's plan (the constant linear map, the first
     /// guess of sequential convexification) [m].
     pub constant_map_gap: Vec<f64>,
+    /// The state VAE's reconstruction error at the start [m] (see
+    /// [`LatentPlanner::start_decoding_gap`]): the decoded plan's first step is this far off
+    /// where the start's own motion would take it, a jump a vehicle tracking it must absorb.
+    pub start_decoding_gap: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -451,6 +473,7 @@ impl LatentReport {
             position_gap: gap([0, 1, 2]),
             velocity_gap: spec.layout.velocity_channels().map(gap).unwrap_or_default(),
             constant_map_gap: details.constant_map_gap.clone(),
+            start_decoding_gap: details.start_decoding_gap,
             planned_states,
         })
     }
@@ -544,7 +567,12 @@ impl PlanReport {
             mc_seed: MissionPlanner::mc_seed(seed),
             seed,
             cost: last.map(|i| i.candidate.cost),
-            floor_cost: planner.plan_without_obstacles().ok().map(|c| c.cost),
+            // The latent generator sees obstacles only through safety constraints, so the
+            // loop's first candidate is the plan without obstacles (and costs no second plan).
+            floor_cost: match planner.vehicle() {
+                Vehicle::Learned(_) => outcome.iterations.first().map(|i| i.candidate.cost),
+                Vehicle::Dubins(_) => planner.plan_without_obstacles().ok().map(|c| c.cost),
+            },
             iterations: outcome.iterations.len(),
             refine_iterations: outcome.refinement.as_ref().map_or(0, |r| r.trials.len()),
             refinement: outcome.refinement.as_ref().zip(outcome.last()).map(|(r, loop_plan)| RefinementReport {

@@ -4,7 +4,7 @@
 use anyhow::Context;
 use clap::Parser;
 use laplass_gcs::connection::{read_signing_key, Connection};
-use laplass_gcs::planning::{Planner, RealSpace2d};
+use laplass_gcs::planning::{Latent3d, Planner, RealSpace2d};
 use laplass_gcs::report::Ending;
 use laplass_gcs::session::{Operator, Session, Settings, UploadMode};
 use laplass_gcs::sim;
@@ -98,25 +98,27 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         PathBuf::from(format!("laplass-gcs-{t}.tlog"))
     });
-    if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
-        anyhow::bail!(
-            "{}: the ground station flies `kind: dubins` missions only so far (this one is `kind: {}`); plan it offline with `laplass plan --mission {}`",
-            mission.origin,
-            mission.model.kind(),
-            mission.origin
-        );
-    }
-    let planner: Arc<dyn Planner + Sync> = Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed });
+    let planner: Arc<dyn Planner + Sync> = match &mission.model {
+        laplass::mission::ModelSpec::Dubins { .. } => Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed }),
+        laplass::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
+    };
 
-    // --sim: a vehicle on loopback, placed at the mission's start 1.5 m up.
+    // --sim: a vehicle on loopback, placed at the mission's start: at rest (1.5 m up for a
+    // 2-D mission), or for a learned model in flight in the start state.
     let scratch = tempfile_dir()?;
     let (address, vehicle) = match &cli.sim {
         Some(dir) => {
             let bin = sim::sitl_replay_binary()?;
             let log = sim::flight_dir(dir.as_deref(), &bin, &scratch)?;
             let port = sim::free_port()?;
-            let start = [mission.start.mean[0], mission.start.mean[1], -1.5];
-            let v = sim::start(&bin, &log, port, start, &cli.mission, cli.sim_summary.as_deref(), &scratch)?;
+            let s = &mission.start.mean;
+            let place = match &mission.model {
+                // A learned model plans from states like those it was trained on, in flight.
+                laplass::mission::ModelSpec::Learned(spec) if spec.layout == laplass::learn::dataset::StateLayout::Full => s.clone(),
+                _ if mission.model.position_dim() == 3 => s[..3].to_vec(),
+                _ => vec![s[0], s[1], -1.5],
+            };
+            let v = sim::start(&bin, &log, port, &place, &cli.mission, cli.sim_summary.as_deref(), &scratch)?;
             (format!("udpin:127.0.0.1:{port}"), Some(v))
         }
         None => (cli.connect.clone(), None),
@@ -135,7 +137,8 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             takeoff_height_m: 1.0,
             max_replans: 3,
             address: address.clone(),
-            rotor_rpm_max: cli.rotor_rpm_max,
+            // The simulated vehicle is sitl-replay's Blackbird.
+            rotor_rpm_max: cli.rotor_rpm_max.or(cli.sim.is_some().then_some(sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
         };
         Session::new(conn, settings).run(&mission, planner).await
     });

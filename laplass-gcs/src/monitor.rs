@@ -1,6 +1,8 @@
 //! Watching a flight against its plan: tracking error against the reference, distance from
 //! the nominal path, how many standard deviations out of the flow tube the vehicle is,
-//! clearance to each obstacle, and whether it is in the goal box. Pure.
+//! clearance to each obstacle, and whether it is in the goal box. Pure. The tube is judged
+//! in x-y (the plane every mission moves in); obstacles and the goal in the mission's own
+//! dimension.
 
 use crate::planning::FlightPlan;
 use crate::setpoint::Reference;
@@ -52,6 +54,9 @@ pub struct Monitor {
     plan: FlightPlan,
     obstacles: Vec<(String, Ellipsoid)>,
     goal: (Vec<f64>, Vec<f64>),
+    /// The mission's position dimension: 2 (north, east: obstacles are columns, the goal a
+    /// column) or 3 (NED).
+    dim: usize,
     sum_sq: f64,
     pub stats: FlightStats,
 }
@@ -70,6 +75,7 @@ impl Monitor {
             plan: plan.clone(),
             obstacles,
             goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
+            dim: mission.model.position_dim(),
             sum_sq: 0.0,
             stats,
         }
@@ -85,9 +91,9 @@ impl Monitor {
         &self.reference
     }
 
-    /// Whether `p` (x-y) is in the goal box.
+    /// Whether `p` is in the goal box (its x-y column for a 2-D mission).
     pub fn in_goal(&self, p: [f64; 3]) -> bool {
-        (0..2).all(|i| p[i] >= self.goal.0[i] && p[i] <= self.goal.1[i])
+        (0..self.dim).all(|i| p[i] >= self.goal.0[i] && p[i] <= self.goal.1[i])
     }
 
     /// Takes the vehicle's position `t_s` seconds after the plan started.
@@ -101,7 +107,7 @@ impl Monitor {
         // where it is. The lag shows in the tracking error instead.
         let tube_sigma = self.plan.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
         let tube_sigma = if tube_sigma.is_finite() { tube_sigma } else { 0.0 };
-        let here = DVector::from_vec(vec![p[0], p[1]]);
+        let here = DVector::from_column_slice(&p[..self.dim]);
         let mut clearance = f64::INFINITY;
         for (j, (_, e)) in self.obstacles.iter().enumerate() {
             let c = e.signed_distance(&here);
@@ -146,7 +152,7 @@ mod tests {
     fn on_the_plan_is_in_the_tube_and_off_it_is_not() {
         let m = laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml"))).unwrap();
         let plan = RealSpace2d { mission: m.clone(), seed: 0 }
-            .plan(&LiveState { position_ned: [0.0, 0.0, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], rotor_rpm: None })
+            .plan(&LiveState { position_ned: [0.0, 0.0, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], body_rates: [0.0; 3], rotor_rpm: None })
             .unwrap();
         let mut mon = Monitor::new(&m, &plan);
         for k in 0..=20 {

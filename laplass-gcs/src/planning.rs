@@ -5,13 +5,13 @@
 //! (the Dubins model; positions are north, east). The 2-D plan is flown at the altitude the
 //! vehicle has when planning starts.
 //!
-//! LATENT PLANNER: the planner for the quadrotor, from the learned latent model, plugs in
-//! here as another [`Planner`]. It will use the full [`LiveState`] (attitude, velocity and
-//! rotor speeds, which is why the ground station collects them), say so with
-//! [`Planner::needs_rotor_speeds`], and return 3-D knots; nothing else in the ground station
-//! changes.
+//! [`Latent3d`] wraps the latent-space planner for learned quadrotor missions (`kind:
+//! learned`): it plans from the full live state (position, velocity, attitude and body
+//! rates) and returns 3-D knots with the planned rotor speeds.
 
-use laplass::mission::Mission;
+use laplass::learn::model::LearnedModel;
+use laplass::mission::{LearnedSpec, Mission, ModelSpec};
+use std::sync::Arc;
 use laplass::model::StartDistribution;
 use laplass::plan::{MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
@@ -25,6 +25,9 @@ pub struct LiveState {
     pub velocity_ned: [f64; 3],
     /// Body → NED, w x y z.
     pub attitude: [f64; 4],
+    /// Body angular velocity [rad/s] (ATTITUDE_QUATERNION's or ATTITUDE's roll, pitch and
+    /// yaw speeds); zero until the vehicle reports it.
+    pub body_rates: [f64; 3],
     pub rotor_rpm: Option<[f64; 4]>,
 }
 
@@ -106,6 +109,8 @@ pub enum PlanError {
     InsideObstacle { x: f64, y: f64, name: String },
     #[error("no safe plan: the planner ended {status}{}; try a larger risk_bound, a longer horizon or more planner.max_iterations", .reason.as_ref().map(|r| format!(" ({r})")).unwrap_or_default())]
     NotSafe { status: String, reason: Option<String> },
+    #[error("the vehicle's {channel} is {value:.3}, outside the region the model was trained on ([{lo:.3}, {hi:.3}] plus a margin); its predictions cannot be trusted there: bring the vehicle into a state like those in the training flights, or retrain on flights that cover this one")]
+    OutsideTrainedRegion { channel: String, value: f64, lo: f64, hi: f64 },
     #[error("the planner failed: {0}")]
     Failed(String),
 }
@@ -115,6 +120,9 @@ pub trait Planner: Send {
     fn name(&self) -> &str;
     /// Whether planning needs the rotor speeds (the ground station then waits for them).
     fn needs_rotor_speeds(&self) -> bool;
+    /// Whether the planner's model starts from rest (the ground station then waits for the
+    /// vehicle to stop before planning).
+    fn starts_from_rest(&self) -> bool;
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError>;
 }
 
@@ -135,6 +143,10 @@ impl Planner for RealSpace2d {
 
     fn needs_rotor_speeds(&self) -> bool {
         false
+    }
+
+    fn starts_from_rest(&self) -> bool {
+        true
     }
 
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
@@ -158,14 +170,7 @@ impl Planner for RealSpace2d {
         }
         let dt = m.model.dt();
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
-        let tube = report
-            .flow_tube
-            .iter()
-            .map(|t| {
-                let c = DMatrix::from_row_iterator(2, 2, t.cov.iter().flatten().copied());
-                TubeStep { mean: [t.mean[0], t.mean[1]], cov: [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]] }
-            })
-            .collect();
+        let tube = tube_xy(&report);
         let summary = PlanSummary {
             planner: self.name().to_owned(),
             status,
@@ -182,6 +187,128 @@ impl Planner for RealSpace2d {
     }
 }
 
+/// The plan's flow tube in x-y: the marginal of each step's Gaussian.
+fn tube_xy(report: &PlanReport) -> Vec<TubeStep> {
+    report
+        .flow_tube
+        .iter()
+        .map(|t| {
+            let n = t.cov.len();
+            let c = DMatrix::from_row_iterator(n, n, t.cov.iter().flatten().copied());
+            TubeStep { mean: [t.mean[0], t.mean[1]], cov: [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]] }
+        })
+        .collect()
+}
+
+/// The latent-space planner for learned quadrotor missions.
+pub struct Latent3d {
+    pub mission: Mission,
+    pub seed: u64,
+    model: Arc<LearnedModel>,
+}
+
+impl Latent3d {
+    /// Loads the mission's model once: every plan (and replan) reuses it, so that loading
+    /// is not part of the time from the vehicle's state to its first setpoint.
+    pub fn new(mission: Mission, seed: u64) -> Result<Self, laplass::learn::model::ModelError> {
+        let ModelSpec::Learned(spec) = &mission.model else {
+            panic!("{}: Latent3d plans `kind: learned` missions", mission.origin);
+        };
+        let model = Arc::new(LearnedModel::load(&spec.dir)?);
+        Ok(Latent3d { mission, seed, model })
+    }
+
+    fn spec(&self) -> &LearnedSpec {
+        match &self.mission.model {
+            ModelSpec::Learned(spec) => spec,
+            ModelSpec::Dubins { .. } => unreachable!("checked by Latent3d::new"),
+        }
+    }
+
+    /// The model's state vector of the live state.
+    fn model_state(&self, s: &LiveState) -> Vec<f64> {
+        let [w, x, y, z] = s.attitude;
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let (roll, pitch, yaw) = q.euler_angles();
+        let sample = laplass::learn::dataset::Sample {
+            t_us: 0,
+            position_ned: s.position_ned,
+            velocity_ned: s.velocity_ned,
+            quaternion: [q.w, q.i, q.j, q.k],
+            euler: [roll, pitch, yaw],
+            yaw_unwrapped: yaw,
+            body_rates: s.body_rates,
+            rpm: s.rotor_rpm.unwrap_or_default(),
+        };
+        let spec = self.spec();
+        spec.with_trained_quaternion_sign(&spec.layout.state(&sample))
+    }
+}
+
+impl Planner for Latent3d {
+    fn name(&self) -> &str {
+        "latent-space (learned quadrotor model)"
+    }
+
+    /// The model's state has no rotor speeds, but a vehicle that reports none is not the
+    /// rotor-speed-driven quadrotor the model was learned from.
+    fn needs_rotor_speeds(&self) -> bool {
+        true
+    }
+
+    /// The learned model plans from the vehicle's state in flight, as it was trained.
+    fn starts_from_rest(&self) -> bool {
+        false
+    }
+
+    fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
+        let m = &self.mission;
+        let spec = self.spec();
+        let x0 = self.model_state(state);
+        let [x, y, _] = state.position_ned;
+        let position = DVector::from_column_slice(&state.position_ned);
+        if (0..3).any(|k| position[k] < m.state_bounds.min[k] || position[k] > m.state_bounds.max[k]) {
+            return Err(PlanError::OutsideBounds { x, y, min: m.state_bounds.min[..3].to_vec(), max: m.state_bounds.max[..3].to_vec() });
+        }
+        if let Some(k) = m.obstacles.iter().position(|o| o.ellipsoid.contains(&position)) {
+            return Err(PlanError::InsideObstacle { x, y, name: obstacle_name(m, k) });
+        }
+        if let Some(k) = spec.outside_trained_region(&x0) {
+            return Err(PlanError::OutsideTrainedRegion {
+                channel: spec.layout.channel_names()[k].to_owned(),
+                value: x0[k],
+                lo: spec.state_min[k],
+                hi: spec.state_max[k],
+            });
+        }
+        let start = StartDistribution::Uniform { mean: DVector::from_vec(x0), halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth) };
+        let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
+        let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
+        let report = PlanReport::new(&planner, &outcome, self.seed, None);
+        let status = serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+        if outcome.status != PlanStatus::Safe {
+            return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
+        }
+        let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.layout.position(s)).collect();
+        // One row per knot: the last knot keeps the last planned rotor speeds.
+        let mut rotor_rpm: Vec<[f64; 4]> = report.controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        rotor_rpm.extend(rotor_rpm.last().copied());
+        let summary = PlanSummary {
+            planner: self.name().to_owned(),
+            status,
+            risk_bound: m.risk_bound,
+            risk: report.risk,
+            cost: report.cost,
+            duration_s: (knots.len().saturating_sub(1)) as f64 * spec.dt,
+            clearance: report.clearance.iter().enumerate().map(|(k, c)| (obstacle_name(m, k), *c)).collect(),
+            iterations: report.iterations,
+            plan_ms: report.plan_ms,
+            start: [x, y],
+        };
+        Ok(FlightPlan { knots, dt: spec.dt, tube: tube_xy(&report), rotor_rpm: Some(rotor_rpm), summary })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -191,7 +318,7 @@ mod tests {
     }
 
     fn at(x: f64, y: f64) -> LiveState {
-        LiveState { position_ned: [x, y, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], rotor_rpm: None }
+        LiveState { position_ned: [x, y, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], body_rates: [0.0; 3], rotor_rpm: None }
     }
 
     #[test]
@@ -218,6 +345,56 @@ mod tests {
         assert!(matches!(e, PlanError::OutsideBounds { .. }) && e.to_string().contains("fly it into the mission area"), "{e}");
         let e = p.plan(&at(0.5, 0.25)).unwrap_err();
         assert!(e.to_string().contains("inside obstacle obstacle 0"), "{e}");
+    }
+
+    fn avoid() -> Mission {
+        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/avoid.yaml"))).unwrap()
+    }
+
+    /// The live state a vehicle in the mission's start state reports.
+    fn at_start(m: &Mission) -> LiveState {
+        let s = &m.start.mean;
+        LiveState {
+            position_ned: [s[0], s[1], s[2]],
+            velocity_ned: [s[3], s[4], s[5]],
+            attitude: [s[6], s[7], s[8], s[9]],
+            body_rates: [s[10], s[11], s[12]],
+            rotor_rpm: Some([10_500.0; 4]),
+        }
+    }
+
+    #[test]
+    fn plans_the_learned_mission_from_the_live_state_in_flight() {
+        let m = avoid();
+        let p = Latent3d::new(m.clone(), 0).unwrap();
+        assert!(p.needs_rotor_speeds() && !p.starts_from_rest());
+        let plan = p.plan(&at_start(&m)).unwrap();
+        assert_eq!(plan.knots.len(), m.horizon + 1);
+        assert_eq!(plan.knots[0], [m.start.mean[0], m.start.mean[1], m.start.mean[2]]);
+        assert!((plan.dt - 0.1).abs() < 1e-12);
+        let rpm = plan.rotor_rpm.as_ref().unwrap();
+        assert_eq!(rpm.len(), plan.knots.len());
+        let b = &m.control_bounds;
+        assert!(rpm.iter().all(|u| (0..4).all(|k| b.min[k] <= u[k] && u[k] <= b.max[k])));
+        let s = &plan.summary;
+        assert_eq!(s.status, "safe");
+        assert!(s.risk.unwrap() <= s.risk_bound && s.clearance.iter().all(|c| c.1 > 0.0), "{s:?}");
+        let end = plan.knots.last().unwrap();
+        let g = &m.goal.aabb;
+        assert!((0..3).all(|k| g.min[k] <= end[k] && end[k] <= g.max[k]), "{end:?}");
+    }
+
+    #[test]
+    fn refuses_a_live_state_the_model_never_saw() {
+        let m = avoid();
+        let p = Latent3d::new(m.clone(), 0).unwrap();
+        let mut s = at_start(&m);
+        s.body_rates[2] = -9.0;
+        let e = p.plan(&s).unwrap_err();
+        assert!(matches!(e, PlanError::OutsideTrainedRegion { .. }) && e.to_string().contains("r_radps"), "{e}");
+        let mut s = at_start(&m);
+        s.position_ned = [1.0, -0.25, -1.55];
+        assert!(p.plan(&s).unwrap_err().to_string().contains("inside obstacle pillar"));
     }
 
     #[test]

@@ -439,9 +439,9 @@ impl Session {
         setpoint::actuator_scale(self.capabilities, self.settings.rotor_rpm_max)
     }
 
-    /// Waits for position, attitude (and rotor speeds when `need_rpm`), then for the vehicle
-    /// to be still enough to plan from.
-    pub async fn wait_for_state(&mut self, need_rpm: bool, timeout: Duration) -> Flow<LiveState> {
+    /// Waits for position, attitude (and rotor speeds when `need_rpm`), then, when
+    /// `from_rest`, for the vehicle to be still enough to plan from.
+    pub async fn wait_for_state(&mut self, need_rpm: bool, from_rest: bool, timeout: Duration) -> Flow<LiveState> {
         let end = Instant::now() + timeout;
         loop {
             let missing = self.state.missing(self.now_us(), need_rpm);
@@ -462,7 +462,7 @@ impl Session {
         }
         // The 2-D model starts from rest: wait for the vehicle to stop moving.
         let end = Instant::now() + timeout;
-        while self.state.speed().unwrap_or(0.0) > 0.3 {
+        while from_rest && self.state.speed().unwrap_or(0.0) > 0.3 {
             if Instant::now() >= end {
                 return Err(Stop::Failed(anyhow::anyhow!(
                     "the vehicle is still moving at {:.2} m/s after {:.0} s; hold it still before planning",
@@ -487,6 +487,7 @@ impl Session {
             position_ned: p,
             velocity_ned: v,
             attitude: self.state.attitude.map_or([1.0, 0.0, 0.0, 0.0], |a| a.0),
+            body_rates: self.state.body_rates.map_or([0.0; 3], |w| w.0),
             rotor_rpm: self.state.rotor_rpm.map(|r| r.0),
         }
     }
@@ -787,7 +788,7 @@ impl Session {
     ) -> Flow<(Ending, String)> {
         self.discover().await?;
         self.request_rates().await?;
-        let state = self.wait_for_state(planner.needs_rotor_speeds(), Duration::from_secs(10)).await?;
+        let state = self.wait_for_state(planner.needs_rotor_speeds(), planner.starts_from_rest(), Duration::from_secs(10)).await?;
         let state_us = self.state.position.map_or(0, |p| p.2);
         let on_ground = self.link.status().is_some_and(|s| !s.armed);
         // A vehicle on the ground flies the plan at the take-off height.
@@ -832,7 +833,10 @@ impl Session {
         clock.vehicle_setup((self.now_us() - setup_start).saturating_sub(self.operator_us - operator_in_setup));
         clock.operator(self.operator_us - operator_before);
         let mut plan = plan;
-        if (plan.knots[0][2] - z).abs() > 1e-9 {
+        // A planar plan flies at the altitude offboard began at (after a take-off); a 3-D
+        // plan keeps its own.
+        let planar = plan.knots.iter().all(|k| k[2] == plan.knots[0][2]);
+        if planar && (plan.knots[0][2] - z).abs() > 1e-9 {
             for k in &mut plan.knots {
                 k[2] = z;
             }
@@ -882,7 +886,8 @@ impl Session {
                     let last = *mon.reference().knots().last().expect("a plan has knots");
                     if mon.in_goal(last) {
                         let (lo, hi) = (&mission.goal.aabb.min, &mission.goal.aabb.max);
-                        self.start_stream(Source::Hold([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), last[2]]));
+                        let z = if mission.model.position_dim() == 3 { 0.5 * (lo[2] + hi[2]) } else { last[2] };
+                        self.start_stream(Source::Hold([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), z]));
                     }
                 }
                 if g.in_goal && t_s >= duration {

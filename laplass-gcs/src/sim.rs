@@ -58,16 +58,18 @@ pub struct SimVehicle {
     child: Child,
 }
 
-/// Starts the vehicle at rest at `place` (NED), sending to `127.0.0.1:port`, monitoring
-/// `mission`'s obstacles and goal, writing its summary to `summary` if given.
-pub fn start(bin: &Path, log: &Path, port: u16, place: [f64; 3], mission: &Path, summary: Option<&Path>, scratch: &Path) -> anyhow::Result<SimVehicle> {
+/// Starts the vehicle at `place`, sending to `127.0.0.1:port`, monitoring `mission`'s
+/// obstacles and goal, writing its summary to `summary` if given. `place` is either a NED
+/// position (at rest) or a learned mission's 13-D start state (in flight: the vehicle then
+/// holds that state until offboard, see sitl-replay's `--pause-until-offboard`).
+pub fn start(bin: &Path, log: &Path, port: u16, place: &[f64], mission: &Path, summary: Option<&Path>, scratch: &Path) -> anyhow::Result<SimVehicle> {
     let mut c = Command::new(bin);
     c.arg("--log")
         .arg(log)
         .arg("--connect")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .arg("--sim")
-        .arg(format!("--place={},{},{}", place[0], place[1], place[2]))
+        .arg(format!("--place={}", place.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")))
         // The floor well below: the vehicle starts in the air, whatever height the log had.
         .arg("--ground-z=10")
         .arg("--mission")
@@ -76,6 +78,9 @@ pub fn start(bin: &Path, log: &Path, port: u16, place: [f64; 3], mission: &Path,
         .arg(scratch.join("sitl-replay.tlog"))
         .stdout(Stdio::null())
         .stderr(Stdio::null());
+    if place.len() > 3 {
+        c.arg("--pause-until-offboard");
+    }
     if let Some(s) = summary {
         c.arg("--summary").arg(s);
     }

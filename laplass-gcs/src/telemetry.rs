@@ -31,6 +31,9 @@ pub struct VehicleState {
     pub position: Option<([f64; 3], [f64; 3], u64)>,
     /// Attitude quaternion w, x, y, z (ATTITUDE_QUATERNION, or ATTITUDE's Euler angles).
     pub attitude: Option<([f64; 4], u64)>,
+    /// Body angular velocity [rad/s] (ATTITUDE_QUATERNION's or ATTITUDE's roll, pitch and
+    /// yaw speeds).
+    pub body_rates: Option<([f64; 3], u64)>,
     /// Rotor speeds [rpm] (ESC_STATUS, first four).
     pub rotor_rpm: Option<([f64; 4], u64)>,
 }
@@ -45,10 +48,12 @@ impl VehicleState {
             }
             MavMessage::ATTITUDE_QUATERNION(q) => {
                 self.attitude = Some(([q.q1 as f64, q.q2 as f64, q.q3 as f64, q.q4 as f64], now_us));
+                self.body_rates = Some(([q.rollspeed as f64, q.pitchspeed as f64, q.yawspeed as f64], now_us));
             }
             MavMessage::ATTITUDE(a) => {
                 let q = nalgebra::UnitQuaternion::from_euler_angles(a.roll as f64, a.pitch as f64, a.yaw as f64);
                 self.attitude = Some(([q.w, q.i, q.j, q.k], now_us));
+                self.body_rates = Some(([a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64], now_us));
             }
             MavMessage::ESC_STATUS(e) if e.index == 0 => {
                 self.rotor_rpm = Some((std::array::from_fn(|i| e.rpm[i] as f64), now_us));

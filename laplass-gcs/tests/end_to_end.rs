@@ -104,3 +104,42 @@ fn flies_with_a_mavlink1_vehicle() {
     assert!(theirs.len() > 100 && theirs.iter().all(|r| r.frame[3] == 1), "{} MAVLink 1 frames, all from system 1", theirs.len());
     assert!(recs.iter().filter(|r| r.frame[0] == 0xFD).all(|r| r.frame[5] == 255), "no MAVLink 2 frame came from the vehicle");
 }
+
+/// The learned quadrotor mission with `--sim`: the vehicle is placed in flight in the
+/// mission's start state (a logged clover-flight state) and held there until offboard; the
+/// ground station plans in the latent space from its live state, streams the planned states
+/// with the planned rotor speeds, and watches the flight. What the learned model's plan does
+/// in the simulator's physics is measured, not asserted: the decoded plan is not always
+/// trackable (see the issue notes), and the ground station must then end holding, never
+/// flying on blind. What is asserted is the flow and the ground station's conduct.
+#[test]
+fn flies_the_learned_avoid_mission_in_flight_and_ends_holding() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (report, summary) = (tmp.path().join("report.json"), tmp.path().join("vehicle.json"));
+    let m = mission("avoid.yaml");
+    let c = gcs(
+        tmp.path(),
+        &["--mission", m.to_str().unwrap(), "--sim", "--yes", "--report", report.to_str().unwrap(), "--sim-summary", summary.to_str().unwrap()],
+    );
+    let (code, _stdout, stderr) = run(c, Duration::from_secs(90));
+    assert!(stderr.contains("latent-space (learned quadrotor model)"), "{stderr}");
+    let r = json(&report);
+    println!("ending {} ({}); min clearance {}; tracking {}", r["ending"], r["reason"], r["min_clearance_m"], r["flight"]);
+    assert!(r["ending"] == "reached" || r["ending"] == "aborted", "{}: {}", r["ending"], r["reason"]);
+    assert_eq!(code, if r["ending"] == "reached" { 0 } else { 2 });
+    let plan = &r["plans"][0]["summary"];
+    assert_eq!(plan["status"], "safe");
+    assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
+    // Planned from the live state: where the vehicle was placed, in flight.
+    let start = &plan["start"];
+    assert!((start[0].as_f64().unwrap() + 0.523).abs() < 0.01 && (start[1].as_f64().unwrap() + 1.072).abs() < 0.01, "{start}");
+    check_timing(&r["plans"][0]["timing"]);
+
+    let s = json(&summary);
+    let ap = &s["autopilot"];
+    assert!(ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command"), "{}", ap["mode_changes"]);
+    let v = &ap["setpoints"];
+    assert!(v["rate_hz"].as_f64().unwrap() > 45.0, "{v}");
+    assert!(v["by_type"]["SET_ACTUATOR_CONTROL_TARGET"].as_u64().unwrap_or(0) > 0, "the planned rotor speeds went out: {v}");
+    assert_eq!(ap["mode"], "HOLD", "the flight ends holding, reached or not");
+}

@@ -31,6 +31,10 @@ impl Planner for WithRotorSpeeds {
         false
     }
 
+    fn starts_from_rest(&self) -> bool {
+        true
+    }
+
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
         let mut p = self.0.plan(state)?;
         p.rotor_rpm = Some(vec![[QuadrotorParams::blackbird().hover_rpm(); 4]; p.knots.len()]);

@@ -130,9 +130,17 @@ struct ReplayArgs {
     #[arg(long)]
     no_actuator_target: bool,
     /// With --sim: start at rest, level, at this NED position (metres, N,E,D) instead of the
-    /// logged one; only the log's heading is kept.
+    /// logged one, keeping only the log's heading; or, with 13 numbers
+    /// (x,y,z,vx,vy,vz,qw,qx,qy,qz,p,q,r: a learned mission's start state), in flight in that
+    /// state.
     #[arg(long, value_name = "N,E,D", value_delimiter = ',', allow_negative_numbers = true, requires = "sim")]
     place: Option<Vec<f64>>,
+    /// With --sim: the vehicle stays in the state it starts in (flying, at its velocity) until
+    /// the ground station first switches it to offboard, and flies from there: a vehicle
+    /// caught in flight, without the drift a real one would have while the ground station
+    /// plans (a planner that plans from a moving state must predict it; this one does not).
+    #[arg(long, requires = "sim")]
+    pause_until_offboard: bool,
     /// Which frames the faults hit.
     #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
     fault_direction: FaultDirection,
@@ -270,11 +278,7 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let source = if args.sim {
-        let place = match args.place.as_deref() {
-            Some(&[n, e, d]) => Some([n, e, d]),
-            Some(p) => anyhow::bail!("--place takes three numbers N,E,D (metres, NED), got {}", p.len()),
-            None => None,
-        };
+        let place = args.place.as_deref().map(sitl_replay::simvehicle::Placement::parse).transpose()?;
         let v = SimVehicle::from_log_placed(&flight, args.start_at, place, args.ground_z, args.noise, args.seed, args.speed)?;
         let s = v.start();
         info!(
@@ -306,6 +310,7 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         component_id: args.component_id,
         deny_arming: args.deny_arming.clone(),
         actuator_targets: !args.no_actuator_target,
+        pause_until_offboard: args.pause_until_offboard,
         cut,
         mavlink_version: args.mavlink,
     };

@@ -2,8 +2,8 @@
 //! crate's YAML format, see `laplass::mission`), and a monitor that reports when the vehicle
 //! enters and leaves each obstacle and when it reaches the goal.
 //!
-//! Only the keys this needs are read (`name`, `obstacles`, `goal.box`); every other key of
-//! the format is ignored here, since checking the planning problem is the root crate's job.
+//! Only the keys this needs are read (`name`, `obstacles`, `goal.box`, of which only the
+//! position part of a learned model's state box); every other key of the format is ignored here, since checking the planning problem is the root crate's job.
 //! Obstacles are the ellipsoids `{x : (x − c)ᵀ Q (x − c) ≤ 1}` given by `center` and either
 //! `semi_axes` (2-D with `angle_deg` from +x counter-clockwise; 3-D with `rotation_deg:
 //! [roll, pitch, yaw]`, intrinsic Z-Y'-X'', `R = Rz(yaw) Ry(pitch) Rx(roll)`) or `matrix`
@@ -100,7 +100,7 @@ pub fn load(path: &Path) -> anyhow::Result<MissionGeometry> {
 /// Parses a mission file's text.
 pub fn parse(text: &str) -> anyhow::Result<MissionGeometry> {
     let raw: RawMission = serde_saphyr::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let goal = raw.goal.map(|g| (g.bbox.min, g.bbox.max));
+    let mut goal = raw.goal.map(|g| (g.bbox.min, g.bbox.max));
     let dim = raw
         .obstacles
         .first()
@@ -108,8 +108,13 @@ pub fn parse(text: &str) -> anyhow::Result<MissionGeometry> {
         .or_else(|| goal.as_ref().map(|g| g.0.len()))
         .unwrap_or(3);
     anyhow::ensure!(dim == 2 || dim == 3, "positions must have 2 (north, east) or 3 (NED) coordinates, got {dim}");
-    if let Some((lo, hi)) = &goal {
-        anyhow::ensure!(lo.len() == dim && hi.len() == dim, "goal.box.min and max need {dim} entries each");
+    if let Some((lo, hi)) = &mut goal {
+        // A learned model's goal box is on its whole state, which starts with the position.
+        if dim == 3 && lo.len() > 3 && lo.len() == hi.len() {
+            lo.truncate(3);
+            hi.truncate(3);
+        }
+        anyhow::ensure!(lo.len() == dim && hi.len() == dim, "goal.box.min and max need {dim} entries each (or, for a learned model's state box, the position first)");
         anyhow::ensure!(lo.iter().zip(hi).all(|(a, b)| a <= b), "goal.box: every min must be <= its max");
     }
     let mut obstacles = Vec::new();
@@ -254,6 +259,14 @@ mod tests {
         let o = &g.obstacles[0];
         let along = DVector::from_vec(vec![0.5 + 0.12 * 0.8944, 0.25 + 0.12 * 0.4472]);
         assert!((o.level(&along) - 1.0).abs() < 1e-3, "{}", o.level(&along));
+    }
+
+    #[test]
+    fn reads_the_position_part_of_a_learned_missions_state_box() {
+        let g = parse(include_str!("../../missions/avoid.yaml")).unwrap();
+        assert_eq!((g.dim, g.obstacles.len()), (3, 1));
+        assert_eq!(g.goal.as_ref().unwrap().0, vec![2.1, -1.5, -1.8]);
+        assert_eq!(g.goal.as_ref().unwrap().1, vec![2.9, -0.7, -1.2]);
     }
 
     #[test]

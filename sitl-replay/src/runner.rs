@@ -108,6 +108,9 @@ pub struct RunConfig {
     pub deny_arming: Option<String>,
     /// Take SET_ACTUATOR_CONTROL_TARGET and advertise it (false: `--no-actuator-target`).
     pub actuator_targets: bool,
+    /// `--sim`: hold the vehicle's state still until it first enters offboard
+    /// (`--pause-until-offboard`).
+    pub pause_until_offboard: bool,
     /// Cut the link completely for a while once the vehicle first enters offboard.
     pub cut: Option<LinkCut>,
     /// MAVLink version of the frames sent (1 or 2).
@@ -346,6 +349,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     };
     let mut last_elapsed_us = 0u64;
     let mut interrupted = false;
+    let mut paused = cfg.pause_until_offboard;
     let sim_end_us = cfg.duration_s.map(|d| (d * 1e6) as u64);
 
     // Frames to send, built from autopilot actions and telemetry.
@@ -376,7 +380,12 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                     let sp = ap.guidance(now, &view);
                     v.sim_mut().set_setpoint(sp);
                     let dt = (target - v.time_us()).min(2_000);
-                    v.sim_mut().step(dt as f64 * 1e-6);
+                    paused &= ap.mode() != Mode::Offboard;
+                    if paused {
+                        v.sim_mut().pause(dt as f64 * 1e-6);
+                    } else {
+                        v.sim_mut().step(dt as f64 * 1e-6);
+                    }
                     let p = v.sim().state().position;
                     tracker.update(v.time_us(), [p.x, p.y, p.z], &mut notes);
                 }

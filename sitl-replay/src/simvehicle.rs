@@ -52,6 +52,40 @@ pub struct SimVehicle {
     start: SimStart,
 }
 
+/// Where `--place` puts the simulated vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Placement {
+    /// At rest and level at this NED position [m], with the log's heading.
+    AtRest([f64; 3]),
+    /// In flight: NED position [m] and velocity [m/s], attitude `w, x, y, z` (body → NED)
+    /// and body rates [rad/s], the layout of a learned mission's start state.
+    InFlight { position: [f64; 3], velocity: [f64; 3], attitude: [f64; 4], body_rates: [f64; 3] },
+}
+
+impl Placement {
+    /// From `--place`'s numbers: 3 (N,E,D) or 13 (a full state).
+    pub fn parse(n: &[f64]) -> anyhow::Result<Placement> {
+        match n {
+            &[a, b, c] => Ok(Placement::AtRest([a, b, c])),
+            &[x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r] => {
+                let norm = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+                anyhow::ensure!((norm - 1.0).abs() < 1e-3, "--place: the attitude quaternion qw,qx,qy,qz has norm {norm:.4}; it must be a unit quaternion");
+                Ok(Placement::InFlight { position: [x, y, z], velocity: [vx, vy, vz], attitude: [qw, qx, qy, qz], body_rates: [p, q, r] })
+            }
+            _ => anyhow::bail!("--place takes 3 numbers N,E,D (at rest) or 13 (x,y,z,vx,vy,vz,qw,qx,qy,qz,p,q,r: in flight), got {}", n.len()),
+        }
+    }
+
+    fn numbers(&self) -> Vec<f64> {
+        match self {
+            Placement::AtRest(p) => p.to_vec(),
+            Placement::InFlight { position, velocity, attitude, body_rates } => {
+                position.iter().chain(velocity).chain(attitude).chain(body_rates).copied().collect()
+            }
+        }
+    }
+}
+
 impl SimVehicle {
     /// Starts from the logged state `start_at_s` into `flight`: position, attitude and
     /// velocity of that pose. `ground_z` None uses the flight's lowest point (its largest NED z)
@@ -61,20 +95,21 @@ impl SimVehicle {
         Self::from_log_placed(flight, start_at_s, None, ground_z, noise, seed, speed)
     }
 
-    /// [`from_log`](Self::from_log), but with `place` (NED [m]) given the vehicle starts
-    /// there at rest and level, keeping only the log's heading: a ground station's test can
-    /// then put the vehicle where its mission starts.
+    /// [`from_log`](Self::from_log), but with `place` given the vehicle starts there (see
+    /// [`Placement`]): a ground station's test can then put the vehicle where its mission
+    /// starts.
     pub fn from_log_placed(
         flight: &Flight,
         start_at_s: f64,
-        place: Option<[f64; 3]>,
+        place: Option<Placement>,
         ground_z: Option<f64>,
         noise: f64,
         seed: u64,
         speed: f64,
     ) -> anyhow::Result<Self> {
-        if let Some(p) = place {
-            anyhow::ensure!(p.iter().all(|c| c.is_finite()), "--place needs three finite numbers N,E,D, got {p:?}");
+        if let Some(p) = &place {
+            let numbers = p.numbers();
+            anyhow::ensure!(numbers.iter().all(|c| c.is_finite()), "--place needs finite numbers, got {numbers:?}");
         }
         anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be a positive number, got {speed}");
         anyhow::ensure!(noise >= 0.0 && noise.is_finite(), "--noise is a scale of the default process noise and must be >= 0, got {noise}");
@@ -97,11 +132,16 @@ impl SimVehicle {
         };
         let q = pose.q_body_to_ned;
         let logged = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
-        let (p, attitude, v) = match place {
-            Some(p) => (Vector3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, logged.euler_angles().2), [0.0; 3]),
-            None => (Vector3::from(pose.position_ned), logged, v),
+        let (p, attitude, v, rates) = match place {
+            Some(Placement::AtRest(p)) => (Vector3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, logged.euler_angles().2), [0.0; 3], [0.0; 3]),
+            Some(Placement::InFlight { position, velocity, attitude, body_rates }) => {
+                let [w, x, y, z] = attitude;
+                (Vector3::from(position), UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)), velocity, body_rates)
+            }
+            None => (Vector3::from(pose.position_ned), logged, v, [0.0; 3]),
         };
-        let sim = Simulation::from_log_state(cfg, p, attitude, Vector3::from(v));
+        let mut sim = Simulation::from_log_state(cfg, p, attitude, Vector3::from(v));
+        sim.set_body_rates(Vector3::from(rates));
         let a = sim.state().attitude;
         let start = SimStart {
             log_time_s: (pose.t_us - flight.start_us()) as f64 * 1e-6,
@@ -257,13 +297,40 @@ mod tests {
             })
             .collect();
         let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
-        let v = SimVehicle::from_log_placed(&f, 0.0, Some([3.0, -2.0, -2.5]), None, 0.0, 0, 1.0).unwrap();
+        let v = SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([3.0, -2.0, -2.5])), None, 0.0, 0, 1.0).unwrap();
         let s = v.sim().state();
         assert_eq!(s.position, Vector3::new(3.0, -2.0, -2.5));
         assert_eq!(s.velocity, Vector3::zeros());
         assert!((s.attitude.euler_angles().2 - yaw).abs() < 1e-9);
         assert!(!v.start().on_ground && v.start().position == [3.0, -2.0, -2.5]);
-        assert!(SimVehicle::from_log_placed(&f, 0.0, Some([f64::NAN, 0.0, 0.0]), None, 0.0, 0, 1.0).is_err());
+        assert!(SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([f64::NAN, 0.0, 0.0])), None, 0.0, 0, 1.0).is_err());
+    }
+
+    #[test]
+    fn placed_in_flight_it_starts_in_the_given_state_and_a_pause_keeps_it_there() {
+        let poses = (0..100)
+            .map(|i| crate::blackbird::Pose { t_us: i * 10_000, position_ned: [0.0, 0.0, -1.0], q_body_to_ned: [1.0, 0.0, 0.0, 0.0] })
+            .collect();
+        let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
+        let q = UnitQuaternion::from_euler_angles(0.1, 0.05, 1.2);
+        let n = [1.0, 2.0, -1.5, 1.3, -0.4, 0.1, q.w, q.i, q.j, q.k, 0.2, -0.1, -2.0];
+        let place = Placement::parse(&n).unwrap();
+        let mut v = SimVehicle::from_log_placed(&f, 0.0, Some(place), Some(10.0), 0.0, 0, 1.0).unwrap();
+        let s0 = v.sim().state().clone();
+        assert_eq!(s0.position, Vector3::new(1.0, 2.0, -1.5));
+        assert_eq!(s0.velocity, Vector3::new(1.3, -0.4, 0.1));
+        assert!(s0.attitude.angle_to(&q) < 1e-9);
+        assert_eq!(s0.body_rates, Vector3::new(0.2, -0.1, -2.0));
+        v.sim_mut().pause(0.5);
+        assert_eq!(v.sim().state().position, s0.position);
+        assert!((v.sim().time() - 0.5).abs() < 1e-9, "the clock runs on");
+        v.sim_mut().step(0.1);
+        assert!((v.sim().state().position - s0.position).norm() > 0.05, "and it flies on from there");
+        // Neither 4 numbers nor a quaternion that is not one.
+        assert!(Placement::parse(&[1.0, 2.0, 3.0, 4.0]).is_err());
+        let mut bad = n;
+        bad[6] = 2.0;
+        assert!(Placement::parse(&bad).unwrap_err().to_string().contains("unit quaternion"));
     }
 
     #[test]

@@ -191,6 +191,9 @@ pub struct LatentPlanner<'a> {
     /// Per step `0..=T`, the distance [m] between the paper's plan (the constant linear map)
     /// decoded and the learned model's rollout of its rotor speeds.
     pub constant_map_gap: Option<Vec<f64>>,
+    /// How far the start's decoded latent mean lies from the start [m]: the state VAE's
+    /// reconstruction error there, which the decoded plan carries from its first step on.
+    pub start_decoding_gap: f64,
     pub timings: LatentTimings,
 }
 
@@ -293,6 +296,9 @@ impl<'a> LatentPlanner<'a> {
         let layout = model.layout();
         let trim = trim_rpm(model, &x0, &control_bounds);
         let z0 = dvec(&model.encode_states(&[&x0])[0]);
+        let decoded_start = model.layout().position(&model.decode_states(&[z0.iter().copied().collect()])[0]);
+        let start = model.layout().position(&x0);
+        let start_decoding_gap = (0..3).map(|k| (decoded_start[k] - start[k]).powi(2)).sum::<f64>().sqrt();
         let zu_trim = dvec(&model.encode_controls(&[[trim; 4]])[0]);
 
         // The goal: restricted channels over their interval ends, the rest as at the start.
@@ -349,6 +355,7 @@ impl<'a> LatentPlanner<'a> {
             guess: None,
             safety_boxes: Vec::new(),
             constant_map_gap: None,
+            start_decoding_gap,
             timings,
         }
     }

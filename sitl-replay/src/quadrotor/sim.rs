@@ -218,6 +218,21 @@ impl Simulation {
         Self::new(cfg, state)
     }
 
+    /// Sets the body rates (a start in flight at logged rates).
+    pub fn set_body_rates(&mut self, rates: Vector3<f64>) {
+        self.state.body_rates = rates;
+    }
+
+    /// Advances the clock by `dt` seconds without moving the vehicle: its state stays as
+    /// it is (`--pause-until-offboard`).
+    pub fn pause(&mut self, dt: f64) {
+        self.target_time += dt;
+        let eps = 1e-6 * self.h;
+        while (self.steps + 1) as f64 * self.h <= self.target_time + eps {
+            self.steps += 1;
+        }
+    }
+
     /// Replaces the setpoint; it is used from the next controller update on.
     pub fn set_setpoint(&mut self, sp: Setpoint) {
         self.setpoint = sp;
