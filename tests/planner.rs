@@ -150,7 +150,7 @@ fn without_refinement(m: &Mission) -> Mission {
 fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
     use laplass::validator::{RiskEstimate, SafetyDirection, Validator};
     let m = dubins();
-    let mut planner = MissionPlanner::new(&m);
+    let mut planner = MissionPlanner::new(&m).unwrap();
     for (estimate, direction) in [(RiskEstimate::FlowTube, SafetyDirection::LargestAxis), (RiskEstimate::Samples, SafetyDirection::MostLikelyCollision)] {
         planner.risk_estimate = estimate;
         planner.safety_direction = direction;
@@ -197,7 +197,7 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
 fn refinement_costs_no_more_than_the_loops_plan_and_moves_towards_the_bound() {
     use laplass::validator::{RiskEstimate, SafetyDirection};
     let m = dubins();
-    let mut planner = MissionPlanner::new(&m);
+    let mut planner = MissionPlanner::new(&m).unwrap();
     planner.risk_estimate = RiskEstimate::Samples;
     planner.safety_direction = SafetyDirection::MostLikelyCollision;
     let mut cheaper = 0;
@@ -222,8 +222,8 @@ fn refine_false_reproduces_the_loop_alone() {
     let m = dubins();
     let off = without_refinement(&m);
     for seed in [0, 4] {
-        let refined = MissionPlanner::new(&m).plan(seed).unwrap();
-        let alone = MissionPlanner::new(&off).plan(seed).unwrap();
+        let refined = MissionPlanner::new(&m).unwrap().plan(seed).unwrap();
+        let alone = MissionPlanner::new(&off).unwrap().plan(seed).unwrap();
         assert!(alone.refinement.is_none());
         assert_eq!(alone.plan_scale(), 1.0);
         // Refinement only comes after the loop: the loop's candidates are the same.

@@ -70,6 +70,22 @@ pub struct PlanSummary {
 }
 
 impl PlanSummary {
+    /// The summary of `report`, a plan of `knots` knots `dt` apart from `start` (x-y).
+    fn of(planner: &str, status: String, m: &Mission, report: &PlanReport, knots: usize, dt: f64, start: [f64; 2]) -> Self {
+        PlanSummary {
+            planner: planner.to_owned(),
+            status,
+            risk_bound: m.risk_bound,
+            risk: report.risk,
+            cost: report.cost,
+            duration_s: knots.saturating_sub(1) as f64 * dt,
+            clearance: report.clearance.iter().enumerate().map(|(k, c)| (obstacle_name(m, k), *c)).collect(),
+            iterations: report.iterations,
+            plan_ms: report.plan_ms,
+            start,
+        }
+    }
+
     /// The lines shown to the operator.
     pub fn lines(&self) -> Vec<String> {
         let mut l = vec![
@@ -171,18 +187,7 @@ impl Planner for RealSpace2d {
         let dt = m.model.dt();
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = tube_xy(&report);
-        let summary = PlanSummary {
-            planner: self.name().to_owned(),
-            status,
-            risk_bound: m.risk_bound,
-            risk: report.risk,
-            cost: report.cost,
-            duration_s: (knots.len().saturating_sub(1)) as f64 * dt,
-            clearance: report.clearance.iter().enumerate().map(|(k, c)| (obstacle_name(m, k), *c)).collect(),
-            iterations: report.iterations,
-            plan_ms: report.plan_ms,
-            start: [x, y],
-        };
+        let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), dt, [x, y]);
         Ok(FlightPlan { knots, dt, tube, rotor_rpm: None, summary })
     }
 }
@@ -293,18 +298,7 @@ impl Planner for Latent3d {
         // One row per knot: the last knot keeps the last planned rotor speeds.
         let mut rotor_rpm: Vec<[f64; 4]> = report.controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());
-        let summary = PlanSummary {
-            planner: self.name().to_owned(),
-            status,
-            risk_bound: m.risk_bound,
-            risk: report.risk,
-            cost: report.cost,
-            duration_s: (knots.len().saturating_sub(1)) as f64 * spec.dt,
-            clearance: report.clearance.iter().enumerate().map(|(k, c)| (obstacle_name(m, k), *c)).collect(),
-            iterations: report.iterations,
-            plan_ms: report.plan_ms,
-            start: [x, y],
-        };
+        let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.dt, [x, y]);
         Ok(FlightPlan { knots, dt: spec.dt, tube: tube_xy(&report), rotor_rpm: Some(rotor_rpm), summary })
     }
 }

@@ -19,7 +19,8 @@
 //! `LAPLASS_FLIGHTS` (default 30) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
 //! sitl-replay's gusty-indoor level), and `LAPLASS_FLIGHT_LOSS` link faults in both directions
 //! (loss, duplicates and reordering each with that probability; default 0), which also counts
-//! false link losses.
+//! false link losses. `LAPLASS_FLIGHT_MISSION` (default `dubins.yaml`) names another mission
+//! in `missions/`: a learned one (`avoid.yaml`, delta 0.05) needs N >= 59 for the bound.
 
 mod common;
 
@@ -28,7 +29,7 @@ use std::time::Duration;
 
 fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
     match std::env::var(name) {
-        Ok(v) => v.parse().unwrap_or_else(|_| panic!("{name}={v} is not a number")),
+        Ok(v) => v.parse().unwrap_or_else(|_| panic!("{name}={v} cannot be read")),
         Err(_) => default,
     }
 }
@@ -98,11 +99,21 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
     assert!(n > 0, "LAPLASS_FLIGHTS must be at least 1");
     let noise: f64 = env_or("LAPLASS_FLIGHT_NOISE", 1.0);
     let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
-    let m = mission("dubins.yaml");
-    let delta = laplass::mission::load(&m).unwrap().risk_bound;
+    let name: String = env_or("LAPLASS_FLIGHT_MISSION", "dubins.yaml".to_string());
+    let m = mission(&name);
+    let loaded = laplass::mission::load(&m).unwrap();
+    let delta = loaded.risk_bound;
+    // A learned mission starts in flight, in its start state, held until offboard (as
+    // `laplass-gcs --sim` places it); a 2-D one at rest 1.5 m up at the origin.
+    let place = match &loaded.model {
+        laplass::mission::ModelSpec::Learned(_) => {
+            format!("--place={}", loaded.start.mean.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","))
+        }
+        laplass::mission::ModelSpec::Dubins { .. } => "--place=0,0,-1.5".to_string(),
+    };
     let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
     let mut overheads = Vec::new();
-    println!("{n} flights, noise {noise}, link faults {loss}, risk bound {delta}");
+    println!("{n} flights of {name}, noise {noise}, link faults {loss}, risk bound {delta}");
     println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms (state age)");
     for k in 0..n {
         let tmp = tempfile::tempdir().unwrap();
@@ -110,13 +121,16 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
         let seed = (1000 + k).to_string();
         let (noise, loss) = (noise.to_string(), loss.to_string());
-        let mut args = vec!["--place=0,0,-1.5", "--ground-z=10", "--noise", &noise, "--seed", &seed];
+        let mut args = vec![place.as_str(), "--ground-z=10", "--noise", &noise, "--seed", &seed];
+        if loaded.model.position_dim() == 3 {
+            args.push("--pause-until-offboard");
+        }
         if loss != "0" {
             args.extend(["--loss", &loss, "--dup", &loss, "--reorder", &loss]);
         }
         let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
         let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--seed", &seed, "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
-        let (code, _, stderr) = run_quietly(c, Duration::from_secs(60));
+        let (code, _, stderr) = run_quietly(c, Duration::from_secs(90));
         stop(&mut v);
         let s = json(&summary);
         let r = json(&report);
