@@ -299,7 +299,7 @@ fn unknown_model_kind() {
         "unknown_model_kind.yaml",
         4,
         "model",
-        "unknown model kind `unicycle` (known kinds: dubins)",
+        "unknown model kind `unicycle` (known kinds: dubins, learned)",
     );
 }
 

@@ -10,14 +10,44 @@
 //!   the latent of the model's own trim rotor speeds (see [`trim_rpm`]), `w` the mean of the
 //!   mission's `control_weights`.
 //!
-//! The QP is [`TrajectoryQp`] with the latent linear map `z' = A z + B z_u + c_t` (written in
-//! `v = z_u - z_u,trim`, so that the cost is the QP's `v^T W v`), every latent box a soft row.
-//! `A` and `B` are the paper's constant map; the offsets `c_t` start at its constant `c` and are
-//! then corrected along the accurate model's rollout of the last solution (see
-//! [`LatentPlanner::correct`]): the constant map alone lands metres from the accurate model
-//! over 30 steps, which the report shows as `constant_map_gap`. Its latent controls are decoded into rotor speeds (clamped to the mission's
-//! rotor limits, which the latent control box only approximates) and its latent states into the
-//! nominal states whose positions the validator's safety constraints are stated in.
+//! # The paper's plan, then sequential convexification
+//!
+//! The first QP is the paper's: [`TrajectoryQp`] with the constant latent linear map
+//! `z' = A z + B z_u + c` (written in `v = z_u - z_u,trim`, so that the cost is the QP's
+//! `v^T W v`) and the latent boxes, every row soft. Its decoded plan and the learned model's
+//! rollout of its rotor speeds part by metres over 30 steps (`constant_map_gap` in the
+//! report: 2.2 m on `missions/avoid.yaml`), so a safety constraint placed on the latent plan
+//! says little about where the validator's samples go, and the paper's latent goal box is
+//! out of the model's reach (`laplass bench latent` shows both encodings).
+//!
+//! That plan is therefore only the first guess. From it the generator runs sequential
+//! convex programming on the learned model itself, as the real-space generator does on the
+//! Dubins car: the accurate latent dynamics `z' = z + g(z, z_u)` are linearised along the
+//! current rollout (`A_t`, `B_t` by central differences, `B_t` through the controls' round
+//! trip `v -> rotor speeds -> latent mean` that the validator's samples take; see
+//! [`LatentPlanner::linearise`]), the QP is solved inside a trust region on `v`, and a step
+//! is kept when the penalised cost of the model's true rollout falls (the shared
+//! [`TrustRegion`]; a rejected step is first retried at half and a quarter of its length on
+//! the rollout alone). The QP's dynamics stay linear in the latent space, time-varying
+//! instead of constant; at convergence the latent plan and the model's rollout agree to
+//! millimetres (`position_gap` in the report). The QP is solved in its condensed form
+//! ([`TrajectoryQp::solve_condensed`]): with dense 16 x 16 latent dynamics and few rows, the
+//! sparse form's KKT system is mostly the states' equality rows.
+//!
+//! The candidate's controls are the decoded rotor speeds, clamped onto the mission's rotor
+//! limits (which the latent control box only approximates), and its nominal states the
+//! learned model's rollout of them, decoded: what the validator's tube is about.
+//!
+//! # Constraints on the decoded position
+//!
+//! With [`ConstraintEncoding::DecoderJacobian`] (the default) the goal's position box, the
+//! position part of the state bounds and the validator's safety constraints are stated on the
+//! decoded position and linearised through the decoder at the current rollout,
+//! `n^T (p(z̄) + J (z - z̄)) >= offset`; with [`ConstraintEncoding::BoundingBox`] (the paper's)
+//! they are the latent boxes. Either way a candidate is judged on the model's rollout against
+//! the physical constraints, and one that misses the goal, leaves the bounds or misses a
+//! safety constraint by more than [`FEASIBILITY_TOLERANCE`] is reported infeasible with the
+//! reason, never returned with the constraint ignored.
 //!
 //! # The channels a constraint does not restrict
 //!
@@ -38,15 +68,6 @@
 //! - a safety constraint (bounding-box encoding): the candidate's own nominal state at the
 //!   constraint's step: the constraint is about where the vehicle is at that step, and holding
 //!   the rest at what the candidate does there asks least of the next candidate.
-//!
-//! # Safety constraints
-//!
-//! [`ConstraintEncoding::BoundingBox`] is the paper's rule: the half-space intersected with the
-//! environment (the position part of the state bounds) is a polytope, encoded like the others.
-//! [`ConstraintEncoding::DecoderJacobian`] states the half-space on the decoded position instead,
-//! linearised at the previous candidate's latent state at that step,
-//! `n^T (p(z̄) + J (z - z̄)) >= offset`: exact to first order where the bounding box of a
-//! large polytope constrains almost nothing. `laplass bench latent` measures both.
 
 use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
 use super::trust_region::{largest_move, TrustRegion, Verdict};
