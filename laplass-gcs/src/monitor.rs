@@ -71,7 +71,7 @@ impl Monitor {
             .collect();
         let stats = FlightStats { min_clearance_m: obstacles.iter().map(|(n, _)| (n.clone(), f64::INFINITY)).collect(), ..Default::default() };
         Monitor {
-            reference: Reference::new(plan.knots.clone(), plan.dt),
+            reference: Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity),
             plan: plan.clone(),
             obstacles,
             goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
@@ -83,7 +83,7 @@ impl Monitor {
 
     /// Follows a new plan (a replan), keeping the flight's figures so far.
     pub fn replace_plan(&mut self, plan: &FlightPlan) {
-        self.reference = Reference::new(plan.knots.clone(), plan.dt);
+        self.reference = Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity);
         self.plan = plan.clone();
     }
 

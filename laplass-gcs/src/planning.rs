@@ -106,6 +106,8 @@ pub struct FlightPlan {
     /// Positions every `dt` seconds [m, NED].
     pub knots: Vec<[f64; 3]>,
     pub dt: f64,
+    /// The vehicle's velocity at the first knot [m/s, NED]: zero for a plan from rest.
+    pub start_velocity: [f64; 3],
     /// The flow tube at the knots (x-y).
     pub tube: Vec<TubeStep>,
     /// Planned rotor speeds at the knots [rpm], one row per knot in the vehicle's rotor order
@@ -188,7 +190,7 @@ impl Planner for RealSpace2d {
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = tube_xy(&report);
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), dt, [x, y]);
-        Ok(FlightPlan { knots, dt, tube, rotor_rpm: None, summary })
+        Ok(FlightPlan { knots, dt, start_velocity: [0.0; 3], tube, rotor_rpm: None, summary })
     }
 }
 
@@ -299,7 +301,7 @@ impl Planner for Latent3d {
         let mut rotor_rpm: Vec<[f64; 4]> = report.controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.dt, [x, y]);
-        Ok(FlightPlan { knots, dt: spec.dt, tube: tube_xy(&report), rotor_rpm: Some(rotor_rpm), summary })
+        Ok(FlightPlan { knots, dt: spec.dt, start_velocity: state.velocity_ned, tube: tube_xy(&report), rotor_rpm: Some(rotor_rpm), summary })
     }
 }
 

@@ -18,8 +18,10 @@ pub struct RefState {
 }
 
 /// Planned positions every `dt`, as a C¹ reference: cubic Hermite segments with the knot
-/// velocities of central differences (Catmull-Rom), zero at both ends because the vehicle
-/// starts from a hover and should stop at the goal. Past the end it holds the last point.
+/// velocities of central differences (Catmull-Rom), the vehicle's velocity at the plan's
+/// start at the first knot (zero from a hover; a plan from a state in flight must not ask
+/// the vehicle to stop first) and zero at the last, because it should stop at the goal.
+/// Past the end it holds the last point.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reference {
     knots: Vec<[f64; 3]>,
@@ -28,13 +30,15 @@ pub struct Reference {
 }
 
 impl Reference {
-    pub fn new(knots: Vec<[f64; 3]>, dt: f64) -> Self {
+    pub fn new(knots: Vec<[f64; 3]>, dt: f64, start_velocity: [f64; 3]) -> Self {
         assert!(!knots.is_empty() && dt > 0.0, "a reference needs a point and a positive step");
         let n = knots.len();
         let vel = (0..n)
             .map(|k| {
-                if k == 0 || k + 1 == n {
+                if k + 1 == n {
                     [0.0; 3]
+                } else if k == 0 {
+                    start_velocity
                 } else {
                     std::array::from_fn(|i| (knots[k + 1][i] - knots[k - 1][i]) / (2.0 * dt))
                 }
@@ -361,7 +365,7 @@ mod tests {
     #[test]
     fn reference_passes_the_knots_smoothly_and_stops_at_the_ends() {
         let knots: Vec<[f64; 3]> = (0..=10).map(|k| [0.1 * k as f64, 0.05 * (k as f64).powi(2) * 0.1, -1.5]).collect();
-        let r = Reference::new(knots.clone(), 0.1);
+        let r = Reference::new(knots.clone(), 0.1, [0.0; 3]);
         assert!((r.duration_s() - 1.0).abs() < 1e-12);
         for (k, q) in knots.iter().enumerate() {
             let s = r.at(k as f64 * 0.1);
@@ -382,9 +386,14 @@ mod tests {
         let (l, rr) = (r.at(0.3 - 1e-9), r.at(0.3 + 1e-9));
         assert!((l.v[0] - rr.v[0]).abs() < 1e-6);
         assert!((r.at(0.5).v[0] - 1.0).abs() < 1e-9, "interior speed is the planned one");
-        let line = Reference::new(vec![[0.0, 0.0, -1.0], [1.0, 0.0, -1.0]], 0.1);
+        let line = Reference::new(vec![[0.0, 0.0, -1.0], [1.0, 0.0, -1.0]], 0.1, [0.0; 3]);
         assert!((line.distance_xy([0.5, 0.3, 0.0]) - 0.3).abs() < 1e-12);
         assert!((line.distance_xy([2.0, 0.0, -1.0]) - 1.0).abs() < 1e-12);
+        // From a state in flight the reference starts at the vehicle's velocity.
+        let moving = Reference::new(knots.clone(), 0.1, [1.0, 0.5, 0.0]);
+        assert_eq!(moving.at(0.0).v, [1.0, 0.5, 0.0]);
+        assert_eq!(moving.at(0.0).p, knots[0]);
+        assert_eq!(moving.at(0.3), r.at(0.3), "only the first segment changes");
     }
 
     #[test]
@@ -415,7 +424,7 @@ mod tests {
 
     fn line_plan(rotors: Option<RotorSchedule>) -> Source {
         let knots: Vec<[f64; 3]> = (0..=10).map(|k| [0.1 * k as f64, 0.0, -1.5]).collect();
-        Source::Plan { reference: Reference::new(knots, 0.1), rotors, start_us: 0 }
+        Source::Plan { reference: Reference::new(knots, 0.1, [0.0; 3]), rotors, start_us: 0 }
     }
 
     fn names(m: &[MavMessage]) -> Vec<&'static str> {
