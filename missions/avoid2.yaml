@@ -1,10 +1,11 @@
 # The Blackbird quadrotor (the paper's case study) with the learned model of the clover
 # flight, planned in the model's latent space: from a state the vehicle flew in the clover
-# flight (row 1050 of its groundTruthPoses.csv: 1.7 m/s north-east, banked, yawing) to a
-# goal box about 3 m north, in 3 s, past two ellipsoidal pillars, both on the path the plan
-# takes without them (at about 0.45 s and 2 s along it; the model carries the vehicle
-# north-east first, as the clover flight did, so that path is not the straight line).
-# The same start and goal as missions/avoid.yaml.
+# flight (row 14254 of its groundTruthPoses.csv, in the held-out test part of the flight:
+# 2.5 m/s south-west, banked, yawing) to a goal box about 3 m away to the north-west, in
+# 3 s, past two ellipsoidal pillars, both on the path the plan takes without them (at about
+# 1.5 s and 2 s along it; the model carries the vehicle on south-west first and round to
+# the north, as the clover flight did, so that path is not the straight line).
+# The same start and goal as missions/avoid.yaml (which says why this start).
 # Positions are NED in metres: x north, y east, z DOWN (z = -1.5 is 1.5 m above the origin).
 # State (the model's full layout): x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r.
 # Rotor-speed limits: per rotor, the range of the 100 ms mean rotor speeds the model was
@@ -14,17 +15,17 @@
 name: blackbird-avoid2
 model: {kind: learned, path: ../models/blackbird-full}
 start:
-  mean: [-0.523, -1.072, -1.547, 1.344, 0.99, -0.246, 0.7543, -0.2757, -0.2664, 0.5329, -0.495, 0.355, -3.572]
+  mean: [-0.5862, -0.7442, -1.5195, -1.9955, -1.5683, 0.1131, 0.5565, -0.1276, -0.1967, -0.797, 0.4433, 1.0992, 1.3633]
   uniform_halfwidth: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0, 0, 0, 0, 0, 0, 0]
 goal:
   box:
-    min: [2.1, -1.5, -1.8, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
-    max: [2.9, -0.7, -1.2, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
+    min: [-3.5, 0.85, -1.8, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
+    max: [-2.7, 1.65, -1.2, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
 horizon: 30
 risk_bound: 0.05
 obstacles:
-  - {name: first, center: [1.0, -0.25, -1.55], semi_axes: [0.2, 0.2, 0.8]}
-  - {name: second, center: [1.2, 1.35, -1.55], semi_axes: [0.2, 0.2, 0.8]}
+  - {name: first, center: [-2.8, -1.1, -1.55], semi_axes: [0.2, 0.2, 0.8]}
+  - {name: second, center: [-3.55, 0.25, -1.55], semi_axes: [0.2, 0.2, 0.8]}
 bounds:
   state:
     min: [-4.0, -3.5, -2.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]

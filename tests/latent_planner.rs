@@ -139,8 +139,8 @@ fn a_pose_sized_start_is_refused_for_the_full_model() {
     }
     let err = variant(
         "avoid.yaml",
-        "mean: [-0.523, -1.072, -1.547, 1.344, 0.99, -0.246, 0.7543, -0.2757, -0.2664, 0.5329, -0.495, 0.355, -3.572]",
-        "mean: [-0.523, -1.072, -1.547, 0.0, 0.0, 0.0]",
+        "mean: [-0.5862, -0.7442, -1.5195, -1.9955, -1.5683, 0.1131, 0.5565, -0.1276, -0.1967, -0.797, 0.4433, 1.0992, 1.3633]",
+        "mean: [-0.5862, -0.7442, -1.5195, 0.0, 0.0, 0.0]",
     )
     .unwrap_err()
     .to_string();
@@ -154,7 +154,7 @@ fn a_start_outside_the_trained_region_is_refused() {
     }
     // 1.05 m up: inside bounds.state, but below every altitude of the clover flight
     // (1.17-1.79 m) by more than the margin.
-    let err = variant("avoid.yaml", "-1.072, -1.547, 1.344", "-1.072, -1.05, 1.344").unwrap_err().to_string();
+    let err = variant("avoid.yaml", "-0.7442, -1.5195, -1.9955", "-0.7442, -1.05, -1.9955").unwrap_err().to_string();
     assert!(err.contains("start.mean") && err.contains("outside the region the model was trained on"), "{err}");
 }
 
@@ -174,8 +174,8 @@ fn a_box_on_quaternion_components_is_refused() {
     }
     let err = variant(
         "avoid.yaml",
-        "min: [2.1, -1.5, -1.8, -10, -10, -10, -1, -1, -1, -1,",
-        "min: [2.1, -1.5, -1.8, -10, -10, -10, 0.5, -1, -1, -1,",
+        "min: [-3.5, 0.85, -1.8, -10, -10, -10, -1, -1, -1, -1,",
+        "min: [-3.5, 0.85, -1.8, -10, -10, -10, 0.5, -1, -1, -1,",
     )
     .unwrap_err()
     .to_string();

@@ -389,7 +389,8 @@ mod tests {
         let e = p.plan(&s).unwrap_err();
         assert!(matches!(e, PlanError::OutsideTrainedRegion { .. }) && e.to_string().contains("r_radps"), "{e}");
         let mut s = at_start(&m);
-        s.position_ned = [1.0, -0.25, -1.55];
+        let pillar = &m.obstacles[0].ellipsoid.center;
+        s.position_ned = [pillar[0], pillar[1], pillar[2]];
         assert!(p.plan(&s).unwrap_err().to_string().contains("inside obstacle pillar"));
     }
 

@@ -108,12 +108,11 @@ fn flies_with_a_mavlink1_vehicle() {
 /// The learned quadrotor mission with `--sim`: the vehicle is placed in flight in the
 /// mission's start state (a logged clover-flight state) and held there until offboard; the
 /// ground station plans in the latent space from its live state, streams the planned states
-/// with the planned rotor speeds, and watches the flight. What the learned model's plan does
-/// in the simulator's physics is measured, not asserted: the decoded plan is not always
-/// trackable (see the issue notes), and the ground station must then end holding, never
-/// flying on blind. What is asserted is the flow and the ground station's conduct.
+/// with the planned rotor speeds, watches the flight, and the vehicle (the simulator's
+/// physics, not the learned model) reaches the goal box without touching the pillar and
+/// ends holding. Over many flights with noise: `tests/repeated_flights.rs`.
 #[test]
-fn flies_the_learned_avoid_mission_in_flight_and_ends_holding() {
+fn flies_the_learned_avoid_mission_from_a_state_in_flight_to_the_goal() {
     let tmp = tempfile::tempdir().unwrap();
     let (report, summary) = (tmp.path().join("report.json"), tmp.path().join("vehicle.json"));
     let m = mission("avoid.yaml");
@@ -125,21 +124,27 @@ fn flies_the_learned_avoid_mission_in_flight_and_ends_holding() {
     assert!(stderr.contains("latent-space (learned quadrotor model)"), "{stderr}");
     let r = json(&report);
     println!("ending {} ({}); min clearance {}; tracking {}", r["ending"], r["reason"], r["min_clearance_m"], r["flight"]);
-    assert!(r["ending"] == "reached" || r["ending"] == "aborted", "{}: {}", r["ending"], r["reason"]);
-    assert_eq!(code, if r["ending"] == "reached" { 0 } else { 2 });
+    assert_eq!(r["ending"], "reached", "{}", r["reason"]);
+    assert_eq!(code, 0);
+    assert!(r["min_clearance_m"].as_f64().unwrap() > 0.0, "the ground station saw no contact");
     let plan = &r["plans"][0]["summary"];
     assert_eq!(plan["status"], "safe");
     assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
     // Planned from the live state: where the vehicle was placed, in flight.
     let start = &plan["start"];
-    assert!((start[0].as_f64().unwrap() + 0.523).abs() < 0.01 && (start[1].as_f64().unwrap() + 1.072).abs() < 0.01, "{start}");
+    let placed = &laplass::mission::load(&m).unwrap().start.mean;
+    assert!((start[0].as_f64().unwrap() - placed[0]).abs() < 0.01 && (start[1].as_f64().unwrap() - placed[1]).abs() < 0.01, "{start}");
     check_timing(&r["plans"][0]["timing"]);
 
     let s = json(&summary);
     let ap = &s["autopilot"];
     assert!(ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command"), "{}", ap["mode_changes"]);
     let v = &ap["setpoints"];
-    assert!(v["rate_hz"].as_f64().unwrap() > 45.0, "{v}");
+    let (rate, std, max) = (v["rate_hz"].as_f64().unwrap(), v["interval_std_ms"].as_f64().unwrap(), v["interval_max_ms"].as_f64().unwrap());
+    println!("vehicle: {} setpoints at {rate:.2} Hz, interval std {std:.2} ms, max {max:.2} ms", v["count"]);
+    assert!(rate > 45.0 && rate < 55.0 && std < 5.0, "{v}");
     assert!(v["by_type"]["SET_ACTUATOR_CONTROL_TARGET"].as_u64().unwrap_or(0) > 0, "the planned rotor speeds went out: {v}");
-    assert_eq!(ap["mode"], "HOLD", "the flight ends holding, reached or not");
+    assert_eq!(ap["mode"], "HOLD", "the flight ends holding");
+    assert!(s["collisions"].as_array().unwrap().is_empty(), "the vehicle touched an obstacle: {}", s["collisions"]);
+    assert_eq!(s["goal"]["reached"], true, "the vehicle's own record: {}", s["goal"]);
 }

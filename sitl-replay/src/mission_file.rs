@@ -265,8 +265,8 @@ mod tests {
     fn reads_the_position_part_of_a_learned_missions_state_box() {
         let g = parse(include_str!("../../missions/avoid.yaml")).unwrap();
         assert_eq!((g.dim, g.obstacles.len()), (3, 1));
-        assert_eq!(g.goal.as_ref().unwrap().0, vec![2.1, -1.5, -1.8]);
-        assert_eq!(g.goal.as_ref().unwrap().1, vec![2.9, -0.7, -1.2]);
+        assert_eq!(g.goal.as_ref().unwrap().0, vec![-3.5, 0.85, -1.8]);
+        assert_eq!(g.goal.as_ref().unwrap().1, vec![-2.7, 1.65, -1.2]);
     }
 
     #[test]
