@@ -18,7 +18,7 @@ use std::time::Duration;
 
 #[test]
 fn uploads_the_plan_to_a_mavsdk_mission_raw_server() {
-    let py = match venv::python_with_mavsdk() {
+    let py = match venv::interop_python() {
         Ok(p) => p,
         Err(why) => {
             println!("SKIPPED: MAVSDK interop not run: {why}");
@@ -61,4 +61,35 @@ fn uploads_the_plan_to_a_mavsdk_mission_raw_server() {
     let last = m["last"].as_array().unwrap();
     let (x, y) = (last[0].as_i64().unwrap(), last[1].as_i64().unwrap());
     assert!((9_500..=10_500).contains(&x) && (4_500..=5_500).contains(&y), "{last:?}");
+}
+
+/// The ground station's .tlog of a flight, read by pymavlink's log reader (the one MAVProxy
+/// and mavlogdump.py use): every record parses, both sides of the link are in it, and the
+/// message counts add up to the records the ground station says it wrote.
+#[test]
+fn pymavlink_reads_the_tlog_of_a_flight() {
+    let py = match venv::interop_python() {
+        Ok(p) => p,
+        Err(why) => {
+            println!("SKIPPED: pymavlink tlog check not run: {why}");
+            return;
+        }
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let report = tmp.path().join("report.json");
+    let c = gcs(tmp.path(), &["--mission", mission("dubins.yaml").to_str().unwrap(), "--sim", "--yes", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+    let (code, _, _) = run(c, Duration::from_secs(50));
+    let r = json(&report);
+    assert_eq!(code, 0, "{}", r["reason"]);
+    let out = Command::new(&py).arg(Path::new(venv::INTEROP).join("read_tlog.py")).arg(tmp.path().join("t.tlog")).output().expect("run read_tlog.py");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    println!("pymavlink: {text}");
+    let t: serde_json::Value = serde_json::from_str(text.trim()).expect("read_tlog.py prints JSON");
+    assert_eq!(t["bad"], 0, "records pymavlink could not parse");
+    assert_eq!(t["total"].as_u64(), r["traffic"]["tlog_records"].as_u64(), "every record is one message");
+    assert_eq!(t["systems"], serde_json::json!([1, 255]), "the vehicle's frames and ours");
+    let count = |m: &str| t["counts"][m].as_u64().unwrap_or(0);
+    assert!(count("HEARTBEAT") > 2 && count("LOCAL_POSITION_NED") > 50 && count("SET_POSITION_TARGET_LOCAL_NED") > 50, "{}", t["counts"]);
+    assert!(count("COMMAND_LONG") > 0 && count("COMMAND_ACK") > 0, "{}", t["counts"]);
 }

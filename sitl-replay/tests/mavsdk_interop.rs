@@ -17,11 +17,11 @@ use std::time::{Duration, Instant};
 #[path = "interop/venv.rs"]
 mod venv;
 
-use venv::{python_with_mavsdk, INTEROP};
+use venv::{interop_python, INTEROP};
 
 #[test]
 fn mavsdk_connects_uploads_arms_and_starts_offboard() {
-    let py = match python_with_mavsdk() {
+    let py = match interop_python() {
         Ok(p) => p,
         Err(why) => {
             println!("SKIPPED: MAVSDK interop not run: {why}");

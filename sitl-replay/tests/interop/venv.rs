@@ -1,4 +1,5 @@
-//! The Python that runs the MAVSDK interop scripts beside this file, shared by the
+//! The Python that runs the interop scripts beside this file (MAVSDK, and pymavlink for
+//! reading tlogs), shared by the
 //! sitl-replay and laplass-gcs tests (included with `#[path]`; both crates sit side by side
 //! in the workspace, so the paths below hold for either).
 //!
@@ -11,12 +12,13 @@ use std::process::{Command, Stdio};
 /// This folder: the scripts and `requirements.txt`.
 pub const INTEROP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sitl-replay/tests/interop");
 
-/// A Python with `mavsdk` importable, or why there is none (the test then says so and
-/// passes without running, so machines without Python or PyPI still build and test).
-pub fn python_with_mavsdk() -> Result<PathBuf, String> {
+/// A Python with `mavsdk` and `pymavlink` importable, or why there is none (the test then
+/// says so and passes without running, so machines without Python or PyPI still build and
+/// test).
+pub fn interop_python() -> Result<PathBuf, String> {
     let venv = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target/interop-venv"));
     let py = venv.join("bin/python");
-    let has = |py: &Path| Command::new(py).args(["-c", "import mavsdk.asyncio"]).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
+    let has = |py: &Path| Command::new(py).args(["-c", "import mavsdk.asyncio, pymavlink.mavutil"]).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
     if has(&py) {
         return Ok(py);
     }
