@@ -1,10 +1,11 @@
-//! Repeated closed-loop flights of the Dubins mission: the issue's "collision rate at most
-//! delta, goal reached in at least 90 %" over many runs, not one.
+//! Repeated closed-loop flights of a mission (the Dubins one unless told otherwise): the
+//! issue's "collision rate at most delta, goal reached in at least 90 %" over many runs, not
+//! one.
 //!
 //! Each flight has its own seed for the vehicle's process noise (`sitl-replay --sim --noise`)
 //! and for the planner's sampling, so the runs differ the way real flights would. Collisions
 //! and the goal are the vehicle's own record (its mission monitor), not the ground station's.
-//! Ignored by default (about 10 s a flight):
+//! Ignored by default (5 to 8 s a flight):
 //!
 //! ```text
 //! cargo test -p laplass-gcs --test repeated_flights -- --ignored --nocapture
@@ -13,10 +14,13 @@
 //! The collision rate is judged by its one-sided 95 % upper confidence bound (Clopper-Pearson),
 //! not by the observed share: 0 collisions in N flights bounds the rate below
 //! 1 − 0.05^(1/N) (about 3/N, the rule of three), which is below the Dubins mission's
-//! delta = 0.1 from N = 29 on. Hence the default N of 30; fewer flights cannot show the
-//! bound holds, and the test says how many would.
+//! delta = 0.1 from N = 29 on; fewer flights cannot show the bound holds, and the test says
+//! how many would. The Dubins mission's flights are not collision-free: the flights with
+//! seeds 1026 and 1052 graze an obstacle (at most 6 cm deep) in every run so far, and with 2
+//! collisions the bound needs about 100 flights to fall below 0.1 (2 in 120: 0.0515). Hence
+//! the default N of 120.
 //!
-//! `LAPLASS_FLIGHTS` (default 30) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
+//! `LAPLASS_FLIGHTS` (default 120) sets N, `LAPLASS_FLIGHT_NOISE` the noise scale (default 1,
 //! sitl-replay's gusty-indoor level), and `LAPLASS_FLIGHT_LOSS` link faults in both directions
 //! (loss, duplicates and reordering each with that probability; default 0), which also counts
 //! false link losses. `LAPLASS_FLIGHT_MISSION` (default `dubins.yaml`) names another mission
@@ -95,7 +99,7 @@ fn wilson(k: usize, n: usize) -> (f64, f64) {
 #[test]
 #[ignore = "minutes: run with --ignored"]
 fn collision_rate_and_goal_share_over_repeated_flights() {
-    let n: usize = env_or("LAPLASS_FLIGHTS", 30);
+    let n: usize = env_or("LAPLASS_FLIGHTS", 120);
     assert!(n > 0, "LAPLASS_FLIGHTS must be at least 1");
     let noise: f64 = env_or("LAPLASS_FLIGHT_NOISE", 1.0);
     let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
