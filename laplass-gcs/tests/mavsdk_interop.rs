@@ -18,12 +18,8 @@ use std::time::Duration;
 
 #[test]
 fn uploads_the_plan_to_a_mavsdk_mission_raw_server() {
-    let py = match venv::interop_python() {
-        Ok(p) => p,
-        Err(why) => {
-            println!("SKIPPED: MAVSDK interop not run: {why}");
-            return;
-        }
+    let Some(py) = venv::python_or_skip("MAVSDK interop") else {
+        return;
     };
     let tmp = tempfile::tempdir().unwrap();
     let port = free_port();
@@ -68,12 +64,8 @@ fn uploads_the_plan_to_a_mavsdk_mission_raw_server() {
 /// message counts add up to the records the ground station says it wrote.
 #[test]
 fn pymavlink_reads_the_tlog_of_a_flight() {
-    let py = match venv::interop_python() {
-        Ok(p) => p,
-        Err(why) => {
-            println!("SKIPPED: pymavlink tlog check not run: {why}");
-            return;
-        }
+    let Some(py) = venv::python_or_skip("pymavlink tlog check") else {
+        return;
     };
     let tmp = tempfile::tempdir().unwrap();
     let report = tmp.path().join("report.json");

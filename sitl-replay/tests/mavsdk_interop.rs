@@ -17,16 +17,12 @@ use std::time::{Duration, Instant};
 #[path = "interop/venv.rs"]
 mod venv;
 
-use venv::{interop_python, INTEROP};
+use venv::{python_or_skip, INTEROP};
 
 #[test]
 fn mavsdk_connects_uploads_arms_and_starts_offboard() {
-    let py = match interop_python() {
-        Ok(p) => p,
-        Err(why) => {
-            println!("SKIPPED: MAVSDK interop not run: {why}");
-            return;
-        }
+    let Some(py) = python_or_skip("MAVSDK interop") else {
+        return;
     };
     let tmp = tempfile::tempdir().unwrap();
     let log = synthetic_flight(tmp.path());

@@ -36,3 +36,15 @@ pub fn interop_python() -> Result<PathBuf, String> {
     }
     Ok(py)
 }
+
+/// [`interop_python`] for a test: None (after saying that `what` was skipped, and why) where
+/// there is no such Python.
+pub fn python_or_skip(what: &str) -> Option<PathBuf> {
+    match interop_python() {
+        Ok(p) => Some(p),
+        Err(why) => {
+            println!("SKIPPED: {what} not run: {why}");
+            None
+        }
+    }
+}
