@@ -126,7 +126,7 @@ fn flies_the_learned_avoid_mission_from_a_state_in_flight_to_the_goal() {
     println!("ending {} ({}); min clearance {}; tracking {}", r["ending"], r["reason"], r["min_clearance_m"], r["flight"]);
     assert_eq!(r["ending"], "reached", "{}", r["reason"]);
     assert_eq!(code, 0);
-    assert!(r["min_clearance_m"].as_f64().unwrap() > 0.0, "the ground station saw no contact");
+    assert!(r["min_clearance_m"].as_f64().unwrap() > 0.0, "the ground station saw the vehicle inside an obstacle");
     let plan = &r["plans"][0]["summary"];
     assert_eq!(plan["status"], "safe");
     assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());

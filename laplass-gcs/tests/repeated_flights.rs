@@ -115,6 +115,9 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         }
         laplass::mission::ModelSpec::Dubins { .. } => "--place=0,0,-1.5".to_string(),
     };
+    // As `--sim` does: the vehicle is sitl-replay's Blackbird, so the planned rotor speeds go
+    // out as SET_ACTUATOR_CONTROL_TARGET on its scale.
+    let rpm_max = sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max.to_string();
     let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
     let mut overheads = Vec::new();
     println!("{n} flights of {name}, noise {noise}, link faults {loss}, risk bound {delta}");
@@ -133,9 +136,6 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
             args.extend(["--loss", &loss, "--dup", &loss, "--reorder", &loss]);
         }
         let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
-        // As `--sim` does: the vehicle is sitl-replay's Blackbird, so the planned rotor speeds
-        // go out as SET_ACTUATOR_CONTROL_TARGET on its scale.
-        let rpm_max = sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max.to_string();
         let c = gcs(
             tmp.path(),
             &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--seed", &seed, "--report", report.to_str().unwrap(), "--tlog", "t.tlog", "--rotor-rpm-max", &rpm_max],
