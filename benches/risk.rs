@@ -11,23 +11,13 @@ use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
 
 fn case_2d() -> (Gaussian, Ellipsoid) {
-    let g = Gaussian {
-        mean: DVector::zeros(2),
-        cov: DMatrix::from_row_slice(2, 2, &[9e-4, 4e-4, 4e-4, 3.6e-3]),
-    };
-    (
-        g,
-        Ellipsoid::planar([0.2, 0.05], [0.1, 0.05], 30f64.to_radians()),
-    )
+    let g = Gaussian { mean: DVector::zeros(2), cov: DMatrix::from_row_slice(2, 2, &[9e-4, 4e-4, 4e-4, 3.6e-3]) };
+    (g, Ellipsoid::planar([0.2, 0.05], [0.1, 0.05], 30f64.to_radians()))
 }
 
 fn case_3d() -> (Gaussian, Ellipsoid) {
     let g = Gaussian {
-        mean: DVector::from_vec(vec![
-            0.7577609529635956,
-            -0.1033396426386517,
-            0.832455380573663,
-        ]),
+        mean: DVector::from_vec(vec![0.7577609529635956, -0.1033396426386517, 0.832455380573663]),
         cov: DMatrix::from_row_slice(
             3,
             3,
@@ -59,33 +49,18 @@ fn case_3d() -> (Gaussian, Ellipsoid) {
             55.597087801847096,
         ],
     );
-    (
-        g,
-        Ellipsoid {
-            center: DVector::from_vec(vec![0.5, -0.2, 1.0]),
-            shape,
-        },
-    )
+    (g, Ellipsoid { center: DVector::from_vec(vec![0.5, -0.2, 1.0]), shape })
 }
 
 fn benches(c: &mut Criterion) {
     for (dim, (g, o)) in [("2d", case_2d()), ("3d", case_3d())] {
-        for method in [
-            RiskMethod::Exact,
-            RiskMethod::Ltz,
-            RiskMethod::MonteCarlo {
-                samples: 10_000,
-                seed: 1,
-            },
-        ] {
+        for method in [RiskMethod::Exact, RiskMethod::Ltz, RiskMethod::MonteCarlo { samples: 10_000, seed: 1 }] {
             let name = match method {
                 RiskMethod::MonteCarlo { samples, .. } => format!("risk_{dim}/mc_{samples}"),
                 m => format!("risk_{dim}/{}", m.name()),
             };
             c.bench_function(&name, |b| {
-                b.iter(|| {
-                    black_box(collision_probability(black_box(&g), black_box(&o), &method).unwrap())
-                })
+                b.iter(|| black_box(collision_probability(black_box(&g), black_box(&o), &method).unwrap()))
             });
         }
     }

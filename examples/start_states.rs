@@ -37,7 +37,8 @@ fn main() -> anyhow::Result<()> {
                 let decoded = model.decode_states(&model.encode_states(&[&x0]));
                 let flown: Vec<[f64; 4]> = (0..10).map(|j| s[k + j].control()).collect();
                 let predicted = &model.predict(&[&x0], &[&flown], Dynamics::Linear)[0];
-                let ahead = |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&layout.state(&s[k + j])));
+                let ahead =
+                    |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&layout.state(&s[k + j])));
                 let v = s[k].velocity_ned;
                 println!(
                     "{} {split:?} {:.3} {:.3} {:.3} {:.2} {:?}",

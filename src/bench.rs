@@ -150,15 +150,30 @@ impl Variant {
 }
 
 /// Runs `trials` trials for every variant.
-pub fn dubins(mission: &Mission, trials: usize, variants: &[Variant], seed: u64, mut progress: impl FnMut(usize, usize)) -> Result<BenchReport, RiskError> {
+pub fn dubins(
+    mission: &Mission,
+    trials: usize,
+    variants: &[Variant],
+    seed: u64,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<BenchReport, RiskError> {
     let mut out = Vec::new();
     let total = trials * variants.len();
     for i in 0..trials {
         let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, i as u64));
         let m = &mission.start;
-        let mean: Vec<f64> = m.mean.iter().zip(&m.uniform_halfwidth).map(|(c, h)| if *h > 0.0 { c + rng.random_range(-h..*h) } else { *c }).collect();
-        let start = StartDistribution::Uniform { mean: DVector::from_column_slice(&mean), halfwidth: DVector::from_column_slice(&m.uniform_halfwidth) };
-        let mut planner = MissionPlanner::new(mission).expect("a Dubins mission needs no model files").with_start(start);
+        let mean: Vec<f64> = m
+            .mean
+            .iter()
+            .zip(&m.uniform_halfwidth)
+            .map(|(c, h)| if *h > 0.0 { c + rng.random_range(-h..*h) } else { *c })
+            .collect();
+        let start = StartDistribution::Uniform {
+            mean: DVector::from_column_slice(&mean),
+            halfwidth: DVector::from_column_slice(&m.uniform_halfwidth),
+        };
+        let mut planner =
+            MissionPlanner::new(mission).expect("a Dubins mission needs no model files").with_start(start);
         let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
         let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
@@ -218,7 +233,10 @@ fn summarise(method: &str, delta: f64, all: &[Trial]) -> MethodSummary {
     let safe: Vec<&&Trial> = trials.iter().filter(|t| t.status == PlanStatus::Safe).collect();
     let share = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
     let mc_ok = safe.iter().filter(|t| t.mc_risk.is_some_and(|r| r <= delta)).count();
-    let mc_ok_3se = safe.iter().filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se)).count();
+    let mc_ok_3se = safe
+        .iter()
+        .filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se))
+        .count();
     let collect = |f: &dyn Fn(&Trial) -> Option<f64>| Spread::of(safe.iter().filter_map(|t| f(t)).collect());
     MethodSummary {
         method: method.to_string(),

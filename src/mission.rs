@@ -131,17 +131,15 @@
 use crate::learn::dataset::{StateLayout, CONTROL_NAMES};
 use crate::learn::model::ModelMetadata;
 use crate::obstacle::Ellipsoid;
+pub use crate::planner::latent::ConstraintEncoding;
 use crate::polytope::Polytope;
 pub use crate::risk::RiskMethod;
-pub use crate::planner::latent::ConstraintEncoding;
 use crate::validator::{RiskEstimate, SafetyDirection};
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 use serde_path_to_error::Segment;
-use serde_saphyr::{
-    ExternalMessageSource, Location, MessageFormatter, Spanned, UserMessageFormatter,
-};
+use serde_saphyr::{ExternalMessageSource, Location, MessageFormatter, Spanned, UserMessageFormatter};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -174,11 +172,7 @@ pub struct Mission {
 pub enum ModelSpec {
     /// The paper's Dubins car: state `(x, y)`, control `(v, theta)`, uniform noise on `v`
     /// and `theta` on the given intervals `(low, high)`.
-    Dubins {
-        dt: f64,
-        noise_v: (f64, f64),
-        noise_theta: (f64, f64),
-    },
+    Dubins { dt: f64, noise_v: (f64, f64), noise_theta: (f64, f64) },
     /// A model learned from flight logs (`laplass train`), planned in its latent space.
     Learned(LearnedSpec),
 }
@@ -298,10 +292,7 @@ pub struct AxisBox {
 
 impl AxisBox {
     pub fn contains(&self, x: &[f64]) -> bool {
-        x.iter()
-            .zip(&self.min)
-            .zip(&self.max)
-            .all(|((v, lo), hi)| lo <= v && v <= hi)
+        x.iter().zip(&self.min).zip(&self.max).all(|((v, lo), hi)| lo <= v && v <= hi)
     }
 }
 
@@ -384,12 +375,7 @@ pub enum MissionError {
     /// Bad YAML, or a value the problem cannot have. `field` is the path of the offending
     /// key, like `obstacles[1].matrix`, or empty for a syntax error outside any key.
     #[error("{origin}:{line}: {}{message}", field_prefix(field))]
-    Invalid {
-        origin: String,
-        line: u64,
-        field: String,
-        message: String,
-    },
+    Invalid { origin: String, line: u64, field: String, message: String },
 }
 
 /// `field: `, or nothing for an error outside any key.
@@ -403,10 +389,8 @@ fn field_prefix(field: &str) -> String {
 
 /// Reads and checks the mission file at `path`.
 pub fn load(path: &Path) -> Result<Mission, MissionError> {
-    let text = std::fs::read_to_string(path).map_err(|source| MissionError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text =
+        std::fs::read_to_string(path).map_err(|source| MissionError::Read { path: path.to_path_buf(), source })?;
     parse(&text, &path.display().to_string())
 }
 
@@ -463,10 +447,7 @@ impl<'de> Deserialize<'de> for RawModel {
             type Value = RawModel;
 
             fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
-                write!(
-                    f,
-                    "a mapping whose first key is `kind` (one of: {MODEL_KINDS})"
-                )
+                write!(f, "a mapping whose first key is `kind` (one of: {MODEL_KINDS})")
             }
 
             fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<RawModel, A::Error> {
@@ -480,9 +461,9 @@ impl<'de> Deserialize<'de> for RawModel {
                 match kind.as_str() {
                     "dubins" => RawDubins::deserialize(rest).map(RawModel::Dubins),
                     "learned" => RawLearned::deserialize(rest).map(RawModel::Learned),
-                    other => Err(de::Error::custom(format!(
-                        "unknown model kind `{other}` (known kinds: {MODEL_KINDS})"
-                    ))),
+                    other => {
+                        Err(de::Error::custom(format!("unknown model kind `{other}` (known kinds: {MODEL_KINDS})")))
+                    }
                 }
             }
         }
@@ -576,11 +557,7 @@ struct RawPlanner {
 
 /// A syntax or type error from the YAML reader, with the path `serde_path_to_error`
 /// recorded up to it (none when the error came after the document was read).
-fn yaml_error(
-    origin: &str,
-    err: &serde_saphyr::Error,
-    path: Option<&serde_path_to_error::Path>,
-) -> MissionError {
+fn yaml_error(origin: &str, err: &serde_saphyr::Error, path: Option<&serde_path_to_error::Path>) -> MissionError {
     let err = err.without_snippet();
     // `Spanned` reads its content through a field named `value`, and a key not yet read
     // shows as `?`; neither is a key of the file (no key of the format is called `value`).
@@ -599,24 +576,13 @@ fn yaml_error(
         }
     }
     let message = match err {
-        serde_saphyr::Error::SerdeUnknownField {
-            field: key,
-            expected,
-            ..
-        } => {
+        serde_saphyr::Error::SerdeUnknownField { field: key, expected, .. } => {
             push_key(&mut field, key);
             let allowed: Vec<String> = expected.iter().map(|k| format!("`{k}`")).collect();
-            format!(
-                "unknown key; the keys allowed here are {}",
-                allowed.join(", ")
-            )
+            format!("unknown key; the keys allowed here are {}", allowed.join(", "))
         }
         serde_saphyr::Error::SerdeMissingField { field: key, .. } => {
-            let parent = if field.is_empty() {
-                "the top level".to_string()
-            } else {
-                format!("`{field}`")
-            };
+            let parent = if field.is_empty() { "the top level".to_string() } else { format!("`{field}`") };
             push_key(&mut field, key);
             format!("required key missing from {parent}")
         }
@@ -631,24 +597,15 @@ fn yaml_error(
             ty => format!("expected a value of type {ty}"),
         },
         other => {
-            let text = UserMessageFormatter
-                .format_message(other)
-                .replace(char::is_control, " ");
+            let text = UserMessageFormatter.format_message(other).replace(char::is_control, " ");
             if field.is_empty() {
-                format!(
-                    "{text}; a mission file is a mapping with keys such as `name:` and `model:`"
-                )
+                format!("{text}; a mission file is a mapping with keys such as `name:` and `model:`")
             } else {
                 text
             }
         }
     };
-    MissionError::Invalid {
-        origin: origin.to_string(),
-        line: err.location().map_or(1, |l| l.line()),
-        field,
-        message,
-    }
+    MissionError::Invalid { origin: origin.to_string(), line: err.location().map_or(1, |l| l.line()), field, message }
 }
 
 fn push_key(field: &mut String, key: &str) {
@@ -684,20 +641,10 @@ impl Checker<'_> {
     fn mission(&self, raw: RawMission) -> Result<Mission, MissionError> {
         let model = self.model(&raw.model)?;
         let kind = model.kind();
-        let state = Space {
-            names: model.state_names().to_vec(),
-            what: format!("the {kind} state"),
-        };
-        let control = Space {
-            names: model.control_names().to_vec(),
-            what: format!("the {kind} control"),
-        };
+        let state = Space { names: model.state_names().to_vec(), what: format!("the {kind} state") };
+        let control = Space { names: model.control_names().to_vec(), what: format!("the {kind} control") };
         let position = Space {
-            names: model
-                .position_indices()
-                .iter()
-                .map(|&i| model.state_names()[i])
-                .collect(),
+            names: model.position_indices().iter().map(|&i| model.state_names()[i]).collect(),
             what: format!("a {kind} position"),
         };
 
@@ -709,42 +656,29 @@ impl Checker<'_> {
             return Err(self.error(
                 &raw.start.mean.referenced,
                 "start.mean",
-                format!(
-                    "{mean:?} lies outside bounds.state; move the start inside the state bounds"
-                ),
+                format!("{mean:?} lies outside bounds.state; move the start inside the state bounds"),
             ));
         }
-        let halfwidth = self.vector(
-            &raw.start.uniform_halfwidth,
-            "start.uniform_halfwidth",
-            &state,
-        )?;
+        let halfwidth = self.vector(&raw.start.uniform_halfwidth, "start.uniform_halfwidth", &state)?;
         if let Some(i) = halfwidth.iter().position(|&h| h < 0.0) {
             return Err(self.error(
                 &raw.start.uniform_halfwidth.referenced,
                 "start.uniform_halfwidth",
-                format!(
-                    "the {} half-width is {}; half-widths must be >= 0",
-                    state.names[i], halfwidth[i]
-                ),
+                format!("the {} half-width is {}; half-widths must be >= 0", state.names[i], halfwidth[i]),
             ));
         }
 
         let goal_box = self.axis_box(&raw.goal.bbox.value, "goal.box", &state)?;
-        if let Some(i) = (0..goal_box.min.len()).find(|&i| {
-            goal_box.max[i] < state_bounds.min[i] || goal_box.min[i] > state_bounds.max[i]
-        }) {
+        if let Some(i) = (0..goal_box.min.len())
+            .find(|&i| goal_box.max[i] < state_bounds.min[i] || goal_box.min[i] > state_bounds.max[i])
+        {
             return Err(self.error(
                 &raw.goal.bbox.referenced,
                 "goal.box",
                 format!(
                     "lies entirely outside bounds.state: its {} range [{}, {}] misses the state \
                      range [{}, {}]; the goal must overlap the state bounds",
-                    state.names[i],
-                    goal_box.min[i],
-                    goal_box.max[i],
-                    state_bounds.min[i],
-                    state_bounds.max[i]
+                    state.names[i], goal_box.min[i], goal_box.max[i], state_bounds.min[i], state_bounds.max[i]
                 ),
             ));
         }
@@ -755,20 +689,11 @@ impl Checker<'_> {
             .enumerate()
             .map(|(k, o)| self.obstacle(k, o, &position))
             .collect::<Result<Vec<_>, _>>()?;
-        let start_position = DVector::from_iterator(
-            model.position_dim(),
-            model.position_indices().iter().map(|&i| mean[i]),
-        );
-        if let Some((k, o)) = obstacles
-            .iter()
-            .enumerate()
-            .find(|(_, o)| o.ellipsoid.contains(&start_position))
-        {
+        let start_position =
+            DVector::from_iterator(model.position_dim(), model.position_indices().iter().map(|&i| mean[i]));
+        if let Some((k, o)) = obstacles.iter().enumerate().find(|(_, o)| o.ellipsoid.contains(&start_position)) {
             let which = match &o.name {
-                Some(name) => format!(
-                    "obstacle `{}` (obstacles[{k}])",
-                    name.replace(char::is_control, " ")
-                ),
+                Some(name) => format!("obstacle `{}` (obstacles[{k}])", name.replace(char::is_control, " ")),
                 None => format!("obstacles[{k}]"),
             };
             return Err(self.error(
@@ -798,10 +723,7 @@ impl Checker<'_> {
                     return Err(self.error(
                         &w.referenced,
                         "cost.control_weights",
-                        format!(
-                            "the {} weight is {}; weights must be >= 0",
-                            control.names[i], weights[i]
-                        ),
+                        format!("the {} weight is {}; weights must be >= 0", control.names[i], weights[i]),
                     ));
                 }
                 weights
@@ -820,14 +742,8 @@ impl Checker<'_> {
         let mission = Mission {
             name: raw.name.clone(),
             origin: self.origin.to_string(),
-            start: Start {
-                mean,
-                uniform_halfwidth: halfwidth,
-            },
-            goal: Goal {
-                region: Polytope::from_box(&goal_box.min, &goal_box.max),
-                aabb: goal_box,
-            },
+            start: Start { mean, uniform_halfwidth: halfwidth },
+            goal: Goal { region: Polytope::from_box(&goal_box.min, &goal_box.max), aabb: goal_box },
             horizon,
             risk_bound,
             obstacles,
@@ -846,12 +762,7 @@ impl Checker<'_> {
     fn model(&self, raw: &RawModel) -> Result<ModelSpec, MissionError> {
         match raw {
             RawModel::Dubins(m) => Ok(ModelSpec::Dubins {
-                dt: self.checked(
-                    &m.dt,
-                    "model.dt",
-                    |dt| dt.is_finite() && dt > 0.0,
-                    "the time step must be > 0",
-                )?,
+                dt: self.checked(&m.dt, "model.dt", |dt| dt.is_finite() && dt > 0.0, "the time step must be > 0")?,
                 noise_v: self.interval(&m.noise.v, "model.noise.v")?,
                 noise_theta: self.interval(&m.noise.theta, "model.noise.theta")?,
             }),
@@ -888,7 +799,9 @@ impl Checker<'_> {
                 return Err(self.error(
                     &raw.start.mean.referenced,
                     "start.mean",
-                    format!("the attitude quaternion (qw, qx, qy, qz) has norm {norm:.4}; it must be a unit quaternion"),
+                    format!(
+                        "the attitude quaternion (qw, qx, qy, qz) has norm {norm:.4}; it must be a unit quaternion"
+                    ),
                 ));
             }
             start = spec.with_trained_quaternion_sign(&start);
@@ -924,7 +837,10 @@ impl Checker<'_> {
             }
         }
         if let Some(q) = quaternion {
-            for (field, b, at) in [("goal.box", &m.goal.aabb, &raw.goal.bbox.referenced), ("bounds.state", &m.state_bounds, &raw.bounds.state.min.referenced)] {
+            for (field, b, at) in [
+                ("goal.box", &m.goal.aabb, &raw.goal.bbox.referenced),
+                ("bounds.state", &m.state_bounds, &raw.bounds.state.min.referenced),
+            ] {
                 if let Some(&k) = q.iter().find(|&&k| b.min[k] > -1.0 || b.max[k] < 1.0) {
                     return Err(self.error(
                         at,
@@ -935,7 +851,9 @@ impl Checker<'_> {
             }
         }
         let g = &m.goal.aabb;
-        if let Some(k) = (0..3).find(|&k| g.max[k] < spec.state_min[k] - margin(k) || g.min[k] > spec.state_max[k] + margin(k)) {
+        if let Some(k) =
+            (0..3).find(|&k| g.max[k] < spec.state_min[k] - margin(k) || g.min[k] > spec.state_max[k] + margin(k))
+        {
             return Err(self.error(
                 &raw.goal.bbox.referenced,
                 "goal.box",
@@ -1009,25 +927,16 @@ impl Checker<'_> {
         })
     }
 
-    fn obstacle(
-        &self,
-        k: usize,
-        raw: &Spanned<RawObstacle>,
-        position: &Space,
-    ) -> Result<Obstacle, MissionError> {
+    fn obstacle(&self, k: usize, raw: &Spanned<RawObstacle>, position: &Space) -> Result<Obstacle, MissionError> {
         let field = format!("obstacles[{k}]");
         let o = &raw.value;
-        let center =
-            DVector::from_vec(self.vector(&o.center, &format!("{field}.center"), position)?);
+        let center = DVector::from_vec(self.vector(&o.center, &format!("{field}.center"), position)?);
         let dim = center.len();
         let ellipsoid = match (&o.semi_axes, &o.matrix) {
             (Some(axes), None) => self.oriented_ellipsoid(o, &field, center, axes, position)?,
             (None, Some(matrix)) => {
                 let orientation = o.angle_deg.as_ref().map(|a| (&a.referenced, "angle_deg"));
-                let orientation = orientation.or(o
-                    .rotation_deg
-                    .as_ref()
-                    .map(|r| (&r.referenced, "rotation_deg")));
+                let orientation = orientation.or(o.rotation_deg.as_ref().map(|r| (&r.referenced, "rotation_deg")));
                 if let Some((at, key)) = orientation {
                     return Err(self.error(
                         at,
@@ -1035,10 +944,7 @@ impl Checker<'_> {
                         "does not apply to a `matrix` obstacle, whose matrix fixes its orientation",
                     ));
                 }
-                Ellipsoid::from_matrix(
-                    center,
-                    self.shape_matrix(matrix, &format!("{field}.matrix"), dim)?,
-                )
+                Ellipsoid::from_matrix(center, self.shape_matrix(matrix, &format!("{field}.matrix"), dim)?)
             }
             _ => {
                 return Err(self.error(
@@ -1049,10 +955,7 @@ impl Checker<'_> {
                 ));
             }
         };
-        Ok(Obstacle {
-            name: o.name.clone(),
-            ellipsoid,
-        })
+        Ok(Obstacle { name: o.name.clone(), ellipsoid })
     }
 
     /// An obstacle given by `semi_axes` and its optional orientation.
@@ -1071,10 +974,7 @@ impl Checker<'_> {
             return Err(self.error(
                 &axes.referenced,
                 &axes_field,
-                format!(
-                    "semi_axes[{i}] is {}; semi-axis lengths must be > 0",
-                    lengths[i]
-                ),
+                format!("semi_axes[{i}] is {}; semi-axis lengths must be > 0", lengths[i]),
             ));
         }
         if let Some(angle) = o.angle_deg.as_ref().filter(|_| dim != 2) {
@@ -1099,35 +999,18 @@ impl Checker<'_> {
         }
         Ok(match (&o.angle_deg, &o.rotation_deg) {
             (Some(angle), _) => {
-                let angle = self.checked(
-                    angle,
-                    &format!("{field}.angle_deg"),
-                    f64::is_finite,
-                    "must be a finite number",
-                )?;
-                Ellipsoid::planar(
-                    [center[0], center[1]],
-                    [lengths[0], lengths[1]],
-                    angle.to_radians(),
-                )
+                let angle =
+                    self.checked(angle, &format!("{field}.angle_deg"), f64::is_finite, "must be a finite number")?;
+                Ellipsoid::planar([center[0], center[1]], [lengths[0], lengths[1]], angle.to_radians())
             }
             (None, Some(rotation)) => {
-                let angles = Space {
-                    names: vec!["roll", "pitch", "yaw"],
-                    what: "a rotation".to_string(),
-                };
+                let angles = Space { names: vec!["roll", "pitch", "yaw"], what: "a rotation".to_string() };
                 let rpy = self.vector(rotation, &format!("{field}.rotation_deg"), &angles)?;
-                let r = Rotation3::from_euler_angles(
-                    rpy[0].to_radians(),
-                    rpy[1].to_radians(),
-                    rpy[2].to_radians(),
-                );
+                let r = Rotation3::from_euler_angles(rpy[0].to_radians(), rpy[1].to_radians(), rpy[2].to_radians());
                 let r = DMatrix::from_column_slice(3, 3, r.matrix().as_slice());
                 Ellipsoid::from_semi_axes(center, &lengths, &r)
             }
-            (None, None) => {
-                Ellipsoid::from_semi_axes(center, &lengths, &DMatrix::identity(dim, dim))
-            }
+            (None, None) => Ellipsoid::from_semi_axes(center, &lengths, &DMatrix::identity(dim, dim)),
         })
     }
 
@@ -1172,11 +1055,7 @@ impl Checker<'_> {
             }
         }
         let q = (&q + q.transpose()) * 0.5;
-        let mut eigenvalues: Vec<f64> = SymmetricEigen::new(q.clone())
-            .eigenvalues
-            .iter()
-            .copied()
-            .collect();
+        let mut eigenvalues: Vec<f64> = SymmetricEigen::new(q.clone()).eigenvalues.iter().copied().collect();
         eigenvalues.sort_by(f64::total_cmp);
         if eigenvalues[0] <= 0.0 {
             let listed: Vec<String> = eigenvalues.iter().map(|&l| short(l)).collect();
@@ -1211,12 +1090,7 @@ impl Checker<'_> {
     }
 
     /// A vector of one finite number per coordinate of `space`.
-    fn vector(
-        &self,
-        raw: &Spanned<Vec<f64>>,
-        field: &str,
-        space: &Space,
-    ) -> Result<Vec<f64>, MissionError> {
+    fn vector(&self, raw: &Spanned<Vec<f64>>, field: &str, space: &Space) -> Result<Vec<f64>, MissionError> {
         let names = &space.names;
         if raw.value.len() != names.len() {
             return Err(self.error(
@@ -1232,11 +1106,7 @@ impl Checker<'_> {
             ));
         }
         if let Some(i) = raw.value.iter().position(|x| !x.is_finite()) {
-            return Err(self.error(
-                &raw.referenced,
-                field,
-                format!("the {} entry must be a finite number", names[i]),
-            ));
+            return Err(self.error(&raw.referenced, field, format!("the {} entry must be a finite number", names[i])));
         }
         Ok(raw.value.clone())
     }
@@ -1266,8 +1136,7 @@ impl Checker<'_> {
         valid: impl Fn(T) -> bool,
         rule: &str,
     ) -> Result<T, MissionError> {
-        raw.as_ref()
-            .map_or(Ok(default), |v| self.checked(v, field, valid, rule))
+        raw.as_ref().map_or(Ok(default), |v| self.checked(v, field, valid, rule))
     }
 
     /// `raw`'s value if `valid` holds for it, else an error that quotes it and states `rule`.
@@ -1304,21 +1173,15 @@ mod tests {
     /// Builds an obstacle the way a mission with `names` positions would.
     fn obstacle(yaml: &str, names: &[&'static str]) -> Result<Obstacle, MissionError> {
         let raw: Spanned<RawObstacle> = serde_saphyr::from_str(yaml).unwrap();
-        let space = Space {
-            names: names.to_vec(),
-            what: "a test position".to_string(),
-        };
+        let space = Space { names: names.to_vec(), what: "a test position".to_string() };
         Checker { origin: "test", base: Path::new("") }.obstacle(0, &raw, &space)
     }
 
     #[test]
     fn rotation_deg_is_intrinsic_zyx() {
         let (roll, pitch, yaw) = (30f64.to_radians(), 20f64.to_radians(), 10f64.to_radians());
-        let o = obstacle(
-            "{center: [1, 2, 3], semi_axes: [3, 2, 1], rotation_deg: [30, 20, 10]}",
-            &["x", "y", "z"],
-        )
-        .unwrap();
+        let o = obstacle("{center: [1, 2, 3], semi_axes: [3, 2, 1], rotation_deg: [30, 20, 10]}", &["x", "y", "z"])
+            .unwrap();
         let (lengths, dirs) = o.ellipsoid.axes();
         let ((sr, cr), (sp, cp), (sy, cy)) = (roll.sin_cos(), pitch.sin_cos(), yaw.sin_cos());
         let rz = DMatrix::from_row_slice(3, 3, &[cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0]);
@@ -1327,21 +1190,15 @@ mod tests {
         let r = rz * ry * rx;
         for i in 0..3 {
             assert!((lengths[i] - [3.0, 2.0, 1.0][i]).abs() < 1e-12);
-            assert!(
-                (dirs.column(i).dot(&r.column(i)).abs() - 1.0).abs() < 1e-12,
-                "axis {i}"
-            );
+            assert!((dirs.column(i).dot(&r.column(i)).abs() - 1.0).abs() < 1e-12, "axis {i}");
         }
         assert_eq!(o.ellipsoid.center, DVector::from_vec(vec![1.0, 2.0, 3.0]));
     }
 
     #[test]
     fn yaw_of_ninety_degrees_turns_the_first_axis_onto_y() {
-        let o = obstacle(
-            "{center: [0, 0, 0], semi_axes: [3, 2, 1], rotation_deg: [0, 0, 90]}",
-            &["x", "y", "z"],
-        )
-        .unwrap();
+        let o =
+            obstacle("{center: [0, 0, 0], semi_axes: [3, 2, 1], rotation_deg: [0, 0, 90]}", &["x", "y", "z"]).unwrap();
         let (_, dirs) = o.ellipsoid.axes();
         assert!((dirs[(1, 0)].abs() - 1.0).abs() < 1e-12);
         assert!((dirs[(0, 1)].abs() - 1.0).abs() < 1e-12);
@@ -1350,36 +1207,12 @@ mod tests {
 
     #[test]
     fn orientation_keys_must_match_the_dimension() {
-        let err = obstacle(
-            "{center: [0, 0, 0], semi_axes: [3, 2, 1], angle_deg: 10}",
-            &["x", "y", "z"],
-        )
-        .unwrap_err();
-        assert!(
-            err.to_string()
-                .starts_with("test:1: obstacles[0].angle_deg: orients 2-D obstacles only"),
-            "{err}"
-        );
-        let err = obstacle(
-            "{center: [0, 0], semi_axes: [3, 2], rotation_deg: [0, 0, 10]}",
-            &["x", "y"],
-        )
-        .unwrap_err();
-        assert!(
-            err.to_string()
-                .starts_with("test:1: obstacles[0].rotation_deg: orients 3-D obstacles only"),
-            "{err}"
-        );
-        let err = obstacle(
-            "{center: [0, 0], matrix: [[1, 0], [0, 1]], angle_deg: 10}",
-            &["x", "y"],
-        )
-        .unwrap_err();
-        assert!(
-            err.to_string()
-                .contains("obstacles[0].angle_deg: does not apply to a `matrix` obstacle"),
-            "{err}"
-        );
+        let err = obstacle("{center: [0, 0, 0], semi_axes: [3, 2, 1], angle_deg: 10}", &["x", "y", "z"]).unwrap_err();
+        assert!(err.to_string().starts_with("test:1: obstacles[0].angle_deg: orients 2-D obstacles only"), "{err}");
+        let err = obstacle("{center: [0, 0], semi_axes: [3, 2], rotation_deg: [0, 0, 10]}", &["x", "y"]).unwrap_err();
+        assert!(err.to_string().starts_with("test:1: obstacles[0].rotation_deg: orients 3-D obstacles only"), "{err}");
+        let err = obstacle("{center: [0, 0], matrix: [[1, 0], [0, 1]], angle_deg: 10}", &["x", "y"]).unwrap_err();
+        assert!(err.to_string().contains("obstacles[0].angle_deg: does not apply to a `matrix` obstacle"), "{err}");
     }
 
     #[test]

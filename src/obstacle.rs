@@ -26,10 +26,8 @@ impl Ellipsoid {
     /// Builds the ellipsoid `R diag(1/a_i^2) R^T` from semi-axes `a_i` along the columns of
     /// the rotation `R` (body axes expressed in the world frame).
     pub fn from_semi_axes(center: DVector<f64>, semi_axes: &[f64], rotation: &DMatrix<f64>) -> Self {
-        let d = DMatrix::from_diagonal(&DVector::from_iterator(
-            semi_axes.len(),
-            semi_axes.iter().map(|a| 1.0 / (a * a)),
-        ));
+        let d =
+            DMatrix::from_diagonal(&DVector::from_iterator(semi_axes.len(), semi_axes.iter().map(|a| 1.0 / (a * a))));
         let shape = rotation * d * rotation.transpose();
         Self::from_matrix(center, (&shape + shape.transpose()) * 0.5)
     }
@@ -84,7 +82,8 @@ impl Ellipsoid {
         // Longest semi-axis = smallest eigenvalue of E.
         idx.sort_by(|&i, &j| eig.eigenvalues[i].total_cmp(&eig.eigenvalues[j]));
         let lengths = DVector::from_iterator(idx.len(), idx.iter().map(|&i| 1.0 / eig.eigenvalues[i].sqrt()));
-        let dirs = DMatrix::from_columns(&idx.iter().map(|&i| eig.eigenvectors.column(i).into_owned()).collect::<Vec<_>>());
+        let dirs =
+            DMatrix::from_columns(&idx.iter().map(|&i| eig.eigenvectors.column(i).into_owned()).collect::<Vec<_>>());
         (lengths, dirs)
     }
 

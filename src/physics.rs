@@ -17,8 +17,8 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::Serialize;
-use sitl_replay::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 use sitl_replay::quadrotor::controller::Setpoint;
+use sitl_replay::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 
 /// Salt of the physics runs' seeds, apart from the validator's and the Monte Carlo check's.
 const PHYSICS_SEED_SALT: u64 = 0x7068_7973_6963_73;
@@ -94,7 +94,11 @@ pub fn fly_open_loop(
         .map(|i| {
             let run_seed = sample_seed(sample_seed(seed, PHYSICS_SEED_SALT), i as u64);
             let mut rng = Pcg64Mcg::seed_from_u64(run_seed);
-            let x0: Vec<f64> = start.iter().zip(halfwidth).map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m }).collect();
+            let x0: Vec<f64> = start
+                .iter()
+                .zip(halfwidth)
+                .map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m })
+                .collect();
             let cfg = SimConfig { noise: noise.clone(), ground_z: None, seed: run_seed, ..SimConfig::default() };
             let mut sim = Simulation::new(cfg, quad_state(layout, &x0, first));
             let record = |s: &Simulation| {
@@ -118,7 +122,8 @@ pub fn fly_open_loop(
         })
         .collect();
     let n = runs.max(1) as f64;
-    let hits = flights.iter().filter(|(p, _)| p.iter().skip(1).any(|q| obstacles.iter().any(|o| o.contains_point(q)))).count();
+    let hits =
+        flights.iter().filter(|(p, _)| p.iter().skip(1).any(|q| obstacles.iter().any(|o| o.contains_point(q)))).count();
     let in_goal = flights
         .iter()
         .filter(|(p, _)| {
@@ -137,7 +142,11 @@ pub fn fly_open_loop(
     let rate = hits as f64 / n;
     PhysicsCheck {
         runs,
-        noise: NoiseLevels { force_std_n: noise.force_std.x, torque_std_nm: noise.torque_std.x, rotor_rpm_std: noise.rotor_rpm_std },
+        noise: NoiseLevels {
+            force_std_n: noise.force_std.x,
+            torque_std_nm: noise.torque_std.x,
+            rotor_rpm_std: noise.rotor_rpm_std,
+        },
         collision_rate: rate,
         collision_std_error: (rate * (1.0 - rate) / n).sqrt(),
         goal_rate: in_goal as f64 / n,

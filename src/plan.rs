@@ -12,7 +12,10 @@ use crate::obstacle::Ellipsoid;
 use crate::physics::PhysicsCheck;
 use crate::planner::latent::{ConstraintEncoding, LatentPlanner, LatentTimings};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
-use crate::planner::{generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus, RefineTrial};
+use crate::planner::{
+    generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome,
+    PlanStatus, RefineTrial,
+};
 use crate::risk::{RiskError, RiskMethod};
 use crate::validator::{empirical_collision_rate, MonteCarloRate, RiskEstimate, SafetyDirection, Validator};
 use nalgebra::DVector;
@@ -72,9 +75,13 @@ impl<'a> MissionPlanner<'a> {
     /// When `model` is `None` for a learned mission.
     pub fn with_model(mission: &'a Mission, model: Option<std::sync::Arc<LearnedModel>>) -> Self {
         let vehicle = match (&mission.model, model) {
-            (ModelSpec::Dubins { dt, noise_v, noise_theta }, _) => Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta }),
+            (ModelSpec::Dubins { dt, noise_v, noise_theta }, _) => {
+                Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta })
+            }
             (ModelSpec::Learned(_), Some(m)) => Vehicle::Learned(m),
-            (ModelSpec::Learned(spec), None) => panic!("{}: a learned mission needs its model ({})", mission.origin, spec.dir.display()),
+            (ModelSpec::Learned(spec), None) => {
+                panic!("{}: a learned mission needs its model ({})", mission.origin, spec.dir.display())
+            }
         };
         let start = StartDistribution::Uniform {
             mean: DVector::from_column_slice(&mission.start.mean),
@@ -83,7 +90,16 @@ impl<'a> MissionPlanner<'a> {
         let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
         let p = &mission.planner;
         let (risk_method, safety_direction, risk_estimate) = (p.risk_method, p.safety_direction, p.risk_estimate);
-        Self { mission, risk_method, safety_direction, risk_estimate, constraint_encoding: p.constraint_encoding, vehicle, obstacles, start }
+        Self {
+            mission,
+            risk_method,
+            safety_direction,
+            risk_estimate,
+            constraint_encoding: p.constraint_encoding,
+            vehicle,
+            obstacles,
+            start,
+        }
     }
 
     /// The Dubins car of a Dubins mission.
@@ -94,7 +110,9 @@ impl<'a> MissionPlanner<'a> {
     pub fn dubins(&self) -> &DubinsCar {
         match &self.vehicle {
             Vehicle::Dubins(m) => m,
-            Vehicle::Learned(_) => panic!("{}: the real-space planner applies to `kind: dubins` missions only", self.mission.origin),
+            Vehicle::Learned(_) => {
+                panic!("{}: the real-space planner applies to `kind: dubins` missions only", self.mission.origin)
+            }
         }
     }
 
@@ -155,7 +173,8 @@ impl<'a> MissionPlanner<'a> {
             let (len, _) = o.axes();
             for s in [1.0, -1.0] {
                 let via = &o.center + &side * (s * (len[0] + spread));
-                let blocked = self.obstacles.iter().any(|q| q.contains(&via)) || !m.state_bounds.contains(via.as_slice());
+                let blocked =
+                    self.obstacles.iter().any(|q| q.contains(&via)) || !m.state_bounds.contains(via.as_slice());
                 if !blocked {
                     routes.push(((&via - &x0).norm() + (&target - &via).norm(), vec![x0.clone(), via, target.clone()]));
                 }
@@ -173,8 +192,14 @@ impl<'a> MissionPlanner<'a> {
             guess,
             x0: self.start.mean().clone(),
             goal: m.goal.region.clone(),
-            state_bounds: (DVector::from_column_slice(&m.state_bounds.min), DVector::from_column_slice(&m.state_bounds.max)),
-            control_bounds: (DVector::from_column_slice(&m.control_bounds.min), DVector::from_column_slice(&m.control_bounds.max)),
+            state_bounds: (
+                DVector::from_column_slice(&m.state_bounds.min),
+                DVector::from_column_slice(&m.state_bounds.max),
+            ),
+            control_bounds: (
+                DVector::from_column_slice(&m.control_bounds.min),
+                DVector::from_column_slice(&m.control_bounds.max),
+            ),
             control_weights: DVector::from_column_slice(&m.control_weights),
             obstacles: &self.obstacles,
             settings: ScpSettings::default(),
@@ -223,7 +248,8 @@ impl<'a> MissionPlanner<'a> {
                 let t = std::time::Instant::now();
                 let mut generator = self.latent_generator().expect("a learned mission");
                 let setup = t.elapsed();
-                let mut outcome = generate_and_test(&mut generator, &self.validator(model.as_ref(), seed), &self.loop_settings())?;
+                let mut outcome =
+                    generate_and_test(&mut generator, &self.validator(model.as_ref(), seed), &self.loop_settings())?;
                 // The problem is encoded before the loop starts; it is part of planning.
                 outcome.timings.generate += setup;
                 outcome.timings.total += setup;
@@ -308,7 +334,9 @@ impl<'a> MissionPlanner<'a> {
         let seed = Self::mc_seed(seed);
         match &self.vehicle {
             Vehicle::Dubins(m) => empirical_collision_rate(m, &self.start, controls, &self.obstacles, samples, seed),
-            Vehicle::Learned(m) => empirical_collision_rate(m.as_ref(), &self.start, controls, &self.obstacles, samples, seed),
+            Vehicle::Learned(m) => {
+                empirical_collision_rate(m.as_ref(), &self.start, controls, &self.obstacles, samples, seed)
+            }
         }
     }
 
@@ -318,7 +346,8 @@ impl<'a> MissionPlanner<'a> {
     pub fn physics_check(&self, controls: &[DVector<f64>], runs: usize, seed: u64) -> Option<PhysicsCheck> {
         let (model, spec) = self.learned()?;
         let m = self.mission;
-        let reference: Vec<[f64; 3]> = self.model_rollout(model, controls).iter().map(|x| spec.layout.position(x)).collect();
+        let reference: Vec<[f64; 3]> =
+            self.model_rollout(model, controls).iter().map(|x| spec.layout.position(x)).collect();
         let StartDistribution::Uniform { mean, halfwidth } = &self.start;
         Some(crate::physics::fly_open_loop(
             spec.layout,
@@ -452,12 +481,20 @@ impl LatentReport {
         let states = rows(plan.map(|c| &c.states));
         let planned_states = rows(plan.and_then(|c| c.planned_states.as_ref()));
         let gap = |channels: [usize; 3]| -> Vec<f64> {
-            states.iter().zip(&planned_states).map(|(a, b)| channels.iter().map(|&k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()).collect()
+            states
+                .iter()
+                .zip(&planned_states)
+                .map(|(a, b)| channels.iter().map(|&k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt())
+                .collect()
         };
         let b = &planner.mission.control_bounds;
         // A decoded rotor speed lands exactly on a limit only when it was clamped there.
         let clamped = plan.map_or(0, |c| {
-            c.controls.iter().flat_map(|u| (0..4).map(move |k| (u[k], k))).filter(|&(v, k)| v == b.min[k] || v == b.max[k]).count()
+            c.controls
+                .iter()
+                .flat_map(|u| (0..4).map(move |k| (u[k], k)))
+                .filter(|&(v, k)| v == b.min[k] || v == b.max[k])
+                .count()
         });
         Some(LatentReport {
             model_dir: spec.dir.display().to_string(),
@@ -507,7 +544,10 @@ pub struct TubeStep {
 
 impl From<&Gaussian> for TubeStep {
     fn from(g: &Gaussian) -> Self {
-        TubeStep { mean: g.mean.iter().copied().collect(), cov: g.cov.row_iter().map(|r| r.iter().copied().collect()).collect() }
+        TubeStep {
+            mean: g.mean.iter().copied().collect(),
+            cov: g.cov.row_iter().map(|r| r.iter().copied().collect()).collect(),
+        }
     }
 }
 
@@ -603,22 +643,28 @@ impl PlanReport {
                 .iter()
                 .enumerate()
                 .filter_map(|(k, i)| {
-                    i.safety_constraint.as_ref().map(|c| c.scaled(outcome.plan_scale())).map(|c| SafetyConstraintReport {
-                        iteration: k,
-                        step: c.step,
-                        obstacle: c.obstacle,
-                        normal: c.normal.iter().copied().collect(),
-                        point: c.point.iter().copied().collect(),
-                        boundary_point: c.boundary_point.iter().copied().collect(),
-                        beta: c.beta,
-                        construction: format!("{:?}", c.construction).to_lowercase(),
+                    i.safety_constraint.as_ref().map(|c| c.scaled(outcome.plan_scale())).map(|c| {
+                        SafetyConstraintReport {
+                            iteration: k,
+                            step: c.step,
+                            obstacle: c.obstacle,
+                            normal: c.normal.iter().copied().collect(),
+                            point: c.point.iter().copied().collect(),
+                            boundary_point: c.boundary_point.iter().copied().collect(),
+                            beta: c.beta,
+                            construction: format!("{:?}", c.construction).to_lowercase(),
+                        }
                     })
                 })
                 .collect(),
             history: outcome
                 .iterations
                 .iter()
-                .map(|i| IterationReport { cost: i.candidate.cost, risk: i.risk.total, positions: rows(&i.candidate.positions) })
+                .map(|i| IterationReport {
+                    cost: i.candidate.cost,
+                    risk: i.risk.total,
+                    positions: rows(&i.candidate.positions),
+                })
                 .collect(),
             latent: None,
             physics: None,
@@ -649,7 +695,8 @@ impl View {
     /// `(P Q^-1 P^T)^-1` about `P c`.
     fn ellipsoid(&self, o: &Ellipsoid) -> Ellipsoid {
         let inv = o.shape.clone().try_inverse().expect("an obstacle's shape is positive definite");
-        let shape = (&self.projection * inv * self.projection.transpose()).try_inverse().expect("a projection of full rank");
+        let shape =
+            (&self.projection * inv * self.projection.transpose()).try_inverse().expect("a projection of full rank");
         Ellipsoid::from_matrix(&self.projection * &o.center, shape)
     }
 
@@ -658,7 +705,11 @@ impl View {
     fn of(mission: &Mission) -> Vec<View> {
         let names = mission.model.state_names();
         if mission.model.position_dim() == 2 {
-            return vec![View { name: "", axes: (names[0].to_string(), names[1].to_string()), projection: nalgebra::DMatrix::identity(2, 2) }];
+            return vec![View {
+                name: "",
+                axes: (names[0].to_string(), names[1].to_string()),
+                projection: nalgebra::DMatrix::identity(2, 2),
+            }];
         }
         vec![
             View {
@@ -701,7 +752,10 @@ impl PlanReport {
                     }
                     (min, max)
                 };
-                let status = serde_json::to_value(self.status).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default();
+                let status = serde_json::to_value(self.status)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default();
                 let title = format!(
                     "{}{}{}: {} (risk {:.3} / bound {}, {} iterations)",
                     self.mission,
@@ -720,7 +774,9 @@ impl PlanReport {
                         .obstacles
                         .iter()
                         .enumerate()
-                        .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), view.ellipsoid(&o.ellipsoid)))
+                        .map(|(k, o)| {
+                            (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), view.ellipsoid(&o.ellipsoid))
+                        })
                         .collect(),
                     goal_box: Some(corners(&goal.min[..dim], &goal.max[..dim])),
                     start: self.states.first().map(|s| xy(s)),
@@ -738,7 +794,11 @@ impl PlanReport {
                         .map(|t| {
                             view.gaussian(&Gaussian {
                                 mean: DVector::from_column_slice(&t.mean),
-                                cov: nalgebra::DMatrix::from_row_iterator(t.cov.len(), t.cov.len(), t.cov.iter().flatten().copied()),
+                                cov: nalgebra::DMatrix::from_row_iterator(
+                                    t.cov.len(),
+                                    t.cov.len(),
+                                    t.cov.iter().flatten().copied(),
+                                ),
                             })
                         })
                         .collect(),

@@ -99,7 +99,10 @@ pub fn render(scenes: &[Scene]) -> Result<String, String> {
     Ok(out)
 }
 
-fn draw_scene<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>, s: &Scene) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+fn draw_scene<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    s: &Scene,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let (lo, hi) = s.window;
     let mut chart = ChartBuilder::on(area)
         .caption(&s.title, ("sans-serif", 18))
@@ -118,14 +121,23 @@ fn draw_scene<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
     }
     if let Some((gmin, gmax)) = s.goal_box {
         let green = RGBColor(40, 150, 60);
-        chart.draw_series(std::iter::once(Rectangle::new([(gmin[0], gmin[1]), (gmax[0], gmax[1])], green.mix(0.3).filled())))?;
-        chart.draw_series(std::iter::once(Rectangle::new([(gmin[0], gmin[1]), (gmax[0], gmax[1])], green.stroke_width(1))))?;
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(gmin[0], gmin[1]), (gmax[0], gmax[1])],
+            green.mix(0.3).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(gmin[0], gmin[1]), (gmax[0], gmax[1])],
+            green.stroke_width(1),
+        )))?;
     }
     let tube_color = RGBColor(60, 100, 200);
     for g in &s.tube {
         // 90 % confidence ellipse: {(x - mu)^T (chi2 Sigma)^{-1} (x - mu) <= 1}.
         if let Some(inv) = (&g.cov * CHI2_2_90).try_inverse() {
-            chart.draw_series(std::iter::once(PathElement::new(ellipse_points(&g.mean, &inv), tube_color.mix(0.45).stroke_width(1))))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                ellipse_points(&g.mean, &inv),
+                tube_color.mix(0.45).stroke_width(1),
+            )))?;
         }
     }
     for (i, p) in s.earlier_paths.iter().enumerate() {
@@ -139,9 +151,16 @@ fn draw_scene<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
             chart.draw_series(std::iter::once(PathElement::new(vec![a, b], orange.stroke_width(2))))?;
         }
         let tip = (h.point[0], h.point[1]);
-        chart.draw_series(std::iter::once(PathElement::new(vec![(h.anchor[0], h.anchor[1]), tip], orange.stroke_width(1))))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            vec![(h.anchor[0], h.anchor[1]), tip],
+            orange.stroke_width(1),
+        )))?;
         chart.draw_series(std::iter::once(Circle::new((h.anchor[0], h.anchor[1]), 3, orange.filled())))?;
-        chart.draw_series(std::iter::once(Text::new(h.label.clone(), tip, ("sans-serif", 12).into_font().color(&orange))))?;
+        chart.draw_series(std::iter::once(Text::new(
+            h.label.clone(),
+            tip,
+            ("sans-serif", 12).into_font().color(&orange),
+        )))?;
     }
     let path: Vec<(f64, f64)> = s.path.iter().map(|q| (q[0], q[1])).collect();
     chart.draw_series(std::iter::once(PathElement::new(path.clone(), RGBColor(20, 40, 160).stroke_width(3))))?;
@@ -175,7 +194,12 @@ mod tests {
             goal_box: Some(([0.9, 0.9], [1.0, 1.0])),
             path: vec![[0.0, 0.0], [0.5, 0.2], [0.95, 0.95]],
             tube: vec![Gaussian { mean: DVector::from_vec(vec![0.5, 0.2]), cov: DMatrix::identity(2, 2) * 1e-3 }],
-            safety: vec![HalfPlane { label: "safety 1".into(), normal: [0.0, -1.0], point: [0.5, 0.3], anchor: [0.5, 0.45] }],
+            safety: vec![HalfPlane {
+                label: "safety 1".into(),
+                normal: [0.0, -1.0],
+                point: [0.5, 0.3],
+                anchor: [0.5, 0.45],
+            }],
             ..Default::default()
         };
         let svg = render(&[scene]).unwrap();

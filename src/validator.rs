@@ -129,10 +129,24 @@ impl<M: StochasticModel> Validator<'_, M> {
         let t3 = Instant::now();
         let risk = sampled_path_risk(&samples, self.obstacles);
         let t4 = Instant::now();
-        Some(Validation { tube, risk, sampled_risk: None, safe: false, samples: n, sample_time: t1 - t0, fit_time: t3 - t2, risk_time: (t2 - t1) + (t4 - t3) })
+        Some(Validation {
+            tube,
+            risk,
+            sampled_risk: None,
+            safe: false,
+            samples: n,
+            sample_time: t1 - t0,
+            fit_time: t3 - t2,
+            risk_time: (t2 - t1) + (t4 - t3),
+        })
     }
 
-    fn run_with(&self, controls: &[nalgebra::DVector<f64>], count: usize, strictly: bool) -> Result<Validation, RiskError> {
+    fn run_with(
+        &self,
+        controls: &[nalgebra::DVector<f64>],
+        count: usize,
+        strictly: bool,
+    ) -> Result<Validation, RiskError> {
         let t0 = Instant::now();
         let samples = self.model.sample(&self.start, controls, count, self.seed);
         let t1 = Instant::now();
@@ -145,10 +159,20 @@ impl<M: StochasticModel> Validator<'_, M> {
             }
             RiskEstimate::Samples => sampled_path_risk(&samples, self.obstacles),
         };
-        let sampled_risk = (strictly && self.risk_estimate == RiskEstimate::FlowTube).then(|| sampled_path_risk(&samples, self.obstacles).total);
+        let sampled_risk = (strictly && self.risk_estimate == RiskEstimate::FlowTube)
+            .then(|| sampled_path_risk(&samples, self.obstacles).total);
         let t3 = Instant::now();
         let safe = risk.total <= self.risk_bound && sampled_risk.is_none_or(|r| r <= self.risk_bound);
-        Ok(Validation { tube, risk, sampled_risk, safe, samples: count, sample_time: t1 - t0, fit_time: t2 - t1, risk_time: t3 - t2 })
+        Ok(Validation {
+            tube,
+            risk,
+            sampled_risk,
+            safe,
+            samples: count,
+            sample_time: t1 - t0,
+            fit_time: t2 - t1,
+            risk_time: t3 - t2,
+        })
     }
 }
 
@@ -238,7 +262,14 @@ impl SafetyConstraint {
     /// Constraints"): from a boundary point `x_k` of the obstacle and a unit normal `n`
     /// pointing away from it, the hyperplane `n^T x = n^T (x_k + sqrt(beta lambda) n)`,
     /// where `lambda` is the variance along the direction used.
-    pub fn compute(step: usize, obstacle_index: usize, g: &Gaussian, obstacle: &Ellipsoid, beta: f64, rule: SafetyDirection) -> Self {
+    pub fn compute(
+        step: usize,
+        obstacle_index: usize,
+        g: &Gaussian,
+        obstacle: &Ellipsoid,
+        beta: f64,
+        rule: SafetyDirection,
+    ) -> Self {
         let built = match rule {
             SafetyDirection::LargestAxis => None,
             SafetyDirection::MostLikelyCollision => Self::most_likely_collision(g, obstacle),
@@ -284,10 +315,14 @@ impl SafetyConstraint {
     /// The obstacle point nearest the mean in the metric of the covariance. In whitened
     /// coordinates `z = L^-1 (x - mu)` (`Sigma = L L^T`) the obstacle is another ellipsoid
     /// and that point is its closest point to the origin.
-    fn most_likely_collision(g: &Gaussian, obstacle: &Ellipsoid) -> Option<(DVector<f64>, DVector<f64>, f64, Construction)> {
+    fn most_likely_collision(
+        g: &Gaussian,
+        obstacle: &Ellipsoid,
+    ) -> Option<(DVector<f64>, DVector<f64>, f64, Construction)> {
         let l = g.cov.clone().cholesky()?.l();
         let l_inv = l.clone().try_inverse()?;
-        let whitened = Ellipsoid::from_matrix(&l_inv * (&obstacle.center - &g.mean), l.transpose() * &obstacle.shape * &l);
+        let whitened =
+            Ellipsoid::from_matrix(&l_inv * (&obstacle.center - &g.mean), l.transpose() * &obstacle.shape * &l);
         let (z, _) = whitened.closest_boundary_point(&DVector::zeros(g.mean.len()));
         let x_k = &g.mean + &l * z;
         let normal = (&obstacle.shape * (&x_k - &obstacle.center)).normalize();
@@ -335,9 +370,7 @@ pub fn empirical_collision_rate<M: StochasticModel>(
             let s = model.sample(start, controls, n, crate::model::sample_seed(seed, c as u64));
             (0..n)
                 .into_par_iter()
-                .filter(|&i| {
-                    (1..s.steps).any(|t| obstacles.iter().any(|o| o.contains_point(s.at(i, t))))
-                })
+                .filter(|&i| (1..s.steps).any(|t| obstacles.iter().any(|o| o.contains_point(s.at(i, t)))))
                 .count()
         })
         .sum();

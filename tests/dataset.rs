@@ -4,18 +4,14 @@
 use std::sync::OnceLock;
 
 use laplass::learn::baselines::{evaluate, evaluate_baselines, Arx, ConstantVelocity, HORIZONS};
-use laplass::learn::dataset::{
-    load_dataset, Dataset, DatasetConfig, DatasetError, Split, StateLayout, CONTROL_DIM,
-};
+use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, DatasetError, Split, StateLayout, CONTROL_DIM};
 
 mod common;
 use common::{blackbird_root, clover_dir, temp_dir};
 
 fn dataset() -> &'static Dataset {
     static DATA: OnceLock<Dataset> = OnceLock::new();
-    DATA.get_or_init(|| {
-        load_dataset(&[&clover_dir().0], &DatasetConfig::default()).expect("clover dataset")
-    })
+    DATA.get_or_init(|| load_dataset(&[&clover_dir().0], &DatasetConfig::default()).expect("clover dataset"))
 }
 
 #[test]
@@ -25,27 +21,16 @@ fn grid_is_uniform_and_in_flight() {
     assert!(!data.segments.is_empty());
     for seg in &data.segments {
         for w in seg.samples.windows(2) {
-            assert_eq!(
-                w[1].t_us - w[0].t_us,
-                dt,
-                "non-uniform step in {}",
-                seg.flight
-            );
+            assert_eq!(w[1].t_us - w[0].t_us, dt, "non-uniform step in {}", seg.flight);
         }
         for s in &seg.samples {
-            assert!(
-                s.rpm.iter().all(|&r| r > data.config.min_rpm),
-                "on-ground sample kept: {:?}",
-                s.rpm
-            );
+            assert!(s.rpm.iter().all(|&r| r > data.config.min_rpm), "on-ground sample kept: {:?}", s.rpm);
             let qn: f64 = s.quaternion.iter().map(|c| c * c).sum();
             assert!((qn - 1.0).abs() < 1e-9);
         }
         // sign-continuous attitude: consecutive quaternions in the same hemisphere
         for w in seg.samples.windows(2) {
-            let dot: f64 = (0..4)
-                .map(|i| w[0].quaternion[i] * w[1].quaternion[i])
-                .sum();
+            let dot: f64 = (0..4).map(|i| w[0].quaternion[i] * w[1].quaternion[i]).sum();
             assert!(dot > 0.0, "quaternion sign flip at {}", w[1].t_us);
         }
         // unwrapped yaw is continuous and agrees with the wrapped one modulo 2π
@@ -58,10 +43,7 @@ fn grid_is_uniform_and_in_flight() {
         }
     }
     let f = &data.flights[0];
-    println!(
-        "{}: {} grid steps, {} in flight, splits {:?}",
-        f.name, f.grid_steps, f.in_flight_steps, f.split_steps
-    );
+    println!("{}: {} grid steps, {} in flight, splits {:?}", f.name, f.grid_steps, f.in_flight_steps, f.split_steps);
     if clover_dir().1 {
         // clover's 151 s of poses are all inside the rotors' spin time
         assert!(f.grid_steps > 15_000 && f.in_flight_steps > 14_900, "{f:?}");
@@ -77,30 +59,16 @@ fn splits_are_disjoint_ordered_and_separated_by_the_gap() {
     let dt = data.config.dt_us;
     let gap = data.config.gap_steps as i64;
     let span = |split: Split| {
-        let ts: Vec<i64> = data
-            .segments(split)
-            .flat_map(|s| s.samples.iter().map(|x| x.t_us))
-            .collect();
-        (
-            *ts.iter().min().unwrap(),
-            *ts.iter().max().unwrap(),
-            ts.len(),
-        )
+        let ts: Vec<i64> = data.segments(split).flat_map(|s| s.samples.iter().map(|x| x.t_us)).collect();
+        (*ts.iter().min().unwrap(), *ts.iter().max().unwrap(), ts.len())
     };
-    let (tr, va, te) = (
-        span(Split::Train),
-        span(Split::Validation),
-        span(Split::Test),
-    );
+    let (tr, va, te) = (span(Split::Train), span(Split::Validation), span(Split::Test));
     // later split starts more than `gap` steps after the earlier one ends
     assert!(va.0 - tr.1 > gap * dt, "train {tr:?} val {va:?}");
     assert!(te.0 - va.1 > gap * dt, "val {va:?} test {te:?}");
     let total = (tr.2 + va.2 + te.2) as f64;
     for (share, want) in [(tr.2, 0.70), (va.2, 0.15), (te.2, 0.15)] {
-        assert!(
-            (share as f64 / total - want).abs() < 0.02,
-            "split share {share}/{total}"
-        );
+        assert!((share as f64 / total - want).abs() < 0.02, "split share {share}/{total}");
     }
     // windows of one split hold only that split's samples: longest window = whole segment
     let norm = data.normalization(StateLayout::Full);
@@ -130,18 +98,11 @@ fn normalisation_uses_the_train_split_only() {
             let mean = rows.iter().map(|r| r[c]).sum::<f64>() / n;
             let std = (rows.iter().map(|r| (r[c] - mean).powi(2)).sum::<f64>() / n).sqrt();
             assert!(mean.abs() < 1e-9, "{layout:?} channel {c}: mean {mean}");
-            assert!(
-                (std - 1.0).abs() < 1e-9,
-                "{layout:?} channel {c}: std {std}"
-            );
+            assert!((std - 1.0).abs() < 1e-9, "{layout:?} channel {c}: std {std}");
         }
         // changing the validation and test data leaves the statistics untouched...
         let mut altered = data.clone();
-        for seg in altered
-            .segments
-            .iter_mut()
-            .filter(|s| s.split != Split::Train)
-        {
+        for seg in altered.segments.iter_mut().filter(|s| s.split != Split::Train) {
             for s in &mut seg.samples {
                 s.position_ned = s.position_ned.map(|p| 100.0 * p + 50.0);
                 s.rpm = s.rpm.map(|r| 3.0 * r);
@@ -150,11 +111,7 @@ fn normalisation_uses_the_train_split_only() {
         assert_eq!(altered.normalization(layout), norm);
         // ...while the train data do move them (so the check above could fail)
         let mut altered = data.clone();
-        for seg in altered
-            .segments
-            .iter_mut()
-            .filter(|s| s.split == Split::Train)
-        {
+        for seg in altered.segments.iter_mut().filter(|s| s.split == Split::Train) {
             seg.samples[0].position_ned[0] += 1000.0;
         }
         assert_ne!(altered.normalization(layout), norm);
@@ -183,9 +140,7 @@ fn velocities_and_rates_agree_with_pose_differences() {
             let q0 = w[0].quaternion;
             let q1 = w[1].quaternion;
             let angle = laplass::learn::dataset::attitude_error_rad(q0, q1);
-            let wm: Vec<f64> = (0..3)
-                .map(|i| 0.5 * (w[0].body_rates[i] + w[1].body_rates[i]))
-                .collect();
+            let wm: Vec<f64> = (0..3).map(|i| 0.5 * (w[0].body_rates[i] + w[1].body_rates[i])).collect();
             let pred = (wm.iter().map(|x| x * x).sum::<f64>()).sqrt() * dt;
             rate_err2 += (angle - pred).powi(2);
             rate2 += angle * angle;
@@ -194,15 +149,11 @@ fn velocities_and_rates_agree_with_pose_differences() {
     }
     let rel = (err2 / step2).sqrt();
     let rel_rate = (rate_err2 / rate2).sqrt();
-    println!("velocity vs position steps: relative rms {rel:.4}; rates vs attitude steps: {rel_rate:.4} over {n} steps");
-    assert!(
-        rel < 0.02,
-        "velocities disagree with positions: relative rms {rel}"
+    println!(
+        "velocity vs position steps: relative rms {rel:.4}; rates vs attitude steps: {rel_rate:.4} over {n} steps"
     );
-    assert!(
-        rel_rate < 0.10,
-        "body rates disagree with attitudes: relative rms {rel_rate}"
-    );
+    assert!(rel < 0.02, "velocities disagree with positions: relative rms {rel}");
+    assert!(rel_rate < 0.10, "body rates disagree with attitudes: relative rms {rel_rate}");
 }
 
 #[test]
@@ -239,11 +190,7 @@ fn a_truncated_file_is_reported_with_file_and_line() {
     let row = poses.lines().nth(200).unwrap();
     text.push_str(&row[..row.len() / 2]);
     std::fs::write(dir.join("groundTruthPoses.csv"), text).unwrap();
-    std::fs::copy(
-        src.join(sitl_replay::blackbird::RPM_FILE),
-        dir.join(sitl_replay::blackbird::RPM_FILE),
-    )
-    .unwrap();
+    std::fs::copy(src.join(sitl_replay::blackbird::RPM_FILE), dir.join(sitl_replay::blackbird::RPM_FILE)).unwrap();
     let err = load_dataset(&[&dir], &DatasetConfig::default()).unwrap_err();
     let msg = err.to_string();
     println!("{msg}");
@@ -254,37 +201,17 @@ fn a_truncated_file_is_reported_with_file_and_line() {
 fn assert_grows(eval: &laplass::learn::baselines::ModelEvaluation) {
     let h = &eval.horizons;
     for e in h {
-        for v in [
-            e.position_rms_m,
-            e.position_median_m,
-            e.attitude_rms_deg,
-            e.attitude_median_deg,
-        ] {
-            assert!(
-                v.is_finite() && v >= 0.0,
-                "{} {:?}: {e:?}",
-                eval.model,
-                eval.layout
-            );
+        for v in [e.position_rms_m, e.position_median_m, e.attitude_rms_deg, e.attitude_median_deg] {
+            assert!(v.is_finite() && v >= 0.0, "{} {:?}: {e:?}", eval.model, eval.layout);
         }
     }
     for w in h.windows(2) {
-        assert!(
-            w[1].position_rms_m > w[0].position_rms_m,
-            "{} {:?} position: {h:?}",
-            eval.model,
-            eval.layout
-        );
+        assert!(w[1].position_rms_m > w[0].position_rms_m, "{} {:?} position: {h:?}", eval.model, eval.layout);
     }
     // attitude is held by constant velocity: its error grows with the horizon too (the vehicle
     // keeps turning); strictly for the RMS
     for w in h.windows(2) {
-        assert!(
-            w[1].attitude_rms_deg > w[0].attitude_rms_deg,
-            "{} {:?} attitude: {h:?}",
-            eval.model,
-            eval.layout
-        );
+        assert!(w[1].attitude_rms_deg > w[0].attitude_rms_deg, "{} {:?} attitude: {h:?}", eval.model, eval.layout);
     }
 }
 
@@ -305,24 +232,15 @@ fn baselines_on_the_test_split() {
             // model uses the controls and rates and beats holding them. (Not asserted on the
             // synthetic flight: its smooth, slow trajectory with a hover and a landing in the
             // test block makes constant velocity's 1-step position error slightly lower.)
-            assert!(
-                arx1.position_rms_m < cv1.position_rms_m,
-                "{arx1:?} vs {cv1:?}"
-            );
-            assert!(
-                arx1.attitude_rms_deg < cv1.attitude_rms_deg,
-                "{arx1:?} vs {cv1:?}"
-            );
+            assert!(arx1.position_rms_m < cv1.position_rms_m, "{arx1:?} vs {cv1:?}");
+            assert!(arx1.attitude_rms_deg < cv1.attitude_rms_deg, "{arx1:?} vs {cv1:?}");
         }
         if layout == StateLayout::Pose6 && real {
             // Measured on clover, and the paper's point about the pose state: a pose alone
             // does not say where the vehicle goes next. ARX on the pose has no velocity and
             // misses by centimetres in 10 ms; constant velocity, which differences two poses,
             // is far better at 1 step.
-            assert!(
-                cv1.position_rms_m < arx1.position_rms_m,
-                "{arx1:?} vs {cv1:?}"
-            );
+            assert!(cv1.position_rms_m < arx1.position_rms_m, "{arx1:?} vs {cv1:?}");
         }
     }
 }

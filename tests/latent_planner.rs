@@ -42,7 +42,10 @@ fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
     // Every obstacle lies on the path the planner takes without obstacles.
     let free = planner.plan_without_obstacles().unwrap();
     for (k, o) in planner.obstacles().iter().enumerate() {
-        assert!(free.positions.iter().any(|p| o.contains(p)), "{name}: obstacle {k} is not on the plan without obstacles");
+        assert!(
+            free.positions.iter().any(|p| o.contains(p)),
+            "{name}: obstacle {k} is not on the plan without obstacles"
+        );
     }
     let (outcome, details) = planner.plan_with_details(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Safe, "{name}: {:?}", outcome.reason);
@@ -125,8 +128,13 @@ fn the_papers_bounding_box_encoding_is_reported_not_safe_on_avoid() {
 
 #[test]
 fn a_missing_model_directory_is_named() {
-    let err = variant("avoid.yaml", "path: ../models/blackbird-full", "path: ../models/no-such-model").unwrap_err().to_string();
-    assert!(err.contains("model.path") && err.contains("no such model directory") && err.contains("no-such-model"), "{err}");
+    let err = variant("avoid.yaml", "path: ../models/blackbird-full", "path: ../models/no-such-model")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("model.path") && err.contains("no such model directory") && err.contains("no-such-model"),
+        "{err}"
+    );
     let text = std::fs::read_to_string(root().join("missions/avoid.yaml")).unwrap();
     let line = 1 + text.lines().position(|l| l.contains("path: ../models/blackbird-full")).unwrap();
     assert!(err.contains(&format!(":{line}:")), "the line of model.path, {line}: {err}");
@@ -163,7 +171,9 @@ fn rotor_speeds_never_seen_in_training_are_refused() {
     if !model_present() {
         return;
     }
-    let err = variant("avoid.yaml", "max: [12900, 15100, 13500, 14900]", "max: [12900, 15100, 13500, 40000]").unwrap_err().to_string();
+    let err = variant("avoid.yaml", "max: [12900, 15100, 13500, 14900]", "max: [12900, 15100, 13500, 40000]")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("bounds.control") && err.contains("rotor speeds seen in training"), "{err}");
 }
 
@@ -205,7 +215,10 @@ fn a_learned_mission_path_is_resolved_against_the_mission_file() {
     let m = mission::parse(&text, &origin.display().to_string()).unwrap();
     match &m.model {
         mission::ModelSpec::Learned(spec) => {
-            assert_eq!(spec.dir.canonicalize().unwrap(), Path::new(&root()).join("models/blackbird-full").canonicalize().unwrap())
+            assert_eq!(
+                spec.dir.canonicalize().unwrap(),
+                Path::new(&root()).join("models/blackbird-full").canonicalize().unwrap()
+            )
         }
         other => panic!("expected a learned model, got {other:?}"),
     }

@@ -22,14 +22,7 @@ fn dataset() -> &'static Dataset {
 }
 
 fn short_settings() -> TrainSettings {
-    TrainSettings {
-        epochs: 6,
-        linear_epochs: 3,
-        horizon: 10,
-        width: 32,
-        seed: 3,
-        ..TrainSettings::default()
-    }
+    TrainSettings { epochs: 6, linear_epochs: 3, horizon: 10, width: 32, seed: 3, ..TrainSettings::default() }
 }
 
 /// One short training shared by the tests (it is the slow part).
@@ -37,15 +30,8 @@ fn trained() -> &'static LearnedModel {
     static MODEL: OnceLock<LearnedModel> = OnceLock::new();
     MODEL.get_or_init(|| {
         let stop = AtomicBool::new(false);
-        train(
-            dataset(),
-            vec![clover_dir().0.clone()],
-            &short_settings(),
-            tch::Device::Cpu,
-            &stop,
-            &mut |_| {},
-        )
-        .expect("short training")
+        train(dataset(), vec![clover_dir().0.clone()], &short_settings(), tch::Device::Cpu, &stop, &mut |_| {})
+            .expect("short training")
     })
 }
 
@@ -53,14 +39,8 @@ fn trained() -> &'static LearnedModel {
 fn test_window(steps: usize) -> (Vec<f64>, Vec<[f64; 4]>) {
     let m = trained();
     let coarse = dataset().with_model_step(m.meta.grid_steps_per_step);
-    let seg = coarse
-        .segments(Split::Test)
-        .find(|s| s.samples.len() > steps)
-        .expect("a test segment");
-    (
-        m.layout().state(&seg.samples[0]),
-        seg.samples[..steps].iter().map(|s| s.control()).collect(),
-    )
+    let seg = coarse.segments(Split::Test).find(|s| s.samples.len() > steps).expect("a test segment");
+    (m.layout().state(&seg.samples[0]), seg.samples[..steps].iter().map(|s| s.control()).collect())
 }
 
 #[test]
@@ -70,11 +50,7 @@ fn short_training_lowers_the_loss() {
     assert!(!t.stopped_early);
     let (first, last) = (t.history[0], *t.history.last().unwrap());
     assert!(last.0 < first.0, "train loss did not go down: {:?}", t.history);
-    assert!(
-        t.best_validation_loss < first.1,
-        "validation prediction loss did not go down: {:?}",
-        t.history
-    );
+    assert!(t.best_validation_loss < first.1, "validation prediction loss did not go down: {:?}", t.history);
     assert!(t.linear_validation_loss.is_finite());
     let m = &trained().meta;
     assert!(m.noise_scale > 0.0 && m.noise_scale.is_finite());
@@ -110,10 +86,7 @@ fn saved_model_loads_back_with_the_same_predictions() {
 fn sampler_is_reproducible_and_rows_do_not_depend_on_the_batch() {
     let m = trained();
     let (x0, us) = test_window(30);
-    let start = StartDistribution::Uniform {
-        halfwidth: DVector::zeros(x0.len()),
-        mean: DVector::from_vec(x0.clone()),
-    };
+    let start = StartDistribution::Uniform { halfwidth: DVector::zeros(x0.len()), mean: DVector::from_vec(x0.clone()) };
     let controls: Vec<DVector<f64>> = us.iter().map(|u| DVector::from_column_slice(u)).collect();
     let a = m.sample(&start, &controls, 200, 11);
     let b = m.sample(&start, &controls, 200, 11);
@@ -126,13 +99,9 @@ fn sampler_is_reproducible_and_rows_do_not_depend_on_the_batch() {
     // the samples spread around the mean prediction: the spread is real but bounded
     let mean_path = m.predict(&[&x0], &[&us], Dynamics::Accurate).remove(0);
     let last = &mean_path[29];
-    let avg: Vec<f64> = (0..3)
-        .map(|c| (0..200).map(|i| a.at(i, 30)[c]).sum::<f64>() / 200.0)
-        .collect();
-    let spread: f64 = (0..200)
-        .map(|i| (0..3).map(|c| (a.at(i, 30)[c] - avg[c]).powi(2)).sum::<f64>())
-        .sum::<f64>()
-        / 200.0;
+    let avg: Vec<f64> = (0..3).map(|c| (0..200).map(|i| a.at(i, 30)[c]).sum::<f64>() / 200.0).collect();
+    let spread: f64 =
+        (0..200).map(|i| (0..3).map(|c| (a.at(i, 30)[c] - avg[c]).powi(2)).sum::<f64>()).sum::<f64>() / 200.0;
     assert!(spread > 0.0, "no spread in the samples");
     let offset: f64 = (0..3).map(|c| (avg[c] - last[c]).powi(2)).sum::<f64>().sqrt();
     assert!(offset < 3.0 * spread.sqrt() + 0.5, "sample mean {avg:?} far from the mean prediction {last:?}");

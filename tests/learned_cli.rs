@@ -31,12 +31,7 @@ fn eval_model_reports_every_model_and_horizon_as_json() {
         assert_eq!(steps, [1, 10, 50], "{m}");
         assert!(h.iter().all(|h| h["position_rms_m"].as_f64().unwrap() >= 0.0));
     }
-    let shares: Vec<f64> = v["calibration"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["share"].as_f64().unwrap())
-        .collect();
+    let shares: Vec<f64> = v["calibration"].as_array().unwrap().iter().map(|c| c["share"].as_f64().unwrap()).collect();
     assert!(shares.iter().all(|s| (0.0..=1.0).contains(s)), "{shares:?}");
     if clover_dir().1 {
         // the committed model's claims (models/README.md), on the real test split
@@ -82,7 +77,20 @@ fn train_is_reproducible_from_the_seed() {
     let run = |tag: &str| {
         let dir = temp_dir(tag).join("m");
         let out = laplass()
-            .args(["train", "--epochs", "2", "--linear-epochs", "1", "--width", "16", "--horizon", "5", "--seed", "9", "--out"])
+            .args([
+                "train",
+                "--epochs",
+                "2",
+                "--linear-epochs",
+                "1",
+                "--width",
+                "16",
+                "--horizon",
+                "5",
+                "--seed",
+                "9",
+                "--out",
+            ])
             .arg(&dir)
             .arg("--data")
             .arg(&clover_dir().0)
@@ -98,7 +106,19 @@ fn train_is_reproducible_from_the_seed() {
 fn bench_sampler_prints_rates() {
     assert!(Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED).is_dir());
     let out = laplass()
-        .args(["bench", "sampler", "--model", COMMITTED, "--samples", "500", "--steps", "5", "--repeats", "1", "--json"])
+        .args([
+            "bench",
+            "sampler",
+            "--model",
+            COMMITTED,
+            "--samples",
+            "500",
+            "--steps",
+            "5",
+            "--repeats",
+            "1",
+            "--json",
+        ])
         .output()
         .expect("run laplass");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

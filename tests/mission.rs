@@ -11,34 +11,18 @@ fn repo(relative: &str) -> PathBuf {
 }
 
 #[test]
-#[allow(
-    clippy::approx_constant,
-    reason = "3.14159 is the file's heading bound, not pi"
-)]
+#[allow(clippy::approx_constant, reason = "3.14159 is the file's heading bound, not pi")]
 fn paper_dubins_mission_loads_with_its_values() {
     let path = repo("missions/dubins.yaml");
     let m = mission::load(&path).unwrap();
     assert_eq!(m.name, "dubins-paper");
     assert_eq!(m.origin, path.display().to_string());
-    assert_eq!(
-        m.model,
-        ModelSpec::Dubins {
-            dt: 0.1,
-            noise_v: (-0.1, 0.1),
-            noise_theta: (-0.1, 0.1)
-        }
-    );
+    assert_eq!(m.model, ModelSpec::Dubins { dt: 0.1, noise_v: (-0.1, 0.1), noise_theta: (-0.1, 0.1) });
     assert_eq!((m.model.state_dim(), m.model.control_dim()), (2, 2));
     assert_eq!(m.model.position_indices(), &[0, 1]);
     assert_eq!(m.start.mean, vec![0.0, 0.0]);
     assert_eq!(m.start.uniform_halfwidth, vec![0.1, 0.1]);
-    assert_eq!(
-        m.goal.aabb,
-        AxisBox {
-            min: vec![0.95, 0.45],
-            max: vec![1.05, 0.55]
-        }
-    );
+    assert_eq!(m.goal.aabb, AxisBox { min: vec![0.95, 0.45], max: vec![1.05, 0.55] });
     assert!(m.goal.region.contains(&DVector::from_vec(vec![1.0, 0.5])));
     assert!(!m.goal.region.contains(&DVector::from_vec(vec![1.0, 0.6])));
     assert!(!m.goal.region.contains(&DVector::from_vec(vec![0.9, 0.5])));
@@ -46,36 +30,15 @@ fn paper_dubins_mission_loads_with_its_values() {
     assert_eq!(m.risk_bound, 0.1);
     assert_eq!(m.obstacles.len(), 2);
     assert_eq!(m.obstacles[0].name, None);
-    assert_eq!(
-        m.obstacles[0].ellipsoid,
-        Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians())
-    );
-    assert_eq!(
-        m.obstacles[1].ellipsoid,
-        Ellipsoid::planar([0.62, 0.48], [0.08, 0.08], 0.0)
-    );
-    assert_eq!(
-        m.state_bounds,
-        AxisBox {
-            min: vec![-0.5, -0.5],
-            max: vec![1.5, 1.0]
-        }
-    );
-    assert_eq!(
-        m.control_bounds,
-        AxisBox {
-            min: vec![0.0, -3.14159],
-            max: vec![2.0, 3.14159]
-        }
-    );
+    assert_eq!(m.obstacles[0].ellipsoid, Ellipsoid::planar([0.5, 0.25], [0.12, 0.06], 26.57f64.to_radians()));
+    assert_eq!(m.obstacles[1].ellipsoid, Ellipsoid::planar([0.62, 0.48], [0.08, 0.08], 0.0));
+    assert_eq!(m.state_bounds, AxisBox { min: vec![-0.5, -0.5], max: vec![1.5, 1.0] });
+    assert_eq!(m.control_bounds, AxisBox { min: vec![0.0, -3.14159], max: vec![2.0, 3.14159] });
     assert_eq!(m.control_weights, vec![1.0, 1.0]);
     let p = m.planner;
     assert_eq!((p.samples, p.beta0, p.max_iterations), (10_000, 4.6, 20));
     // Not in the file: the defaults.
-    assert_eq!(
-        (p.beta_growth, p.seed, p.risk_method, p.mc_samples),
-        (1.5, 0, RiskMethod::Exact, 100_000)
-    );
+    assert_eq!((p.beta_growth, p.seed, p.risk_method, p.mc_samples), (1.5, 0, RiskMethod::Exact, 100_000));
 }
 
 /// The paper's mission with the `obstacles`, `cost` and `planner` sections replaced.
@@ -112,12 +75,7 @@ fn matrix_obstacle_equals_its_semi_axes_form() {
     assert_eq!(m.obstacles[1].name.as_deref(), Some("matrix"));
     let (a, b) = (&m.obstacles[0].ellipsoid, &m.obstacles[1].ellipsoid);
     assert_eq!(a.center, b.center);
-    assert!(
-        (&a.shape - &b.shape).amax() < 1e-12 * a.shape.amax(),
-        "{} vs {}",
-        a.shape,
-        b.shape
-    );
+    assert!((&a.shape - &b.shape).amax() < 1e-12 * a.shape.amax(), "{} vs {}", a.shape, b.shape);
     let (la, _) = a.axes();
     let (lb, _) = b.axes();
     assert!((la - lb).amax() < 1e-12);
@@ -130,20 +88,12 @@ fn optional_sections_take_their_defaults() {
     assert_eq!(m.control_weights, vec![1.0, 1.0]);
     assert_eq!(m.planner, mission::PlannerSettings::default());
     let m = mission::parse(
-        &mission_with(
-            "  []\n",
-            "planner: {beta_growth: 2.0, seed: 7, risk_method: ltz, mc_samples: 500}\n",
-        ),
+        &mission_with("  []\n", "planner: {beta_growth: 2.0, seed: 7, risk_method: ltz, mc_samples: 500}\n"),
         "inline",
     )
     .unwrap();
     assert_eq!(
-        (
-            m.planner.beta_growth,
-            m.planner.seed,
-            m.planner.risk_method,
-            m.planner.mc_samples
-        ),
+        (m.planner.beta_growth, m.planner.seed, m.planner.risk_method, m.planner.mc_samples),
         (2.0, 7, RiskMethod::Ltz, 500)
     );
     assert_eq!(m.planner.samples, 10_000);
@@ -151,46 +101,20 @@ fn optional_sections_take_their_defaults() {
 
 #[test]
 fn planner_settings_are_checked() {
-    let err = mission::parse(
-        &mission_with("  []\n", "planner: {beta_growth: 1.0}\n"),
-        "inline",
-    )
-    .unwrap_err();
-    assert!(
-        err.to_string()
-            .starts_with("inline:12: planner.beta_growth: is 1; must be > 1"),
-        "{err}"
-    );
-    let err =
-        mission::parse(&mission_with("  []\n", "planner: {samples: 1}\n"), "inline").unwrap_err();
-    assert!(
-        err.to_string()
-            .starts_with("inline:12: planner.samples: is 1; must be at least 2"),
-        "{err}"
-    );
-    let err = mission::parse(
-        &mission_with("  []\n", "planner: {risk_method: chebyshev}\n"),
-        "inline",
-    )
-    .unwrap_err();
-    assert!(
-        err.to_string()
-            .starts_with("inline:12: planner.risk_method: "),
-        "{err}"
-    );
+    let err = mission::parse(&mission_with("  []\n", "planner: {beta_growth: 1.0}\n"), "inline").unwrap_err();
+    assert!(err.to_string().starts_with("inline:12: planner.beta_growth: is 1; must be > 1"), "{err}");
+    let err = mission::parse(&mission_with("  []\n", "planner: {samples: 1}\n"), "inline").unwrap_err();
+    assert!(err.to_string().starts_with("inline:12: planner.samples: is 1; must be at least 2"), "{err}");
+    let err = mission::parse(&mission_with("  []\n", "planner: {risk_method: chebyshev}\n"), "inline").unwrap_err();
+    assert!(err.to_string().starts_with("inline:12: planner.risk_method: "), "{err}");
     assert!(err.to_string().contains("`exact`"), "{err}");
 }
 
 #[test]
 fn model_kind_comes_first() {
-    let text =
-        mission_with("  []\n", "").replace("{kind: dubins, dt: 0.1,", "{dt: 0.1, kind: dubins,");
+    let text = mission_with("  []\n", "").replace("{kind: dubins, dt: 0.1,", "{dt: 0.1, kind: dubins,");
     let err = mission::parse(&text, "inline").unwrap_err();
-    assert!(
-        err.to_string()
-            .starts_with("inline:2: model: the first key of `model` must be `kind`"),
-        "{err}"
-    );
+    assert!(err.to_string().starts_with("inline:2: model: the first key of `model` must be `kind`"), "{err}");
 }
 
 #[test]
@@ -198,13 +122,7 @@ fn a_missing_file_names_the_path() {
     let path = repo("missions/no-such-mission.yaml");
     let err = mission::load(&path).unwrap_err();
     assert!(matches!(err, MissionError::Read { .. }));
-    assert!(
-        err.to_string().starts_with(&format!(
-            "{}: cannot read the mission file: ",
-            path.display()
-        )),
-        "{err}"
-    );
+    assert!(err.to_string().starts_with(&format!("{}: cannot read the mission file: ", path.display())), "{err}");
 }
 
 /// Loads a bad fixture and checks that its error names the file, the line and the field, and
@@ -213,53 +131,30 @@ fn assert_rejected(file: &str, line: u64, field: &str, says: &str) {
     let path = repo(&format!("tests/fixtures/missions/{file}"));
     let err = mission::load(&path).expect_err(file);
     match &err {
-        MissionError::Invalid {
-            origin,
-            line: l,
-            field: f,
-            ..
-        } => {
+        MissionError::Invalid { origin, line: l, field: f, .. } => {
             assert_eq!(origin, &path.display().to_string(), "{err}");
             assert_eq!((*l, f.as_str()), (line, field), "{err}");
         }
         MissionError::Read { .. } => panic!("{err}"),
     }
     let text = err.to_string();
-    assert!(
-        text.starts_with(&format!("{}:{line}: {field}: ", path.display())),
-        "{text}"
-    );
+    assert!(text.starts_with(&format!("{}:{line}: {field}: ", path.display())), "{text}");
     assert!(text.contains(says), "{text}\n  should say: {says}");
 }
 
 #[test]
 fn unknown_top_level_key() {
-    assert_rejected(
-        "unknown_key.yaml",
-        16,
-        "horizn",
-        "unknown key; the keys allowed here are `name`",
-    );
+    assert_rejected("unknown_key.yaml", 16, "horizn", "unknown key; the keys allowed here are `name`");
 }
 
 #[test]
 fn unknown_key_in_an_obstacle() {
-    assert_rejected(
-        "unknown_key_nested.yaml",
-        23,
-        "obstacles[0].colour",
-        "unknown key",
-    );
+    assert_rejected("unknown_key_nested.yaml", 23, "obstacles[0].colour", "unknown key");
 }
 
 #[test]
 fn unknown_key_in_the_model() {
-    assert_rejected(
-        "unknown_key_model.yaml",
-        9,
-        "model.noise.omega",
-        "allowed here are `v`, `theta`",
-    );
+    assert_rejected("unknown_key_model.yaml", 9, "model.noise.omega", "allowed here are `v`, `theta`");
 }
 
 #[test]
@@ -279,11 +174,8 @@ fn refinement_with_no_candidates() {
 
 #[test]
 fn refinement_can_be_switched_off() {
-    let m = mission::parse(
-        &mission_with("  []\n", "planner: {refine: false, refine_iterations: 2}\n"),
-        "inline",
-    )
-    .unwrap();
+    let m =
+        mission::parse(&mission_with("  []\n", "planner: {refine: false, refine_iterations: 2}\n"), "inline").unwrap();
     assert_eq!((m.planner.refine, m.planner.refine_iterations), (false, 2));
     assert!(mission::PlannerSettings::default().refine);
 }
@@ -305,42 +197,22 @@ fn unknown_model_kind() {
 
 #[test]
 fn start_mean_of_the_wrong_dimension() {
-    assert_rejected(
-        "start_mean_dim.yaml",
-        10,
-        "start.mean",
-        "has 3 entries but the dubins state has 2 (x, y)",
-    );
+    assert_rejected("start_mean_dim.yaml", 10, "start.mean", "has 3 entries but the dubins state has 2 (x, y)");
 }
 
 #[test]
 fn state_bounds_of_different_lengths() {
-    assert_rejected(
-        "bounds_length_mismatch.yaml",
-        29,
-        "bounds.state.max",
-        "has 3 entries",
-    );
+    assert_rejected("bounds_length_mismatch.yaml", 29, "bounds.state.max", "has 3 entries");
 }
 
 #[test]
 fn obstacle_of_the_wrong_dimension() {
-    assert_rejected(
-        "obstacle_dim.yaml",
-        20,
-        "obstacles[0].center",
-        "a dubins position has 2 (x, y)",
-    );
+    assert_rejected("obstacle_dim.yaml", 20, "obstacles[0].center", "a dubins position has 2 (x, y)");
 }
 
 #[test]
 fn matrix_not_symmetric() {
-    assert_rejected(
-        "matrix_not_symmetric.yaml",
-        25,
-        "obstacles[1].matrix",
-        "not symmetric",
-    );
+    assert_rejected("matrix_not_symmetric.yaml", 25, "obstacles[1].matrix", "not symmetric");
 }
 
 #[test]
@@ -365,42 +237,22 @@ fn semi_axis_not_positive() {
 
 #[test]
 fn obstacle_with_both_forms() {
-    assert_rejected(
-        "obstacle_both_forms.yaml",
-        23,
-        "obstacles[1]",
-        "exactly one of `semi_axes`",
-    );
+    assert_rejected("obstacle_both_forms.yaml", 23, "obstacles[1]", "exactly one of `semi_axes`");
 }
 
 #[test]
 fn empty_goal() {
-    assert_rejected(
-        "goal_empty.yaml",
-        14,
-        "goal.box",
-        "min is above max in y (0.55 > 0.45)",
-    );
+    assert_rejected("goal_empty.yaml", 14, "goal.box", "min is above max in y (0.55 > 0.45)");
 }
 
 #[test]
 fn goal_outside_the_state_bounds() {
-    assert_rejected(
-        "goal_outside_bounds.yaml",
-        14,
-        "goal.box",
-        "lies entirely outside bounds.state",
-    );
+    assert_rejected("goal_outside_bounds.yaml", 14, "goal.box", "lies entirely outside bounds.state");
 }
 
 #[test]
 fn risk_bound_outside_zero_one() {
-    assert_rejected(
-        "risk_bound_out_of_range.yaml",
-        17,
-        "risk_bound",
-        "is 1.5; must lie strictly between 0 and 1",
-    );
+    assert_rejected("risk_bound_out_of_range.yaml", 17, "risk_bound", "is 1.5; must lie strictly between 0 and 1");
 }
 
 #[test]
@@ -410,42 +262,22 @@ fn zero_horizon() {
 
 #[test]
 fn start_inside_an_obstacle() {
-    assert_rejected(
-        "start_in_obstacle.yaml",
-        10,
-        "start.mean",
-        "lies inside obstacle `rock` (obstacles[0])",
-    );
+    assert_rejected("start_in_obstacle.yaml", 10, "start.mean", "lies inside obstacle `rock` (obstacles[0])");
 }
 
 #[test]
 fn bounds_with_min_above_max() {
-    assert_rejected(
-        "bounds_min_above_max.yaml",
-        31,
-        "bounds.control",
-        "min is above max in v (2 > 0)",
-    );
+    assert_rejected("bounds_min_above_max.yaml", 31, "bounds.control", "min is above max in v (2 > 0)");
 }
 
 #[test]
 fn noise_of_negative_width() {
-    assert_rejected(
-        "noise_negative_width.yaml",
-        8,
-        "model.noise.theta",
-        "negative width",
-    );
+    assert_rejected("noise_negative_width.yaml", 8, "model.noise.theta", "negative width");
 }
 
 #[test]
 fn time_step_not_positive() {
-    assert_rejected(
-        "dt_not_positive.yaml",
-        5,
-        "model.dt",
-        "is 0; the time step must be > 0",
-    );
+    assert_rejected("dt_not_positive.yaml", 5, "model.dt", "is 0; the time step must be > 0");
 }
 
 #[test]
@@ -455,22 +287,12 @@ fn yaml_syntax_error() {
 
 #[test]
 fn string_where_a_number_goes() {
-    assert_rejected(
-        "wrong_type.yaml",
-        20,
-        "obstacles[0].center[1]",
-        "expected a number",
-    );
+    assert_rejected("wrong_type.yaml", 20, "obstacles[0].center[1]", "expected a number");
 }
 
 #[test]
 fn missing_required_key() {
-    assert_rejected(
-        "missing_key.yaml",
-        2,
-        "risk_bound",
-        "required key missing from the top level",
-    );
+    assert_rejected("missing_key.yaml", 2, "risk_bound", "required key missing from the top level");
 }
 
 /// `sitl-replay` reads the obstacles and goal of the same files with its own small reader
@@ -483,7 +305,12 @@ fn sitl_replay_reads_the_same_obstacles_and_goal() {
     assert_eq!(ours.obstacles.len(), theirs.obstacles.len());
     for (a, b) in ours.obstacles.iter().zip(&theirs.obstacles) {
         assert!((&a.ellipsoid.center - &b.center).amax() < 1e-12);
-        assert!((&a.ellipsoid.shape - &b.q).amax() < 1e-9 * a.ellipsoid.shape.amax(), "{} vs {}", a.ellipsoid.shape, b.q);
+        assert!(
+            (&a.ellipsoid.shape - &b.q).amax() < 1e-9 * a.ellipsoid.shape.amax(),
+            "{} vs {}",
+            a.ellipsoid.shape,
+            b.q
+        );
     }
     let (lo, hi) = theirs.goal.clone().expect("a goal box");
     assert_eq!((lo, hi), (ours.goal.aabb.min.clone(), ours.goal.aabb.max.clone()));

@@ -21,7 +21,11 @@ fn scratch(name: &str) -> PathBuf {
 #[test]
 fn plan_json_and_svg() {
     let svg = scratch("dubins.svg");
-    let out = laplass().args(["plan", "--mission", "missions/dubins.yaml", "--json", "--seed", "3", "--svg"]).arg(&svg).output().unwrap();
+    let out = laplass()
+        .args(["plan", "--mission", "missions/dubins.yaml", "--json", "--seed", "3", "--svg"])
+        .arg(&svg)
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["status"], "safe");

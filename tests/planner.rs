@@ -26,7 +26,12 @@ fn dubins_plan_is_safe_under_independent_monte_carlo() {
         let last = outcome.last().unwrap();
         assert!(last.risk.total <= m.risk_bound);
         let mc = planner.monte_carlo(&last.candidate.controls, seed);
-        assert!(mc.rate <= m.risk_bound + 3.0 * mc.std_error(), "seed {seed}: MC risk {} ± {}", mc.rate, mc.std_error());
+        assert!(
+            mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
+            "seed {seed}: MC risk {} ± {}",
+            mc.rate,
+            mc.std_error()
+        );
         // The obstacles force a detour: the plan needed at least one safety constraint or
         // bends around them, and it reaches the goal within the bounds.
         let end = last.candidate.positions.last().unwrap();
@@ -78,7 +83,12 @@ fn obstacles_cost_something_and_the_floor_is_below() {
 #[test]
 fn an_unreachable_goal_is_reported_infeasible_with_the_reason() {
     // At most 0.2 m/s for 2 s cannot cover the 1.1 m to the goal.
-    let m = edited(|t| t.replace("control: {min: [0.0, -3.14159], max: [2.0, 3.14159]}", "control: {min: [0.0, -3.14159], max: [0.2, 3.14159]}"));
+    let m = edited(|t| {
+        t.replace(
+            "control: {min: [0.0, -3.14159], max: [2.0, 3.14159]}",
+            "control: {min: [0.0, -3.14159], max: [0.2, 3.14159]}",
+        )
+    });
     let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Infeasible);
     let reason = outcome.reason.unwrap();
@@ -121,8 +131,16 @@ fn bench_reports_every_variant_and_trial() {
     use laplass::validator::{RiskEstimate, SafetyDirection};
     let m = dubins();
     let variants = [
-        Variant { risk_estimate: RiskEstimate::FlowTube, risk_method: RiskMethod::Exact, safety_direction: SafetyDirection::LargestAxis },
-        Variant { risk_estimate: RiskEstimate::FlowTube, risk_method: RiskMethod::Ltz, safety_direction: SafetyDirection::MostLikelyCollision },
+        Variant {
+            risk_estimate: RiskEstimate::FlowTube,
+            risk_method: RiskMethod::Exact,
+            safety_direction: SafetyDirection::LargestAxis,
+        },
+        Variant {
+            risk_estimate: RiskEstimate::FlowTube,
+            risk_method: RiskMethod::Ltz,
+            safety_direction: SafetyDirection::MostLikelyCollision,
+        },
     ];
     let mut calls = 0;
     let report = bench(&m, 2, &variants, 9, |_, _| calls += 1).unwrap();
@@ -151,7 +169,10 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
     use laplass::validator::{RiskEstimate, SafetyDirection, Validator};
     let m = dubins();
     let mut planner = MissionPlanner::new(&m).unwrap();
-    for (estimate, direction) in [(RiskEstimate::FlowTube, SafetyDirection::LargestAxis), (RiskEstimate::Samples, SafetyDirection::MostLikelyCollision)] {
+    for (estimate, direction) in [
+        (RiskEstimate::FlowTube, SafetyDirection::LargestAxis),
+        (RiskEstimate::Samples, SafetyDirection::MostLikelyCollision),
+    ] {
         planner.risk_estimate = estimate;
         planner.safety_direction = direction;
         for seed in [0, 1, 2, 3] {
@@ -161,7 +182,11 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
             assert!(refinement.trials.len() <= m.planner.refine_iterations);
             for t in &refinement.trials {
                 let within = |r: Option<f64>| r.is_some_and(|r| r <= m.risk_bound);
-                assert_eq!(t.safe, within(t.risk) && (t.sampled_risk.is_none() || within(t.sampled_risk)), "seed {seed}: {t:?}");
+                assert_eq!(
+                    t.safe,
+                    within(t.risk) && (t.sampled_risk.is_none() || within(t.sampled_risk)),
+                    "seed {seed}: {t:?}"
+                );
                 assert_eq!(t.sampled_risk.is_some(), t.risk.is_some() && estimate == RiskEstimate::FlowTube);
             }
             // The plan, validated again from scratch with the planner's validator seed.
@@ -179,7 +204,12 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
             };
             // A refined plan must pass the strict check refinement applies.
             let refined = refinement.plan.is_some();
-            let again = if refined { validator.validate_strictly(&plan.candidate.controls) } else { validator.validate(&plan.candidate.controls) }.unwrap();
+            let again = if refined {
+                validator.validate_strictly(&plan.candidate.controls)
+            } else {
+                validator.validate(&plan.candidate.controls)
+            }
+            .unwrap();
             assert!(again.safe, "{estimate:?} seed {seed}: the refined plan's risk is {}", again.risk.total);
             assert_eq!(again.risk.total, plan.risk.total);
             assert!(m.goal.region.contains(plan.candidate.positions.last().unwrap()));

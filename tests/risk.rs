@@ -5,18 +5,14 @@
 use laplass::flow_tube::{FlowTube, Gaussian};
 use laplass::obstacle::Ellipsoid;
 use laplass::risk::{
-    collision_probability, path_risk, reduce, Chi2Term, PathRisk, RiskError, RiskMethod,
-    WeightedChi2,
+    collision_probability, path_risk, reduce, Chi2Term, PathRisk, RiskError, RiskMethod, WeightedChi2,
 };
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 
 fn gaussian(mean: &[f64], cov: &[f64]) -> Gaussian {
     let n = mean.len();
-    Gaussian {
-        mean: DVector::from_column_slice(mean),
-        cov: DMatrix::from_row_slice(n, n, cov),
-    }
+    Gaussian { mean: DVector::from_column_slice(mean), cov: DMatrix::from_row_slice(n, n, cov) }
 }
 
 /// `R diag(v) R^T` for the planar rotation by `angle` radians.
@@ -32,11 +28,7 @@ fn form(weights: &[f64], dofs: &[f64], noncentralities: &[f64]) -> WeightedChi2 
         .iter()
         .zip(dofs)
         .zip(noncentralities)
-        .map(|((&weight, &dof), &noncentrality)| Chi2Term {
-            weight,
-            dof,
-            noncentrality,
-        })
+        .map(|((&weight, &dof), &noncentrality)| Chi2Term { weight, dof, noncentrality })
         .collect();
     WeightedChi2 { terms, offset: 0.0 }
 }
@@ -111,11 +103,7 @@ fn published_ltz_values_to_six_decimals() {
         let f = form(row.weights, row.dofs, row.noncentralities);
         for (&q, &want) in row.q.iter().zip(row.ltz) {
             let got = f.ltz_sf(q).unwrap();
-            assert!(
-                (got - want).abs() <= 5e-7,
-                "LTZ {:?} q={q}: {got:.7} vs {want}",
-                row.weights
-            );
+            assert!((got - want).abs() <= 5e-7, "LTZ {:?} q={q}: {got:.7} vs {want}", row.weights);
             // The lower-tail form is the complement.
             let lower = f.ltz_cdf(q).unwrap();
             assert!((lower + got - 1.0).abs() < 1e-12);
@@ -132,11 +120,7 @@ fn exact_method_reproduces_the_published_imhof_values() {
             // weights with noncentrality delta/2 each) and go to the quadrature; rows 1 and 4 to
             // Ruben's series.
             let upper = 1.0 - f.cdf(q).unwrap();
-            assert!(
-                (upper - want).abs() <= 5e-7,
-                "exact {:?} q={q}: {upper:.7} vs {want}",
-                row.weights
-            );
+            assert!((upper - want).abs() <= 5e-7, "exact {:?} q={q}: {upper:.7} vs {want}", row.weights);
             // Both exact methods, to the quadrature's relative tolerance of 1e-7.
             let ruben = 1.0 - f.cdf_ruben(q).unwrap();
             assert!((ruben - upper).abs() < 1e-7, "Ruben {ruben} vs {upper}");
@@ -159,10 +143,7 @@ fn quadrature_and_ruben_agree_deep_in_the_lower_tail() {
         for q in [0.01, 0.1, 0.5, 2.0] {
             let a = f.cdf(q).unwrap();
             let b = f.cdf_ruben(q).unwrap();
-            assert!(
-                rel(a, b) < 1e-8,
-                "{w:?} q={q}: quadrature {a:e} vs Ruben {b:e}"
-            );
+            assert!(rel(a, b) < 1e-8, "{w:?} q={q}: quadrature {a:e} vs Ruben {b:e}");
         }
     }
 }
@@ -182,9 +163,7 @@ fn ncx2_2_cdf(delta: f64, x: f64) -> f64 {
     let mut total = 0.0;
     for j in 0..2000 {
         // P(Poisson(y) > j) = sum_{i > j} Pois(i; y).
-        let tail: f64 = (j + 1..j + 400)
-            .map(|i| (ln_pois(i, y) + ln_pois(j, m)).exp())
-            .sum();
+        let tail: f64 = (j + 1..j + 400).map(|i| (ln_pois(i, y) + ln_pois(j, m)).exp()).sum();
         total += tail;
         if j as f64 > m + 40.0 * (m.sqrt() + 1.0) {
             break;
@@ -200,17 +179,11 @@ fn isotropic_covariance_against_a_circle_is_a_noncentral_chi2_2() {
     let rho: f64 = 0.1;
     let circle = Ellipsoid::planar([0.0, 0.0], [rho, rho], 0.0);
     for dist in [0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3] {
-        let g = gaussian(
-            &[dist * 0.6, dist * 0.8],
-            &[sigma * sigma, 0.0, 0.0, sigma * sigma],
-        );
+        let g = gaussian(&[dist * 0.6, dist * 0.8], &[sigma * sigma, 0.0, 0.0, sigma * sigma]);
         let want = ncx2_2_cdf(dist * dist / (sigma * sigma), (rho / sigma).powi(2));
         let exact = collision_probability(&g, &circle, &RiskMethod::Exact).unwrap();
         let ltz = collision_probability(&g, &circle, &RiskMethod::Ltz).unwrap();
-        assert!(
-            rel(exact, want) < 1e-8,
-            "exact at {dist}: {exact:e} vs {want:e}"
-        );
+        assert!(rel(exact, want) < 1e-8, "exact at {dist}: {exact:e} vs {want:e}");
         // One weight: the LTZ fit recovers the distribution itself.
         assert!(rel(ltz, want) < 1e-8, "LTZ at {dist}: {ltz:e} vs {want:e}");
     }
@@ -230,23 +203,9 @@ fn ltz_under_reports_a_thin_covariance_grazing_a_rotated_ellipse() {
     let exact = collision_probability(&g, &obstacle, &RiskMethod::Exact).unwrap();
     let ltz = collision_probability(&g, &obstacle, &RiskMethod::Ltz).unwrap();
     let n = 1_000_000;
-    let mc = collision_probability(
-        &g,
-        &obstacle,
-        &RiskMethod::MonteCarlo {
-            samples: n,
-            seed: 7,
-        },
-    )
-    .unwrap();
-    assert!(
-        rel(exact, reference) < 1e-6,
-        "exact {exact} vs gx2 {reference}"
-    );
-    assert!(
-        within_mc(exact, mc, n, 5.0),
-        "exact {exact} vs Monte Carlo {mc}"
-    );
+    let mc = collision_probability(&g, &obstacle, &RiskMethod::MonteCarlo { samples: n, seed: 7 }).unwrap();
+    assert!(rel(exact, reference) < 1e-6, "exact {exact} vs gx2 {reference}");
+    assert!(within_mc(exact, mc, n, 5.0), "exact {exact} vs Monte Carlo {mc}");
     // The LTZ fit puts all of its mass above the level: it reports no risk at all.
     assert!(ltz < 1e-3 * exact, "LTZ {ltz:e} vs exact {exact:e}");
 }
@@ -261,19 +220,11 @@ struct Case {
 }
 
 fn reference_cases() -> Vec<Case> {
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/tests/reference/risk_cases.json"
-    ))
-    .expect("tests/reference/risk_cases.json (see gen_risk_cases.py)");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/reference/risk_cases.json"))
+        .expect("tests/reference/risk_cases.json (see gen_risk_cases.py)");
     let json: serde_json::Value = serde_json::from_str(&text).unwrap();
-    let numbers = |v: &serde_json::Value| -> Vec<f64> {
-        v.as_array()
-            .unwrap()
-            .iter()
-            .map(|x| x.as_f64().unwrap())
-            .collect()
-    };
+    let numbers =
+        |v: &serde_json::Value| -> Vec<f64> { v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
     json["cases"]
         .as_array()
         .unwrap()
@@ -310,17 +261,9 @@ fn exact_method_matches_gx2_to_one_part_in_a_million() {
         if e > worst.0 {
             worst = (e, c.name.clone());
         }
-        assert!(
-            e < 1e-6,
-            "{}: exact {p:e} vs gx2 {:e} (relative error {e:.1e})",
-            c.name,
-            c.probability
-        );
+        assert!(e < 1e-6, "{}: exact {p:e} vs gx2 {:e} (relative error {e:.1e})", c.name, c.probability);
     }
-    println!(
-        "worst relative error against gx2: {:.2e} ({})",
-        worst.0, worst.1
-    );
+    println!("worst relative error against gx2: {:.2e} ({})", worst.0, worst.1);
 }
 
 #[test]
@@ -331,21 +274,10 @@ fn monte_carlo_agrees_with_gx2_for_moderate_probabilities() {
         if !(1e-3..=0.99).contains(&c.probability) {
             continue;
         }
-        let mc = collision_probability(
-            &c.g,
-            &c.obstacle,
-            &RiskMethod::MonteCarlo {
-                samples: n,
-                seed: 1000 + i as u64,
-            },
-        )
-        .unwrap();
-        assert!(
-            within_mc(c.probability, mc, n, 5.0),
-            "{}: Monte Carlo {mc} vs {}",
-            c.name,
-            c.probability
-        );
+        let mc =
+            collision_probability(&c.g, &c.obstacle, &RiskMethod::MonteCarlo { samples: n, seed: 1000 + i as u64 })
+                .unwrap();
+        assert!(within_mc(c.probability, mc, n, 5.0), "{}: Monte Carlo {mc} vs {}", c.name, c.probability);
         checked += 1;
     }
     assert!(checked >= 15, "only {checked} moderate cases");
@@ -367,22 +299,13 @@ fn ltz_is_far_off_on_the_reference_cases() {
 
 #[test]
 fn reduction_gives_one_unit_term_per_dimension() {
-    let g = gaussian(
-        &[0.1, 0.2, 0.3],
-        &[2e-3, 1e-4, 0.0, 1e-4, 1e-3, 2e-4, 0.0, 2e-4, 5e-4],
-    );
-    let o = Ellipsoid::from_semi_axes(
-        DVector::from_vec(vec![0.2, 0.2, 0.2]),
-        &[0.3, 0.2, 0.1],
-        &DMatrix::identity(3, 3),
-    );
+    let g = gaussian(&[0.1, 0.2, 0.3], &[2e-3, 1e-4, 0.0, 1e-4, 1e-3, 2e-4, 0.0, 2e-4, 5e-4]);
+    let o =
+        Ellipsoid::from_semi_axes(DVector::from_vec(vec![0.2, 0.2, 0.2]), &[0.3, 0.2, 0.1], &DMatrix::identity(3, 3));
     let f = reduce(&g, &o).unwrap();
     assert_eq!(f.terms.len(), 3);
     assert_eq!(f.offset, 0.0);
-    assert!(f
-        .terms
-        .iter()
-        .all(|t| t.dof == 1.0 && t.weight > 0.0 && t.noncentrality >= 0.0));
+    assert!(f.terms.iter().all(|t| t.dof == 1.0 && t.weight > 0.0 && t.noncentrality >= 0.0));
     // Determinant of M = L^T E L equals det(S) det(E).
     let prod: f64 = f.terms.iter().map(|t| t.weight).product();
     let det = g.cov.determinant() * o.shape.determinant();
@@ -398,32 +321,14 @@ fn a_nearly_singular_covariance_tends_to_the_singular_one() {
     for eps in [1e-8, 1e-10] {
         let near = gaussian(&[0.15, 0.05], &[1e-2, 0.0, 0.0, eps]);
         let p = collision_probability(&near, &o, &RiskMethod::Exact).unwrap();
-        assert!(
-            (p - p0).abs() < 100.0 * eps.sqrt(),
-            "eps {eps}: {p} vs {p0}"
-        );
+        assert!((p - p0).abs() < 100.0 * eps.sqrt(), "eps {eps}: {p} vs {p0}");
     }
     // Rank one in 3-D, along a rotated direction.
-    let o3 = Ellipsoid::from_semi_axes(
-        DVector::zeros(3),
-        &[0.3, 0.2, 0.1],
-        &DMatrix::identity(3, 3),
-    );
+    let o3 = Ellipsoid::from_semi_axes(DVector::zeros(3), &[0.3, 0.2, 0.1], &DMatrix::identity(3, 3));
     let v = DVector::from_vec(vec![0.6, 0.8, 0.0]);
-    let g3 = Gaussian {
-        mean: DVector::from_vec(vec![0.0, 0.0, 0.05]),
-        cov: &v * v.transpose() * 1e-2,
-    };
+    let g3 = Gaussian { mean: DVector::from_vec(vec![0.0, 0.0, 0.05]), cov: &v * v.transpose() * 1e-2 };
     let p3 = collision_probability(&g3, &o3, &RiskMethod::Exact).unwrap();
-    let mc3 = collision_probability(
-        &g3,
-        &o3,
-        &RiskMethod::MonteCarlo {
-            samples: 400_000,
-            seed: 3,
-        },
-    )
-    .unwrap();
+    let mc3 = collision_probability(&g3, &o3, &RiskMethod::MonteCarlo { samples: 400_000, seed: 3 }).unwrap();
     assert!(within_mc(p3, mc3, 400_000, 5.0), "{p3} vs {mc3}");
 }
 
@@ -431,27 +336,11 @@ fn a_nearly_singular_covariance_tends_to_the_singular_one() {
 fn bad_inputs_are_reported() {
     let o = Ellipsoid::planar([0.0, 0.0], [0.2, 0.1], 0.4);
     let nan = gaussian(&[f64::NAN, 0.0], &[1e-2, 0.0, 0.0, 1e-2]);
-    assert_eq!(
-        collision_probability(&nan, &o, &RiskMethod::Exact),
-        Err(RiskError::NonFinite { what: "mean" })
-    );
+    assert_eq!(collision_probability(&nan, &o, &RiskMethod::Exact), Err(RiskError::NonFinite { what: "mean" }));
     let wrong = Ellipsoid::planar([0.0, 0.0], [0.2, 0.1], 0.4);
-    let g3 = gaussian(
-        &[0.0, 0.0, 0.0],
-        &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2],
-    );
-    assert!(matches!(
-        collision_probability(&g3, &wrong, &RiskMethod::Ltz),
-        Err(RiskError::DimensionMismatch { .. })
-    ));
-    let bad_form = WeightedChi2 {
-        terms: vec![Chi2Term {
-            weight: -1.0,
-            dof: 1.0,
-            noncentrality: 0.0,
-        }],
-        offset: 0.0,
-    };
+    let g3 = gaussian(&[0.0, 0.0, 0.0], &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2]);
+    assert!(matches!(collision_probability(&g3, &wrong, &RiskMethod::Ltz), Err(RiskError::DimensionMismatch { .. })));
+    let bad_form = WeightedChi2 { terms: vec![Chi2Term { weight: -1.0, dof: 1.0, noncentrality: 0.0 }], offset: 0.0 };
     assert!(matches!(bad_form.cdf(1.0), Err(RiskError::InvalidForm(_))));
 }
 
@@ -463,33 +352,9 @@ fn monte_carlo_is_reproducible_from_its_seed() {
     let g = gaussian(&[0.1, 0.0], &[9e-4, 4e-4, 4e-4, 3.6e-3]);
     // Above one chunk the draws are counted in parallel; the estimate must not depend on it.
     for n in [10_000, 300_000] {
-        let a = collision_probability(
-            &g,
-            &o,
-            &RiskMethod::MonteCarlo {
-                samples: n,
-                seed: 42,
-            },
-        )
-        .unwrap();
-        let b = collision_probability(
-            &g,
-            &o,
-            &RiskMethod::MonteCarlo {
-                samples: n,
-                seed: 42,
-            },
-        )
-        .unwrap();
-        let c = collision_probability(
-            &g,
-            &o,
-            &RiskMethod::MonteCarlo {
-                samples: n,
-                seed: 43,
-            },
-        )
-        .unwrap();
+        let a = collision_probability(&g, &o, &RiskMethod::MonteCarlo { samples: n, seed: 42 }).unwrap();
+        let b = collision_probability(&g, &o, &RiskMethod::MonteCarlo { samples: n, seed: 42 }).unwrap();
+        let c = collision_probability(&g, &o, &RiskMethod::MonteCarlo { samples: n, seed: 43 }).unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
     }
@@ -511,19 +376,11 @@ fn path_risk_follows_algorithm_one() {
     // Steps centred on obstacle a with p = 0.1, 0.2, 0.5 there; b is 70 m away, over 300
     // standard deviations (p underflows to 0).
     let tube = FlowTube {
-        steps: vec![
-            centred([0.0, 0.0], 0.1, rho),
-            centred([0.0, 0.0], 0.2, rho),
-            centred([0.0, 0.0], 0.5, rho),
-        ],
+        steps: vec![centred([0.0, 0.0], 0.1, rho), centred([0.0, 0.0], 0.2, rho), centred([0.0, 0.0], 0.5, rho)],
     };
     let risk = path_risk(&tube, &[b.clone(), a.clone()], &RiskMethod::Exact).unwrap();
     for (t, want) in [0.1, 0.2, 0.5].iter().enumerate() {
-        assert!(
-            rel(risk.per_step[1][t], *want) < 1e-9,
-            "step {t}: {}",
-            risk.per_step[1][t]
-        );
+        assert!(rel(risk.per_step[1][t], *want) < 1e-9, "step {t}: {}", risk.per_step[1][t]);
         assert_eq!(risk.per_step[0][t], 0.0);
     }
     // R = 1 - 0.9 * 0.8 * 0.5 = 0.64.
@@ -533,12 +390,7 @@ fn path_risk_follows_algorithm_one() {
     assert_eq!(risk.riskiest(), Some((1, 2)));
 
     // Two obstacles at risk: total is the sum of the per-obstacle risks (a union bound).
-    let tube2 = FlowTube {
-        steps: vec![
-            centred([0.0, 0.0], 0.3, rho),
-            centred([50.0, 50.0], 0.6, rho),
-        ],
-    };
+    let tube2 = FlowTube { steps: vec![centred([0.0, 0.0], 0.3, rho), centred([50.0, 50.0], 0.6, rho)] };
     let r2 = path_risk(&tube2, &[a, b], &RiskMethod::Exact).unwrap();
     assert!((r2.per_obstacle[0] - 0.3).abs() < 1e-9 && (r2.per_obstacle[1] - 0.6).abs() < 1e-9);
     assert!((r2.total - 0.9).abs() < 1e-9);
@@ -554,38 +406,21 @@ fn path_risk_keeps_tiny_probabilities() {
     let step = centred([0.0, 0.0], 1e-15, rho);
     let p = collision_probability(&step, &a, &RiskMethod::Exact).unwrap();
     assert!(rel(p, 1e-15) < 1e-9, "{p:e}");
-    let tube = FlowTube {
-        steps: vec![step; 1000],
-    };
+    let tube = FlowTube { steps: vec![step; 1000] };
     let risk = path_risk(&tube, &[a], &RiskMethod::Exact).unwrap();
     let want = -(1000.0 * (-p).ln_1p()).exp_m1();
-    assert!(
-        rel(risk.per_obstacle[0], want) < 1e-12,
-        "{:e} vs {want:e}",
-        risk.per_obstacle[0]
-    );
+    assert!(rel(risk.per_obstacle[0], want) < 1e-12, "{:e} vs {want:e}", risk.per_obstacle[0]);
     assert!(rel(risk.total, 1e-12) < 1e-8);
 }
 
 #[test]
 fn riskiest_handles_empty_and_ties() {
-    let empty = PathRisk {
-        per_step: vec![],
-        per_obstacle: vec![],
-        total: 0.0,
-    };
+    let empty = PathRisk { per_step: vec![], per_obstacle: vec![], total: 0.0 };
     assert_eq!(empty.riskiest(), None);
-    let no_steps = PathRisk {
-        per_step: vec![vec![]],
-        per_obstacle: vec![0.0],
-        total: 0.0,
-    };
+    let no_steps = PathRisk { per_step: vec![vec![]], per_obstacle: vec![0.0], total: 0.0 };
     assert_eq!(no_steps.riskiest(), None);
-    let ties = PathRisk {
-        per_step: vec![vec![0.1, 0.2, 0.2], vec![0.2, 0.1, 0.2]],
-        per_obstacle: vec![0.5, 0.5],
-        total: 1.0,
-    };
+    let ties =
+        PathRisk { per_step: vec![vec![0.1, 0.2, 0.2], vec![0.2, 0.1, 0.2]], per_obstacle: vec![0.5, 0.5], total: 1.0 };
     assert_eq!(ties.riskiest(), Some((0, 1)));
 }
 
@@ -593,22 +428,11 @@ fn riskiest_handles_empty_and_ties() {
 fn path_risk_with_monte_carlo_draws_each_pair_independently() {
     let a = Ellipsoid::planar([0.0, 0.0], [0.1, 0.1], 0.0);
     let step = centred([0.0, 0.0], 0.3, 0.1);
-    let tube = FlowTube {
-        steps: vec![step.clone(), step],
-    };
-    let m = RiskMethod::MonteCarlo {
-        samples: 20_000,
-        seed: 5,
-    };
+    let tube = FlowTube { steps: vec![step.clone(), step] };
+    let m = RiskMethod::MonteCarlo { samples: 20_000, seed: 5 };
     let r = path_risk(&tube, &[a], &m).unwrap();
-    assert_ne!(
-        r.per_step[0][0], r.per_step[0][1],
-        "identical steps drew identical samples"
-    );
-    assert_eq!(
-        r,
-        path_risk(&tube, &[Ellipsoid::planar([0.0, 0.0], [0.1, 0.1], 0.0)], &m).unwrap()
-    );
+    assert_ne!(r.per_step[0][0], r.per_step[0][1], "identical steps drew identical samples");
+    assert_eq!(r, path_risk(&tube, &[Ellipsoid::planar([0.0, 0.0], [0.1, 0.1], 0.0)], &m).unwrap());
 }
 
 // -- Properties over random inputs. --
@@ -619,19 +443,14 @@ fn random_case(dim: usize, entries: &[f64], axes: &[f64], offset: &[f64]) -> (Ga
     let a = DMatrix::from_row_slice(dim, dim, &entries[..dim * dim]) * 0.05;
     let cov = &a * a.transpose() + DMatrix::identity(dim, dim) * 1e-6;
     let cov = (&cov + cov.transpose()) * 0.5;
-    let rot = DMatrix::from_row_slice(dim, dim, &entries[dim * dim..2 * dim * dim])
-        .qr()
-        .q();
+    let rot = DMatrix::from_row_slice(dim, dim, &entries[dim * dim..2 * dim * dim]).qr().q();
     let obstacle = Ellipsoid::from_semi_axes(DVector::zeros(dim), &axes[..dim], &rot);
     let mean = DVector::from_column_slice(&offset[..dim]);
     (Gaussian { mean, cov }, obstacle)
 }
 
 fn scaled(o: &Ellipsoid, s: f64) -> Ellipsoid {
-    Ellipsoid {
-        center: o.center.clone(),
-        shape: &o.shape / (s * s),
-    }
+    Ellipsoid { center: o.center.clone(), shape: &o.shape / (s * s) }
 }
 
 proptest! {

@@ -16,44 +16,24 @@ const MATRIX: &str = "175,-129.90381056766577,-129.90381056766577,325";
 const GX2: f64 = 2.6874692975337375e-05;
 
 fn laplass(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_laplass"))
-        .arg("risk")
-        .args(args)
-        .output()
-        .expect("run laplass")
+    Command::new(env!("CARGO_BIN_EXE_laplass")).arg("risk").args(args).output().expect("run laplass")
 }
 
 fn example(extra: &[&str]) -> Output {
-    let mut args = vec![
-        "--mean", MEAN, "--cov", COV, "--center", CENTER, "--matrix", MATRIX,
-    ];
+    let mut args = vec!["--mean", MEAN, "--cov", COV, "--center", CENTER, "--matrix", MATRIX];
     args.extend_from_slice(extra);
     laplass(&args)
 }
 
 fn stdout(o: &Output) -> String {
-    assert!(
-        o.status.success(),
-        "failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    assert!(o.status.success(), "failed: {}", String::from_utf8_lossy(&o.stderr));
     String::from_utf8(o.stdout.clone()).unwrap()
 }
 
 fn library(method: &RiskMethod) -> f64 {
-    let g = Gaussian {
-        mean: DVector::zeros(2),
-        cov: DMatrix::from_row_slice(2, 2, &[9e-4, 4e-4, 4e-4, 3.6e-3]),
-    };
-    let shape = DMatrix::from_row_slice(
-        2,
-        2,
-        &[175.0, -129.90381056766577, -129.90381056766577, 325.0],
-    );
-    let o = Ellipsoid {
-        center: DVector::from_vec(vec![0.2, 0.05]),
-        shape,
-    };
+    let g = Gaussian { mean: DVector::zeros(2), cov: DMatrix::from_row_slice(2, 2, &[9e-4, 4e-4, 4e-4, 3.6e-3]) };
+    let shape = DMatrix::from_row_slice(2, 2, &[175.0, -129.90381056766577, -129.90381056766577, 325.0]);
+    let o = Ellipsoid { center: DVector::from_vec(vec![0.2, 0.05]), shape };
     collision_probability(&g, &o, method).unwrap()
 }
 
@@ -71,15 +51,7 @@ fn plain_output_is_the_probability_alone() {
 #[test]
 fn json_output_for_each_method() {
     for (method, name) in [("exact", "exact"), ("ltz", "ltz"), ("mc", "mc")] {
-        let out = stdout(&example(&[
-            "--method",
-            method,
-            "--samples",
-            "200000",
-            "--seed",
-            "9",
-            "--json",
-        ]));
+        let out = stdout(&example(&["--method", method, "--samples", "200000", "--seed", "9", "--json"]));
         let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
         assert_eq!(v["method"], name);
         assert_eq!(v["dim"], 2);
@@ -87,10 +59,7 @@ fn json_output_for_each_method() {
         let lib = match method {
             "exact" => RiskMethod::Exact,
             "ltz" => RiskMethod::Ltz,
-            _ => RiskMethod::MonteCarlo {
-                samples: 200_000,
-                seed: 9,
-            },
+            _ => RiskMethod::MonteCarlo { samples: 200_000, seed: 9 },
         };
         assert_eq!(p, library(&lib), "{method}");
         if method == "mc" {
@@ -98,10 +67,7 @@ fn json_output_for_each_method() {
             assert_eq!(v["seed"], 9);
             let se = v["std_error"].as_f64().unwrap();
             // 2.7e-5 with 2e5 samples: about 5 hits; within 5 standard errors of gx2.
-            assert!(
-                (p - GX2).abs() <= 5.0 * se.max((GX2 / 2e5).sqrt()),
-                "{p} +- {se}"
-            );
+            assert!((p - GX2).abs() <= 5.0 * se.max((GX2 / 2e5).sqrt()), "{p} +- {se}");
         }
     }
 }
@@ -130,10 +96,7 @@ fn three_dimensional_input_and_negative_numbers() {
         center: DVector::zeros(3),
         shape: DMatrix::from_diagonal(&DVector::from_vec(vec![25.0, 25.0, 100.0])),
     };
-    assert_eq!(
-        p,
-        collision_probability(&g, &o, &RiskMethod::Exact).unwrap()
-    );
+    assert_eq!(p, collision_probability(&g, &o, &RiskMethod::Exact).unwrap());
 }
 
 fn fails_naming(args: &[&str], flag: &str, words: &[&str]) {
@@ -153,11 +116,7 @@ fn bad_input_names_the_flag_and_what_is_expected() {
     let ce = ["--center", CENTER];
     let e = ["--matrix", MATRIX];
     let with = |over: &[&str]| -> Vec<String> {
-        let mut all: Vec<String> = [m, c, ce, e]
-            .iter()
-            .flatten()
-            .map(|s| s.to_string())
-            .collect();
+        let mut all: Vec<String> = [m, c, ce, e].iter().flatten().map(|s| s.to_string()).collect();
         for pair in over.chunks(2) {
             let i = all.iter().position(|a| a == pair[0]).unwrap();
             all[i + 1] = pair[1].to_string();
@@ -173,33 +132,12 @@ fn bad_input_names_the_flag_and_what_is_expected() {
     run(&["--mean", "0,x"], "--mean", &["not a number"]);
     run(&["--mean", "0,0,0,0"], "--mean", &["2 or 3"]);
     run(&["--center", "0.2"], "--center", &["expected 2"]);
-    run(
-        &["--matrix", "175,-100,-129,325"],
-        "--matrix",
-        &["symmetric"],
-    );
+    run(&["--matrix", "175,-100,-129,325"], "--matrix", &["symmetric"]);
     run(&["--matrix", "1,2,2,1"], "--matrix", &["positive definite"]);
-    run(
-        &["--cov", "1e-2,2e-2,2e-2,1e-2"],
-        "--cov",
-        &["positive semidefinite"],
-    );
+    run(&["--cov", "1e-2,2e-2,2e-2,1e-2"], "--cov", &["positive semidefinite"]);
     run(&["--cov", "1e-2,0,0,inf"], "--cov", &["finite"]);
     fails_naming(
-        &[
-            "--mean",
-            MEAN,
-            "--cov",
-            COV,
-            "--center",
-            CENTER,
-            "--matrix",
-            MATRIX,
-            "--method",
-            "mc",
-            "--samples",
-            "0",
-        ],
+        &["--mean", MEAN, "--cov", COV, "--center", CENTER, "--matrix", MATRIX, "--method", "mc", "--samples", "0"],
         "--samples",
         &[],
     );

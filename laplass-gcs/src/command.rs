@@ -33,7 +33,12 @@ impl CommandSpec {
     }
 
     fn message(&self, confirmation: u8) -> MavMessage {
-        sitl_replay::messages::command_long(self.command, self.params, (self.target_system, self.target_component), confirmation)
+        sitl_replay::messages::command_long(
+            self.command,
+            self.params,
+            (self.target_system, self.target_component),
+            confirmation,
+        )
     }
 
     /// The command's name without the `MAV_CMD_` prefix.
@@ -49,9 +54,14 @@ pub enum Outcome {
     Accepted,
     /// Any final result other than ACCEPTED, with the ACK's `result_param2` (some autopilots
     /// put a reason code there).
-    Refused { result: MavResult, result_param2: i32 },
+    Refused {
+        result: MavResult,
+        result_param2: i32,
+    },
     /// No final answer after every resend.
-    NoAnswer { transmissions: u8 },
+    NoAnswer {
+        transmissions: u8,
+    },
 }
 
 /// What [`CommandClient::on_ack`] and [`CommandClient::tick`] ask the caller to do.
@@ -92,7 +102,17 @@ impl CommandClient {
     /// Starts the exchange; returns the client and the first COMMAND_LONG to send.
     pub fn start(now_us: u64, spec: CommandSpec) -> (Self, MavMessage) {
         let msg = spec.message(0);
-        (CommandClient { spec, started_us: now_us, confirmation: 0, deadline_us: now_us + ACK_TIMEOUT_US, in_progress: false, done: None }, msg)
+        (
+            CommandClient {
+                spec,
+                started_us: now_us,
+                confirmation: 0,
+                deadline_us: now_us + ACK_TIMEOUT_US,
+                in_progress: false,
+                done: None,
+            },
+            msg,
+        )
     }
 
     pub fn spec(&self) -> &CommandSpec {
@@ -221,10 +241,16 @@ mod tests {
         other.target_system = 254;
         assert_eq!(c.on_ack(10, &V, &other, US), None);
         let denied = Step::Done(Outcome::Refused { result: MavResult::MAV_RESULT_DENIED, result_param2: 0 });
-        assert_eq!(c.on_ack(20, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_DENIED), US), Some(denied));
+        assert_eq!(
+            c.on_ack(20, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_DENIED), US),
+            Some(denied)
+        );
         // Nothing more goes out, however long we wait, and a late duplicate ACK changes nothing.
         assert_eq!(c.tick(100 * ACK_TIMEOUT_US), None);
-        assert_eq!(c.on_ack(30, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED), US), None);
+        assert_eq!(
+            c.on_ack(30, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED), US),
+            None
+        );
         assert_eq!(c.record(30).unwrap().result, "DENIED");
     }
 
@@ -235,7 +261,10 @@ mod tests {
         p.progress = 40;
         assert_eq!(c.on_ack(1_000, &V, &p, US), Some(Step::Progress(40)));
         assert_eq!(c.tick(1_000 + ACK_TIMEOUT_US), None, "no resend while it runs");
-        assert_eq!(c.on_ack(5_000_000, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED), US), Some(Step::Done(Outcome::Accepted)));
+        assert_eq!(
+            c.on_ack(5_000_000, &V, &ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, MavResult::MAV_RESULT_ACCEPTED), US),
+            Some(Step::Done(Outcome::Accepted))
+        );
         // Without the final word the long wait ends in NoAnswer, still without a resend.
         let (mut c, _) = CommandClient::start(0, arm());
         c.on_ack(0, &V, &p, US);

@@ -8,7 +8,9 @@
 use crate::link::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use anyhow::Context;
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData};
+use mavlink::{
+    AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData,
+};
 use sitl_replay::tlog::TlogWriter;
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -78,7 +80,12 @@ pub fn read_signing_key(path: &Path) -> anyhow::Result<[u8; 32]> {
 impl Connection {
     /// Opens `address` and the tlog. With `signing_key`, outgoing frames are signed and
     /// incoming ones must carry a valid signature unless `accept_unsigned`.
-    pub async fn open(address: &str, tlog_path: &Path, signing_key: Option<[u8; 32]>, accept_unsigned: bool) -> anyhow::Result<Self> {
+    pub async fn open(
+        address: &str,
+        tlog_path: &Path,
+        signing_key: Option<[u8; 32]>,
+        accept_unsigned: bool,
+    ) -> anyhow::Result<Self> {
         let mut conn = mavlink::connect_async::<MavMessage>(address).await.with_context(|| {
             format!("cannot open `{address}`; use udpin:HOST:PORT to listen for a vehicle, udpout:HOST:PORT to send to one, or tcpout:HOST:PORT")
         })?;
@@ -88,8 +95,9 @@ impl Connection {
             conn.setup_signing(Some(SigningConfig::new(k, 0, true, accept_unsigned)));
             SigningData::from_config(SigningConfig::new(k, 0, true, accept_unsigned))
         });
-        let f = File::create(tlog_path)
-            .with_context(|| format!("cannot create the tlog {}; pass --tlog FILE in a writable directory", tlog_path.display()))?;
+        let f = File::create(tlog_path).with_context(|| {
+            format!("cannot create the tlog {}; pass --tlog FILE in a writable directory", tlog_path.display())
+        })?;
         let conn = Arc::new(conn);
         let (tx, rx) = mpsc::unbounded_channel();
         let c = conn.clone();
@@ -109,7 +117,15 @@ impl Connection {
                 }
             }
         });
-        Ok(Connection { conn, rx, reader, signer, sequence: 0, tlog: (tlog_path.to_owned(), TlogWriter::new(BufWriter::new(f))), stats: ConnStats::default() })
+        Ok(Connection {
+            conn,
+            rx,
+            reader,
+            signer,
+            sequence: 0,
+            tlog: (tlog_path.to_owned(), TlogWriter::new(BufWriter::new(f))),
+            stats: ConnStats::default(),
+        })
     }
 
     pub fn tlog_path(&self) -> &Path {
@@ -117,14 +133,18 @@ impl Connection {
     }
 
     fn log(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
-        self.tlog.1.write_frame(unix_us(), bytes).with_context(|| format!("writing the tlog {}", self.tlog.0.display()))?;
+        self.tlog
+            .1
+            .write_frame(unix_us(), bytes)
+            .with_context(|| format!("writing the tlog {}", self.tlog.0.display()))?;
         self.stats.tlog_records = self.tlog.1.records();
         Ok(())
     }
 
     /// Sends one message as system 255 / component 190 (MAVLink 2, signed with a key).
     pub async fn send(&mut self, msg: &MavMessage) -> anyhow::Result<()> {
-        let header = MavHeader { system_id: GCS_SYSTEM_ID as u32, component_id: GCS_COMPONENT_ID, sequence: self.sequence };
+        let header =
+            MavHeader { system_id: GCS_SYSTEM_ID as u32, component_id: GCS_COMPONENT_ID, sequence: self.sequence };
         self.sequence = self.sequence.wrapping_add(1);
         let mut raw = MAVLinkV2MessageRaw::new();
         match &self.signer {
@@ -165,7 +185,11 @@ impl Connection {
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
                 Ok(msg) => {
                     *self.stats.received.entry(msg.message_name().to_owned()).or_default() += 1;
-                    let header = MavHeader { system_id: raw.system_id(), component_id: raw.component_id(), sequence: raw.sequence() };
+                    let header = MavHeader {
+                        system_id: raw.system_id(),
+                        component_id: raw.component_id(),
+                        sequence: raw.sequence(),
+                    };
                     return Ok(Some(Incoming { header, msg, version }));
                 }
                 Err(e) => {

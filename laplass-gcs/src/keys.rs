@@ -48,7 +48,10 @@ impl KeyWatch {
         // checked before the struct is used.
         let mut saved: libc::termios = unsafe { std::mem::zeroed() };
         if unsafe { libc::tcgetattr(fd, &mut saved) } != 0 {
-            tracing::warn!("cannot read the terminal's settings ({}): no abort key, use Ctrl-C", std::io::Error::last_os_error());
+            tracing::warn!(
+                "cannot read the terminal's settings ({}): no abort key, use Ctrl-C",
+                std::io::Error::last_os_error()
+            );
             return None;
         }
         let mut raw = saved;
@@ -58,7 +61,10 @@ impl KeyWatch {
         raw.c_cc[libc::VTIME] = 1;
         // SAFETY: a valid descriptor and a termios taken from tcgetattr.
         if unsafe { libc::tcsetattr(fd, libc::TCSANOW, &raw) } != 0 {
-            tracing::warn!("cannot set up the terminal for the abort key ({}): use Ctrl-C", std::io::Error::last_os_error());
+            tracing::warn!(
+                "cannot set up the terminal for the abort key ({}): use Ctrl-C",
+                std::io::Error::last_os_error()
+            );
             return None;
         }
         let stop = Arc::new(AtomicBool::new(false));
@@ -123,7 +129,10 @@ mod tests {
     #[test]
     fn abort_keys() {
         assert!(is_abort_key(b'a') && is_abort_key(b'A') && is_abort_key(0x1b));
-        assert!(!is_abort_key(b'y') && !is_abort_key(b'\n') && !is_abort_key(3), "Ctrl-C is the signal's, not the watch's");
+        assert!(
+            !is_abort_key(b'y') && !is_abort_key(b'\n') && !is_abort_key(3),
+            "Ctrl-C is the signal's, not the watch's"
+        );
     }
 
     #[test]

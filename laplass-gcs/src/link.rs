@@ -4,9 +4,7 @@
 //! Times are microseconds on the caller's monotonic clock; nothing here reads a clock or
 //! touches a socket, so the timing rules are tested directly.
 
-use mavlink::dialects::ardupilotmega::{
-    MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA,
-};
+use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
 use mavlink::MavHeader;
 use serde::Serialize;
 use sitl_replay::autopilot::Mode;
@@ -88,7 +86,15 @@ impl Default for Link {
 
 impl Link {
     pub fn new() -> Self {
-        Link { vehicle: None, status: None, last_heartbeat_us: 0, lost_since_us: None, next_heartbeat_us: 0, heartbeats_seen: 0, events: Vec::new() }
+        Link {
+            vehicle: None,
+            status: None,
+            last_heartbeat_us: 0,
+            lost_since_us: None,
+            next_heartbeat_us: 0,
+            heartbeats_seen: 0,
+            events: Vec::new(),
+        }
     }
 
     pub fn vehicle(&self) -> Option<&VehicleId> {
@@ -124,7 +130,13 @@ impl Link {
     /// A heartbeat arrived. Heartbeats of other ground stations, onboard computers without an
     /// autopilot and, after discovery, of other systems are ignored: the first autopilot
     /// heard is the vehicle.
-    pub fn on_heartbeat(&mut self, now_us: u64, header: &MavHeader, hb: &HEARTBEAT_DATA, mavlink_version: u8) -> Option<LinkEvent> {
+    pub fn on_heartbeat(
+        &mut self,
+        now_us: u64,
+        header: &MavHeader,
+        hb: &HEARTBEAT_DATA,
+        mavlink_version: u8,
+    ) -> Option<LinkEvent> {
         if hb.mavtype == MavType::MAV_TYPE_GCS || hb.autopilot == MavAutopilot::MAV_AUTOPILOT_INVALID {
             return None;
         }
@@ -227,10 +239,17 @@ mod tests {
         let mut l = Link::new();
         assert!(!l.is_up());
         // Another ground station is not a vehicle.
-        let other_gcs = HEARTBEAT_DATA { mavtype: MavType::MAV_TYPE_GCS, autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID, ..hb(false, 0) };
+        let other_gcs = HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..hb(false, 0)
+        };
         assert_eq!(l.on_heartbeat(0, &MavHeader { system_id: 254, ..VEHICLE }, &other_gcs, 2), None);
         let e = l.on_heartbeat(100, &VEHICLE, &hb(true, Mode::Hold.custom_mode()), 1);
-        assert!(matches!(e, Some(LinkEvent::Discovered { vehicle: VehicleId { system_id: 1, mavlink_version: 1, .. }, .. })));
+        assert!(matches!(
+            e,
+            Some(LinkEvent::Discovered { vehicle: VehicleId { system_id: 1, mavlink_version: 1, .. }, .. })
+        ));
         assert_eq!(l.status().unwrap().describe(), "ARMED HOLD");
         // A second autopilot does not replace the first.
         assert_eq!(l.on_heartbeat(200, &MavHeader { system_id: 2, ..VEHICLE }, &hb(false, 0), 2), None);
@@ -260,7 +279,9 @@ mod tests {
         assert!(l.gcs_heartbeat_due(5_600_000).is_none());
         assert_eq!(l.next_deadline(), 6_000_000);
         match gcs_heartbeat() {
-            MavMessage::HEARTBEAT(h) => assert_eq!((h.mavtype, h.autopilot), (MavType::MAV_TYPE_GCS, MavAutopilot::MAV_AUTOPILOT_INVALID)),
+            MavMessage::HEARTBEAT(h) => {
+                assert_eq!((h.mavtype, h.autopilot), (MavType::MAV_TYPE_GCS, MavAutopilot::MAV_AUTOPILOT_INVALID))
+            }
             _ => unreachable!(),
         }
     }

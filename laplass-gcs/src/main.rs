@@ -13,7 +13,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 #[derive(Parser, Debug)]
-#[command(name = "laplass-gcs", version, about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink")]
+#[command(
+    name = "laplass-gcs",
+    version,
+    about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink"
+)]
 struct Cli {
     /// The mission (YAML, see `laplass::mission`); checked before anything connects.
     #[arg(long, value_name = "FILE")]
@@ -88,18 +92,28 @@ fn main() {
 fn run(cli: Cli) -> anyhow::Result<i32> {
     // Everything that can be wrong with the input is found before anything connects.
     let mission = laplass::mission::load(&cli.mission)?;
-    anyhow::ensure!(cli.rate > 20.0 && cli.rate <= 500.0, "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}", cli.rate);
+    anyhow::ensure!(
+        cli.rate > 20.0 && cli.rate <= 500.0,
+        "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}",
+        cli.rate
+    );
     if let Some(r) = cli.rotor_rpm_max {
         anyhow::ensure!(r > 0.0 && r.is_finite(), "--rotor-rpm-max must be a positive rotor speed in rpm, got {r}");
     }
-    anyhow::ensure!(cli.wait > 0.0 && cli.wait.is_finite(), "--wait must be a positive number of seconds, got {}", cli.wait);
+    anyhow::ensure!(
+        cli.wait > 0.0 && cli.wait.is_finite(),
+        "--wait must be a positive number of seconds, got {}",
+        cli.wait
+    );
     let key = cli.signing_key.as_deref().map(read_signing_key).transpose()?;
     let tlog = cli.tlog.clone().unwrap_or_else(|| {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         PathBuf::from(format!("laplass-gcs-{t}.tlog"))
     });
     let planner: Arc<dyn Planner + Sync> = match &mission.model {
-        laplass::mission::ModelSpec::Dubins { .. } => Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed }),
+        laplass::mission::ModelSpec::Dubins { .. } => {
+            Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed })
+        }
         laplass::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
     };
 
@@ -114,7 +128,11 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             let s = &mission.start.mean;
             let place = match &mission.model {
                 // A learned model plans from states like those it was trained on, in flight.
-                laplass::mission::ModelSpec::Learned(spec) if spec.layout == laplass::learn::dataset::StateLayout::Full => s.clone(),
+                laplass::mission::ModelSpec::Learned(spec)
+                    if spec.layout == laplass::learn::dataset::StateLayout::Full =>
+                {
+                    s.clone()
+                }
                 _ if mission.model.position_dim() == 3 => s[..3].to_vec(),
                 _ => vec![s[0], s[1], -1.5],
             };
@@ -124,7 +142,8 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         None => (cli.connect.clone(), None),
     };
 
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
+    let rt =
+        tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
     let report = rt.block_on(async {
         let conn = Connection::open(&address, &tlog, key, cli.accept_unsigned).await?;
         let settings = Settings {
@@ -138,7 +157,9 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             max_replans: 3,
             address: address.clone(),
             // The simulated vehicle is sitl-replay's Blackbird.
-            rotor_rpm_max: cli.rotor_rpm_max.or(cli.sim.is_some().then_some(sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
+            rotor_rpm_max: cli
+                .rotor_rpm_max
+                .or(cli.sim.is_some().then_some(sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
         };
         Session::new(conn, settings).run(&mission, planner).await
     });

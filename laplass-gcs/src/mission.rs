@@ -22,7 +22,9 @@ pub enum UploadResult {
     /// The vehicle's MISSION_ACK with an error.
     Rejected(MavMissionResult),
     /// Nothing useful came back after every resend; `waiting_for` says what for.
-    TimedOut { waiting_for: String },
+    TimedOut {
+        waiting_for: String,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -55,7 +57,15 @@ impl MissionUpload {
             it.target_component = target.1;
             it.mission_type = MavMissionType::MAV_MISSION_TYPE_MISSION;
         }
-        let u = MissionUpload { items, target, waiting: Waiting::First, deadline_us: now_us + COUNT_TIMEOUT_US, resends: 0, total_resends: 0, done: None };
+        let u = MissionUpload {
+            items,
+            target,
+            waiting: Waiting::First,
+            deadline_us: now_us + COUNT_TIMEOUT_US,
+            resends: 0,
+            total_resends: 0,
+            done: None,
+        };
         let count = u.count();
         (u, count)
     }
@@ -101,7 +111,8 @@ impl MissionUpload {
                 }
                 // An ACCEPTED before every item went out would be a confused peer; only an
                 // error ends the upload early.
-                let last_sent = matches!(self.waiting, Waiting::After(s) if s as usize + 1 == self.items.len()) || self.items.is_empty();
+                let last_sent = matches!(self.waiting, Waiting::After(s) if s as usize + 1 == self.items.len())
+                    || self.items.is_empty();
                 match a.mavtype {
                     MavMissionResult::MAV_MISSION_ACCEPTED if last_sent => self.done = Some(UploadResult::Accepted),
                     MavMissionResult::MAV_MISSION_ACCEPTED => {}
@@ -118,7 +129,8 @@ impl MissionUpload {
         // answered too: the vehicle decides the order.
         self.waiting = Waiting::After(seq);
         self.resends = 0;
-        self.deadline_us = now_us + if seq as usize + 1 == self.items.len() { COUNT_TIMEOUT_US } else { ITEM_TIMEOUT_US };
+        self.deadline_us =
+            now_us + if seq as usize + 1 == self.items.len() { COUNT_TIMEOUT_US } else { ITEM_TIMEOUT_US };
         Some(MavMessage::MISSION_ITEM_INT(self.items[seq as usize].clone()))
     }
 
@@ -182,11 +194,22 @@ mod tests {
     const V: MavHeader = MavHeader { system_id: 1, component_id: 1, sequence: 0 };
 
     fn req(seq: u16) -> MavMessage {
-        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA { seq, target_system: 255, target_component: 190, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION })
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 255,
+            target_component: 190,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        })
     }
 
     fn ack(r: MavMissionResult) -> MavMessage {
-        MavMessage::MISSION_ACK(MISSION_ACK_DATA { mavtype: r, target_system: 255, target_component: 190, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION, opaque_id: 0 })
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            mavtype: r,
+            target_system: 255,
+            target_component: 190,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            opaque_id: 0,
+        })
     }
 
     fn seq_of(m: &MavMessage) -> u16 {
@@ -226,7 +249,9 @@ mod tests {
             t += COUNT_TIMEOUT_US;
         }
         assert_eq!(u.tick(t), None);
-        assert!(matches!(u.result(), Some(UploadResult::TimedOut { waiting_for }) if waiting_for.contains("first MISSION_REQUEST_INT")));
+        assert!(
+            matches!(u.result(), Some(UploadResult::TimedOut { waiting_for }) if waiting_for.contains("first MISSION_REQUEST_INT"))
+        );
     }
 
     #[test]

@@ -69,7 +69,10 @@ impl Monitor {
             .enumerate()
             .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), o.ellipsoid.clone()))
             .collect();
-        let stats = FlightStats { min_clearance_m: obstacles.iter().map(|(n, _)| (n.clone(), f64::INFINITY)).collect(), ..Default::default() };
+        let stats = FlightStats {
+            min_clearance_m: obstacles.iter().map(|(n, _)| (n.clone(), f64::INFINITY)).collect(),
+            ..Default::default()
+        };
         Monitor {
             reference: Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity),
             plan: plan.clone(),
@@ -150,9 +153,19 @@ mod tests {
 
     #[test]
     fn on_the_plan_is_in_the_tube_and_off_it_is_not() {
-        let m = laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml"))).unwrap();
+        let m = laplass::mission::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../missions/dubins.yaml"
+        )))
+        .unwrap();
         let plan = RealSpace2d { mission: m.clone(), seed: 0 }
-            .plan(&LiveState { position_ned: [0.0, 0.0, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], body_rates: [0.0; 3], rotor_rpm: None })
+            .plan(&LiveState {
+                position_ned: [0.0, 0.0, -1.5],
+                velocity_ned: [0.0; 3],
+                attitude: [1.0, 0.0, 0.0, 0.0],
+                body_rates: [0.0; 3],
+                rotor_rpm: None,
+            })
             .unwrap();
         let mut mon = Monitor::new(&m, &plan);
         for k in 0..=20 {

@@ -11,12 +11,12 @@
 
 use laplass::learn::model::LearnedModel;
 use laplass::mission::{LearnedSpec, Mission, ModelSpec};
-use std::sync::Arc;
 use laplass::model::StartDistribution;
 use laplass::plan::{MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
+use std::sync::Arc;
 
 /// The vehicle's state when planning starts.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -71,7 +71,15 @@ pub struct PlanSummary {
 
 impl PlanSummary {
     /// The summary of `report`, a plan of `knots` knots `dt` apart from `start` (x-y).
-    fn of(planner: &str, status: String, m: &Mission, report: &PlanReport, knots: usize, dt: f64, start: [f64; 2]) -> Self {
+    fn of(
+        planner: &str,
+        status: String,
+        m: &Mission,
+        report: &PlanReport,
+        knots: usize,
+        dt: f64,
+        start: [f64; 2],
+    ) -> Self {
         PlanSummary {
             planner: planner.to_owned(),
             status,
@@ -90,7 +98,11 @@ impl PlanSummary {
     pub fn lines(&self) -> Vec<String> {
         let mut l = vec![
             format!("planner     {} ({})", self.planner, self.status),
-            format!("risk        {} estimated, bound {}", self.risk.map_or("-".into(), |r| format!("{r:.4}")), self.risk_bound),
+            format!(
+                "risk        {} estimated, bound {}",
+                self.risk.map_or("-".into(), |r| format!("{r:.4}")),
+                self.risk_bound
+            ),
             format!("cost        {}", self.cost.map_or("-".into(), |c| format!("{c:.3}"))),
             format!("duration    {:.2} s from ({:.2}, {:.2})", self.duration_s, self.start[0], self.start[1]),
             format!("iterations  {}, planning time {:.0} ms", self.iterations, self.plan_ms),
@@ -171,18 +183,27 @@ impl Planner for RealSpace2d {
         let m = &self.mission;
         let [x, y, z] = state.position_ned;
         if !m.state_bounds.contains(&[x, y]) {
-            return Err(PlanError::OutsideBounds { x, y, min: m.state_bounds.min.clone(), max: m.state_bounds.max.clone() });
+            return Err(PlanError::OutsideBounds {
+                x,
+                y,
+                min: m.state_bounds.min.clone(),
+                max: m.state_bounds.max.clone(),
+            });
         }
         let here = DVector::from_vec(vec![x, y]);
         if let Some(k) = m.obstacles.iter().position(|o| o.ellipsoid.contains(&here)) {
             return Err(PlanError::InsideObstacle { x, y, name: obstacle_name(m, k) });
         }
         // The mission's start spread stays: it stands for where the vehicle may really be.
-        let start = StartDistribution::Uniform { mean: here, halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth) };
+        let start = StartDistribution::Uniform {
+            mean: here,
+            halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth),
+        };
         let planner = MissionPlanner::new(m).map_err(|e| PlanError::Failed(e.to_string()))?.with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let report = PlanReport::new(&planner, &outcome, self.seed, None);
-        let status = serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+        let status =
+            serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
         if outcome.status != PlanStatus::Safe {
             return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
         }
@@ -275,7 +296,12 @@ impl Planner for Latent3d {
         let [x, y, _] = state.position_ned;
         let position = DVector::from_column_slice(&state.position_ned);
         if (0..3).any(|k| position[k] < m.state_bounds.min[k] || position[k] > m.state_bounds.max[k]) {
-            return Err(PlanError::OutsideBounds { x, y, min: m.state_bounds.min[..3].to_vec(), max: m.state_bounds.max[..3].to_vec() });
+            return Err(PlanError::OutsideBounds {
+                x,
+                y,
+                min: m.state_bounds.min[..3].to_vec(),
+                max: m.state_bounds.max[..3].to_vec(),
+            });
         }
         if let Some(k) = m.obstacles.iter().position(|o| o.ellipsoid.contains(&position)) {
             return Err(PlanError::InsideObstacle { x, y, name: obstacle_name(m, k) });
@@ -288,11 +314,15 @@ impl Planner for Latent3d {
                 hi: spec.state_max[k],
             });
         }
-        let start = StartDistribution::Uniform { mean: DVector::from_vec(x0), halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth) };
+        let start = StartDistribution::Uniform {
+            mean: DVector::from_vec(x0),
+            halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth),
+        };
         let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let report = PlanReport::new(&planner, &outcome, self.seed, None);
-        let status = serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+        let status =
+            serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
         if outcome.status != PlanStatus::Safe {
             return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
         }
@@ -301,7 +331,14 @@ impl Planner for Latent3d {
         let mut rotor_rpm: Vec<[f64; 4]> = report.controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.dt, [x, y]);
-        Ok(FlightPlan { knots, dt: spec.dt, start_velocity: state.velocity_ned, tube: tube_xy(&report), rotor_rpm: Some(rotor_rpm), summary })
+        Ok(FlightPlan {
+            knots,
+            dt: spec.dt,
+            start_velocity: state.velocity_ned,
+            tube: tube_xy(&report),
+            rotor_rpm: Some(rotor_rpm),
+            summary,
+        })
     }
 }
 
@@ -310,11 +347,18 @@ mod tests {
     use super::*;
 
     fn dubins() -> Mission {
-        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml"))).unwrap()
+        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml")))
+            .unwrap()
     }
 
     fn at(x: f64, y: f64) -> LiveState {
-        LiveState { position_ned: [x, y, -1.5], velocity_ned: [0.0; 3], attitude: [1.0, 0.0, 0.0, 0.0], body_rates: [0.0; 3], rotor_rpm: None }
+        LiveState {
+            position_ned: [x, y, -1.5],
+            velocity_ned: [0.0; 3],
+            attitude: [1.0, 0.0, 0.0, 0.0],
+            body_rates: [0.0; 3],
+            rotor_rpm: None,
+        }
     }
 
     #[test]
@@ -328,7 +372,10 @@ mod tests {
         assert!((0.95..=1.05).contains(&last[0]) && (0.45..=0.55).contains(&last[1]), "{last:?}");
         let s = &plan.summary;
         assert_eq!(s.status, "safe");
-        assert!(s.risk.unwrap() <= s.risk_bound && s.clearance.len() == 2 && s.clearance.iter().all(|c| c.1 > 0.0), "{s:?}");
+        assert!(
+            s.risk.unwrap() <= s.risk_bound && s.clearance.len() == 2 && s.clearance.iter().all(|c| c.1 > 0.0),
+            "{s:?}"
+        );
         assert!((s.duration_s - 2.0).abs() < 1e-12);
         assert_eq!(plan.tube.len(), 21);
         assert!(plan.tube[5].mahalanobis(plan.tube[5].mean) == 0.0);
@@ -338,13 +385,17 @@ mod tests {
     fn refuses_to_plan_from_outside_or_inside_an_obstacle() {
         let p = RealSpace2d { mission: dubins(), seed: 0 };
         let e = p.plan(&at(-0.68, 2.31)).unwrap_err();
-        assert!(matches!(e, PlanError::OutsideBounds { .. }) && e.to_string().contains("fly it into the mission area"), "{e}");
+        assert!(
+            matches!(e, PlanError::OutsideBounds { .. }) && e.to_string().contains("fly it into the mission area"),
+            "{e}"
+        );
         let e = p.plan(&at(0.5, 0.25)).unwrap_err();
         assert!(e.to_string().contains("inside obstacle obstacle 0"), "{e}");
     }
 
     fn avoid() -> Mission {
-        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/avoid.yaml"))).unwrap()
+        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/avoid.yaml")))
+            .unwrap()
     }
 
     /// The live state a vehicle in the mission's start state reports.

@@ -203,17 +203,30 @@ impl Report {
             ));
         }
         if let Some(r) = &self.rotor_speeds {
-            line(format!("rotors      planned speeds {r}; {} SET_ACTUATOR_CONTROL_TARGET sent", self.actuator_setpoints));
+            line(format!(
+                "rotors      planned speeds {r}; {} SET_ACTUATOR_CONTROL_TARGET sent",
+                self.actuator_setpoints
+            ));
         }
         for e in &self.link_events {
             line(match e {
-                LinkEvent::Discovered { t_s, vehicle } => format!("link        {t_s:.2} s: vehicle {}/{} ({}, MAVLink {})", vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavlink_version),
-                LinkEvent::Lost { t_s, silent_s } => format!("link        {t_s:.2} s: LOST after {silent_s:.1} s without a heartbeat"),
-                LinkEvent::Regained { t_s, after_s, state } => format!("link        {t_s:.2} s: regained after {after_s:.1} s, vehicle {state}"),
+                LinkEvent::Discovered { t_s, vehicle } => format!(
+                    "link        {t_s:.2} s: vehicle {}/{} ({}, MAVLink {})",
+                    vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavlink_version
+                ),
+                LinkEvent::Lost { t_s, silent_s } => {
+                    format!("link        {t_s:.2} s: LOST after {silent_s:.1} s without a heartbeat")
+                }
+                LinkEvent::Regained { t_s, after_s, state } => {
+                    format!("link        {t_s:.2} s: regained after {after_s:.1} s, vehicle {state}")
+                }
             });
         }
         for c in &self.commands {
-            line(format!("command     {:.2} s {} -> {} ({} sent, {:.0} ms)", c.t_s, c.command, c.result, c.transmissions, c.duration_ms));
+            line(format!(
+                "command     {:.2} s {} -> {} ({} sent, {:.0} ms)",
+                c.t_s, c.command, c.result, c.transmissions, c.duration_ms
+            ));
         }
         if let Some(m) = &self.mission_upload {
             line(format!("mission     {m}"));
@@ -235,17 +248,28 @@ mod tests {
         c.vehicle_setup(500_000);
         c.stream_started(3_650_000);
         let t = c.finish(3_655_000);
-        for (got, want) in [(t.state_s, 1.0), (t.plan_start_s, 1.0003), (t.plan_end_s, 1.1403), (t.first_setpoint_s, 3.655)] {
+        for (got, want) in
+            [(t.state_s, 1.0), (t.plan_start_s, 1.0003), (t.plan_end_s, 1.1403), (t.first_setpoint_s, 3.655)]
+        {
             assert!((got - want).abs() < 1e-12, "{t:?}");
         }
         assert!((t.total_ms - 2655.0).abs() < 1e-9 && (t.planning_ms - 140.0).abs() < 1e-9);
-        assert!((t.overhead_ms - 15.0).abs() < 1e-9 && (t.stream_wait_ms - 5.0).abs() < 1e-9 && (t.state_age_ms - 0.3).abs() < 1e-9, "{t:?}");
+        assert!(
+            (t.overhead_ms - 15.0).abs() < 1e-9
+                && (t.stream_wait_ms - 5.0).abs() < 1e-9
+                && (t.state_age_ms - 0.3).abs() < 1e-9,
+            "{t:?}"
+        );
         assert!((t.total_ms - t.planning_ms - t.operator_ms - t.vehicle_setup_ms - t.overhead_ms).abs() < 1e-9);
     }
 
     #[test]
     fn exit_codes_tell_the_endings_apart() {
-        let codes: Vec<i32> = [Ending::Reached, Ending::NotReached, Ending::Aborted, Ending::Declined, Ending::Uploaded, Ending::Failed].iter().map(|e| e.exit_code()).collect();
+        let codes: Vec<i32> =
+            [Ending::Reached, Ending::NotReached, Ending::Aborted, Ending::Declined, Ending::Uploaded, Ending::Failed]
+                .iter()
+                .map(|e| e.exit_code())
+                .collect();
         assert_eq!(codes, vec![0, 2, 2, 3, 0, 1]);
         assert_eq!(serde_json::to_value(Ending::NotReached).unwrap(), "not_reached");
     }

@@ -243,7 +243,12 @@ impl Session {
         if let Some(c) = &mut self.command {
             match c.tick(now) {
                 Some(Step::Send(m)) => {
-                    info!("no COMMAND_ACK for {} yet: resending ({} of {})", c.spec().name(), c.transmissions(), command::MAX_RESENDS + 1);
+                    info!(
+                        "no COMMAND_ACK for {} yet: resending ({} of {})",
+                        c.spec().name(),
+                        c.transmissions(),
+                        command::MAX_RESENDS + 1
+                    );
                     self.conn.send(&m).await?;
                 }
                 Some(Step::Done(o)) => self.finish_command(now, o),
@@ -264,7 +269,14 @@ impl Session {
     fn finish_command(&mut self, now: u64, o: Outcome) {
         if let Some(c) = self.command.take() {
             // The final outcome is recorded by `record`; it is `o`.
-            let mut r = c.record(now).unwrap_or(CommandRecord { command: c.spec().name(), params: c.spec().params.to_vec(), transmissions: c.transmissions(), result: String::new(), t_s: 0.0, duration_ms: 0.0 });
+            let mut r = c.record(now).unwrap_or(CommandRecord {
+                command: c.spec().name(),
+                params: c.spec().params.to_vec(),
+                transmissions: c.transmissions(),
+                result: String::new(),
+                t_s: 0.0,
+                duration_ms: 0.0,
+            });
             r.result = command::describe(&o);
             self.commands.push(r);
         }
@@ -332,7 +344,9 @@ impl Session {
                 vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavtype, vehicle.mavlink_version
             ),
             LinkEvent::Lost { silent_s, .. } => warn!("LINK LOST: no heartbeat from the vehicle for {silent_s:.1} s"),
-            LinkEvent::Regained { after_s, state, .. } => warn!("link regained after {after_s:.1} s: vehicle is {state}"),
+            LinkEvent::Regained { after_s, state, .. } => {
+                warn!("link regained after {after_s:.1} s: vehicle is {state}")
+            }
         }
     }
 
@@ -361,9 +375,15 @@ impl Session {
                 // Autopilots send the reason as STATUSTEXT right after the ACK.
                 self.pump(Instant::now() + Duration::from_millis(300)).await?;
                 self.pump(Instant::now() + Duration::from_millis(300)).await.ok();
-                let reason = self.texts.latest_problem_since(since).map(|t| format!(": vehicle says \"{}\"", t.text)).unwrap_or_default();
+                let reason = self
+                    .texts
+                    .latest_problem_since(since)
+                    .map(|t| format!(": vehicle says \"{}\"", t.text))
+                    .unwrap_or_default();
                 let code = match &o {
-                    Outcome::Refused { result, result_param2 } => format!(" (result {:?} = {}, result_param2 {result_param2})", result, *result as u8),
+                    Outcome::Refused { result, result_param2 } => {
+                        format!(" (result {:?} = {}, result_param2 {result_param2})", result, *result as u8)
+                    }
                     _ => String::new(),
                 };
                 Err(Stop::Failed(anyhow::anyhow!("{what}: {name} {}{code}{reason}; {next}", command::describe(&o))))
@@ -398,10 +418,18 @@ impl Session {
     pub async fn request_rates(&mut self) -> Flow<()> {
         let target = self.target();
         for (id, name, interval) in INTERVALS {
-            let spec = CommandSpec::new(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [id as f32, interval, 0.0, 0.0, 0.0, 0.0, 0.0], target);
+            let spec = CommandSpec::new(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [id as f32, interval, 0.0, 0.0, 0.0, 0.0, 0.0],
+                target,
+            );
             match self.command(spec).await? {
                 Outcome::Accepted => info!("{name} every {:.0} ms", interval / 1000.0),
-                o => warn!("{name} at {:.0} ms refused ({}); using the vehicle's default rate", interval / 1000.0, command::describe(&o)),
+                o => warn!(
+                    "{name} at {:.0} ms refused ({}); using the vehicle's default rate",
+                    interval / 1000.0,
+                    command::describe(&o)
+                ),
             }
         }
         Ok(())
@@ -412,13 +440,20 @@ impl Session {
     /// the capabilities stay unknown and only positions are streamed.
     pub async fn request_capabilities(&mut self) -> Flow<()> {
         const AUTOPILOT_VERSION_ID: f32 = 148.0;
-        let spec = CommandSpec::new(MavCmd::MAV_CMD_REQUEST_MESSAGE, [AUTOPILOT_VERSION_ID, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
+        let spec = CommandSpec::new(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [AUTOPILOT_VERSION_ID, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            self.target(),
+        );
         // The message follows the ACK and may be lost on its own: ask twice.
         for _ in 0..2 {
             match self.command(spec.clone()).await? {
                 Outcome::Accepted => {}
                 o => {
-                    info!("the vehicle does not send AUTOPILOT_VERSION ({}): its capabilities are unknown", command::describe(&o));
+                    info!(
+                        "the vehicle does not send AUTOPILOT_VERSION ({}): its capabilities are unknown",
+                        command::describe(&o)
+                    );
                     return Ok(());
                 }
             }
@@ -493,8 +528,18 @@ impl Session {
     }
 
     /// Plans on a worker thread while the loop keeps the link (and any stream) going.
-    pub async fn plan(&mut self, planner: Arc<dyn Planner + Sync>, state: LiveState) -> Flow<Result<FlightPlan, PlanError>> {
-        info!("planning from ({:.2}, {:.2}, {:.2}) with {}", state.position_ned[0], state.position_ned[1], state.position_ned[2], planner.name());
+    pub async fn plan(
+        &mut self,
+        planner: Arc<dyn Planner + Sync>,
+        state: LiveState,
+    ) -> Flow<Result<FlightPlan, PlanError>> {
+        info!(
+            "planning from ({:.2}, {:.2}, {:.2}) with {}",
+            state.position_ned[0],
+            state.position_ned[1],
+            state.position_ned[2],
+            planner.name()
+        );
         let mut job = tokio::task::spawn_blocking(move || planner.plan(&state));
         loop {
             tokio::select! {
@@ -575,7 +620,8 @@ impl Session {
         let rotors = match &plan.rotor_rpm {
             None => None,
             Some(rpm) => {
-                let s = RotorSchedule::new(rpm.clone(), plan.dt, plan.knots.len()).map_err(|e| Stop::Failed(anyhow::anyhow!("the planner's plan is malformed: {e}")))?;
+                let s = RotorSchedule::new(rpm.clone(), plan.dt, plan.knots.len())
+                    .map_err(|e| Stop::Failed(anyhow::anyhow!("the planner's plan is malformed: {e}")))?;
                 let note = match self.actuator_scale() {
                     Ok(max) => format!("sent as SET_ACTUATOR_CONTROL_TARGET, controls 0-3 = rpm / {max:.0}"),
                     Err(why) => format!("not sent: {why}"),
@@ -618,7 +664,14 @@ impl Session {
         // PX4 enters offboard only after the stream has run above 2 Hz for a while.
         self.pump_for(Duration::from_millis(500)).await?;
         let spec = self.set_mode_spec(Mode::Offboard);
-        if let Err(e) = self.command_ok(spec, "the vehicle refused offboard", "check the vehicle's STATUSTEXT and that nothing else controls it").await {
+        if let Err(e) = self
+            .command_ok(
+                spec,
+                "the vehicle refused offboard",
+                "check the vehicle's STATUSTEXT and that nothing else controls it",
+            )
+            .await
+        {
             self.stop_stream();
             return Err(e);
         }
@@ -631,8 +684,16 @@ impl Session {
             self.stop_stream();
             return Ok(None);
         }
-        let spec = CommandSpec::new(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
-        if let Err(e) = self.command_ok(spec, "arming refused", "fix what the vehicle reports and run again (the ground station does not retry arming)").await {
+        let spec =
+            CommandSpec::new(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
+        if let Err(e) = self
+            .command_ok(
+                spec,
+                "arming refused",
+                "fix what the vehicle reports and run again (the ground station does not retry arming)",
+            )
+            .await
+        {
             self.stop_stream();
             return Err(e);
         }
@@ -672,9 +733,16 @@ impl Session {
                 let resends = u.total_resends;
                 self.upload = None;
                 return match r {
-                    UploadResult::Accepted => Ok(format!("{n} waypoints uploaded, MAV_MISSION_ACCEPTED ({resends} resends)")),
-                    UploadResult::Rejected(e) => Err(Stop::Failed(anyhow::anyhow!("the vehicle rejected the mission: {e:?}; check the waypoints against its limits"))),
-                    UploadResult::TimedOut { waiting_for } => Err(Stop::Failed(anyhow::anyhow!("mission upload failed: no {waiting_for} after {} resends; check the link", mission::MAX_RESENDS))),
+                    UploadResult::Accepted => {
+                        Ok(format!("{n} waypoints uploaded, MAV_MISSION_ACCEPTED ({resends} resends)"))
+                    }
+                    UploadResult::Rejected(e) => Err(Stop::Failed(anyhow::anyhow!(
+                        "the vehicle rejected the mission: {e:?}; check the waypoints against its limits"
+                    ))),
+                    UploadResult::TimedOut { waiting_for } => Err(Stop::Failed(anyhow::anyhow!(
+                        "mission upload failed: no {waiting_for} after {} resends; check the link",
+                        mission::MAX_RESENDS
+                    ))),
                 };
             }
         }
@@ -705,7 +773,11 @@ impl Session {
                 } else {
                     warn!("{what}: stopping the stream and commanding a hold");
                     let held = self.link.is_up() && self.hold().await.is_ok();
-                    let what = if held { "hold commanded" } else { "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge" };
+                    let what = if held {
+                        "hold commanded"
+                    } else {
+                        "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge"
+                    };
                     (Ending::Aborted, format!("{how}; setpoints stopped, {what}"))
                 }
             }
@@ -721,8 +793,11 @@ impl Session {
             }
         };
         let final_position = self.state.position_ned();
-        let setpoints = (!self.all_setpoints.is_empty()).then(|| setpoint::StreamStats::from_times(&self.all_setpoints, (1e6 / self.settings.rate_hz) as u64));
-        let min_clearance_m = monitor_stats.as_ref().map(|f: &monitor::FlightStats| f.min_clearance_m.iter().map(|c| c.1).fold(f64::INFINITY, f64::min));
+        let setpoints = (!self.all_setpoints.is_empty())
+            .then(|| setpoint::StreamStats::from_times(&self.all_setpoints, (1e6 / self.settings.rate_hz) as u64));
+        let min_clearance_m = monitor_stats
+            .as_ref()
+            .map(|f: &monitor::FlightStats| f.min_clearance_m.iter().map(|c| c.1).fold(f64::INFINITY, f64::min));
         let reached = monitor_stats.as_ref().is_some_and(|f| f.goal_reached) && ending == Ending::Reached;
         let link_events = self.link.events().to_vec();
         let vehicle = self.link.vehicle().cloned();
@@ -756,7 +831,10 @@ impl Session {
     /// After a loss mid-flight: wait for the link, report the state, make sure the vehicle
     /// holds. Never arms.
     async fn after_link_loss(&mut self) -> String {
-        warn!("link lost during the flight: setpoints stopped; waiting up to {:.0} s for the link", self.settings.recovery_timeout.as_secs_f64());
+        warn!(
+            "link lost during the flight: setpoints stopped; waiting up to {:.0} s for the link",
+            self.settings.recovery_timeout.as_secs_f64()
+        );
         let end = Instant::now() + self.settings.recovery_timeout;
         while self.link.is_lost() && Instant::now() < end {
             if self.pump(end).await.is_err() {
@@ -764,7 +842,10 @@ impl Session {
             }
         }
         if self.link.is_lost() {
-            return format!("link lost during the flight and not back within {:.0} s; the vehicle's own failsafe is in charge", self.settings.recovery_timeout.as_secs_f64());
+            return format!(
+                "link lost during the flight and not back within {:.0} s; the vehicle's own failsafe is in charge",
+                self.settings.recovery_timeout.as_secs_f64()
+            );
         }
         let status = self.link.status().map(|s| s.describe()).unwrap_or_default();
         let held = match self.link.status() {
@@ -788,7 +869,9 @@ impl Session {
     ) -> Flow<(Ending, String)> {
         self.discover().await?;
         self.request_rates().await?;
-        let state = self.wait_for_state(planner.needs_rotor_speeds(), planner.starts_from_rest(), Duration::from_secs(10)).await?;
+        let state = self
+            .wait_for_state(planner.needs_rotor_speeds(), planner.starts_from_rest(), Duration::from_secs(10))
+            .await?;
         let state_us = self.state.position.map_or(0, |p| p.2);
         let on_ground = self.link.status().is_some_and(|s| !s.armed);
         // A vehicle on the ground flies the plan at the take-off height.
@@ -811,24 +894,35 @@ impl Session {
             UploadMode::Mission => "Upload this plan as a mission?",
         };
         if !self.ask(question).await? {
-            return Ok((Ending::Declined, "the operator did not confirm; nothing was sent to the vehicle besides telemetry requests".into()));
+            return Ok((
+                Ending::Declined,
+                "the operator did not confirm; nothing was sent to the vehicle besides telemetry requests".into(),
+            ));
         }
         if self.settings.upload == UploadMode::Mission {
             let note = self.upload_mission(&plan).await?;
             info!("{note}");
             *upload_note = Some(note.clone());
-            return Ok((Ending::Uploaded, format!("{note}; start it from the vehicle (this ground station flies plans only as setpoints)")));
+            return Ok((
+                Ending::Uploaded,
+                format!("{note}; start it from the vehicle (this ground station flies plans only as setpoints)"),
+            ));
         }
         // From here a lost link ends the flight.
         self.fail_on_loss = true;
         let (setup_start, operator_in_setup) = (self.now_us(), self.operator_us);
         self.watch_keys();
         if self.keys.is_some() {
-            eprintln!("press {ABORT_KEYS_TEXT} to abort: stops the setpoints and commands a hold (Ctrl-C does the same)");
+            eprintln!(
+                "press {ABORT_KEYS_TEXT} to abort: stops the setpoints and commands a hold (Ctrl-C does the same)"
+            );
         }
         self.request_capabilities().await?;
         let Some(z) = self.enter_offboard_and_arm().await? else {
-            return Ok((Ending::Declined, "the operator did not confirm arming; the setpoint stream was stopped".into()));
+            return Ok((
+                Ending::Declined,
+                "the operator did not confirm arming; the setpoint stream was stopped".into(),
+            ));
         };
         clock.vehicle_setup((self.now_us() - setup_start).saturating_sub(self.operator_us - operator_in_setup));
         clock.operator(self.operator_us - operator_before);
@@ -872,7 +966,13 @@ impl Session {
                 bar.set_position((g.fraction * 100.0) as u64);
                 bar.set_message(format!(
                     "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",
-                    t_s, duration, g.tracking_error_m, g.path_distance_m, g.tube_sigma, g.clearance_m, if g.in_goal { "  IN GOAL" } else { "" }
+                    t_s,
+                    duration,
+                    g.tracking_error_m,
+                    g.path_distance_m,
+                    g.tube_sigma,
+                    g.clearance_m,
+                    if g.in_goal { "  IN GOAL" } else { "" }
                 ));
                 if monitor::left_tube(&g) && t_s < duration {
                     left = Some(g);
@@ -906,13 +1006,24 @@ impl Session {
                 return Ok(if reached_at.is_some() {
                     (Ending::Reached, "goal box reached; vehicle holding there".into())
                 } else {
-                    (Ending::NotReached, format!("plan flown; the vehicle ended at {:?}, outside the goal box; holding", self.position()))
+                    (
+                        Ending::NotReached,
+                        format!(
+                            "plan flown; the vehicle ended at {:?}, outside the goal box; holding",
+                            self.position()
+                        ),
+                    )
                 });
             };
             // Off the tube: stop where it is and plan again from there.
             let here = self.position();
             self.start_stream(Source::Hold(here));
-            warn!("left the flow tube ({:.1}σ > {:.2}σ at {:.1} s): holding and replanning", g.tube_sigma, monitor::TUBE_LIMIT_SIGMA, g.t_s);
+            warn!(
+                "left the flow tube ({:.1}σ > {:.2}σ at {:.1} s): holding and replanning",
+                g.tube_sigma,
+                monitor::TUBE_LIMIT_SIGMA,
+                g.t_s
+            );
             *stats = Some(mon.stats.clone());
             if *replans >= self.settings.max_replans {
                 bar.finish_and_clear();
@@ -954,6 +1065,9 @@ impl Session {
 
 fn progress_bar() -> indicatif::ProgressBar {
     let bar = indicatif::ProgressBar::new(100);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:30} {pos:>3}% {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos:>3}% {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     bar
 }

@@ -71,8 +71,14 @@ impl Reference {
         let (p0, p1, m0, m1) = (self.knots[k], self.knots[k + 1], self.vel[k], self.vel[k + 1]);
         let h = self.dt;
         // Hermite basis on s ∈ [0, 1]; tangents scaled by h.
-        let (h00, h10, h01, h11) = (2.0 * s.powi(3) - 3.0 * s * s + 1.0, s.powi(3) - 2.0 * s * s + s, -2.0 * s.powi(3) + 3.0 * s * s, s.powi(3) - s * s);
-        let (d00, d10, d01, d11) = (6.0 * s * s - 6.0 * s, 3.0 * s * s - 4.0 * s + 1.0, -6.0 * s * s + 6.0 * s, 3.0 * s * s - 2.0 * s);
+        let (h00, h10, h01, h11) = (
+            2.0 * s.powi(3) - 3.0 * s * s + 1.0,
+            s.powi(3) - 2.0 * s * s + s,
+            -2.0 * s.powi(3) + 3.0 * s * s,
+            s.powi(3) - s * s,
+        );
+        let (d00, d10, d01, d11) =
+            (6.0 * s * s - 6.0 * s, 3.0 * s * s - 4.0 * s + 1.0, -6.0 * s * s + 6.0 * s, 3.0 * s * s - 2.0 * s);
         let (e00, e10, e01, e11) = (12.0 * s - 6.0, 6.0 * s - 4.0, -12.0 * s + 6.0, 6.0 * s - 2.0);
         let f = |c: [f64; 4], i: usize| c[0] * p0[i] + c[1] * h * m0[i] + c[2] * p1[i] + c[3] * h * m1[i];
         RefState {
@@ -93,7 +99,8 @@ impl Reference {
                 let (a, b) = ([w[0][0], w[0][1]], [w[1][0], w[1][1]]);
                 let d = [b[0] - a[0], b[1] - a[1]];
                 let l2 = d[0] * d[0] + d[1] * d[1];
-                let s = if l2 > 0.0 { (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / l2).clamp(0.0, 1.0) } else { 0.0 };
+                let s =
+                    if l2 > 0.0 { (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / l2).clamp(0.0, 1.0) } else { 0.0 };
                 ((p[0] - a[0] - s * d[0]).powi(2) + (p[1] - a[1] - s * d[1]).powi(2)).sqrt()
             })
             .fold(f64::INFINITY, f64::min)
@@ -117,7 +124,8 @@ pub fn position_target(time_boot_ms: u32, r: &RefState, target: (u8, u8)) -> Mav
         afz: f(r.a[2]),
         yaw: 0.0,
         yaw_rate: 0.0,
-        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
         target_system: target.0,
         target_component: target.1,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
@@ -138,10 +146,16 @@ impl RotorSchedule {
     /// knots one for one and be finite and non-negative.
     pub fn new(rpm: Vec<[f64; 4]>, dt: f64, knots: usize) -> Result<Self, String> {
         if rpm.len() != knots {
-            return Err(format!("the plan has {} rotor-speed rows for {knots} positions; a planner must give one per step", rpm.len()));
+            return Err(format!(
+                "the plan has {} rotor-speed rows for {knots} positions; a planner must give one per step",
+                rpm.len()
+            ));
         }
         if let Some(k) = rpm.iter().position(|r| r.iter().any(|x| !(x.is_finite() && *x >= 0.0))) {
-            return Err(format!("the plan's rotor speeds at step {k} are {:?}: not finite and non-negative rpm", rpm[k]));
+            return Err(format!(
+                "the plan's rotor speeds at step {k} are {:?}: not finite and non-negative rpm",
+                rpm[k]
+            ));
         }
         assert!(dt > 0.0, "a schedule needs a positive step");
         Ok(RotorSchedule { rpm, dt })
@@ -226,7 +240,14 @@ impl Stream {
         if let Some(m) = actuator_rpm_max {
             assert!(m > 0.0 && m.is_finite(), "the top rotor speed must be positive");
         }
-        Stream { schedule: Schedule::new(now_us, rate_hz), source, actuator_rpm_max, first_sent_us: None, position_sent: Vec::new(), actuator_sent: 0 }
+        Stream {
+            schedule: Schedule::new(now_us, rate_hz),
+            source,
+            actuator_rpm_max,
+            first_sent_us: None,
+            position_sent: Vec::new(),
+            actuator_sent: 0,
+        }
     }
 
     /// Switches to `source`. A hold keeps the grid (the vehicle sees one steady stream); a new
@@ -464,7 +485,12 @@ mod tests {
             match &out[1] {
                 MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => {
                     let want = (rotors.at(now as f64 * 1e-6)[0] / 20_000.0) as f32;
-                    assert!((a.controls[0] - want).abs() < 1e-6 && a.controls[3] == a.controls[0] && a.controls[4..] == [0.0; 4], "{a:?}");
+                    assert!(
+                        (a.controls[0] - want).abs() < 1e-6
+                            && a.controls[3] == a.controls[0]
+                            && a.controls[4..] == [0.0; 4],
+                        "{a:?}"
+                    );
                     assert_eq!((a.time_usec, a.group_mlx, a.target_system), (now, 0, 1));
                 }
                 m => panic!("{m:?}"),
@@ -501,7 +527,9 @@ mod tests {
         let bit = sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET.bits();
         assert_eq!(actuator_scale(Some(bit | 4), Some(21_000.0)), Ok(21_000.0));
         assert!(actuator_scale(None, Some(21_000.0)).unwrap_err().contains("no AUTOPILOT_VERSION"));
-        assert!(actuator_scale(Some(4), Some(21_000.0)).unwrap_err().contains("does not have the SET_ACTUATOR_TARGET capability"));
+        assert!(actuator_scale(Some(4), Some(21_000.0))
+            .unwrap_err()
+            .contains("does not have the SET_ACTUATOR_TARGET capability"));
         assert!(actuator_scale(Some(bit), None).unwrap_err().contains("pass --rotor-rpm-max"));
         assert!(actuator_scale(Some(bit), Some(-1.0)).is_err());
     }
@@ -509,7 +537,9 @@ mod tests {
     #[test]
     fn actuator_target_clamps_to_the_unit_range() {
         match actuator_target(5, &[0.0, 10_500.0, 30_000.0, 21_000.0], 21_000.0, (1, 1)) {
-            MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => assert_eq!(a.controls, [0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => {
+                assert_eq!(a.controls, [0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+            }
             m => panic!("{m:?}"),
         }
     }
@@ -520,7 +550,11 @@ mod tests {
         match position_target(7, &r, (1, 1)) {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
                 use PositionTargetTypemask as T;
-                assert!(!m.type_mask.intersects(T::POSITION_TARGET_TYPEMASK_X_IGNORE | T::POSITION_TARGET_TYPEMASK_VX_IGNORE | T::POSITION_TARGET_TYPEMASK_AX_IGNORE));
+                assert!(!m.type_mask.intersects(
+                    T::POSITION_TARGET_TYPEMASK_X_IGNORE
+                        | T::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                        | T::POSITION_TARGET_TYPEMASK_AX_IGNORE
+                ));
                 assert_eq!((m.x, m.vx, m.afy, m.coordinate_frame), (1.0, 0.5, 0.1, MavFrame::MAV_FRAME_LOCAL_NED));
             }
             m => panic!("{m:?}"),

@@ -24,7 +24,8 @@ pub fn sitl_replay_binary() -> anyhow::Result<PathBuf> {
             return Ok(p);
         }
     }
-    let on_path = std::env::var_os("PATH").and_then(|paths| std::env::split_paths(&paths).map(|d| d.join("sitl-replay")).find(|p| p.is_file()));
+    let on_path = std::env::var_os("PATH")
+        .and_then(|paths| std::env::split_paths(&paths).map(|d| d.join("sitl-replay")).find(|p| p.is_file()));
     on_path.context("cannot find the sitl-replay binary for --sim; build it with `cargo build -p sitl-replay` (it must sit next to laplass-gcs) or set LAPLASS_SITL_REPLAY")
 }
 
@@ -43,7 +44,12 @@ pub fn flight_dir(dir: Option<&Path>, bin: &Path, scratch: &Path) -> anyhow::Res
         return Ok(clover);
     }
     tracing::info!("no Blackbird clover flight under {}; using a synthetic flight", root.display());
-    let out = Command::new(bin).arg("synth").arg("--out").arg(scratch).output().with_context(|| format!("cannot run {}", bin.display()))?;
+    let out = Command::new(bin)
+        .arg("synth")
+        .arg("--out")
+        .arg(scratch)
+        .output()
+        .with_context(|| format!("cannot run {}", bin.display()))?;
     anyhow::ensure!(out.status.success(), "sitl-replay synth failed: {}", String::from_utf8_lossy(&out.stderr));
     Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
 }
@@ -62,7 +68,15 @@ pub struct SimVehicle {
 /// obstacles and goal, writing its summary to `summary` if given. `place` is either a NED
 /// position (at rest) or a learned mission's 13-D start state (in flight: the vehicle then
 /// holds that state until offboard, see sitl-replay's `--pause-until-offboard`).
-pub fn start(bin: &Path, log: &Path, port: u16, place: &[f64], mission: &Path, summary: Option<&Path>, scratch: &Path) -> anyhow::Result<SimVehicle> {
+pub fn start(
+    bin: &Path,
+    log: &Path,
+    port: u16,
+    place: &[f64],
+    mission: &Path,
+    summary: Option<&Path>,
+    scratch: &Path,
+) -> anyhow::Result<SimVehicle> {
     let mut c = Command::new(bin);
     c.arg("--log")
         .arg(log)

@@ -130,7 +130,11 @@ impl StatusTexts {
     pub fn on_chunk(&mut self, now_us: u64, s: &STATUSTEXT_DATA) -> Option<StatusText> {
         let (text, last) = chunk_text(s);
         let t_s = now_us as f64 * 1e-6;
-        let done = |sev: MavSeverity, text: String| StatusText { t_s, severity: format!("{sev:?}").trim_start_matches("MAV_SEVERITY_").to_owned(), text };
+        let done = |sev: MavSeverity, text: String| StatusText {
+            t_s,
+            severity: format!("{sev:?}").trim_start_matches("MAV_SEVERITY_").to_owned(),
+            text,
+        };
         let mut out = None;
         if s.id == 0 {
             out = Some(done(s.severity, text));
@@ -184,13 +188,19 @@ mod tests {
     fn readiness_needs_fresh_position_and_attitude_and_rpm_when_asked() {
         let mut s = VehicleState::default();
         assert_eq!(s.missing(0, true).len(), 3);
-        s.update(10, &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA { x: 1.0, vx: 3.0, vy: 4.0, ..Default::default() }));
+        s.update(
+            10,
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA { x: 1.0, vx: 3.0, vy: 4.0, ..Default::default() }),
+        );
         s.update(10, &MavMessage::ATTITUDE(Default::default()));
         assert_eq!(s.missing(20, false), Vec::<&str>::new());
         assert_eq!(s.missing(20, true), vec!["rotor speeds (ESC_STATUS)"]);
         assert_eq!(s.attitude.unwrap().0, [1.0, 0.0, 0.0, 0.0]);
         assert_eq!(s.speed(), Some(5.0));
-        s.update(30, &MavMessage::ESC_STATUS(ESC_STATUS_DATA { rpm: [10_000, 10_100, 9_900, 10_050], ..Default::default() }));
+        s.update(
+            30,
+            &MavMessage::ESC_STATUS(ESC_STATUS_DATA { rpm: [10_000, 10_100, 9_900, 10_050], ..Default::default() }),
+        );
         assert!(s.missing(40, true).is_empty() && s.has_rpm(40));
         assert_eq!(s.missing(10 + STALE_US + 1, false).len(), 2, "stale telemetry is missing");
     }
@@ -204,7 +214,8 @@ mod tests {
         let whole = st.on_chunk(1, &chunk(7, 1, "tail", w)).unwrap();
         assert_eq!(whole.text, format!("{a}tail"));
         assert_eq!(whole.severity, "WARNING");
-        let info = st.on_chunk(2_000_000, &chunk(0, 0, "Armed by ground station", MavSeverity::MAV_SEVERITY_INFO)).unwrap();
+        let info =
+            st.on_chunk(2_000_000, &chunk(0, 0, "Armed by ground station", MavSeverity::MAV_SEVERITY_INFO)).unwrap();
         assert!(!info.is_problem());
         st.on_chunk(3_000_000, &chunk(0, 0, "Arming denied: battery", MavSeverity::MAV_SEVERITY_CRITICAL));
         assert_eq!(st.latest_problem_since(2.5).unwrap().text, "Arming denied: battery");

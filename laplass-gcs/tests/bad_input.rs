@@ -12,11 +12,24 @@ use std::time::Duration;
 fn broken_mission_file_is_named_before_connecting() {
     let tmp = tempfile::tempdir().unwrap();
     let bad = tmp.path().join("bad.yaml");
-    let text = std::fs::read_to_string(mission("dubins.yaml")).unwrap().replace("semi_axes: [0.12, 0.06]", "semi_axes: [0.12, -0.06]");
+    let text = std::fs::read_to_string(mission("dubins.yaml"))
+        .unwrap()
+        .replace("semi_axes: [0.12, 0.06]", "semi_axes: [0.12, -0.06]");
     std::fs::write(&bad, text).unwrap();
     let tlog = tmp.path().join("never.tlog");
     let port = free_port().to_string();
-    let c = gcs(tmp.path(), &["--mission", bad.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--tlog", tlog.to_str().unwrap()]);
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            bad.to_str().unwrap(),
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--tlog",
+            tlog.to_str().unwrap(),
+        ],
+    );
     let (code, _, stderr) = run(c, Duration::from_secs(20));
     assert_eq!(code, 1);
     let line = std::fs::read_to_string(&bad).unwrap().lines().position(|l| l.contains("-0.06")).unwrap() + 1;
@@ -30,7 +43,20 @@ fn no_vehicle_says_where_it_listened() {
     let tmp = tempfile::tempdir().unwrap();
     let port = free_port();
     let addr = format!("udpin:127.0.0.1:{port}");
-    let c = gcs(tmp.path(), &["--mission", mission("dubins.yaml").to_str().unwrap(), "--connect", &addr, "--yes", "--wait", "1.5", "--tlog", "t.tlog"]);
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            mission("dubins.yaml").to_str().unwrap(),
+            "--connect",
+            &addr,
+            "--yes",
+            "--wait",
+            "1.5",
+            "--tlog",
+            "t.tlog",
+        ],
+    );
     let (code, _, stderr) = run(c, Duration::from_secs(20));
     assert_eq!(code, 1);
     assert!(stderr.contains(&format!("no vehicle heard on {addr}")), "{stderr}");
@@ -43,19 +69,53 @@ fn arming_denied_is_reported_and_not_retried() {
     let summary = tmp.path().join("vehicle.json");
     let m = mission("dubins.yaml");
     // On the floor and disarmed, failing its pre-arm checks.
-    let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,0", "--ground-z=0", "--deny-arming", "battery critically low"]);
-    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--tlog", "t.tlog"]);
+    let mut v = vehicle(
+        tmp.path(),
+        port,
+        &m,
+        &summary,
+        &["--place=0,0,0", "--ground-z=0", "--deny-arming", "battery critically low"],
+    );
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--tlog",
+            "t.tlog",
+        ],
+    );
     let (code, _, stderr) = run(c, Duration::from_secs(40));
     std::thread::sleep(Duration::from_millis(700));
     stop(&mut v);
     assert_eq!(code, 1);
-    assert!(stderr.contains("arming refused") && stderr.contains("DENIED") && stderr.contains("battery critically low") && stderr.contains("does not retry"), "{stderr}");
+    assert!(
+        stderr.contains("arming refused")
+            && stderr.contains("DENIED")
+            && stderr.contains("battery critically low")
+            && stderr.contains("does not retry"),
+        "{stderr}"
+    );
     let s = json(&summary);
     let arms: Vec<_> = commands(&s).into_iter().filter(|c| c.0 == "MAV_CMD_COMPONENT_ARM_DISARM").collect();
-    assert_eq!(arms, vec![("MAV_CMD_COMPONENT_ARM_DISARM".to_owned(), "MAV_RESULT_DENIED".to_owned(), 0)], "one arming command, never resent");
+    assert_eq!(
+        arms,
+        vec![("MAV_CMD_COMPONENT_ARM_DISARM".to_owned(), "MAV_RESULT_DENIED".to_owned(), 0)],
+        "one arming command, never resent"
+    );
     assert_eq!(s["autopilot"]["armed"], false);
     // The stream stopped with the denial: the last setpoint came within 0.1 s of the command.
-    let arm_t = s["autopilot"]["commands"].as_array().unwrap().iter().find(|c| c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM").unwrap()["t_s"].as_f64().unwrap();
+    let arm_t = s["autopilot"]["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM")
+        .unwrap()["t_s"]
+        .as_f64()
+        .unwrap();
     let last_sp = s["autopilot"]["setpoints"]["last_s"].as_f64().unwrap();
     assert!(last_sp < arm_t + 0.1, "setpoints went on after the denial: last {last_sp:.3} s, arm {arm_t:.3} s");
 }
@@ -68,7 +128,10 @@ fn without_terminal_or_yes_nothing_is_armed_or_flown() {
     let m = mission("dubins.yaml");
     let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10"]);
     // stdin is not a terminal (null) and there is no --yes.
-    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--tlog", "t.tlog"]);
+    let c = gcs(
+        tmp.path(),
+        &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--tlog", "t.tlog"],
+    );
     let (code, _, stderr) = run(c, Duration::from_secs(40));
     stop(&mut v);
     assert_eq!(code, 3);

@@ -12,15 +12,30 @@ use std::time::Duration;
 #[test]
 fn flies_the_dubins_mission_with_yes() {
     let tmp = tempfile::tempdir().unwrap();
-    let (report, summary, tlog) = (tmp.path().join("report.json"), tmp.path().join("vehicle.json"), tmp.path().join("gcs.tlog"));
+    let (report, summary, tlog) =
+        (tmp.path().join("report.json"), tmp.path().join("vehicle.json"), tmp.path().join("gcs.tlog"));
     let m = mission("dubins.yaml");
     let c = gcs(
         tmp.path(),
-        &["--mission", m.to_str().unwrap(), "--sim", "--yes", "--report", report.to_str().unwrap(), "--sim-summary", summary.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()],
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--sim",
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--sim-summary",
+            summary.to_str().unwrap(),
+            "--tlog",
+            tlog.to_str().unwrap(),
+        ],
     );
     let (code, stdout, stderr) = run(c, Duration::from_secs(50));
     assert_eq!(code, 0, "exit code");
-    assert!(stderr.contains("risk") && stderr.contains("clearance") && stderr.contains("[y/N] yes (--yes)"), "the plan summary and the question are shown");
+    assert!(
+        stderr.contains("risk") && stderr.contains("clearance") && stderr.contains("[y/N] yes (--yes)"),
+        "the plan summary and the question are shown"
+    );
     assert!(stdout.contains("goal        reached"));
 
     let r = json(&report);
@@ -32,16 +47,31 @@ fn flies_the_dubins_mission_with_yes() {
     assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
     check_timing(&r["plans"][0]["timing"]);
     let sp = &r["setpoints"];
-    println!("ground station: {} setpoints at {:.2} Hz, jitter {:.2} ms std, {:.2} ms max", sp["count"], sp["rate_hz"].as_f64().unwrap(), sp["jitter_std_ms"].as_f64().unwrap(), sp["jitter_max_ms"].as_f64().unwrap());
+    println!(
+        "ground station: {} setpoints at {:.2} Hz, jitter {:.2} ms std, {:.2} ms max",
+        sp["count"],
+        sp["rate_hz"].as_f64().unwrap(),
+        sp["jitter_std_ms"].as_f64().unwrap(),
+        sp["jitter_max_ms"].as_f64().unwrap()
+    );
 
     // The vehicle's side (written when the ground station stopped it).
     let s = json(&summary);
     let ap = &s["autopilot"];
-    let to_offboard = ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command");
+    let to_offboard =
+        ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command");
     assert!(to_offboard, "vehicle entered offboard: {}", ap["mode_changes"]);
     let v = &ap["setpoints"];
-    let (rate, std, p95, max) = (v["rate_hz"].as_f64().unwrap(), v["interval_std_ms"].as_f64().unwrap(), v["interval_p95_ms"].as_f64().unwrap(), v["interval_max_ms"].as_f64().unwrap());
-    println!("vehicle: {} setpoints at {rate:.2} Hz, interval std {std:.2} ms, p95 {p95:.2} ms, max {max:.2} ms", v["count"]);
+    let (rate, std, p95, max) = (
+        v["rate_hz"].as_f64().unwrap(),
+        v["interval_std_ms"].as_f64().unwrap(),
+        v["interval_p95_ms"].as_f64().unwrap(),
+        v["interval_max_ms"].as_f64().unwrap(),
+    );
+    println!(
+        "vehicle: {} setpoints at {rate:.2} Hz, interval std {std:.2} ms, p95 {p95:.2} ms, max {max:.2} ms",
+        v["count"]
+    );
     assert!(rate > 45.0 && rate < 55.0, "promised 50 Hz, vehicle saw {rate:.2} Hz");
     assert!(std < 5.0, "jitter at the vehicle {std:.2} ms std");
     assert_eq!(v["rejected"], 0);
@@ -52,7 +82,8 @@ fn flies_the_dubins_mission_with_yes() {
 
     // The tlog: both directions, every record a whole frame.
     let f = std::fs::File::open(&tlog).unwrap();
-    let recs: Vec<_> = sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+    let recs: Vec<_> =
+        sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
     let from = |sys: u8| recs.iter().filter(|r| r.frame[5] == sys).count();
     assert!(from(255) > 100 && from(1) > 100, "ours {} theirs {}", from(255), from(1));
     assert_eq!(recs.len() as u64, r["traffic"]["tlog_records"].as_u64().unwrap());
@@ -66,7 +97,12 @@ fn check_timing(t: &serde_json::Value) {
         "state to first setpoint: {:.1} ms = planning {:.1} + operator {:.1} + vehicle setup {:.1} + ground station {:.1} (state age {:.1}, stream start {:.1})",
         f("total_ms"), f("planning_ms"), f("operator_ms"), f("vehicle_setup_ms"), f("overhead_ms"), f("state_age_ms"), f("stream_wait_ms")
     );
-    assert!(f("state_s") <= f("plan_start_s") && f("plan_start_s") <= f("plan_end_s") && f("plan_end_s") <= f("first_setpoint_s"), "{t}");
+    assert!(
+        f("state_s") <= f("plan_start_s")
+            && f("plan_start_s") <= f("plan_end_s")
+            && f("plan_end_s") <= f("first_setpoint_s"),
+        "{t}"
+    );
     assert!(((f("first_setpoint_s") - f("state_s")) * 1e3 - f("total_ms")).abs() < 1e-2, "{t}");
     assert!(((f("plan_end_s") - f("plan_start_s")) * 1e3 - f("planning_ms")).abs() < 1e-2, "{t}");
     let parts = f("planning_ms") + f("operator_ms") + f("vehicle_setup_ms") + f("overhead_ms");
@@ -81,10 +117,24 @@ fn check_timing(t: &serde_json::Value) {
 fn flies_with_a_mavlink1_vehicle() {
     let tmp = tempfile::tempdir().unwrap();
     let port = free_port();
-    let (summary, report, tlog) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
+    let (summary, report, tlog) =
+        (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
     let m = mission("dubins.yaml");
     let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10", "--mavlink", "1"]);
-    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--report", report.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()]);
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            tlog.to_str().unwrap(),
+        ],
+    );
     let (code, _, _) = run(c, Duration::from_secs(50));
     stop(&mut v);
     let r = json(&report);
@@ -99,10 +149,18 @@ fn flies_with_a_mavlink1_vehicle() {
     assert!(s["autopilot"]["setpoints"]["rate_hz"].as_f64().unwrap() > 45.0);
     // Every frame from the vehicle was MAVLink 1 (0xFE), every one of ours MAVLink 2 (0xFD).
     let f = std::fs::File::open(&tlog).unwrap();
-    let recs: Vec<_> = sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+    let recs: Vec<_> =
+        sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
     let theirs: Vec<_> = recs.iter().filter(|r| r.frame[0] == 0xFE).collect();
-    assert!(theirs.len() > 100 && theirs.iter().all(|r| r.frame[3] == 1), "{} MAVLink 1 frames, all from system 1", theirs.len());
-    assert!(recs.iter().filter(|r| r.frame[0] == 0xFD).all(|r| r.frame[5] == 255), "no MAVLink 2 frame came from the vehicle");
+    assert!(
+        theirs.len() > 100 && theirs.iter().all(|r| r.frame[3] == 1),
+        "{} MAVLink 1 frames, all from system 1",
+        theirs.len()
+    );
+    assert!(
+        recs.iter().filter(|r| r.frame[0] == 0xFD).all(|r| r.frame[5] == 255),
+        "no MAVLink 2 frame came from the vehicle"
+    );
 }
 
 /// The learned quadrotor mission with `--sim`: the vehicle is placed in flight in the
@@ -118,12 +176,24 @@ fn flies_the_learned_avoid_mission_from_a_state_in_flight_to_the_goal() {
     let m = mission("avoid.yaml");
     let c = gcs(
         tmp.path(),
-        &["--mission", m.to_str().unwrap(), "--sim", "--yes", "--report", report.to_str().unwrap(), "--sim-summary", summary.to_str().unwrap()],
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--sim",
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--sim-summary",
+            summary.to_str().unwrap(),
+        ],
     );
     let (code, _stdout, stderr) = run(c, Duration::from_secs(90));
     assert!(stderr.contains("latent-space (learned quadrotor model)"), "{stderr}");
     let r = json(&report);
-    println!("ending {} ({}); min clearance {}; tracking {}", r["ending"], r["reason"], r["min_clearance_m"], r["flight"]);
+    println!(
+        "ending {} ({}); min clearance {}; tracking {}",
+        r["ending"], r["reason"], r["min_clearance_m"], r["flight"]
+    );
     assert_eq!(r["ending"], "reached", "{}", r["reason"]);
     assert_eq!(code, 0);
     assert!(r["min_clearance_m"].as_f64().unwrap() > 0.0, "the ground station saw the vehicle inside an obstacle");
@@ -133,17 +203,31 @@ fn flies_the_learned_avoid_mission_from_a_state_in_flight_to_the_goal() {
     // Planned from the live state: where the vehicle was placed, in flight.
     let start = &plan["start"];
     let placed = &laplass::mission::load(&m).unwrap().start.mean;
-    assert!((start[0].as_f64().unwrap() - placed[0]).abs() < 0.01 && (start[1].as_f64().unwrap() - placed[1]).abs() < 0.01, "{start}");
+    assert!(
+        (start[0].as_f64().unwrap() - placed[0]).abs() < 0.01 && (start[1].as_f64().unwrap() - placed[1]).abs() < 0.01,
+        "{start}"
+    );
     check_timing(&r["plans"][0]["timing"]);
 
     let s = json(&summary);
     let ap = &s["autopilot"];
-    assert!(ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command"), "{}", ap["mode_changes"]);
+    assert!(
+        ap["mode_changes"].as_array().unwrap().iter().any(|c| c["to"] == "OFFBOARD" && c["reason"] == "command"),
+        "{}",
+        ap["mode_changes"]
+    );
     let v = &ap["setpoints"];
-    let (rate, std, max) = (v["rate_hz"].as_f64().unwrap(), v["interval_std_ms"].as_f64().unwrap(), v["interval_max_ms"].as_f64().unwrap());
+    let (rate, std, max) = (
+        v["rate_hz"].as_f64().unwrap(),
+        v["interval_std_ms"].as_f64().unwrap(),
+        v["interval_max_ms"].as_f64().unwrap(),
+    );
     println!("vehicle: {} setpoints at {rate:.2} Hz, interval std {std:.2} ms, max {max:.2} ms", v["count"]);
     assert!(rate > 45.0 && rate < 55.0 && std < 5.0, "{v}");
-    assert!(v["by_type"]["SET_ACTUATOR_CONTROL_TARGET"].as_u64().unwrap_or(0) > 0, "the planned rotor speeds went out: {v}");
+    assert!(
+        v["by_type"]["SET_ACTUATOR_CONTROL_TARGET"].as_u64().unwrap_or(0) > 0,
+        "the planned rotor speeds went out: {v}"
+    );
     assert_eq!(ap["mode"], "HOLD", "the flight ends holding");
     assert!(s["collisions"].as_array().unwrap().is_empty(), "the vehicle touched an obstacle: {}", s["collisions"]);
     assert_eq!(s["goal"]["reached"], true, "the vehicle's own record: {}", s["goal"]);

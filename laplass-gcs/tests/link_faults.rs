@@ -16,8 +16,27 @@ fn completes_with_loss_duplicates_and_reordering() {
     let port = free_port();
     let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
     let m = mission("dubins.yaml");
-    let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10", "--loss", "0.2", "--dup", "0.2", "--reorder", "0.2", "--seed", "5"]);
-    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+    let mut v = vehicle(
+        tmp.path(),
+        port,
+        &m,
+        &summary,
+        &["--place=0,0,-1.5", "--ground-z=10", "--loss", "0.2", "--dup", "0.2", "--reorder", "0.2", "--seed", "5"],
+    );
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            "t.tlog",
+        ],
+    );
     let (code, _, _) = run(c, Duration::from_secs(50));
     stop(&mut v);
     let r = json(&report);
@@ -26,7 +45,11 @@ fn completes_with_loss_duplicates_and_reordering() {
     let s = json(&summary);
     let incoming = &s["link"]["incoming"];
     println!("vehicle link in: {incoming}; out: {}", s["link"]["outgoing"]);
-    assert!(incoming["dropped"].as_u64().unwrap() > 20 && incoming["duplicated"].as_u64().unwrap() > 20 && incoming["reordered"].as_u64().unwrap() > 10);
+    assert!(
+        incoming["dropped"].as_u64().unwrap() > 20
+            && incoming["duplicated"].as_u64().unwrap() > 20
+            && incoming["reordered"].as_u64().unwrap() > 10
+    );
     assert_eq!(s["goal"]["reached"], true);
     assert_eq!(s["collisions"].as_array().unwrap().len(), 0);
     // Lost ACKs were answered by resends with confirmation > 0, never executed twice.
@@ -34,7 +57,12 @@ fn completes_with_loss_duplicates_and_reordering() {
     println!("command resends seen by the vehicle: {resent}");
     // No false link loss: the 3 s rule holds 12 heartbeats once the vehicle sends them at
     // 4 Hz, as the ground station asks (see laplass_gcs::telemetry::INTERVALS).
-    let hb = r["commands"].as_array().unwrap().iter().find(|c| c["command"] == "SET_MESSAGE_INTERVAL" && c["params"][0] == 0.0).expect("HEARTBEAT interval requested");
+    let hb = r["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["command"] == "SET_MESSAGE_INTERVAL" && c["params"][0] == 0.0)
+        .expect("HEARTBEAT interval requested");
     assert_eq!((hb["params"][1].as_f64(), hb["result"].as_str()), (Some(250_000.0), Some("ACCEPTED")), "{hb}");
     let lost: Vec<_> = r["link_events"].as_array().unwrap().iter().filter(|e| e["event"] == "lost").collect();
     assert!(lost.is_empty(), "link declared lost under 20 % loss: {lost:?}");
@@ -46,8 +74,27 @@ fn link_cut_is_declared_within_3_s_vehicle_holds_and_is_not_rearmed() {
     let port = free_port();
     let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
     let m = mission("dubins.yaml");
-    let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10", "--cut-after-offboard", "1.0", "--cut-for", "5"]);
-    let c = gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+    let mut v = vehicle(
+        tmp.path(),
+        port,
+        &m,
+        &summary,
+        &["--place=0,0,-1.5", "--ground-z=10", "--cut-after-offboard", "1.0", "--cut-for", "5"],
+    );
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            "t.tlog",
+        ],
+    );
     let (code, stdout, stderr) = run(c, Duration::from_secs(50));
     stop(&mut v);
     assert_eq!(code, 2, "aborted");
@@ -65,12 +112,16 @@ fn link_cut_is_declared_within_3_s_vehicle_holds_and_is_not_rearmed() {
     let s = json(&summary);
     let cut = &s["link"]["cut"];
     assert!(cut["dropped_in"].as_u64().unwrap() > 0 && cut["dropped_out"].as_u64().unwrap() > 0, "{cut}");
-    let reasons: Vec<&str> = s["autopilot"]["mode_changes"].as_array().unwrap().iter().map(|c| c["reason"].as_str().unwrap()).collect();
+    let reasons: Vec<&str> =
+        s["autopilot"]["mode_changes"].as_array().unwrap().iter().map(|c| c["reason"].as_str().unwrap()).collect();
     assert!(reasons.contains(&"offboard_loss"), "the vehicle held on losing the stream: {reasons:?}");
     let sent: Vec<String> = commands(&s).into_iter().map(|c| c.0).collect();
     assert!(!sent.iter().any(|c| c == "MAV_CMD_COMPONENT_ARM_DISARM"), "never (re-)armed: {sent:?}");
     // No offboard again after the cut: the flight is not resumed.
     let offboards = s["autopilot"]["mode_changes"].as_array().unwrap().iter().filter(|c| c["to"] == "OFFBOARD").count();
     assert_eq!(offboards, 1);
-    assert!(s["autopilot"]["setpoints"]["last_s"].as_f64().unwrap() < cut["start_us"].as_f64().unwrap() * 1e-6 + 0.05, "no setpoints after the cut");
+    assert!(
+        s["autopilot"]["setpoints"]["last_s"].as_f64().unwrap() < cut["start_us"].as_f64().unwrap() * 1e-6 + 0.05,
+        "no setpoints after the cut"
+    );
 }

@@ -10,8 +10,8 @@ mod common;
 
 use common::*;
 use expectrl::process::unix::WaitStatus;
-use expectrl::session::OsSession;
 use expectrl::process::Termios;
+use expectrl::session::OsSession;
 use expectrl::{ControlCode, Eof, Expect, Session};
 use std::path::Path;
 use std::process::Command;
@@ -91,7 +91,8 @@ fn vehicle_at_start(ground: bool) -> Run {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().to_owned();
     let port = free_port();
-    let place: &[&str] = if ground { &["--place=0,0,0", "--ground-z=0"] } else { &["--place=0,0,-1.5", "--ground-z=10"] };
+    let place: &[&str] =
+        if ground { &["--place=0,0,0", "--ground-z=0"] } else { &["--place=0,0,-1.5", "--ground-z=10"] };
     let vehicle = common::vehicle(&dir, port, &mission("dubins.yaml"), &dir.join("vehicle.json"), place);
     Run { _tmp: tmp, dir, vehicle, port }
 }
@@ -100,7 +101,19 @@ impl Run {
     fn terminal(&self) -> Terminal {
         let m = mission("dubins.yaml");
         let report = self.dir.join("report.json");
-        Terminal::start(&self.dir, &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{}", self.port), "--report", report.to_str().unwrap(), "--tlog", "t.tlog"])
+        Terminal::start(
+            &self.dir,
+            &[
+                "--mission",
+                m.to_str().unwrap(),
+                "--connect",
+                &format!("udpin:127.0.0.1:{}", self.port),
+                "--report",
+                report.to_str().unwrap(),
+                "--tlog",
+                "t.tlog",
+            ],
+        )
     }
 
     /// Stops the vehicle; returns (the report, the vehicle's summary).
@@ -116,7 +129,15 @@ impl Run {
     /// operator decides on.
     fn at_fly_question(&self) -> Terminal {
         let mut t = self.terminal();
-        for line in ["risk        ", "cost        ", "duration    ", "planning time", "clearance   obstacle 0", "clearance   obstacle 1", FLY] {
+        for line in [
+            "risk        ",
+            "cost        ",
+            "duration    ",
+            "planning time",
+            "clearance   obstacle 0",
+            "clearance   obstacle 1",
+            FLY,
+        ] {
             t.expect(line);
         }
         t
@@ -160,7 +181,10 @@ fn yes_to_fly_and_no_to_arm_never_arms() {
     assert_eq!(r["ending"], "declined");
     assert!(r["reason"].as_str().unwrap().contains("did not confirm arming"), "{}", r["reason"]);
     let sent = commands(&s);
-    assert!(sent.iter().any(|c| c.0 == "MAV_CMD_DO_SET_MODE" && c.1 == "MAV_RESULT_ACCEPTED"), "offboard was commanded: {sent:?}");
+    assert!(
+        sent.iter().any(|c| c.0 == "MAV_CMD_DO_SET_MODE" && c.1 == "MAV_RESULT_ACCEPTED"),
+        "offboard was commanded: {sent:?}"
+    );
     assert!(!sent.iter().any(|c| c.0 == "MAV_CMD_COMPONENT_ARM_DISARM"), "no arming command: {sent:?}");
     assert_eq!(s["autopilot"]["armed"], false);
     // The hold stream ran for the offboard switch (PX4 takes offboard only with a stream).
@@ -187,7 +211,10 @@ fn yes_and_yes_takes_off_and_flies_to_the_goal() {
     assert_eq!(s["collisions"].as_array().unwrap().len(), 0);
     // The operator's time is measured apart from the ground station's.
     let timing = &r["plans"][0]["timing"];
-    assert!(timing["operator_ms"].as_f64().unwrap() > 0.0 && timing["vehicle_setup_ms"].as_f64().unwrap() > 0.0, "{timing}");
+    assert!(
+        timing["operator_ms"].as_f64().unwrap() > 0.0 && timing["vehicle_setup_ms"].as_f64().unwrap() > 0.0,
+        "{timing}"
+    );
 }
 
 #[test]
@@ -219,7 +246,11 @@ fn ctrl_c_in_flight_stops_the_stream_and_commands_a_hold() {
     assert!(seen.contains("interrupted: stopping the stream and commanding a hold"));
     assert_eq!(r["ending"], "aborted");
     assert_eq!(r["reached"], false);
-    assert!(r["reason"].as_str().unwrap().contains("interrupted by the operator; setpoints stopped, hold commanded"), "{}", r["reason"]);
+    assert!(
+        r["reason"].as_str().unwrap().contains("interrupted by the operator; setpoints stopped, hold commanded"),
+        "{}",
+        r["reason"]
+    );
     // The vehicle's side: a HOLD by command after the offboard flight, no setpoint after it.
     let ap = &s["autopilot"];
     let changes = ap["mode_changes"].as_array().unwrap();
@@ -239,7 +270,20 @@ fn abort_key_in_flight_stops_the_stream_and_commands_a_hold() {
     let dir = tmp.path();
     let m = mission("dubins.yaml");
     let (report, summary) = (dir.join("report.json"), dir.join("vehicle.json"));
-    let mut t = Terminal::start(dir, &["--mission", m.to_str().unwrap(), "--sim", "--sim-summary", summary.to_str().unwrap(), "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
+    let mut t = Terminal::start(
+        dir,
+        &[
+            "--mission",
+            m.to_str().unwrap(),
+            "--sim",
+            "--sim-summary",
+            summary.to_str().unwrap(),
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            "t.tlog",
+        ],
+    );
     // expectrl starts its terminal without echo; a person's terminal echoes, and the watch
     // must give that back.
     t.p.get_process_mut().set_echo(true).unwrap();
@@ -261,7 +305,11 @@ fn abort_key_in_flight_stops_the_stream_and_commands_a_hold() {
     let (r, s) = (json(&report), json(&summary));
     assert_eq!(r["ending"], "aborted");
     assert_eq!(r["reached"], false);
-    assert!(r["reason"].as_str().unwrap().contains("aborted by the operator (a or Esc); setpoints stopped, hold commanded"), "{}", r["reason"]);
+    assert!(
+        r["reason"].as_str().unwrap().contains("aborted by the operator (a or Esc); setpoints stopped, hold commanded"),
+        "{}",
+        r["reason"]
+    );
     // The vehicle's side: a HOLD by command after the offboard flight, no setpoint after it.
     let ap = &s["autopilot"];
     let changes = ap["mode_changes"].as_array().unwrap();

@@ -138,7 +138,21 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
         let c = gcs(
             tmp.path(),
-            &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--yes", "--seed", &seed, "--report", report.to_str().unwrap(), "--tlog", "t.tlog", "--rotor-rpm-max", &rpm_max],
+            &[
+                "--mission",
+                m.to_str().unwrap(),
+                "--connect",
+                &format!("udpin:127.0.0.1:{port}"),
+                "--yes",
+                "--seed",
+                &seed,
+                "--report",
+                report.to_str().unwrap(),
+                "--tlog",
+                "t.tlog",
+                "--rotor-rpm-max",
+                &rpm_max,
+            ],
         );
         let (code, _, stderr) = run_quietly(c, Duration::from_secs(90));
         stop(&mut v);
@@ -163,22 +177,35 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
             state_age.map_or("-".into(), |o| format!("{o:.1}"))
         );
         if code != Some(0) {
-            println!("        exit {code:?}: {}\n        {}", r["reason"], stderr.lines().rev().take(3).collect::<Vec<_>>().join(" | "));
+            println!(
+                "        exit {code:?}: {}\n        {}",
+                r["reason"],
+                stderr.lines().rev().take(3).collect::<Vec<_>>().join(" | ")
+            );
         }
     }
     let (c_lo, c_hi) = wilson(collided, n);
     let c_upper = clopper_pearson_upper(collided, n, 0.05);
     let (g_lo, g_hi) = wilson(reached, n);
     overheads.sort_by(f64::total_cmp);
-    println!("collision rate {collided}/{n} = {:.3} (95 % {c_lo:.3}..{c_hi:.3}); risk bound {delta}", collided as f64 / n as f64);
+    println!(
+        "collision rate {collided}/{n} = {:.3} (95 % {c_lo:.3}..{c_hi:.3}); risk bound {delta}",
+        collided as f64 / n as f64
+    );
     println!(
         "collision rate one-sided 95 % upper bound (Clopper-Pearson) {c_upper:.4} {} delta {delta}",
         if c_upper <= delta { "<=" } else { ">" }
     );
-    println!("goal reached   {reached}/{n} = {:.3} (95 % {g_lo:.3}..{g_hi:.3}); required 0.9", reached as f64 / n as f64);
+    println!(
+        "goal reached   {reached}/{n} = {:.3} (95 % {g_lo:.3}..{g_hi:.3}); required 0.9",
+        reached as f64 / n as f64
+    );
     println!("link losses declared: {false_losses}");
     if let (Some(lo), Some(hi)) = (overheads.first(), overheads.last()) {
-        println!("state-to-setpoint overhead beyond planning: {lo:.1}..{hi:.1} ms, median {:.1} ms", overheads[overheads.len() / 2]);
+        println!(
+            "state-to-setpoint overhead beyond planning: {lo:.1}..{hi:.1} ms, median {:.1} ms",
+            overheads[overheads.len() / 2]
+        );
     }
     assert!(collided as f64 / n as f64 <= delta, "collision rate above the risk bound");
     assert!(

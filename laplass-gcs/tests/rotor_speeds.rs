@@ -109,7 +109,11 @@ fn positions_only_to_a_vehicle_that_does_not_take_them_or_without_the_scale() {
     // The capability bit clear: nothing to send them to.
     let (r, s) = fly(&["--no-actuator-target"], Some(QuadrotorParams::blackbird().rpm_max));
     assert_eq!(r.ending, Ending::Reached, "{}", r.reason);
-    assert!(r.rotor_speeds.as_deref().unwrap_or_default().contains("does not have the SET_ACTUATOR_TARGET capability"), "{:?}", r.rotor_speeds);
+    assert!(
+        r.rotor_speeds.as_deref().unwrap_or_default().contains("does not have the SET_ACTUATOR_TARGET capability"),
+        "{:?}",
+        r.rotor_speeds
+    );
     assert_eq!((r.actuator_setpoints, actuator_count(&s)), (0, 0));
     assert_eq!(s["autopilot"]["setpoints"]["rejected"], 0, "nothing was sent for the vehicle to refuse");
     // The vehicle takes them but the ground station does not know the scale.

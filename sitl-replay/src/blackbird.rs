@@ -117,13 +117,7 @@ pub enum LoadError {
     /// A row of a file is malformed. `line` is 1-based; `field` is the 0-based field index
     /// (the numbering the Blackbird README uses) when one field is at fault.
     #[error("{}:{line}: {}{message}", .path.display(), field_label(.field, .field_name))]
-    Parse {
-        path: PathBuf,
-        line: u64,
-        field: Option<usize>,
-        field_name: &'static str,
-        message: String,
-    },
+    Parse { path: PathBuf, line: u64, field: Option<usize>, field_name: &'static str, message: String },
     /// A file has a header but no data rows, or no rows at all.
     #[error("{}: no data rows; the file is empty or truncated, regenerate or re-copy it", .path.display())]
     Empty { path: PathBuf },
@@ -144,11 +138,7 @@ fn field_label(field: &Option<usize>, name: &str) -> String {
 }
 
 fn list_paths(paths: &[PathBuf]) -> String {
-    paths
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect::<Vec<_>>()
-        .join(", ")
+    paths.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
 }
 
 /// Why a flight could not be written.
@@ -163,12 +153,7 @@ pub enum WriteError {
     },
     /// A value cannot be represented in the official format (the readers would reject it).
     #[error("cannot write {}: {what} of row {index} is {value}; the official format needs finite values and non-negative, increasing timestamps", .path.display())]
-    Invalid {
-        path: PathBuf,
-        what: &'static str,
-        index: usize,
-        value: String,
-    },
+    Invalid { path: PathBuf, what: &'static str, index: usize, value: String },
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -178,14 +163,9 @@ pub enum WriteError {
 /// Returns the flight directory for `path`: `path` itself when it holds `groundTruthPoses.csv`,
 /// else the single directory below it (searched a few levels down) that does.
 pub fn find_flight_dir(path: &Path) -> Result<PathBuf, LoadError> {
-    let meta = std::fs::metadata(path).map_err(|source| LoadError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let meta = std::fs::metadata(path).map_err(|source| LoadError::Io { path: path.to_owned(), source })?;
     if !meta.is_dir() {
-        return Err(LoadError::NotFound {
-            dir: path.to_owned(),
-        });
+        return Err(LoadError::NotFound { dir: path.to_owned() });
     }
     if path.join(POSES_FILE).is_file() {
         return Ok(path.to_owned());
@@ -194,14 +174,9 @@ pub fn find_flight_dir(path: &Path) -> Result<PathBuf, LoadError> {
     search_flights(path, SEARCH_DEPTH, &mut found)?;
     found.sort();
     match found.len() {
-        0 => Err(LoadError::NotFound {
-            dir: path.to_owned(),
-        }),
+        0 => Err(LoadError::NotFound { dir: path.to_owned() }),
         1 => Ok(found.pop().expect("one element")),
-        _ => Err(LoadError::Ambiguous {
-            dir: path.to_owned(),
-            flights: found,
-        }),
+        _ => Err(LoadError::Ambiguous { dir: path.to_owned(), flights: found }),
     }
 }
 
@@ -221,15 +196,9 @@ fn search_flights(dir: &Path, depth: usize, found: &mut Vec<PathBuf>) -> Result<
     if depth == 0 {
         return Ok(());
     }
-    let entries = std::fs::read_dir(dir).map_err(|source| LoadError::Io {
-        path: dir.to_owned(),
-        source,
-    })?;
+    let entries = std::fs::read_dir(dir).map_err(|source| LoadError::Io { path: dir.to_owned(), source })?;
     for entry in entries {
-        let entry = entry.map_err(|source| LoadError::Io {
-            path: dir.to_owned(),
-            source,
-        })?;
+        let entry = entry.map_err(|source| LoadError::Io { path: dir.to_owned(), source })?;
         let p = entry.path();
         // `is_dir` follows symlinks, so a linked-in flight is found too.
         if !p.is_dir() {
@@ -254,24 +223,12 @@ pub fn load_flight(path: &Path) -> Result<Flight, LoadError> {
     let mut poses = read_poses(&dir.join(POSES_FILE))?;
     align_quaternion_signs(&mut poses);
     let rpm_path = dir.join(RPM_FILE);
-    let rpm = rpm_path
-        .is_file()
-        .then(|| read_rotor_rpm(&rpm_path))
-        .transpose()?;
+    let rpm = rpm_path.is_file().then(|| read_rotor_rpm(&rpm_path)).transpose()?;
     let imu_path = dir.join(IMU_FILE);
     let imu = imu_path.is_file().then(|| read_imu(&imu_path)).transpose()?;
     let offset_path = dir.join(OFFSET_FILE);
-    let offset = offset_path
-        .is_file()
-        .then(|| read_offset(&offset_path))
-        .transpose()?;
-    Ok(Flight {
-        name: flight_name(&dir),
-        poses,
-        rpm,
-        imu,
-        offset,
-    })
+    let offset = offset_path.is_file().then(|| read_offset(&offset_path)).transpose()?;
+    Ok(Flight { name: flight_name(&dir), poses, rpm, imu, offset })
 }
 
 impl Flight {
@@ -306,15 +263,8 @@ struct CsvFile {
 
 impl CsvFile {
     fn read(path: &Path) -> Result<CsvFile, LoadError> {
-        let bytes = std::fs::read(path).map_err(|source| LoadError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        let newlines = bytes
-            .iter()
-            .enumerate()
-            .filter_map(|(i, b)| (*b == b'\n').then_some(i))
-            .collect();
+        let bytes = std::fs::read(path).map_err(|source| LoadError::Io { path: path.to_owned(), source })?;
+        let newlines = bytes.iter().enumerate().filter_map(|(i, b)| (*b == b'\n').then_some(i)).collect();
         Ok(CsvFile { bytes, newlines })
     }
 
@@ -337,11 +287,8 @@ fn for_each_record(
     mut f: impl FnMut(u64, &csv::StringRecord) -> Result<(), LoadError>,
 ) -> Result<(), LoadError> {
     let file = CsvFile::read(path)?;
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(&file.bytes[..]);
+    let mut reader =
+        csv::ReaderBuilder::new().has_headers(false).flexible(true).trim(csv::Trim::All).from_reader(&file.bytes[..]);
     let mut record = csv::StringRecord::new();
     loop {
         match reader.read_record(&mut record) {
@@ -358,13 +305,7 @@ fn for_each_record(
                     }
                     other => format!("{other:?}"),
                 };
-                return Err(LoadError::Parse {
-                    path: path.to_owned(),
-                    line,
-                    field: None,
-                    field_name: "",
-                    message,
-                });
+                return Err(LoadError::Parse { path: path.to_owned(), line, field: None, field_name: "", message });
             }
         }
     }
@@ -377,13 +318,7 @@ struct RowCtx<'a> {
 
 impl RowCtx<'_> {
     fn err(&self, field: Option<usize>, field_name: &'static str, message: String) -> LoadError {
-        LoadError::Parse {
-            path: self.path.to_owned(),
-            line: self.line,
-            field,
-            field_name,
-            message,
-        }
+        LoadError::Parse { path: self.path.to_owned(), line: self.line, field, field_name, message }
     }
 
     fn expect_fields(&self, record: &csv::StringRecord, n: usize, what: &str) -> Result<(), LoadError> {
@@ -391,10 +326,7 @@ impl RowCtx<'_> {
             return Err(self.err(
                 None,
                 "",
-                format!(
-                    "expected {n} fields ({what}), found {}; the file is malformed or truncated",
-                    record.len()
-                ),
+                format!("expected {n} fields ({what}), found {}; the file is malformed or truncated", record.len()),
             ));
         }
         Ok(())
@@ -402,15 +334,12 @@ impl RowCtx<'_> {
 
     fn int(&self, record: &csv::StringRecord, i: usize, name: &'static str) -> Result<i64, LoadError> {
         let s = &record[i];
-        s.parse::<i64>()
-            .map_err(|e| self.err(Some(i), name, format!("`{s}` is not an integer ({e})")))
+        s.parse::<i64>().map_err(|e| self.err(Some(i), name, format!("`{s}` is not an integer ({e})")))
     }
 
     fn float(&self, record: &csv::StringRecord, i: usize, name: &'static str) -> Result<f64, LoadError> {
         let s = &record[i];
-        let v = s
-            .parse::<f64>()
-            .map_err(|e| self.err(Some(i), name, format!("`{s}` is not a number ({e})")))?;
+        let v = s.parse::<f64>().map_err(|e| self.err(Some(i), name, format!("`{s}` is not a number ({e})")))?;
         if !v.is_finite() {
             return Err(self.err(Some(i), name, format!("`{s}` is not finite")));
         }
@@ -455,11 +384,7 @@ pub fn read_poses(path: &Path) -> Result<Vec<Pose>, LoadError> {
         if (norm - 1.0).abs() > 1e-3 {
             return Err(ctx.err(Some(4), "qw", format!("quaternion norm is {norm:.6}, expected 1")));
         }
-        poses.push(Pose {
-            t_us,
-            position_ned: [v[0], v[1], v[2]],
-            q_body_to_ned: q,
-        });
+        poses.push(Pose { t_us, position_ned: [v[0], v[1], v[2]], q_body_to_ned: q });
         Ok(())
     })?;
     if poses.is_empty() {
@@ -525,47 +450,60 @@ fn read_rosbag_rows<T>(
 
 /// Reads `csv/blackbird_slash_rotor_rpm.csv`.
 pub fn read_rotor_rpm(path: &Path) -> Result<Vec<RotorRpm>, LoadError> {
-    read_rosbag_rows(path, RPM_HEADER, RPM_ROW_FIELDS, "ROS-bag rotor_rpm row", |r: &RotorRpm| r.t_us, |ctx, rec, t_us| {
-        let field = RPM_ROW_FIELDS - 1;
-        let list = &rec[field];
-        let inner = list
-            .strip_prefix('[')
-            .and_then(|s| s.strip_suffix(']'))
-            .ok_or_else(|| ctx.err(Some(field), "rpm", format!("`{list}` is not a bracketed list")))?;
-        let mut rpm = [0f32; 4];
-        let mut n = 0;
-        for part in inner.split(',') {
-            let part = part.trim();
-            if n >= 4 {
-                return Err(ctx.err(Some(field), "rpm", format!("more than 4 values in `{list}`")));
+    read_rosbag_rows(
+        path,
+        RPM_HEADER,
+        RPM_ROW_FIELDS,
+        "ROS-bag rotor_rpm row",
+        |r: &RotorRpm| r.t_us,
+        |ctx, rec, t_us| {
+            let field = RPM_ROW_FIELDS - 1;
+            let list = &rec[field];
+            let inner = list
+                .strip_prefix('[')
+                .and_then(|s| s.strip_suffix(']'))
+                .ok_or_else(|| ctx.err(Some(field), "rpm", format!("`{list}` is not a bracketed list")))?;
+            let mut rpm = [0f32; 4];
+            let mut n = 0;
+            for part in inner.split(',') {
+                let part = part.trim();
+                if n >= 4 {
+                    return Err(ctx.err(Some(field), "rpm", format!("more than 4 values in `{list}`")));
+                }
+                let v: f32 =
+                    part.parse().map_err(|e| ctx.err(Some(field), "rpm", format!("`{part}` is not a number ({e})")))?;
+                if !v.is_finite() {
+                    return Err(ctx.err(Some(field), "rpm", format!("`{part}` is not finite")));
+                }
+                rpm[n] = v;
+                n += 1;
             }
-            let v: f32 = part
-                .parse()
-                .map_err(|e| ctx.err(Some(field), "rpm", format!("`{part}` is not a number ({e})")))?;
-            if !v.is_finite() {
-                return Err(ctx.err(Some(field), "rpm", format!("`{part}` is not finite")));
+            if n != 4 {
+                return Err(ctx.err(Some(field), "rpm", format!("expected 4 values, found {n} in `{list}`")));
             }
-            rpm[n] = v;
-            n += 1;
-        }
-        if n != 4 {
-            return Err(ctx.err(Some(field), "rpm", format!("expected 4 values, found {n} in `{list}`")));
-        }
-        Ok(RotorRpm { t_us, rpm })
-    })
+            Ok(RotorRpm { t_us, rpm })
+        },
+    )
 }
 
 /// Reads `csv/blackbird_slash_imu.csv`.
 pub fn read_imu(path: &Path) -> Result<Vec<Imu>, LoadError> {
     const NAMES: [&str; 6] = ["gyro x", "gyro y", "gyro z", "accel x", "accel y", "accel z"];
     const FIELDS: [usize; 6] = [14, 15, 16, 19, 20, 21];
-    read_rosbag_rows(path, IMU_HEADER, IMU_ROW_FIELDS, "ROS-bag imu row", |r: &Imu| r.t_us, |ctx, rec, t_us| {
-        let mut v = [0.0; 6];
-        for k in 0..6 {
-            v[k] = ctx.float(rec, FIELDS[k], NAMES[k])?;
-        }
-        Ok(Imu { t_us, gyro_imu: [v[0], v[1], v[2]], accel_imu: [v[3], v[4], v[5]] })
-    })
+    read_rosbag_rows(
+        path,
+        IMU_HEADER,
+        IMU_ROW_FIELDS,
+        "ROS-bag imu row",
+        |r: &Imu| r.t_us,
+        |ctx, rec, t_us| {
+            let mut v = [0.0; 6];
+            for k in 0..6 {
+                v[k] = ctx.float(rec, FIELDS[k], NAMES[k])?;
+            }
+            Ok(Imu { t_us, gyro_imu: [v[0], v[1], v[2]], accel_imu: [v[3], v[4], v[5]] })
+        },
+    )
 }
 
 /// Reads `flightNormalizationOffset.csv` (one `x,y,z` row).
@@ -577,11 +515,7 @@ pub fn read_offset(path: &Path) -> Result<[f64; 3], LoadError> {
             return Err(ctx.err(None, "", "expected a single `x,y,z` row".into()));
         }
         ctx.expect_fields(rec, 3, "x, y, z")?;
-        out = Some([
-            ctx.float(rec, 0, "x")?,
-            ctx.float(rec, 1, "y")?,
-            ctx.float(rec, 2, "z")?,
-        ]);
+        out = Some([ctx.float(rec, 0, "x")?, ctx.float(rec, 1, "y")?, ctx.float(rec, 2, "z")?]);
         Ok(())
     })?;
     out.ok_or_else(|| LoadError::Empty { path: path.to_owned() })
@@ -771,9 +705,7 @@ impl Flight {
         }
         let b = rpm.get(i + 1)?;
         let w = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
-        Some(std::array::from_fn(|k| {
-            (a.rpm[k] as f64 + w * (b.rpm[k] as f64 - a.rpm[k] as f64)) as f32
-        }))
+        Some(std::array::from_fn(|k| (a.rpm[k] as f64 + w * (b.rpm[k] as f64 - a.rpm[k] as f64)) as f32))
     }
     /// The flight with `offset` subtracted from every position (the official normalisation);
     /// unchanged when the flight has no offset.
@@ -800,12 +732,7 @@ impl Flight {
 /// `clover/yawForward/maxSpeed5p0`. Poses are written as given (a flight read with
 /// [`load_flight`] has sign-aligned quaternions).
 pub fn write_flight(dir: &Path, flight: &Flight) -> Result<(), WriteError> {
-    let mkdir = |p: &Path| {
-        std::fs::create_dir_all(p).map_err(|source| WriteError::Io {
-            path: p.to_owned(),
-            source,
-        })
-    };
+    let mkdir = |p: &Path| std::fs::create_dir_all(p).map_err(|source| WriteError::Io { path: p.to_owned(), source });
     mkdir(dir)?;
     write_poses(&dir.join(POSES_FILE), &flight.poses)?;
     if flight.rpm.is_some() || flight.imu.is_some() {
@@ -824,30 +751,17 @@ pub fn write_flight(dir: &Path, flight: &Flight) -> Result<(), WriteError> {
 }
 
 fn create(path: &Path) -> Result<BufWriter<File>, WriteError> {
-    File::create(path)
-        .map(BufWriter::new)
-        .map_err(|source| WriteError::Io {
-            path: path.to_owned(),
-            source,
-        })
+    File::create(path).map(BufWriter::new).map_err(|source| WriteError::Io { path: path.to_owned(), source })
 }
 
 fn finish(path: &Path, mut w: BufWriter<File>, text: &str) -> Result<(), WriteError> {
     w.write_all(text.as_bytes())
         .and_then(|_| w.flush())
-        .map_err(|source| WriteError::Io {
-            path: path.to_owned(),
-            source,
-        })
+        .map_err(|source| WriteError::Io { path: path.to_owned(), source })
 }
 
 fn check_row(path: &Path, index: usize, t_us: i64, prev: Option<i64>, values: &[f64]) -> Result<(), WriteError> {
-    let invalid = |what, value: String| WriteError::Invalid {
-        path: path.to_owned(),
-        what,
-        index,
-        value,
-    };
+    let invalid = |what, value: String| WriteError::Invalid { path: path.to_owned(), what, index, value };
     if t_us < 0 || prev.is_some_and(|p| t_us <= p) {
         return Err(invalid("timestamp", t_us.to_string()));
     }
@@ -1056,11 +970,7 @@ mod tests {
     }
 
     fn pose(t_us: i64, x: f64, yaw: f64) -> Pose {
-        Pose {
-            t_us,
-            position_ned: [x, 0.0, -1.0],
-            q_body_to_ned: [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()],
-        }
+        Pose { t_us, position_ned: [x, 0.0, -1.0], q_body_to_ned: [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()] }
     }
 
     #[test]

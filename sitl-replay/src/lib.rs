@@ -9,25 +9,25 @@ pub mod quadrotor;
 /// Reader and writer for flights in the Blackbird dataset's official file layout.
 pub mod blackbird;
 
-/// Synthetic Blackbird-like flights flown by the quadrotor simulator.
-pub mod synth;
-/// Seeded link-fault injection (loss, duplicates, reordering, delay, corruption).
-pub mod link;
 /// The autopilot side of the protocols: commands, parameters, mission, offboard (pure).
 pub mod autopilot;
+/// Seeded link-fault injection (loss, duplicates, reordering, delay, corruption).
+pub mod link;
+/// Ground-station messages shared with `laplass-gcs` and the tests.
+pub mod messages;
+/// The mission file's obstacles and goal, and the collision/goal monitor.
+pub mod mission_file;
 /// The replay schedule: which telemetry message when, from which log sample (pure).
 pub mod replay;
-/// The telemetry messages, built from a vehicle snapshot (shared by the replay and `--sim`).
-pub mod telemetry;
 /// The replay's socket I/O around the schedule and the fault model.
 pub mod runner;
 /// The `--sim` vehicle: simulator + telemetry from the simulated state (pure).
 pub mod simvehicle;
-/// The mission file's obstacles and goal, and the collision/goal monitor.
-pub mod mission_file;
 /// The JSON run summary.
 pub mod summary;
+/// Synthetic Blackbird-like flights flown by the quadrotor simulator.
+pub mod synth;
+/// The telemetry messages, built from a vehicle snapshot (shared by the replay and `--sim`).
+pub mod telemetry;
 /// `.tlog` reading and writing.
 pub mod tlog;
-/// Ground-station messages shared with `laplass-gcs` and the tests.
-pub mod messages;

@@ -36,12 +36,9 @@ impl FaultConfig {
 
     /// Checks that the probabilities are probabilities and the delay is a duration.
     pub fn validate(&self) -> Result<(), String> {
-        for (name, p) in [
-            ("--loss", self.loss),
-            ("--dup", self.dup),
-            ("--reorder", self.reorder),
-            ("--corrupt", self.corrupt),
-        ] {
+        for (name, p) in
+            [("--loss", self.loss), ("--dup", self.dup), ("--reorder", self.reorder), ("--corrupt", self.corrupt)]
+        {
             if !(0.0..=1.0).contains(&p) {
                 return Err(format!("{name} is a probability and must be between 0 and 1, got {p}"));
             }

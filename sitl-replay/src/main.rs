@@ -11,8 +11,8 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use sitl_replay::blackbird;
 use sitl_replay::link::FaultConfig;
-use sitl_replay::replay::{ReplayConfig, Schedule};
 use sitl_replay::mission_file;
+use sitl_replay::replay::{ReplayConfig, Schedule};
 use sitl_replay::runner::{self, FaultDirection, RunConfig, Source};
 use sitl_replay::simvehicle::SimVehicle;
 use sitl_replay::summary::{FlightInfo, ReplayInfo, Summary, SCHEMA_VERSION};
@@ -166,9 +166,7 @@ struct ReplayArgs {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
         // Colour codes only on a terminal; logs captured by tests and CI stay plain text.
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
@@ -231,7 +229,10 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
     faults.validate().map_err(anyhow::Error::msg)?;
     let cut = match (args.cut_after_offboard, args.cut_for) {
         (Some(a), Some(f)) => {
-            anyhow::ensure!(a >= 0.0 && f > 0.0 && a.is_finite() && f.is_finite(), "--cut-after-offboard must be >= 0 and --cut-for > 0 seconds, got {a} and {f}");
+            anyhow::ensure!(
+                a >= 0.0 && f > 0.0 && a.is_finite() && f.is_finite(),
+                "--cut-after-offboard must be >= 0 and --cut-for > 0 seconds, got {a} and {f}"
+            );
             Some(sitl_replay::link::LinkCut::new((a * 1e6) as u64, (f * 1e6) as u64))
         }
         _ => None,
@@ -279,7 +280,15 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
     };
     let source = if args.sim {
         let place = args.place.as_deref().map(sitl_replay::simvehicle::Placement::parse).transpose()?;
-        let v = SimVehicle::from_log_placed(&flight, args.start_at, place, args.ground_z, args.noise, args.seed, args.speed)?;
+        let v = SimVehicle::from_log_placed(
+            &flight,
+            args.start_at,
+            place,
+            args.ground_z,
+            args.noise,
+            args.seed,
+            args.speed,
+        )?;
         let s = v.start();
         info!(
             "simulating from {:.3} s into the log: position {:?}, {}",
@@ -292,7 +301,10 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         Source::Replay(Schedule::new(flight, &replay)?)
     };
     let tlog = args.tlog.clone().unwrap_or_else(|| {
-        let name = format!("sitl-replay-{}.tlog", std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()));
+        let name = format!(
+            "sitl-replay-{}.tlog",
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+        );
         match args.summary.as_ref().and_then(|p| p.parent()) {
             Some(dir) if !dir.as_os_str().is_empty() => dir.join(name),
             _ => PathBuf::from(name),
@@ -314,10 +326,8 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         cut,
         mavlink_version: args.mavlink,
     };
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")?;
+    let rt =
+        tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
     let summary = rt.block_on(runner::run(source, &cfg, summary))?;
     info!(
         "done ({}): sent {} frames, received {} frames",

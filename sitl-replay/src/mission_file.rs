@@ -101,12 +101,7 @@ pub fn load(path: &Path) -> anyhow::Result<MissionGeometry> {
 pub fn parse(text: &str) -> anyhow::Result<MissionGeometry> {
     let raw: RawMission = serde_saphyr::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut goal = raw.goal.map(|g| (g.bbox.min, g.bbox.max));
-    let dim = raw
-        .obstacles
-        .first()
-        .map(|o| o.center.len())
-        .or_else(|| goal.as_ref().map(|g| g.0.len()))
-        .unwrap_or(3);
+    let dim = raw.obstacles.first().map(|o| o.center.len()).or_else(|| goal.as_ref().map(|g| g.0.len())).unwrap_or(3);
     anyhow::ensure!(dim == 2 || dim == 3, "positions must have 2 (north, east) or 3 (NED) coordinates, got {dim}");
     if let Some((lo, hi)) = &mut goal {
         // A learned model's goal box is on its whole state, which starts with the position.
@@ -114,16 +109,26 @@ pub fn parse(text: &str) -> anyhow::Result<MissionGeometry> {
             lo.truncate(3);
             hi.truncate(3);
         }
-        anyhow::ensure!(lo.len() == dim && hi.len() == dim, "goal.box.min and max need {dim} entries each (or, for a learned model's state box, the position first)");
+        anyhow::ensure!(
+            lo.len() == dim && hi.len() == dim,
+            "goal.box.min and max need {dim} entries each (or, for a learned model's state box, the position first)"
+        );
         anyhow::ensure!(lo.iter().zip(hi).all(|(a, b)| a <= b), "goal.box: every min must be <= its max");
     }
     let mut obstacles = Vec::new();
     for (i, o) in raw.obstacles.into_iter().enumerate() {
         let field = format!("obstacles[{i}]");
-        anyhow::ensure!(o.center.len() == dim, "{field}.center has {} entries; this mission is {dim}-D", o.center.len());
+        anyhow::ensure!(
+            o.center.len() == dim,
+            "{field}.center has {} entries; this mission is {dim}-D",
+            o.center.len()
+        );
         let q = match (o.semi_axes, o.matrix) {
             (Some(a), None) => {
-                anyhow::ensure!(a.len() == dim && a.iter().all(|v| *v > 0.0), "{field}.semi_axes needs {dim} lengths > 0");
+                anyhow::ensure!(
+                    a.len() == dim && a.iter().all(|v| *v > 0.0),
+                    "{field}.semi_axes needs {dim} lengths > 0"
+                );
                 let r = if dim == 2 {
                     let t = o.angle_deg.unwrap_or(0.0).to_radians();
                     DMatrix::from_row_slice(2, 2, &[t.cos(), -t.sin(), t.sin(), t.cos()])
@@ -137,15 +142,25 @@ pub fn parse(text: &str) -> anyhow::Result<MissionGeometry> {
                 &r * d * r.transpose()
             }
             (None, Some(m)) => {
-                anyhow::ensure!(m.len() == dim && m.iter().all(|r| r.len() == dim), "{field}.matrix must be {dim}x{dim}");
+                anyhow::ensure!(
+                    m.len() == dim && m.iter().all(|r| r.len() == dim),
+                    "{field}.matrix must be {dim}x{dim}"
+                );
                 let q = DMatrix::from_row_iterator(dim, dim, m.into_iter().flatten());
                 anyhow::ensure!((&q - q.transpose()).abs().max() < 1e-9, "{field}.matrix must be symmetric");
-                anyhow::ensure!(q.clone().symmetric_eigen().eigenvalues.min() > 0.0, "{field}.matrix must be positive definite");
+                anyhow::ensure!(
+                    q.clone().symmetric_eigen().eigenvalues.min() > 0.0,
+                    "{field}.matrix must be positive definite"
+                );
                 q
             }
             _ => anyhow::bail!("{field}: give exactly one of semi_axes (with angle_deg or rotation_deg) or matrix"),
         };
-        obstacles.push(Obstacle { name: o.name.unwrap_or_else(|| field.clone()), center: DVector::from_vec(o.center), q });
+        obstacles.push(Obstacle {
+            name: o.name.unwrap_or_else(|| field.clone()),
+            center: DVector::from_vec(o.center),
+            q,
+        });
     }
     Ok(MissionGeometry { name: raw.name.unwrap_or_default(), dim, obstacles, goal })
 }
@@ -209,7 +224,13 @@ impl Monitor {
             match (self.inside[i], inside) {
                 (None, true) => {
                     self.inside[i] = Some(self.collisions.len());
-                    self.collisions.push(Collision { obstacle: o.name.clone(), index: i, entered_s: t_s, exited_s: None, max_penetration_m: depth });
+                    self.collisions.push(Collision {
+                        obstacle: o.name.clone(),
+                        index: i,
+                        entered_s: t_s,
+                        exited_s: None,
+                        max_penetration_m: depth,
+                    });
                     ev.push(MonitorEvent::Entered { index: i, name: o.name.clone() });
                 }
                 (Some(k), true) => {
@@ -220,7 +241,11 @@ impl Monitor {
                     self.inside[i] = None;
                     let c = &mut self.collisions[k];
                     c.exited_s = Some(t_s);
-                    ev.push(MonitorEvent::Exited { index: i, name: o.name.clone(), max_penetration_m: c.max_penetration_m });
+                    ev.push(MonitorEvent::Exited {
+                        index: i,
+                        name: o.name.clone(),
+                        max_penetration_m: c.max_penetration_m,
+                    });
                 }
                 (None, false) => {}
             }

@@ -138,13 +138,7 @@ pub struct ReplayConfig {
 
 impl Default for ReplayConfig {
     fn default() -> Self {
-        Self {
-            speed: 1.0,
-            start_at_s: 0.0,
-            duration_s: None,
-            looping: false,
-            subtract_offset: false,
-        }
+        Self { speed: 1.0, start_at_s: 0.0, duration_s: None, looping: false, subtract_offset: false }
     }
 }
 
@@ -153,7 +147,9 @@ impl Default for ReplayConfig {
 pub enum ScheduleError {
     #[error("--speed must be a positive number, got {0}")]
     Speed(f64),
-    #[error("--start-at {start_s} s is outside the log, which lasts {duration_s:.3} s; pick a start between 0 and that")]
+    #[error(
+        "--start-at {start_s} s is outside the log, which lasts {duration_s:.3} s; pick a start between 0 and that"
+    )]
     StartAt { start_s: f64, duration_s: f64 },
     #[error("--duration must be a positive number of seconds, got {0}")]
     Duration(f64),
@@ -212,10 +208,7 @@ impl Schedule {
         let start_us = (config.start_at_s * 1e6).round() as i64;
         // `is_nan` too: a NaN start would otherwise slip past both comparisons.
         if config.start_at_s.is_nan() || config.start_at_s < 0.0 || start_us >= duration_us.max(1) {
-            return Err(ScheduleError::StartAt {
-                start_s: config.start_at_s,
-                duration_s: duration_us as f64 * 1e-6,
-            });
+            return Err(ScheduleError::StartAt { start_s: config.start_at_s, duration_s: duration_us as f64 * 1e-6 });
         }
         let mut window_len = duration_us - start_us;
         if let Some(d) = config.duration_s {
@@ -352,7 +345,11 @@ impl Schedule {
             q_body_to_ned: pose.q_body_to_ned,
             body_rates: self.rates[i],
             rotor_rpm: rpm.map(|s| RpmSample { time_boot_us: self.boot_us(s.t_us), rpm: s.rpm.map(f64::from) }),
-            imu: imu.map(|s| ImuSample { time_boot_us: self.boot_us(s.t_us), gyro: s.gyro_body(), specific_force: s.accel_body() }),
+            imu: imu.map(|s| ImuSample {
+                time_boot_us: self.boot_us(s.t_us),
+                gyro: s.gyro_body(),
+                specific_force: s.accel_body(),
+            }),
             base_mode,
             custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
             system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
@@ -372,11 +369,7 @@ impl Iterator for Schedule {
         }
         loop {
             // The stream due first; ties go to the stream listed first in `Stream`.
-            let (k, &(stream, tick)) = self
-                .next_tick
-                .iter()
-                .enumerate()
-                .min_by_key(|(_, (s, t))| (*t, *s))?;
+            let (k, &(stream, tick)) = self.next_tick.iter().enumerate().min_by_key(|(_, (s, t))| (*t, *s))?;
             // The last pass includes a tick exactly at the window end; a looping replay stops
             // the pass just before it, because the next pass starts with the same instant.
             let past_end = if self.looping { tick >= self.window_len } else { tick > self.window_len };

@@ -18,8 +18,8 @@ use crate::summary::{PathPoint, SimInfo, Summary, TlogInfo};
 use crate::tlog::TlogWriter;
 use anyhow::{bail, Context};
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -162,13 +162,16 @@ impl Inbox {
             self.frames += 1;
             self.system_ids.insert(raw.system_id());
             if let Some((path, w)) = &mut self.tlog {
-                w.write_frame(unix_us(), bytes)
-                    .with_context(|| format!("writing the tlog {}", path.display()))?;
+                w.write_frame(unix_us(), bytes).with_context(|| format!("writing the tlog {}", path.display()))?;
             }
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
                 Ok(msg) => {
                     *self.by_type.entry(msg.message_name()).or_default() += 1;
-                    let header = MavHeader { system_id: raw.system_id(), component_id: raw.component_id(), sequence: raw.sequence() };
+                    let header = MavHeader {
+                        system_id: raw.system_id(),
+                        component_id: raw.component_id(),
+                        sequence: raw.sequence(),
+                    };
                     decoded.push((header, msg));
                 }
                 Err(e) => {
@@ -180,7 +183,11 @@ impl Inbox {
         }
         if consumed < data.len() {
             self.malformed += 1;
-            debug!("dropped {} bytes of a {}-byte datagram that are not a valid frame", data.len() - consumed, data.len());
+            debug!(
+                "dropped {} bytes of a {}-byte datagram that are not a valid frame",
+                data.len() - consumed,
+                data.len()
+            );
         }
         Ok(decoded)
     }
@@ -221,10 +228,13 @@ impl Tracker {
         if let Some(m) = &mut self.monitor {
             for e in m.update(t_us as f64 * 1e-6, p) {
                 let text = match e {
-                    MonitorEvent::Entered { name, .. } => (MavSeverity::MAV_SEVERITY_CRITICAL, format!("Collision: inside obstacle {name}")),
-                    MonitorEvent::Exited { name, max_penetration_m, .. } => {
-                        (MavSeverity::MAV_SEVERITY_WARNING, format!("Left obstacle {name} (max depth {max_penetration_m:.2} m)"))
+                    MonitorEvent::Entered { name, .. } => {
+                        (MavSeverity::MAV_SEVERITY_CRITICAL, format!("Collision: inside obstacle {name}"))
                     }
+                    MonitorEvent::Exited { name, max_penetration_m, .. } => (
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        format!("Left obstacle {name} (max depth {max_penetration_m:.2} m)"),
+                    ),
                     MonitorEvent::GoalReached => (MavSeverity::MAV_SEVERITY_INFO, "Goal reached".to_owned()),
                 };
                 ap.push(text);
@@ -257,7 +267,14 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     };
     let (speed, streams) = match &source {
         Source::Replay(s) => {
-            info!("replaying {} ({} streams) from {} to {} at {}x", s.flight().name, s.streams().len(), socket.local_addr()?, cfg.endpoint, s.speed());
+            info!(
+                "replaying {} ({} streams) from {} to {} at {}x",
+                s.flight().name,
+                s.streams().len(),
+                socket.local_addr()?,
+                cfg.endpoint,
+                s.speed()
+            );
             (s.speed(), s.streams())
         }
         Source::Sim(v) => {
@@ -334,12 +351,8 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         actuator_targets: cfg.actuator_targets,
     });
     let mut cut = cfg.cut;
-    let mut tracker = Tracker {
-        path: Vec::new(),
-        every_us: 100_000,
-        next_us: 0,
-        monitor: cfg.mission.clone().map(Monitor::new),
-    };
+    let mut tracker =
+        Tracker { path: Vec::new(), every_us: 100_000, next_us: 0, monitor: cfg.mission.clone().map(Monitor::new) };
     let mut notes: Vec<(MavSeverity, String)> = Vec::new();
 
     let wall_us = |e: &Event| (e.elapsed_us as f64 / speed) as u64;
@@ -406,7 +419,11 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         if let Some(c) = &mut cut {
             if ap.mode() == Mode::Offboard && c.start_us.is_none() {
                 c.trigger(now);
-                info!("link cut scheduled: {:.1} s from now, for {:.1} s", c.after_us as f64 * 1e-6, c.for_us as f64 * 1e-6);
+                info!(
+                    "link cut scheduled: {:.1} s from now, for {:.1} s",
+                    c.after_us as f64 * 1e-6,
+                    c.for_us as f64 * 1e-6
+                );
             }
         }
         let mut actions = Vec::new();
@@ -434,7 +451,12 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                             Source::Replay(s) => s.set_interval(stream, interval_us),
                             Source::Sim(v) => v.set_interval(stream, interval_us),
                         };
-                        info!("{} interval {} µs ({})", stream.message_name(), interval_us, if ok { "applied" } else { "not sent by this flight" });
+                        info!(
+                            "{} interval {} µs ({})",
+                            stream.message_name(),
+                            interval_us,
+                            if ok { "applied" } else { "not sent by this flight" }
+                        );
                     }
                 }
                 Action::SendNow { message_id } => {

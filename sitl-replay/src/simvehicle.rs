@@ -10,8 +10,8 @@
 
 use crate::autopilot::VehicleView;
 use crate::blackbird::Flight;
-use crate::replay::{Stream, PX4_CUSTOM_MODE_OFFBOARD};
 use crate::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
+use crate::replay::{Stream, PX4_CUSTOM_MODE_OFFBOARD};
 use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -69,10 +69,21 @@ impl Placement {
             &[a, b, c] => Ok(Placement::AtRest([a, b, c])),
             &[x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r] => {
                 let norm = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
-                anyhow::ensure!((norm - 1.0).abs() < 1e-3, "--place: the attitude quaternion qw,qx,qy,qz has norm {norm:.4}; it must be a unit quaternion");
-                Ok(Placement::InFlight { position: [x, y, z], velocity: [vx, vy, vz], attitude: [qw, qx, qy, qz], body_rates: [p, q, r] })
+                anyhow::ensure!(
+                    (norm - 1.0).abs() < 1e-3,
+                    "--place: the attitude quaternion qw,qx,qy,qz has norm {norm:.4}; it must be a unit quaternion"
+                );
+                Ok(Placement::InFlight {
+                    position: [x, y, z],
+                    velocity: [vx, vy, vz],
+                    attitude: [qw, qx, qy, qz],
+                    body_rates: [p, q, r],
+                })
             }
-            _ => anyhow::bail!("--place takes 3 numbers N,E,D (at rest) or 13 (x,y,z,vx,vy,vz,qw,qx,qy,qz,p,q,r: in flight), got {}", n.len()),
+            _ => anyhow::bail!(
+                "--place takes 3 numbers N,E,D (at rest) or 13 (x,y,z,vx,vy,vz,qw,qx,qy,qz,p,q,r: in flight), got {}",
+                n.len()
+            ),
         }
     }
 
@@ -91,7 +102,14 @@ impl SimVehicle {
     /// velocity of that pose. `ground_z` None uses the flight's lowest point (its largest NED z)
     /// as the floor, since the flights start and end on it. `noise` scales
     /// [`ProcessNoise::moderate`] (0: deterministic).
-    pub fn from_log(flight: &Flight, start_at_s: f64, ground_z: Option<f64>, noise: f64, seed: u64, speed: f64) -> anyhow::Result<Self> {
+    pub fn from_log(
+        flight: &Flight,
+        start_at_s: f64,
+        ground_z: Option<f64>,
+        noise: f64,
+        seed: u64,
+        speed: f64,
+    ) -> anyhow::Result<Self> {
         Self::from_log_placed(flight, start_at_s, None, ground_z, noise, seed, speed)
     }
 
@@ -112,7 +130,10 @@ impl SimVehicle {
             anyhow::ensure!(numbers.iter().all(|c| c.is_finite()), "--place needs finite numbers, got {numbers:?}");
         }
         anyhow::ensure!(speed > 0.0 && speed.is_finite(), "--speed must be a positive number, got {speed}");
-        anyhow::ensure!(noise >= 0.0 && noise.is_finite(), "--noise is a scale of the default process noise and must be >= 0, got {noise}");
+        anyhow::ensure!(
+            noise >= 0.0 && noise.is_finite(),
+            "--noise is a scale of the default process noise and must be >= 0, got {noise}"
+        );
         let t = flight.start_us() + (start_at_s * 1e6).round() as i64;
         anyhow::ensure!(
             start_at_s >= 0.0 && t <= flight.end_us(),
@@ -125,7 +146,12 @@ impl SimVehicle {
         let floor = ground_z.unwrap_or_else(|| flight.poses.iter().map(|p| p.position_ned[2]).fold(f64::MIN, f64::max));
         let m = ProcessNoise::moderate();
         let cfg = SimConfig {
-            noise: ProcessNoise { force_std: m.force_std * noise, torque_std: m.torque_std * noise, rotor_rpm_std: m.rotor_rpm_std * noise, hold: m.hold },
+            noise: ProcessNoise {
+                force_std: m.force_std * noise,
+                torque_std: m.torque_std * noise,
+                rotor_rpm_std: m.rotor_rpm_std * noise,
+                hold: m.hold,
+            },
             ground_z: Some(floor),
             seed,
             ..SimConfig::default()
@@ -133,10 +159,20 @@ impl SimVehicle {
         let q = pose.q_body_to_ned;
         let logged = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
         let (p, attitude, v, rates) = match place {
-            Some(Placement::AtRest(p)) => (Vector3::from(p), UnitQuaternion::from_euler_angles(0.0, 0.0, logged.euler_angles().2), [0.0; 3], [0.0; 3]),
+            Some(Placement::AtRest(p)) => (
+                Vector3::from(p),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, logged.euler_angles().2),
+                [0.0; 3],
+                [0.0; 3],
+            ),
             Some(Placement::InFlight { position, velocity, attitude, body_rates }) => {
                 let [w, x, y, z] = attitude;
-                (Vector3::from(position), UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)), velocity, body_rates)
+                (
+                    Vector3::from(position),
+                    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+                    velocity,
+                    body_rates,
+                )
             }
             None => (Vector3::from(pose.position_ned), logged, v, [0.0; 3]),
         };
@@ -153,7 +189,8 @@ impl SimVehicle {
             seed,
             noise,
         };
-        let ticks = Stream::ALL.iter().map(|&s| Tick { stream: s, period_us: Some(s.period_us()), next_us: 0 }).collect();
+        let ticks =
+            Stream::ALL.iter().map(|&s| Tick { stream: s, period_us: Some(s.period_us()), next_us: 0 }).collect();
         Ok(SimVehicle { sim, speed, ticks, start })
     }
 
@@ -167,7 +204,8 @@ impl SimVehicle {
             on_ground: sim.on_ground(),
             ..Default::default()
         };
-        let ticks = Stream::ALL.iter().map(|&s| Tick { stream: s, period_us: Some(s.period_us()), next_us: 0 }).collect();
+        let ticks =
+            Stream::ALL.iter().map(|&s| Tick { stream: s, period_us: Some(s.period_us()), next_us: 0 }).collect();
         SimVehicle { sim, speed, ticks, start }
     }
 
@@ -252,13 +290,19 @@ impl SimVehicle {
         VehicleSnapshot {
             time_boot_us: boot_us,
             // The simulator has no log time: the wall clock.
-            time_unix_us: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_micros() as u64),
+            time_unix_us: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_micros() as u64),
             position_ned: st.position.into(),
             velocity_ned: st.velocity.into(),
             q_body_to_ned: [q.w, q.i, q.j, q.k],
             body_rates: w,
             rotor_rpm: Some(RpmSample { time_boot_us: boot_us, rpm: [r[0], r[1], r[2], r[3]] }),
-            imu: Some(ImuSample { time_boot_us: boot_us, gyro: w, specific_force: self.sim.specific_force_body().into() }),
+            imu: Some(ImuSample {
+                time_boot_us: boot_us,
+                gyro: w,
+                specific_force: self.sim.specific_force_body().into(),
+            }),
             // The runner replaces mode and armed state with the autopilot's.
             base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
@@ -280,7 +324,8 @@ mod tests {
 
     fn hover_vehicle() -> SimVehicle {
         let cfg = SimConfig::default();
-        let sim = Simulation::from_log_state(cfg, Vector3::new(0.0, 0.0, -1.0), UnitQuaternion::identity(), Vector3::zeros());
+        let sim =
+            Simulation::from_log_state(cfg, Vector3::new(0.0, 0.0, -1.0), UnitQuaternion::identity(), Vector3::zeros());
         SimVehicle::new(sim, 1.0)
     }
 
@@ -297,19 +342,25 @@ mod tests {
             })
             .collect();
         let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
-        let v = SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([3.0, -2.0, -2.5])), None, 0.0, 0, 1.0).unwrap();
+        let v = SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([3.0, -2.0, -2.5])), None, 0.0, 0, 1.0)
+            .unwrap();
         let s = v.sim().state();
         assert_eq!(s.position, Vector3::new(3.0, -2.0, -2.5));
         assert_eq!(s.velocity, Vector3::zeros());
         assert!((s.attitude.euler_angles().2 - yaw).abs() < 1e-9);
         assert!(!v.start().on_ground && v.start().position == [3.0, -2.0, -2.5]);
-        assert!(SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([f64::NAN, 0.0, 0.0])), None, 0.0, 0, 1.0).is_err());
+        assert!(SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([f64::NAN, 0.0, 0.0])), None, 0.0, 0, 1.0)
+            .is_err());
     }
 
     #[test]
     fn placed_in_flight_it_starts_in_the_given_state_and_a_pause_keeps_it_there() {
         let poses = (0..100)
-            .map(|i| crate::blackbird::Pose { t_us: i * 10_000, position_ned: [0.0, 0.0, -1.0], q_body_to_ned: [1.0, 0.0, 0.0, 0.0] })
+            .map(|i| crate::blackbird::Pose {
+                t_us: i * 10_000,
+                position_ned: [0.0, 0.0, -1.0],
+                q_body_to_ned: [1.0, 0.0, 0.0, 0.0],
+            })
             .collect();
         let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
         let q = UnitQuaternion::from_euler_angles(0.1, 0.05, 1.2);

@@ -158,14 +158,8 @@ fn rose(radius: f64, th: f64) -> ([f64; 2], [f64; 2], [f64; 2]) {
     let (s1, c1) = th.sin_cos();
     let (s2, c2) = (2.0 * th).sin_cos();
     let p = [radius * c2 * c1, radius * c2 * s1];
-    let d1 = [
-        radius * (-2.0 * s2 * c1 - c2 * s1),
-        radius * (-2.0 * s2 * s1 + c2 * c1),
-    ];
-    let d2 = [
-        radius * (-5.0 * c2 * c1 + 4.0 * s2 * s1),
-        radius * (-5.0 * c2 * s1 - 4.0 * s2 * c1),
-    ];
+    let d1 = [radius * (-2.0 * s2 * c1 - c2 * s1), radius * (-2.0 * s2 * s1 + c2 * c1)];
+    let d2 = [radius * (-5.0 * c2 * c1 + 4.0 * s2 * s1), radius * (-5.0 * c2 * s1 - 4.0 * s2 * c1)];
     (p, d1, d2)
 }
 
@@ -231,11 +225,7 @@ impl Plan {
         let (w, tr, big_t) = (self.omega, self.ramp, self.cfg.loop_duration);
         // smoothstep 3τ² − 2τ³ on the speed; its integral is τ³ − τ⁴/2
         let ramp_up = |tau: f64| {
-            (
-                tau * tau * tau - 0.5 * tau.powi(4),
-                3.0 * tau * tau - 2.0 * tau.powi(3),
-                6.0 * tau - 6.0 * tau * tau,
-            )
+            (tau * tau * tau - 0.5 * tau.powi(4), 3.0 * tau * tau - 2.0 * tau.powi(3), 6.0 * tau - 6.0 * tau * tau)
         };
         if s < tr {
             let (i, v, a) = ramp_up(s / tr);
@@ -276,14 +266,7 @@ impl Plan {
         if t < self.t_takeoff {
             hold(ground, self.yaw0, Phase::Idle)
         } else if t < self.t_turn {
-            vertical(
-                c.ground_z,
-                fly_z,
-                self.t_takeoff,
-                TAKEOFF,
-                self.yaw0,
-                Phase::Fly,
-            )
+            vertical(c.ground_z, fly_z, self.t_takeoff, TAKEOFF, self.yaw0, Phase::Fly)
         } else if t < self.t_loop {
             let dyaw = crate::quadrotor::wrap_pi(self.yaw_loop - self.yaw0);
             let (m, dm, _) = min_jerk((t - self.t_turn) / TURN);
@@ -296,10 +279,7 @@ impl Plan {
             let (th, dth, ddth) = self.theta(t - self.t_loop);
             let (p, d1, d2) = rose(c.radius, th);
             let v = [d1[0] * dth, d1[1] * dth];
-            let a = [
-                d2[0] * dth * dth + d1[0] * ddth,
-                d2[1] * dth * dth + d1[1] * ddth,
-            ];
+            let a = [d2[0] * dth * dth + d1[0] * ddth, d2[1] * dth * dth + d1[1] * ddth];
             // yaw forward: heading of the tangent, which is defined even at rest (|dp/dθ| ≥ R)
             let yaw = d1[1].atan2(d1[0]);
             let yaw_rate = (d1[0] * d2[1] - d1[1] * d2[0]) / (d1[0] * d1[0] + d1[1] * d1[1]) * dth;
@@ -312,56 +292,32 @@ impl Plan {
                 phase: Phase::Fly,
             }
         } else if t < self.t_land {
-            hold(
-                Vector3::new(c.home[0], c.home[1], fly_z),
-                self.yaw_loop,
-                Phase::Fly,
-            )
+            hold(Vector3::new(c.home[0], c.home[1], fly_z), self.yaw_loop, Phase::Fly)
         } else {
-            vertical(
-                fly_z,
-                c.ground_z + LAND_OVERSHOOT,
-                self.t_land,
-                LAND,
-                self.yaw_loop,
-                Phase::Land,
-            )
+            vertical(fly_z, c.ground_z + LAND_OVERSHOOT, self.t_land, LAND, self.yaw_loop, Phase::Land)
         }
     }
 
     /// Largest horizontal reference speed, sampled every 10 ms.
     fn max_speed(&self) -> f64 {
         let n = (self.t_end * 100.0) as usize;
-        (0..n)
-            .map(|k| self.reference(k as f64 * 0.01).v.xy().norm())
-            .fold(0.0, f64::max)
+        (0..n).map(|k| self.reference(k as f64 * 0.01).v.xy().norm()).fold(0.0, f64::max)
     }
 }
 
 /// Flies the plan and records the streams.
 pub fn generate(cfg: &SynthConfig) -> SyntheticFlight {
     let plan = Plan::new(cfg.clone());
-    let sim_cfg = SimConfig {
-        ground_z: Some(cfg.ground_z),
-        noise: cfg.noise.clone(),
-        seed: cfg.seed,
-        ..SimConfig::default()
-    };
-    let start = QuadState::at_rest(
-        Vector3::new(cfg.home[0], cfg.home[1], cfg.ground_z),
-        plan.yaw0,
-        0.0,
-    );
+    let sim_cfg =
+        SimConfig { ground_z: Some(cfg.ground_z), noise: cfg.noise.clone(), seed: cfg.seed, ..SimConfig::default() };
+    let start = QuadState::at_rest(Vector3::new(cfg.home[0], cfg.home[1], cfg.ground_z), plan.yaw0, 0.0);
     let mut sim = Simulation::new(sim_cfg, start);
     // Sensor noise uses its own stream so that it does not change the flown trajectory.
     let mut sensor_rng = Pcg64::seed_from_u64(cfg.seed ^ 0x5E75_0A11_D00D_F00D);
     let mut gauss = move || -> f64 { sensor_rng.sample(StandardNormal) };
 
     let dt_ms = 1.0e-3;
-    assert!(
-        (sim.physics_dt() - dt_ms).abs() < 1e-15,
-        "the recorder assumes a 1 ms physics step"
-    );
+    assert!((sim.physics_dt() - dt_ms).abs() < 1e-15, "the recorder assumes a 1 ms physics step");
     let total_ms = (plan.t_end * 1000.0).round() as i64;
     let mut poses = Vec::with_capacity(total_ms as usize / 10 + 1);
     let mut imu = Vec::with_capacity(total_ms as usize / 10 + 1);
@@ -378,15 +334,9 @@ pub fn generate(cfg: &SynthConfig) -> SyntheticFlight {
         let s = sim.state();
         if ms % 10 == 0 {
             let q = s.attitude.quaternion();
-            poses.push(PoseSample {
-                t_us,
-                position: s.position.into(),
-                quaternion: [q.w, q.i, q.j, q.k],
-            });
+            poses.push(PoseSample { t_us, position: s.position.into(), quaternion: [q.w, q.i, q.j, q.k] });
             let gyro = s.body_rates.map(|w| w + cfg.gyro_std * gauss());
-            let f = sim
-                .specific_force_body()
-                .map(|a| a + cfg.accel_std * gauss());
+            let f = sim.specific_force_body().map(|a| a + cfg.accel_std * gauss());
             imu.push(ImuSample {
                 t_us,
                 gyro: blackbird::body_to_imu(gyro.into()),
@@ -394,10 +344,7 @@ pub fn generate(cfg: &SynthConfig) -> SyntheticFlight {
             });
         }
         if ms == (next_rpm as f64 * rpm_period_ms).floor() as i64 {
-            rotor_rpm.push(RpmSample {
-                t_us,
-                rpm: s.rotor_rpm.into(),
-            });
+            rotor_rpm.push(RpmSample { t_us, rpm: s.rotor_rpm.into() });
             next_rpm += 1;
         }
         if ms == total_ms {
@@ -449,29 +396,18 @@ impl SyntheticFlight {
             poses: self
                 .poses
                 .iter()
-                .map(|p| blackbird::Pose {
-                    t_us: p.t_us,
-                    position_ned: p.position,
-                    q_body_to_ned: p.quaternion,
-                })
+                .map(|p| blackbird::Pose { t_us: p.t_us, position_ned: p.position, q_body_to_ned: p.quaternion })
                 .collect(),
             rpm: Some(
                 self.rotor_rpm
                     .iter()
-                    .map(|r| blackbird::RotorRpm {
-                        t_us: r.t_us,
-                        rpm: r.rpm.map(|x| x as f32),
-                    })
+                    .map(|r| blackbird::RotorRpm { t_us: r.t_us, rpm: r.rpm.map(|x| x as f32) })
                     .collect(),
             ),
             imu: Some(
                 self.imu
                     .iter()
-                    .map(|i| blackbird::Imu {
-                        t_us: i.t_us,
-                        gyro_imu: i.gyro,
-                        accel_imu: i.accel,
-                    })
+                    .map(|i| blackbird::Imu { t_us: i.t_us, gyro_imu: i.gyro, accel_imu: i.accel })
                     .collect(),
             ),
             offset: Some([self.home[0], self.home[1], self.ground_z]),
@@ -489,10 +425,7 @@ impl SyntheticFlight {
 /// under `dir` (in `dir/<name>`, e.g. `dir/synthClover/yawForward/maxSpeed3p1`). Returns the
 /// flight directory.
 pub fn write_synthetic_flight(dir: &Path, seed: u64) -> Result<PathBuf, blackbird::WriteError> {
-    let flight = generate(&SynthConfig {
-        seed,
-        ..SynthConfig::default()
-    });
+    let flight = generate(&SynthConfig { seed, ..SynthConfig::default() });
     let out = dir.join(&flight.name);
     blackbird::write_flight(&out, &flight.to_blackbird())?;
     Ok(out)
@@ -534,23 +467,11 @@ mod tests {
             assert!(((b - a) / (2.0 * h) - w).abs() < 1e-5, "at {s}");
         }
         // the reference is continuous at every phase boundary
-        for t in [
-            plan.t_takeoff,
-            plan.t_turn,
-            plan.t_loop,
-            plan.t_hover,
-            plan.t_land,
-        ] {
+        for t in [plan.t_takeoff, plan.t_turn, plan.t_loop, plan.t_hover, plan.t_land] {
             let a = plan.reference(t - 1e-7);
             let b = plan.reference(t + 1e-7);
-            assert!(
-                (a.p - b.p).norm() < 1e-5 && (a.v - b.v).norm() < 1e-4,
-                "jump at {t}"
-            );
-            assert!(
-                crate::quadrotor::wrap_pi(a.yaw - b.yaw).abs() < 1e-5,
-                "yaw jump at {t}"
-            );
+            assert!((a.p - b.p).norm() < 1e-5 && (a.v - b.v).norm() < 1e-4, "jump at {t}");
+            assert!(crate::quadrotor::wrap_pi(a.yaw - b.yaw).abs() < 1e-5, "yaw jump at {t}");
         }
     }
 }

@@ -8,9 +8,8 @@ use crate::blackbird;
 use crate::replay::Stream;
 use mavlink::dialects::ardupilotmega::{
     HighresImuUpdatedFlags, MavAutopilot, MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavState,
-    MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA,
-    ESC_STATUS_DATA, HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, SYSTEM_TIME_DATA,
-    SYS_STATUS_DATA,
+    MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, ESC_STATUS_DATA,
+    HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, SYSTEM_TIME_DATA, SYS_STATUS_DATA,
 };
 
 /// Rotor speeds measured at their own instant.
@@ -87,7 +86,8 @@ pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
                 | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                 | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL;
             if s.has_imu {
-                sensors |= MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
+                sensors |= MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_GYRO
+                    | MavSysStatusSensor::MAV_SYS_STATUS_SENSOR_3D_ACCEL;
             }
             MavMessage::SYS_STATUS(SYS_STATUS_DATA {
                 onboard_control_sensors_present: sensors,
@@ -110,7 +110,9 @@ pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
                 onboard_control_sensors_health_extended: MavSysStatusSensorExtended::empty(),
             })
         }
-        Stream::SystemTime => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: s.time_unix_us, time_boot_ms: boot_ms }),
+        Stream::SystemTime => {
+            MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: s.time_unix_us, time_boot_ms: boot_ms })
+        }
         Stream::Attitude => {
             let [roll, pitch, yaw] = blackbird::quat_to_euler(q);
             MavMessage::ATTITUDE(ATTITUDE_DATA {

@@ -115,10 +115,7 @@ impl<R: Read> TlogReader<R> {
         let mut frame = vec![0u8; len];
         frame[..3].copy_from_slice(&head);
         self.input.read_exact(&mut frame[3..])?;
-        Ok(Some(TlogRecord {
-            unix_us: u64::from_be_bytes(ts),
-            frame,
-        }))
+        Ok(Some(TlogRecord { unix_us: u64::from_be_bytes(ts), frame }))
     }
 }
 

@@ -52,7 +52,8 @@ fn positions(g: &Gcs, since: Instant) -> Vec<(Instant, [f32; 3])> {
 
 /// Seconds from `since` until the position stays within `tol` of `target` for good.
 fn settling_time(track: &[(Instant, [f32; 3])], since: Instant, target: [f32; 3], tol: f32) -> Option<f64> {
-    let err = |p: &[f32; 3]| ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2) + (p[2] - target[2]).powi(2)).sqrt();
+    let err =
+        |p: &[f32; 3]| ((p[0] - target[0]).powi(2) + (p[1] - target[1]).powi(2) + (p[2] - target[2]).powi(2)).sqrt();
     let last_out = track.iter().rposition(|(_, p)| err(p) > tol);
     match last_out {
         None => track.first().map(|(t, _)| (*t - since).as_secs_f64()),
@@ -73,19 +74,39 @@ fn gcs_session_in_closed_loop() {
     let mut child = spawn_vehicle(
         &log,
         g.port(),
-        &["--sim", "--noise", "0.5", "--seed", "3", "--summary", summary.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()],
+        &[
+            "--sim",
+            "--noise",
+            "0.5",
+            "--seed",
+            "3",
+            "--summary",
+            summary.to_str().unwrap(),
+            "--tlog",
+            tlog.to_str().unwrap(),
+        ],
     );
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         // Connect: the vehicle's heartbeat, disarmed in HOLD on the ground.
-        assert!(g.wait_for(Duration::from_secs(5), |m| matches!(m, MavMessage::HEARTBEAT(_))).is_some(), "no heartbeat");
+        assert!(
+            g.wait_for(Duration::from_secs(5), |m| matches!(m, MavMessage::HEARTBEAT(_))).is_some(),
+            "no heartbeat"
+        );
         assert_eq!(g.last_heartbeat(), Some((false, HOLD)));
-        assert!(g.wait_for(Duration::from_secs(2), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("connected"))).is_some());
+        assert!(g
+            .wait_for(
+                Duration::from_secs(2),
+                |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("connected"))
+            )
+            .is_some());
 
         // Parameters: the whole list, then one by name in a MAVLink 1 frame.
         g.send(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA { target_system: 1, target_component: 1 }));
         let mut names = std::collections::BTreeSet::new();
         let mut count = 0;
-        while let Some(MavMessage::PARAM_VALUE(v)) = g.wait_for(Duration::from_millis(500), |m| matches!(m, MavMessage::PARAM_VALUE(_))) {
+        while let Some(MavMessage::PARAM_VALUE(v)) =
+            g.wait_for(Duration::from_millis(500), |m| matches!(m, MavMessage::PARAM_VALUE(_)))
+        {
             names.insert(v.param_id.to_str().unwrap().to_owned());
             count = v.param_count as usize;
             if names.len() == count {
@@ -95,14 +116,26 @@ fn gcs_session_in_closed_loop() {
         assert!(count >= 5 && names.len() == count, "{names:?}");
         assert!(names.contains("COM_OF_LOSS_T") && names.contains("NAV_DLL_ACT") && names.contains("SYSID_THISMAV"));
         let mut v1 = Vec::new();
-        let read = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA { param_index: -1, target_system: 1, target_component: 1, param_id: "SYSID_THISMAV".into() });
+        let read = MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+            param_index: -1,
+            target_system: 1,
+            target_component: 1,
+            param_id: "SYSID_THISMAV".into(),
+        });
         mavlink::write_v1_msg(&mut v1, MavHeader { system_id: 255, component_id: 190, sequence: 0 }, &read).unwrap();
         g.send_raw(&v1);
-        let v = g.wait_for(Duration::from_secs(1), |m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str() == Ok("SYSID_THISMAV")));
-        assert!(matches!(v, Some(MavMessage::PARAM_VALUE(p)) if p.param_value.to_bits() == 1), "MAVLink 1 request answered, bytewise INT32");
+        let v = g.wait_for(
+            Duration::from_secs(1),
+            |m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str() == Ok("SYSID_THISMAV")),
+        );
+        assert!(
+            matches!(v, Some(MavMessage::PARAM_VALUE(p)) if p.param_value.to_bits() == 1),
+            "MAVLink 1 request answered, bytewise INT32"
+        );
         // Broken frames: garbage, wrong CRC, truncated; all dropped and counted.
         let mut hb = Vec::new();
-        mavlink::write_v2_msg(&mut hb, MavHeader { system_id: 255, component_id: 190, sequence: 9 }, &gcs_heartbeat()).unwrap();
+        mavlink::write_v2_msg(&mut hb, MavHeader { system_id: 255, component_id: 190, sequence: 9 }, &gcs_heartbeat())
+            .unwrap();
         let mut bad_crc = hb.clone();
         *bad_crc.last_mut().unwrap() ^= 0x55;
         g.send_raw(&bad_crc);
@@ -116,11 +149,17 @@ fn gcs_session_in_closed_loop() {
             param_id: "NAV_DLL_ACT".into(),
             param_type: MavParamType::MAV_PARAM_TYPE_INT32,
         }));
-        let echo = g.wait_for(Duration::from_secs(1), |m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str() == Ok("NAV_DLL_ACT")));
+        let echo = g.wait_for(
+            Duration::from_secs(1),
+            |m| matches!(m, MavMessage::PARAM_VALUE(p) if p.param_id.to_str() == Ok("NAV_DLL_ACT")),
+        );
         assert!(matches!(echo, Some(MavMessage::PARAM_VALUE(p)) if p.param_value.to_bits() == 3));
 
         // Arm; offboard without a stream is refused with a reason.
-        assert_eq!(g.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(
+            g.command(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
         assert_eq!(g.set_mode(6, 0), MavResult::MAV_RESULT_DENIED);
         // The reason follows the ACK.
         g.pump(Duration::from_millis(200));
@@ -157,7 +196,10 @@ fn gcs_session_in_closed_loop() {
         let t_stop = Instant::now();
         // The 0.5 s count from the last setpoint sent, up to one stream period before t_stop.
         let last_sent = *g.stream_sent.last().expect("setpoints were streamed");
-        let hold = g.wait_for(Duration::from_secs(3), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("holding")));
+        let hold = g.wait_for(
+            Duration::from_secs(3),
+            |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("holding")),
+        );
         let dt = last_sent.elapsed().as_secs_f64();
         println!("last setpoint -> hold STATUSTEXT after {dt:.3} s");
         assert!(hold.is_some() && (0.45..1.5).contains(&dt), "{dt}");
@@ -169,15 +211,23 @@ fn gcs_session_in_closed_loop() {
         // Heartbeats stop: after 5 s the data-link failsafe lands (NAV_DLL_ACT = 3).
         g.heartbeats = false;
         let t_silent = Instant::now();
-        let lost = g.wait_for(Duration::from_secs(8), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("Data link lost")));
+        let lost = g.wait_for(
+            Duration::from_secs(8),
+            |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("Data link lost")),
+        );
         let dt = t_silent.elapsed().as_secs_f64();
         println!("heartbeat stop -> data-link failsafe after {dt:.3} s");
         // 5 s from the last heartbeat, which went out up to one 1 Hz period before t_silent.
         assert!(lost.is_some() && (3.9..6.5).contains(&dt), "{dt}");
-        assert!(lost.is_some_and(|m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("landing"))));
+        assert!(lost.is_some_and(
+            |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("landing"))
+        ));
         g.pump(Duration::from_millis(1100));
         assert_eq!(g.last_heartbeat().map(|h| h.1), Some(LAND));
-        let landed = g.wait_for(Duration::from_secs(6), |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("Landed")));
+        let landed = g.wait_for(
+            Duration::from_secs(6),
+            |m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap_or("").contains("Landed")),
+        );
         assert!(landed.is_some(), "did not land: {:?}", positions(&g, t_silent).last());
     }));
     stop_vehicle(&mut child);
@@ -191,13 +241,25 @@ fn gcs_session_in_closed_loop() {
     let sp = &ap["setpoints"];
     println!(
         "setpoints: {} at {:.2} Hz, interval mean {:.2} ms, std {:.2} ms, p95 {:.2} ms, max {:.2} ms",
-        sp["count"], sp["rate_hz"].as_f64().unwrap(), sp["interval_mean_ms"].as_f64().unwrap(),
-        sp["interval_std_ms"].as_f64().unwrap(), sp["interval_p95_ms"].as_f64().unwrap(), sp["interval_max_ms"].as_f64().unwrap()
+        sp["count"],
+        sp["rate_hz"].as_f64().unwrap(),
+        sp["interval_mean_ms"].as_f64().unwrap(),
+        sp["interval_std_ms"].as_f64().unwrap(),
+        sp["interval_p95_ms"].as_f64().unwrap(),
+        sp["interval_max_ms"].as_f64().unwrap()
     );
     assert!(sp["rate_hz"].as_f64().unwrap() > 15.0, "{sp}");
-    assert_eq!(sp["count"].as_u64().unwrap() as usize, g.stream_sent.len(), "every setpoint sent was received (clean link)");
-    let reasons: Vec<&str> = ap["mode_changes"].as_array().unwrap().iter().map(|m| m["reason"].as_str().unwrap()).collect();
-    assert!(reasons.contains(&"offboard_loss") && reasons.contains(&"gcs_loss") && reasons.contains(&"landed"), "{reasons:?}");
+    assert_eq!(
+        sp["count"].as_u64().unwrap() as usize,
+        g.stream_sent.len(),
+        "every setpoint sent was received (clean link)"
+    );
+    let reasons: Vec<&str> =
+        ap["mode_changes"].as_array().unwrap().iter().map(|m| m["reason"].as_str().unwrap()).collect();
+    assert!(
+        reasons.contains(&"offboard_loss") && reasons.contains(&"gcs_loss") && reasons.contains(&"landed"),
+        "{reasons:?}"
+    );
     let results: Vec<(String, String)> = ap["commands"]
         .as_array()
         .unwrap()

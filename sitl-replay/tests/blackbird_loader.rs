@@ -58,13 +58,9 @@ fn real_flights_load_with_the_documented_row_counts() {
     assert_eq!(imu[0].gyro_imu, [-0.300667780533, 0.106427371883, -0.140922065856]);
     // Frames: the specific force rotated IMU -> body -> NED has a mean vertical component of
     // about -9.34 m/s^2 (README). A wrong IMU rotation or quaternion convention breaks this.
-    let mean_az = egg
-        .poses
-        .iter()
-        .zip(imu)
-        .map(|(p, i)| blackbird::quat_rotate(p.q_body_to_ned, i.accel_body())[2])
-        .sum::<f64>()
-        / imu.len() as f64;
+    let mean_az =
+        egg.poses.iter().zip(imu).map(|(p, i)| blackbird::quat_rotate(p.q_body_to_ned, i.accel_body())[2]).sum::<f64>()
+            / imu.len() as f64;
     assert!((mean_az + 9.34).abs() < 0.05, "{mean_az}");
     let mut raw = blackbird::read_poses(&real_flight(EGG).unwrap().join(blackbird::POSES_FILE)).unwrap();
     assert_eq!(blackbird::align_quaternion_signs(&mut raw), 16);
@@ -298,7 +294,10 @@ fn malformed_files_name_the_file_line_and_field() {
             lines.join("\r\n")
         })
     });
-    assert!(e.contains("blackbird_slash_imu.csv:11:") && e.contains("expected 23 fields (ROS-bag imu row), found 22"), "{e}");
+    assert!(
+        e.contains("blackbird_slash_imu.csv:11:") && e.contains("expected 23 fields (ROS-bag imu row), found 22"),
+        "{e}"
+    );
 
     // An empty pose file.
     let e = load_error(|d| fs::write(d.join(blackbird::POSES_FILE), "").unwrap());

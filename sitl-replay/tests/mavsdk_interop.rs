@@ -55,7 +55,8 @@ fn mavsdk_connects_uploads_arms_and_starts_offboard() {
     let mut out = String::new();
     std::io::Read::read_to_string(gcs.stdout.as_mut().unwrap(), &mut out).unwrap();
     println!("MAVSDK: {out} ({:.1} s)", t0.elapsed().as_secs_f64());
-    let r: serde_json::Value = serde_json::from_str(out.lines().last().unwrap_or("{}")).expect("the script prints its results as JSON");
+    let r: serde_json::Value =
+        serde_json::from_str(out.lines().last().unwrap_or("{}")).expect("the script prints its results as JSON");
     assert!(status.success(), "{r}");
     assert_eq!(r["mission_downloaded"], 5);
     assert_eq!(r["armed"], true);

@@ -34,7 +34,13 @@ fn item(seq: u16) -> MISSION_ITEM_INT_DATA {
 }
 
 fn is_mission_reply(m: &MavMessage) -> bool {
-    matches!(m, MavMessage::MISSION_REQUEST_INT(_) | MavMessage::MISSION_ACK(_) | MavMessage::MISSION_COUNT(_) | MavMessage::MISSION_ITEM_INT(_))
+    matches!(
+        m,
+        MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_ACK(_)
+            | MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+    )
 }
 
 /// Uploads `N` items; returns (result, ground-station resends, seconds).
@@ -73,8 +79,19 @@ fn upload(g: &mut Gcs) -> (MavMissionResult, u32, f64) {
 /// Downloads the mission with retries; returns the items by seq.
 fn download(g: &mut Gcs) -> Vec<MISSION_ITEM_INT_DATA> {
     let t0 = Instant::now();
-    let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA { target_system: 1, target_component: 1, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION });
-    let req = |seq| MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA { seq, target_system: 1, target_component: 1, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION });
+    let list = MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+        target_system: 1,
+        target_component: 1,
+        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+    });
+    let req = |seq| {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 1,
+            target_component: 1,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+        })
+    };
     let mut count: Option<u16> = None;
     let mut items: Vec<Option<MISSION_ITEM_INT_DATA>> = Vec::new();
     g.send(&list);
@@ -103,7 +120,13 @@ fn download(g: &mut Gcs) -> Vec<MISSION_ITEM_INT_DATA> {
             Some(_) => match items.iter().position(Option::is_none) {
                 Some(k) => g.send(&req(k as u16)),
                 None => {
-                    g.send(&MavMessage::MISSION_ACK(MISSION_ACK_DATA { target_system: 1, target_component: 1, mavtype: MavMissionResult::MAV_MISSION_ACCEPTED, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION, opaque_id: 0 }));
+                    g.send(&MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+                        target_system: 1,
+                        target_component: 1,
+                        mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+                        mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+                        opaque_id: 0,
+                    }));
                     return items.into_iter().map(Option::unwrap).collect();
                 }
             },
@@ -121,7 +144,19 @@ fn mission_upload_survives_a_lossy_link() {
     let mut child = spawn_vehicle(
         &log,
         g.port(),
-        &["--loop", "--loss", "0.2", "--dup", "0.2", "--reorder", "0.2", "--seed", "11", "--summary", summary.to_str().unwrap()],
+        &[
+            "--loop",
+            "--loss",
+            "0.2",
+            "--dup",
+            "0.2",
+            "--reorder",
+            "0.2",
+            "--seed",
+            "11",
+            "--summary",
+            summary.to_str().unwrap(),
+        ],
     );
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         assert!(g.wait_for(Duration::from_secs(5), |m| matches!(m, MavMessage::HEARTBEAT(_))).is_some());
@@ -143,10 +178,18 @@ fn mission_upload_survives_a_lossy_link() {
     let up = ups.iter().find(|u| u["result"] == "MAV_MISSION_ACCEPTED").expect("an accepted upload");
     println!(
         "vehicle side: {} retries, {} duplicates, {} out of order, {} count resends, {:.2} s; link in: {}",
-        up["retries"], up["duplicates"], up["out_of_order"], up["count_resends"], up["duration_s"].as_f64().unwrap(), s["link"]["incoming"]
+        up["retries"],
+        up["duplicates"],
+        up["out_of_order"],
+        up["count_resends"],
+        up["duration_s"].as_f64().unwrap(),
+        s["link"]["incoming"]
     );
     assert_eq!(up["count"], N);
     assert_eq!(s["autopilot"]["mission"]["items"].as_array().unwrap().len(), N as usize);
     // The faults really happened in both directions.
-    assert!(s["link"]["incoming"]["dropped"].as_u64().unwrap() > 0 && s["link"]["outgoing"]["duplicated"].as_u64().unwrap() > 0);
+    assert!(
+        s["link"]["incoming"]["dropped"].as_u64().unwrap() > 0
+            && s["link"]["outgoing"]["duplicated"].as_u64().unwrap() > 0
+    );
 }

@@ -9,20 +9,13 @@ use sitl_replay::quadrotor::*;
 use std::path::PathBuf;
 
 fn free_space(noise: ProcessNoise, seed: u64) -> SimConfig {
-    SimConfig {
-        noise,
-        seed,
-        ..SimConfig::default()
-    }
+    SimConfig { noise, seed, ..SimConfig::default() }
 }
 
 /// A vehicle hovering at 1 m (NED z = −1) with heading `yaw`, rotors at hover speed.
 fn hovering(cfg: SimConfig, yaw: f64) -> Simulation {
     let h = cfg.params.hover_rpm();
-    Simulation::new(
-        cfg,
-        QuadState::at_rest(Vector3::new(0.0, 0.0, -1.0), yaw, h),
-    )
+    Simulation::new(cfg, QuadState::at_rest(Vector3::new(0.0, 0.0, -1.0), yaw, h))
 }
 
 /// Flies `sim` for `duration` seconds at 100 Hz sampling, returning (t, state) samples.
@@ -57,11 +50,7 @@ fn step_response(samples: &[(f64, f64)], start: f64, target: f64, band: f64) -> 
         overshoot = overshoot.max((y - target) / step);
     }
     let final_error = samples.last().map_or(f64::NAN, |s| s.1 - target);
-    StepResponse {
-        settling_time,
-        overshoot,
-        final_error,
-    }
+    StepResponse { settling_time, overshoot, final_error }
 }
 
 #[test]
@@ -69,26 +58,16 @@ fn hover_holds_without_noise() {
     let mut sim = hovering(free_space(ProcessNoise::none(), 0), 0.4);
     let p0 = sim.state().position;
     let samples = fly(&mut sim, 10.0);
-    let drift = samples
-        .iter()
-        .map(|(_, s)| (s.position - p0).norm())
-        .fold(0.0, f64::max);
+    let drift = samples.iter().map(|(_, s)| (s.position - p0).norm()).fold(0.0, f64::max);
     let tilt = samples
         .iter()
-        .map(|(_, s)| {
-            s.attitude
-                .angle_to(&UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4))
-        })
+        .map(|(_, s)| s.attitude.angle_to(&UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4)))
         .fold(0.0, f64::max);
     let rpm = sim.state().rotor_rpm;
     println!("noise-free hover: max drift {drift:.2e} m over 10 s, max attitude error {tilt:.2e} rad, rpm {rpm:?}");
     assert!(drift < 0.02, "drift {drift} m");
     for r in rpm.iter() {
-        assert!(
-            (r - sim.hover_rpm()).abs() < 1.0,
-            "rotor speed {r} vs hover {}",
-            sim.hover_rpm()
-        );
+        assert!((r - sim.hover_rpm()).abs() < 1.0, "rotor speed {r} vs hover {}", sim.hover_rpm());
     }
 }
 
@@ -97,17 +76,14 @@ fn hover_with_noise_stays_bounded() {
     let mut sim = hovering(free_space(ProcessNoise::moderate(), 7), 0.0);
     let p0 = sim.state().position;
     let samples = fly(&mut sim, 10.0);
-    let errs: Vec<f64> = samples
-        .iter()
-        .map(|(_, s)| (s.position - p0).norm())
-        .collect();
+    let errs: Vec<f64> = samples.iter().map(|(_, s)| (s.position - p0).norm()).collect();
     let max = errs.iter().cloned().fold(0.0, f64::max);
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
-    let tilt = samples
-        .iter()
-        .map(|(_, s)| (s.attitude * Vector3::z()).angle(&Vector3::z()))
-        .fold(0.0, f64::max);
-    println!("noisy hover (moderate noise): max deviation {max:.3} m, rms {rms:.3} m, max tilt {:.2} deg", tilt.to_degrees());
+    let tilt = samples.iter().map(|(_, s)| (s.attitude * Vector3::z()).angle(&Vector3::z())).fold(0.0, f64::max);
+    println!(
+        "noisy hover (moderate noise): max deviation {max:.3} m, rms {rms:.3} m, max tilt {:.2} deg",
+        tilt.to_degrees()
+    );
     assert!(max < 0.15, "max deviation {max} m");
     assert!(rms < 0.06, "rms deviation {rms} m");
     // and the noise does something: a noise-free run stays put to ~1e-6 m
@@ -122,17 +98,11 @@ fn hover_with_noise_stays_bounded() {
     };
     let mut sim = hovering(free_space(strong, 8), 0.0);
     let samples = fly(&mut sim, 10.0);
-    let errs: Vec<f64> = samples
-        .iter()
-        .map(|(_, s)| (s.position - p0).norm())
-        .collect();
+    let errs: Vec<f64> = samples.iter().map(|(_, s)| (s.position - p0).norm()).collect();
     let max = errs.iter().cloned().fold(0.0, f64::max);
     let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
     println!("noisy hover (strong noise): max deviation {max:.3} m, rms {rms:.3} m");
-    assert!(
-        max < 0.3 && rms < 0.15,
-        "strong noise: max {max}, rms {rms}"
-    );
+    assert!(max < 0.3 && rms < 0.15, "strong noise: max {max}, rms {rms}");
 }
 
 #[test]
@@ -144,19 +114,11 @@ fn one_metre_position_steps_settle() {
         target[axis] += 1.0;
         sim.set_setpoint(Setpoint::Position(PositionTarget::hold(target, 0.0)));
         let samples = fly(&mut sim, 8.0);
-        let y: Vec<(f64, f64)> = samples
-            .iter()
-            .map(|(t, s)| (*t, s.position[axis]))
-            .collect();
+        let y: Vec<(f64, f64)> = samples.iter().map(|(t, s)| (*t, s.position[axis])).collect();
         let r = step_response(&y, p0[axis], target[axis], 0.05);
         let cross: f64 = samples
             .iter()
-            .map(|(_, s)| {
-                (0..3)
-                    .filter(|&k| k != axis)
-                    .map(|k| (s.position[k] - target[k]).abs())
-                    .fold(0.0, f64::max)
-            })
+            .map(|(_, s)| (0..3).filter(|&k| k != axis).map(|k| (s.position[k] - target[k]).abs()).fold(0.0, f64::max))
             .fold(0.0, f64::max);
         println!(
             "1 m step {name}: settles within 5 cm at {:.2} s, overshoot {:.1} %, final error {:.1e} m, cross-axis max {:.1e} m",
@@ -165,17 +127,9 @@ fn one_metre_position_steps_settle() {
             r.final_error,
             cross
         );
-        assert!(
-            r.settling_time < 4.0,
-            "{name}: settling time {}",
-            r.settling_time
-        );
+        assert!(r.settling_time < 4.0, "{name}: settling time {}", r.settling_time);
         assert!(r.overshoot < 0.2, "{name}: overshoot {}", r.overshoot);
-        assert!(
-            r.final_error.abs() < 0.01,
-            "{name}: final error {}",
-            r.final_error
-        );
+        assert!(r.final_error.abs() < 0.01, "{name}: final error {}", r.final_error);
         assert!(cross < 0.05, "{name}: cross-axis error {cross}");
     }
 }
@@ -203,15 +157,9 @@ fn yaw_step_settles() {
     let target = 90f64.to_radians();
     sim.set_setpoint(Setpoint::Position(PositionTarget::hold(p0, target)));
     let samples = fly(&mut sim, 6.0);
-    let y: Vec<(f64, f64)> = samples
-        .iter()
-        .map(|(t, s)| (*t, yaw_of(&s.attitude)))
-        .collect();
+    let y: Vec<(f64, f64)> = samples.iter().map(|(t, s)| (*t, yaw_of(&s.attitude))).collect();
     let r = step_response(&y, 0.0, target, 2f64.to_radians());
-    let drift = samples
-        .iter()
-        .map(|(_, s)| (s.position - p0).norm())
-        .fold(0.0, f64::max);
+    let drift = samples.iter().map(|(_, s)| (s.position - p0).norm()).fold(0.0, f64::max);
     println!(
         "90 deg yaw step: within 2 deg after {:.2} s, overshoot {:.1} %, final error {:.2e} deg, position drift {drift:.1e} m",
         r.settling_time,
@@ -228,15 +176,10 @@ fn yaw_step_across_pi_takes_the_short_way() {
     // from +170° to −170°: a 20° turn through ±180°, not 340° the long way round
     let mut sim = hovering(free_space(ProcessNoise::none(), 0), 170f64.to_radians());
     let p0 = sim.state().position;
-    sim.set_setpoint(Setpoint::Position(PositionTarget::hold(
-        p0,
-        (-170f64).to_radians(),
-    )));
+    sim.set_setpoint(Setpoint::Position(PositionTarget::hold(p0, (-170f64).to_radians())));
     let samples = fly(&mut sim, 3.0);
-    let max_dev = samples
-        .iter()
-        .map(|(_, s)| wrap_pi(yaw_of(&s.attitude) - std::f64::consts::PI).abs())
-        .fold(0.0, f64::max);
+    let max_dev =
+        samples.iter().map(|(_, s)| wrap_pi(yaw_of(&s.attitude) - std::f64::consts::PI).abs()).fold(0.0, f64::max);
     let end = wrap_pi(yaw_of(&sim.state().attitude) + 170f64.to_radians()).abs();
     println!(
         "yaw 170 -> -170 deg: largest distance from 180 deg {:.1} deg, final error {:.2} deg",
@@ -253,18 +196,11 @@ fn attitude_target_is_tracked() {
     let q_sp = UnitQuaternion::from_euler_angles(10f64.to_radians(), -5f64.to_radians(), 0.3);
     let tilt = (q_sp * Vector3::z()).angle(&Vector3::z());
     // thrust that keeps the height while tilted
-    sim.set_setpoint(Setpoint::Attitude(AttitudeTarget::with_thrust_newtons(
-        q_sp,
-        p.weight() / tilt.cos(),
-        &p,
-    )));
+    sim.set_setpoint(Setpoint::Attitude(AttitudeTarget::with_thrust_newtons(q_sp, p.weight() / tilt.cos(), &p)));
     let samples = fly(&mut sim, 2.0);
     let err = samples.last().unwrap().1.attitude.angle_to(&q_sp);
     let vz = sim.state().velocity.z;
-    println!(
-        "attitude target 10/-5/17 deg: error after 2 s {:.3} deg, vertical speed {vz:.3} m/s",
-        err.to_degrees()
-    );
+    println!("attitude target 10/-5/17 deg: error after 2 s {:.3} deg, vertical speed {vz:.3} m/s", err.to_degrees());
     assert!(err < 0.5f64.to_radians(), "attitude error {err}");
     assert!(vz.abs() < 0.1, "vertical speed {vz}");
 }
@@ -272,12 +208,7 @@ fn attitude_target_is_tracked() {
 #[test]
 fn takes_off_from_the_ground_and_lands() {
     let ground = -0.88; // the clover flight's take-off height (NED z)
-    let cfg = SimConfig {
-        ground_z: Some(ground),
-        noise: ProcessNoise::moderate(),
-        seed: 11,
-        ..SimConfig::default()
-    };
+    let cfg = SimConfig { ground_z: Some(ground), noise: ProcessNoise::moderate(), seed: 11, ..SimConfig::default() };
     let mut sim = Simulation::from_log_state(
         cfg,
         Vector3::new(-3.53, 0.066, ground),
@@ -309,11 +240,7 @@ fn takes_off_from_the_ground_and_lands() {
     sim.set_setpoint(Setpoint::motors_off());
     fly(&mut sim, 1.0);
     let s = sim.state();
-    println!(
-        "landed at {:?}, {:.3} m from the take-off point",
-        s.position,
-        (s.position - p0).norm()
-    );
+    println!("landed at {:?}, {:.3} m from the take-off point", s.position, (s.position - p0).norm());
     assert!((s.position.z - ground).abs() < 1e-12 && (s.position - p0).norm() < 0.15);
     assert!(s.rotor_rpm.max() < 1.0, "rotors stopped");
 }
@@ -360,31 +287,19 @@ fn rotor_deltas_give_the_readme_torque_signs() {
         let dw = dynm.angular_acceleration(&x, &DynamicsInput::rotors(rpm));
         assert!(dw[axis] > 0.0, "axis {axis}: {dw:?}");
         for k in (0..3).filter(|&k| k != axis) {
-            assert!(
-                dw[k].abs() < 1e-9 * dw[axis].abs().max(1.0),
-                "axis {axis} couples into {k}: {dw:?}"
-            );
+            assert!(dw[k].abs() < 1e-9 * dw[axis].abs().max(1.0), "axis {axis} couples into {k}: {dw:?}");
         }
         // analytic roll/pitch value: 2 rotors up, 2 down by d, arm 0.09
         if axis < 2 {
             let j = p.inertia[(axis, axis)];
             let dt = p.thrust_coeff * ((h + d).powi(2) - (h - d).powi(2));
             let expect = 2.0 * dt * 0.09 / j;
-            assert!(
-                (dw[axis] - expect).abs() < 1e-9 * expect,
-                "{} vs {expect}",
-                dw[axis]
-            );
+            assert!((dw[axis] - expect).abs() < 1e-9 * expect, "{} vs {expect}", dw[axis]);
         }
     }
     // and a positive roll torque tips the right side down (body y rotates towards world +z)
     let mut sim = hovering(free_space(ProcessNoise::none(), 0), 0.0);
-    sim.set_setpoint(Setpoint::RotorSpeeds(Vector4::new(
-        h + d,
-        h - d,
-        h - d,
-        h + d,
-    )));
+    sim.set_setpoint(Setpoint::RotorSpeeds(Vector4::new(h + d, h - d, h - d, h + d)));
     sim.step(0.2);
     let y_world = sim.state().attitude * Vector3::y();
     assert!(y_world.z > 0.01, "right wing down: {y_world:?}");
@@ -424,9 +339,7 @@ fn torque_about_body_x_gives_roll_acceleration_tau_over_j() {
         torque_ext: Vector3::new(tau, 0.0, 0.0),
     };
     let dw = dynm.angular_acceleration(&x, &u);
-    assert!(
-        (dw.x - tau / p.inertia[(0, 0)]).abs() < 1e-12 && dw.y.abs() < 1e-15 && dw.z.abs() < 1e-15
-    );
+    assert!((dw.x - tau / p.inertia[(0, 0)]).abs() < 1e-12 && dw.y.abs() < 1e-15 && dw.z.abs() < 1e-15);
     // integrated: ω(t) = τ t / J, angle = τ t² / (2 J)
     let t = 0.5;
     for _ in 0..500 {
@@ -441,33 +354,21 @@ fn torque_about_body_x_gives_roll_acceleration_tau_over_j() {
         tau * t / jx,
         roll
     );
-    assert!(
-        (roll - tau * t * t / (2.0 * jx)).abs() < 1e-9 && pitch.abs() < 1e-12 && yaw.abs() < 1e-12
-    );
+    assert!((roll - tau * t * t / (2.0 * jx)).abs() < 1e-9 && pitch.abs() < 1e-12 && yaw.abs() < 1e-12);
 }
 
 #[test]
 fn same_seed_same_flight_other_seed_other_flight() {
     let run = |seed: u64| {
         let mut sim = hovering(free_space(ProcessNoise::moderate(), seed), 0.0);
-        sim.set_setpoint(Setpoint::Position(PositionTarget::hold(
-            Vector3::new(1.0, -0.5, -1.5),
-            0.5,
-        )));
-        fly(&mut sim, 3.0)
-            .into_iter()
-            .map(|(_, s)| s)
-            .collect::<Vec<_>>()
+        sim.set_setpoint(Setpoint::Position(PositionTarget::hold(Vector3::new(1.0, -0.5, -1.5), 0.5)));
+        fly(&mut sim, 3.0).into_iter().map(|(_, s)| s).collect::<Vec<_>>()
     };
     let a = run(42);
     let b = run(42);
     let c = run(43);
     assert_eq!(a, b, "same seed must reproduce the run exactly");
-    let diff = a
-        .iter()
-        .zip(&c)
-        .map(|(x, y)| (x.position - y.position).norm())
-        .fold(0.0, f64::max);
+    let diff = a.iter().zip(&c).map(|(x, y)| (x.position - y.position).norm()).fold(0.0, f64::max);
     println!("seed 42 vs 43: largest position difference {diff:.3e} m");
     assert!(diff > 1e-4);
     // slicing time differently gives the same trajectory (integer step clock)
@@ -519,9 +420,7 @@ fn velocity_and_acceleration_feed_forward_track_a_circle() {
             worst = worst.max((sim.state().position - reference(sim.time()).0).norm());
         }
     }
-    println!(
-        "circle r=2 m at 2 m/s with feed-forward: worst tracking error after 3 s {worst:.3} m"
-    );
+    println!("circle r=2 m at 2 m/s with feed-forward: worst tracking error after 3 s {worst:.3} m");
     assert!(worst < 0.1, "tracking error {worst}");
 }
 
@@ -532,12 +431,7 @@ fn velocity_and_acceleration_feed_forward_track_a_circle() {
 fn fixtures() -> PathBuf {
     std::env::var_os("LAPLASS_BLACKBIRD")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/../../shared/blackbird"
-            ))
-        })
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -571,10 +465,7 @@ fn hover_rpm_matches_the_real_clover_flight() {
     let dir = fixtures().join("clover/yawForward/maxSpeed5p0");
     let rpm_path = dir.join(blackbird::RPM_FILE);
     if !rpm_path.is_file() {
-        println!(
-            "SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)",
-            rpm_path.display()
-        );
+        println!("SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)", rpm_path.display());
         return;
     }
     // simulated hover rpm, measured
@@ -590,13 +481,8 @@ fn hover_rpm_matches_the_real_clover_flight() {
 
     let flight = blackbird::load_flight(&dir).expect("clover flight loads");
     let rows = flight.rpm.as_deref().expect("clover has rpm");
-    let in_flight: Vec<&blackbird::RotorRpm> = rows
-        .iter()
-        .filter(|r| r.rpm.iter().all(|&x| x > 1000.0))
-        .collect();
-    let equiv = |r: &blackbird::RotorRpm| {
-        (r.rpm.iter().map(|&x| (x as f64).powi(2)).sum::<f64>() / 4.0).sqrt()
-    };
+    let in_flight: Vec<&blackbird::RotorRpm> = rows.iter().filter(|r| r.rpm.iter().all(|&x| x > 1000.0)).collect();
+    let equiv = |r: &blackbird::RotorRpm| (r.rpm.iter().map(|&x| (x as f64).powi(2)).sum::<f64>() / 4.0).sqrt();
     let raw = median(in_flight.iter().map(|r| equiv(r)).collect());
 
     // (b) load-normalised over the pose overlap
@@ -613,9 +499,7 @@ fn hover_rpm_matches_the_real_clover_flight() {
         }
         let dt = (poses[i + n].t_us - poses[i - n].t_us) as f64 * 0.5e-6;
         let acc = Vector3::from_fn(|k, _| {
-            (poses[i + n].position_ned[k] - 2.0 * poses[i].position_ned[k]
-                + poses[i - n].position_ned[k])
-                / (dt * dt)
+            (poses[i + n].position_ned[k] - 2.0 * poses[i].position_ned[k] + poses[i - n].position_ned[k]) / (dt * dt)
         });
         let load = (acc - Vector3::new(0.0, 0.0, g)).norm();
         normalised.push(equiv(r) * (g / load).sqrt());
@@ -632,20 +516,10 @@ fn hover_rpm_matches_the_real_clover_flight() {
         normalised.len(),
         100.0 * e_norm
     );
-    assert!(
-        normalised.len() > 10_000,
-        "pose/rpm overlap too small: {}",
-        normalised.len()
-    );
-    assert!(
-        (sim_hover - formula).abs() / formula < 0.01,
-        "simulated hover off the analytic value"
-    );
+    assert!(normalised.len() > 10_000, "pose/rpm overlap too small: {}", normalised.len());
+    assert!((sim_hover - formula).abs() / formula < 0.01, "simulated hover off the analytic value");
     assert!(e_raw.abs() < 0.10, "raw in-flight median off by {e_raw}");
-    assert!(
-        e_norm.abs() < 0.05,
-        "load-normalised median off by {e_norm}"
-    );
+    assert!(e_norm.abs() < 0.05, "load-normalised median off by {e_norm}");
 }
 
 /// Starting from a logged in-flight state (5 m/s, tilted) the simulator takes over and brings
@@ -654,10 +528,7 @@ fn hover_rpm_matches_the_real_clover_flight() {
 fn starts_from_a_logged_in_flight_state() {
     let dir = fixtures().join("clover/yawForward/maxSpeed5p0");
     if !dir.join(blackbird::POSES_FILE).is_file() {
-        println!(
-            "SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)",
-            dir.display()
-        );
+        println!("SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)", dir.display());
         return;
     }
     let flight = blackbird::load_flight(&dir).expect("clover flight loads");
@@ -676,10 +547,7 @@ fn starts_from_a_logged_in_flight_state() {
     let q = pose.q_body_to_ned;
     let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
     let v = Vector3::from(*v);
-    let cfg = SimConfig {
-        ground_z: Some(-0.88),
-        ..SimConfig::default()
-    };
+    let cfg = SimConfig { ground_z: Some(-0.88), ..SimConfig::default() };
     let mut sim = Simulation::from_log_state(cfg, p, q, v);
     assert!(!sim.on_ground());
     fly(&mut sim, 8.0);
@@ -702,10 +570,7 @@ use sitl_replay::synth::{self, SynthConfig};
 
 #[test]
 fn synthetic_flight_is_blackbird_like() {
-    let cfg = SynthConfig {
-        seed: 1,
-        ..SynthConfig::default()
-    };
+    let cfg = SynthConfig { seed: 1, ..SynthConfig::default() };
     let f = synth::generate(&cfg);
     let dur = (f.poses.last().unwrap().t_us - f.poses[0].t_us) as f64 * 1e-6;
     let rpm_span = (f.rotor_rpm.last().unwrap().t_us - f.rotor_rpm[0].t_us) as f64 * 1e-6;
@@ -714,20 +579,10 @@ fn synthetic_flight_is_blackbird_like() {
     // flown speeds from the poses (central differences)
     let bb = f.to_blackbird();
     let vel = bb.velocities_ned();
-    let vmax = vel
-        .iter()
-        .map(|v| Vector3::from(*v).xy().norm())
-        .fold(0.0, f64::max);
-    let extent = f
-        .poses
-        .iter()
-        .map(|p| (p.position[0] - f.home[0]).hypot(p.position[1] - f.home[1]))
-        .fold(0.0, f64::max);
-    let z_min = f
-        .poses
-        .iter()
-        .map(|p| p.position[2])
-        .fold(f64::INFINITY, f64::min);
+    let vmax = vel.iter().map(|v| Vector3::from(*v).xy().norm()).fold(0.0, f64::max);
+    let extent =
+        f.poses.iter().map(|p| (p.position[0] - f.home[0]).hypot(p.position[1] - f.home[1])).fold(0.0, f64::max);
+    let z_min = f.poses.iter().map(|p| p.position[2]).fold(f64::INFINITY, f64::min);
     println!(
         "synthetic flight {}: {dur:.1} s, {} poses, {} rpm rows ({rpm_rate:.1} Hz), {} IMU rows ({imu_rate:.1} Hz), \
          max speed flown {vmax:.2} m/s (reference {:.2}), extent {extent:.2} m, top {:.2} m above ground",
@@ -748,10 +603,7 @@ fn synthetic_flight_is_blackbird_like() {
     let last = f.poses.last().unwrap().position;
     assert_eq!(first[2], f.ground_z);
     assert_eq!(last[2], f.ground_z, "landed");
-    assert!(
-        (last[0] - first[0]).hypot(last[1] - first[1]) < 0.3,
-        "lands near home"
-    );
+    assert!((last[0] - first[0]).hypot(last[1] - first[1]) < 0.3, "lands near home");
     assert_eq!(f.rotor_rpm[0].rpm, [0.0; 4]);
     assert_eq!(f.rotor_rpm.last().unwrap().rpm, [0.0; 4]);
     // in-flight rotor speeds near hover, as in the real data
@@ -763,10 +615,7 @@ fn synthetic_flight_is_blackbird_like() {
         .collect();
     let med = median(in_flight.clone());
     let hover = QuadrotorParams::blackbird().hover_rpm();
-    println!(
-        "synthetic in-flight median rpm {med:.0} ({:+.1} % vs hover {hover:.0})",
-        100.0 * (med / hover - 1.0)
-    );
+    println!("synthetic in-flight median rpm {med:.0} ({:+.1} % vs hover {hover:.0})", 100.0 * (med / hover - 1.0));
     assert!(in_flight.len() > 8000 && (med / hover - 1.0).abs() < 0.1);
 
     // The IMU agrees with the poses (the README's own consistency checks, on synthetic data):
@@ -799,23 +648,13 @@ fn synthetic_flight_is_blackbird_like() {
 
 #[test]
 fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files() {
-    let a = synth::generate(&SynthConfig {
-        seed: 9,
-        ..SynthConfig::default()
-    });
-    let b = synth::generate(&SynthConfig {
-        seed: 9,
-        ..SynthConfig::default()
-    });
-    let c = synth::generate(&SynthConfig {
-        seed: 10,
-        ..SynthConfig::default()
-    });
+    let a = synth::generate(&SynthConfig { seed: 9, ..SynthConfig::default() });
+    let b = synth::generate(&SynthConfig { seed: 9, ..SynthConfig::default() });
+    let c = synth::generate(&SynthConfig { seed: 10, ..SynthConfig::default() });
     assert_eq!(a, b);
     assert_ne!(a.poses, c.poses);
 
-    let root =
-        PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("synth-{}", std::process::id()));
+    let root = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("synth-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let dir = synth::write_synthetic_flight(&root, 9).expect("writes");
     assert!(dir.ends_with(&a.name), "{} vs {}", dir.display(), a.name);
@@ -828,9 +667,7 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
         .zip(&a.poses)
         .map(|(x, y)| {
             assert_eq!(x.t_us, y.t_us);
-            (Vector3::from(x.position_ned) - Vector3::from(y.position))
-                .abs()
-                .max()
+            (Vector3::from(x.position_ned) - Vector3::from(y.position)).abs().max()
         })
         .fold(0.0, f64::max);
     let rpm = back.rpm.as_deref().unwrap();
@@ -838,11 +675,7 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
     let worst_rpm = rpm
         .iter()
         .zip(&a.rotor_rpm)
-        .map(|(x, y)| {
-            (0..4)
-                .map(|k| (x.rpm[k] as f64 - y.rpm[k]).abs())
-                .fold(0.0, f64::max)
-        })
+        .map(|(x, y)| (0..4).map(|k| (x.rpm[k] as f64 - y.rpm[k]).abs()).fold(0.0, f64::max))
         .fold(0.0, f64::max);
     let imu = back.imu.as_deref().unwrap();
     assert_eq!(imu.len(), a.imu.len());
@@ -851,16 +684,15 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
         .zip(&a.imu)
         .map(|(x, y)| {
             (0..3)
-                .map(|k| {
-                    (x.accel_imu[k] - y.accel[k])
-                        .abs()
-                        .max((x.gyro_imu[k] - y.gyro[k]).abs())
-                })
+                .map(|k| (x.accel_imu[k] - y.accel[k]).abs().max((x.gyro_imu[k] - y.gyro[k]).abs()))
                 .fold(0.0, f64::max)
         })
         .fold(0.0, f64::max);
     assert_eq!(back.offset, Some([a.home[0], a.home[1], a.ground_z]));
-    println!("synthetic round trip via {}: worst position {worst_p:.1e} m, rpm {worst_rpm:.1e}, imu {worst_imu:.1e}", dir.display());
+    println!(
+        "synthetic round trip via {}: worst position {worst_p:.1e} m, rpm {worst_rpm:.1e}, imu {worst_imu:.1e}",
+        dir.display()
+    );
     assert!(worst_p <= 5.1e-7 && worst_rpm < 1e-2 && worst_imu < 1e-9);
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -44,7 +44,12 @@ fn decode(data: &[u8]) -> Vec<(MavHeader, MavMessage)> {
 
 /// Receives until the child exits (then drains briefly), failing after `limit`.
 /// `on_first` is called with the sender's address on the first datagram.
-fn collect(sock: &UdpSocket, child: &mut Child, limit: Duration, mut on_first: impl FnMut(SocketAddr)) -> (Vec<Rx>, ExitStatus) {
+fn collect(
+    sock: &UdpSocket,
+    child: &mut Child,
+    limit: Duration,
+    mut on_first: impl FnMut(SocketAddr),
+) -> (Vec<Rx>, ExitStatus) {
     let start = Instant::now();
     let mut got = Vec::new();
     let mut buf = [0u8; 2048];
@@ -116,7 +121,10 @@ fn check_rates(types: &BTreeMap<&'static str, Vec<&Rx>>, expect: &[(&str, f64)],
         if v.len() >= 10 {
             let wall = v.last().unwrap().at.duration_since(v[0].at).as_secs_f64();
             let rate = (n - 1.0) / wall / speed;
-            assert!(rate > 0.6 * hz && rate < 1.6 * hz, "{name}: {rate:.1} Hz in log time (wall rate / speed), expected {hz}");
+            assert!(
+                rate > 0.6 * hz && rate < 1.6 * hz,
+                "{name}: {rate:.1} Hz in log time (wall rate / speed), expected {hz}"
+            );
         }
     }
 }
@@ -186,10 +194,15 @@ fn replays_clover_with_the_logged_values_and_rates() {
             MavMessage::LOCAL_POSITION_NED(m) => {
                 // time_boot_ms has 1 ms resolution = 10 ms of log at 10x: match any pose in it.
                 let lo = m.time_boot_ms as u64 * 1000;
-                let hit = pose_by_boot.range(lo..lo + 1000).any(|(_, &i)| {
-                    [m.x, m.y, m.z] == flight.poses[i].position_ned.map(|c| c as f32)
-                });
-                assert!(hit, "LOCAL_POSITION_NED {:?} at boot {} ms is not a logged position", (m.x, m.y, m.z), m.time_boot_ms);
+                let hit = pose_by_boot
+                    .range(lo..lo + 1000)
+                    .any(|(_, &i)| [m.x, m.y, m.z] == flight.poses[i].position_ned.map(|c| c as f32));
+                assert!(
+                    hit,
+                    "LOCAL_POSITION_NED {:?} at boot {} ms is not a logged position",
+                    (m.x, m.y, m.z),
+                    m.time_boot_ms
+                );
                 checked.1 += 1;
             }
             MavMessage::ESC_STATUS(m) => {
@@ -269,8 +282,15 @@ fn loops_until_stopped_and_records_what_it_receives() {
         &dir,
         port,
         &[
-            "--speed", "10", "--loop", "--start-at", &start_at.to_string(),
-            "--tlog", tlog.to_str().unwrap(), "--summary", summary.to_str().unwrap(),
+            "--speed",
+            "10",
+            "--loop",
+            "--start-at",
+            &start_at.to_string(),
+            "--tlog",
+            tlog.to_str().unwrap(),
+            "--summary",
+            summary.to_str().unwrap(),
         ],
     );
     let pid = child.id();
@@ -355,9 +375,26 @@ fn link_faults_drop_duplicate_and_corrupt_as_configured() {
         &dir,
         port,
         &[
-            "--speed", "20", "--duration", "10", "--loss", "0.3", "--dup", "0.1", "--corrupt", "0.1",
-            "--reorder", "0.1", "--delay-ms", "5", "--seed", "42", "--fault-direction", "out",
-            "--summary", summary.to_str().unwrap(),
+            "--speed",
+            "20",
+            "--duration",
+            "10",
+            "--loss",
+            "0.3",
+            "--dup",
+            "0.1",
+            "--corrupt",
+            "0.1",
+            "--reorder",
+            "0.1",
+            "--delay-ms",
+            "5",
+            "--seed",
+            "42",
+            "--fault-direction",
+            "out",
+            "--summary",
+            summary.to_str().unwrap(),
         ],
     );
     let (rx, status) = collect(&sock, &mut child, Duration::from_secs(20), |_| {});
@@ -403,5 +440,10 @@ fn bad_arguments_fail_with_advice() {
     let out = Command::new(env!("CARGO_BIN_EXE_sitl-replay")).args(["info", dir.to_str().unwrap()]).output().unwrap();
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("synthetic/yawForward/maxSpeed0p25") && text.contains("2000 rows") && text.contains("imu     none"), "{text}");
+    assert!(
+        text.contains("synthetic/yawForward/maxSpeed0p25")
+            && text.contains("2000 rows")
+            && text.contains("imu     none"),
+        "{text}"
+    );
 }

@@ -23,7 +23,18 @@ fn synth_then_sim_with_a_mission() {
     let summary = tmp.path().join("s.json");
     // Port 9 (discard): nobody answers; the run ends after --duration.
     let st = Command::new(bin)
-        .args(["--log", &dir, "--connect", "udpout:127.0.0.1:9", "--sim", "--duration", "2", "--speed", "4", "--mission"])
+        .args([
+            "--log",
+            &dir,
+            "--connect",
+            "udpout:127.0.0.1:9",
+            "--sim",
+            "--duration",
+            "2",
+            "--speed",
+            "4",
+            "--mission",
+        ])
         .arg(&mission)
         .arg("--summary")
         .arg(&summary)

@@ -100,38 +100,39 @@ pub fn latent(
     m.planner.mc_samples = mc_samples.max(1);
     let mut planner = MissionPlanner::new(&m)?;
     let mut out = Vec::new();
-    let run = |planner: &MissionPlanner<'_>, i: usize, encoding: ConstraintEncoding| -> Result<LatentTrial, RiskError> {
-        let trial_seed = sample_seed(seed, i as u64);
-        let (outcome, details) = planner.plan_with_details(trial_seed)?;
-        let last = outcome.plan();
-        let mc = last.filter(|_| mc_samples > 0).map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
-        let t = &outcome.timings;
-        let lt = details.as_ref().map(|d| d.timings).unwrap_or_default();
-        let gap = details
-            .as_ref()
-            .and_then(|d| crate::plan::LatentReport::new(planner, d, &outcome))
-            .and_then(|r| r.position_gap.last().copied());
-        Ok(LatentTrial {
-            trial: i,
-            constraint_encoding: encoding,
-            status: outcome.status,
-            reason: outcome.reason.clone(),
-            iterations: outcome.iterations.len(),
-            risk: last.map(|it| it.risk.total),
-            mc_risk: mc.map(|r| r.rate),
-            mc_std_error: mc.map(|r| r.std_error()),
-            plan_ms: ms(t.total),
-            encode_ms: ms(lt.encode),
-            qp_ms: ms(lt.qp),
-            linearise_ms: ms(lt.linearise),
-            rollout_ms: ms(lt.rollout),
-            qp_solves: outcome.qp_solves(),
-            sample_ms: ms(t.sample),
-            fit_ms: ms(t.fit),
-            risk_ms: ms(t.risk),
-            final_position_gap: gap,
-        })
-    };
+    let run =
+        |planner: &MissionPlanner<'_>, i: usize, encoding: ConstraintEncoding| -> Result<LatentTrial, RiskError> {
+            let trial_seed = sample_seed(seed, i as u64);
+            let (outcome, details) = planner.plan_with_details(trial_seed)?;
+            let last = outcome.plan();
+            let mc = last.filter(|_| mc_samples > 0).map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));
+            let t = &outcome.timings;
+            let lt = details.as_ref().map(|d| d.timings).unwrap_or_default();
+            let gap = details
+                .as_ref()
+                .and_then(|d| crate::plan::LatentReport::new(planner, d, &outcome))
+                .and_then(|r| r.position_gap.last().copied());
+            Ok(LatentTrial {
+                trial: i,
+                constraint_encoding: encoding,
+                status: outcome.status,
+                reason: outcome.reason.clone(),
+                iterations: outcome.iterations.len(),
+                risk: last.map(|it| it.risk.total),
+                mc_risk: mc.map(|r| r.rate),
+                mc_std_error: mc.map(|r| r.std_error()),
+                plan_ms: ms(t.total),
+                encode_ms: ms(lt.encode),
+                qp_ms: ms(lt.qp),
+                linearise_ms: ms(lt.linearise),
+                rollout_ms: ms(lt.rollout),
+                qp_solves: outcome.qp_solves(),
+                sample_ms: ms(t.sample),
+                fit_ms: ms(t.fit),
+                risk_ms: ms(t.risk),
+                final_position_gap: gap,
+            })
+        };
     let total = trials * encodings.len();
     for i in 0..trials {
         for &e in encodings {
@@ -157,7 +158,10 @@ fn summarise(encoding: ConstraintEncoding, delta: f64, all: &[LatentTrial]) -> L
     let trials: Vec<&LatentTrial> = all.iter().filter(|t| t.constraint_encoding == encoding).collect();
     let safe: Vec<&&LatentTrial> = trials.iter().filter(|t| t.status == PlanStatus::Safe).collect();
     let share = |n: usize, d: usize| if d == 0 { 0.0 } else { n as f64 / d as f64 };
-    let mc_ok = safe.iter().filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se)).count();
+    let mc_ok = safe
+        .iter()
+        .filter(|t| matches!((t.mc_risk, t.mc_std_error), (Some(r), Some(se)) if r <= delta + 3.0 * se))
+        .count();
     let over_all = |f: &dyn Fn(&LatentTrial) -> f64| Spread::of(trials.iter().map(|t| f(t)).collect());
     let over_safe = |f: &dyn Fn(&LatentTrial) -> Option<f64>| Spread::of(safe.iter().filter_map(|t| f(t)).collect());
     LatentSummary {

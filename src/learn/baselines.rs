@@ -29,9 +29,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::dataset::{
-    attitude_error_rad, Dataset, Normalization, Segment, Split, StateLayout, CONTROL_DIM,
-};
+use super::dataset::{attitude_error_rad, Dataset, Normalization, Segment, Split, StateLayout, CONTROL_DIM};
 
 /// The horizons `laplass eval-model` reports, in steps of the dataset's grid.
 pub const HORIZONS: [usize; 3] = [1, 10, 50];
@@ -48,10 +46,7 @@ pub trait Predictor {
     /// [`Predictor::rollout`] of many starts at once; models that batch (the networks)
     /// override it.
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
-        starts
-            .iter()
-            .map(|s| self.rollout(s.prev, s.x0, s.controls))
-            .collect()
+        starts.iter().map(|s| self.rollout(s.prev, s.x0, s.controls)).collect()
     }
 }
 
@@ -66,7 +61,9 @@ pub struct RolloutStart<'a> {
 /// Why a baseline could not be fitted or evaluated.
 #[derive(Debug, thiserror::Error)]
 pub enum BaselineError {
-    #[error("the train split has {pairs} transitions for a {params}-parameter-per-channel ARX fit; load a longer flight")]
+    #[error(
+        "the train split has {pairs} transitions for a {params}-parameter-per-channel ARX fit; load a longer flight"
+    )]
     TooFewPairs { pairs: usize, params: usize },
     #[error("the ARX normal equations are not positive definite even with the ridge term; the train data are degenerate (check for constant or non-finite channels)")]
     Singular,
@@ -111,12 +108,7 @@ impl Arx {
             let z: Vec<(Vec<f64>, Vec<f64>)> = seg
                 .samples
                 .iter()
-                .map(|s| {
-                    (
-                        norm.normalize_state(&layout.state(s)),
-                        norm.normalize_control(&s.control()),
-                    )
-                })
+                .map(|s| (norm.normalize_state(&layout.state(s)), norm.normalize_control(&s.control())))
                 .collect();
             z
         };
@@ -307,33 +299,21 @@ pub fn evaluate(
         }
         let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| layout.state(s)).collect();
         let us: Vec<[f64; 4]> = seg.samples.iter().map(|s| s.control()).collect();
-        let args: Vec<RolloutStart> = (1..n - kmax)
-            .map(|t| RolloutStart {
-                prev: &xs[t - 1],
-                x0: &xs[t],
-                controls: &us[t..t + kmax],
-            })
-            .collect();
+        let args: Vec<RolloutStart> =
+            (1..n - kmax).map(|t| RolloutStart { prev: &xs[t - 1], x0: &xs[t], controls: &us[t..t + kmax] }).collect();
         for (t, pred) in (1..n - kmax).zip(model.rollout_batch(&args)) {
             for (h, &k) in horizons.iter().enumerate() {
                 let (p, truth) = (&pred[k - 1], &xs[t + k]);
                 let (pp, pt) = (layout.position(p), layout.position(truth));
-                let e =
-                    ((pp[0] - pt[0]).powi(2) + (pp[1] - pt[1]).powi(2) + (pp[2] - pt[2]).powi(2))
-                        .sqrt();
+                let e = ((pp[0] - pt[0]).powi(2) + (pp[1] - pt[1]).powi(2) + (pp[2] - pt[2]).powi(2)).sqrt();
                 pos[h].push(e);
-                att[h].push(
-                    attitude_error_rad(layout.attitude(p), layout.attitude(truth)).to_degrees(),
-                );
+                att[h].push(attitude_error_rad(layout.attitude(p), layout.attitude(truth)).to_degrees());
             }
             starts += 1;
         }
     }
     if starts == 0 {
-        return Err(BaselineError::NoStarts {
-            split,
-            horizon: kmax,
-        });
+        return Err(BaselineError::NoStarts { split, horizon: kmax });
     }
     let horizons = horizons
         .iter()
@@ -347,13 +327,7 @@ pub fn evaluate(
             attitude_median_deg: median(&mut att[h]),
         })
         .collect();
-    Ok(ModelEvaluation {
-        model: model.name(),
-        layout,
-        split,
-        starts,
-        horizons,
-    })
+    Ok(ModelEvaluation { model: model.name(), layout, split, starts, horizons })
 }
 
 /// Both baselines of one layout, fitted on train and evaluated on test at [`HORIZONS`].
@@ -367,10 +341,7 @@ pub struct BaselineReport {
 }
 
 /// Fits the ARX model on train and evaluates both baselines on the test split.
-pub fn evaluate_baselines(
-    data: &Dataset,
-    layout: StateLayout,
-) -> Result<BaselineReport, BaselineError> {
+pub fn evaluate_baselines(data: &Dataset, layout: StateLayout) -> Result<BaselineReport, BaselineError> {
     let arx = Arx::fit(data, layout, Arx::DEFAULT_RIDGE)?;
     let cv = ConstantVelocity::new(layout, data.dt_s());
     Ok(BaselineReport {
@@ -387,10 +358,7 @@ fn rms(v: &[f64]) -> f64 {
 
 /// Median; NaN (a diverged prediction) sorts last, so it counts as the largest error.
 fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(|a, b| {
-        a.partial_cmp(b)
-            .unwrap_or_else(|| a.is_nan().cmp(&b.is_nan()))
-    });
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap_or_else(|| a.is_nan().cmp(&b.is_nan())));
     let n = v.len();
     if n % 2 == 1 {
         v[n / 2]

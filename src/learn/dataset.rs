@@ -97,10 +97,7 @@ impl DatasetConfig {
             return bad(format!("dt_us must be positive, got {}", self.dt_us));
         }
         if self.fractions.iter().any(|f| !f.is_finite() || *f <= 0.0) {
-            return bad(format!(
-                "split fractions must be positive, got {:?}",
-                self.fractions
-            ));
+            return bad(format!("split fractions must be positive, got {:?}", self.fractions));
         }
         if !self.min_rpm.is_finite() || self.min_rpm < 0.0 {
             return bad(format!("min_rpm must be >= 0, got {}", self.min_rpm));
@@ -146,17 +143,10 @@ impl StateLayout {
     /// Channel names with units, in vector order.
     pub fn channel_names(self) -> &'static [&'static str] {
         match self {
-            StateLayout::Pose6 => &[
-                "x_m",
-                "y_m",
-                "z_m",
-                "roll_rad",
-                "pitch_rad",
-                "yaw_unwrapped_rad",
-            ],
+            StateLayout::Pose6 => &["x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_unwrapped_rad"],
             StateLayout::Full => &[
-                "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "qw", "qx", "qy", "qz",
-                "p_radps", "q_radps", "r_radps",
+                "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "qw", "qx", "qy", "qz", "p_radps", "q_radps",
+                "r_radps",
             ],
         }
     }
@@ -168,9 +158,7 @@ impl StateLayout {
             StateLayout::Pose6 => vec![p[0], p[1], p[2], s.euler[0], s.euler[1], s.yaw_unwrapped],
             StateLayout::Full => {
                 let (v, q, w) = (s.velocity_ned, s.quaternion, s.body_rates);
-                vec![
-                    p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3], w[0], w[1], w[2],
-                ]
+                vec![p[0], p[1], p[2], v[0], v[1], v[2], q[0], q[1], q[2], q[3], w[0], w[1], w[2]]
             }
         }
     }
@@ -306,11 +294,7 @@ pub enum DatasetError {
     NoRpm { flight: String, dir: PathBuf },
     /// Poses and rpm do not overlap enough to make a grid, or too little of it is in flight.
     #[error("flight {flight} ({}): {reason}", .dir.display())]
-    TooShort {
-        flight: String,
-        dir: PathBuf,
-        reason: String,
-    },
+    TooShort { flight: String, dir: PathBuf, reason: String },
     /// No flight was given.
     #[error("no flight given: pass at least one Blackbird flight directory (for example shared/blackbird/clover/yawForward/maxSpeed5p0)")]
     NoFlights,
@@ -321,17 +305,12 @@ pub enum DatasetError {
 
 /// Loads every flight in `dirs` (each a flight directory, or one directory above exactly one
 /// flight) and builds the dataset.
-pub fn load_dataset<P: AsRef<Path>>(
-    dirs: &[P],
-    config: &DatasetConfig,
-) -> Result<Dataset, DatasetError> {
+pub fn load_dataset<P: AsRef<Path>>(dirs: &[P], config: &DatasetConfig) -> Result<Dataset, DatasetError> {
     let mut flights = Vec::with_capacity(dirs.len());
     for dir in dirs {
         let dir = dir.as_ref();
-        let flight = blackbird::load_flight(dir).map_err(|source| DatasetError::Load {
-            dir: dir.to_owned(),
-            source,
-        })?;
+        let flight =
+            blackbird::load_flight(dir).map_err(|source| DatasetError::Load { dir: dir.to_owned(), source })?;
         flights.push((dir.to_owned(), flight));
     }
     Dataset::from_flights(&flights, config)
@@ -340,10 +319,7 @@ pub fn load_dataset<P: AsRef<Path>>(
 impl Dataset {
     /// Builds the dataset from flights already loaded, each with the directory it came from
     /// (used in messages).
-    pub fn from_flights(
-        flights: &[(PathBuf, Flight)],
-        config: &DatasetConfig,
-    ) -> Result<Dataset, DatasetError> {
+    pub fn from_flights(flights: &[(PathBuf, Flight)], config: &DatasetConfig) -> Result<Dataset, DatasetError> {
         config.check()?;
         if flights.is_empty() {
             return Err(DatasetError::NoFlights);
@@ -355,12 +331,7 @@ impl Dataset {
             summaries.push(summary);
             segments.append(&mut segs);
         }
-        Ok(Dataset {
-            config: config.clone(),
-            flights: summaries,
-            segments,
-            model_step: 1,
-        })
+        Ok(Dataset { config: config.clone(), flights: summaries, segments, model_step: 1 })
     }
 
     /// Time between consecutive samples of a segment, in seconds: the grid step times
@@ -439,11 +410,7 @@ impl Dataset {
         let (control_mean, control_std) = controls.finish();
         Normalization {
             layout,
-            state_channels: layout
-                .channel_names()
-                .iter()
-                .map(|s| s.to_string())
-                .collect(),
+            state_channels: layout.channel_names().iter().map(|s| s.to_string()).collect(),
             state_mean,
             state_std,
             control_channels: CONTROL_NAMES.iter().map(|s| s.to_string()).collect(),
@@ -458,24 +425,11 @@ impl Dataset {
     /// with `norm`, in flat row-major `f32` arrays ready for a tensor library. A window never
     /// crosses a segment, hence never a split or a break in flight. `stride` is the distance
     /// between window starts (1: every window).
-    pub fn windows(
-        &self,
-        split: Split,
-        norm: &Normalization,
-        len: usize,
-        stride: usize,
-    ) -> Windows {
+    pub fn windows(&self, split: Split, norm: &Normalization, len: usize, stride: usize) -> Windows {
         let layout = norm.layout;
         let (dx, du) = (layout.dim(), CONTROL_DIM);
-        let mut w = Windows {
-            layout,
-            len,
-            state_dim: dx,
-            control_dim: du,
-            count: 0,
-            states: Vec::new(),
-            controls: Vec::new(),
-        };
+        let mut w =
+            Windows { layout, len, state_dim: dx, control_dim: du, count: 0, states: Vec::new(), controls: Vec::new() };
         if len == 0 {
             return w;
         }
@@ -485,16 +439,8 @@ impl Dataset {
             if n < len {
                 continue;
             }
-            let xs: Vec<Vec<f64>> = seg
-                .samples
-                .iter()
-                .map(|s| norm.normalize_state(&layout.state(s)))
-                .collect();
-            let us: Vec<Vec<f64>> = seg
-                .samples
-                .iter()
-                .map(|s| norm.normalize_control(&s.control()))
-                .collect();
+            let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| norm.normalize_state(&layout.state(s))).collect();
+            let us: Vec<Vec<f64>> = seg.samples.iter().map(|s| norm.normalize_control(&s.control())).collect();
             for start in (0..=n - len).step_by(stride) {
                 for k in start..start + len {
                     w.states.extend(xs[k].iter().map(|&v| v as f32));
@@ -554,19 +500,11 @@ impl Normalization {
 }
 
 fn scale(v: &[f64], mean: &[f64], std: &[f64]) -> Vec<f64> {
-    v.iter()
-        .zip(mean)
-        .zip(std)
-        .map(|((v, m), s)| (v - m) / s)
-        .collect()
+    v.iter().zip(mean).zip(std).map(|((v, m), s)| (v - m) / s).collect()
 }
 
 fn unscale(z: &[f64], mean: &[f64], std: &[f64]) -> Vec<f64> {
-    z.iter()
-        .zip(mean)
-        .zip(std)
-        .map(|((z, m), s)| z * s + m)
-        .collect()
+    z.iter().zip(mean).zip(std).map(|((z, m), s)| z * s + m).collect()
 }
 
 /// Running mean / variance (Welford: one pass, no cancellation on channels like Unix-time-sized
@@ -579,11 +517,7 @@ struct ChannelStats {
 
 impl ChannelStats {
     fn new(dim: usize) -> Self {
-        ChannelStats {
-            n: 0,
-            mean: vec![0.0; dim],
-            m2: vec![0.0; dim],
-        }
+        ChannelStats { n: 0, mean: vec![0.0; dim], m2: vec![0.0; dim] }
     }
     fn add(&mut self, v: &[f64]) {
         self.n += 1;
@@ -624,42 +558,26 @@ fn build_flight(
     flight: &Flight,
     cfg: &DatasetConfig,
 ) -> Result<(FlightSummary, Vec<Segment>), DatasetError> {
-    let too_short = |reason: String| DatasetError::TooShort {
-        flight: flight.name.clone(),
-        dir: dir.to_owned(),
-        reason,
-    };
+    let too_short =
+        |reason: String| DatasetError::TooShort { flight: flight.name.clone(), dir: dir.to_owned(), reason };
     let rpm = match &flight.rpm {
         Some(r) if !r.is_empty() => r,
-        _ => {
-            return Err(DatasetError::NoRpm {
-                flight: flight.name.clone(),
-                dir: dir.to_owned(),
-            })
-        }
+        _ => return Err(DatasetError::NoRpm { flight: flight.name.clone(), dir: dir.to_owned() }),
     };
     let rpm_t: Vec<i64> = rpm.iter().map(|r| r.t_us + cfg.rpm_shift_us).collect();
     let poses = &flight.poses;
     if poses.len() < 3 {
-        return Err(too_short(format!(
-            "{} poses; at least 3 are needed for central differences",
-            poses.len()
-        )));
+        return Err(too_short(format!("{} poses; at least 3 are needed for central differences", poses.len())));
     }
 
     // The grid: pose-stream start, only where rpm covers the whole step [t, t + dt].
     let t0 = poses[0].t_us;
-    let t_end = poses[poses.len() - 1]
-        .t_us
-        .min(rpm_t[rpm_t.len() - 1] - cfg.dt_us);
-    let k_first = if rpm_t[0] > t0 {
-        (rpm_t[0] - t0 + cfg.dt_us - 1) / cfg.dt_us
-    } else {
-        0
-    };
+    let t_end = poses[poses.len() - 1].t_us.min(rpm_t[rpm_t.len() - 1] - cfg.dt_us);
+    let k_first = if rpm_t[0] > t0 { (rpm_t[0] - t0 + cfg.dt_us - 1) / cfg.dt_us } else { 0 };
     if t_end < t0 + k_first * cfg.dt_us {
         return Err(too_short(
-            "the pose and rotor-rpm streams do not overlap in time; check that both files belong to the same flight".into(),
+            "the pose and rotor-rpm streams do not overlap in time; check that both files belong to the same flight"
+                .into(),
         ));
     }
     let k_last = (t_end - t0) / cfg.dt_us;
@@ -711,16 +629,13 @@ fn build_flight(
         })
         .collect();
     let in_flight_steps = usable.iter().filter(|&&u| u).count();
-    let (first, last) = match (
-        usable.iter().position(|&u| u),
-        usable.iter().rposition(|&u| u),
-    ) {
+    let (first, last) = match (usable.iter().position(|&u| u), usable.iter().rposition(|&u| u)) {
         (Some(a), Some(b)) => (a, b),
         _ => {
             return Err(too_short(format!(
-            "no step has all four rotors above {} rpm; the rotors never spin up in this recording",
-            cfg.min_rpm
-        )))
+                "no step has all four rotors above {} rpm; the rotors never spin up in this recording",
+                cfg.min_rpm
+            )))
         }
     };
 
@@ -801,14 +716,7 @@ fn interpolate_pose(poses: &[Pose], t_us: i64, max_gap_us: i64) -> (Pose, bool) 
     let s = (t_us - a.t_us) as f64 / span as f64;
     let pos = [0, 1, 2].map(|i| a.position_ned[i] + s * (b.position_ned[i] - a.position_ned[i]));
     let q = slerp(a.q_body_to_ned, b.q_body_to_ned, s);
-    (
-        Pose {
-            t_us,
-            position_ned: pos,
-            q_body_to_ned: q,
-        },
-        span <= max_gap_us,
-    )
+    (Pose { t_us, position_ned: pos, q_body_to_ned: q }, span <= max_gap_us)
 }
 
 /// Spherical interpolation of unit quaternions along the shorter arc.
@@ -845,11 +753,7 @@ fn average_rpm(rpm: &[RotorRpm], t: &[i64], a: i64, b: i64) -> [f64; 4] {
             return rpm[j - 1].rpm.map(f64::from);
         }
         let (ta, tb) = (t[j - 1], t[j]);
-        let s = if tb > ta {
-            (tq - ta) as f64 / (tb - ta) as f64
-        } else {
-            0.0
-        };
+        let s = if tb > ta { (tq - ta) as f64 / (tb - ta) as f64 } else { 0.0 };
         let (ra, rb) = (rpm[j - 1].rpm, rpm[j].rpm);
         [0, 1, 2, 3].map(|i| f64::from(ra[i]) + s * (f64::from(rb[i]) - f64::from(ra[i])))
     };
@@ -885,12 +789,7 @@ pub fn euler_to_quat(e: [f64; 3]) -> [f64; 4] {
     let (sr, cr) = (0.5 * e[0]).sin_cos();
     let (sp, cp) = (0.5 * e[1]).sin_cos();
     let (sy, cy) = (0.5 * e[2]).sin_cos();
-    [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
+    [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 }
 
 /// Angle [rad] of the rotation between two unit quaternions (sign-independent).
@@ -918,13 +817,7 @@ mod tests {
         // samples at irregular times of r(t) = 1000 + t/10 (t in µs): the average over any
         // interval inside is the value at its midpoint
         let ts = [0i64, 4_000, 9_500, 15_000, 21_000, 26_000];
-        let rpm: Vec<RotorRpm> = ts
-            .iter()
-            .map(|&t| RotorRpm {
-                t_us: t,
-                rpm: [1000.0 + t as f32 / 10.0; 4],
-            })
-            .collect();
+        let rpm: Vec<RotorRpm> = ts.iter().map(|&t| RotorRpm { t_us: t, rpm: [1000.0 + t as f32 / 10.0; 4] }).collect();
         let avg = average_rpm(&rpm, &ts, 3_000, 13_000);
         assert!((avg[0] - (1000.0 + 8_000.0 / 10.0)).abs() < 1e-9, "{avg:?}");
     }

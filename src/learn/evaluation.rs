@@ -46,14 +46,9 @@ pub fn calibration(
     }
     let stride = starts.len().div_ceil(MAX_STARTS);
     let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
-    let x0s: Vec<&[f64]> = starts
-        .iter()
-        .flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START))
-        .collect();
-    let us: Vec<&[[f64; 4]]> = starts
-        .iter()
-        .flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START))
-        .collect();
+    let x0s: Vec<&[f64]> = starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
+    let us: Vec<&[[f64; 4]]> =
+        starts.iter().flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START)).collect();
     let pos = model.sample_positions(&x0s, &us, seed);
     let per_row = (steps + 1) * 3;
     let mut inside = 0;

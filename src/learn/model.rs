@@ -75,10 +75,7 @@ impl ModelMetadata {
         let meta_path = dir.join(METADATA_FILE);
         let bytes = std::fs::read(&meta_path).map_err(|e| file_error(&meta_path, e))?;
         let meta: ModelMetadata = rmp_serde::from_slice(&bytes).map_err(|e| {
-            file_error(
-                &meta_path,
-                format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"),
-            )
+            file_error(&meta_path, format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"))
         })?;
         if meta.format_version != FORMAT_VERSION {
             return Err(file_error(
@@ -151,10 +148,7 @@ pub enum ModelError {
 }
 
 fn file_error(path: &Path, message: impl std::fmt::Display) -> ModelError {
-    ModelError::File {
-        path: path.to_owned(),
-        message: message.to_string(),
-    }
+    ModelError::File { path: path.to_owned(), message: message.to_string() }
 }
 
 /// The device libtorch computes on: a GPU when it finds one.
@@ -176,12 +170,7 @@ impl Networks {
         let linear_vs = nn::VarStore::new(device);
         let accurate = AccurateNetworks::new(accurate_vs.root(), a);
         let linear = LatentLinear::new(linear_vs.root() / "latent_linear", a);
-        Networks {
-            accurate_vs,
-            linear_vs,
-            accurate,
-            linear,
-        }
+        Networks { accurate_vs, linear_vs, accurate, linear }
     }
 
     pub fn device(&self) -> Device {
@@ -199,9 +188,7 @@ pub struct LearnedModel {
 
 impl std::fmt::Debug for LearnedModel {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("LearnedModel")
-            .field("meta", &self.meta)
-            .finish_non_exhaustive()
+        f.debug_struct("LearnedModel").field("meta", &self.meta).finish_non_exhaustive()
     }
 }
 
@@ -216,20 +203,14 @@ pub enum Dynamics {
 
 impl LearnedModel {
     pub(crate) fn from_parts(meta: ModelMetadata, nets: Networks) -> LearnedModel {
-        LearnedModel {
-            meta,
-            nets: Mutex::new(nets),
-        }
+        LearnedModel { meta, nets: Mutex::new(nets) }
     }
 
     /// Reads `dir` (see the module docs) onto [`default_device`].
     pub fn load(dir: &Path) -> Result<LearnedModel, ModelError> {
         let meta = ModelMetadata::read(dir)?;
         let mut nets = Networks::new(&meta.architecture, default_device());
-        for (vs, name) in [
-            (&mut nets.accurate_vs, ACCURATE_FILE),
-            (&mut nets.linear_vs, LINEAR_FILE),
-        ] {
+        for (vs, name) in [(&mut nets.accurate_vs, ACCURATE_FILE), (&mut nets.linear_vs, LINEAR_FILE)] {
             let path = dir.join(name);
             vs.load(&path).map_err(|e| {
                 file_error(&path, format!("cannot load the weights ({e}); the directory must be written by `laplass train` with the same architecture as its metadata"))
@@ -260,9 +241,7 @@ impl LearnedModel {
     /// Normalised rows as a `[rows, dim]` tensor on `device`.
     fn tensor(rows: &[Vec<f64>], dim: usize, device: Device) -> Tensor {
         let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().map(|&v| v as f32)).collect();
-        Tensor::from_slice(&flat)
-            .view([rows.len() as i64, dim as i64])
-            .to_device(device)
+        Tensor::from_slice(&flat).view([rows.len() as i64, dim as i64]).to_device(device)
     }
 
     fn states_tensor(&self, xs: &[&[f64]], device: Device) -> Tensor {
@@ -275,22 +254,17 @@ impl LearnedModel {
     fn controls_tensor(&self, us: &[&[[f64; 4]]], device: Device) -> Tensor {
         let n = &self.meta.normalization;
         let steps = us.first().map_or(0, |u| u.len());
-        let rows: Vec<Vec<f64>> = us
-            .iter()
-            .flat_map(|u| u.iter().map(|u| n.normalize_control(u)))
-            .collect();
+        let rows: Vec<Vec<f64>> = us.iter().flat_map(|u| u.iter().map(|u| n.normalize_control(u))).collect();
         Self::tensor(&rows, CONTROL_DIM, device).view([us.len() as i64, steps as i64, CONTROL_DIM as i64])
     }
 
     /// Physical states from a `[..., state_dim]` tensor of normalised ones, as rows.
     fn rows(&self, x: &Tensor) -> Vec<Vec<f64>> {
         let d = self.state_dim();
-        let flat: Vec<f32> = Vec::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1))
-            .expect("a float tensor");
+        let flat: Vec<f32> =
+            Vec::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).expect("a float tensor");
         let n = &self.meta.normalization;
-        flat.chunks(d)
-            .map(|c| n.denormalize_state(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>()))
-            .collect()
+        flat.chunks(d).map(|c| n.denormalize_state(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>())).collect()
     }
 
     /// Mean predictions: every start encoded to its latent mean, controls to theirs, rolled
@@ -343,10 +317,11 @@ impl LearnedModel {
             let eps = Tensor::from_slice(&eps).view([rows as i64, per_row as i64]).to_device(dev);
             let eps_x = eps.narrow(1, 0, nz as i64);
             let eps_u = eps.narrow(1, nz as i64, (steps * nu) as i64).view([rows as i64, steps as i64, nu as i64]);
-            let eps_w = eps
-                .narrow(1, (nz + steps * nu) as i64, (steps * nz) as i64)
-                .view([rows as i64, steps as i64, nz as i64])
-                * self.meta.process_noise;
+            let eps_w = eps.narrow(1, (nz + steps * nu) as i64, (steps * nz) as i64).view([
+                rows as i64,
+                steps as i64,
+                nz as i64,
+            ]) * self.meta.process_noise;
             let (mu_x, lv_x) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
             let z0 = reparameterise(&mu_x, &lv_x, &eps_x, scale);
             let (mu_u, lv_u) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
@@ -355,8 +330,10 @@ impl LearnedModel {
             let x = nets.accurate.state.decode(&z);
             // positions are the first three channels of both layouts
             let n = &self.meta.normalization;
-            let mean = Tensor::from_slice(&n.state_mean[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
-            let std = Tensor::from_slice(&n.state_std[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
+            let mean =
+                Tensor::from_slice(&n.state_mean[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
+            let std =
+                Tensor::from_slice(&n.state_std[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
             (x.narrow(-1, 0, 3) * std + mean).to_device(Device::Cpu)
         });
         let flat: Vec<f32> = Vec::try_from(positions.flatten(0, -1)).expect("a float tensor");
@@ -416,7 +393,8 @@ impl LearnedModel {
     pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<[f64; 4]> {
         let nu = self.meta.architecture.latent_control;
         let z = Self::tensor(zs, nu, Device::Cpu);
-        let u = self.with_networks(|nets| nets.accurate.control.decode(&z.to_device(nets.device())).to_device(Device::Cpu));
+        let u =
+            self.with_networks(|nets| nets.accurate.control.decode(&z.to_device(nets.device())).to_device(Device::Cpu));
         let flat: Vec<f32> = Vec::try_from(u.flatten(0, -1)).expect("a float tensor");
         let n = &self.meta.normalization;
         flat.chunks(CONTROL_DIM)

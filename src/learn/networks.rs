@@ -44,8 +44,7 @@ impl Architecture {
             let h = self.width;
             i * h + (self.layers.saturating_sub(1)) * h * h + h * o
         };
-        mlp(self.latent_state + self.latent_control, self.latent_state)
-            + mlp(self.latent_state, self.state_dim)
+        mlp(self.latent_state + self.latent_control, self.latent_state) + mlp(self.latent_state, self.state_dim)
     }
 }
 
@@ -117,9 +116,7 @@ impl Vae {
     pub fn encode(&self, x: &Tensor) -> (Tensor, Tensor) {
         let h = self.encoder.forward(x);
         let mu = h.narrow(-1, 0, self.latent);
-        let logvar = h
-            .narrow(-1, self.latent, self.latent)
-            .clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
+        let logvar = h.narrow(-1, self.latent, self.latent).clamp(LOGVAR_RANGE.0, LOGVAR_RANGE.1);
         (mu, logvar)
     }
 
@@ -151,14 +148,7 @@ impl LatentDynamics {
     /// an m-step rollout and makes the first epochs' losses explode.
     pub fn new(p: nn::Path, a: &Architecture) -> LatentDynamics {
         LatentDynamics {
-            g: Mlp::new(
-                p,
-                a.latent_state + a.latent_control,
-                a.layers,
-                a.width,
-                a.latent_state,
-            )
-            .zero_output(),
+            g: Mlp::new(p, a.latent_state + a.latent_control, a.layers, a.width, a.latent_state).zero_output(),
         }
     }
 
@@ -180,11 +170,7 @@ impl LatentLinear {
     pub fn new(p: nn::Path, a: &Architecture) -> LatentLinear {
         let (nz, nu) = (a.latent_state as i64, a.latent_control as i64);
         let eye = Tensor::eye(nz, (tch::Kind::Float, p.device()));
-        LatentLinear {
-            a: p.var_copy("A", &eye),
-            b: p.zeros("B", &[nz, nu]),
-            c: p.zeros("c", &[nz]),
-        }
+        LatentLinear { a: p.var_copy("A", &eye), b: p.zeros("B", &[nz, nu]), c: p.zeros("c", &[nz]) }
     }
 
     pub fn step(&self, z: &Tensor, zu: &Tensor) -> Tensor {
@@ -205,13 +191,7 @@ impl AccurateNetworks {
     pub fn new(p: nn::Path, a: &Architecture) -> AccurateNetworks {
         AccurateNetworks {
             state: Vae::new(&p / "state_vae", a.state_dim, a.latent_state, a.layers, a.width),
-            control: Vae::new(
-                &p / "control_vae",
-                a.control_dim,
-                a.latent_control,
-                a.layers,
-                a.width,
-            ),
+            control: Vae::new(&p / "control_vae", a.control_dim, a.latent_control, a.layers, a.width),
             dynamics: LatentDynamics::new(&p / "latent_dynamics", a),
         }
     }

@@ -42,12 +42,7 @@ impl StochasticModel for LearnedModel {
         let us: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
         let data = self.sample_positions(&x0s, &[us.as_slice()], seed);
-        Samples {
-            count,
-            steps: controls.len() + 1,
-            dim: 3,
-            data,
-        }
+        Samples { count, steps: controls.len() + 1, dim: 3, data }
     }
 }
 
@@ -103,10 +98,7 @@ pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-9);
         q.iter_mut().for_each(|v| *v /= norm);
     }
-    let start = StartDistribution::Uniform {
-        halfwidth: DVector::zeros(x0.len()),
-        mean: DVector::from_vec(x0),
-    };
+    let start = StartDistribution::Uniform { halfwidth: DVector::zeros(x0.len()), mean: DVector::from_vec(x0) };
     let controls = vec![DVector::from_column_slice(&n.control_mean); steps];
     let mut seed = 0;
     let t = time_median(repeats, || {

@@ -40,8 +40,7 @@ use tch::{nn, nn::OptimizerConfig, Device, Tensor};
 use super::dataset::{Dataset, Split, StateLayout, CONTROL_DIM};
 use super::evaluation;
 use super::model::{
-    latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord,
-    FORMAT_VERSION,
+    latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord, FORMAT_VERSION,
 };
 use super::networks::{kl_to_standard_normal, reparameterise, Architecture};
 
@@ -93,12 +92,7 @@ impl Default for TrainSettings {
             linear_epochs: 20,
             batch: 512,
             learning_rate: 1e-3,
-            weights: LossWeights {
-                reconstruction: 1.0,
-                prediction: 1.0,
-                kl: 1e-3,
-                latent: 0.1,
-            },
+            weights: LossWeights { reconstruction: 1.0, prediction: 1.0, kl: 1e-3, latent: 0.1 },
             seed: 0,
         }
     }
@@ -132,10 +126,7 @@ impl TrainSettings {
             }
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return Err(TrainError::Settings(format!(
-                "learning rate must be positive, got {}",
-                self.learning_rate
-            )));
+            return Err(TrainError::Settings(format!("learning rate must be positive, got {}", self.learning_rate)));
         }
         Ok(())
     }
@@ -189,11 +180,7 @@ fn window_tensors(
 ) -> Result<WindowTensors, TrainError> {
     let w = data.windows(split, norm, len, 1);
     if w.count == 0 {
-        return Err(TrainError::NoWindows {
-            split,
-            len,
-            step_s: data.dt_s(),
-        });
+        return Err(TrainError::NoWindows { split, len, step_s: data.dt_s() });
     }
     let shape = |d: usize| [w.count as i64, len as i64, d as i64];
     Ok(WindowTensors {
@@ -232,10 +219,7 @@ fn accurate_losses(nets: &Networks, x: &Tensor, u: &Tensor, w: &LossWeights, sam
     let prediction = a.state.decode(&rolled).mse_loss(&x.narrow(1, 1, m), tch::Reduction::Mean);
     let latent = rolled.mse_loss(&mu_x.narrow(1, 1, m).detach(), tch::Reduction::Mean);
     let kl = kl_to_standard_normal(&mu_x, &lv_x) + kl_to_standard_normal(&mu_u, &lv_u);
-    let total = &reconstruction * w.reconstruction
-        + &prediction * w.prediction
-        + kl * w.kl
-        + latent * w.latent;
+    let total = &reconstruction * w.reconstruction + &prediction * w.prediction + kl * w.kl + latent * w.latent;
     Losses { total, prediction }
 }
 
@@ -417,11 +401,7 @@ pub fn train(
         state_max,
         control_min,
         control_max,
-        data: DataRecord {
-            flights,
-            dataset: data.config.clone(),
-            samples: Split::ALL.map(|s| coarse.len(s)),
-        },
+        data: DataRecord { flights, dataset: data.config.clone(), samples: Split::ALL.map(|s| coarse.len(s)) },
         settings: settings.clone(),
         training: TrainingRecord {
             epochs_run,
@@ -468,8 +448,7 @@ fn least_squares_start(nets: &Networks, zx: &Tensor, zu: &Tensor) -> Result<(), 
     let (nz, nu) = (zx.size()[2], zu.size()[2]);
     let m = zu.size()[1];
     let flat = |t: Tensor| -> Vec<f64> {
-        let v: Vec<f32> = Vec::try_from(t.to_device(Device::Cpu).contiguous().view([-1]))
-            .expect("a float tensor");
+        let v: Vec<f32> = Vec::try_from(t.to_device(Device::Cpu).contiguous().view([-1])).expect("a float tensor");
         v.into_iter().map(f64::from).collect()
     };
     let z_t = flat(zx.narrow(1, 0, m));

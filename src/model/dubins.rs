@@ -45,10 +45,13 @@ impl DubinsCar {
     /// Controls that follow the polyline through `points` at constant speed in `horizon`
     /// steps (each leg gets steps in proportion to its length).
     pub fn polyline_guess(&self, points: &[DVector<f64>], horizon: usize) -> Vec<DVector<f64>> {
-        let legs: Vec<(f64, f64)> = points.windows(2).map(|w| {
-            let d = &w[1] - &w[0];
-            (d.norm(), d[1].atan2(d[0]))
-        }).collect();
+        let legs: Vec<(f64, f64)> = points
+            .windows(2)
+            .map(|w| {
+                let d = &w[1] - &w[0];
+                (d.norm(), d[1].atan2(d[0]))
+            })
+            .collect();
         let length: f64 = legs.iter().map(|l| l.0).sum();
         let speed = length / (horizon as f64 * self.dt);
         let mut controls = Vec::with_capacity(horizon);
@@ -144,7 +147,10 @@ mod tests {
     }
 
     fn start() -> StartDistribution {
-        StartDistribution::Uniform { mean: DVector::from_vec(vec![0.0, 0.0]), halfwidth: DVector::from_vec(vec![0.1, 0.1]) }
+        StartDistribution::Uniform {
+            mean: DVector::from_vec(vec![0.0, 0.0]),
+            halfwidth: DVector::from_vec(vec![0.1, 0.1]),
+        }
     }
 
     #[test]
@@ -163,7 +169,8 @@ mod tests {
         let s = car().sample(&start(), &u, 20000, 1);
         let nominal = car().rollout(&DVector::zeros(2), &u);
         for t in [5, 20] {
-            let mean: Vec<f64> = (0..2).map(|k| (0..s.count).map(|i| s.at(i, t)[k]).sum::<f64>() / s.count as f64).collect();
+            let mean: Vec<f64> =
+                (0..2).map(|k| (0..s.count).map(|i| s.at(i, t)[k]).sum::<f64>() / s.count as f64).collect();
             // The mean differs from the noise-free rollout by the sin(a)/a shrinkage of the
             // heading noise (0.2 %) plus Monte Carlo error.
             for k in 0..2 {

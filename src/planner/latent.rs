@@ -249,7 +249,8 @@ pub fn trim_rpm(model: &LearnedModel, x0: &[f64], control: &AxisBox) -> f64 {
 /// points where its edges cross the plane); empty when the half-space misses the box.
 pub fn clipped_box_vertices(lo: &[f64], hi: &[f64], n: &[f64], d: f64) -> Vec<Vec<f64>> {
     let dim = lo.len();
-    let corner = |mask: usize| -> Vec<f64> { (0..dim).map(|k| if mask >> k & 1 == 1 { hi[k] } else { lo[k] }).collect() };
+    let corner =
+        |mask: usize| -> Vec<f64> { (0..dim).map(|k| if mask >> k & 1 == 1 { hi[k] } else { lo[k] }).collect() };
     let f = |p: &[f64]| p.iter().zip(n).map(|(a, b)| a * b).sum::<f64>() - d;
     let mut out = Vec::new();
     for mask in 0..1usize << dim {
@@ -292,7 +293,9 @@ fn product_states(positions: &[Vec<f64>], values: &[Vec<f64>]) -> Vec<Vec<f64>> 
 
 /// Corners of a box on positions.
 fn box_corners(lo: &[f64], hi: &[f64]) -> Vec<Vec<f64>> {
-    (0..1usize << lo.len()).map(|mask| (0..lo.len()).map(|k| if mask >> k & 1 == 1 { hi[k] } else { lo[k] }).collect()).collect()
+    (0..1usize << lo.len())
+        .map(|mask| (0..lo.len()).map(|k| if mask >> k & 1 == 1 { hi[k] } else { lo[k] }).collect())
+        .collect()
 }
 
 fn dvec(v: &[f64]) -> DVector<f64> {
@@ -323,7 +326,8 @@ impl<'a> LatentPlanner<'a> {
         let zu_trim = dvec(&model.encode_controls(&[[trim; 4]])[0]);
 
         // The goal: restricted channels over their interval ends, the rest as at the start.
-        let goal_states = Self::vertex_states(spec, &goal, &box_corners(&goal.min[..3], &goal.max[..3]), |k| vec![x0[k]]);
+        let goal_states =
+            Self::vertex_states(spec, &goal, &box_corners(&goal.min[..3], &goal.max[..3]), |k| vec![x0[k]]);
         let goal_box = Self::encode_box(model, &goal_states);
 
         // The state bounds: velocities over the trained range, attitude and rates as at the start.
@@ -384,11 +388,17 @@ impl<'a> LatentPlanner<'a> {
     /// Vertex states of a constraint whose position part has the vertices `positions`: each
     /// channel the box `bounds` restricts (below the trained range) at both interval ends,
     /// every other non-position channel at the values `free` gives it.
-    fn vertex_states(spec: &LearnedSpec, bounds: &AxisBox, positions: &[Vec<f64>], free: impl Fn(usize) -> Vec<f64>) -> Vec<Vec<f64>> {
+    fn vertex_states(
+        spec: &LearnedSpec,
+        bounds: &AxisBox,
+        positions: &[Vec<f64>],
+        free: impl Fn(usize) -> Vec<f64>,
+    ) -> Vec<Vec<f64>> {
         let quaternion = spec.layout.quaternion_channels();
         let values: Vec<Vec<f64>> = (0..bounds.min.len())
             .map(|k| {
-                let restricted = !spec.unrestricted(k, bounds.min[k], bounds.max[k]) && !quaternion.is_some_and(|q| q.contains(&k));
+                let restricted =
+                    !spec.unrestricted(k, bounds.min[k], bounds.max[k]) && !quaternion.is_some_and(|q| q.contains(&k));
                 if k < 3 || !restricted {
                     free(k)
                 } else {
@@ -428,7 +438,12 @@ impl<'a> LatentPlanner<'a> {
 
     /// The QP about the latent controls `v` under `dynamics`, with a trust region of
     /// `radius` about `reference` when given.
-    fn qp(&self, dynamics: LinearDynamics, rows: Vec<StepConstraint>, trust: Option<(Vec<DVector<f64>>, DVector<f64>)>) -> TrajectoryQp {
+    fn qp(
+        &self,
+        dynamics: LinearDynamics,
+        rows: Vec<StepConstraint>,
+        trust: Option<(Vec<DVector<f64>>, DVector<f64>)>,
+    ) -> TrajectoryQp {
         TrajectoryQp {
             x0: self.z0.clone(),
             dynamics,
@@ -454,7 +469,14 @@ impl<'a> LatentPlanner<'a> {
         let mut states = vec![self.x0.clone()];
         states.extend(self.model.decode_states(&z[1..]));
         self.timings.rollout += t.elapsed();
-        Rollout { v, decoded_rpm, rpm, zu: zu.iter().map(|z| dvec(z)).collect(), z: z.iter().map(|z| dvec(z)).collect(), states }
+        Rollout {
+            v,
+            decoded_rpm,
+            rpm,
+            zu: zu.iter().map(|z| dvec(z)).collect(),
+            z: z.iter().map(|z| dvec(z)).collect(),
+            states,
+        }
     }
 
     /// The learned model's latent dynamics linearised along `roll`, in the QP's variables:
@@ -479,7 +501,8 @@ impl<'a> LatentPlanner<'a> {
                 }
             }
         }
-        let rpm: Vec<[f64; 4]> = self.clamped(&self.model.decode_controls(&controls)).iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let rpm: Vec<[f64; 4]> =
+            self.clamped(&self.model.decode_controls(&controls)).iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
         let encoded = self.model.encode_controls(&rpm);
         let round_trip: Vec<DMatrix<f64>> = encoded
             .chunks(2 * nu)
@@ -504,7 +527,8 @@ impl<'a> LatentPlanner<'a> {
             }
         }
         let next = self.model.latent_steps(&zs, &zus);
-        let mut dynamics = LinearDynamics { a: Vec::with_capacity(steps), b: Vec::with_capacity(steps), c: Vec::with_capacity(steps) };
+        let mut dynamics =
+            LinearDynamics { a: Vec::with_capacity(steps), b: Vec::with_capacity(steps), c: Vec::with_capacity(steps) };
         for (t, c) in next.chunks(2 * (nz + nu)).enumerate() {
             let d = |k: usize, i: usize| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H);
             let a = DMatrix::from_fn(nz, nz, |i, k| d(k, i));
@@ -534,8 +558,18 @@ impl<'a> LatentPlanner<'a> {
         let (g, b) = (&self.goal, &self.state_bounds);
         for k in 0..3 {
             let margin = if tightened { GOAL_MARGIN.min(0.25 * (g.max[k] - g.min[k])) } else { 0.0 };
-            rows.push(PositionRow { step: self.horizon, n: axis(k, 1.0), offset: g.min[k] + margin, kind: RowKind::Goal });
-            rows.push(PositionRow { step: self.horizon, n: axis(k, -1.0), offset: -(g.max[k] - margin), kind: RowKind::Goal });
+            rows.push(PositionRow {
+                step: self.horizon,
+                n: axis(k, 1.0),
+                offset: g.min[k] + margin,
+                kind: RowKind::Goal,
+            });
+            rows.push(PositionRow {
+                step: self.horizon,
+                n: axis(k, -1.0),
+                offset: -(g.max[k] - margin),
+                kind: RowKind::Goal,
+            });
         }
         for step in 1..=self.horizon {
             for k in 0..3 {
@@ -545,7 +579,12 @@ impl<'a> LatentPlanner<'a> {
         }
         for (i, c) in safety.iter().enumerate() {
             let offset = c.offset() + if tightened { SAFETY_MARGIN } else { 0.0 };
-            rows.push(PositionRow { step: c.step, n: [c.normal[0], c.normal[1], c.normal[2]], offset, kind: RowKind::Safety(i) });
+            rows.push(PositionRow {
+                step: c.step,
+                n: [c.normal[0], c.normal[1], c.normal[2]],
+                offset,
+                kind: RowKind::Safety(i),
+            });
         }
         rows
     }
@@ -585,7 +624,11 @@ impl<'a> LatentPlanner<'a> {
         let positions = roll.positions(self.layout());
         let kept: Vec<&PositionRow> = rows
             .iter()
-            .filter(|r| !matches!(r.kind, RowKind::StateBound) || r.violation(&positions) > 0.0 || r.slack(&positions) < LAZY_MARGIN)
+            .filter(|r| {
+                !matches!(r.kind, RowKind::StateBound)
+                    || r.violation(&positions) > 0.0
+                    || r.slack(&positions) < LAZY_MARGIN
+            })
             .collect();
         let mut steps: Vec<usize> = kept.iter().map(|r| r.step).collect();
         steps.sort_unstable();
@@ -632,9 +675,14 @@ impl<'a> LatentPlanner<'a> {
     /// Checks the goal's distance against the fastest speed in the training data.
     fn reachable(&self) -> Result<(), GenerateError> {
         let Some(v) = self.layout().velocity_channels() else { return Ok(()) };
-        let vmax = v.iter().map(|&k| self.spec.state_min[k].abs().max(self.spec.state_max[k].abs()).powi(2)).sum::<f64>().sqrt();
+        let vmax = v
+            .iter()
+            .map(|&k| self.spec.state_min[k].abs().max(self.spec.state_max[k].abs()).powi(2))
+            .sum::<f64>()
+            .sqrt();
         let p = self.layout().position(&self.x0);
-        let gap = (0..3).map(|k| (self.goal.min[k] - p[k]).max(p[k] - self.goal.max[k]).max(0.0).powi(2)).sum::<f64>().sqrt();
+        let gap =
+            (0..3).map(|k| (self.goal.min[k] - p[k]).max(p[k] - self.goal.max[k]).max(0.0).powi(2)).sum::<f64>().sqrt();
         let time = self.horizon as f64 * self.spec.dt;
         if gap > vmax * time {
             return Err(GenerateError::Infeasible(format!(
@@ -650,7 +698,9 @@ impl<'a> LatentPlanner<'a> {
         let b = &self.state_bounds;
         let names = self.layout().channel_names();
         for (t, x) in states.iter().enumerate().skip(1) {
-            if let Some(k) = (0..x.len()).find(|&k| !self.spec.unrestricted(k, b.min[k], b.max[k]) && (x[k] < b.min[k] || x[k] > b.max[k])) {
+            if let Some(k) = (0..x.len())
+                .find(|&k| !self.spec.unrestricted(k, b.min[k], b.max[k]) && (x[k] < b.min[k] || x[k] > b.max[k]))
+            {
                 return Some(format!(
                     "the decoded nominal path leaves bounds.state at step {t}: {} = {:.3} outside [{}, {}]",
                     names[k], x[k], b.min[k], b.max[k]
@@ -713,7 +763,8 @@ impl CandidateGenerator for LatentPlanner<'_> {
                 let actual = merit - self.merit(&next, &position_rows, &latent_rows);
                 match region.judge(merit, alpha * predicted, actual, &(&moved * alpha)) {
                     Verdict::Accept { done } => {
-                        let planned: Vec<DVector<f64>> = roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b - a) * alpha).collect();
+                        let planned: Vec<DVector<f64>> =
+                            roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b - a) * alpha).collect();
                         self.last = Some(self.latent_plan(&planned, &next));
                         roll = next;
                         break done;
@@ -721,7 +772,8 @@ impl CandidateGenerator for LatentPlanner<'_> {
                     Verdict::Reject { done: true } => break true,
                     Verdict::Reject { done: false } if alpha > 0.25 => {
                         alpha *= 0.5;
-                        next = self.rollout(roll.v.iter().zip(&solution.controls).map(|(a, b)| a + (b - a) * alpha).collect());
+                        next = self
+                            .rollout(roll.v.iter().zip(&solution.controls).map(|(a, b)| a + (b - a) * alpha).collect());
                     }
                     Verdict::Reject { done: false } => break false,
                 }
@@ -771,7 +823,10 @@ impl LatentPlanner<'_> {
             rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
         let t = Instant::now();
-        let solution = self.qp(self.dynamics.clone(), rows, None).solve_condensed().map_err(|e| GenerateError::Solver(e.to_string()))?;
+        let solution = self
+            .qp(self.dynamics.clone(), rows, None)
+            .solve_condensed()
+            .map_err(|e| GenerateError::Solver(e.to_string()))?;
         self.timings.qp += t.elapsed();
         let roll = self.rollout(solution.controls.clone());
         let plan = self.latent_plan(&solution.states, &roll);
@@ -853,7 +908,8 @@ impl PositionRow {
     /// columns `jac`): `n^T (p + J (z - zbar)) >= offset`, as the QP's
     /// `-(J^T n)^T z <= -offset + n^T p - (J^T n)^T zbar`.
     fn linearised(&self, zbar: &DVector<f64>, p: &[f64; 3], jac: &[[f64; 3]]) -> StepConstraint {
-        let g = DVector::from_iterator(jac.len(), jac.iter().map(|col| (0..3).map(|k| self.n[k] * col[k]).sum::<f64>()));
+        let g =
+            DVector::from_iterator(jac.len(), jac.iter().map(|col| (0..3).map(|k| self.n[k] * col[k]).sum::<f64>()));
         let np: f64 = (0..3).map(|k| self.n[k] * p[k]).sum();
         StepConstraint { step: self.step, a: -&g, b: -self.offset + np - g.dot(zbar), kind: self.kind.clone() }
     }

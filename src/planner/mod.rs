@@ -179,7 +179,14 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 {
         let t = Instant::now();
         let safety = outcome.safety_constraints();
-        let (refinement, tube) = refine(generator, validator, &safety, &outcome.iterations, settings.refine_iterations, &mut outcome.timings)?;
+        let (refinement, tube) = refine(
+            generator,
+            validator,
+            &safety,
+            &outcome.iterations,
+            settings.refine_iterations,
+            &mut outcome.timings,
+        )?;
         outcome.timings.refine = t.elapsed();
         outcome.timings.total = start.elapsed();
         outcome.tube = tube.or(outcome.tube);
@@ -230,7 +237,14 @@ pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
             beta *= settings.beta_growth;
         }
         let constraint = validation.riskiest().map(|(k, m)| {
-            SafetyConstraint::compute(m, k, &validation.tube.steps[m], &validator.obstacles[k], beta, settings.safety_direction)
+            SafetyConstraint::compute(
+                m,
+                k,
+                &validation.tube.steps[m],
+                &validator.obstacles[k],
+                beta,
+                settings.safety_direction,
+            )
         });
         if let Some(c) = &constraint {
             safety.push(c.clone());
@@ -308,14 +322,22 @@ pub fn refine<G: CandidateGenerator, M: StochasticModel>(
         // rollout miss the goal by a second-order amount that the exact penalty prices
         // above the small gain, and the safe plan comes back unchanged.
         let w = (scale - lo.scale) / (hi.scale - lo.scale);
-        let blend: Vec<DVector<f64>> = lo.controls.iter().zip(&hi.controls).map(|(a, b)| a * (1.0 - w) + b * w).collect();
+        let blend: Vec<DVector<f64>> =
+            lo.controls.iter().zip(&hi.controls).map(|(a, b)| a * (1.0 - w) + b * w).collect();
         let t = Instant::now();
         generator.restart_from(&blend);
         let generated = generator.generate(&scaled);
         timings.generate += t.elapsed();
         let Ok(candidate) = generated else {
             // No candidate this close to the obstacles: search nearer the safe scale.
-            refinement.trials.push(RefineTrial { scale, cost: None, risk: None, sampled_risk: None, safe: false, qp_solves: 0 });
+            refinement.trials.push(RefineTrial {
+                scale,
+                cost: None,
+                risk: None,
+                sampled_risk: None,
+                safe: false,
+                qp_solves: 0,
+            });
             lo = Bracket { scale, controls: blend, ..lo };
             continue;
         };
@@ -363,11 +385,15 @@ fn next_scale(known: &[(f64, f64)], lo: f64, hi: f64, aim: f64) -> f64 {
     nearest.sort_by(|a, b| (a.1 - ln(aim)).abs().total_cmp(&(b.1 - ln(aim)).abs()));
     let margin = 0.1 * (hi - lo);
     let secant = match nearest[..] {
-        [(u0, l0), (u1, l1), ..] if l0 != l1 && u0 != u1 => Some((u0 + (ln(aim) - l0) * (u1 - u0) / (l1 - l0)).max(0.0).sqrt()),
+        [(u0, l0), (u1, l1), ..] if l0 != l1 && u0 != u1 => {
+            Some((u0 + (ln(aim) - l0) * (u1 - u0) / (l1 - l0)).max(0.0).sqrt())
+        }
         _ => None,
     };
     // A secant rising with the scale says nothing: bisect.
-    let s = secant.filter(|_| (nearest[1].1 - nearest[0].1) * (nearest[1].0 - nearest[0].0) < 0.0).unwrap_or(0.5 * (lo + hi));
+    let s = secant
+        .filter(|_| (nearest[1].1 - nearest[0].1) * (nearest[1].0 - nearest[0].0) < 0.0)
+        .unwrap_or(0.5 * (lo + hi));
     s.clamp(lo + margin, hi - margin)
 }
 
@@ -401,7 +427,8 @@ pub fn generate_and_test_from<G: CandidateGenerator, M: StochasticModel>(
     }
     let mut outcome = first.expect("at least one generator");
     if starts > 1 {
-        outcome.reason = outcome.reason.map(|r| format!("{r} (and no safe plan from {} other first guesses)", starts - 1));
+        outcome.reason =
+            outcome.reason.map(|r| format!("{r} (and no safe plan from {} other first guesses)", starts - 1));
     }
     Ok(PlanOutcome { starts, timings: total, ..outcome })
 }

@@ -192,7 +192,8 @@ impl TrajectoryQp {
         let z = self.run_clarabel(nvar, p_i, p_v, q, rows, &[ZeroConeT(n_eq), NonnegativeConeT(n_ineq)])?;
         let mut states = vec![self.x0.clone()];
         states.extend((1..=t_len).map(|t| DVector::from_iterator(n, (0..n).map(|k| z[xi(t, k)]))));
-        let controls: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
+        let controls: Vec<DVector<f64>> =
+            (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
         let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
         let cost = control_cost(&controls, &self.control_weights);
         Ok(QpSolution { states, controls, cost, slack })
@@ -239,7 +240,8 @@ impl TrajectoryQp {
         self.push_control_box(&mut rows, ui);
         let n_ineq = rows.b.len();
         let z = self.run_clarabel(nvar, p_i, p_v, q, rows, &[NonnegativeConeT(n_ineq)])?;
-        let controls: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
+        let controls: Vec<DVector<f64>> =
+            (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
         let states = self.rollout(&controls);
         let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
         let cost = control_cost(&controls, &self.control_weights);
@@ -274,11 +276,20 @@ impl TrajectoryQp {
 
     /// Solves `min 0.5 z^T P z + q^T z, A z + s = b, s in cones` (`P` diagonal, given by
     /// its nonzero entries) and returns `z`.
-    fn run_clarabel(&self, nvar: usize, p_i: Vec<usize>, p_v: Vec<f64>, q: Vec<f64>, rows: Rows, cones: &[clarabel::solver::SupportedConeT<f64>]) -> Result<Vec<f64>, QpError> {
+    fn run_clarabel(
+        &self,
+        nvar: usize,
+        p_i: Vec<usize>,
+        p_v: Vec<f64>,
+        q: Vec<f64>,
+        rows: Rows,
+        cones: &[clarabel::solver::SupportedConeT<f64>],
+    ) -> Result<Vec<f64>, QpError> {
         let p = CscMatrix::new_from_triplets(nvar, nvar, p_i.clone(), p_i, p_v);
         let a = CscMatrix::new_from_triplets(rows.b.len(), nvar, rows.i, rows.j, rows.v);
         let settings = DefaultSettingsBuilder::default().verbose(false).build().expect("valid clarabel settings");
-        let mut solver = DefaultSolver::new(&p, &q, &a, &rows.b, cones, settings).map_err(|_| QpError::Solver(SolverStatus::NumericalError))?;
+        let mut solver = DefaultSolver::new(&p, &q, &a, &rows.b, cones, settings)
+            .map_err(|_| QpError::Solver(SolverStatus::NumericalError))?;
         solver.solve();
         let status = solver.solution.status;
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
@@ -360,10 +371,16 @@ mod tests {
         // controls, states, cost and slack.
         let t_len = 6;
         let f = |t: usize, i: usize, j: usize| ((t * 7 + i * 3 + j * 5) % 11) as f64 / 11.0 - 0.45;
-        let a: Vec<DMatrix<f64>> = (0..t_len).map(|t| DMatrix::identity(3, 3) + DMatrix::from_fn(3, 3, |i, j| 0.2 * f(t, i, j))).collect();
+        let a: Vec<DMatrix<f64>> =
+            (0..t_len).map(|t| DMatrix::identity(3, 3) + DMatrix::from_fn(3, 3, |i, j| 0.2 * f(t, i, j))).collect();
         let b: Vec<DMatrix<f64>> = (0..t_len).map(|t| DMatrix::from_fn(3, 2, |i, j| f(t + 1, i, j))).collect();
         let c: Vec<DVector<f64>> = (0..t_len).map(|t| DVector::from_fn(3, |i, _| 0.1 * f(t + 2, i, 0))).collect();
-        let row = |step: usize, a: [f64; 3], b: f64| StepConstraint { step, a: DVector::from_row_slice(&a), b, kind: RowKind::Goal };
+        let row = |step: usize, a: [f64; 3], b: f64| StepConstraint {
+            step,
+            a: DVector::from_row_slice(&a),
+            b,
+            kind: RowKind::Goal,
+        };
         let q = TrajectoryQp {
             x0: DVector::from_row_slice(&[0.3, -0.2, 0.1]),
             dynamics: LinearDynamics { a, b, c },

@@ -37,7 +37,14 @@ pub struct ScpSettings {
 
 impl Default for ScpSettings {
     fn default() -> Self {
-        Self { max_iterations: 40, trust_fraction: 0.25, tolerance: 1e-3, violation_weight: 1e4, feasibility_tolerance: 1e-4, lazy_margin: 0.1 }
+        Self {
+            max_iterations: 40,
+            trust_fraction: 0.25,
+            tolerance: 1e-3,
+            violation_weight: 1e4,
+            feasibility_tolerance: 1e-4,
+            lazy_margin: 0.1,
+        }
     }
 }
 
@@ -131,7 +138,13 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
     }
 
     /// The QP linearised about `(states, controls)`, with trust region `radius`.
-    fn qp_about(&self, states: &[DVector<f64>], controls: &[DVector<f64>], rows: Vec<StepConstraint>, radius: &DVector<f64>) -> TrajectoryQp {
+    fn qp_about(
+        &self,
+        states: &[DVector<f64>],
+        controls: &[DVector<f64>],
+        rows: Vec<StepConstraint>,
+        radius: &DVector<f64>,
+    ) -> TrajectoryQp {
         TrajectoryQp {
             x0: self.x0.clone(),
             dynamics: self.linearise(states, controls),
@@ -164,7 +177,10 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
         let mut solves = 0;
         loop {
             let subset = rows.iter().zip(&active).filter(|(_, a)| **a).map(|(r, _)| r.clone()).collect();
-            let solution = self.qp_about(states, controls, subset, radius).solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
+            let solution = self
+                .qp_about(states, controls, subset, radius)
+                .solve()
+                .map_err(|e| GenerateError::Solver(e.to_string()))?;
             solves += 1;
             let mut added = false;
             for (r, a) in rows.iter().zip(active.iter_mut()) {
@@ -218,7 +234,8 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
             qp_solves += solves;
             let predicted = merit - solution.objective(rho);
             let new_states = self.model.rollout(&self.x0, &solution.controls);
-            let new_merit = control_cost(&solution.controls, &self.control_weights) + rho * Self::violation(&rows, &new_states);
+            let new_merit =
+                control_cost(&solution.controls, &self.control_weights) + rho * Self::violation(&rows, &new_states);
             let moved = largest_move(&solution.controls, &controls);
             match region.judge(merit, predicted, merit - new_merit, &moved) {
                 Verdict::Accept { done } => {
@@ -238,15 +255,15 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         // half-space at its own radial projection exactly when it is outside the obstacle.
         let mut rows = fixed;
         rows.extend(self.separation_rows(&states));
-        let violated: Vec<&StepConstraint> = rows
-            .iter()
-            .filter(|r| r.a.dot(&states[r.step]) - r.b > self.settings.feasibility_tolerance)
-            .collect();
-        if let Some(worst) = violated.iter().max_by(|a, b| {
-            (a.a.dot(&states[a.step]) - a.b).total_cmp(&(b.a.dot(&states[b.step]) - b.b))
-        }) {
+        let violated: Vec<&StepConstraint> =
+            rows.iter().filter(|r| r.a.dot(&states[r.step]) - r.b > self.settings.feasibility_tolerance).collect();
+        if let Some(worst) =
+            violated.iter().max_by(|a, b| (a.a.dot(&states[a.step]) - a.b).total_cmp(&(b.a.dot(&states[b.step]) - b.b)))
+        {
             let what = match &worst.kind {
-                RowKind::Goal => "the goal region cannot be reached within the horizon and the control bounds".to_string(),
+                RowKind::Goal => {
+                    "the goal region cannot be reached within the horizon and the control bounds".to_string()
+                }
                 RowKind::StateBound => format!("the state bounds cannot be kept at step {}", worst.step),
                 RowKind::ObstacleSeparation(k) => format!("no path clears obstacle {k} at step {}", worst.step),
                 RowKind::Safety(i) => format!(

@@ -84,22 +84,14 @@ pub(crate) fn ln_cdf(terms: &[UnitTerm], q: f64) -> f64 {
     match terms {
         [t] => band(t.shift, (q / t.weight).sqrt()).ln(),
         [a, b] => {
-            let pair = if outer_term(terms) == 0 {
-                Pair::new(*a, *b)
-            } else {
-                Pair::new(*b, *a)
-            };
+            let pair = if outer_term(terms) == 0 { Pair::new(*a, *b) } else { Pair::new(*b, *a) };
             pair.ln_cdf(q, REL_TOL, None, false).ln_p
         }
         [_, _, _] => {
             let mut t = [terms[0], terms[1], terms[2]];
             let first = outer_term(&t);
             t.swap(0, first);
-            let inner = if outer_term(&t[1..]) == 0 {
-                Pair::new(t[1], t[2])
-            } else {
-                Pair::new(t[2], t[1])
-            };
+            let inner = if outer_term(&t[1..]) == 0 { Pair::new(t[1], t[2]) } else { Pair::new(t[2], t[1]) };
             Triple { outer: t[0], inner }.ln_cdf(q)
         }
         _ => panic!("the quadrature handles at most three terms"),
@@ -116,16 +108,10 @@ pub(crate) fn ln_cdf(terms: &[UnitTerm], q: f64) -> f64 {
 /// large obstacle with a small covariance that is the term with the smallest weight; for a
 /// covariance as large as the obstacle, usually the largest.)
 fn outer_term(t: &[UnitTerm]) -> usize {
-    let var: Vec<f64> = t
-        .iter()
-        .map(|x| 2.0 * x.weight * x.weight * (1.0 + 2.0 * x.shift * x.shift))
-        .collect();
+    let var: Vec<f64> = t.iter().map(|x| 2.0 * x.weight * x.weight * (1.0 + 2.0 * x.shift * x.shift)).collect();
     let total: f64 = var.iter().sum();
-    let score =
-        |i: usize| (total - var[i]).max(0.0).sqrt() / (t[i].weight * (t[i].shift.abs() + 1.0));
-    (0..t.len())
-        .max_by(|&i, &j| score(i).total_cmp(&score(j)))
-        .unwrap_or(0)
+    let score = |i: usize| (total - var[i]).max(0.0).sqrt() / (t[i].weight * (t[i].shift.abs() + 1.0));
+    (0..t.len()).max_by(|&i, &j| score(i).total_cmp(&score(j))).unwrap_or(0)
 }
 
 /// The point of the ellipsoid `sum l_i w_i^2 = q` closest to `u` (the mean in whitened
@@ -160,10 +146,7 @@ fn closest_point_guess(terms: &[UnitTerm], q: f64) -> Vec<f64> {
             }
         }
     }
-    terms
-        .iter()
-        .map(|t| t.shift / (1.0 + tau * t.weight))
-        .collect()
+    terms.iter().map(|t| t.shift / (1.0 + tau * t.weight)).collect()
 }
 
 /// Half of the integration range in the half-angle variable.
@@ -237,12 +220,7 @@ fn bracket<F: FnMut(f64) -> f64>(
 /// `[1, 3]` before it (unimodality makes the drop monotone on each side of the mode), so that
 /// the edge gets a piece of its own instead of being hunted down by repeated bisection of the
 /// integral.
-fn pieces<F: FnMut(f64) -> f64>(
-    mut ln_f: F,
-    t0: f64,
-    h0: f64,
-    s: f64,
-) -> Vec<(f64, f64, &'static Rule)> {
+fn pieces<F: FnMut(f64) -> f64>(mut ln_f: F, t0: f64, h0: f64, s: f64) -> Vec<(f64, f64, &'static Rule)> {
     let rule = |ha: f64, hb: f64| -> &'static Rule {
         if ha.max(hb) < h0 - TAIL_DROP {
             &K7
@@ -257,11 +235,7 @@ fn pieces<F: FnMut(f64) -> f64>(
         loop {
             let t = t0 + dir * step;
             if t * dir >= END {
-                out.push((
-                    a.min(dir * END),
-                    a.max(dir * END),
-                    rule(ha, f64::NEG_INFINITY),
-                ));
+                out.push((a.min(dir * END), a.max(dir * END), rule(ha, f64::NEG_INFINITY)));
                 break;
             }
             let ht = ln_f(t);
@@ -300,12 +274,7 @@ struct Pair {
 
 impl Pair {
     fn new(a: UnitTerm, b: UnitTerm) -> Self {
-        Self {
-            l1: a.weight,
-            u1: a.shift,
-            l2: b.weight,
-            u2: b.shift.abs(),
-        }
+        Self { l1: a.weight, u1: a.shift, l2: b.weight, u2: b.shift.abs() }
     }
 
     /// `h = ln[phi(R sin t - u1) G(rho cos t)] + ln sqrt(2 pi)` at `t = 2 atan x` and its
@@ -319,8 +288,7 @@ impl Pair {
         let h = -0.5 * d * d + b.ln();
         let ht1 = -d * big_r * c - b.dlog * rho * s;
         let d2 = band_d2log(self.u2, r, b.dlog);
-        let ht2 =
-            -big_r * big_r * c * c + d * big_r * s + d2 * rho * rho * s * s - b.dlog * rho * c;
+        let ht2 = -big_r * big_r * c * c + d * big_r * s + d2 * rho * rho * s * s - b.dlog * rho * c;
         (h, k * ht1, k * k * ht2 - k * s * ht1)
     }
 
@@ -341,16 +309,7 @@ impl Pair {
             Some(t) if t.abs() < END => t,
             _ => {
                 let guess = closest_point_guess(
-                    &[
-                        UnitTerm {
-                            weight: self.l1,
-                            shift: self.u1,
-                        },
-                        UnitTerm {
-                            weight: self.l2,
-                            shift: self.u2,
-                        },
-                    ],
+                    &[UnitTerm { weight: self.l1, shift: self.u1 }, UnitTerm { weight: self.l2, shift: self.u2 }],
                     q,
                 );
                 half_angle_of(guess[0], big_r)
@@ -374,19 +333,11 @@ impl Pair {
             } else {
                 break;
             }
-            let mut next = if h2 < 0.0 && h2.is_finite() && h1.is_finite() {
-                t - h1 / h2
-            } else {
-                f64::NAN
-            };
+            let mut next = if h2 < 0.0 && h2.is_finite() && h1.is_finite() { t - h1 / h2 } else { f64::NAN };
             if !(next > lo && next < hi) {
                 next = 0.5 * (lo + hi);
             }
-            let width = if h2 < 0.0 {
-                1.0 / (-h2).sqrt()
-            } else {
-                f64::INFINITY
-            };
+            let width = if h2 < 0.0 { 1.0 / (-h2).sqrt() } else { f64::INFINITY };
             let step = (next - t).abs();
             iters += 1;
             if step <= 1e-3 * width.min(1.0) || hi - lo <= 4.0 * f64::EPSILON || iters >= 200 {
@@ -431,11 +382,7 @@ impl Pair {
                 0.0,
             )
         };
-        PairResult {
-            ln_p: h0 - LN_SQRT_2PI + integral[0].ln(),
-            dln_dq: integral[1] / integral[0],
-            mode: t,
-        }
+        PairResult { ln_p: h0 - LN_SQRT_2PI + integral[0].ln(), dln_dq: integral[1] / integral[0], mode: t }
     }
 }
 
@@ -474,22 +421,13 @@ impl Triple {
             let (s, c, k) = half_angle(x);
             let d = big_r * s - u1;
             let r = inner(q * c * c, 1e-5, true);
-            (
-                -0.5 * d * d + r.ln_p,
-                k * (-d * big_r * c - r.dln_dq * 2.0 * q * c * s),
-            )
+            (-0.5 * d * d + r.ln_p, k * (-d * big_r * c - r.dln_dq * 2.0 * q * c * s))
         };
         let guess = closest_point_guess(
             &[
                 self.outer,
-                UnitTerm {
-                    weight: self.inner.l1,
-                    shift: self.inner.u1,
-                },
-                UnitTerm {
-                    weight: self.inner.l2,
-                    shift: self.inner.u2,
-                },
+                UnitTerm { weight: self.inner.l1, shift: self.inner.u1 },
+                UnitTerm { weight: self.inner.l2, shift: self.inner.u2 },
             ],
             q,
         );
@@ -528,26 +466,16 @@ impl Triple {
             if iter % 4 == 3 {
                 last_width = hi - lo;
             }
-            let width = if slope < 0.0 {
-                1.0 / (-slope).sqrt()
-            } else {
-                f64::INFINITY
-            };
+            let width = if slope < 0.0 { 1.0 / (-slope).sqrt() } else { f64::INFINITY };
             // Converged once a secant slope exists and the step is a hundredth of a width.
-            if (slope.is_finite() && (next - t).abs() <= 1e-2 * width.min(1.0))
-                || hi - lo <= 4.0 * f64::EPSILON
-            {
+            if (slope.is_finite() && (next - t).abs() <= 1e-2 * width.min(1.0)) || hi - lo <= 4.0 * f64::EPSILON {
                 break;
             }
             prev = Some((t, g));
             t = next;
             (h0, g) = h_d(t);
         }
-        let width = if slope < 0.0 && slope.is_finite() {
-            1.0 / (-slope).sqrt()
-        } else {
-            END
-        };
+        let width = if slope < 0.0 && slope.is_finite() { 1.0 / (-slope).sqrt() } else { END };
         let width = width.min(gaussian_width(big_r, t));
         let ln_f = |x: f64| -> f64 {
             let (s, c, _) = half_angle(x);
@@ -557,8 +485,7 @@ impl Triple {
         let pts = pieces(ln_f, t, h0, width);
         // The core pieces need the inner probabilities to full accuracy; the tail pieces carry
         // less than e^-15 of the integral, so a 1e-4 inner tolerance is ample there.
-        let (core, tails): (Vec<_>, Vec<_>) =
-            pts.into_iter().partition(|p| std::ptr::eq(p.2, &K21));
+        let (core, tails): (Vec<_>, Vec<_>) = pts.into_iter().partition(|p| std::ptr::eq(p.2, &K21));
         let outer = |inner_tol: f64| {
             move |x: f64| {
                 let (s, c, k) = half_angle(x);
@@ -578,29 +505,17 @@ mod tests {
     use super::*;
 
     fn p(terms: &[(f64, f64)], q: f64) -> f64 {
-        let t: Vec<UnitTerm> = terms
-            .iter()
-            .map(|&(weight, shift)| UnitTerm { weight, shift })
-            .collect();
+        let t: Vec<UnitTerm> = terms.iter().map(|&(weight, shift)| UnitTerm { weight, shift }).collect();
         ln_cdf(&t, q).exp()
     }
 
     #[test]
     fn two_equal_central_terms_are_an_exponential() {
         // l (Z1^2 + Z2^2) <= q  <=>  chi2_2 <= q/l: P = 1 - exp(-q/(2l)).
-        for &(l, q) in &[
-            (1.0f64, 1.0f64),
-            (0.01, 1.0),
-            (100.0, 1.0),
-            (1e-6, 3.0),
-            (1e4, 1e-3),
-        ] {
+        for &(l, q) in &[(1.0f64, 1.0f64), (0.01, 1.0), (100.0, 1.0), (1e-6, 3.0), (1e4, 1e-3)] {
             let exact = -(-q / (2.0 * l)).exp_m1();
             let got = p(&[(l, 0.0), (l, 0.0)], q);
-            assert!(
-                ((got - exact) / exact).abs() < 1e-9,
-                "l={l} q={q}: {got} vs {exact}"
-            );
+            assert!(((got - exact) / exact).abs() < 1e-9, "l={l} q={q}: {got} vs {exact}");
         }
     }
 
@@ -613,14 +528,10 @@ mod tests {
                 // Series: (x/2)^{3/2} / Gamma(5/2) (1 - 3x/10 + ...).
                 (0.5 * x).powf(1.5) / (0.75 * std::f64::consts::PI.sqrt()) * (1.0 - 0.3 * x)
             } else {
-                libm::erf((0.5 * x).sqrt())
-                    - (2.0 * x / std::f64::consts::PI).sqrt() * (-0.5 * x).exp()
+                libm::erf((0.5 * x).sqrt()) - (2.0 * x / std::f64::consts::PI).sqrt() * (-0.5 * x).exp()
             };
             let got = p(&[(l, 0.0), (l, 0.0), (l, 0.0)], q);
-            assert!(
-                ((got - exact) / exact).abs() < 1e-8,
-                "l={l}: {got} vs {exact}"
-            );
+            assert!(((got - exact) / exact).abs() < 1e-8, "l={l}: {got} vs {exact}");
         }
     }
 
@@ -629,19 +540,7 @@ mod tests {
         // Equal weights: P = P(chi2_2(d) <= q/l); with the mean 60 standard units away from a
         // unit disc the probability is ~e^-1770, far below f64's range; its logarithm is finite
         // and close to the Laplace estimate -(60-1)^2/2 + ln(...).
-        let lp = ln_cdf(
-            &[
-                UnitTerm {
-                    weight: 1.0,
-                    shift: 60.0,
-                },
-                UnitTerm {
-                    weight: 1.0,
-                    shift: 0.0,
-                },
-            ],
-            1.0,
-        );
+        let lp = ln_cdf(&[UnitTerm { weight: 1.0, shift: 60.0 }, UnitTerm { weight: 1.0, shift: 0.0 }], 1.0);
         assert!(lp.is_finite() && lp < -1740.0 && lp > -1760.0, "{lp}");
     }
 }

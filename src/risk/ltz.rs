@@ -45,13 +45,7 @@ impl Fit {
                 "Liu-Tang-Zhang fit failed (l = {l}, d = {d}); weights must be positive"
             )));
         }
-        Ok(Self {
-            c1: c[1],
-            c2: c[2],
-            a,
-            l,
-            d,
-        })
+        Ok(Self { c1: c[1], c2: c[2], a, l, d })
     }
 
     /// The level of `chi2_l(d)` that corresponds to the level `q` of the sum:

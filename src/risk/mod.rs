@@ -33,11 +33,7 @@ use crate::obstacle::Ellipsoid;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RiskError {
     #[error("dimension mismatch: {what} has dimension {found}, expected {expected}")]
-    DimensionMismatch {
-        what: &'static str,
-        expected: usize,
-        found: usize,
-    },
+    DimensionMismatch { what: &'static str, expected: usize, found: usize },
     #[error("{what} has a non-finite entry")]
     NonFinite { what: &'static str },
     #[error("{what} is not symmetric")]
@@ -101,22 +97,13 @@ impl WeightedChi2 {
     fn validate(&self) -> Result<(), RiskError> {
         for t in &self.terms {
             if !(t.weight > 0.0 && t.weight.is_finite()) {
-                return Err(RiskError::InvalidForm(format!(
-                    "weight {} is not positive and finite",
-                    t.weight
-                )));
+                return Err(RiskError::InvalidForm(format!("weight {} is not positive and finite", t.weight)));
             }
             if !(t.dof > 0.0 && t.dof.is_finite()) {
-                return Err(RiskError::InvalidForm(format!(
-                    "degrees of freedom {} are not positive",
-                    t.dof
-                )));
+                return Err(RiskError::InvalidForm(format!("degrees of freedom {} are not positive", t.dof)));
             }
             if !(t.noncentrality >= 0.0 && t.noncentrality.is_finite()) {
-                return Err(RiskError::InvalidForm(format!(
-                    "noncentrality {} is negative",
-                    t.noncentrality
-                )));
+                return Err(RiskError::InvalidForm(format!("noncentrality {} is negative", t.noncentrality)));
             }
         }
         if !self.offset.is_finite() {
@@ -136,13 +123,7 @@ impl WeightedChi2 {
             }
             let h = t.dof as usize;
             let shift = (t.noncentrality / t.dof).sqrt();
-            out.extend(std::iter::repeat_n(
-                exact::UnitTerm {
-                    weight: t.weight,
-                    shift,
-                },
-                h,
-            ));
+            out.extend(std::iter::repeat_n(exact::UnitTerm { weight: t.weight, shift }, h));
         }
         Some(out)
     }
@@ -326,28 +307,18 @@ fn check_dims(g: &Gaussian, obstacle: &Ellipsoid) -> Result<usize, RiskError> {
         ("obstacle shape columns", obstacle.shape.ncols()),
     ];
     if n == 0 {
-        return Err(RiskError::DimensionMismatch {
-            what: "mean",
-            expected: 1,
-            found: 0,
-        });
+        return Err(RiskError::DimensionMismatch { what: "mean", expected: 1, found: 0 });
     }
     for (what, found) in dims {
         if found != n {
-            return Err(RiskError::DimensionMismatch {
-                what,
-                expected: n,
-                found,
-            });
+            return Err(RiskError::DimensionMismatch { what, expected: n, found });
         }
     }
     if g.mean.iter().any(|x| !x.is_finite()) {
         return Err(RiskError::NonFinite { what: "mean" });
     }
     if obstacle.center.iter().any(|x| !x.is_finite()) {
-        return Err(RiskError::NonFinite {
-            what: "obstacle centre",
-        });
+        return Err(RiskError::NonFinite { what: "obstacle centre" });
     }
     Ok(n)
 }
@@ -377,19 +348,11 @@ fn covariance_factor(cov: &DMatrix<f64>) -> Result<CovFactor, RiskError> {
     let n = s.nrows();
     let eig = SymmetricEigen::new(s);
     let scale = eig.eigenvalues.iter().fold(0.0f64, |a, x| a.max(x.abs()));
-    let min = eig
-        .eigenvalues
-        .iter()
-        .copied()
-        .fold(f64::INFINITY, f64::min);
+    let min = eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
     if min < -1e-10 * scale {
-        return Err(RiskError::CovarianceNotPositiveSemidefinite {
-            min_eigenvalue: min,
-        });
+        return Err(RiskError::CovarianceNotPositiveSemidefinite { min_eigenvalue: min });
     }
-    let keep: Vec<usize> = (0..n)
-        .filter(|&i| eig.eigenvalues[i] > 1e-12 * scale)
-        .collect();
+    let keep: Vec<usize> = (0..n).filter(|&i| eig.eigenvalues[i] > 1e-12 * scale).collect();
     let vecs = DMatrix::from_fn(n, keep.len(), |i, j| eig.eigenvectors[(i, keep[j])]);
     let vals = DVector::from_iterator(keep.len(), keep.iter().map(|&i| eig.eigenvalues[i]));
     let factor = DMatrix::from_fn(n, keep.len(), |i, j| vecs[(i, j)] * vals[j].sqrt());
@@ -400,15 +363,9 @@ fn covariance_factor(cov: &DMatrix<f64>) -> Result<CovFactor, RiskError> {
 fn shape_matrix(obstacle: &Ellipsoid) -> Result<DMatrix<f64>, RiskError> {
     let e = symmetric(&obstacle.shape, "obstacle shape")?;
     let eig = SymmetricEigen::new(e.clone());
-    let min = eig
-        .eigenvalues
-        .iter()
-        .copied()
-        .fold(f64::INFINITY, f64::min);
+    let min = eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
     if min.is_nan() || min <= 0.0 {
-        return Err(RiskError::ShapeNotPositiveDefinite {
-            min_eigenvalue: min,
-        });
+        return Err(RiskError::ShapeNotPositiveDefinite { min_eigenvalue: min });
     }
     Ok(e)
 }
@@ -435,10 +392,7 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
     let r = factor.ncols();
     let d = &g.mean - &obstacle.center;
     if r == 0 {
-        return Ok(WeightedChi2 {
-            terms: Vec::new(),
-            offset: d.dot(&(&e * &d)),
-        });
+        return Ok(WeightedChi2 { terms: Vec::new(), offset: d.dot(&(&e * &d)) });
     }
     let m = factor.transpose() * &e * &factor;
     let m = (&m + m.transpose()) * 0.5;
@@ -446,8 +400,7 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
     let l = eig.eigenvalues;
     let p = eig.eigenvectors;
     let (u, offset) = if r == n {
-        let whitened =
-            DVector::from_iterator(r, (0..r).map(|j| vecs.column(j).dot(&d) / vals[j].sqrt()));
+        let whitened = DVector::from_iterator(r, (0..r).map(|j| vecs.column(j).dot(&d) / vals[j].sqrt()));
         (p.transpose() * whitened, 0.0)
     } else {
         let y = p.transpose() * (factor.transpose() * (&e * &d));
@@ -455,13 +408,7 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
         let d_perp = &d - &factor * (&p * &u);
         (u, d_perp.dot(&(&e * &d_perp)))
     };
-    let terms = (0..r)
-        .map(|i| Chi2Term {
-            weight: l[i],
-            dof: 1.0,
-            noncentrality: u[i] * u[i],
-        })
-        .collect();
+    let terms = (0..r).map(|i| Chi2Term { weight: l[i], dof: 1.0, noncentrality: u[i] * u[i] }).collect();
     Ok(WeightedChi2 { terms, offset })
 }
 
@@ -472,11 +419,7 @@ pub fn reduce(g: &Gaussian, obstacle: &Ellipsoid) -> Result<WeightedChi2, RiskEr
 /// covariance, a shape matrix that is not positive definite, zero Monte Carlo samples. A
 /// positive semidefinite but singular covariance is not an error (see [`reduce`]): e.g. a
 /// zero covariance gives 1 if the mean is inside the obstacle and 0 if not.
-pub fn collision_probability(
-    g: &Gaussian,
-    obstacle: &Ellipsoid,
-    method: &RiskMethod,
-) -> Result<f64, RiskError> {
+pub fn collision_probability(g: &Gaussian, obstacle: &Ellipsoid, method: &RiskMethod) -> Result<f64, RiskError> {
     match *method {
         RiskMethod::Exact => reduce(g, obstacle)?.cdf(1.0),
         RiskMethod::Ltz => reduce(g, obstacle)?.ltz_cdf(1.0),
@@ -536,11 +479,7 @@ fn union_of_independent(p: &[f64]) -> f64 {
 /// The (obstacle, step) pairs are evaluated in parallel. With [`RiskMethod::MonteCarlo`] each
 /// pair draws from its own stream, seeded from `(seed, obstacle, step)`, so the estimates at
 /// different steps are independent and the result does not depend on the thread count.
-pub fn path_risk(
-    tube: &FlowTube,
-    obstacles: &[Ellipsoid],
-    method: &RiskMethod,
-) -> Result<PathRisk, RiskError> {
+pub fn path_risk(tube: &FlowTube, obstacles: &[Ellipsoid], method: &RiskMethod) -> Result<PathRisk, RiskError> {
     let steps = tube.steps.len();
     let flat: Vec<f64> = (0..obstacles.len() * steps)
         .into_par_iter()
@@ -556,18 +495,11 @@ pub fn path_risk(
             collision_probability(&tube.steps[t], &obstacles[k], &m)
         })
         .collect::<Result<_, _>>()?;
-    let per_step: Vec<Vec<f64>> = if steps == 0 {
-        vec![Vec::new(); obstacles.len()]
-    } else {
-        flat.chunks(steps).map(<[f64]>::to_vec).collect()
-    };
+    let per_step: Vec<Vec<f64>> =
+        if steps == 0 { vec![Vec::new(); obstacles.len()] } else { flat.chunks(steps).map(<[f64]>::to_vec).collect() };
     let per_obstacle: Vec<f64> = per_step.iter().map(|p| union_of_independent(p)).collect();
     let total = per_obstacle.iter().sum();
-    Ok(PathRisk {
-        per_step,
-        per_obstacle,
-        total,
-    })
+    Ok(PathRisk { per_step, per_obstacle, total })
 }
 
 #[cfg(test)]
@@ -576,10 +508,7 @@ mod tests {
 
     fn gaussian(mean: &[f64], cov: &[f64]) -> Gaussian {
         let n = mean.len();
-        Gaussian {
-            mean: DVector::from_column_slice(mean),
-            cov: DMatrix::from_row_slice(n, n, cov),
-        }
+        Gaussian { mean: DVector::from_column_slice(mean), cov: DMatrix::from_row_slice(n, n, cov) }
     }
 
     #[test]
@@ -588,16 +517,8 @@ mod tests {
         let g = gaussian(&[0.05, -0.02], &[9e-4, 4e-4, 4e-4, 3.6e-3]);
         let o = Ellipsoid::planar([0.2, 0.05], [0.1, 0.05], 0.5);
         let f = reduce(&g, &o).unwrap();
-        let mean: f64 = f.offset
-            + f.terms
-                .iter()
-                .map(|t| t.weight * (1.0 + t.noncentrality))
-                .sum::<f64>();
-        let var: f64 = f
-            .terms
-            .iter()
-            .map(|t| 2.0 * t.weight * t.weight * (1.0 + 2.0 * t.noncentrality))
-            .sum();
+        let mean: f64 = f.offset + f.terms.iter().map(|t| t.weight * (1.0 + t.noncentrality)).sum::<f64>();
+        let var: f64 = f.terms.iter().map(|t| 2.0 * t.weight * t.weight * (1.0 + 2.0 * t.noncentrality)).sum();
         let es = &o.shape * &g.cov;
         let d = &g.mean - &o.center;
         let m_ref = es.trace() + d.dot(&(&o.shape * &d));
@@ -628,14 +549,7 @@ mod tests {
         let o = Ellipsoid::planar([0.0, 0.0], [0.2, 0.1], 0.3);
         let inside = gaussian(&[0.05, 0.0], &[0.0; 4]);
         let outside = gaussian(&[0.5, 0.0], &[0.0; 4]);
-        for m in [
-            RiskMethod::Exact,
-            RiskMethod::Ltz,
-            RiskMethod::MonteCarlo {
-                samples: 100,
-                seed: 1,
-            },
-        ] {
+        for m in [RiskMethod::Exact, RiskMethod::Ltz, RiskMethod::MonteCarlo { samples: 100, seed: 1 }] {
             assert_eq!(collision_probability(&inside, &o, &m).unwrap(), 1.0);
             assert_eq!(collision_probability(&outside, &o, &m).unwrap(), 0.0);
         }
@@ -654,32 +568,16 @@ mod tests {
             collision_probability(&asym, &o, &RiskMethod::Ltz),
             Err(RiskError::NotSymmetric { what: "covariance" })
         ));
-        let g3 = gaussian(
-            &[0.0, 0.0, 0.0],
-            &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2],
-        );
-        assert!(matches!(
-            collision_probability(&g3, &o, &RiskMethod::Exact),
-            Err(RiskError::DimensionMismatch { .. })
-        ));
-        let flat = Ellipsoid {
-            center: DVector::zeros(2),
-            shape: DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]),
-        };
+        let g3 = gaussian(&[0.0, 0.0, 0.0], &[1e-2, 0.0, 0.0, 0.0, 1e-2, 0.0, 0.0, 0.0, 1e-2]);
+        assert!(matches!(collision_probability(&g3, &o, &RiskMethod::Exact), Err(RiskError::DimensionMismatch { .. })));
+        let flat = Ellipsoid { center: DVector::zeros(2), shape: DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]) };
         let g = gaussian(&[0.0, 0.0], &[1e-2, 0.0, 0.0, 1e-2]);
         assert!(matches!(
             collision_probability(&g, &flat, &RiskMethod::Exact),
             Err(RiskError::ShapeNotPositiveDefinite { .. })
         ));
         assert_eq!(
-            collision_probability(
-                &g,
-                &o,
-                &RiskMethod::MonteCarlo {
-                    samples: 0,
-                    seed: 0
-                }
-            ),
+            collision_probability(&g, &o, &RiskMethod::MonteCarlo { samples: 0, seed: 0 }),
             Err(RiskError::NoSamples)
         );
     }
@@ -694,15 +592,9 @@ mod tests {
 
     #[test]
     fn method_names_round_trip_through_serde() {
-        assert_eq!(
-            serde_json::to_string(&RiskMethod::Exact).unwrap(),
-            "\"exact\""
-        );
+        assert_eq!(serde_json::to_string(&RiskMethod::Exact).unwrap(), "\"exact\"");
         assert_eq!(serde_json::to_string(&RiskMethod::Ltz).unwrap(), "\"ltz\"");
-        let mc = RiskMethod::MonteCarlo {
-            samples: 10,
-            seed: 3,
-        };
+        let mc = RiskMethod::MonteCarlo { samples: 10, seed: 3 };
         let s = serde_json::to_string(&mc).unwrap();
         assert_eq!(s, r#"{"mc":{"samples":10,"seed":3}}"#);
         assert_eq!(serde_json::from_str::<RiskMethod>(&s).unwrap(), mc);

@@ -34,12 +34,8 @@ pub(crate) fn estimate(
     let n = d.len();
     let r = factor.ncols();
     // Row-major copies: the inner loops run over small fixed-size slices.
-    let l: Vec<f64> = (0..n)
-        .flat_map(|i| (0..r).map(move |j| factor[(i, j)]))
-        .collect();
-    let e: Vec<f64> = (0..n)
-        .flat_map(|i| (0..n).map(move |j| shape[(i, j)]))
-        .collect();
+    let l: Vec<f64> = (0..n).flat_map(|i| (0..r).map(move |j| factor[(i, j)])).collect();
+    let e: Vec<f64> = (0..n).flat_map(|i| (0..n).map(move |j| shape[(i, j)])).collect();
     let d: Vec<f64> = d.iter().copied().collect();
     let chunks = samples.div_ceil(CHUNK);
     let count = |c: usize| -> u64 {
@@ -55,17 +51,12 @@ pub(crate) fn estimate(
             for i in 0..n {
                 x[i] = d[i] + (0..r).map(|j| l[i * r + j] * z[j]).sum::<f64>();
             }
-            let level: f64 = (0..n)
-                .map(|i| x[i] * (0..n).map(|j| e[i * n + j] * x[j]).sum::<f64>())
-                .sum();
+            let level: f64 = (0..n).map(|i| x[i] * (0..n).map(|j| e[i * n + j] * x[j]).sum::<f64>()).sum();
             hits += u64::from(level <= 1.0);
         }
         hits
     };
-    let hits: u64 = if chunks > 1 {
-        (0..chunks).into_par_iter().map(count).sum()
-    } else {
-        (0..chunks).map(count).sum()
-    };
+    let hits: u64 =
+        if chunks > 1 { (0..chunks).into_par_iter().map(count).sum() } else { (0..chunks).map(count).sum() };
     hits as f64 / samples as f64
 }

@@ -122,13 +122,7 @@ fn apply<F: FnMut(f64) -> [f64; 2]>(rule: &'static Rule, f: &mut F, a: f64, b: f
     }
     let val = [resk[0] * h, resk[1] * h];
     err = err.max(50.0 * f64::EPSILON * val[0].abs());
-    Piece {
-        a,
-        b,
-        rule,
-        val,
-        err,
-    }
+    Piece { a, b, rule, val, err }
 }
 
 /// Integral of `f` over the given pieces `(a, b, rule)`, until the summed error estimate of
@@ -141,20 +135,13 @@ pub(crate) fn integrate<F: FnMut(f64) -> [f64; 2]>(
     abs_tol: f64,
 ) -> [f64; 2] {
     const MAX_PIECES: usize = 400;
-    let mut pieces: Vec<Piece> = pieces
-        .iter()
-        .filter(|p| p.1 > p.0)
-        .map(|&(a, b, rule)| apply(rule, &mut f, a, b))
-        .collect();
+    let mut pieces: Vec<Piece> =
+        pieces.iter().filter(|p| p.1 > p.0).map(|&(a, b, rule)| apply(rule, &mut f, a, b)).collect();
     loop {
         let total: f64 = pieces.iter().map(|p| p.val[0]).sum();
         let err: f64 = pieces.iter().map(|p| p.err).sum();
         let done = err <= (rel_tol * total.abs()).max(abs_tol) || pieces.len() >= MAX_PIECES;
-        let worst = pieces
-            .iter()
-            .enumerate()
-            .max_by(|x, y| x.1.err.total_cmp(&y.1.err))
-            .map(|(i, p)| (i, *p));
+        let worst = pieces.iter().enumerate().max_by(|x, y| x.1.err.total_cmp(&y.1.err)).map(|(i, p)| (i, *p));
         let split = match worst {
             Some((i, w)) if !done => {
                 let mid = 0.5 * (w.a + w.b);
@@ -185,25 +172,13 @@ mod tests {
             let m = rule.x.len() - 1;
             let moment = |k: i32, w: &[f64]| -> f64 {
                 w[m] * if k == 0 { 1.0 } else { 0.0 }
-                    + (0..m)
-                        .map(|j| w[j] * (rule.x[j].powi(k) + (-rule.x[j]).powi(k)))
-                        .sum::<f64>()
+                    + (0..m).map(|j| w[j] * (rule.x[j].powi(k) + (-rule.x[j]).powi(k))).sum::<f64>()
             };
             for k in 0..=kdeg {
-                let exact = if k % 2 == 0 {
-                    2.0 / (k as f64 + 1.0)
-                } else {
-                    0.0
-                };
-                assert!(
-                    (moment(k, rule.wk) - exact).abs() < 1e-15,
-                    "Kronrod degree {k}"
-                );
+                let exact = if k % 2 == 0 { 2.0 / (k as f64 + 1.0) } else { 0.0 };
+                assert!((moment(k, rule.wk) - exact).abs() < 1e-15, "Kronrod degree {k}");
                 if k <= gdeg {
-                    assert!(
-                        (moment(k, rule.wg) - exact).abs() < 1e-15,
-                        "Gauss degree {k}"
-                    );
+                    assert!((moment(k, rule.wg) - exact).abs() < 1e-15, "Gauss degree {k}");
                 }
             }
             // And the piece evaluation itself on a polynomial of the top degree.
@@ -219,15 +194,7 @@ mod tests {
         // widths either side, as the exact method lays them.
         let s = 1e-4;
         let f = |x: f64| [(-0.5 * ((x - 0.3) / s).powi(2)).exp(), 0.0];
-        let pts = [
-            0.0,
-            0.3 - 8.0 * s,
-            0.3 - 4.0 * s,
-            0.3,
-            0.3 + 4.0 * s,
-            0.3 + 8.0 * s,
-            1.0,
-        ];
+        let pts = [0.0, 0.3 - 8.0 * s, 0.3 - 4.0 * s, 0.3, 0.3 + 4.0 * s, 0.3 + 8.0 * s, 1.0];
         let pieces: Vec<_> = pts.windows(2).map(|w| (w[0], w[1], &K21)).collect();
         let v = integrate(f, &pieces, 1e-12, 0.0)[0];
         let exact = s * (2.0 * std::f64::consts::PI).sqrt();

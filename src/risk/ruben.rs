@@ -31,10 +31,7 @@ pub(crate) fn cdf(terms: &[Chi2Term], q: f64) -> Result<f64, RiskError> {
     let n: f64 = terms.iter().map(|t| t.dof).sum();
     let y = q / beta;
     let g: Vec<f64> = terms.iter().map(|t| 1.0 - beta / t.weight).collect();
-    let ln_a0: f64 = terms
-        .iter()
-        .map(|t| 0.5 * t.dof * (beta / t.weight).ln() - 0.5 * t.noncentrality)
-        .sum();
+    let ln_a0: f64 = terms.iter().map(|t| 0.5 * t.dof * (beta / t.weight).ln() - 0.5 * t.noncentrality).sum();
 
     // Coefficients are kept as b_k = a_k e^{-ln_scale}; ln_scale moves up when the b_k grow
     // (large noncentralities make a_0 underflow while later a_k are of order one).
@@ -71,8 +68,5 @@ pub(crate) fn cdf(terms: &[Chi2Term], q: f64) -> Result<f64, RiskError> {
             return Ok((sum.ln() + ln_scale).exp().min(1.0));
         }
     }
-    Err(RiskError::NoConvergence {
-        method: "Ruben's series",
-        terms: MAX_TERMS,
-    })
+    Err(RiskError::NoConvergence { method: "Ruben's series", terms: MAX_TERMS })
 }

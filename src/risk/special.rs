@@ -31,12 +31,8 @@ fn erf_small(x: f64) -> f64 {
         3_209.377_589_138_469_5,
         0.185_777_706_184_603_15,
     ];
-    const B: [f64; 4] = [
-        23.601_290_952_344_12,
-        244.024_637_934_444_17,
-        1_282.616_526_077_372_3,
-        2_844.236_833_439_170_6,
-    ];
+    const B: [f64; 4] =
+        [23.601_290_952_344_12, 244.024_637_934_444_17, 1_282.616_526_077_372_3, 2_844.236_833_439_170_6];
     let z = x * x;
     let mut num = A[4] * z;
     let mut den = z;
@@ -183,11 +179,7 @@ pub(crate) fn band(u: f64, r: f64) -> Band {
     if a < 0.0 {
         let p = 0.5 * (erf(b * FRAC_1_SQRT_2) + erf(-a * FRAC_1_SQRT_2));
         let dens = (-0.5 * a * a - LN_SQRT_2PI).exp() * (1.0 + e);
-        Band {
-            mant: p,
-            expo: 0.0,
-            dlog: dens / p,
-        }
+        Band { mant: p, expo: 0.0, dlog: dens / p }
     } else {
         let xa = a * FRAC_1_SQRT_2;
         let xb = b * FRAC_1_SQRT_2;
@@ -196,11 +188,7 @@ pub(crate) fn band(u: f64, r: f64) -> Band {
         let c = -(-2.0 * u * r).exp_m1() + e * ((ea - eb) / ea);
         // Q(a) = exp(-a^2/2) * ea / 2; Mills ratio Q(a)/phi(a) = sqrt(pi/2) * ea.
         let mills = (PI / 2.0).sqrt() * ea;
-        Band {
-            mant: 0.5 * ea * c,
-            expo: -0.5 * a * a,
-            dlog: (1.0 + e) / (mills * c),
-        }
+        Band { mant: 0.5 * ea * c, expo: -0.5 * a * a, dlog: (1.0 + e) / (mills * c) }
     }
 }
 
@@ -214,10 +202,7 @@ pub(crate) fn band_value(u: f64, r: f64) -> (f64, f64) {
     let a = u - r;
     let b = u + r;
     if a < 0.0 {
-        (
-            0.5 * (erf(b * FRAC_1_SQRT_2) + erf(-a * FRAC_1_SQRT_2)),
-            0.0,
-        )
+        (0.5 * (erf(b * FRAC_1_SQRT_2) + erf(-a * FRAC_1_SQRT_2)), 0.0)
     } else {
         let two_ur = 2.0 * u * r;
         let ea = erfcx(a * FRAC_1_SQRT_2);
@@ -430,10 +415,7 @@ mod tests {
         // Against libm (musl) across the intervals and their joins.
         let mut x = 0.0;
         while x < 26.0 {
-            assert!(
-                rel(erf(x).max(1e-300), libm::erf(x).max(1e-300)) < 4e-16,
-                "erf {x}"
-            );
+            assert!(rel(erf(x).max(1e-300), libm::erf(x).max(1e-300)) < 4e-16, "erf {x}");
             assert!(rel(erfc(x), libm::erfc(x)) < 1e-14, "erfc {x}");
             x += 0.003_1;
         }
@@ -492,13 +474,7 @@ mod tests {
     #[test]
     fn noncentral_chi_square_matches_its_two_dof_closed_form() {
         // chi2_1(d) <= x  <=>  |Z + sqrt d| <= sqrt x.
-        for &(d, x) in &[
-            (0.5f64, 0.3f64),
-            (4.0, 2.0),
-            (30.0, 5.0),
-            (200.0, 150.0),
-            (9.0, 40.0),
-        ] {
+        for &(d, x) in &[(0.5f64, 0.3f64), (4.0, 2.0), (30.0, 5.0), (200.0, 150.0), (9.0, 40.0)] {
             let b = band(d.sqrt(), x.sqrt());
             let exact = b.mant * b.expo.exp();
             assert!(rel(ncx2_cdf(1.0, d, x), exact) < 1e-10, "cdf d={d} x={x}");

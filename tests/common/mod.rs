@@ -9,9 +9,7 @@ use std::sync::OnceLock;
 pub fn blackbird_root() -> PathBuf {
     std::env::var_os("LAPLASS_BLACKBIRD")
         .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/blackbird"))
-        })
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/blackbird")))
 }
 
 pub fn temp_dir(tag: &str) -> PathBuf {
@@ -30,8 +28,7 @@ pub fn clover_dir() -> &'static (PathBuf, bool) {
             (real, true)
         } else {
             let dir = temp_dir("synth");
-            let flight = sitl_replay::synth::write_synthetic_flight(&dir, 7)
-                .expect("write synthetic flight");
+            let flight = sitl_replay::synth::write_synthetic_flight(&dir, 7).expect("write synthetic flight");
             println!(
                 "no Blackbird clover flight at {}: using a synthetic flight written to {}",
                 real.display(),
@@ -41,4 +38,3 @@ pub fn clover_dir() -> &'static (PathBuf, bool) {
         }
     })
 }
-

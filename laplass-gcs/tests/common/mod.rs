@@ -36,7 +36,9 @@ pub fn mission(name: &str) -> PathBuf {
 
 /// The Blackbird clover flight if present, else a synthetic flight written under `tmp`.
 pub fn flight(tmp: &Path) -> PathBuf {
-    let root = std::env::var_os("LAPLASS_BLACKBIRD").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
+    let root = std::env::var_os("LAPLASS_BLACKBIRD")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
     let clover = root.join("clover/yawForward/maxSpeed5p0");
     if clover.join("groundTruthPoses.csv").is_file() {
         return clover;
@@ -135,6 +137,12 @@ pub fn commands(summary: &serde_json::Value) -> Vec<(String, String, u64)> {
         .as_array()
         .unwrap()
         .iter()
-        .map(|c| (c["command"].as_str().unwrap().to_owned(), c["result"].as_str().unwrap().to_owned(), c["confirmation"].as_u64().unwrap()))
+        .map(|c| {
+            (
+                c["command"].as_str().unwrap().to_owned(),
+                c["result"].as_str().unwrap().to_owned(),
+                c["confirmation"].as_u64().unwrap(),
+            )
+        })
         .collect()
 }

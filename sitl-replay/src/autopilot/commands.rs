@@ -24,7 +24,14 @@ struct Cmd {
 }
 
 impl Autopilot {
-    pub(super) fn on_command(&mut self, now_us: u64, from: (u8, u8), msg: &MavMessage, v: &VehicleView, out: &mut Vec<Action>) {
+    pub(super) fn on_command(
+        &mut self,
+        now_us: u64,
+        from: (u8, u8),
+        msg: &MavMessage,
+        v: &VehicleView,
+        out: &mut Vec<Action>,
+    ) {
         let (target_component, cmd) = match msg {
             MavMessage::COMMAND_LONG(c) => (
                 c.target_component,
@@ -120,7 +127,8 @@ impl Autopilot {
                     MavResult::MAV_RESULT_DENIED
                 } else {
                     self.set_armed(now_us, false, v, "command");
-                    let text = if v.on_ground { "Disarmed by ground station" } else { "Forced disarm in the air: motors off" };
+                    let text =
+                        if v.on_ground { "Disarmed by ground station" } else { "Forced disarm in the air: motors off" };
                     self.say(now_us, MavSeverity::MAV_SEVERITY_WARNING, text, out);
                     MavResult::MAV_RESULT_ACCEPTED
                 }
@@ -128,12 +136,18 @@ impl Autopilot {
             MavCmd::MAV_CMD_DO_SET_MODE => {
                 // param1: base mode, which must select custom modes; param2/3: PX4 main/sub.
                 if (p[0] as u32) & 1 == 0 {
-                    self.say(now_us, MavSeverity::MAV_SEVERITY_WARNING, "Set mode refused: set MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and give a PX4 custom mode", out);
+                    self.say(
+                        now_us,
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Set mode refused: set MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and give a PX4 custom mode",
+                        out,
+                    );
                     return MavResult::MAV_RESULT_DENIED;
                 }
                 let (main, sub) = (p[1] as u8, p[2] as u8);
                 let Some(mode) = Mode::from_px4(main, sub) else {
-                    let text = format!("Mode {main}/{sub} not supported: use OFFBOARD 6, POSCTL 3, HOLD 4/3 or LAND 4/6");
+                    let text =
+                        format!("Mode {main}/{sub} not supported: use OFFBOARD 6, POSCTL 3, HOLD 4/3 or LAND 4/6");
                     self.say(now_us, MavSeverity::MAV_SEVERITY_WARNING, &text, out);
                     return MavResult::MAV_RESULT_UNSUPPORTED;
                 };
@@ -231,7 +245,8 @@ impl Autopilot {
         let px4 = (1u32 << 24) | (15 << 16) | 255; // 1.15.0, release
         let mut custom = [0u8; 8];
         custom[..8].copy_from_slice(b"sitlrepl");
-        let actuator = if self.cfg.actuator_targets { super::offboard::CAPABILITY_SET_ACTUATOR_TARGET } else { C::empty() };
+        let actuator =
+            if self.cfg.actuator_targets { super::offboard::CAPABILITY_SET_ACTUATOR_TARGET } else { C::empty() };
         MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
             capabilities: actuator
                 | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

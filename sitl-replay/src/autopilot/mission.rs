@@ -17,8 +17,8 @@
 #![allow(deprecated)]
 
 use mavlink::dialects::ardupilotmega::{
-    MavMessage, MavMissionResult, MavMissionType, MavSeverity, MISSION_ACK_DATA, MISSION_COUNT_DATA,
-    MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
+    MavMessage, MavMissionResult, MavMissionType, MavSeverity, MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_DATA,
+    MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
 };
 use serde::{Deserialize, Serialize};
 
@@ -178,7 +178,11 @@ impl MissionServer {
             MavMessage::MISSION_ITEM(m) => self.on_item(now_us, from, item_from_float(m)),
             MavMessage::MISSION_REQUEST_LIST(m) => {
                 self.downloads += 1;
-                let count = if m.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION { self.items.len() as u16 } else { 0 };
+                let count = if m.mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION {
+                    self.items.len() as u16
+                } else {
+                    0
+                };
                 vec![MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
                     count,
                     target_system: from.0,
@@ -191,9 +195,13 @@ impl MissionServer {
             MavMessage::MISSION_REQUEST(m) => self.serve(from, m.seq, m.mission_type, false),
             MavMessage::MISSION_CLEAR_ALL(m) => {
                 self.clears += 1;
-                if matches!(m.mission_type, MavMissionType::MAV_MISSION_TYPE_MISSION | MavMissionType::MAV_MISSION_TYPE_ALL) {
+                if matches!(
+                    m.mission_type,
+                    MavMissionType::MAV_MISSION_TYPE_MISSION | MavMissionType::MAV_MISSION_TYPE_ALL
+                ) {
                     if self.upload.take().is_some() {
-                        self.notes.push((MavSeverity::MAV_SEVERITY_WARNING, "Mission upload cancelled by clear".into()));
+                        self.notes
+                            .push((MavSeverity::MAV_SEVERITY_WARNING, "Mission upload cancelled by clear".into()));
                     }
                     self.items.clear();
                 }
@@ -205,9 +213,8 @@ impl MissionServer {
     }
 
     fn serve(&mut self, to: Partner, seq: u16, mission_type: MavMissionType, int: bool) -> Vec<MavMessage> {
-        let Some(item) = (mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION)
-            .then(|| self.items.get(seq as usize))
-            .flatten()
+        let Some(item) =
+            (mission_type == MavMissionType::MAV_MISSION_TYPE_MISSION).then(|| self.items.get(seq as usize)).flatten()
         else {
             return vec![self.ack(to, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE, mission_type)];
         };
@@ -225,7 +232,11 @@ impl MissionServer {
     fn on_count(&mut self, now_us: u64, from: Partner, m: &MISSION_COUNT_DATA) -> Vec<MavMessage> {
         if m.mission_type != MavMissionType::MAV_MISSION_TYPE_MISSION {
             // Empty fence/rally plans are fine (QGC sends them); real ones are not simulated.
-            let r = if m.count == 0 { MavMissionResult::MAV_MISSION_ACCEPTED } else { MavMissionResult::MAV_MISSION_UNSUPPORTED };
+            let r = if m.count == 0 {
+                MavMissionResult::MAV_MISSION_ACCEPTED
+            } else {
+                MavMissionResult::MAV_MISSION_UNSUPPORTED
+            };
             return vec![self.ack(from, r, m.mission_type)];
         }
         if let Some(up) = &mut self.upload {
@@ -237,7 +248,13 @@ impl MissionServer {
                 return vec![self.request(from, seq)];
             }
             if up.partner != from {
-                self.notes.push((MavSeverity::MAV_SEVERITY_WARNING, format!("Mission upload from {}/{} refused: busy with {}/{}", from.0, from.1, up.partner.0, up.partner.1)));
+                self.notes.push((
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    format!(
+                        "Mission upload from {}/{} refused: busy with {}/{}",
+                        from.0, from.1, up.partner.0, up.partner.1
+                    ),
+                ));
                 return vec![self.ack(from, MavMissionResult::MAV_MISSION_DENIED, m.mission_type)];
             }
             // Same partner, new count: it started over.
@@ -249,7 +266,10 @@ impl MissionServer {
             return vec![self.ack(from, MavMissionResult::MAV_MISSION_ACCEPTED, m.mission_type)];
         }
         if m.count > MAX_ITEMS {
-            self.notes.push((MavSeverity::MAV_SEVERITY_ERROR, format!("Mission of {} items refused: at most {MAX_ITEMS}", m.count)));
+            self.notes.push((
+                MavSeverity::MAV_SEVERITY_ERROR,
+                format!("Mission of {} items refused: at most {MAX_ITEMS}", m.count),
+            ));
             return vec![self.ack(from, MavMissionResult::MAV_MISSION_NO_SPACE, m.mission_type)];
         }
         self.finished = None;
@@ -273,7 +293,10 @@ impl MissionServer {
         let Some(up) = self.upload.as_mut().filter(|u| u.partner == from) else {
             // A late copy of an item of the upload that just finished: our ACK was lost.
             if let Some((p, count, result, t)) = self.finished {
-                if p == from && item.seq < count && now_us.saturating_sub(t) < DEFAULT_TIMEOUT_US * (MAX_RETRIES as u64 + 1) {
+                if p == from
+                    && item.seq < count
+                    && now_us.saturating_sub(t) < DEFAULT_TIMEOUT_US * (MAX_RETRIES as u64 + 1)
+                {
                     return vec![self.ack(from, result, item.mission_type)];
                 }
             }
@@ -295,11 +318,7 @@ impl MissionServer {
         match up.items.iter().position(Option::is_none) {
             None => {
                 let up = self.upload.take().expect("upload in progress");
-                self.items = up
-                    .items
-                    .into_iter()
-                    .map(|i| i.expect("all received"))
-                    .collect();
+                self.items = up.items.into_iter().map(|i| i.expect("all received")).collect();
                 let mut rec = up.record;
                 rec.duration_s = now_us.saturating_sub(up.started_us) as f64 * 1e-6;
                 rec.result = "MAV_MISSION_ACCEPTED".into();
@@ -338,7 +357,11 @@ impl MissionServer {
             ));
             self.uploads.push(rec);
             self.finished = Some((up.partner, up.count, MavMissionResult::MAV_MISSION_OPERATION_CANCELLED, now_us));
-            return vec![self.ack(up.partner, MavMissionResult::MAV_MISSION_OPERATION_CANCELLED, MavMissionType::MAV_MISSION_TYPE_MISSION)];
+            return vec![self.ack(
+                up.partner,
+                MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                MavMissionType::MAV_MISSION_TYPE_MISSION,
+            )];
         }
         up.retries_current += 1;
         up.record.retries += 1;
@@ -470,8 +493,17 @@ mod tests {
             mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
         });
         assert!(matches!(&s.handle(40, GCS, &list)[0], MavMessage::MISSION_COUNT(c) if c.count == 3));
-        let req = |seq| MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA { seq, target_system: 1, target_component: 1, mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION });
-        assert!(matches!(&s.handle(50, GCS, &req(2))[0], MavMessage::MISSION_ITEM_INT(i) if i.seq == 2 && i.x == 473_977_002 && i.target_system == 255));
+        let req = |seq| {
+            MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq,
+                target_system: 1,
+                target_component: 1,
+                mission_type: MavMissionType::MAV_MISSION_TYPE_MISSION,
+            })
+        };
+        assert!(
+            matches!(&s.handle(50, GCS, &req(2))[0], MavMessage::MISSION_ITEM_INT(i) if i.seq == 2 && i.x == 473_977_002 && i.target_system == 255)
+        );
         assert_eq!(acked(&s.handle(60, GCS, &req(3))), Some(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE));
         // Clear.
         let clear = MavMessage::MISSION_CLEAR_ALL(mavlink::dialects::ardupilotmega::MISSION_CLEAR_ALL_DATA {
@@ -524,7 +556,11 @@ mod tests {
     #[test]
     fn other_types_and_partners() {
         let mut s = MissionServer::new(1, 1, 0);
-        let fence = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA { count: 3, mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE, ..Default::default() });
+        let fence = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 3,
+            mission_type: MavMissionType::MAV_MISSION_TYPE_FENCE,
+            ..Default::default()
+        });
         assert_eq!(acked(&s.handle(0, GCS, &fence)), Some(MavMissionResult::MAV_MISSION_UNSUPPORTED));
         s.handle(0, GCS, &count(2));
         assert_eq!(acked(&s.handle(1, (254, 1), &count(2))), Some(MavMissionResult::MAV_MISSION_DENIED));

@@ -330,10 +330,19 @@ impl Autopilot {
     /// STATUSTEXT, in 50-character chunks when longer (with an id, as MAVLink 2 allows).
     fn say(&mut self, now_us: u64, severity: MavSeverity, text: &str, out: &mut Vec<Action>) {
         tracing::info!("STATUSTEXT: {text}");
-        self.report.statustext.push(StatusRecord { t_s: self.secs(now_us), severity: format!("{severity:?}"), text: text.to_owned() });
+        self.report.statustext.push(StatusRecord {
+            t_s: self.secs(now_us),
+            severity: format!("{severity:?}"),
+            text: text.to_owned(),
+        });
         let bytes = text.as_bytes();
         if bytes.len() <= 50 {
-            out.push(Action::Send(MavMessage::STATUSTEXT(STATUSTEXT_DATA { severity, text: text.into(), id: 0, chunk_seq: 0 })));
+            out.push(Action::Send(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: text.into(),
+                id: 0,
+                chunk_seq: 0,
+            })));
             return;
         }
         self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
@@ -401,10 +410,14 @@ impl Autopilot {
         }
         let from = (header.system_id as u8, header.component_id);
         match msg {
-            MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS => self.on_gcs_heartbeat(now_us, from, &mut out),
+            MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS => {
+                self.on_gcs_heartbeat(now_us, from, &mut out)
+            }
             MavMessage::COMMAND_LONG(_) | MavMessage::COMMAND_INT(_) => self.on_command(now_us, from, msg, v, &mut out),
             MavMessage::PARAM_REQUEST_LIST(_) => {
-                out.extend((0..self.params.len()).map(|i| Action::Send(MavMessage::PARAM_VALUE(self.params.value_msg(i)))));
+                out.extend(
+                    (0..self.params.len()).map(|i| Action::Send(MavMessage::PARAM_VALUE(self.params.value_msg(i)))),
+                );
             }
             MavMessage::PARAM_REQUEST_READ(r) => {
                 let i = if r.param_index >= 0 {
@@ -433,7 +446,12 @@ impl Autopilot {
                         if let Some(i) = self.params.index_of(&name) {
                             out.push(Action::Send(MavMessage::PARAM_VALUE(self.params.value_msg(i))));
                         }
-                        self.say(now_us, MavSeverity::MAV_SEVERITY_WARNING, &format!("PARAM_SET refused: {e}"), &mut out);
+                        self.say(
+                            now_us,
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("PARAM_SET refused: {e}"),
+                            &mut out,
+                        );
                     }
                 }
             }
@@ -469,13 +487,17 @@ impl Autopilot {
                 Err(e) => self.reject_setpoint(now_us, "SET_ATTITUDE_TARGET", &e, &mut out),
             },
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(_) if !self.cfg.actuator_targets => {
-                let e = offboard::Rejected::Mask("actuator targets are not taken by this vehicle (see AUTOPILOT_VERSION)".into());
+                let e = offboard::Rejected::Mask(
+                    "actuator targets are not taken by this vehicle (see AUTOPILOT_VERSION)".into(),
+                );
                 self.reject_setpoint(now_us, "SET_ACTUATOR_CONTROL_TARGET", &e, &mut out);
             }
-            MavMessage::SET_ACTUATOR_CONTROL_TARGET(m) => match offboard::rotor_feed_forward(&m.controls, self.cfg.rpm_max) {
-                Ok(ff) => self.stream.push_rotor_ff(now_us, ff),
-                Err(e) => self.reject_setpoint(now_us, "SET_ACTUATOR_CONTROL_TARGET", &e, &mut out),
-            },
+            MavMessage::SET_ACTUATOR_CONTROL_TARGET(m) => {
+                match offboard::rotor_feed_forward(&m.controls, self.cfg.rpm_max) {
+                    Ok(ff) => self.stream.push_rotor_ff(now_us, ff),
+                    Err(e) => self.reject_setpoint(now_us, "SET_ACTUATOR_CONTROL_TARGET", &e, &mut out),
+                }
+            }
             MavMessage::FILE_TRANSFER_PROTOCOL(f) => {
                 self.report.ftp_naks += 1;
                 out.push(Action::Send(MavMessage::FILE_TRANSFER_PROTOCOL(ftp_nak(f, from))));
@@ -499,7 +521,14 @@ impl Autopilot {
         match &mut self.gcs {
             None => {
                 self.gcs = Some(Gcs {
-                    record: GcsRecord { system_id: from.0, component_id: from.1, heartbeats: 1, first_s: t_s, last_s: t_s, ..Default::default() },
+                    record: GcsRecord {
+                        system_id: from.0,
+                        component_id: from.1,
+                        heartbeats: 1,
+                        first_s: t_s,
+                        last_s: t_s,
+                        ..Default::default()
+                    },
                     last_us: now_us,
                     lost: false,
                 });
@@ -554,7 +583,12 @@ impl Autopilot {
             let secs = dl_us as f64 * 1e-6;
             let action = self.params.get(params::NAV_DLL_ACT) as i32;
             if !self.armed {
-                self.say(now_us, MavSeverity::MAV_SEVERITY_WARNING, &format!("Data link lost for {secs:.0} s (disarmed: no action)"), &mut out);
+                self.say(
+                    now_us,
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    &format!("Data link lost for {secs:.0} s (disarmed: no action)"),
+                    &mut out,
+                );
             } else {
                 let (mode, what) = match action {
                     0 => (None, "no action (NAV_DLL_ACT 0)"),
@@ -569,7 +603,12 @@ impl Autopilot {
                         self.set_mode(now_us, m, v, "gcs_loss");
                     }
                 }
-                self.say(now_us, MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Data link lost for {secs:.0} s: {what}"), &mut out);
+                self.say(
+                    now_us,
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    &format!("Data link lost for {secs:.0} s: {what}"),
+                    &mut out,
+                );
             }
         }
 

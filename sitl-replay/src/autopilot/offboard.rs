@@ -25,7 +25,8 @@ use std::collections::BTreeMap;
 /// standard message says whether a vehicle takes actuator targets; this one is what the bit
 /// meant, and a real autopilot leaves it clear, so a ground station that checks it sends
 /// them only to a vehicle that asks for them on purpose (this one).
-pub const CAPABILITY_SET_ACTUATOR_TARGET: MavProtocolCapability = MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_RESERVED3;
+pub const CAPABILITY_SET_ACTUATOR_TARGET: MavProtocolCapability =
+    MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_RESERVED3;
 
 /// The stream must run faster than this for offboard to be entered [Hz] (PX4).
 pub const MIN_RATE_HZ: f64 = 2.0;
@@ -71,17 +72,29 @@ pub fn position_target(m: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Positio
         return Err(Rejected::Mask("force setpoints are not supported; send accelerations".into()));
     }
     let position = group(
-        [T::POSITION_TARGET_TYPEMASK_X_IGNORE, T::POSITION_TARGET_TYPEMASK_Y_IGNORE, T::POSITION_TARGET_TYPEMASK_Z_IGNORE],
+        [
+            T::POSITION_TARGET_TYPEMASK_X_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_Y_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+        ],
         [m.x, m.y, m.z],
         "position",
     )?;
     let velocity = group(
-        [T::POSITION_TARGET_TYPEMASK_VX_IGNORE, T::POSITION_TARGET_TYPEMASK_VY_IGNORE, T::POSITION_TARGET_TYPEMASK_VZ_IGNORE],
+        [
+            T::POSITION_TARGET_TYPEMASK_VX_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_VY_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_VZ_IGNORE,
+        ],
         [m.vx, m.vy, m.vz],
         "velocity",
     )?;
     let acceleration = group(
-        [T::POSITION_TARGET_TYPEMASK_AX_IGNORE, T::POSITION_TARGET_TYPEMASK_AY_IGNORE, T::POSITION_TARGET_TYPEMASK_AZ_IGNORE],
+        [
+            T::POSITION_TARGET_TYPEMASK_AX_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_AY_IGNORE,
+            T::POSITION_TARGET_TYPEMASK_AZ_IGNORE,
+        ],
         [m.afx, m.afy, m.afz],
         "acceleration",
     )?;
@@ -89,8 +102,8 @@ pub fn position_target(m: &SET_POSITION_TARGET_LOCAL_NED_DATA) -> Result<Positio
         return Err(Rejected::Mask("the type mask ignores position, velocity and acceleration".into()));
     }
     let yaw = (!mask.contains(T::POSITION_TARGET_TYPEMASK_YAW_IGNORE) && m.yaw.is_finite()).then_some(m.yaw as f64);
-    let yaw_rate =
-        (!mask.contains(T::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE) && m.yaw_rate.is_finite()).then_some(m.yaw_rate as f64);
+    let yaw_rate = (!mask.contains(T::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE) && m.yaw_rate.is_finite())
+        .then_some(m.yaw_rate as f64);
     Ok(PositionTarget { position, velocity, acceleration, yaw, yaw_rate, rotor_ff: None })
 }
 
@@ -225,7 +238,12 @@ impl SetpointStream {
 
     /// Statistics over everything received; times relative to `t0_us`.
     pub fn stats(&self, t0_us: u64) -> SetpointStats {
-        let mut s = SetpointStats { by_type: self.by_type.clone(), count: self.arrivals.len() as u64, rejected: self.rejected, ..Default::default() };
+        let mut s = SetpointStats {
+            by_type: self.by_type.clone(),
+            count: self.arrivals.len() as u64,
+            rejected: self.rejected,
+            ..Default::default()
+        };
         let (Some(&first), Some(&last)) = (self.arrivals.first(), self.arrivals.last()) else { return s };
         s.first_s = first.saturating_sub(t0_us) as f64 * 1e-6;
         s.last_s = last.saturating_sub(t0_us) as f64 * 1e-6;
@@ -272,12 +290,20 @@ mod tests {
         let t = position_target(&m).unwrap();
         assert_eq!(t.position, Some(Vector3::new(1.0, 2.0, -3.0)));
         assert_eq!((t.velocity, t.yaw, t.yaw_rate), (None, Some(0.5), None));
-        let partial = SET_POSITION_TARGET_LOCAL_NED_DATA { type_mask: vel_accel | T::POSITION_TARGET_TYPEMASK_Z_IGNORE, ..m.clone() };
+        let partial = SET_POSITION_TARGET_LOCAL_NED_DATA {
+            type_mask: vel_accel | T::POSITION_TARGET_TYPEMASK_Z_IGNORE,
+            ..m.clone()
+        };
         assert!(position_target(&partial).is_err());
         let body = SET_POSITION_TARGET_LOCAL_NED_DATA { coordinate_frame: MavFrame::MAV_FRAME_BODY_FRD, ..m };
         assert!(matches!(position_target(&body), Err(Rejected::Frame(_))));
 
-        let a = SET_ATTITUDE_TARGET_DATA { q: [1.0, 0.0, 0.0, 0.0], thrust: 0.3, type_mask: AttitudeTargetTypemask::empty(), ..Default::default() };
+        let a = SET_ATTITUDE_TARGET_DATA {
+            q: [1.0, 0.0, 0.0, 0.0],
+            thrust: 0.3,
+            type_mask: AttitudeTargetTypemask::empty(),
+            ..Default::default()
+        };
         let t = attitude_target(&a, UnitQuaternion::identity()).unwrap();
         assert_eq!(t.thrust as f32, 0.3);
         assert!(attitude_target(&SET_ATTITUDE_TARGET_DATA { thrust: 1.5, ..a }, UnitQuaternion::identity()).is_err());
@@ -314,7 +340,9 @@ mod tests {
         assert_eq!(s.recent_rate_hz(last + 2_000_000), 0.0);
         assert_eq!(s.age_us(last + 10), Some(10));
         let st = s.stats(0);
-        assert!((st.rate_hz - 20.0).abs() < 1e-6 && (st.interval_mean_ms - 50.0).abs() < 1e-9 && st.interval_std_ms < 1e-9);
+        assert!(
+            (st.rate_hz - 20.0).abs() < 1e-6 && (st.interval_mean_ms - 50.0).abs() < 1e-9 && st.interval_std_ms < 1e-9
+        );
         assert_eq!(st.count, 30);
     }
 }

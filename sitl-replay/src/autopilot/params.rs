@@ -174,7 +174,10 @@ mod tests {
         assert_eq!(p.get(NAV_DLL_ACT), 3.0);
         p.set_from_wire(COM_OF_LOSS_T, 1.5).unwrap();
         assert_eq!(p.get(COM_OF_LOSS_T), 1.5);
-        assert!(matches!(p.set_from_wire(NAV_DLL_ACT, encode(9.0, MavParamType::MAV_PARAM_TYPE_INT32)), Err(SetError::OutOfRange { .. })));
+        assert!(matches!(
+            p.set_from_wire(NAV_DLL_ACT, encode(9.0, MavParamType::MAV_PARAM_TYPE_INT32)),
+            Err(SetError::OutOfRange { .. })
+        ));
         assert_eq!(p.set_from_wire("NOPE", 1.0), Err(SetError::Unknown("NOPE".into())));
         assert_eq!(p.get(NAV_DLL_ACT), 3.0, "a rejected set leaves the value");
     }

@@ -2,8 +2,8 @@
 
 use super::*;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavProtocolCapability, MavResult, PositionTargetTypemask, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
-    PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavCmd, MavFrame, MavProtocolCapability, MavResult, PositionTargetTypemask, COMMAND_INT_DATA, COMMAND_LONG_DATA,
+    HEARTBEAT_DATA, PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 
 const GCS: MavHeader = MavHeader { system_id: 255, component_id: 190, sequence: 0 };
@@ -146,21 +146,28 @@ fn gcs_loss_holds_or_lands_by_parameter() {
         a.handle(0, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
         a.handle(0, &GCS, &set_mode(3, 0), &air());
         let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
-            param_value: params::encode(action as f64, mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_INT32),
+            param_value: params::encode(
+                action as f64,
+                mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_INT32,
+            ),
             target_system: 1,
             target_component: 1,
             param_id: "NAV_DLL_ACT".into(),
             param_type: mavlink::dialects::ardupilotmega::MavParamType::MAV_PARAM_TYPE_INT32,
         });
         let out = a.handle(0, &GCS, &set, &air());
-        assert!(matches!(&out[0], Action::Send(MavMessage::PARAM_VALUE(v)) if params::decode(v.param_value, v.param_type) == action as f64));
+        assert!(
+            matches!(&out[0], Action::Send(MavMessage::PARAM_VALUE(v)) if params::decode(v.param_value, v.param_type) == action as f64)
+        );
         a.handle(1000 * MS, &GCS, &gcs_heartbeat(), &air());
         assert!(texts(&a.tick(6000 * MS, &air())).is_empty());
         let out = a.tick(6001 * MS, &air());
         assert!(texts(&out)[0].contains("Data link lost"), "{:?}", texts(&out));
         assert_eq!(a.mode(), mode);
         if mode == Mode::Land {
-            assert!(matches!(a.guidance(6001 * MS, &air()), Setpoint::Position(PositionTarget { velocity: Some(v), .. }) if v.z > 0.0));
+            assert!(
+                matches!(a.guidance(6001 * MS, &air()), Setpoint::Position(PositionTarget { velocity: Some(v), .. }) if v.z > 0.0)
+            );
             let out = a.tick(7000 * MS, &ground());
             assert!(!a.armed());
             assert!(texts(&out)[0].contains("Landed"));
@@ -181,25 +188,53 @@ fn params_messages_and_unknown_commands() {
     let out = a.handle(0, &GCS, &list, &air());
     assert_eq!(out.len(), a.params().len());
     // SET_MESSAGE_INTERVAL of a stream changes it; of anything else is unsupported.
-    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [32.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+    let out = a.handle(
+        0,
+        &GCS,
+        &long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [32.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0),
+        &air(),
+    );
     assert_eq!(acks(&out)[0].1, MavResult::MAV_RESULT_ACCEPTED);
     assert!(out.contains(&Action::SetInterval { message_id: 32, interval_us: 100_000 }));
-    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+    let out = a.handle(
+        0,
+        &GCS,
+        &long(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 100_000.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0),
+        &air(),
+    );
     assert_eq!(acks(&out)[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
     // REQUEST_MESSAGE: ACK first, then the message.
-    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
-    assert!(matches!(&out[..], [Action::Send(MavMessage::COMMAND_ACK(_)), Action::Send(MavMessage::AUTOPILOT_VERSION(_))]));
-    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+    let out =
+        a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+    assert!(matches!(
+        &out[..],
+        [Action::Send(MavMessage::COMMAND_ACK(_)), Action::Send(MavMessage::AUTOPILOT_VERSION(_))]
+    ));
+    let out =
+        a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
     assert!(out.contains(&Action::SendNow { message_id: 30 }));
     // GET_HOME_POSITION via COMMAND_INT.
-    let int = MavMessage::COMMAND_INT(COMMAND_INT_DATA { command: MavCmd::MAV_CMD_GET_HOME_POSITION, target_system: 1, target_component: 1, ..Default::default() });
+    let int = MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        command: MavCmd::MAV_CMD_GET_HOME_POSITION,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
     let out = a.handle(0, &GCS, &int, &air());
     assert!(matches!(&out[1], Action::Send(MavMessage::HOME_POSITION(h)) if h.z == -1.0));
-    assert_eq!(acks(&a.handle(0, &GCS, &long(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, [1.0; 7], 0), &air()))[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
+    assert_eq!(
+        acks(&a.handle(0, &GCS, &long(MavCmd::MAV_CMD_DO_FLIGHTTERMINATION, [1.0; 7], 0), &air()))[0].1,
+        MavResult::MAV_RESULT_UNSUPPORTED
+    );
     // Unknown mode.
     assert_eq!(acks(&a.handle(0, &GCS, &set_mode(4, 4), &air()))[0].1, MavResult::MAV_RESULT_UNSUPPORTED);
     // For another system: ignored.
-    let other = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA { command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, param1: 1.0, target_system: 9, ..Default::default() });
+    let other = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        param1: 1.0,
+        target_system: 9,
+        ..Default::default()
+    });
     assert!(a.handle(0, &GCS, &other, &air()).is_empty());
     assert!(!a.armed());
 }
@@ -210,7 +245,12 @@ fn ftp_gets_a_nak_and_long_texts_are_chunked() {
     let mut payload = [0u8; 251];
     payload[0] = 7; // seq 7
     payload[3] = 4; // OpenFileRO
-    let req = MavMessage::FILE_TRANSFER_PROTOCOL(FILE_TRANSFER_PROTOCOL_DATA { target_network: 0, target_system: 1, target_component: 1, payload });
+    let req = MavMessage::FILE_TRANSFER_PROTOCOL(FILE_TRANSFER_PROTOCOL_DATA {
+        target_network: 0,
+        target_system: 1,
+        target_component: 1,
+        payload,
+    });
     let out = a.handle(0, &GCS, &req, &air());
     let Action::Send(MavMessage::FILE_TRANSFER_PROTOCOL(r)) = &out[0] else { panic!("{out:?}") };
     assert_eq!((r.payload[0], r.payload[3], r.payload[5], r.payload[12]), (8, 129, 4, 10));
@@ -223,27 +263,46 @@ fn ftp_gets_a_nak_and_long_texts_are_chunked() {
 #[test]
 fn arming_denied_with_the_configured_reason() {
     let mut a = Autopilot::new(AutopilotConfig { deny_arming: Some("battery too low".into()), ..ap().cfg });
-    let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &ground());
-    let acks: Vec<_> = out.iter().filter_map(|x| match x { Action::Send(MavMessage::COMMAND_ACK(k)) => Some(k.result), _ => None }).collect();
+    let out = a.handle(
+        0,
+        &GCS,
+        &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0),
+        &ground(),
+    );
+    let acks: Vec<_> = out
+        .iter()
+        .filter_map(|x| match x {
+            Action::Send(MavMessage::COMMAND_ACK(k)) => Some(k.result),
+            _ => None,
+        })
+        .collect();
     assert_eq!(acks, vec![MavResult::MAV_RESULT_DENIED]);
     assert!(!a.armed());
     assert!(a.report().statustext.iter().any(|s| s.text.contains("battery too low")), "{:?}", a.report().statustext);
     // Disarming stays allowed: it is the safe direction.
     let out = a.handle(MS, &GCS, &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7], 0), &ground());
-    assert!(out.iter().any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
+    assert!(out
+        .iter()
+        .any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
 }
 
 #[test]
 fn actuator_targets_are_advertised_and_taken_unless_switched_off() {
     use mavlink::dialects::ardupilotmega::SET_ACTUATOR_CONTROL_TARGET_DATA;
     let caps = |a: &mut Autopilot| {
-        let out = a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
+        let out =
+            a.handle(0, &GCS, &long(MavCmd::MAV_CMD_REQUEST_MESSAGE, [148.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0), &air());
         match &out[1] {
             Action::Send(MavMessage::AUTOPILOT_VERSION(v)) => v.capabilities,
             o => panic!("{o:?}"),
         }
     };
-    let act = MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA { controls: [0.5, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0], target_system: 1, target_component: 1, ..Default::default() });
+    let act = MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA {
+        controls: [0.5, 0.5, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0],
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
     let mut on = ap();
     assert!(caps(&mut on).contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET));
     assert!(on.handle(0, &GCS, &act, &air()).is_empty());
@@ -252,9 +311,15 @@ fn actuator_targets_are_advertised_and_taken_unless_switched_off() {
 
     let mut off = Autopilot::new(AutopilotConfig { actuator_targets: false, ..ap().cfg });
     let c = caps(&mut off);
-    assert!(!c.contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET) && c.contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED));
+    assert!(
+        !c.contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET)
+            && c.contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+    );
     let out = off.handle(0, &GCS, &act, &air());
-    assert!(!out.is_empty() && out.iter().all(|o| matches!(o, Action::Send(MavMessage::STATUSTEXT(_)))), "says once why: {out:?}");
+    assert!(
+        !out.is_empty() && out.iter().all(|o| matches!(o, Action::Send(MavMessage::STATUSTEXT(_)))),
+        "says once why: {out:?}"
+    );
     assert!(off.handle(MS, &GCS, &act, &air()).is_empty());
     let st = off.report().setpoints;
     assert_eq!((st.by_type.get("SET_ACTUATOR_CONTROL_TARGET"), st.rejected), (None, 2));

@@ -67,11 +67,7 @@ pub struct PositionTarget {
 impl PositionTarget {
     /// Hold `position` with heading `yaw`.
     pub fn hold(position: Vector3<f64>, yaw: f64) -> Self {
-        PositionTarget {
-            position: Some(position),
-            yaw: Some(yaw),
-            ..Default::default()
-        }
+        PositionTarget { position: Some(position), yaw: Some(yaw), ..Default::default() }
     }
 }
 
@@ -89,16 +85,8 @@ pub struct AttitudeTarget {
 
 impl AttitudeTarget {
     /// A target with the collective thrust given in newtons.
-    pub fn with_thrust_newtons(
-        attitude: UnitQuaternion<f64>,
-        thrust_n: f64,
-        p: &QuadrotorParams,
-    ) -> Self {
-        AttitudeTarget {
-            attitude,
-            body_rates: None,
-            thrust: thrust_n / p.max_thrust(),
-        }
+    pub fn with_thrust_newtons(attitude: UnitQuaternion<f64>, thrust_n: f64, p: &QuadrotorParams) -> Self {
+        AttitudeTarget { attitude, body_rates: None, thrust: thrust_n / p.max_thrust() }
     }
 }
 
@@ -219,8 +207,7 @@ pub fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
 
 /// Wraps an angle to (−π, π].
 pub fn wrap_pi(a: f64) -> f64 {
-    let t =
-        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    let t = (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
     if t <= -std::f64::consts::PI {
         t + 2.0 * std::f64::consts::PI
     } else {
@@ -260,13 +247,7 @@ impl Controller {
 
     /// One controller update of period `dt` [s]. `on_ground` comes from the contact model
     /// (a land detector on a real vehicle) and freezes the integrators.
-    pub fn update(
-        &mut self,
-        state: &QuadState,
-        sp: &Setpoint,
-        on_ground: bool,
-        dt: f64,
-    ) -> ControlOutput {
+    pub fn update(&mut self, state: &QuadState, sp: &Setpoint, on_ground: bool, dt: f64) -> ControlOutput {
         match sp {
             Setpoint::RotorSpeeds(rpm) => {
                 let p = &self.params;
@@ -302,16 +283,10 @@ impl Controller {
                 // Collective thrust: projection of f on the current thrust axis (−body z).
                 let thrust_axis = state.attitude * Vector3::new(0.0, 0.0, -1.0);
                 let t_min = self.gains.thrust_min_frac * self.params.weight();
-                let thrust = if on_ground {
-                    f.dot(&thrust_axis).max(0.0)
-                } else {
-                    f.dot(&thrust_axis).max(t_min)
-                };
+                let thrust = if on_ground { f.dot(&thrust_axis).max(0.0) } else { f.dot(&thrust_axis).max(t_min) };
                 // Yaw-rate feed-forward about world z, expressed in the body frame.
                 let yaw_ff = match (t.yaw, t.yaw_rate) {
-                    (Some(_), Some(r)) | (None, Some(r)) => {
-                        state.attitude.inverse() * Vector3::new(0.0, 0.0, r)
-                    }
+                    (Some(_), Some(r)) | (None, Some(r)) => state.attitude.inverse() * Vector3::new(0.0, 0.0, r),
                     _ => Vector3::zeros(),
                 };
                 let rate_sp = self.attitude_stage(&state.attitude, &q_sp, &yaw_ff);
@@ -322,13 +297,7 @@ impl Controller {
     }
 
     /// Stages 1–2: position and velocity loops; returns the acceleration setpoint [m/s², NED].
-    fn position_velocity_stage(
-        &mut self,
-        s: &QuadState,
-        t: &PositionTarget,
-        on_ground: bool,
-        dt: f64,
-    ) -> Vector3<f64> {
+    fn position_velocity_stage(&mut self, s: &QuadState, t: &PositionTarget, on_ground: bool, dt: f64) -> Vector3<f64> {
         let g = &self.gains;
         let v_ff = t.velocity.unwrap_or_else(Vector3::zeros);
         let mut v_sp = match t.position {
@@ -393,20 +362,15 @@ impl Controller {
         // desired one, applied to the current attitude (corrects tilt only).
         let e_z = q * Vector3::z();
         let e_z_sp = q_sp * Vector3::z();
-        let tilt = UnitQuaternion::rotation_between(&e_z, &e_z_sp).unwrap_or_else(|| {
-            UnitQuaternion::from_axis_angle(&(q * Vector3::x_axis()), std::f64::consts::PI)
-        });
+        let tilt = UnitQuaternion::rotation_between(&e_z, &e_z_sp)
+            .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&(q * Vector3::x_axis()), std::f64::consts::PI));
         let q_red = tilt * q;
         // Remaining yaw rotation (about the desired body z), mixed in at the yaw/tilt gain ratio.
         let mut q_mix = q_red.inverse() * q_sp;
         if q_mix.w < 0.0 {
             q_mix = UnitQuaternion::new_unchecked(-q_mix.into_inner());
         }
-        let yaw_weight = if k.x > 0.0 {
-            (k.z / k.x).clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
+        let yaw_weight = if k.x > 0.0 { (k.z / k.x).clamp(0.0, 1.0) } else { 1.0 };
         let q_sp_mixed = q_red * q_mix.powf(yaw_weight);
         let mut q_err = q.inverse() * q_sp_mixed;
         if q_err.w < 0.0 {
@@ -527,15 +491,7 @@ mod tests {
         let plain = c.update(&s, &Setpoint::Position(hold.clone()), false, 2e-3);
         let h = p.hover_rpm();
         let ff = Vector4::new(h + 200.0, h - 200.0, h - 200.0, h + 200.0);
-        let with_ff = c.update(
-            &s,
-            &Setpoint::Position(PositionTarget {
-                rotor_ff: Some(ff),
-                ..hold
-            }),
-            false,
-            2e-3,
-        );
+        let with_ff = c.update(&s, &Setpoint::Position(PositionTarget { rotor_ff: Some(ff), ..hold }), false, 2e-3);
         let tau_ff = Mixer::new(&p).wrench(&ff).torque;
         assert!(tau_ff.x > 0.0);
         assert!((with_ff.wrench.torque - plain.wrench.torque - tau_ff).norm() < 1e-12);

@@ -88,11 +88,7 @@ pub struct DynamicsInput {
 impl DynamicsInput {
     /// Only a rotor command, no disturbance.
     pub fn rotors(rotor_cmd: Vector4<f64>) -> Self {
-        DynamicsInput {
-            rotor_cmd,
-            force_ext: Vector3::zeros(),
-            torque_ext: Vector3::zeros(),
-        }
+        DynamicsInput { rotor_cmd, force_ext: Vector3::zeros(), torque_ext: Vector3::zeros() }
     }
 }
 
@@ -151,16 +147,8 @@ impl QuadrotorDynamics {
     /// A plant with the given parameters and ground plane (`None`: free space).
     pub fn new(params: QuadrotorParams, ground_z: Option<f64>) -> Self {
         let mixer = Mixer::new(&params);
-        let inertia_inv = params
-            .inertia
-            .try_inverse()
-            .expect("inertia must be invertible");
-        QuadrotorDynamics {
-            params,
-            mixer,
-            inertia_inv,
-            ground_z,
-        }
+        let inertia_inv = params.inertia.try_inverse().expect("inertia must be invertible");
+        QuadrotorDynamics { params, mixer, inertia_inv, ground_z }
     }
 
     /// The physical parameters.
@@ -189,21 +177,14 @@ impl QuadrotorDynamics {
         let thrust_world = rot * Vector3::new(0.0, 0.0, -wrench.thrust);
         let v_body = rot.inverse() * x.v;
         let drag_world = rot * (-p.linear_drag.component_mul(&v_body));
-        let dv =
-            Vector3::new(0.0, 0.0, p.gravity) + (thrust_world + drag_world + u.force_ext) / p.mass;
+        let dv = Vector3::new(0.0, 0.0, p.gravity) + (thrust_world + drag_world + u.force_ext) / p.mass;
         let jw = p.inertia * x.w;
         let dw = self.inertia_inv * (wrench.torque + u.torque_ext - x.w.cross(&jw));
         let omega = Quaternion::new(0.0, x.w.x, x.w.y, x.w.z);
         let dq = x.q * omega * 0.5;
         let cmd = u.rotor_cmd.map(|c| c.clamp(p.rpm_min, p.rpm_max));
         let drpm = (cmd - x.rpm) / p.motor_time_constant;
-        Derivative {
-            dp: x.v,
-            dv,
-            dq,
-            dw,
-            drpm,
-        }
+        Derivative { dp: x.v, dv, dq, dw, drpm }
     }
 
     /// Acceleration [m/s², world NED] at the given state and input (no ground force).
@@ -217,13 +198,7 @@ impl QuadrotorDynamics {
     }
 
     fn raw(x: &QuadState) -> RawState {
-        RawState {
-            p: x.position,
-            v: x.velocity,
-            q: *x.attitude.quaternion(),
-            w: x.body_rates,
-            rpm: x.rotor_rpm,
-        }
+        RawState { p: x.position, v: x.velocity, q: *x.attitude.quaternion(), w: x.body_rates, rpm: x.rotor_rpm }
     }
 
     /// Advances `x` by one RK4 step of `h` seconds with the input held, then applies the
@@ -236,9 +211,7 @@ impl QuadrotorDynamics {
         let k3 = self.derivative(&x0.plus(&k2, 0.5 * h), u);
         let k4 = self.derivative(&x0.plus(&k3, h), u);
         let sixth = h / 6.0;
-        let comb = |a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>, d: Vector3<f64>| {
-            (a + (b + c) * 2.0 + d) * sixth
-        };
+        let comb = |a: Vector3<f64>, b: Vector3<f64>, c: Vector3<f64>, d: Vector3<f64>| (a + (b + c) * 2.0 + d) * sixth;
         x.position += comb(k1.dp, k2.dp, k3.dp, k4.dp);
         x.velocity += comb(k1.dv, k2.dv, k3.dv, k4.dv);
         x.body_rates += comb(k1.dw, k2.dw, k3.dw, k4.dw);
@@ -258,12 +231,7 @@ impl QuadrotorDynamics {
     }
 
     /// The kinematic ground constraint (see the module docs).
-    fn apply_ground(
-        &self,
-        x: &mut QuadState,
-        before: &QuadState,
-        u: &DynamicsInput,
-    ) -> ContactInfo {
+    fn apply_ground(&self, x: &mut QuadState, before: &QuadState, u: &DynamicsInput) -> ContactInfo {
         let Some(gz) = self.ground_z else {
             return ContactInfo::default();
         };
@@ -288,10 +256,7 @@ impl QuadrotorDynamics {
                 x.attitude = before.attitude;
             }
         }
-        ContactInfo {
-            in_contact: true,
-            resting,
-        }
+        ContactInfo { in_contact: true, resting }
     }
 }
 
@@ -322,11 +287,7 @@ mod tests {
         }
         // after one time constant: 1 − 1/e of the step
         let expect = 10_000.0 * (1.0 - (-1.0f64).exp());
-        assert!(
-            (x.rotor_rpm[0] - expect).abs() < 1.0,
-            "{} vs {expect}",
-            x.rotor_rpm[0]
-        );
+        assert!((x.rotor_rpm[0] - expect).abs() < 1.0, "{} vs {expect}", x.rotor_rpm[0]);
     }
 
     #[test]

@@ -38,10 +38,7 @@ impl Wrench {
         Vector4::new(self.thrust, self.torque.x, self.torque.y, self.torque.z)
     }
     fn from_vector(v: Vector4<f64>) -> Self {
-        Wrench {
-            thrust: v[0],
-            torque: Vector3::new(v[1], v[2], v[3]),
-        }
+        Wrench { thrust: v[0], torque: Vector3::new(v[1], v[2], v[3]) }
     }
 }
 
@@ -81,15 +78,8 @@ impl Mixer {
             a[(2, i)] = r.x * p.thrust_coeff;
             a[(3, i)] = p.rotor_spin[i].yaw_torque_sign() * p.torque_coeff;
         }
-        let inverse = a
-            .try_inverse()
-            .expect("degenerate rotor geometry: allocation not invertible");
-        Mixer {
-            allocation: a,
-            inverse,
-            s_min: p.rpm_min.max(0.0).powi(2),
-            s_max: p.rpm_max.powi(2),
-        }
+        let inverse = a.try_inverse().expect("degenerate rotor geometry: allocation not invertible");
+        Mixer { allocation: a, inverse, s_min: p.rpm_min.max(0.0).powi(2), s_max: p.rpm_max.powi(2) }
     }
 
     /// The allocation matrix (wrench = A · rpm²).
@@ -123,20 +113,12 @@ impl Mixer {
     pub fn mix(&self, w: &Wrench) -> MixOutput {
         let full = self.unmix_unlimited(w);
         if full.iter().all(|&s| s >= self.s_min && s <= self.s_max) {
-            return MixOutput {
-                rpm: full.map(f64::sqrt),
-                saturated: false,
-            };
+            return MixOutput { rpm: full.map(f64::sqrt), saturated: false };
         }
         let span_limit = self.s_max - self.s_min;
-        let base = self.unmix_unlimited(&Wrench {
-            thrust: w.thrust,
-            torque: Vector3::new(w.torque.x, w.torque.y, 0.0),
-        });
-        let yaw = self.unmix_unlimited(&Wrench {
-            thrust: 0.0,
-            torque: Vector3::new(0.0, 0.0, w.torque.z),
-        });
+        let base =
+            self.unmix_unlimited(&Wrench { thrust: w.thrust, torque: Vector3::new(w.torque.x, w.torque.y, 0.0) });
+        let yaw = self.unmix_unlimited(&Wrench { thrust: 0.0, torque: Vector3::new(0.0, 0.0, w.torque.z) });
 
         // Step 1: roll/pitch must fit in the spread; otherwise scale them down.
         let mut s = base;
@@ -161,10 +143,7 @@ impl Mixer {
             }
         }
         let s = (s + yaw * k.max(0.0)).map(|v| v.clamp(self.s_min, self.s_max));
-        MixOutput {
-            rpm: s.map(f64::sqrt),
-            saturated: true,
-        }
+        MixOutput { rpm: s.map(f64::sqrt), saturated: true }
     }
 
     /// Shifts all entries by the same amount (closest to zero shift) to fit the limits, if the
@@ -172,11 +151,7 @@ impl Mixer {
     fn shift_into_limits(&self, s: Vector4<f64>) -> Vector4<f64> {
         let lo = self.s_min - s.min(); // smallest allowed shift
         let hi = self.s_max - s.max(); // largest allowed shift
-        let d = if lo <= hi {
-            0.0f64.clamp(lo, hi)
-        } else {
-            0.5 * (lo + hi)
-        };
+        let d = if lo <= hi { 0.0f64.clamp(lo, hi) } else { 0.5 * (lo + hi) };
         s.add_scalar(d)
     }
 }
@@ -210,25 +185,16 @@ mod tests {
         let p = QuadrotorParams::blackbird();
         let m = Mixer::new(&p);
         // very large yaw request at hover: roll/pitch zero and thrust kept, yaw reduced
-        let req = Wrench {
-            thrust: p.weight(),
-            torque: Vector3::new(0.05, 0.0, 1.0),
-        };
+        let req = Wrench { thrust: p.weight(), torque: Vector3::new(0.05, 0.0, 1.0) };
         let out = m.mix(&req);
         assert!(out.saturated);
         let got = m.wrench(&out.rpm);
         assert!((got.torque.x - 0.05).abs() < 1e-6, "{got:?}");
         assert!(got.torque.y.abs() < 1e-9);
         assert!(got.torque.z > 0.0 && got.torque.z < 1.0);
-        assert!(out
-            .rpm
-            .iter()
-            .all(|&r| (0.0..=p.rpm_max + 1e-9).contains(&r)));
+        assert!(out.rpm.iter().all(|&r| (0.0..=p.rpm_max + 1e-9).contains(&r)));
         // more thrust than the rotors can give: clamps, keeps the torque exactly
-        let req = Wrench {
-            thrust: 2.0 * p.max_thrust(),
-            torque: Vector3::new(0.0, 0.02, 0.0),
-        };
+        let req = Wrench { thrust: 2.0 * p.max_thrust(), torque: Vector3::new(0.0, 0.02, 0.0) };
         let out = m.mix(&req);
         let got = m.wrench(&out.rpm);
         assert!(out.saturated && (got.torque.y - 0.02).abs() < 1e-6);

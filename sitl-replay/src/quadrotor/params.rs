@@ -104,12 +104,7 @@ impl QuadrotorParams {
                 Vector2::new(-a, a),  // 3 rear-right
                 Vector2::new(-a, -a), // 4 rear-left
             ],
-            rotor_spin: [
-                Spin::Clockwise,
-                Spin::CounterClockwise,
-                Spin::Clockwise,
-                Spin::CounterClockwise,
-            ],
+            rotor_spin: [Spin::Clockwise, Spin::CounterClockwise, Spin::Clockwise, Spin::CounterClockwise],
             thrust_coeff: 2.03e-8,
             torque_coeff: 2e-10,
             motor_time_constant: 0.02,

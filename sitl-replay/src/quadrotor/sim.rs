@@ -8,9 +8,7 @@
 //! standard deviations are the actual force/torque/rpm spreads whatever the physics step.
 //! All randomness comes from one `Pcg64` seeded from [`SimConfig::seed`].
 
-use super::controller::{
-    yaw_of, ControlOutput, Controller, ControllerGains, PositionTarget, Setpoint,
-};
+use super::controller::{yaw_of, ControlOutput, Controller, ControllerGains, PositionTarget, Setpoint};
 use super::dynamics::{DynamicsInput, QuadState, QuadrotorDynamics};
 use super::mixer::Wrench;
 use super::params::QuadrotorParams;
@@ -37,12 +35,7 @@ pub struct ProcessNoise {
 impl ProcessNoise {
     /// No noise.
     pub fn none() -> Self {
-        ProcessNoise {
-            force_std: Vector3::zeros(),
-            torque_std: Vector3::zeros(),
-            rotor_rpm_std: 0.0,
-            hold: 0.01,
-        }
+        ProcessNoise { force_std: Vector3::zeros(), torque_std: Vector3::zeros(), rotor_rpm_std: 0.0, hold: 0.01 }
     }
 
     /// Gusty-indoor level used by the tests and the synthetic flight: 0.1 N force (≈ 1.1 %
@@ -58,9 +51,7 @@ impl ProcessNoise {
     }
 
     fn is_zero(&self) -> bool {
-        self.force_std == Vector3::zeros()
-            && self.torque_std == Vector3::zeros()
-            && self.rotor_rpm_std == 0.0
+        self.force_std == Vector3::zeros() && self.torque_std == Vector3::zeros() && self.rotor_rpm_std == 0.0
     }
 }
 
@@ -151,10 +142,7 @@ impl Simulation {
         let setpoint = if on_ground {
             Setpoint::motors_off()
         } else {
-            Setpoint::Position(PositionTarget::hold(
-                state.position,
-                yaw_of(&state.attitude),
-            ))
+            Setpoint::Position(PositionTarget::hold(state.position, yaw_of(&state.attitude)))
         };
         let h = cfg.physics_dt;
         let control_every = ((cfg.control_dt / h).round() as u64).max(1);
@@ -185,11 +173,7 @@ impl Simulation {
             force_ext: Vector3::zeros(),
             torque_ext: Vector3::zeros(),
             rpm_noise: Vector4::zeros(),
-            last_accel: if on_ground {
-                Vector3::zeros()
-            } else {
-                Vector3::new(0.0, 0.0, g)
-            },
+            last_accel: if on_ground { Vector3::zeros() } else { Vector3::new(0.0, 0.0, g) },
         }
     }
 
@@ -203,18 +187,9 @@ impl Simulation {
         velocity: Vector3<f64>,
     ) -> Self {
         let on_ground = matches!(cfg.ground_z, Some(gz) if position.z >= gz - ON_GROUND_TOLERANCE);
-        let rpm = if on_ground {
-            0.0
-        } else {
-            cfg.params.hover_rpm()
-        };
-        let state = QuadState {
-            position,
-            velocity,
-            attitude,
-            body_rates: Vector3::zeros(),
-            rotor_rpm: Vector4::repeat(rpm),
-        };
+        let rpm = if on_ground { 0.0 } else { cfg.params.hover_rpm() };
+        let state =
+            QuadState { position, velocity, attitude, body_rates: Vector3::zeros(), rotor_rpm: Vector4::repeat(rpm) };
         Self::new(cfg, state)
     }
 
@@ -258,27 +233,15 @@ impl Simulation {
     fn physics_step(&mut self) {
         if self.steps.is_multiple_of(self.control_every) {
             let dt_c = self.control_every as f64 * self.h;
-            self.last_control =
-                self.controller
-                    .update(&self.state, &self.setpoint, self.on_ground, dt_c);
+            self.last_control = self.controller.update(&self.state, &self.setpoint, self.on_ground, dt_c);
         }
         if self.steps.is_multiple_of(self.noise_every) && !self.noise.is_zero() {
             self.resample_noise();
         }
         // The rotor-speed noise only acts on running rotors (a stopped ESC outputs nothing).
         let cmd = &self.last_control.rotor_cmd;
-        let rotor_cmd = Vector4::from_fn(|i, _| {
-            if cmd[i] > 0.0 {
-                cmd[i] + self.rpm_noise[i]
-            } else {
-                0.0
-            }
-        });
-        let input = DynamicsInput {
-            rotor_cmd,
-            force_ext: self.force_ext,
-            torque_ext: self.torque_ext,
-        };
+        let rotor_cmd = Vector4::from_fn(|i, _| if cmd[i] > 0.0 { cmd[i] + self.rpm_noise[i] } else { 0.0 });
+        let input = DynamicsInput { rotor_cmd, force_ext: self.force_ext, torque_ext: self.torque_ext };
         let v0 = self.state.velocity;
         let contact = self.dynamics.step(&mut self.state, &input, self.h);
         self.last_accel = (self.state.velocity - v0) / self.h;
@@ -289,16 +252,8 @@ impl Simulation {
     fn resample_noise(&mut self) {
         let (n, rng) = (&self.noise, &mut self.rng);
         let mut g = || -> f64 { rng.sample(StandardNormal) };
-        self.force_ext = Vector3::new(
-            g() * n.force_std.x,
-            g() * n.force_std.y,
-            g() * n.force_std.z,
-        );
-        self.torque_ext = Vector3::new(
-            g() * n.torque_std.x,
-            g() * n.torque_std.y,
-            g() * n.torque_std.z,
-        );
+        self.force_ext = Vector3::new(g() * n.force_std.x, g() * n.force_std.y, g() * n.force_std.z);
+        self.torque_ext = Vector3::new(g() * n.torque_std.x, g() * n.torque_std.y, g() * n.torque_std.z);
         let s = n.rotor_rpm_std;
         self.rpm_noise = Vector4::new(g() * s, g() * s, g() * s, g() * s);
     }

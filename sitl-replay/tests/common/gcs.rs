@@ -48,7 +48,8 @@ impl Gcs {
     pub fn send(&mut self, msg: &MavMessage) {
         let Some(to) = self.vehicle else { return };
         let mut frame = Vec::new();
-        mavlink::write_v2_msg(&mut frame, MavHeader { system_id: 255, component_id: 190, sequence: self.seq }, msg).unwrap();
+        mavlink::write_v2_msg(&mut frame, MavHeader { system_id: 255, component_id: 190, sequence: self.seq }, msg)
+            .unwrap();
         self.seq = self.seq.wrapping_add(1);
         self.sock.send_to(&frame, to).unwrap();
     }
@@ -107,9 +108,10 @@ impl Gcs {
     pub fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
         for confirmation in 0..5u8 {
             self.send(&sitl_replay::messages::command_long(command, p, (1, 1), confirmation));
-            if let Some(MavMessage::COMMAND_ACK(a)) =
-                self.wait_for(Duration::from_millis(500), |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == command))
-            {
+            if let Some(MavMessage::COMMAND_ACK(a)) = self.wait_for(
+                Duration::from_millis(500),
+                |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == command),
+            ) {
                 return a.result;
             }
         }
@@ -135,7 +137,9 @@ impl Gcs {
     /// The last HEARTBEAT's (armed, custom_mode).
     pub fn last_heartbeat(&self) -> Option<(bool, u32)> {
         self.rx.iter().rev().find_map(|(_, m)| match m {
-            MavMessage::HEARTBEAT(h) => Some((h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED), h.custom_mode)),
+            MavMessage::HEARTBEAT(h) => {
+                Some((h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED), h.custom_mode))
+            }
             _ => None,
         })
     }

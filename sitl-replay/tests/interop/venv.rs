@@ -18,21 +18,32 @@ pub const INTEROP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sitl-replay/t
 pub fn interop_python() -> Result<PathBuf, String> {
     let venv = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target/interop-venv"));
     let py = venv.join("bin/python");
-    let has = |py: &Path| Command::new(py).args(["-c", "import mavsdk.asyncio, pymavlink.mavutil"]).stderr(Stdio::null()).status().is_ok_and(|s| s.success());
+    let has = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import mavsdk.asyncio, pymavlink.mavutil"])
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
     if has(&py) {
         return Ok(py);
     }
     let system = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let made = Command::new(&system).arg("-m").arg("venv").arg(&venv).status();
     if !made.is_ok_and(|s| s.success()) {
-        return Err(format!("cannot create a virtual environment with `{system} -m venv` (set PYTHON to a Python 3 with venv)"));
+        return Err(format!(
+            "cannot create a virtual environment with `{system} -m venv` (set PYTHON to a Python 3 with venv)"
+        ));
     }
     let pip = Command::new(&py)
         .args(["-m", "pip", "install", "--quiet", "-r"])
         .arg(Path::new(INTEROP).join("requirements.txt"))
         .status();
     if !pip.is_ok_and(|s| s.success()) || !has(&py) {
-        return Err(format!("`pip install -r sitl-replay/tests/interop/requirements.txt` failed in {}", venv.display()));
+        return Err(format!(
+            "`pip install -r sitl-replay/tests/interop/requirements.txt` failed in {}",
+            venv.display()
+        ));
     }
     Ok(py)
 }

@@ -2,9 +2,9 @@
 
 use clap::{Args, Subcommand};
 use laplass::bench::{BenchReport, Spread, Variant};
-use laplass::validator::{RiskEstimate, SafetyDirection};
 use laplass::mission;
 use laplass::risk::RiskMethod;
+use laplass::validator::{RiskEstimate, SafetyDirection};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -80,12 +80,24 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
     use laplass::planner::latent::ConstraintEncoding;
     let mission = mission::load(&a.mission)?;
     if !matches!(mission.model, laplass::mission::ModelSpec::Learned(_)) {
-        anyhow::bail!("{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`", a.mission.display(), mission.model.kind());
+        anyhow::bail!(
+            "{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`",
+            a.mission.display(),
+            mission.model.kind()
+        );
     }
-    let encodings = if a.constraint_encoding.is_empty() { vec![ConstraintEncoding::DecoderJacobian, ConstraintEncoding::BoundingBox] } else { a.constraint_encoding.clone() };
+    let encodings = if a.constraint_encoding.is_empty() {
+        vec![ConstraintEncoding::DecoderJacobian, ConstraintEncoding::BoundingBox]
+    } else {
+        a.constraint_encoding.clone()
+    };
     let bar = indicatif::ProgressBar::new((a.trials * encodings.len()) as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
-    let report = laplass::bench::latent::latent(&mission, a.trials, &encodings, a.seed, a.mc_samples, |done, _| bar.set_position(done as u64))?;
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"),
+    );
+    let report = laplass::bench::latent::latent(&mission, a.trials, &encodings, a.seed, a.mc_samples, |done, _| {
+        bar.set_position(done as u64)
+    })?;
     bar.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -132,7 +144,11 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
         }
         println!();
     }
-    let mut reasons: Vec<(String, &str)> = report.trials.iter().filter_map(|t| t.reason.as_deref().map(|r| (format!("{:?}", t.constraint_encoding), r))).collect();
+    let mut reasons: Vec<(String, &str)> = report
+        .trials
+        .iter()
+        .filter_map(|t| t.reason.as_deref().map(|r| (format!("{:?}", t.constraint_encoding), r)))
+        .collect();
     reasons.dedup();
     for (e, r) in reasons.iter().take(6) {
         println!("not safe ({e}): {r}");
@@ -143,12 +159,16 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     let mut mission = mission::load(&a.mission)?;
     if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
-        anyhow::bail!("{}: `bench dubins` repeats Dubins missions (`model.kind: dubins`); for a learned one use `bench latent`", a.mission.display());
+        anyhow::bail!(
+            "{}: `bench dubins` repeats Dubins missions (`model.kind: dubins`); for a learned one use `bench latent`",
+            a.mission.display()
+        );
     }
     if a.no_refine {
         mission.planner.refine = false;
     }
-    let risks = if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
+    let risks =
+        if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
     let methods: Vec<(RiskEstimate, RiskMethod)> = risks
         .iter()
         .map(|r| match r.as_str() {
@@ -165,12 +185,19 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     let variants: Vec<Variant> = directions
         .iter()
         .flat_map(|&safety_direction| {
-            methods.iter().map(move |&(risk_estimate, risk_method)| Variant { risk_estimate, risk_method, safety_direction })
+            methods.iter().map(move |&(risk_estimate, risk_method)| Variant {
+                risk_estimate,
+                risk_method,
+                safety_direction,
+            })
         })
         .collect();
     let bar = indicatif::ProgressBar::new((a.trials * variants.len()) as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"));
-    let report = laplass::bench::dubins(&mission, a.trials, &variants, a.seed, |done, _| bar.set_position(done as u64))?;
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"),
+    );
+    let report =
+        laplass::bench::dubins(&mission, a.trials, &variants, a.seed, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -197,14 +224,21 @@ fn print_table(r: &BenchReport) {
         r.mc_samples,
         r.threads
     );
-    println!("the mission's planner settings are `{}`; the paper's are `exact` (or `ltz`) without refinement", r.mission_method);
+    println!(
+        "the mission's planner settings are `{}`; the paper's are `exact` (or `ltz`) without refinement",
+        r.mission_method
+    );
     match r.refine_iterations {
         0 => println!("refinement off: each plan is the paper's loop's first safe candidate"),
-        n => println!("refinement on: up to {n} candidates after the loop's safe plan, safety offsets scaled towards delta"),
+        n => println!(
+            "refinement on: up to {n} candidates after the loop's safe plan, safety offsets scaled towards delta"
+        ),
     }
     println!("(median / 90th percentile over the trials reported safe; plan time over all trials;");
-    println!(" `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
- `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)");
+    println!(
+        " `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
+ `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)"
+    );
     let rows: Vec<Row> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),

@@ -40,10 +40,7 @@ pub fn run(a: SamplerArgs) -> anyhow::Result<()> {
         1e3 * b.sample_median_s,
         b.trajectory_steps_per_s
     );
-    println!(
-        "  {} multiply-adds per trajectory-step -> {:.1} GFLOP/s achieved",
-        b.macs_per_step, b.achieved_gflops
-    );
+    println!("  {} multiply-adds per trajectory-step -> {:.1} GFLOP/s achieved", b.macs_per_step, b.achieved_gflops);
     println!(
         "  matmul on this machine: {:.1} GFLOP/s (1024^3), {:.1} GFLOP/s ({} x {} x {} layer shape); sampler at {:.0} % / {:.0} % of them",
         b.matmul_gflops,

@@ -69,12 +69,14 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     if let Some(details) = &latent {
         report.latent = LatentReport::new(&planner, details, &outcome);
         if args.physics_runs > 0 {
-            report.physics = outcome.plan().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
+            report.physics =
+                outcome.plan().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
         }
     }
 
     if let Some(path) = &args.svg {
-        let svg = laplass::svg::render(&report.scenes(&mission)).map_err(|e| anyhow::anyhow!("drawing the plot: {e}"))?;
+        let svg =
+            laplass::svg::render(&report.scenes(&mission)).map_err(|e| anyhow::anyhow!("drawing the plot: {e}"))?;
         write_whole(path, svg.as_bytes())?;
     }
     if args.json {
@@ -82,7 +84,11 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     } else {
         print_summary(&report);
     }
-    Ok(if report.status == PlanStatus::Safe { std::process::ExitCode::SUCCESS } else { std::process::ExitCode::from(NOT_SAFE) })
+    Ok(if report.status == PlanStatus::Safe {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::from(NOT_SAFE)
+    })
 }
 
 /// Writes through a temporary file and a rename, so a failed run leaves no half file.
@@ -95,7 +101,11 @@ pub fn write_whole(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
 fn print_summary(r: &PlanReport) {
     let status = serde_json::to_value(r.status).unwrap();
     println!("mission     {}", r.mission);
-    println!("status      {}{}", status.as_str().unwrap_or("?"), r.reason.as_ref().map(|s| format!(" ({s})")).unwrap_or_default());
+    println!(
+        "status      {}{}",
+        status.as_str().unwrap_or("?"),
+        r.reason.as_ref().map(|s| format!(" ({s})")).unwrap_or_default()
+    );
     if let Some(risk) = r.risk {
         let how = match r.risk_estimate {
             laplass::validator::RiskEstimate::FlowTube => format!("flow tube, {} risk", r.risk_method),

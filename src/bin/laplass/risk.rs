@@ -57,9 +57,9 @@ fn numbers(flag: &str, text: &str) -> Result<Vec<f64>> {
     text.split(',')
         .map(|s| {
             let s = s.trim();
-            let x: f64 = s.parse().with_context(|| {
-                format!("{flag}: `{s}` is not a number (expected comma-separated numbers)")
-            })?;
+            let x: f64 = s
+                .parse()
+                .with_context(|| format!("{flag}: `{s}` is not a number (expected comma-separated numbers)"))?;
             if !x.is_finite() {
                 bail!("{flag}: `{s}` is not a finite number");
             }
@@ -71,10 +71,7 @@ fn numbers(flag: &str, text: &str) -> Result<Vec<f64>> {
 fn vector(flag: &str, text: &str, n: usize) -> Result<DVector<f64>> {
     let v = numbers(flag, text)?;
     if v.len() != n {
-        bail!(
-            "{flag}: expected {n} comma-separated numbers (a {n}-D vector, like --mean), got {}",
-            v.len()
-        );
+        bail!("{flag}: expected {n} comma-separated numbers (a {n}-D vector, like --mean), got {}", v.len());
     }
     Ok(DVector::from_vec(v))
 }
@@ -83,11 +80,7 @@ fn vector(flag: &str, text: &str, n: usize) -> Result<DVector<f64>> {
 fn matrix(flag: &str, text: &str, n: usize) -> Result<DMatrix<f64>> {
     let v = numbers(flag, text)?;
     if v.len() != n * n {
-        bail!(
-            "{flag}: expected {} comma-separated numbers (a {n}x{n} matrix, row-major), got {}",
-            n * n,
-            v.len()
-        );
+        bail!("{flag}: expected {} comma-separated numbers (a {n}x{n} matrix, row-major), got {}", n * n, v.len());
     }
     let m = DMatrix::from_row_slice(n, n, &v);
     let scale = m.iter().fold(0.0f64, |a, x| a.max(x.abs()));
@@ -115,14 +108,9 @@ pub fn run(args: RiskArgs) -> Result<()> {
     if n != 2 && n != 3 {
         bail!("--mean: expected 2 or 3 comma-separated numbers (the dimension), got {n}");
     }
-    let g = Gaussian {
-        mean: DVector::from_vec(mean),
-        cov: matrix("--cov", &args.cov, n)?,
-    };
-    let obstacle = Ellipsoid {
-        center: vector("--center", &args.center, n)?,
-        shape: matrix("--matrix", &args.matrix, n)?,
-    };
+    let g = Gaussian { mean: DVector::from_vec(mean), cov: matrix("--cov", &args.cov, n)? };
+    let obstacle =
+        Ellipsoid { center: vector("--center", &args.center, n)?, shape: matrix("--matrix", &args.matrix, n)? };
     let method = match args.method {
         MethodArg::Exact => RiskMethod::Exact,
         MethodArg::Ltz => RiskMethod::Ltz,
@@ -130,10 +118,7 @@ pub fn run(args: RiskArgs) -> Result<()> {
             if args.samples == 0 {
                 bail!("--samples: expected a positive number of Monte Carlo samples, got 0");
             }
-            RiskMethod::MonteCarlo {
-                samples: args.samples,
-                seed: args.seed,
-            }
+            RiskMethod::MonteCarlo { samples: args.samples, seed: args.seed }
         }
     };
     let p = collision_probability(&g, &obstacle, &method).map_err(|e| match e {

@@ -55,10 +55,7 @@ pub struct TrainArgs {
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let mut s = TrainSettings {
-        seed: a.seed,
-        ..TrainSettings::default()
-    };
+    let mut s = TrainSettings { seed: a.seed, ..TrainSettings::default() };
     let config = DatasetConfig::default();
     if let Some(ms) = a.step_ms {
         let grid_ms = (config.dt_us / 1000) as u64;
