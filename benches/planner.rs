@@ -4,9 +4,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use laplass::flow_tube::FlowTube;
-use laplass::mission;
 use laplass::model::StochasticModel;
 use laplass::plan::MissionPlanner;
+use laplass_problem::mission;
 use std::hint::black_box;
 use std::path::Path;
 

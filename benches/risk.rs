@@ -5,8 +5,9 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use laplass::flow_tube::Gaussian;
-use laplass::obstacle::Ellipsoid;
-use laplass::risk::{collision_probability, RiskMethod};
+use laplass::risk::collision_probability;
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::RiskMethod;
 use nalgebra::{DMatrix, DVector};
 use std::hint::black_box;
 

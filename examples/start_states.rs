@@ -11,6 +11,7 @@
 //! cargo run --release --example start_states -- models/blackbird-full ../shared/blackbird/clover/yawForward/maxSpeed5p0
 //! ```
 
+use blackbird::RotorSpeeds;
 use laplass::learn::dataset::{load_dataset, Split};
 use laplass::learn::model::{Dynamics, LearnedModel};
 use std::path::Path;
@@ -33,12 +34,12 @@ fn main() -> anyhow::Result<()> {
         for seg in data.segments(split) {
             let s = &seg.samples;
             for k in (0..s.len().saturating_sub(10)).step_by(5) {
-                let x0 = layout.state(&s[k]);
+                let x0 = s[k].state(layout);
                 let decoded = model.decode_states(&model.encode_states(&[&x0]));
-                let flown: Vec<[f64; 4]> = (0..10).map(|j| s[k + j].control()).collect();
+                let flown: Vec<RotorSpeeds> = (0..10).map(|j| s[k + j].control()).collect();
                 let predicted = &model.predict(&[&x0], &[&flown], Dynamics::Linear)[0];
                 let ahead =
-                    |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&layout.state(&s[k + j])));
+                    |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&s[k + j].state(layout)));
                 let v = s[k].velocity_ned;
                 println!(
                     "{} {split:?} {:.3} {:.3} {:.3} {:.2} {:?}",

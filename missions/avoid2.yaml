@@ -11,7 +11,7 @@
 # Rotor-speed limits: per rotor, the range of the 100 ms mean rotor speeds the model was
 # trained on (its metadata: rotor 1 8.39k-12.99k, 2 8.96k-15.17k, 3 8.85k-13.53k, 4 9.10k-14.94k rpm),
 # rounded inwards.
-# Format: see the module documentation of `laplass::mission`.
+# Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 name: blackbird-avoid2
 model: {kind: learned, path: ../models/blackbird-full}
 start:

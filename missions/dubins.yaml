@@ -3,7 +3,7 @@
 # noises w_v and w_theta uniform on [-0.1, 0.1], start uniform on [-0.1, 0.1]^2, goal centred
 # on [1, 0.5], risk bound delta 0.1, cost sum_t v_t^2 + theta_t^2.
 # The obstacles, horizon, goal size and bounds are ours: the paper does not give them.
-# Format: see the module documentation of `laplass::mission`.
+# Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 name: dubins-paper
 model: {kind: dubins, dt: 0.1, noise: {v: [-0.1, 0.1], theta: [-0.1, 0.1]}}
 start: {mean: [0.0, 0.0], uniform_halfwidth: [0.1, 0.1]}

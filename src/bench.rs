@@ -10,12 +10,12 @@
 
 pub mod latent;
 
-use crate::mission::Mission;
 use crate::model::{sample_seed, StartDistribution};
 use crate::plan::MissionPlanner;
 use crate::planner::PlanStatus;
-use crate::risk::{RiskError, RiskMethod};
-use crate::validator::{RiskEstimate, SafetyDirection};
+use crate::risk::RiskError;
+use laplass_problem::mission::Mission;
+use laplass_problem::settings::{RiskEstimate, RiskMethod, SafetyDirection};
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -178,9 +178,9 @@ pub fn dubins(
         let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
         for v in variants {
-            planner.risk_method = v.risk_method;
-            planner.risk_estimate = v.risk_estimate;
-            planner.safety_direction = v.safety_direction;
+            planner.settings.risk_method = v.risk_method;
+            planner.settings.risk_estimate = v.risk_estimate;
+            planner.settings.safety_direction = v.safety_direction;
             let outcome = planner.plan(trial_seed)?;
             let last = outcome.plan();
             let mc = last.map(|it| planner.monte_carlo(&it.candidate.controls, trial_seed));

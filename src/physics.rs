@@ -9,19 +9,20 @@
 //! report shows how far the physics and the learned model part, step by step, rather than
 //! hiding it.
 
-use crate::learn::dataset::StateLayout;
 use crate::model::sample_seed;
-use crate::obstacle::Ellipsoid;
-use nalgebra::{DVector, Quaternion, UnitQuaternion, Vector3, Vector4};
+use blackbird::quadrotor::controller::Setpoint;
+use blackbird::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
+use blackbird::RotorSpeeds;
+use laplass_problem::layout::StateLayout;
+use laplass_problem::obstacle::Ellipsoid;
+use nalgebra::{DVector, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 use serde::Serialize;
-use sitl_replay::quadrotor::controller::Setpoint;
-use sitl_replay::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 
 /// Salt of the physics runs' seeds, apart from the validator's and the Monte Carlo check's.
-const PHYSICS_SEED_SALT: u64 = 0x7068_7973_6963_73;
+const PHYSICS_SEED_SALT: u64 = 0x0070_6879_7369_6373;
 
 /// What the open-loop flights showed.
 #[derive(Debug, Clone, Serialize)]
@@ -53,7 +54,7 @@ pub struct NoiseLevels {
 /// The simulator's state for a state vector of `layout` (a 6-D pose starts at rest); rotors
 /// already at `rpm`, the first command, so the run does not begin with a spin-up the plan
 /// never asked for.
-fn quad_state(layout: StateLayout, x: &[f64], rpm: [f64; 4]) -> QuadState {
+fn quad_state(layout: StateLayout, x: &[f64], rpm: RotorSpeeds) -> QuadState {
     let p = layout.position(x);
     let q = layout.attitude(x);
     let velocity = layout.velocity_channels().map_or(Vector3::zeros(), |v| Vector3::new(x[v[0]], x[v[1]], x[v[2]]));
@@ -64,9 +65,9 @@ fn quad_state(layout: StateLayout, x: &[f64], rpm: [f64; 4]) -> QuadState {
     QuadState {
         position: Vector3::new(p[0], p[1], p[2]),
         velocity,
-        attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+        attitude: blackbird::frames::unit_quaternion(q),
         body_rates,
-        rotor_rpm: Vector4::from_column_slice(&rpm),
+        rotor_rpm: rpm.vector(),
     }
 }
 
@@ -81,14 +82,15 @@ pub fn fly_open_loop(
     rotor_speeds: &[DVector<f64>],
     dt: f64,
     obstacles: &[Ellipsoid],
-    goal: &crate::mission::AxisBox,
+    goal: &laplass_problem::mission::AxisBox,
     reference: &[[f64; 3]],
     runs: usize,
     seed: u64,
 ) -> PhysicsCheck {
     let noise = ProcessNoise::moderate();
     let steps = rotor_speeds.len();
-    let first = rotor_speeds.first().map_or([0.0; 4], |u| [u[0], u[1], u[2], u[3]]);
+    let rotor_speeds = RotorSpeeds::sequence(rotor_speeds);
+    let first = rotor_speeds.first().copied().unwrap_or_default();
     let flights: Vec<(Vec<[f64; 3]>, Vec<f64>)> = (0..runs)
         .into_par_iter()
         .map(|i| {
@@ -111,8 +113,8 @@ pub fn fly_open_loop(
             let (p, tilt) = record(&sim);
             positions.push(p);
             tilts.push(tilt);
-            for u in rotor_speeds {
-                sim.set_setpoint(Setpoint::RotorSpeeds(Vector4::new(u[0], u[1], u[2], u[3])));
+            for u in &rotor_speeds {
+                sim.set_setpoint(Setpoint::RotorSpeeds(u.vector()));
                 sim.step(dt);
                 let (p, tilt) = record(&sim);
                 positions.push(p);

@@ -5,7 +5,7 @@
 //! projections (top and side views) by the caller.
 
 use crate::flow_tube::Gaussian;
-use crate::obstacle::Ellipsoid;
+use laplass_problem::obstacle::Ellipsoid;
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use plotters::prelude::*;
 

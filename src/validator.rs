@@ -6,8 +6,9 @@
 
 use crate::flow_tube::{FlowTube, Gaussian};
 use crate::model::{Samples, StartDistribution, StochasticModel};
-use crate::obstacle::Ellipsoid;
-use crate::risk::{path_risk, PathRisk, RiskError, RiskMethod};
+use crate::risk::{path_risk, PathRisk, RiskError};
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::{RiskEstimate, RiskMethod, SafetyDirection};
 use nalgebra::{DVector, SymmetricEigen};
 use std::time::{Duration, Instant};
 
@@ -25,23 +26,6 @@ pub struct Validator<'a, M: StochasticModel> {
     pub risk_method: RiskMethod,
     pub risk_estimate: RiskEstimate,
     pub seed: u64,
-}
-
-/// What the validator's path risk is computed from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum RiskEstimate {
-    /// The paper's: the Gaussian of each step of the flow tube against each obstacle,
-    /// combined over steps as if independent, `R_k = 1 - prod_t (1 - p_{k,t})`.
-    FlowTube,
-    /// The share of the sampled trajectories that enter obstacle `k` at some step, plus
-    /// two binomial standard errors, so that a plan called safe is safe with ~97.5 %
-    /// confidence. Successive steps of one trajectory are strongly correlated (the start
-    /// spread persists), which the independence of `FlowTube` ignores, so `FlowTube`
-    /// over-counts; this estimate does not, at the price of Monte Carlo error. The
-    /// default (see the mission format).
-    #[default]
-    Samples,
 }
 
 /// One validation of one candidate.
@@ -228,21 +212,6 @@ pub struct SafetyConstraint {
     pub beta: f64,
     /// How `x_k` was found.
     pub construction: Construction,
-}
-
-/// How the validator picks the boundary point a safety constraint is built from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum SafetyDirection {
-    /// The paper's rule: along the largest axis of the confidence ellipsoid.
-    LargestAxis,
-    /// The obstacle point of smallest Mahalanobis distance from the mean, where a
-    /// collision is most likely; the hyperplane is tangent to the obstacle there. The
-    /// paper's rule assumes one axis dominates the covariance; when it does not (a tube
-    /// dominated by an isotropic start spread), the largest axis is decided by sampling
-    /// noise and can point anywhere. The default (see the mission format).
-    #[default]
-    MostLikelyCollision,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

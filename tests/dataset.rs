@@ -1,13 +1,15 @@
-//! Training data pipeline and baselines on the real clover flight (`../shared/blackbird`, or
-//! `$LAPLASS_BLACKBIRD`); where that is absent, on a synthetic flight in the same layout.
+//! Training data pipeline and baselines on the real clover flight (`blackbird::fixtures`);
+//! where that is absent, on a synthetic flight in the same layout.
 
+use blackbird::RotorSpeeds;
 use std::sync::OnceLock;
 
 use laplass::learn::baselines::{evaluate, evaluate_baselines, Arx, ConstantVelocity, HORIZONS};
-use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, DatasetError, Split, StateLayout, CONTROL_DIM};
+use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, DatasetError, Split, CONTROL_DIM};
+use laplass_problem::layout::StateLayout;
 
 mod common;
-use common::{blackbird_root, clover_dir, temp_dir};
+use common::{clover_dir, temp_dir};
 
 fn dataset() -> &'static Dataset {
     static DATA: OnceLock<Dataset> = OnceLock::new();
@@ -88,8 +90,8 @@ fn normalisation_uses_the_train_split_only() {
         let mut rows: Vec<Vec<f64>> = Vec::new();
         for seg in data.segments(Split::Train) {
             for s in &seg.samples {
-                let mut r = norm.normalize_state(&layout.state(s));
-                r.extend(norm.normalize_control(&s.control()));
+                let mut r = norm.normalize_state(&s.state(layout));
+                r.extend(norm.normalize_control(s.control().as_slice()));
                 rows.push(r);
             }
         }
@@ -105,7 +107,7 @@ fn normalisation_uses_the_train_split_only() {
         for seg in altered.segments.iter_mut().filter(|s| s.split != Split::Train) {
             for s in &mut seg.samples {
                 s.position_ned = s.position_ned.map(|p| 100.0 * p + 50.0);
-                s.rpm = s.rpm.map(|r| 3.0 * r);
+                s.rpm = blackbird::RotorSpeeds(s.rpm.map(|r| 3.0 * r));
             }
         }
         assert_eq!(altered.normalization(layout), norm);
@@ -139,7 +141,7 @@ fn velocities_and_rates_agree_with_pose_differences() {
             // attitude step ≈ the mean body rate times dt: compare the rotation angle
             let q0 = w[0].quaternion;
             let q1 = w[1].quaternion;
-            let angle = laplass::learn::dataset::attitude_error_rad(q0, q1);
+            let angle = blackbird::frames::attitude_error_rad(q0, q1);
             let wm: Vec<f64> = (0..3).map(|i| 0.5 * (w[0].body_rates[i] + w[1].body_rates[i])).collect();
             let pred = (wm.iter().map(|x| x * x).sum::<f64>()).sqrt() * dt;
             rate_err2 += (angle - pred).powi(2);
@@ -158,14 +160,13 @@ fn velocities_and_rates_agree_with_pose_differences() {
 
 #[test]
 fn a_flight_without_rpm_is_refused() {
-    let real_egg = blackbird_root().join("egg/yawForward/maxSpeed8p0");
-    let dir = if real_egg.join("groundTruthPoses.csv").is_file() {
+    let dir = if let Some(real_egg) = blackbird::fixtures::require_flight(blackbird::fixtures::EGG) {
         real_egg
     } else {
         // same situation built from the synthetic flight: remove its rpm file
         let dir = temp_dir("norpm");
-        let flight = sitl_replay::synth::write_synthetic_flight(&dir, 3).unwrap();
-        std::fs::remove_file(flight.join(sitl_replay::blackbird::RPM_FILE)).unwrap();
+        let flight = blackbird::synth::write_synthetic_flight(&dir, 3).unwrap();
+        std::fs::remove_file(flight.join(blackbird::log::RPM_FILE)).unwrap();
         println!("no egg flight: refusing a synthetic flight without rpm instead");
         flight
     };
@@ -175,7 +176,7 @@ fn a_flight_without_rpm_is_refused() {
     println!("{msg}");
     assert!(msg.contains("has no rotor rpm"), "{msg}");
     assert!(msg.contains("only the clover flight"), "{msg}");
-    let name = sitl_replay::blackbird::load_flight(&dir).unwrap().name;
+    let name = blackbird::log::load_flight(&dir).unwrap().name;
     assert!(msg.contains(&name), "{msg} does not name {name}");
 }
 
@@ -190,7 +191,7 @@ fn a_truncated_file_is_reported_with_file_and_line() {
     let row = poses.lines().nth(200).unwrap();
     text.push_str(&row[..row.len() / 2]);
     std::fs::write(dir.join("groundTruthPoses.csv"), text).unwrap();
-    std::fs::copy(src.join(sitl_replay::blackbird::RPM_FILE), dir.join(sitl_replay::blackbird::RPM_FILE)).unwrap();
+    std::fs::copy(src.join(blackbird::log::RPM_FILE), dir.join(blackbird::log::RPM_FILE)).unwrap();
     let err = load_dataset(&[&dir], &DatasetConfig::default()).unwrap_err();
     let msg = err.to_string();
     println!("{msg}");
@@ -252,10 +253,10 @@ fn arx_rollout_equals_repeated_steps_and_fit_is_deterministic() {
     let again = Arx::fit(data, StateLayout::Full, Arx::DEFAULT_RIDGE).unwrap();
     assert_eq!(arx.a, again.a);
     let seg = data.segments(Split::Test).next().unwrap();
-    let x0 = StateLayout::Full.state(&seg.samples[1]);
-    let us: Vec<[f64; 4]> = seg.samples[1..11].iter().map(|s| s.control()).collect();
+    let x0 = seg.samples[1].state(StateLayout::Full);
+    let us: Vec<RotorSpeeds> = seg.samples[1..11].iter().map(|s| s.control()).collect();
     use laplass::learn::baselines::Predictor;
-    let roll = arx.rollout(&StateLayout::Full.state(&seg.samples[0]), &x0, &us);
+    let roll = arx.rollout(&seg.samples[0].state(StateLayout::Full), &x0, &us);
     let mut x = x0.clone();
     for (k, u) in us.iter().enumerate() {
         x = arx.step(&x, u);

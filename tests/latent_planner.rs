@@ -3,9 +3,9 @@
 //! The tests that need the model skip, saying so, ONLY when `models/blackbird-full` is absent
 //! (a checkout without the committed model); with the model present every assertion runs.
 
-use laplass::mission::{self, Mission};
 use laplass::plan::{LatentReport, MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
+use laplass_problem::mission::{self, Mission};
 use std::path::{Path, PathBuf};
 
 fn root() -> PathBuf {
@@ -17,7 +17,10 @@ fn model_present() -> bool {
     if dir.is_dir() {
         return true;
     }
-    println!("SKIPPED: no committed model at {}; the latent planner tests need it", dir.display());
+    blackbird::fixtures::missing(
+        &format!("the committed model {}", dir.display()),
+        "it is part of the repository: restore models/blackbird-full from git",
+    );
     false
 }
 
@@ -120,7 +123,7 @@ fn the_papers_bounding_box_encoding_is_reported_not_safe_on_avoid() {
     }
     let m = mission::load(&root().join("missions/avoid.yaml")).unwrap();
     let mut planner = MissionPlanner::new(&m).unwrap();
-    planner.constraint_encoding = laplass::planner::latent::ConstraintEncoding::BoundingBox;
+    planner.settings.constraint_encoding = laplass_problem::settings::ConstraintEncoding::BoundingBox;
     let outcome = planner.plan(0).unwrap();
     assert_ne!(outcome.status, PlanStatus::Safe);
     assert!(outcome.reason.as_deref().is_some_and(|r| r.contains("goal")), "{:?}", outcome.reason);

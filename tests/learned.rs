@@ -4,13 +4,15 @@
 //! directories are reported with the file. The full training is `laplass train` with its
 //! defaults (see models/README.md); CI runs only this short one.
 
+use blackbird::RotorSpeeds;
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
 use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, Split};
-use laplass::learn::model::{Dynamics, LearnedModel, ModelError, METADATA_FILE};
+use laplass::learn::model::{Dynamics, LearnedModel};
 use laplass::learn::train::{train, TrainSettings};
 use laplass::model::{StartDistribution, StochasticModel};
+use laplass_problem::trained::{ModelError, METADATA_FILE};
 use nalgebra::DVector;
 
 mod common;
@@ -36,11 +38,11 @@ fn trained() -> &'static LearnedModel {
 }
 
 /// A test state and the controls that followed it.
-fn test_window(steps: usize) -> (Vec<f64>, Vec<[f64; 4]>) {
+fn test_window(steps: usize) -> (Vec<f64>, Vec<RotorSpeeds>) {
     let m = trained();
     let coarse = dataset().with_model_step(m.meta.grid_steps_per_step);
     let seg = coarse.segments(Split::Test).find(|s| s.samples.len() > steps).expect("a test segment");
-    (m.layout().state(&seg.samples[0]), seg.samples[..steps].iter().map(|s| s.control()).collect())
+    (seg.samples[0].state(m.layout()), seg.samples[..steps].iter().map(|s| s.control()).collect())
 }
 
 #[test]
@@ -87,7 +89,7 @@ fn sampler_is_reproducible_and_rows_do_not_depend_on_the_batch() {
     let m = trained();
     let (x0, us) = test_window(30);
     let start = StartDistribution::Uniform { halfwidth: DVector::zeros(x0.len()), mean: DVector::from_vec(x0.clone()) };
-    let controls: Vec<DVector<f64>> = us.iter().map(|u| DVector::from_column_slice(u)).collect();
+    let controls: Vec<DVector<f64>> = us.iter().map(|u| DVector::from_column_slice(u.as_slice())).collect();
     let a = m.sample(&start, &controls, 200, 11);
     let b = m.sample(&start, &controls, 200, 11);
     assert_eq!(a.data, b.data);

@@ -1,9 +1,9 @@
 //! The generate-and-test loop on the paper's Dubins problem, checked against the true
 //! model by independent Monte Carlo.
 
-use laplass::mission::{self, Mission};
 use laplass::plan::MissionPlanner;
 use laplass::planner::PlanStatus;
+use laplass_problem::mission::{self, Mission};
 use std::path::Path;
 
 fn dubins() -> Mission {
@@ -127,8 +127,7 @@ fn margin_reference_is_safe_under_monte_carlo_and_above_the_floor() {
 #[test]
 fn bench_reports_every_variant_and_trial() {
     use laplass::bench::{dubins as bench, Variant};
-    use laplass::risk::RiskMethod;
-    use laplass::validator::{RiskEstimate, SafetyDirection};
+    use laplass_problem::settings::{RiskEstimate, RiskMethod, SafetyDirection};
     let m = dubins();
     let variants = [
         Variant {
@@ -166,15 +165,16 @@ fn without_refinement(m: &Mission) -> Mission {
 
 #[test]
 fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
-    use laplass::validator::{RiskEstimate, SafetyDirection, Validator};
+    use laplass::validator::Validator;
+    use laplass_problem::settings::{RiskEstimate, SafetyDirection};
     let m = dubins();
     let mut planner = MissionPlanner::new(&m).unwrap();
     for (estimate, direction) in [
         (RiskEstimate::FlowTube, SafetyDirection::LargestAxis),
         (RiskEstimate::Samples, SafetyDirection::MostLikelyCollision),
     ] {
-        planner.risk_estimate = estimate;
-        planner.safety_direction = direction;
+        planner.settings.risk_estimate = estimate;
+        planner.settings.safety_direction = direction;
         for seed in [0, 1, 2, 3] {
             let outcome = planner.plan(seed).unwrap();
             assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
@@ -198,8 +198,8 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
                 risk_bound: m.risk_bound,
                 samples: m.planner.samples,
                 screening_samples: m.planner.screening_samples,
-                risk_method: planner.risk_method,
-                risk_estimate: planner.risk_estimate,
+                risk_method: planner.settings.risk_method,
+                risk_estimate: planner.settings.risk_estimate,
                 seed,
             };
             // A refined plan must pass the strict check refinement applies.
@@ -225,11 +225,11 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
 
 #[test]
 fn refinement_costs_no_more_than_the_loops_plan_and_moves_towards_the_bound() {
-    use laplass::validator::{RiskEstimate, SafetyDirection};
+    use laplass_problem::settings::{RiskEstimate, SafetyDirection};
     let m = dubins();
     let mut planner = MissionPlanner::new(&m).unwrap();
-    planner.risk_estimate = RiskEstimate::Samples;
-    planner.safety_direction = SafetyDirection::MostLikelyCollision;
+    planner.settings.risk_estimate = RiskEstimate::Samples;
+    planner.settings.safety_direction = SafetyDirection::MostLikelyCollision;
     let mut cheaper = 0;
     for seed in [0, 1, 2, 3] {
         let outcome = planner.plan(seed).unwrap();

@@ -3,10 +3,9 @@
 //! Monte Carlo, and the path-risk formula of the paper's Algorithm 1.
 
 use laplass::flow_tube::{FlowTube, Gaussian};
-use laplass::obstacle::Ellipsoid;
-use laplass::risk::{
-    collision_probability, path_risk, reduce, Chi2Term, PathRisk, RiskError, RiskMethod, WeightedChi2,
-};
+use laplass::risk::{collision_probability, path_risk, reduce, Chi2Term, PathRisk, RiskError, WeightedChi2};
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::RiskMethod;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

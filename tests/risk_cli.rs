@@ -3,8 +3,9 @@
 use std::process::{Command, Output};
 
 use laplass::flow_tube::Gaussian;
-use laplass::obstacle::Ellipsoid;
-use laplass::risk::{collision_probability, RiskMethod};
+use laplass::risk::collision_probability;
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::RiskMethod;
 use nalgebra::{DMatrix, DVector};
 
 /// The example covariance against the ellipse of semi-axes (0.1, 0.05) at 30 degrees

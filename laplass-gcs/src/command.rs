@@ -33,7 +33,7 @@ impl CommandSpec {
     }
 
     fn message(&self, confirmation: u8) -> MavMessage {
-        sitl_replay::messages::command_long(
+        laplass_protocol::messages::command_long(
             self.command,
             self.params,
             (self.target_system, self.target_component),

@@ -7,11 +7,11 @@
 
 use crate::link::{GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use anyhow::Context;
+use laplass_protocol::tlog::TlogWriter;
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{
     AsyncMavConnection, MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData,
 };
-use sitl_replay::tlog::TlogWriter;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;

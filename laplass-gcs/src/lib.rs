@@ -13,16 +13,23 @@
 //! | [`mission`] | mission upload: MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK |
 //! | [`setpoint`] | the plan as a smooth reference, its rotor speeds, and the setpoint stream on a fixed grid (positions; rotor speeds as SET_ACTUATOR_CONTROL_TARGET where the vehicle takes them) |
 //! | [`telemetry`] | position, attitude, rotor speeds; SET_MESSAGE_INTERVAL rates; STATUSTEXT |
-//! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D now, latent later) |
+//! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D for the Dubins car, latent 3-D for a learned model) |
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
+//! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: mavlink's async connection, signing, the tlog |
 //! | [`keys`] | the abort key at the terminal in flight (non-canonical mode, restored on drop) |
 //! | [`session`] | the event loop and the mission flow over a connection |
 //! | [`sim`] | `--sim`: starting the `sitl-replay` vehicle on loopback |
+//!
+//! The MAVLink vocabulary it shares with the vehicle (PX4 modes, message builders, the
+//! actuator-target capability bit, the tlog format) is `laplass_protocol`'s; the missions are
+//! `laplass_problem`'s. `sitl-replay` is only a child process (`--sim`) and a test
+//! dependency.
 
 pub mod command;
 pub mod connection;
+pub mod flight;
 pub mod keys;
 pub mod link;
 pub mod mission;

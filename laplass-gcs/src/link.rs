@@ -4,10 +4,11 @@
 //! Times are microseconds on the caller's monotonic clock; nothing here reads a clock or
 //! touches a socket, so the timing rules are tested directly.
 
+use laplass_protocol::messages::gcs_heartbeat;
+use laplass_protocol::Mode;
 use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage, MavModeFlag, MavState, MavType, HEARTBEAT_DATA};
 use mavlink::MavHeader;
 use serde::Serialize;
-use sitl_replay::autopilot::Mode;
 
 /// Ground stations use system id 255 by convention; 190 is MAV_COMP_ID_MISSIONPLANNER, the
 /// component id QGroundControl and MAVProxy use for their own messages.
@@ -214,8 +215,6 @@ impl Link {
         loss.min(self.next_heartbeat_us)
     }
 }
-
-pub use sitl_replay::messages::gcs_heartbeat;
 
 #[cfg(test)]
 mod tests {

@@ -19,7 +19,7 @@ use std::time::Duration;
     about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink"
 )]
 struct Cli {
-    /// The mission (YAML, see `laplass::mission`); checked before anything connects.
+    /// The mission (YAML, see `laplass_problem::mission`); checked before anything connects.
     #[arg(long, value_name = "FILE")]
     mission: PathBuf,
     /// Where the vehicle is: udpin:HOST:PORT listens (where vehicles and routers send to
@@ -91,7 +91,7 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<i32> {
     // Everything that can be wrong with the input is found before anything connects.
-    let mission = laplass::mission::load(&cli.mission)?;
+    let mission = laplass_problem::mission::load(&cli.mission)?;
     anyhow::ensure!(
         cli.rate > 20.0 && cli.rate <= 500.0,
         "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}",
@@ -111,10 +111,10 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         PathBuf::from(format!("laplass-gcs-{t}.tlog"))
     });
     let planner: Arc<dyn Planner + Sync> = match &mission.model {
-        laplass::mission::ModelSpec::Dubins { .. } => {
+        laplass_problem::mission::ModelSpec::Dubins { .. } => {
             Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed })
         }
-        laplass::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
+        laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
     };
 
     // --sim: a vehicle on loopback, placed at the mission's start: at rest (1.5 m up for a
@@ -123,13 +123,13 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     let (address, vehicle) = match &cli.sim {
         Some(dir) => {
             let bin = sim::sitl_replay_binary()?;
-            let log = sim::flight_dir(dir.as_deref(), &bin, &scratch)?;
+            let log = sim::flight_dir(dir.as_deref(), &scratch)?;
             let port = sim::free_port()?;
             let s = &mission.start.mean;
             let place = match &mission.model {
                 // A learned model plans from states like those it was trained on, in flight.
-                laplass::mission::ModelSpec::Learned(spec)
-                    if spec.layout == laplass::learn::dataset::StateLayout::Full =>
+                laplass_problem::mission::ModelSpec::Learned(spec)
+                    if spec.region.layout == laplass_problem::layout::StateLayout::Full =>
                 {
                     s.clone()
                 }
@@ -159,7 +159,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             // The simulated vehicle is sitl-replay's Blackbird.
             rotor_rpm_max: cli
                 .rotor_rpm_max
-                .or(cli.sim.is_some().then_some(sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
+                .or(cli.sim.is_some().then_some(blackbird::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
         };
         Session::new(conn, settings).run(&mission, planner).await
     });

@@ -6,8 +6,8 @@
 
 use crate::planning::FlightPlan;
 use crate::setpoint::Reference;
-use laplass::mission::Mission;
-use laplass::obstacle::Ellipsoid;
+use laplass_problem::mission::Mission;
+use laplass_problem::obstacle::Ellipsoid;
 use nalgebra::DVector;
 use serde::Serialize;
 
@@ -153,7 +153,7 @@ mod tests {
 
     #[test]
     fn on_the_plan_is_in_the_tube_and_off_it_is_not() {
-        let m = laplass::mission::load(std::path::Path::new(concat!(
+        let m = laplass_problem::mission::load(std::path::Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../missions/dubins.yaml"
         )))

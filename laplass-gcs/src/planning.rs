@@ -9,11 +9,12 @@
 //! learned`): it plans from the full live state (position, velocity, attitude and body
 //! rates) and returns 3-D knots with the planned rotor speeds.
 
+use blackbird::RotorSpeeds;
 use laplass::learn::model::LearnedModel;
-use laplass::mission::{LearnedSpec, Mission, ModelSpec};
 use laplass::model::StartDistribution;
 use laplass::plan::{MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
+use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 use std::sync::Arc;
@@ -28,7 +29,7 @@ pub struct LiveState {
     /// Body angular velocity [rad/s] (ATTITUDE_QUATERNION's or ATTITUDE's roll, pitch and
     /// yaw speeds); zero until the vehicle reports it.
     pub body_rates: [f64; 3],
-    pub rotor_rpm: Option<[f64; 4]>,
+    pub rotor_rpm: Option<RotorSpeeds>,
 }
 
 /// One step of the flow tube in x-y: mean and covariance.
@@ -126,7 +127,7 @@ pub struct FlightPlan {
     /// (as its ESC_STATUS reports them), from a planner whose model has them (the latent
     /// quadrotor planner); None for the 2-D planner. Streamed as SET_ACTUATOR_CONTROL_TARGET
     /// where the vehicle accepts it (see [`crate::setpoint::Stream`]).
-    pub rotor_rpm: Option<Vec<[f64; 4]>>,
+    pub rotor_rpm: Option<Vec<RotorSpeeds>>,
     pub summary: PlanSummary,
 }
 
@@ -238,7 +239,7 @@ pub struct Latent3d {
 impl Latent3d {
     /// Loads the mission's model once: every plan (and replan) reuses it, so that loading
     /// is not part of the time from the vehicle's state to its first setpoint.
-    pub fn new(mission: Mission, seed: u64) -> Result<Self, laplass::learn::model::ModelError> {
+    pub fn new(mission: Mission, seed: u64) -> Result<Self, laplass_problem::trained::ModelError> {
         let ModelSpec::Learned(spec) = &mission.model else {
             panic!("{}: Latent3d plans `kind: learned` missions", mission.origin);
         };
@@ -269,7 +270,7 @@ impl Latent3d {
             rpm: s.rotor_rpm.unwrap_or_default(),
         };
         let spec = self.spec();
-        spec.with_trained_quaternion_sign(&spec.layout.state(&sample))
+        spec.region.with_trained_quaternion_sign(&sample.state(spec.region.layout))
     }
 }
 
@@ -306,12 +307,12 @@ impl Planner for Latent3d {
         if let Some(k) = m.obstacles.iter().position(|o| o.ellipsoid.contains(&position)) {
             return Err(PlanError::InsideObstacle { x, y, name: obstacle_name(m, k) });
         }
-        if let Some(k) = spec.outside_trained_region(&x0) {
+        if let Some(k) = spec.region.outside_trained_region(&x0) {
             return Err(PlanError::OutsideTrainedRegion {
-                channel: spec.layout.channel_names()[k].to_owned(),
+                channel: spec.region.layout.channel_names()[k].to_owned(),
                 value: x0[k],
-                lo: spec.state_min[k],
-                hi: spec.state_max[k],
+                lo: spec.region.state_min[k],
+                hi: spec.region.state_max[k],
             });
         }
         let start = StartDistribution::Uniform {
@@ -326,14 +327,14 @@ impl Planner for Latent3d {
         if outcome.status != PlanStatus::Safe {
             return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
         }
-        let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.layout.position(s)).collect();
+        let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.region.layout.position(s)).collect();
         // One row per knot: the last knot keeps the last planned rotor speeds.
-        let mut rotor_rpm: Vec<[f64; 4]> = report.controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let mut rotor_rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());
-        let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.dt, [x, y]);
+        let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.region.dt_s, [x, y]);
         Ok(FlightPlan {
             knots,
-            dt: spec.dt,
+            dt: spec.region.dt_s,
             start_velocity: state.velocity_ned,
             tube: tube_xy(&report),
             rotor_rpm: Some(rotor_rpm),
@@ -347,8 +348,11 @@ mod tests {
     use super::*;
 
     fn dubins() -> Mission {
-        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/dubins.yaml")))
-            .unwrap()
+        laplass_problem::mission::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../missions/dubins.yaml"
+        )))
+        .unwrap()
     }
 
     fn at(x: f64, y: f64) -> LiveState {
@@ -394,8 +398,11 @@ mod tests {
     }
 
     fn avoid() -> Mission {
-        laplass::mission::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions/avoid.yaml")))
-            .unwrap()
+        laplass_problem::mission::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../missions/avoid.yaml"
+        )))
+        .unwrap()
     }
 
     /// The live state a vehicle in the mission's start state reports.
@@ -406,7 +413,7 @@ mod tests {
             velocity_ned: [s[3], s[4], s[5]],
             attitude: [s[6], s[7], s[8], s[9]],
             body_rates: [s[10], s[11], s[12]],
-            rotor_rpm: Some([10_500.0; 4]),
+            rotor_rpm: Some(RotorSpeeds([10_500.0; 4])),
         }
     }
 

@@ -2,6 +2,8 @@
 //! setpoint stream and the link watch going while the protocol state machines
 //! ([`crate::command`], [`crate::mission`], [`crate::link`]) exchange messages, and the steps
 //! of a flight built on it (discover, wait for state, plan, ask, offboard, arm, fly, hold).
+//! In flight, what to do after each position sample is [`crate::flight`]'s decision; the
+//! session carries it out.
 //!
 //! Abort: Ctrl-C anywhere, and in flight a key at the terminal ([`crate::keys`]); either
 //! stops the stream and commands a hold once the vehicle was moved, and leaves it alone
@@ -9,18 +11,19 @@
 
 use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, Step};
 use crate::connection::{Connection, Incoming};
+use crate::flight::{Action, End, FlightProcedure};
 use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
 use crate::link::{Link, LinkEvent, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
-use crate::monitor::{self, Monitor};
+use crate::monitor::{self, Progress};
 use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
 use crate::report::{Ending, PlanClock, PlanRecord, Report};
 use crate::setpoint::{self, RotorSchedule, Source, Stream};
 use crate::telemetry::{StatusTexts, VehicleState, INTERVALS};
 use anyhow::Context;
-use laplass::mission::Mission;
+use laplass_problem::mission::Mission;
+use laplass_protocol::Mode;
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
-use sitl_replay::autopilot::Mode;
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -97,6 +100,17 @@ impl From<anyhow::Error> for Stop {
 
 type Flow<T> = Result<T, Stop>;
 
+/// What the report needs from [`Session::fly`], however far it got (it stops at the first
+/// error).
+#[derive(Default)]
+struct FlightRecord {
+    /// Every plan made, flown or not.
+    plans: Vec<PlanRecord>,
+    /// The flight, from the moment the plan is flown.
+    flight: Option<FlightProcedure>,
+    upload_note: Option<String>,
+}
+
 /// See the module documentation.
 pub struct Session {
     conn: Connection,
@@ -131,6 +145,7 @@ pub struct Session {
     /// Whether anything that moves the vehicle went out (a setpoint or a mode change), so an
     /// abort before that leaves the vehicle alone.
     took_control: bool,
+    record: FlightRecord,
 }
 
 impl Session {
@@ -168,6 +183,7 @@ impl Session {
             fail_on_loss: false,
             operator_us: 0,
             took_control: false,
+            record: FlightRecord::default(),
         }
     }
 
@@ -616,7 +632,7 @@ impl Session {
     /// The stream source for a plan starting at `start_us`, with its rotor speeds when it
     /// has them (they go out when the stream's actuator targets are enabled; the report
     /// says what became of them).
-    fn plan_source(&mut self, plan: &FlightPlan, reference: &setpoint::Reference, start_us: u64) -> Flow<Source> {
+    fn plan_source(&mut self, plan: &FlightPlan, reference: setpoint::Reference, start_us: u64) -> Flow<Source> {
         let rotors = match &plan.rotor_rpm {
             None => None,
             Some(rpm) => {
@@ -633,7 +649,7 @@ impl Session {
                 Some(s)
             }
         };
-        Ok(Source::Plan { reference: reference.clone(), rotors, start_us })
+        Ok(Source::Plan { reference, rotors, start_us })
     }
 
     fn stop_stream(&mut self) {
@@ -750,11 +766,7 @@ impl Session {
 
     /// The whole flow. Returns the report; errors become a `Failed` report too.
     pub async fn run(mut self, mission: &Mission, planner: Arc<dyn Planner + Sync>) -> anyhow::Result<Report> {
-        let mut plans: Vec<PlanRecord> = Vec::new();
-        let mut monitor_stats = None;
-        let mut replans = 0;
-        let mut upload_note = None;
-        let r = self.fly(mission, planner, &mut plans, &mut monitor_stats, &mut replans, &mut upload_note).await;
+        let r = self.fly(mission, planner).await;
         // The terminal back to normal before anything else is shown or asked.
         self.keys = None;
         let (ending, reason) = match r {
@@ -792,6 +804,9 @@ impl Session {
                 (Ending::Failed, format!("{e:#}"))
             }
         };
+        let FlightRecord { plans, flight, upload_note } = std::mem::take(&mut self.record);
+        let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
+        let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
         let final_position = self.state.position_ned();
         let setpoints = (!self.all_setpoints.is_empty())
             .then(|| setpoint::StreamStats::from_times(&self.all_setpoints, (1e6 / self.settings.rate_hz) as u64));
@@ -858,15 +873,7 @@ impl Session {
         format!("link lost during the flight; back, vehicle {status}{held}; not re-armed, flight not resumed")
     }
 
-    async fn fly(
-        &mut self,
-        mission: &Mission,
-        planner: Arc<dyn Planner + Sync>,
-        plans: &mut Vec<PlanRecord>,
-        stats: &mut Option<monitor::FlightStats>,
-        replans: &mut usize,
-        upload_note: &mut Option<String>,
-    ) -> Flow<(Ending, String)> {
+    async fn fly(&mut self, mission: &Mission, planner: Arc<dyn Planner + Sync>) -> Flow<(Ending, String)> {
         self.discover().await?;
         self.request_rates().await?;
         let state = self
@@ -887,7 +894,7 @@ impl Session {
         };
         clock.planned(plan_start, self.now_us());
         eprintln!("{}", plan.summary.lines().join("\n"));
-        plans.push(PlanRecord { summary: plan.summary.clone(), timing: None });
+        self.record.plans.push(PlanRecord { summary: plan.summary.clone(), timing: None });
         let operator_before = self.operator_us;
         let question = match self.settings.upload {
             UploadMode::Setpoints => "Fly this plan (offboard, setpoint stream)?",
@@ -902,7 +909,7 @@ impl Session {
         if self.settings.upload == UploadMode::Mission {
             let note = self.upload_mission(&plan).await?;
             info!("{note}");
-            *upload_note = Some(note.clone());
+            self.record.upload_note = Some(note.clone());
             return Ok((
                 Ending::Uploaded,
                 format!("{note}; start it from the vehicle (this ground station flies plans only as setpoints)"),
@@ -935,38 +942,33 @@ impl Session {
                 k[2] = z;
             }
         }
-        let mut mon = Monitor::new(mission, &plan);
+        self.record.flight = Some(FlightProcedure::new(mission, &plan, self.settings.max_replans));
         let mut flying = plan;
         let bar = progress_bar();
         let abort_hint = if self.keys.is_some() { format!("  [{ABORT_KEYS_TEXT}: abort]") } else { String::new() };
         loop {
             let start = self.now_us();
-            let source = self.plan_source(&flying, mon.reference(), start)?;
+            let reference = self.flight().reference().clone();
+            let duration = reference.duration_s();
+            let source = self.plan_source(&flying, reference, start)?;
             self.start_stream(source);
             clock.stream_started(start);
-            let duration = mon.reference().duration_s();
-            let mut last_pos_us = 0;
-            let mut left = None;
-            let mut reached_at = None;
-            let mut settling = false;
-            loop {
+            self.flight().start_leg(start);
+            // Fly the leg until it ends in a replan (from where the vehicle left the tube) or
+            // the flight's end.
+            let here = loop {
                 self.pump(Instant::now() + Duration::from_millis(100)).await?;
-                if let (Some(s), Some(rec)) = (&self.stream, plans.last_mut()) {
+                if let (Some(s), Some(rec)) = (&self.stream, self.record.plans.last_mut()) {
                     if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
                         rec.timing = Some(clock.finish(f));
                     }
                 }
                 let Some((p, _, t)) = self.state.position else { continue };
-                if t == last_pos_us {
-                    continue;
-                }
-                last_pos_us = t;
-                let t_s = t.saturating_sub(start) as f64 * 1e-6;
-                let g = mon.update(t_s, p);
+                let Some((g, action)) = self.flight().on_position(t, p) else { continue };
                 bar.set_position((g.fraction * 100.0) as u64);
                 bar.set_message(format!(
                     "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",
-                    t_s,
+                    g.t_s,
                     duration,
                     g.tracking_error_m,
                     g.path_distance_m,
@@ -974,64 +976,23 @@ impl Session {
                     g.clearance_m,
                     if g.in_goal { "  IN GOAL" } else { "" }
                 ));
-                if monitor::left_tube(&g) && t_s < duration {
-                    left = Some(g);
-                    break;
-                }
-                if t_s >= duration && !settling {
-                    // The cheapest plan ends on the goal box's edge, where any tracking error
-                    // is outside. Finish at the box's centre: a straight line inside the box,
-                    // which the mission keeps clear of obstacles.
-                    settling = true;
-                    let last = *mon.reference().knots().last().expect("a plan has knots");
-                    if mon.in_goal(last) {
-                        let (lo, hi) = (&mission.goal.aabb.min, &mission.goal.aabb.max);
-                        let z = if mission.model.position_dim() == 3 { 0.5 * (lo[2] + hi[2]) } else { last[2] };
-                        self.start_stream(Source::Hold([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), z]));
+                match action {
+                    Action::Continue => {}
+                    Action::Settle(centre) => self.start_stream(Source::Hold(centre)),
+                    Action::Replan { from } => {
+                        // Off the tube: stop where it is and plan again from there.
+                        self.start_stream(Source::Hold(from));
+                        warn_left_tube(&g);
+                        break from;
+                    }
+                    Action::Finish(end) => {
+                        if let End::ReplanLimit { .. } = end {
+                            warn_left_tube(&g);
+                        }
+                        return self.end_flight(&bar, end).await;
                     }
                 }
-                if g.in_goal && t_s >= duration {
-                    reached_at.get_or_insert(t_s);
-                }
-                // Settle for up to 5 s after the plan's end, and 0.5 s inside the goal.
-                if reached_at.is_some_and(|r| t_s >= r + 0.5) || t_s > duration + 5.0 {
-                    break;
-                }
-            }
-            let Some(g) = left else {
-                bar.finish_and_clear();
-                *stats = Some(mon.stats.clone());
-                self.fail_on_loss = false;
-                self.hold().await?;
-                return Ok(if reached_at.is_some() {
-                    (Ending::Reached, "goal box reached; vehicle holding there".into())
-                } else {
-                    (
-                        Ending::NotReached,
-                        format!(
-                            "plan flown; the vehicle ended at {:?}, outside the goal box; holding",
-                            self.position()
-                        ),
-                    )
-                });
             };
-            // Off the tube: stop where it is and plan again from there.
-            let here = self.position();
-            self.start_stream(Source::Hold(here));
-            warn!(
-                "left the flow tube ({:.1}σ > {:.2}σ at {:.1} s): holding and replanning",
-                g.tube_sigma,
-                monitor::TUBE_LIMIT_SIGMA,
-                g.t_s
-            );
-            *stats = Some(mon.stats.clone());
-            if *replans >= self.settings.max_replans {
-                bar.finish_and_clear();
-                self.fail_on_loss = false;
-                self.hold().await?;
-                return Ok((Ending::Aborted, format!("left the flow tube again after {replans} replans; holding")));
-            }
-            *replans += 1;
             clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
             let live = LiveState { position_ned: here, ..self.live_state() };
             let plan_start = self.now_us();
@@ -1040,27 +1001,46 @@ impl Session {
             let next = match next {
                 Ok(p) => p,
                 Err(e) => {
-                    bar.finish_and_clear();
-                    self.fail_on_loss = false;
-                    self.hold().await?;
-                    return Ok((Ending::Aborted, format!("replanning failed: {e}; holding")));
+                    let end = self.flight().replan_failed(&e);
+                    return self.end_flight(&bar, end).await;
                 }
             };
             eprintln!("{}", next.summary.lines().join("\n"));
-            plans.push(PlanRecord { summary: next.summary.clone(), timing: None });
+            self.record.plans.push(PlanRecord { summary: next.summary.clone(), timing: None });
             let operator_before = self.operator_us;
             let fly_it = self.settings.auto_replan || self.ask("Fly the new plan?").await?;
             clock.operator(self.operator_us - operator_before);
             if !fly_it {
-                bar.finish_and_clear();
-                self.fail_on_loss = false;
-                self.hold().await?;
-                return Ok((Ending::Aborted, "the operator declined the replan; holding".into()));
+                let end = self.flight().replan_declined();
+                return self.end_flight(&bar, end).await;
             }
-            mon.replace_plan(&next);
+            self.flight().fly_replan(&next);
             flying = next;
         }
     }
+
+    /// The flight's procedure; set by `fly` before the first leg.
+    fn flight(&mut self) -> &mut FlightProcedure {
+        self.record.flight.as_mut().expect("set before the first leg")
+    }
+
+    /// Commands the hold the flight ends with, then says how it ended.
+    async fn end_flight(&mut self, bar: &indicatif::ProgressBar, end: End) -> Flow<(Ending, String)> {
+        bar.finish_and_clear();
+        self.fail_on_loss = false;
+        self.hold().await?;
+        Ok((end.ending(), end.reason(self.position())))
+    }
+}
+
+/// Said on leaving the tube, with a replan left or not.
+fn warn_left_tube(g: &Progress) {
+    warn!(
+        "left the flow tube ({:.1}σ > {:.2}σ at {:.1} s): holding and replanning",
+        g.tube_sigma,
+        monitor::TUBE_LIMIT_SIGMA,
+        g.t_s
+    );
 }
 
 fn progress_bar() -> indicatif::ProgressBar {

@@ -4,6 +4,7 @@
 //! ([`Stream`]: what goes out at each tick), encoded as SET_POSITION_TARGET_LOCAL_NED and,
 //! where the vehicle takes them, SET_ACTUATOR_CONTROL_TARGET. Pure: times in, messages out.
 
+use blackbird::RotorSpeeds;
 use mavlink::dialects::ardupilotmega::{
     MavFrame, MavMessage, PositionTargetTypemask, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
@@ -137,14 +138,14 @@ pub fn position_target(time_boot_ms: u32, r: &RefState, target: (u8, u8)) -> Mav
 /// 4 rear-left). Linear between knots, the last row past the end.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RotorSchedule {
-    rpm: Vec<[f64; 4]>,
+    rpm: Vec<RotorSpeeds>,
     dt: f64,
 }
 
 impl RotorSchedule {
     /// The rotor speeds of a plan with `knots` positions every `dt`; they must match the
     /// knots one for one and be finite and non-negative.
-    pub fn new(rpm: Vec<[f64; 4]>, dt: f64, knots: usize) -> Result<Self, String> {
+    pub fn new(rpm: Vec<RotorSpeeds>, dt: f64, knots: usize) -> Result<Self, String> {
         if rpm.len() != knots {
             return Err(format!(
                 "the plan has {} rotor-speed rows for {knots} positions; a planner must give one per step",
@@ -162,7 +163,7 @@ impl RotorSchedule {
     }
 
     /// The rotor speeds `t` seconds after the start [rpm].
-    pub fn at(&self, t: f64) -> [f64; 4] {
+    pub fn at(&self, t: f64) -> RotorSpeeds {
         let n = self.rpm.len();
         let x = (t.max(0.0) / self.dt).min((n - 1) as f64);
         let k = (x.floor() as usize).min(n.saturating_sub(2));
@@ -170,7 +171,7 @@ impl RotorSchedule {
             return self.rpm[0];
         }
         let s = x - k as f64;
-        std::array::from_fn(|i| (1.0 - s) * self.rpm[k][i] + s * self.rpm[k + 1][i])
+        RotorSpeeds(std::array::from_fn(|i| (1.0 - s) * self.rpm[k][i] + s * self.rpm[k + 1][i]))
     }
 }
 
@@ -178,9 +179,9 @@ impl RotorSchedule {
 /// `rpm / rpm_max` clamped to 0..1: the normalised throttle of a single-direction motor in
 /// MAVLink, and what sitl-replay reads as a rotor-speed feed-forward
 /// (`sitl_replay::autopilot::offboard::rotor_feed_forward`). Controls 4-7 are 0.
-pub fn actuator_target(time_usec: u64, rpm: &[f64; 4], rpm_max: f64, target: (u8, u8)) -> MavMessage {
+pub fn actuator_target(time_usec: u64, rpm: &RotorSpeeds, rpm_max: f64, target: (u8, u8)) -> MavMessage {
     let mut controls = [0.0f32; 8];
-    for (c, r) in controls.iter_mut().zip(rpm) {
+    for (c, r) in controls.iter_mut().zip(rpm.iter()) {
         *c = (r / rpm_max).clamp(0.0, 1.0) as f32;
     }
     MavMessage::SET_ACTUATOR_CONTROL_TARGET(SET_ACTUATOR_CONTROL_TARGET_DATA {
@@ -194,12 +195,12 @@ pub fn actuator_target(time_usec: u64, rpm: &[f64; 4], rpm_max: f64, target: (u8
 
 /// Whether the planned rotor speeds can go out, and at what scale: the vehicle must say it
 /// takes SET_ACTUATOR_CONTROL_TARGET (the capability bit
-/// [`sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET`] of its
+/// [`laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET`] of its
 /// AUTOPILOT_VERSION), and the top rotor speed that control 1.0 means must be given
 /// (`--rotor-rpm-max`), since MAVLink has no standard parameter for it. Err says why not
 /// and what to do.
 pub fn actuator_scale(capabilities: Option<u64>, rpm_max: Option<f64>) -> Result<f64, String> {
-    let bit = sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET.bits();
+    let bit = laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET.bits();
     match (capabilities, rpm_max) {
         (None, _) => Err("the vehicle sent no AUTOPILOT_VERSION, so it is not known to take SET_ACTUATOR_CONTROL_TARGET; only positions are streamed".into()),
         (Some(c), _) if c & bit == 0 => Err("the vehicle's AUTOPILOT_VERSION does not have the SET_ACTUATOR_TARGET capability; only positions are streamed".into()),
@@ -460,18 +461,25 @@ mod tests {
 
     #[test]
     fn rotor_schedule_interpolates_and_checks_its_rows() {
-        let s = RotorSchedule::new(vec![[1000.0; 4], [2000.0, 2000.0, 3000.0, 0.0], [2000.0; 4]], 0.1, 3).unwrap();
-        assert_eq!(s.at(0.0), [1000.0; 4]);
-        assert_eq!(s.at(0.05), [1500.0, 1500.0, 2000.0, 500.0]);
-        assert_eq!(s.at(0.2), [2000.0; 4]);
-        assert_eq!(s.at(7.0), [2000.0; 4], "holds the last row past the end");
-        assert!(RotorSchedule::new(vec![[1000.0; 4]; 2], 0.1, 3).unwrap_err().contains("one per step"));
-        assert!(RotorSchedule::new(vec![[f64::NAN; 4]], 0.1, 1).unwrap_err().contains("step 0"));
+        let s = RotorSchedule::new(
+            vec![RotorSpeeds([1000.0; 4]), RotorSpeeds([2000.0, 2000.0, 3000.0, 0.0]), RotorSpeeds([2000.0; 4])],
+            0.1,
+            3,
+        )
+        .unwrap();
+        assert_eq!(s.at(0.0), RotorSpeeds([1000.0; 4]));
+        assert_eq!(s.at(0.05), RotorSpeeds([1500.0, 1500.0, 2000.0, 500.0]));
+        assert_eq!(s.at(0.2), RotorSpeeds([2000.0; 4]));
+        assert_eq!(s.at(7.0), RotorSpeeds([2000.0; 4]), "holds the last row past the end");
+        assert!(RotorSchedule::new(vec![RotorSpeeds([1000.0; 4]); 2], 0.1, 3).unwrap_err().contains("one per step"));
+        assert!(RotorSchedule::new(vec![RotorSpeeds([f64::NAN; 4])], 0.1, 1).unwrap_err().contains("step 0"));
     }
 
     #[test]
     fn stream_sends_rotor_speeds_with_the_positions_when_enabled() {
-        let rotors = RotorSchedule::new((0..=10).map(|k| [10_000.0 + 100.0 * k as f64; 4]).collect(), 0.1, 11).unwrap();
+        let rotors =
+            RotorSchedule::new((0..=10).map(|k| RotorSpeeds([10_000.0 + 100.0 * k as f64; 4])).collect(), 0.1, 11)
+                .unwrap();
         let mut s = Stream::new(0, 50.0, line_plan(Some(rotors.clone())), Some(20_000.0));
         let mut instants = 0;
         for now in (0..1_000_000).step_by(1_000) {
@@ -506,7 +514,7 @@ mod tests {
 
     #[test]
     fn stream_sends_positions_only_when_not_enabled_or_without_rotor_speeds() {
-        let rotors = RotorSchedule::new(vec![[10_000.0; 4]; 11], 0.1, 11).unwrap();
+        let rotors = RotorSchedule::new(vec![RotorSpeeds([10_000.0; 4]); 11], 0.1, 11).unwrap();
         // The vehicle does not take actuator targets (or their scale is unknown).
         let mut off = Stream::new(0, 50.0, line_plan(Some(rotors)), None);
         // A plan without rotor speeds (the 2-D planner's) on a stream that could send them.
@@ -524,7 +532,7 @@ mod tests {
 
     #[test]
     fn actuator_targets_need_the_capability_and_the_scale() {
-        let bit = sitl_replay::autopilot::offboard::CAPABILITY_SET_ACTUATOR_TARGET.bits();
+        let bit = laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET.bits();
         assert_eq!(actuator_scale(Some(bit | 4), Some(21_000.0)), Ok(21_000.0));
         assert!(actuator_scale(None, Some(21_000.0)).unwrap_err().contains("no AUTOPILOT_VERSION"));
         assert!(actuator_scale(Some(4), Some(21_000.0))
@@ -536,7 +544,7 @@ mod tests {
 
     #[test]
     fn actuator_target_clamps_to_the_unit_range() {
-        match actuator_target(5, &[0.0, 10_500.0, 30_000.0, 21_000.0], 21_000.0, (1, 1)) {
+        match actuator_target(5, &RotorSpeeds([0.0, 10_500.0, 30_000.0, 21_000.0]), 21_000.0, (1, 1)) {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => {
                 assert_eq!(a.controls, [0.0, 0.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
             }

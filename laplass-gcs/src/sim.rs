@@ -7,9 +7,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-/// The Blackbird flight the vehicle starts from by default (it has rotor speeds).
-pub const CLOVER: &str = "clover/yawForward/maxSpeed5p0";
-
 /// Where to find `sitl-replay`: `$LAPLASS_SITL_REPLAY`, else beside this executable (cargo
 /// puts both in the same target directory), else on `PATH`.
 pub fn sitl_replay_binary() -> anyhow::Result<PathBuf> {
@@ -29,29 +26,22 @@ pub fn sitl_replay_binary() -> anyhow::Result<PathBuf> {
     on_path.context("cannot find the sitl-replay binary for --sim; build it with `cargo build -p sitl-replay` (it must sit next to laplass-gcs) or set LAPLASS_SITL_REPLAY")
 }
 
-/// The flight to start from: `dir` if given, else the clover flight under
-/// `$LAPLASS_BLACKBIRD` or the repository's `../shared/blackbird`, else a synthetic flight
-/// written by `sitl-replay synth` into `scratch`.
-pub fn flight_dir(dir: Option<&Path>, bin: &Path, scratch: &Path) -> anyhow::Result<PathBuf> {
+/// The flight to start from: `dir` if given, else the clover flight where the Blackbird
+/// flights are (`blackbird::fixtures`), else a synthetic flight (seed 0, as `sitl-replay
+/// synth` writes it) written into `scratch`.
+pub fn flight_dir(dir: Option<&Path>, scratch: &Path) -> anyhow::Result<PathBuf> {
     if let Some(d) = dir {
         return Ok(d.to_owned());
     }
-    let root = std::env::var_os("LAPLASS_BLACKBIRD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
-    let clover = root.join(CLOVER);
-    if clover.join("groundTruthPoses.csv").is_file() {
+    if let Some(clover) = blackbird::fixtures::real_flight(blackbird::fixtures::CLOVER) {
         return Ok(clover);
     }
-    tracing::info!("no Blackbird clover flight under {}; using a synthetic flight", root.display());
-    let out = Command::new(bin)
-        .arg("synth")
-        .arg("--out")
-        .arg(scratch)
-        .output()
-        .with_context(|| format!("cannot run {}", bin.display()))?;
-    anyhow::ensure!(out.status.success(), "sitl-replay synth failed: {}", String::from_utf8_lossy(&out.stderr));
-    Ok(PathBuf::from(String::from_utf8_lossy(&out.stdout).trim()))
+    tracing::info!(
+        "no Blackbird clover flight under {}; using a synthetic flight",
+        blackbird::fixtures::root().display()
+    );
+    blackbird::synth::write_synthetic_flight(scratch, 0)
+        .with_context(|| format!("cannot write a synthetic flight into {}", scratch.display()))
 }
 
 /// A free UDP port on loopback (bound and released; the vehicle sends there).
@@ -105,6 +95,6 @@ pub fn start(
 
 impl Drop for SimVehicle {
     fn drop(&mut self) {
-        sitl_replay::runner::terminate(&mut self.child, Duration::from_secs(5));
+        laplass_protocol::process::terminate(&mut self.child, Duration::from_secs(5));
     }
 }

@@ -2,6 +2,7 @@
 //! telemetry rates to ask for ([`INTERVALS`]), and STATUSTEXT reassembled from its chunks
 //! ([`StatusTexts`]). Pure: messages and times in, state out.
 
+use blackbird::RotorSpeeds;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity, STATUSTEXT_DATA};
 use serde::Serialize;
 
@@ -35,7 +36,7 @@ pub struct VehicleState {
     /// yaw speeds).
     pub body_rates: Option<([f64; 3], u64)>,
     /// Rotor speeds [rpm] (ESC_STATUS, first four).
-    pub rotor_rpm: Option<([f64; 4], u64)>,
+    pub rotor_rpm: Option<(RotorSpeeds, u64)>,
 }
 
 impl VehicleState {
@@ -56,7 +57,7 @@ impl VehicleState {
                 self.body_rates = Some(([a.rollspeed as f64, a.pitchspeed as f64, a.yawspeed as f64], now_us));
             }
             MavMessage::ESC_STATUS(e) if e.index == 0 => {
-                self.rotor_rpm = Some((std::array::from_fn(|i| e.rpm[i] as f64), now_us));
+                self.rotor_rpm = Some((RotorSpeeds(std::array::from_fn(|i| e.rpm[i] as f64)), now_us));
             }
             _ => return false,
         }

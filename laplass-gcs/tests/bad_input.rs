@@ -18,18 +18,7 @@ fn broken_mission_file_is_named_before_connecting() {
     std::fs::write(&bad, text).unwrap();
     let tlog = tmp.path().join("never.tlog");
     let port = free_port().to_string();
-    let c = gcs(
-        tmp.path(),
-        &[
-            "--mission",
-            bad.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--tlog",
-            tlog.to_str().unwrap(),
-        ],
-    );
+    let c = gcs_to(tmp.path(), &bad, port, &["--yes", "--tlog", tlog.to_str().unwrap()]);
     let (code, _, stderr) = run(c, Duration::from_secs(20));
     assert_eq!(code, 1);
     let line = std::fs::read_to_string(&bad).unwrap().lines().position(|l| l.contains("-0.06")).unwrap() + 1;
@@ -76,18 +65,7 @@ fn arming_denied_is_reported_and_not_retried() {
         &summary,
         &["--place=0,0,0", "--ground-z=0", "--deny-arming", "battery critically low"],
     );
-    let c = gcs(
-        tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--tlog",
-            "t.tlog",
-        ],
-    );
+    let c = gcs_to(tmp.path(), &m, port, &["--yes", "--tlog", "t.tlog"]);
     let (code, _, stderr) = run(c, Duration::from_secs(40));
     std::thread::sleep(Duration::from_millis(700));
     stop(&mut v);
@@ -128,10 +106,7 @@ fn without_terminal_or_yes_nothing_is_armed_or_flown() {
     let m = mission("dubins.yaml");
     let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10"]);
     // stdin is not a terminal (null) and there is no --yes.
-    let c = gcs(
-        tmp.path(),
-        &["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}"), "--tlog", "t.tlog"],
-    );
+    let c = gcs_to(tmp.path(), &m, port, &["--tlog", "t.tlog"]);
     let (code, _, stderr) = run(c, Duration::from_secs(40));
     stop(&mut v);
     assert_eq!(code, 3);

@@ -83,7 +83,7 @@ fn flies_the_dubins_mission_with_yes() {
     // The tlog: both directions, every record a whole frame.
     let f = std::fs::File::open(&tlog).unwrap();
     let recs: Vec<_> =
-        sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+        laplass_protocol::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
     let from = |sys: u8| recs.iter().filter(|r| r.frame[5] == sys).count();
     assert!(from(255) > 100 && from(1) > 100, "ours {} theirs {}", from(255), from(1));
     assert_eq!(recs.len() as u64, r["traffic"]["tlog_records"].as_u64().unwrap());
@@ -121,19 +121,11 @@ fn flies_with_a_mavlink1_vehicle() {
         (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
     let m = mission("dubins.yaml");
     let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10", "--mavlink", "1"]);
-    let c = gcs(
+    let c = gcs_to(
         tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            tlog.to_str().unwrap(),
-        ],
+        &m,
+        port,
+        &["--yes", "--report", report.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()],
     );
     let (code, _, _) = run(c, Duration::from_secs(50));
     stop(&mut v);
@@ -150,7 +142,7 @@ fn flies_with_a_mavlink1_vehicle() {
     // Every frame from the vehicle was MAVLink 1 (0xFE), every one of ours MAVLink 2 (0xFD).
     let f = std::fs::File::open(&tlog).unwrap();
     let recs: Vec<_> =
-        sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+        laplass_protocol::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
     let theirs: Vec<_> = recs.iter().filter(|r| r.frame[0] == 0xFE).collect();
     assert!(
         theirs.len() > 100 && theirs.iter().all(|r| r.frame[3] == 1),
@@ -202,7 +194,7 @@ fn flies_the_learned_avoid_mission_from_a_state_in_flight_to_the_goal() {
     assert!(plan["risk"].as_f64().unwrap() <= plan["risk_bound"].as_f64().unwrap());
     // Planned from the live state: where the vehicle was placed, in flight.
     let start = &plan["start"];
-    let placed = &laplass::mission::load(&m).unwrap().start.mean;
+    let placed = &laplass_problem::mission::load(&m).unwrap().start.mean;
     assert!(
         (start[0].as_f64().unwrap() - placed[0]).abs() < 0.01 && (start[1].as_f64().unwrap() - placed[1]).abs() < 0.01,
         "{start}"

@@ -23,20 +23,7 @@ fn completes_with_loss_duplicates_and_reordering() {
         &summary,
         &["--place=0,0,-1.5", "--ground-z=10", "--loss", "0.2", "--dup", "0.2", "--reorder", "0.2", "--seed", "5"],
     );
-    let c = gcs(
-        tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            "t.tlog",
-        ],
-    );
+    let c = gcs_to(tmp.path(), &m, port, &["--yes", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
     let (code, _, _) = run(c, Duration::from_secs(50));
     stop(&mut v);
     let r = json(&report);
@@ -81,20 +68,7 @@ fn link_cut_is_declared_within_3_s_vehicle_holds_and_is_not_rearmed() {
         &summary,
         &["--place=0,0,-1.5", "--ground-z=10", "--cut-after-offboard", "1.0", "--cut-for", "5"],
     );
-    let c = gcs(
-        tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            "t.tlog",
-        ],
-    );
+    let c = gcs_to(tmp.path(), &m, port, &["--yes", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"]);
     let (code, stdout, stderr) = run(c, Duration::from_secs(50));
     stop(&mut v);
     assert_eq!(code, 2, "aborted");

@@ -105,19 +105,19 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
     let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
     let name: String = env_or("LAPLASS_FLIGHT_MISSION", "dubins.yaml".to_string());
     let m = mission(&name);
-    let loaded = laplass::mission::load(&m).unwrap();
+    let loaded = laplass_problem::mission::load(&m).unwrap();
     let delta = loaded.risk_bound;
     // A learned mission starts in flight, in its start state, held until offboard (as
     // `laplass-gcs --sim` places it); a 2-D one at rest 1.5 m up at the origin.
     let place = match &loaded.model {
-        laplass::mission::ModelSpec::Learned(_) => {
+        laplass_problem::mission::ModelSpec::Learned(_) => {
             format!("--place={}", loaded.start.mean.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(","))
         }
-        laplass::mission::ModelSpec::Dubins { .. } => "--place=0,0,-1.5".to_string(),
+        laplass_problem::mission::ModelSpec::Dubins { .. } => "--place=0,0,-1.5".to_string(),
     };
     // As `--sim` does: the vehicle is sitl-replay's Blackbird, so the planned rotor speeds go
     // out as SET_ACTUATOR_CONTROL_TARGET on its scale.
-    let rpm_max = sitl_replay::quadrotor::params::QuadrotorParams::blackbird().rpm_max.to_string();
+    let rpm_max = blackbird::quadrotor::params::QuadrotorParams::blackbird().rpm_max.to_string();
     let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
     let mut overheads = Vec::new();
     println!("{n} flights of {name}, noise {noise}, link faults {loss}, risk bound {delta}");
@@ -136,13 +136,11 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
             args.extend(["--loss", &loss, "--dup", &loss, "--reorder", &loss]);
         }
         let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
-        let c = gcs(
+        let c = gcs_to(
             tmp.path(),
+            &m,
+            port,
             &[
-                "--mission",
-                m.to_str().unwrap(),
-                "--connect",
-                &format!("udpin:127.0.0.1:{port}"),
                 "--yes",
                 "--seed",
                 &seed,

@@ -10,12 +10,12 @@
 
 mod common;
 
+use blackbird::quadrotor::QuadrotorParams;
 use common::*;
 use laplass_gcs::connection::Connection;
 use laplass_gcs::planning::{FlightPlan, LiveState, PlanError, Planner, RealSpace2d};
 use laplass_gcs::report::{Ending, Report};
 use laplass_gcs::session::{Operator, Session, Settings, UploadMode};
-use sitl_replay::quadrotor::QuadrotorParams;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -37,7 +37,7 @@ impl Planner for WithRotorSpeeds {
 
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
         let mut p = self.0.plan(state)?;
-        p.rotor_rpm = Some(vec![[QuadrotorParams::blackbird().hover_rpm(); 4]; p.knots.len()]);
+        p.rotor_rpm = Some(vec![blackbird::RotorSpeeds([QuadrotorParams::blackbird().hover_rpm(); 4]); p.knots.len()]);
         Ok(p)
     }
 }
@@ -52,7 +52,7 @@ fn fly(vehicle_args: &[&str], rotor_rpm_max: Option<f64>) -> (Report, serde_json
     let mut args = vec!["--place=0,0,-1.5", "--ground-z=10"];
     args.extend_from_slice(vehicle_args);
     let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
-    let mission = laplass::mission::load(&m).unwrap();
+    let mission = laplass_problem::mission::load(&m).unwrap();
     let planner: Arc<dyn Planner + Sync> = Arc::new(WithRotorSpeeds(RealSpace2d { mission: mission.clone(), seed: 0 }));
     let address = format!("udpin:127.0.0.1:{port}");
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();

@@ -14,21 +14,11 @@ fn uploads_the_plan_as_a_mission() {
     let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
     let m = mission("dubins.yaml");
     let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10"]);
-    let c = gcs(
+    let c = gcs_to(
         tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--upload",
-            "mission",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            "t.tlog",
-        ],
+        &m,
+        port,
+        &["--yes", "--upload", "mission", "--report", report.to_str().unwrap(), "--tlog", "t.tlog"],
     );
     let (code, _, _) = run(c, Duration::from_secs(40));
     stop(&mut v);
@@ -55,21 +45,7 @@ fn signing_key_rejects_an_unsigned_vehicle_unless_allowed() {
     // Strict: the vehicle's unsigned heartbeats do not count.
     let port = free_port();
     let mut v = vehicle(tmp.path(), port, &m, &tmp.path().join("v1.json"), &["--place=0,0,-1.5", "--ground-z=10"]);
-    let c = gcs(
-        tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--signing-key",
-            key.to_str().unwrap(),
-            "--wait",
-            "2",
-            "--tlog",
-            "t1.tlog",
-        ],
-    );
+    let c = gcs_to(tmp.path(), &m, port, &["--signing-key", key.to_str().unwrap(), "--wait", "2", "--tlog", "t1.tlog"]);
     let (code, _, stderr) = run(c, Duration::from_secs(20));
     stop(&mut v);
     assert_eq!(code, 1);
@@ -78,26 +54,18 @@ fn signing_key_rejects_an_unsigned_vehicle_unless_allowed() {
     let port = free_port();
     let mut v = vehicle(tmp.path(), port, &m, &tmp.path().join("v2.json"), &["--place=0,0,-1.5", "--ground-z=10"]);
     let tlog = tmp.path().join("t2.tlog");
-    let c = gcs(
+    let c = gcs_to(
         tmp.path(),
-        &[
-            "--mission",
-            m.to_str().unwrap(),
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--signing-key",
-            key.to_str().unwrap(),
-            "--accept-unsigned",
-            "--tlog",
-            tlog.to_str().unwrap(),
-        ],
+        &m,
+        port,
+        &["--signing-key", key.to_str().unwrap(), "--accept-unsigned", "--tlog", tlog.to_str().unwrap()],
     );
     let (code, _, _) = run(c, Duration::from_secs(30));
     stop(&mut v);
     assert_eq!(code, 3, "no terminal, no --yes: declined after planning");
     let f = std::fs::File::open(&tlog).unwrap();
     let recs: Vec<_> =
-        sitl_replay::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
+        laplass_protocol::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
     let ours: Vec<_> = recs.iter().filter(|r| r.frame[0] == 0xFD && r.frame[5] == 255).collect();
     assert!(!ours.is_empty() && ours.iter().all(|r| r.frame[2] & 1 == 1), "every frame we sent carries a signature");
 }

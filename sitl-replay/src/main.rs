@@ -9,9 +9,9 @@
 
 use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
-use sitl_replay::blackbird;
+
 use sitl_replay::link::FaultConfig;
-use sitl_replay::mission_file;
+use sitl_replay::monitor::MissionGeometry;
 use sitl_replay::replay::{ReplayConfig, Schedule};
 use sitl_replay::runner::{self, FaultDirection, RunConfig, Source};
 use sitl_replay::simvehicle::SimVehicle;
@@ -175,7 +175,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Some(Command::Info { dir }) => info_cmd(&dir),
         Some(Command::Synth { out, seed }) => {
-            let dir = sitl_replay::synth::write_synthetic_flight(&out, seed)
+            let dir = blackbird::synth::write_synthetic_flight(&out, seed)
                 .with_context(|| format!("cannot write the synthetic flight under {}", out.display()))?;
             println!("{}", dir.display());
             Ok(())
@@ -238,6 +238,8 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         _ => None,
     };
 
+    // The mission first: a bad file is named before anything else is read or started.
+    let mission = args.mission.as_deref().map(MissionGeometry::load).transpose()?;
     let dir = blackbird::find_flight_dir(&log)?;
     let flight = blackbird::load_flight(&dir)?;
     info!(
@@ -273,10 +275,6 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
             ..Default::default()
         },
         ..Default::default()
-    };
-    let mission = match &args.mission {
-        Some(p) => Some(mission_file::load(p)?),
-        None => None,
     };
     let source = if args.sim {
         let place = args.place.as_deref().map(sitl_replay::simvehicle::Placement::parse).transpose()?;

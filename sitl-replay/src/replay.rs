@@ -27,8 +27,8 @@
 //! across `--loop` passes. Positions are the logged NED positions; with
 //! [`ReplayConfig::subtract_offset`] the flight's `flightNormalizationOffset.csv` is subtracted.
 
-use crate::blackbird::{self, Flight};
 use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
+use blackbird::log::Flight;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
 
 /// A rotor turning faster than this [rpm] counts as spinning, so the vehicle reports armed.
@@ -289,7 +289,7 @@ impl Schedule {
 
     /// The logged pose and velocity at `elapsed_us` log µs into the replay, and whether the
     /// rotors were stopped then (known only for flights with rpm).
-    pub fn state_at(&self, elapsed_us: u64) -> (blackbird::Pose, [f64; 3], bool) {
+    pub fn state_at(&self, elapsed_us: u64) -> (blackbird::log::Pose, [f64; 3], bool) {
         let tick = (elapsed_us as i64) % self.window_len.max(1);
         let t = self.window_start + tick;
         let i = self.flight.pose_index_at(t).unwrap_or(0);
@@ -304,7 +304,7 @@ impl Schedule {
     }
 
     /// The latest rpm sample at or before absolute log time `t`.
-    fn rpm_at(&self, t: i64) -> Option<&blackbird::RotorRpm> {
+    fn rpm_at(&self, t: i64) -> Option<&blackbird::log::RotorRpm> {
         Some(&self.flight.rpm.as_deref()?[self.flight.rpm_index_at(t)?])
     }
 
@@ -407,7 +407,7 @@ impl Iterator for Schedule {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::blackbird::{Imu, Pose, RotorRpm};
+    use blackbird::log::{Imu, Pose, RotorRpm};
     use mavlink::dialects::ardupilotmega::MavType;
     use std::collections::BTreeMap;
 

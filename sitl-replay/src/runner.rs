@@ -8,18 +8,19 @@
 //! Frames are encoded and decoded here rather than through `mavlink`'s connection types, because
 //! the fault model and the tlog need the raw bytes of each frame.
 
-use crate::autopilot::{Action, Autopilot, AutopilotConfig, Mode, VehicleView};
+use crate::autopilot::{Action, Autopilot, AutopilotConfig, VehicleView};
 use crate::link::{FaultConfig, FaultyLink, LinkCut};
-use crate::mission_file::{MissionGeometry, Monitor, MonitorEvent};
-use crate::quadrotor::QuadrotorParams;
+use crate::monitor::{MissionGeometry, Monitor, MonitorEvent};
 use crate::replay::{Event, Schedule, Stream};
 use crate::simvehicle::SimVehicle;
 use crate::summary::{PathPoint, SimInfo, Summary, TlogInfo};
-use crate::tlog::TlogWriter;
 use anyhow::{bail, Context};
+use blackbird::quadrotor::QuadrotorParams;
+use laplass_protocol::tlog::TlogWriter;
+use laplass_protocol::Mode;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
 use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
 use std::io::BufWriter;
@@ -324,7 +325,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                 let q = pose.q_body_to_ned;
                 VehicleView {
                     position: Vector3::from(pose.position_ned),
-                    attitude: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
+                    attitude: blackbird::frames::unit_quaternion(q),
                     on_ground: stopped,
                 }
             }
@@ -649,23 +650,6 @@ fn shutdown_signal() -> anyhow::Result<impl std::future::Future<Output = ()>> {
             warn!("Ctrl-C handler failed: {e}");
         }
     })
-}
-
-/// Ends a `sitl-replay` process started by a ground station or a test the way
-/// [`shutdown_signal`] expects: SIGTERM, so it writes its summary and tlog, then waits up to
-/// `wait`. Returns false if it had to be killed.
-pub fn terminate(child: &mut std::process::Child, wait: Duration) -> bool {
-    let _ = std::process::Command::new("kill").arg("-TERM").arg(child.id().to_string()).status();
-    let end = std::time::Instant::now() + wait;
-    while std::time::Instant::now() < end {
-        if matches!(child.try_wait(), Ok(Some(_))) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    false
 }
 
 /// Checks an endpoint string early so a typo fails before the log is loaded.

@@ -9,10 +9,10 @@
 //! noise: no sockets, no clocks.
 
 use crate::autopilot::VehicleView;
-use crate::blackbird::Flight;
-use crate::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 use crate::replay::{Stream, PX4_CUSTOM_MODE_OFFBOARD};
 use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
+use blackbird::log::Flight;
+use blackbird::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -65,9 +65,9 @@ pub enum Placement {
 impl Placement {
     /// From `--place`'s numbers: 3 (N,E,D) or 13 (a full state).
     pub fn parse(n: &[f64]) -> anyhow::Result<Placement> {
-        match n {
-            &[a, b, c] => Ok(Placement::AtRest([a, b, c])),
-            &[x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r] => {
+        match *n {
+            [a, b, c] => Ok(Placement::AtRest([a, b, c])),
+            [x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r] => {
                 let norm = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
                 anyhow::ensure!(
                     (norm - 1.0).abs() < 1e-3,
@@ -157,7 +157,7 @@ impl SimVehicle {
             ..SimConfig::default()
         };
         let q = pose.q_body_to_ned;
-        let logged = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+        let logged = blackbird::frames::unit_quaternion(q);
         let (p, attitude, v, rates) = match place {
             Some(Placement::AtRest(p)) => (
                 Vector3::from(p),
@@ -320,7 +320,7 @@ impl SimVehicle {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::quadrotor::Setpoint;
+    use blackbird::quadrotor::Setpoint;
 
     fn hover_vehicle() -> SimVehicle {
         let cfg = SimConfig::default();
@@ -335,7 +335,7 @@ mod tests {
         // Tilted and moving in the log; the placement keeps only the heading.
         let q = UnitQuaternion::from_euler_angles(0.2, -0.1, yaw);
         let poses = (0..100)
-            .map(|i| crate::blackbird::Pose {
+            .map(|i| blackbird::log::Pose {
                 t_us: i * 10_000,
                 position_ned: [i as f64 * 0.02, 0.0, -1.0],
                 q_body_to_ned: [q.w, q.i, q.j, q.k],
@@ -356,7 +356,7 @@ mod tests {
     #[test]
     fn placed_in_flight_it_starts_in_the_given_state_and_a_pause_keeps_it_there() {
         let poses = (0..100)
-            .map(|i| crate::blackbird::Pose {
+            .map(|i| blackbird::log::Pose {
                 t_us: i * 10_000,
                 position_ned: [0.0, 0.0, -1.0],
                 q_body_to_ned: [1.0, 0.0, 0.0, 0.0],

@@ -8,7 +8,7 @@
 
 use crate::autopilot::AutopilotReport;
 use crate::link::{FaultConfig, FaultStats};
-use crate::mission_file::{Collision, GoalReport};
+use crate::monitor::{Collision, GoalReport};
 use crate::simvehicle::SimStart;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;

@@ -4,7 +4,6 @@
 //! ([`crate::simvehicle`]) — only fill a snapshot from their own data; [`encode`] turns it into
 //! the MAVLink message of a [`Stream`]. Pure: no sockets, no clocks.
 
-use crate::blackbird;
 use crate::replay::Stream;
 use mavlink::dialects::ardupilotmega::{
     HighresImuUpdatedFlags, MavAutopilot, MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavState,
@@ -114,7 +113,7 @@ pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
             MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA { time_unix_usec: s.time_unix_us, time_boot_ms: boot_ms })
         }
         Stream::Attitude => {
-            let [roll, pitch, yaw] = blackbird::quat_to_euler(q);
+            let [roll, pitch, yaw] = blackbird::frames::quat_to_euler(q);
             MavMessage::ATTITUDE(ATTITUDE_DATA {
                 time_boot_ms: boot_ms,
                 roll: roll as f32,
@@ -149,7 +148,7 @@ pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
             })
         }
         Stream::Odometry => {
-            let v = blackbird::ned_to_body(q, s.velocity_ned);
+            let v = blackbird::frames::ned_to_body(q, s.velocity_ned);
             // NaN in the first covariance element means "unknown" in MAVLink.
             let mut unknown = [0f32; 21];
             unknown[0] = f32::NAN;

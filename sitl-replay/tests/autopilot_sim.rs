@@ -9,8 +9,7 @@ mod common;
 use common::gcs::*;
 use common::*;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavMessage, MavParamType, MavResult, PositionTargetTypemask, PARAM_REQUEST_LIST_DATA,
-    PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavCmd, MavMessage, MavParamType, MavResult, PARAM_REQUEST_LIST_DATA, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA,
 };
 use mavlink::MavHeader;
 use std::time::{Duration, Instant};
@@ -20,23 +19,7 @@ const HOLD: u32 = (4 << 16) | (3 << 24);
 const LAND: u32 = (4 << 16) | (6 << 24);
 
 fn position_sp(p: [f32; 3]) -> MavMessage {
-    use PositionTargetTypemask as T;
-    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-        x: p[0],
-        y: p[1],
-        z: p[2],
-        type_mask: T::POSITION_TARGET_TYPEMASK_VX_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_VY_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AY_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-        target_system: 1,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        ..Default::default()
-    })
+    laplass_protocol::messages::position_setpoint(p, (1, 1))
 }
 
 /// LOCAL_POSITION_NED received after `since`: (arrival, [x, y, z]).

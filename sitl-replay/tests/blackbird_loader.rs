@@ -3,8 +3,8 @@
 
 mod common;
 
+use blackbird::log::{Flight, LoadError};
 use common::*;
-use sitl_replay::blackbird::{self, Flight, LoadError};
 use std::fs;
 use std::path::Path;
 
@@ -17,10 +17,7 @@ fn assert_sign_continuous(f: &Flight) {
 
 #[test]
 fn real_flights_load_with_the_documented_row_counts() {
-    let Some(clover) = real_flight(CLOVER) else {
-        println!("NOTE: fixtures not found under {}; real-flight checks skipped", fixtures_dir().display());
-        return;
-    };
+    let Some(clover) = require_flight(CLOVER) else { return };
     let c = blackbird::load_flight(&clover).unwrap();
     assert_eq!(c.name, CLOVER);
     assert_eq!(c.poses.len(), 15_100);
@@ -58,9 +55,13 @@ fn real_flights_load_with_the_documented_row_counts() {
     assert_eq!(imu[0].gyro_imu, [-0.300667780533, 0.106427371883, -0.140922065856]);
     // Frames: the specific force rotated IMU -> body -> NED has a mean vertical component of
     // about -9.34 m/s^2 (README). A wrong IMU rotation or quaternion convention breaks this.
-    let mean_az =
-        egg.poses.iter().zip(imu).map(|(p, i)| blackbird::quat_rotate(p.q_body_to_ned, i.accel_body())[2]).sum::<f64>()
-            / imu.len() as f64;
+    let mean_az = egg
+        .poses
+        .iter()
+        .zip(imu)
+        .map(|(p, i)| blackbird::frames::quat_rotate(p.q_body_to_ned, i.accel_body())[2])
+        .sum::<f64>()
+        / imu.len() as f64;
     assert!((mean_az + 9.34).abs() < 0.05, "{mean_az}");
     let mut raw = blackbird::read_poses(&real_flight(EGG).unwrap().join(blackbird::POSES_FILE)).unwrap();
     assert_eq!(blackbird::align_quaternion_signs(&mut raw), 16);
@@ -78,10 +79,7 @@ fn real_flights_load_with_the_documented_row_counts() {
 
 #[test]
 fn clover_velocity_and_hover_thrust_are_physical() {
-    let Some(clover) = real_flight(CLOVER) else {
-        println!("NOTE: fixtures not found; skipped");
-        return;
-    };
+    let Some(clover) = require_flight(CLOVER) else { return };
     let f = blackbird::load_flight(&clover).unwrap();
     let v = f.velocities_ned();
     let top = v.iter().map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()).fold(0.0, f64::max);
@@ -103,10 +101,7 @@ fn clover_velocity_and_hover_thrust_are_physical() {
 /// Rewrites each real file from what was read and compares bytes with the original.
 #[test]
 fn writer_reproduces_the_real_files_byte_for_byte() {
-    let Some(clover) = real_flight(CLOVER) else {
-        println!("NOTE: fixtures not found; byte-compatibility against the real files skipped");
-        return;
-    };
+    let Some(clover) = require_flight(CLOVER) else { return };
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path();
     let check = |orig: &Path, written: &Path| {
@@ -171,10 +166,10 @@ fn write_read_round_trip() {
     let poses = fs::read_to_string(out.join(blackbird::POSES_FILE)).unwrap();
     assert!(poses.ends_with('\n') && !poses.contains('\r'));
     assert_eq!(poses.lines().next().unwrap().split(',').nth(1).unwrap().len(), 16);
-    if g.rpm.is_some() {
+    if let Some(rows) = &g.rpm {
         let rpm = fs::read_to_string(out.join(blackbird::RPM_FILE)).unwrap();
         assert_eq!(rpm.matches("\r\n").count(), rpm.matches('\n').count(), "every line ends CRLF");
-        assert_eq!(rpm.matches("\r\n").count(), g.rpm.as_ref().unwrap().len() + 1);
+        assert_eq!(rpm.matches("\r\n").count(), rows.len() + 1);
     }
 }
 

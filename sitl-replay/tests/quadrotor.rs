@@ -1,11 +1,11 @@
-//! Closed-loop and physics tests of the quadrotor simulator (`sitl_replay::quadrotor`).
+//! Closed-loop and physics tests of the quadrotor simulator (`blackbird::quadrotor`).
 //!
 //! Each test prints the numbers it measured (`cargo test -- --nocapture` shows them), so the
 //! margins to the thresholds are visible, not just pass/fail.
 
+use blackbird::frames::{wrap_pi, yaw_of};
+use blackbird::quadrotor::*;
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
-use sitl_replay::blackbird;
-use sitl_replay::quadrotor::*;
 use std::path::PathBuf;
 
 fn free_space(noise: ProcessNoise, seed: u64) -> SimConfig {
@@ -428,12 +428,6 @@ fn velocity_and_acceleration_feed_forward_track_a_circle() {
 // Against the real Blackbird flight
 // ---------------------------------------------------------------------------------------------
 
-fn fixtures() -> PathBuf {
-    std::env::var_os("LAPLASS_BLACKBIRD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")))
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     let n = v.len();
@@ -462,12 +456,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 ///   is the like-for-like comparison with hover. Must be within 5 %.
 #[test]
 fn hover_rpm_matches_the_real_clover_flight() {
-    let dir = fixtures().join("clover/yawForward/maxSpeed5p0");
-    let rpm_path = dir.join(blackbird::RPM_FILE);
-    if !rpm_path.is_file() {
-        println!("SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)", rpm_path.display());
-        return;
-    }
+    let Some(dir) = blackbird::fixtures::require_flight(blackbird::fixtures::CLOVER) else { return };
     // simulated hover rpm, measured
     let mut sim = hovering(free_space(ProcessNoise::moderate(), 1), 0.0);
     fly(&mut sim, 4.0);
@@ -526,11 +515,7 @@ fn hover_rpm_matches_the_real_clover_flight() {
 /// the vehicle to a stop near where it was: the hand-over from a log works.
 #[test]
 fn starts_from_a_logged_in_flight_state() {
-    let dir = fixtures().join("clover/yawForward/maxSpeed5p0");
-    if !dir.join(blackbird::POSES_FILE).is_file() {
-        println!("SKIPPED: no Blackbird fixture at {} (set LAPLASS_BLACKBIRD)", dir.display());
-        return;
-    }
+    let Some(dir) = blackbird::fixtures::require_flight(blackbird::fixtures::CLOVER) else { return };
     let flight = blackbird::load_flight(&dir).expect("clover flight loads");
     let vel = flight.velocities_ned();
     let (i, v) = vel
@@ -545,7 +530,7 @@ fn starts_from_a_logged_in_flight_state() {
     let pose = flight.poses[i];
     let p = Vector3::from(pose.position_ned);
     let q = pose.q_body_to_ned;
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+    let q = blackbird::frames::unit_quaternion(q);
     let v = Vector3::from(*v);
     let cfg = SimConfig { ground_z: Some(-0.88), ..SimConfig::default() };
     let mut sim = Simulation::from_log_state(cfg, p, q, v);
@@ -566,7 +551,7 @@ fn starts_from_a_logged_in_flight_state() {
 // Synthetic flight
 // ---------------------------------------------------------------------------------------------
 
-use sitl_replay::synth::{self, SynthConfig};
+use blackbird::synth::{self, SynthConfig};
 
 #[test]
 fn synthetic_flight_is_blackbird_like() {
@@ -580,9 +565,12 @@ fn synthetic_flight_is_blackbird_like() {
     let bb = f.to_blackbird();
     let vel = bb.velocities_ned();
     let vmax = vel.iter().map(|v| Vector3::from(*v).xy().norm()).fold(0.0, f64::max);
-    let extent =
-        f.poses.iter().map(|p| (p.position[0] - f.home[0]).hypot(p.position[1] - f.home[1])).fold(0.0, f64::max);
-    let z_min = f.poses.iter().map(|p| p.position[2]).fold(f64::INFINITY, f64::min);
+    let extent = f
+        .poses
+        .iter()
+        .map(|p| (p.position_ned[0] - f.home[0]).hypot(p.position_ned[1] - f.home[1]))
+        .fold(0.0, f64::max);
+    let z_min = f.poses.iter().map(|p| p.position_ned[2]).fold(f64::INFINITY, f64::min);
     println!(
         "synthetic flight {}: {dur:.1} s, {} poses, {} rpm rows ({rpm_rate:.1} Hz), {} IMU rows ({imu_rate:.1} Hz), \
          max speed flown {vmax:.2} m/s (reference {:.2}), extent {extent:.2} m, top {:.2} m above ground",
@@ -599,8 +587,8 @@ fn synthetic_flight_is_blackbird_like() {
     assert!((extent - cfg.radius).abs() < 0.3, "extent {extent}");
     assert!(((f.ground_z - z_min) - cfg.height).abs() < 0.1);
     // on the ground with rotors off at both ends, as the real rpm file
-    let first = f.poses[0].position;
-    let last = f.poses.last().unwrap().position;
+    let first = f.poses[0].position_ned;
+    let last = f.poses.last().unwrap().position_ned;
     assert_eq!(first[2], f.ground_z);
     assert_eq!(last[2], f.ground_z, "landed");
     assert!((last[0] - first[0]).hypot(last[1] - first[1]) < 0.3, "lands near home");
@@ -611,7 +599,7 @@ fn synthetic_flight_is_blackbird_like() {
         .rotor_rpm
         .iter()
         .filter(|r| r.rpm.iter().all(|&x| x > 1000.0))
-        .map(|r| (r.rpm.iter().map(|x| x * x).sum::<f64>() / 4.0).sqrt())
+        .map(|r| (r.rpm.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>() / 4.0).sqrt())
         .collect();
     let med = median(in_flight.clone());
     let hover = QuadrotorParams::blackbird().hover_rpm();
@@ -625,16 +613,16 @@ fn synthetic_flight_is_blackbird_like() {
     let (mut ea, mut eg, mut n) = (0.0, 0.0, 0.0);
     // Airborne samples only: touch-down is an inelastic impact (one physics step), which the
     // 10 ms differences cannot resolve.
-    let airborne = |k: usize| f.poses[k].position[2] < f.ground_z - 0.05;
+    let airborne = |k: usize| f.poses[k].position_ned[2] < f.ground_z - 0.05;
     for i in (5..f.poses.len() - 5).filter(|&i| (i - 2..=i + 2).all(airborne)) {
-        let p = |k: usize| Vector3::from(f.poses[k].position);
+        let p = |k: usize| Vector3::from(f.poses[k].position_ned);
         let dt: f64 = 0.01;
         let acc = (p(i + 1) - p(i) * 2.0 + p(i - 1)) / (dt * dt);
         let q = f.attitude(i);
         let imu = &f.imu[i];
         assert_eq!(imu.t_us, f.poses[i].t_us);
-        let f_body = Vector3::from(blackbird::imu_to_body(imu.accel));
-        let w_body = Vector3::from(blackbird::imu_to_body(imu.gyro));
+        let f_body = Vector3::from(blackbird::frames::imu_to_body(imu.accel_imu));
+        let w_body = Vector3::from(blackbird::frames::imu_to_body(imu.gyro_imu));
         ea += (q * f_body - (acc - Vector3::new(0.0, 0.0, g))).norm_squared();
         eg += (w_body - Vector3::from(rates[i])).norm_squared();
         n += 1.0;
@@ -667,7 +655,7 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
         .zip(&a.poses)
         .map(|(x, y)| {
             assert_eq!(x.t_us, y.t_us);
-            (Vector3::from(x.position_ned) - Vector3::from(y.position)).abs().max()
+            (Vector3::from(x.position_ned) - Vector3::from(y.position_ned)).abs().max()
         })
         .fold(0.0, f64::max);
     let rpm = back.rpm.as_deref().unwrap();
@@ -675,7 +663,7 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
     let worst_rpm = rpm
         .iter()
         .zip(&a.rotor_rpm)
-        .map(|(x, y)| (0..4).map(|k| (x.rpm[k] as f64 - y.rpm[k]).abs()).fold(0.0, f64::max))
+        .map(|(x, y)| (0..4).map(|k| f64::from(x.rpm[k] - y.rpm[k]).abs()).fold(0.0, f64::max))
         .fold(0.0, f64::max);
     let imu = back.imu.as_deref().unwrap();
     assert_eq!(imu.len(), a.imu.len());
@@ -684,7 +672,7 @@ fn synthetic_flight_is_reproducible_and_round_trips_through_the_official_files()
         .zip(&a.imu)
         .map(|(x, y)| {
             (0..3)
-                .map(|k| (x.accel_imu[k] - y.accel[k]).abs().max((x.gyro_imu[k] - y.gyro[k]).abs()))
+                .map(|k| (x.accel_imu[k] - y.accel_imu[k]).abs().max((x.gyro_imu[k] - y.gyro_imu[k]).abs()))
                 .fold(0.0, f64::max)
         })
         .fold(0.0, f64::max);

@@ -4,10 +4,10 @@
 
 mod common;
 
+use blackbird::log::Flight;
 use common::*;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavType, HEARTBEAT_DATA};
 use mavlink::{MavHeader, MavlinkReader};
-use sitl_replay::blackbird::{self, Flight};
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
@@ -237,10 +237,7 @@ fn replays_clover_with_the_logged_values_and_rates() {
 
 #[test]
 fn flights_without_rpm_send_imu_or_nothing_extra() {
-    let Some(egg) = real_flight(EGG) else {
-        println!("NOTE: fixtures not found; egg/picasso replays skipped (the clover test covers the fallback)");
-        return;
-    };
+    let Some(egg) = require_flight(EGG) else { return };
     let flight = blackbird::load_flight(&egg).unwrap();
     let sock = gcs_socket();
     let port = sock.local_addr().unwrap().port();
@@ -354,7 +351,7 @@ fn loops_until_stopped_and_records_what_it_receives() {
     let sent_att = s["sent"]["ATTITUDE"].as_u64().unwrap();
     assert!(sent_att >= boots.len() as u64 && sent_att <= boots.len() as u64 + 50, "{sent_att} vs {}", boots.len());
 
-    let recs: Vec<_> = sitl_replay::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap())
+    let recs: Vec<_> = laplass_protocol::tlog::TlogReader::new(std::fs::File::open(&tlog).unwrap())
         .collect::<std::io::Result<_>>()
         .unwrap();
     assert_eq!(recs.len(), 1, "only the valid frame is logged");

@@ -2,6 +2,7 @@
 //! subcommand, simulated for 2 s at 4x from its start on the ground, with a mission whose
 //! obstacle encloses the start and whose goal box does not; the summary reports the
 //! collision (still inside at the end), the goal not reached, the path and the default tlog.
+//! A mission the planner would refuse is refused by the vehicle too, before it starts.
 
 use std::process::Command;
 
@@ -14,12 +15,18 @@ fn synth_then_sim_with_a_mission() {
     let dir = String::from_utf8(out.stdout).unwrap().trim().to_owned();
     assert!(std::path::Path::new(&dir).join("groundTruthPoses.csv").is_file(), "{dir}");
 
+    // The learned avoid mission with its pillar replaced by a pad round the take-off point;
+    // the vehicle reads it with the planner's own mission reader.
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let avoid = std::fs::read_to_string(repo.join("missions/avoid.yaml")).unwrap();
+    let model = repo.join("models/blackbird-full").canonicalize().unwrap();
+    let text = avoid.replace("path: ../models/blackbird-full", &format!("path: {}", model.display())).replace(
+        "  - {name: pillar, center: [-2.8, -1.1, -1.55], semi_axes: [0.25, 0.25, 0.8]}",
+        "  - {name: pad, center: [0.0, 0.0, -0.9], semi_axes: [0.5, 0.4, 0.3], rotation_deg: [0, 0, 30]}",
+    );
+    assert!(text.contains("name: pad") && text.contains(&model.display().to_string()));
     let mission = tmp.path().join("m.yaml");
-    std::fs::write(
-        &mission,
-        "name: t\nmodel: {kind: ignored_here}\nobstacles:\n  - {name: pad, center: [0.0, 0.0, -0.9], semi_axes: [0.5, 0.4, 0.3], rotation_deg: [0, 0, 30]}\ngoal: {box: {min: [5, 5, -2], max: [6, 6, -1]}}\n",
-    )
-    .unwrap();
+    std::fs::write(&mission, text).unwrap();
     let summary = tmp.path().join("s.json");
     // Port 9 (discard): nobody answers; the run ends after --duration.
     let st = Command::new(bin)
@@ -54,4 +61,21 @@ fn synth_then_sim_with_a_mission() {
     // The default tlog goes next to the summary.
     let tlog = s["tlog"]["path"].as_str().unwrap();
     assert!(tlog.starts_with(tmp.path().to_str().unwrap()) && tlog.ends_with(".tlog"), "{tlog}");
+}
+
+#[test]
+fn a_mission_the_planner_refuses_is_refused_before_the_vehicle_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mission = tmp.path().join("partial.yaml");
+    // Only the keys the vehicle's monitor uses: no longer a mission of its own dialect.
+    std::fs::write(&mission, "name: t\nobstacles:\n  - {center: [0.0, 0.0, -0.9], semi_axes: [0.5, 0.4, 0.3]}\n")
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_sitl-replay"))
+        .args(["--log", "no-such-flight", "--connect", "udpout:127.0.0.1:9", "--sim", "--mission"])
+        .arg(&mission)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("partial.yaml") && err.contains("required key missing"), "{err}");
 }

@@ -5,12 +5,12 @@
 //! plan by the independent Monte Carlo of the learned model.
 
 use super::Spread;
-use crate::mission::Mission;
 use crate::model::sample_seed;
 use crate::plan::MissionPlanner;
-use crate::planner::latent::ConstraintEncoding;
 use crate::planner::PlanStatus;
 use crate::risk::RiskError;
+use laplass_problem::mission::Mission;
+use laplass_problem::settings::ConstraintEncoding;
 use serde::Serialize;
 
 /// One planning run.
@@ -78,7 +78,7 @@ pub struct LatentBenchReport {
 #[derive(Debug, thiserror::Error)]
 pub enum LatentBenchError {
     #[error(transparent)]
-    Model(#[from] crate::learn::model::ModelError),
+    Model(#[from] laplass_problem::trained::ModelError),
     #[error("assessing the risk of a candidate: {0}")]
     Risk(#[from] RiskError),
 }
@@ -136,7 +136,7 @@ pub fn latent(
     let total = trials * encodings.len();
     for i in 0..trials {
         for &e in encodings {
-            planner.constraint_encoding = e;
+            planner.settings.constraint_encoding = e;
             out.push(run(&planner, i, e)?);
             progress(out.len(), total);
         }

@@ -26,10 +26,13 @@
 //! Caveat for the full state: its velocity and body rates are central differences, so they use
 //! the pose one step ahead. 1-step predictions from it are optimistic for every model alike.
 
+use blackbird::RotorSpeeds;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::dataset::{attitude_error_rad, Dataset, Normalization, Segment, Split, StateLayout, CONTROL_DIM};
+use super::dataset::{Dataset, Normalization, Segment, Split, CONTROL_DIM};
+use blackbird::frames::attitude_error_rad;
+use laplass_problem::layout::StateLayout;
 
 /// The horizons `laplass eval-model` reports, in steps of the dataset's grid.
 pub const HORIZONS: [usize; 3] = [1, 10, 50];
@@ -42,7 +45,7 @@ pub trait Predictor {
     fn layout(&self) -> StateLayout;
     /// States `x_{t+1} .. x_{t+k}` (physical units) from `x_t`, with `prev` = `x_{t-1}` and
     /// `controls` = `u_t .. u_{t+k-1}` [rpm].
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>>;
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>>;
     /// [`Predictor::rollout`] of many starts at once; models that batch (the networks)
     /// override it.
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
@@ -55,7 +58,7 @@ pub trait Predictor {
 pub struct RolloutStart<'a> {
     pub prev: &'a [f64],
     pub x0: &'a [f64],
-    pub controls: &'a [[f64; 4]],
+    pub controls: &'a [RotorSpeeds],
 }
 
 /// Why a baseline could not be fitted or evaluated.
@@ -108,7 +111,7 @@ impl Arx {
             let z: Vec<(Vec<f64>, Vec<f64>)> = seg
                 .samples
                 .iter()
-                .map(|s| (norm.normalize_state(&layout.state(s)), norm.normalize_control(&s.control())))
+                .map(|s| (norm.normalize_state(&s.state(layout)), norm.normalize_control(s.control().as_slice())))
                 .collect();
             z
         };
@@ -173,9 +176,9 @@ impl Arx {
     }
 
     /// One step in physical units.
-    pub fn step(&self, x: &[f64], u: &[f64; 4]) -> Vec<f64> {
+    pub fn step(&self, x: &[f64], u: &RotorSpeeds) -> Vec<f64> {
         let n = &self.normalization;
-        n.denormalize_state(&self.step_normalized(&n.normalize_state(x), &n.normalize_control(u)))
+        n.denormalize_state(&self.step_normalized(&n.normalize_state(x), &n.normalize_control(u.as_slice())))
     }
 }
 
@@ -193,12 +196,12 @@ impl Predictor for Arx {
     fn layout(&self) -> StateLayout {
         self.layout
     }
-    fn rollout(&self, _prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
+    fn rollout(&self, _prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
         let n = &self.normalization;
         let mut z = n.normalize_state(x0);
         let mut out = Vec::with_capacity(controls.len());
         for u in controls {
-            z = self.step_normalized(&z, &n.normalize_control(u));
+            z = self.step_normalized(&z, &n.normalize_control(u.as_slice()));
             out.push(n.denormalize_state(&z));
         }
         out
@@ -226,7 +229,7 @@ impl Predictor for ConstantVelocity {
     fn layout(&self) -> StateLayout {
         self.layout
     }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
         let v: [f64; 3] = match self.layout.velocity_channels() {
             Some(ch) => ch.map(|c| x0[c]),
             None => [0, 1, 2].map(|i| (x0[i] - prev[i]) / self.dt_s),
@@ -297,8 +300,8 @@ pub fn evaluate(
         if n < kmax + 2 {
             continue;
         }
-        let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| layout.state(s)).collect();
-        let us: Vec<[f64; 4]> = seg.samples.iter().map(|s| s.control()).collect();
+        let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| s.state(layout)).collect();
+        let us: Vec<RotorSpeeds> = seg.samples.iter().map(|s| s.control()).collect();
         let args: Vec<RolloutStart> =
             (1..n - kmax).map(|t| RolloutStart { prev: &xs[t - 1], x0: &xs[t], controls: &us[t..t + kmax] }).collect();
         for (t, pred) in (1..n - kmax).zip(model.rollout_batch(&args)) {

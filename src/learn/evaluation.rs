@@ -9,6 +9,7 @@
 //!   is what a well-calibrated model gets to 90 %. The position, because that is what the
 //!   validator's flow tube is fitted to and what obstacles are checked against.
 
+use blackbird::RotorSpeeds;
 use nalgebra::{Matrix3, Vector3};
 
 use super::baselines::{evaluate, Arx, BaselineError, ConstantVelocity, HORIZONS};
@@ -32,13 +33,13 @@ pub fn calibration(
     seed: u64,
 ) -> Result<Calibration, BaselineError> {
     let layout = model.layout();
-    let mut starts: Vec<(Vec<f64>, Vec<[f64; 4]>, [f64; 3])> = Vec::new();
+    let mut starts: Vec<(Vec<f64>, Vec<RotorSpeeds>, [f64; 3])> = Vec::new();
     for seg in data.segments(split) {
         let n = seg.samples.len();
         for t in 0..n.saturating_sub(steps) {
             let controls = seg.samples[t..t + steps].iter().map(|s| s.control()).collect();
-            let truth = layout.position(&layout.state(&seg.samples[t + steps]));
-            starts.push((layout.state(&seg.samples[t]), controls, truth));
+            let truth = layout.position(&seg.samples[t + steps].state(layout));
+            starts.push((seg.samples[t].state(layout), controls, truth));
         }
     }
     if starts.is_empty() {
@@ -47,7 +48,7 @@ pub fn calibration(
     let stride = starts.len().div_ceil(MAX_STARTS);
     let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
     let x0s: Vec<&[f64]> = starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
-    let us: Vec<&[[f64; 4]]> =
+    let us: Vec<&[RotorSpeeds]> =
         starts.iter().flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START)).collect();
     let pos = model.sample_positions(&x0s, &us, seed);
     let per_row = (steps + 1) * 3;

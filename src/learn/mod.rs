@@ -1,6 +1,6 @@
 //! Learned dynamics from flight logs (the paper's "Trajectory Planning with Learned Models").
 //!
-//! - [`dataset`] turns Blackbird flights (read by `sitl_replay::blackbird`) into aligned samples
+//! - [`dataset`] turns Blackbird flights (read by `blackbird::log`) into aligned samples
 //!   on one fixed time step, in one of two state layouts, split by time into train / validation
 //!   / test, with a normalisation fitted on the train split only.
 //! - [`baselines`] holds the two reference models the learned models must beat (a linear

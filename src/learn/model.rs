@@ -11,9 +11,11 @@
 //! validator and the calibration). The device is the first CUDA GPU when libtorch finds one,
 //! else the CPU.
 
+use blackbird::RotorSpeeds;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
+use laplass_problem::trained::{read_metadata, ModelError, TrainedRegion, METADATA_FILE};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -21,26 +23,25 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
-use super::dataset::{DatasetConfig, Normalization, StateLayout, CONTROL_DIM};
+use super::dataset::{DatasetConfig, Normalization, CONTROL_DIM};
 use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
 use crate::model::sample_seed;
+use laplass_problem::layout::StateLayout;
 
-/// Bumped when the files change incompatibly.
-pub const FORMAT_VERSION: u32 = 1;
 pub const ACCURATE_FILE: &str = "accurate.safetensors";
 pub const LINEAR_FILE: &str = "latent_linear.safetensors";
-pub const METADATA_FILE: &str = "metadata.msgpack";
 
 /// Everything about a model that is not a weight.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ModelMetadata {
     pub format_version: u32,
     pub architecture: Architecture,
-    pub layout: StateLayout,
+    /// Layout, step and the trained ranges: what a mission is checked against, read without
+    /// the rest by `laplass_problem::trained::TrainedRegion::read`.
+    #[serde(flatten)]
+    pub region: TrainedRegion,
     /// Train-split statistics the networks' inputs and outputs are normalised with.
     pub normalization: Normalization,
-    /// Model time step [s] (the dataset's grid step times `grid_steps_per_step`).
-    pub dt_s: f64,
     pub grid_steps_per_step: usize,
     /// Multiplies every encoder standard deviation when sampling, fitted on the validation
     /// split so that the 90 % region of the 1-step prediction holds 90 % of next positions.
@@ -53,12 +54,6 @@ pub struct ModelMetadata {
     /// before it existed: no process noise.
     #[serde(default)]
     pub process_noise: f64,
-    /// Per-channel range of the train states (physical units): the region the model knows.
-    pub state_min: Vec<f64>,
-    pub state_max: Vec<f64>,
-    /// Per-rotor range of the train controls [rpm]: the rotor speeds the model has seen.
-    pub control_min: Vec<f64>,
-    pub control_max: Vec<f64>,
     pub data: DataRecord,
     pub settings: super::train::TrainSettings,
     pub training: TrainingRecord,
@@ -69,24 +64,7 @@ impl ModelMetadata {
     /// Reads only the metadata of the model in `dir`: enough to check a mission against the
     /// model (dimensions, trained region) without loading any weights.
     pub fn read(dir: &Path) -> Result<ModelMetadata, ModelError> {
-        if !dir.is_dir() {
-            return Err(ModelError::Missing(dir.to_owned()));
-        }
-        let meta_path = dir.join(METADATA_FILE);
-        let bytes = std::fs::read(&meta_path).map_err(|e| file_error(&meta_path, e))?;
-        let meta: ModelMetadata = rmp_serde::from_slice(&bytes).map_err(|e| {
-            file_error(&meta_path, format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"))
-        })?;
-        if meta.format_version != FORMAT_VERSION {
-            return Err(file_error(
-                &meta_path,
-                format!(
-                    "model format version {} but this laplass reads version {FORMAT_VERSION}; retrain the model with this version's `laplass train`",
-                    meta.format_version
-                ),
-            ));
-        }
-        Ok(meta)
+        read_metadata(dir, |m: &ModelMetadata| m.format_version)
     }
 }
 
@@ -136,19 +114,6 @@ pub struct Calibration {
     pub share: f64,
     pub starts: usize,
     pub samples_per_start: usize,
-}
-
-/// Why a model could not be read or written.
-#[derive(Debug, thiserror::Error)]
-pub enum ModelError {
-    #[error("{}: no such model directory; train one with `laplass train --data DIR --out {}`, or pass the committed models/blackbird-full", .0.display(), .0.display())]
-    Missing(PathBuf),
-    #[error("{}: {message}", .path.display())]
-    File { path: PathBuf, message: String },
-}
-
-fn file_error(path: &Path, message: impl std::fmt::Display) -> ModelError {
-    ModelError::File { path: path.to_owned(), message: message.to_string() }
 }
 
 /// The device libtorch computes on: a GPU when it finds one.
@@ -213,7 +178,7 @@ impl LearnedModel {
         for (vs, name) in [(&mut nets.accurate_vs, ACCURATE_FILE), (&mut nets.linear_vs, LINEAR_FILE)] {
             let path = dir.join(name);
             vs.load(&path).map_err(|e| {
-                file_error(&path, format!("cannot load the weights ({e}); the directory must be written by `laplass train` with the same architecture as its metadata"))
+                ModelError::file(&path, format!("cannot load the weights ({e}); the directory must be written by `laplass train` with the same architecture as its metadata"))
             })?;
         }
         Ok(LearnedModel::from_parts(meta, nets))
@@ -226,7 +191,7 @@ impl LearnedModel {
     }
 
     pub fn layout(&self) -> StateLayout {
-        self.meta.layout
+        self.meta.region.layout
     }
 
     pub fn state_dim(&self) -> usize {
@@ -251,10 +216,10 @@ impl LearnedModel {
     }
 
     /// `[rows, steps, 4]` normalised controls.
-    fn controls_tensor(&self, us: &[&[[f64; 4]]], device: Device) -> Tensor {
+    fn controls_tensor(&self, us: &[&[RotorSpeeds]], device: Device) -> Tensor {
         let n = &self.meta.normalization;
         let steps = us.first().map_or(0, |u| u.len());
-        let rows: Vec<Vec<f64>> = us.iter().flat_map(|u| u.iter().map(|u| n.normalize_control(u))).collect();
+        let rows: Vec<Vec<f64>> = us.iter().flat_map(|u| u.iter().map(|u| n.normalize_control(u.as_slice()))).collect();
         Self::tensor(&rows, CONTROL_DIM, device).view([us.len() as i64, steps as i64, CONTROL_DIM as i64])
     }
 
@@ -270,7 +235,7 @@ impl LearnedModel {
     /// Mean predictions: every start encoded to its latent mean, controls to theirs, rolled
     /// with `dynamics`, decoded. All starts must have the same number of controls. Returns,
     /// per start, the states after each control (physical units).
-    pub fn predict(&self, x0s: &[&[f64]], controls: &[&[[f64; 4]]], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
+    pub fn predict(&self, x0s: &[&[f64]], controls: &[&[RotorSpeeds]], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
         if x0s.is_empty() {
             return Vec::new();
         }
@@ -295,7 +260,7 @@ impl LearnedModel {
     /// added to the latent after every step. The draws of row `r` come from
     /// `sample_seed(seed, r)`, so a row does not depend on the batch it is in. Returns the
     /// positions of every step including the start, `[row][step][3]` flattened.
-    pub fn sample_positions(&self, x0s: &[&[f64]], controls: &[&[[f64; 4]]], seed: u64) -> Vec<f64> {
+    pub fn sample_positions(&self, x0s: &[&[f64]], controls: &[&[RotorSpeeds]], seed: u64) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
@@ -343,7 +308,7 @@ impl LearnedModel {
     /// The accurate model's mean rollout from `x0` with rotor speeds `controls`, in the latent
     /// space: the latent states `z_0 ..= z_T` (what [`Self::predict`] decodes) and the latent
     /// means of the controls.
-    pub fn latent_mean_rollout(&self, x0: &[f64], controls: &[[f64; 4]]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    pub fn latent_mean_rollout(&self, x0: &[f64], controls: &[RotorSpeeds]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
         let nz = self.meta.architecture.latent_state;
         let nu = self.meta.architecture.latent_control;
         let (z, zu) = self.with_networks(|nets| {
@@ -375,7 +340,7 @@ impl LearnedModel {
     }
 
     /// Latent means of controls.
-    pub fn encode_controls(&self, us: &[[f64; 4]]) -> Vec<Vec<f64>> {
+    pub fn encode_controls(&self, us: &[RotorSpeeds]) -> Vec<Vec<f64>> {
         let seq = [us];
         self.encode_with(us.len(), |nets, dev| {
             nets.accurate.control.encode(&self.controls_tensor(&seq, dev)).0.squeeze_dim(0)
@@ -390,7 +355,7 @@ impl LearnedModel {
     }
 
     /// Decodes latent controls to rotor speeds [rpm].
-    pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<[f64; 4]> {
+    pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<RotorSpeeds> {
         let nu = self.meta.architecture.latent_control;
         let z = Self::tensor(zs, nu, Device::Cpu);
         let u =
@@ -399,8 +364,7 @@ impl LearnedModel {
         let n = &self.meta.normalization;
         flat.chunks(CONTROL_DIM)
             .map(|c| {
-                let v = n.denormalize_control(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>());
-                [v[0], v[1], v[2], v[3]]
+                RotorSpeeds::from_slice(&n.denormalize_control(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>()))
             })
             .collect()
     }
@@ -491,20 +455,20 @@ pub(crate) fn latent_rollout(
 
 pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> Result<(), ModelError> {
     let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(|e| file_error(parent, e))?;
+    std::fs::create_dir_all(parent).map_err(|e| ModelError::file(parent, e))?;
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "model".into());
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|e| file_error(&tmp, e))?;
+    std::fs::create_dir_all(&tmp).map_err(|e| ModelError::file(&tmp, e))?;
     let write = || -> Result<(), ModelError> {
-        nets.accurate_vs.save(tmp.join(ACCURATE_FILE)).map_err(|e| file_error(&tmp.join(ACCURATE_FILE), e))?;
-        nets.linear_vs.save(tmp.join(LINEAR_FILE)).map_err(|e| file_error(&tmp.join(LINEAR_FILE), e))?;
-        let bytes = rmp_serde::to_vec_named(meta).map_err(|e| file_error(&tmp.join(METADATA_FILE), e))?;
-        std::fs::write(tmp.join(METADATA_FILE), bytes).map_err(|e| file_error(&tmp.join(METADATA_FILE), e))?;
+        nets.accurate_vs.save(tmp.join(ACCURATE_FILE)).map_err(|e| ModelError::file(&tmp.join(ACCURATE_FILE), e))?;
+        nets.linear_vs.save(tmp.join(LINEAR_FILE)).map_err(|e| ModelError::file(&tmp.join(LINEAR_FILE), e))?;
+        let bytes = rmp_serde::to_vec_named(meta).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
+        std::fs::write(tmp.join(METADATA_FILE), bytes).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
         if dir.exists() {
-            std::fs::remove_dir_all(dir).map_err(|e| file_error(dir, e))?;
+            std::fs::remove_dir_all(dir).map_err(|e| ModelError::file(dir, e))?;
         }
-        std::fs::rename(&tmp, dir).map_err(|e| file_error(dir, e))
+        std::fs::rename(&tmp, dir).map_err(|e| ModelError::file(dir, e))
     };
     let result = write();
     if result.is_err() {
@@ -529,7 +493,7 @@ impl Predictor for MeanPredictor<'_> {
     fn layout(&self) -> StateLayout {
         self.model.layout()
     }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[[f64; 4]]) -> Vec<Vec<f64>> {
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
         self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
     }
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
@@ -537,7 +501,7 @@ impl Predictor for MeanPredictor<'_> {
         let mut out = Vec::with_capacity(starts.len());
         for chunk in starts.chunks(4096) {
             let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
-            let us: Vec<&[[f64; 4]]> = chunk.iter().map(|s| s.controls).collect();
+            let us: Vec<&[RotorSpeeds]> = chunk.iter().map(|s| s.controls).collect();
             out.extend(self.model.predict(&x0s, &us, self.dynamics));
         }
         out

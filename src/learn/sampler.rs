@@ -1,6 +1,7 @@
 //! The learned model as the validator's [`StochasticModel`]: 10^4 trajectories in one batched
 //! pass (see [`LearnedModel::sample_positions`] for how the draws are made).
 
+use blackbird::RotorSpeeds;
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -10,7 +11,7 @@ use super::model::LearnedModel;
 use crate::model::{sample_seed, Samples, StartDistribution, StochasticModel};
 
 /// Keeps the start-state draws apart from the latent draws made with the same seed.
-const START_STREAM: u64 = 0x5354_4152_54;
+const START_STREAM: u64 = 0x0053_5441_5254;
 
 impl StochasticModel for LearnedModel {
     fn state_dim(&self) -> usize {
@@ -39,7 +40,7 @@ impl StochasticModel for LearnedModel {
                     .collect()
             })
             .collect();
-        let us: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let us = RotorSpeeds::sequence(controls);
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
         let data = self.sample_positions(&x0s, &[us.as_slice()], seed);
         Samples { count, steps: controls.len() + 1, dim: 3, data }
@@ -93,7 +94,7 @@ fn time_median(repeats: usize, mut f: impl FnMut()) -> f64 {
 pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats: usize) -> SamplerBench {
     let n = &model.meta.normalization;
     let mut x0 = n.state_mean.clone();
-    if model.layout() == super::dataset::StateLayout::Full {
+    if model.layout() == laplass_problem::layout::StateLayout::Full {
         let q = &mut x0[6..10];
         let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-9);
         q.iter_mut().for_each(|v| *v /= norm);

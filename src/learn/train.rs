@@ -37,12 +37,12 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::OptimizerConfig, Device, Tensor};
 
-use super::dataset::{Dataset, Split, StateLayout, CONTROL_DIM};
+use super::dataset::{Dataset, Split, CONTROL_DIM};
 use super::evaluation;
-use super::model::{
-    latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord, FORMAT_VERSION,
-};
+use super::model::{latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord};
 use super::networks::{kl_to_standard_normal, reparameterise, Architecture};
+use laplass_problem::layout::StateLayout;
+use laplass_problem::trained::{TrainedRegion, FORMAT_VERSION};
 
 /// Largest gradient norm of one optimiser step: a rollout through a bad region of the latent
 /// space can produce one huge gradient that undoes what the epochs before learned.
@@ -386,21 +386,23 @@ pub fn train(
     nets.linear_vs.copy(&best_lin_vs)?;
     nets.linear_vs.freeze();
 
-    let (state_min, state_max) = channel_range(&coarse, |s| settings.layout.state(s));
+    let (state_min, state_max) = channel_range(&coarse, |s| s.state(settings.layout));
     let (control_min, control_max) = channel_range(&coarse, |s| s.control().to_vec());
     let meta = ModelMetadata {
         format_version: FORMAT_VERSION,
         architecture: arch,
-        layout: settings.layout,
+        region: TrainedRegion {
+            layout: settings.layout,
+            dt_s: coarse.dt_s(),
+            state_min,
+            state_max,
+            control_min,
+            control_max,
+        },
         normalization: norm,
-        dt_s: coarse.dt_s(),
         grid_steps_per_step: settings.grid_steps_per_step,
         noise_scale: 1.0,
         process_noise: 0.0,
-        state_min,
-        state_max,
-        control_min,
-        control_max,
         data: DataRecord { flights, dataset: data.config.clone(), samples: Split::ALL.map(|s| coarse.len(s)) },
         settings: settings.clone(),
         training: TrainingRecord {

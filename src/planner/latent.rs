@@ -72,25 +72,14 @@
 use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
 use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
-use crate::learn::dataset::StateLayout;
 use crate::learn::model::{Dynamics, LearnedModel};
-use crate::mission::{AxisBox, LearnedSpec};
 use crate::validator::SafetyConstraint;
+use blackbird::RotorSpeeds;
+use laplass_problem::layout::StateLayout;
+use laplass_problem::mission::{AxisBox, LearnedSpec};
+use laplass_problem::settings::ConstraintEncoding;
 use nalgebra::{DMatrix, DVector};
 use std::time::{Duration, Instant};
-
-/// How the goal, the state bounds and the safety constraints enter the latent QP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum ConstraintEncoding {
-    /// The paper's: each constraint's polytope (intersected with the environment bounds for
-    /// a safety half-space) by the latent bounding box of its encoded vertices.
-    BoundingBox,
-    /// Each constraint stated on the decoded position, linearised through the decoder's
-    /// position Jacobian at the current rollout.
-    #[default]
-    DecoderJacobian,
-}
 
 /// Price of a unit of constraint violation (metres for position rows, latent units for
 /// latent boxes; latents have about unit spread).
@@ -176,7 +165,7 @@ pub struct LatentPlan {
     /// `z_u,0 .. z_u,T-1`.
     pub controls: Vec<DVector<f64>>,
     /// Decoded rotor speeds before clamping to the rotor limits [rpm].
-    pub decoded_rpm: Vec<[f64; 4]>,
+    pub decoded_rpm: Vec<RotorSpeeds>,
     /// Decoded states `0..=T` (step 0 is the start itself).
     pub decoded_states: Vec<Vec<f64>>,
 }
@@ -223,7 +212,7 @@ pub struct LatentPlanner<'a> {
 /// not the physics' hover: the two differ, and the planner plans with the model (which has
 /// never seen the vehicle at rest; see the module docs).
 pub fn trim_rpm(model: &LearnedModel, x0: &[f64], control: &AxisBox) -> f64 {
-    let steps = (1.0 / model.meta.dt_s).round().max(1.0) as usize;
+    let steps = (1.0 / model.meta.region.dt_s).round().max(1.0) as usize;
     let lo = control.min.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let hi = control.max.iter().copied().fold(f64::INFINITY, f64::min);
     let (mut lo, mut hi) = (lo.min(hi), hi.max(lo));
@@ -232,9 +221,9 @@ pub fn trim_rpm(model: &LearnedModel, x0: &[f64], control: &AxisBox) -> f64 {
     // batched rollout per pass is cheaper than a sequential root search.
     for _ in 0..2 {
         let grid: Vec<f64> = (0..33).map(|i| lo + (hi - lo) * i as f64 / 32.0).collect();
-        let controls: Vec<Vec<[f64; 4]>> = grid.iter().map(|&r| vec![[r; 4]; steps]).collect();
+        let controls: Vec<Vec<RotorSpeeds>> = grid.iter().map(|&r| vec![RotorSpeeds([r; 4]); steps]).collect();
         let x0s: Vec<&[f64]> = vec![x0; grid.len()];
-        let us: Vec<&[[f64; 4]]> = controls.iter().map(|c| c.as_slice()).collect();
+        let us: Vec<&[RotorSpeeds]> = controls.iter().map(|c| c.as_slice()).collect();
         let rolled = model.predict(&x0s, &us, Dynamics::Accurate);
         let drift = |r: &Vec<Vec<f64>>| (r[steps - 1][2] - x0[2]).abs();
         let i = (0..grid.len()).min_by(|&a, &b| drift(&rolled[a]).total_cmp(&drift(&rolled[b]))).expect("a grid");
@@ -323,7 +312,7 @@ impl<'a> LatentPlanner<'a> {
         let decoded_start = model.layout().position(&model.decode_states(&[z0.iter().copied().collect()])[0]);
         let start = model.layout().position(&x0);
         let start_decoding_gap = (0..3).map(|k| (decoded_start[k] - start[k]).powi(2)).sum::<f64>().sqrt();
-        let zu_trim = dvec(&model.encode_controls(&[[trim; 4]])[0]);
+        let zu_trim = dvec(&model.encode_controls(&[RotorSpeeds([trim; 4])])[0]);
 
         // The goal: restricted channels over their interval ends, the rest as at the start.
         let goal_states =
@@ -338,7 +327,7 @@ impl<'a> LatentPlanner<'a> {
             &box_corners(&state_bounds.min[..3], &state_bounds.max[..3]),
             |k| {
                 if velocity.is_some_and(|v| v.contains(&k)) {
-                    vec![spec.state_min[k], spec.state_max[k]]
+                    vec![spec.region.state_min[k], spec.region.state_max[k]]
                 } else {
                     vec![x0[k]]
                 }
@@ -347,7 +336,7 @@ impl<'a> LatentPlanner<'a> {
         let state_box = Self::encode_box(model, &state_states);
 
         let corners = box_corners(&control_bounds.min, &control_bounds.max);
-        let rotor_corners: Vec<[f64; 4]> = corners.iter().map(|c| [c[0], c[1], c[2], c[3]]).collect();
+        let rotor_corners: Vec<RotorSpeeds> = corners.iter().map(|c| RotorSpeeds::from_slice(c)).collect();
         let zu = LatentBox::bounding(&model.encode_controls(&rotor_corners));
         let control_box = LatentBox { lo: &zu.lo - &zu_trim, hi: &zu.hi - &zu_trim };
 
@@ -394,11 +383,11 @@ impl<'a> LatentPlanner<'a> {
         positions: &[Vec<f64>],
         free: impl Fn(usize) -> Vec<f64>,
     ) -> Vec<Vec<f64>> {
-        let quaternion = spec.layout.quaternion_channels();
+        let quaternion = spec.region.layout.quaternion_channels();
         let values: Vec<Vec<f64>> = (0..bounds.min.len())
             .map(|k| {
-                let restricted =
-                    !spec.unrestricted(k, bounds.min[k], bounds.max[k]) && !quaternion.is_some_and(|q| q.contains(&k));
+                let restricted = !spec.region.unrestricted(k, bounds.min[k], bounds.max[k])
+                    && !quaternion.is_some_and(|q| q.contains(&k));
                 if k < 3 || !restricted {
                     free(k)
                 } else {
@@ -415,7 +404,7 @@ impl<'a> LatentPlanner<'a> {
     }
 
     fn layout(&self) -> StateLayout {
-        self.spec.layout
+        self.spec.region.layout
     }
 
     /// The latent box of safety constraint `c` (bounding-box encoding): the half-space
@@ -464,7 +453,7 @@ impl<'a> LatentPlanner<'a> {
         let zu: Vec<Vec<f64>> = v.iter().map(|v| (v + &self.zu_trim).iter().copied().collect()).collect();
         let decoded_rpm = self.model.decode_controls(&zu);
         let rpm = self.clamped(&decoded_rpm);
-        let us: Vec<[f64; 4]> = rpm.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let us = RotorSpeeds::sequence(&rpm);
         let (z, zu) = self.model.latent_mean_rollout(&self.x0, &us);
         let mut states = vec![self.x0.clone()];
         states.extend(self.model.decode_states(&z[1..]));
@@ -501,8 +490,7 @@ impl<'a> LatentPlanner<'a> {
                 }
             }
         }
-        let rpm: Vec<[f64; 4]> =
-            self.clamped(&self.model.decode_controls(&controls)).iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let rpm = RotorSpeeds::sequence(&self.clamped(&self.model.decode_controls(&controls)));
         let encoded = self.model.encode_controls(&rpm);
         let round_trip: Vec<DMatrix<f64>> = encoded
             .chunks(2 * nu)
@@ -677,13 +665,13 @@ impl<'a> LatentPlanner<'a> {
         let Some(v) = self.layout().velocity_channels() else { return Ok(()) };
         let vmax = v
             .iter()
-            .map(|&k| self.spec.state_min[k].abs().max(self.spec.state_max[k].abs()).powi(2))
+            .map(|&k| self.spec.region.state_min[k].abs().max(self.spec.region.state_max[k].abs()).powi(2))
             .sum::<f64>()
             .sqrt();
         let p = self.layout().position(&self.x0);
         let gap =
             (0..3).map(|k| (self.goal.min[k] - p[k]).max(p[k] - self.goal.max[k]).max(0.0).powi(2)).sum::<f64>().sqrt();
-        let time = self.horizon as f64 * self.spec.dt;
+        let time = self.horizon as f64 * self.spec.region.dt_s;
         if gap > vmax * time {
             return Err(GenerateError::Infeasible(format!(
                 "the goal region is {gap:.2} m from the start, but at the fastest speed in the training data ({vmax:.2} m/s) the vehicle covers at most {:.2} m in the horizon of {time:.1} s",
@@ -698,9 +686,9 @@ impl<'a> LatentPlanner<'a> {
         let b = &self.state_bounds;
         let names = self.layout().channel_names();
         for (t, x) in states.iter().enumerate().skip(1) {
-            if let Some(k) = (0..x.len())
-                .find(|&k| !self.spec.unrestricted(k, b.min[k], b.max[k]) && (x[k] < b.min[k] || x[k] > b.max[k]))
-            {
+            if let Some(k) = (0..x.len()).find(|&k| {
+                !self.spec.region.unrestricted(k, b.min[k], b.max[k]) && (x[k] < b.min[k] || x[k] > b.max[k])
+            }) {
                 return Some(format!(
                     "the decoded nominal path leaves bounds.state at step {t}: {} = {:.3} outside [{}, {}]",
                     names[k], x[k], b.min[k], b.max[k]
@@ -801,14 +789,14 @@ impl CandidateGenerator for LatentPlanner<'_> {
     }
 
     fn restart_from(&mut self, controls: &[DVector<f64>]) {
-        let rpm: Vec<[f64; 4]> = controls.iter().map(|u| [u[0], u[1], u[2], u[3]]).collect();
+        let rpm = RotorSpeeds::sequence(controls);
         self.guess = Some(self.model.encode_controls(&rpm).iter().map(|z| dvec(z) - &self.zu_trim).collect());
     }
 }
 
 impl LatentPlanner<'_> {
     /// The decoded rotor speeds clamped onto the mission's rotor limits.
-    fn clamped(&self, rpm: &[[f64; 4]]) -> Vec<DVector<f64>> {
+    fn clamped(&self, rpm: &[RotorSpeeds]) -> Vec<DVector<f64>> {
         let b = &self.control_bounds;
         rpm.iter().map(|u| DVector::from_iterator(4, (0..4).map(|k| u[k].clamp(b.min[k], b.max[k])))).collect()
     }
@@ -869,7 +857,7 @@ struct Rollout {
     /// The QP's variables: latent controls relative to the trim's.
     v: Vec<DVector<f64>>,
     /// Rotor speeds decoded from `v`, before clamping [rpm].
-    decoded_rpm: Vec<[f64; 4]>,
+    decoded_rpm: Vec<RotorSpeeds>,
     /// The same, clamped onto the rotor limits: the candidate's controls.
     rpm: Vec<DVector<f64>>,
     /// The latent controls the model steps with: the means of `rpm` encoded.

@@ -16,7 +16,8 @@ pub mod trust_region;
 use crate::flow_tube::FlowTube;
 use crate::model::StochasticModel;
 use crate::risk::{PathRisk, RiskError};
-use crate::validator::{SafetyConstraint, SafetyDirection, Validator};
+use crate::validator::{SafetyConstraint, Validator};
+use laplass_problem::settings::SafetyDirection;
 use nalgebra::DVector;
 use std::time::{Duration, Instant};
 

@@ -12,9 +12,9 @@ use super::qp::{control_cost, LinearDynamics, QpSolution, RowKind, StepConstrain
 use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::model::NominalModel;
-use crate::obstacle::Ellipsoid;
-use crate::polytope::Polytope;
 use crate::validator::SafetyConstraint;
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::polytope::Polytope;
 use nalgebra::DVector;
 
 /// Sequential convex programming settings.

@@ -22,12 +22,13 @@ mod quadrature;
 mod ruben;
 mod special;
 
+use laplass_problem::settings::RiskMethod;
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::flow_tube::{FlowTube, Gaussian};
-use crate::obstacle::Ellipsoid;
+use laplass_problem::obstacle::Ellipsoid;
 
 /// Why a risk could not be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -48,33 +49,6 @@ pub enum RiskError {
     NoSamples,
     #[error("{method} did not converge within {terms} terms")]
     NoConvergence { method: &'static str, terms: usize },
-}
-
-/// How to compute a collision probability. Serialised as `"exact"`, `"ltz"` or
-/// `{"mc": {"samples": N, "seed": S}}`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum RiskMethod {
-    /// Exact: relative error below 1e-6 in every tail (measured below 1e-9 against gx2),
-    /// see [`WeightedChi2::cdf`].
-    #[default]
-    Exact,
-    /// Liu-Tang-Zhang, as in the paper ([`WeightedChi2::ltz_cdf`]).
-    Ltz,
-    /// Sampling in the original coordinates, reproducible from `seed`.
-    #[serde(rename = "mc")]
-    MonteCarlo { samples: usize, seed: u64 },
-}
-
-impl RiskMethod {
-    /// The short name: `exact`, `ltz` or `mc`.
-    pub fn name(&self) -> &'static str {
-        match self {
-            RiskMethod::Exact => "exact",
-            RiskMethod::Ltz => "ltz",
-            RiskMethod::MonteCarlo { .. } => "mc",
-        }
-    }
 }
 
 /// One term `weight * chi2_dof(noncentrality)` of a [`WeightedChi2`].

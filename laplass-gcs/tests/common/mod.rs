@@ -34,19 +34,10 @@ pub fn mission(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../missions")).join(name)
 }
 
-/// The Blackbird clover flight if present, else a synthetic flight written under `tmp`.
+/// The Blackbird clover flight if present, else (and not under CI) a synthetic flight written
+/// under `tmp`, saying so.
 pub fn flight(tmp: &Path) -> PathBuf {
-    let root = std::env::var_os("LAPLASS_BLACKBIRD")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")));
-    let clover = root.join("clover/yawForward/maxSpeed5p0");
-    if clover.join("groundTruthPoses.csv").is_file() {
-        return clover;
-    }
-    println!("NOTE: no Blackbird clover flight under {}; using a synthetic flight", root.display());
-    let out = Command::new(sitl_replay()).arg("synth").arg("--out").arg(tmp).output().unwrap();
-    assert!(out.status.success());
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim())
+    blackbird::fixtures::clover_or_synthetic(tmp).0
 }
 
 pub fn free_port() -> u16 {
@@ -57,6 +48,13 @@ pub fn free_port() -> u16 {
 pub fn gcs(dir: &Path, args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_laplass-gcs"));
     c.args(args).current_dir(dir).env("LAPLASS_SITL_REPLAY", sitl_replay()).stdin(Stdio::null());
+    c
+}
+
+/// [`gcs`] flying `mission` with the vehicle on loopback `port` (`udpin`), then `args`.
+pub fn gcs_to(dir: &Path, mission: &Path, port: impl std::fmt::Display, args: &[&str]) -> Command {
+    let mut c = gcs(dir, &["--mission", mission.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}")]);
+    c.args(args);
     c
 }
 
@@ -83,7 +81,10 @@ pub fn vehicle(tmp: &Path, port: u16, mission: &Path, summary: &Path, args: &[&s
 
 /// SIGTERM (the vehicle then writes its summary) and wait.
 pub fn stop(child: &mut Child) {
-    assert!(sitl_replay::runner::terminate(child, Duration::from_secs(10)), "sitl-replay did not exit on SIGTERM");
+    assert!(
+        laplass_protocol::process::terminate(child, Duration::from_secs(10)),
+        "sitl-replay did not exit on SIGTERM"
+    );
 }
 
 pub fn json(path: &Path) -> serde_json::Value {

@@ -246,7 +246,7 @@ impl Autopilot {
         let mut custom = [0u8; 8];
         custom[..8].copy_from_slice(b"sitlrepl");
         let actuator =
-            if self.cfg.actuator_targets { super::offboard::CAPABILITY_SET_ACTUATOR_TARGET } else { C::empty() };
+            if self.cfg.actuator_targets { laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET } else { C::empty() };
         MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
             capabilities: actuator
                 | C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT

@@ -9,24 +9,17 @@
 //! (the stream must run above 2 Hz) and when it counts as lost, and give the summary's rate
 //! and jitter statistics.
 
-use crate::quadrotor::{AttitudeTarget, PositionTarget, Setpoint};
+use blackbird::quadrotor::{AttitudeTarget, PositionTarget, Setpoint};
 use mavlink::dialects::ardupilotmega::{
-    AttitudeTargetTypemask, MavFrame, MavProtocolCapability, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
+    AttitudeTargetTypemask, MavFrame, PositionTargetTypemask, SET_ATTITUDE_TARGET_DATA,
     SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// The AUTOPILOT_VERSION capability bit that says the autopilot takes
-/// SET_ACTUATOR_CONTROL_TARGET: bit 1024, `MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET` in
-/// MAVLink until 2022, when it was marked reserved (mavlink/mavlink#1784: neither PX4 nor
-/// ArduPilot set it), so the mavlink crate calls it `RESERVED3`. No other capability bit or
-/// standard message says whether a vehicle takes actuator targets; this one is what the bit
-/// meant, and a real autopilot leaves it clear, so a ground station that checks it sends
-/// them only to a vehicle that asks for them on purpose (this one).
-pub const CAPABILITY_SET_ACTUATOR_TARGET: MavProtocolCapability =
-    MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_RESERVED3;
+#[cfg(doc)]
+use laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET;
 
 /// The stream must run faster than this for offboard to be entered [Hz] (PX4).
 pub const MIN_RATE_HZ: f64 = 2.0;

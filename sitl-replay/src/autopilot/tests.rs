@@ -2,8 +2,8 @@
 
 use super::*;
 use mavlink::dialects::ardupilotmega::{
-    MavCmd, MavFrame, MavProtocolCapability, MavResult, PositionTargetTypemask, COMMAND_INT_DATA, COMMAND_LONG_DATA,
-    HEARTBEAT_DATA, PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavCmd, MavProtocolCapability, MavResult, COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA,
+    PARAM_REQUEST_LIST_DATA, PARAM_SET_DATA,
 };
 
 const GCS: MavHeader = MavHeader { system_id: 255, component_id: 190, sequence: 0 };
@@ -33,7 +33,7 @@ fn ground() -> VehicleView {
 }
 
 fn long(command: MavCmd, p: [f32; 7], confirmation: u8) -> MavMessage {
-    crate::messages::command_long(command, p, (1, 1), confirmation)
+    laplass_protocol::messages::command_long(command, p, (1, 1), confirmation)
 }
 
 fn set_mode(main: u8, sub: u8) -> MavMessage {
@@ -59,23 +59,7 @@ fn texts(out: &[Action]) -> Vec<String> {
 }
 
 fn setpoint(z: f32) -> MavMessage {
-    use PositionTargetTypemask as T;
-    MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-        x: 1.0,
-        y: 2.0,
-        z,
-        type_mask: T::POSITION_TARGET_TYPEMASK_VX_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_VY_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AY_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | T::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
-        target_system: 1,
-        target_component: 1,
-        coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-        ..Default::default()
-    })
+    laplass_protocol::messages::position_setpoint([1.0, 2.0, z], (1, 1))
 }
 
 fn gcs_heartbeat() -> MavMessage {
@@ -304,7 +288,7 @@ fn actuator_targets_are_advertised_and_taken_unless_switched_off() {
         ..Default::default()
     });
     let mut on = ap();
-    assert!(caps(&mut on).contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET));
+    assert!(caps(&mut on).contains(laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET));
     assert!(on.handle(0, &GCS, &act, &air()).is_empty());
     let st = on.report().setpoints;
     assert_eq!((st.by_type.get("SET_ACTUATOR_CONTROL_TARGET"), st.rejected), (Some(&1), 0));
@@ -312,7 +296,7 @@ fn actuator_targets_are_advertised_and_taken_unless_switched_off() {
     let mut off = Autopilot::new(AutopilotConfig { actuator_targets: false, ..ap().cfg });
     let c = caps(&mut off);
     assert!(
-        !c.contains(offboard::CAPABILITY_SET_ACTUATOR_TARGET)
+        !c.contains(laplass_protocol::CAPABILITY_SET_ACTUATOR_TARGET)
             && c.contains(MavProtocolCapability::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
     );
     let out = off.handle(0, &GCS, &act, &air());

@@ -107,7 +107,7 @@ impl Gcs {
     /// 500 ms, at most 5 times).
     pub fn command(&mut self, command: MavCmd, p: [f32; 7]) -> MavResult {
         for confirmation in 0..5u8 {
-            self.send(&sitl_replay::messages::command_long(command, p, (1, 1), confirmation));
+            self.send(&laplass_protocol::messages::command_long(command, p, (1, 1), confirmation));
             if let Some(MavMessage::COMMAND_ACK(a)) = self.wait_for(
                 Duration::from_millis(500),
                 |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.command == command),
@@ -145,7 +145,7 @@ impl Gcs {
     }
 }
 
-pub use sitl_replay::messages::gcs_heartbeat;
+pub use laplass_protocol::messages::gcs_heartbeat;
 /// `sitl-replay` with `args`, sending to `port`, in a temporary working directory (runs
 /// without --tlog write their default tlog into the current directory), stdout discarded.
 pub fn vehicle_command(log: &Path, port: u16, args: &[&str]) -> Command {
@@ -167,5 +167,8 @@ pub fn spawn_vehicle(log: &Path, port: u16, args: &[&str]) -> Child {
 
 /// Ends the vehicle with SIGTERM (it then writes its summary) and waits for it.
 pub fn stop_vehicle(child: &mut Child) {
-    assert!(sitl_replay::runner::terminate(child, Duration::from_secs(10)), "sitl-replay did not exit on SIGTERM");
+    assert!(
+        laplass_protocol::process::terminate(child, Duration::from_secs(10)),
+        "sitl-replay did not exit on SIGTERM"
+    );
 }

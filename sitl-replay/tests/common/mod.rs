@@ -4,26 +4,12 @@
 
 pub mod gcs;
 
-use sitl_replay::blackbird::{self, Flight, Pose, RotorRpm};
+use blackbird::log::{Flight, Pose, RotorRpm};
 use std::path::{Path, PathBuf};
 
-/// The real fixtures: `$LAPLASS_BLACKBIRD`, else `shared/blackbird` beside the repository.
-pub fn fixtures_dir() -> PathBuf {
-    match std::env::var_os("LAPLASS_BLACKBIRD") {
-        Some(d) => PathBuf::from(d),
-        None => PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/blackbird")),
-    }
-}
-
-/// The flight directory `<fixtures>/<name>` if the fixtures are there.
-pub fn real_flight(name: &str) -> Option<PathBuf> {
-    let d = fixtures_dir().join(name);
-    d.join(blackbird::POSES_FILE).is_file().then_some(d)
-}
-
-pub const CLOVER: &str = "clover/yawForward/maxSpeed5p0";
-pub const EGG: &str = "egg/yawForward/maxSpeed8p0";
-pub const PICASSO: &str = "picasso/yawConstant/maxSpeed1p0";
+// Each test binary uses a part of this module.
+#[allow(unused_imports)]
+pub use blackbird::fixtures::{real_flight, require_flight, root as fixtures_dir, CLOVER, EGG, PICASSO};
 
 /// A simple stand-in flight: 20 s at 100 Hz, hovering 1 m up while drifting north at
 /// 0.25 m/s with a slow yaw, rotors at a hover-like ~10.5k rpm sampled at ~190 Hz.
@@ -62,16 +48,13 @@ pub fn write_hover_flight(root: &Path) -> PathBuf {
 }
 
 /// A flight to test with: the real one when present, else a synthetic flight from the
-/// simulator (`sitl-replay synth`, i.e. [`sitl_replay::synth::write_synthetic_flight`])
+/// simulator (`sitl-replay synth`, i.e. [`blackbird::synth::write_synthetic_flight`])
 /// written to `tmp`, saying so on the test output. Returns the directory and whether it is real.
 pub fn flight_or_fallback(name: &str, tmp: &Path) -> (PathBuf, bool) {
     match real_flight(name) {
         Some(d) => (d, true),
         None => {
-            println!(
-                "NOTE: Blackbird fixture {name} not found under {}; testing with a synthetic flight (sitl-replay synth) instead",
-                fixtures_dir().display()
-            );
+            blackbird::fixtures::fall_back(name, "testing with a synthetic flight (sitl-replay synth) instead");
             (synthetic_flight(tmp), false)
         }
     }
@@ -80,5 +63,5 @@ pub fn flight_or_fallback(name: &str, tmp: &Path) -> (PathBuf, bool) {
 /// The synthetic flight of seed 0 (take-off from the ground at NED z -0.88, a clover-like
 /// loop, landing; rotor rpm and IMU) written under `tmp`; returns its flight directory.
 pub fn synthetic_flight(tmp: &Path) -> PathBuf {
-    sitl_replay::synth::write_synthetic_flight(tmp, 0).expect("write the synthetic flight")
+    blackbird::synth::write_synthetic_flight(tmp, 0).expect("write the synthetic flight")
 }

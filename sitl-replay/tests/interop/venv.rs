@@ -8,14 +8,21 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::OnceLock;
 
 /// This folder: the scripts and `requirements.txt`.
 pub const INTEROP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../sitl-replay/tests/interop");
 
 /// A Python with `mavsdk` and `pymavlink` importable, or why there is none (the test then
 /// says so and passes without running, so machines without Python or PyPI still build and
-/// test).
+/// test; under CI it fails). Made once per test binary: tests run in parallel, and two
+/// `python -m venv` into one folder at once fail with "File exists".
 pub fn interop_python() -> Result<PathBuf, String> {
+    static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    PYTHON.get_or_init(make_interop_python).clone()
+}
+
+fn make_interop_python() -> Result<PathBuf, String> {
     let venv = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../target/interop-venv"));
     let py = venv.join("bin/python");
     let has = |py: &Path| {
@@ -49,12 +56,16 @@ pub fn interop_python() -> Result<PathBuf, String> {
 }
 
 /// [`interop_python`] for a test: None (after saying that `what` was skipped, and why) where
-/// there is no such Python.
+/// there is no such Python; under CI (`CI=true`) a failed test instead, since a green CI run
+/// must mean the interop tests ran.
 pub fn python_or_skip(what: &str) -> Option<PathBuf> {
     match interop_python() {
         Ok(p) => Some(p),
         Err(why) => {
-            println!("SKIPPED: {what} not run: {why}");
+            blackbird::fixtures::missing(
+                &format!("the Python for {what}"),
+                &format!("{why}; it needs Python 3 with venv and PyPI reachable"),
+            );
             None
         }
     }

@@ -2,9 +2,8 @@
 
 use clap::{Args, Subcommand};
 use laplass::bench::{BenchReport, Spread, Variant};
-use laplass::mission;
-use laplass::risk::RiskMethod;
-use laplass::validator::{RiskEstimate, SafetyDirection};
+use laplass_problem::mission;
+use laplass_problem::settings::{RiskEstimate, RiskMethod, SafetyDirection};
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -32,7 +31,7 @@ struct LatentArgs {
     trials: usize,
     /// Safety-constraint encodings to compare (default: both, side by side).
     #[arg(long, value_enum, num_args = 1.., value_delimiter = ',')]
-    constraint_encoding: Vec<laplass::planner::latent::ConstraintEncoding>,
+    constraint_encoding: Vec<laplass_problem::settings::ConstraintEncoding>,
     /// Independent Monte Carlo rollouts per plan (0: no check).
     #[arg(long, default_value_t = 20_000)]
     mc_samples: usize,
@@ -77,9 +76,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 }
 
 fn latent(a: LatentArgs) -> anyhow::Result<()> {
-    use laplass::planner::latent::ConstraintEncoding;
+    use laplass_problem::settings::ConstraintEncoding;
     let mission = mission::load(&a.mission)?;
-    if !matches!(mission.model, laplass::mission::ModelSpec::Learned(_)) {
+    if !matches!(mission.model, laplass_problem::mission::ModelSpec::Learned(_)) {
         anyhow::bail!(
             "{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`",
             a.mission.display(),
@@ -114,8 +113,7 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
         report.torch_threads
     );
     println!("(median / 90th percentile; times over all trials, risks over the trials reported safe)");
-    type LatentRow = (&'static str, Box<dyn Fn(&laplass::bench::latent::LatentSummary) -> String>);
-    let rows: Vec<LatentRow> = vec![
+    let rows: Vec<Row<laplass::bench::latent::LatentSummary>> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
         ("plan time, end to end [ms]", Box::new(|s| spread(s.plan_ms, 1))),
@@ -132,18 +130,12 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),
         ("final gap, latent plan to model [m]", Box::new(|s| spread(s.final_position_gap, 3))),
     ];
-    print!("{:<38}", "");
-    for s in &report.summaries {
-        print!("{:>20}", serde_json::to_value(s.constraint_encoding)?.as_str().unwrap_or("?"));
-    }
-    println!();
-    for (name, f) in rows {
-        print!("{name:<38}");
-        for s in &report.summaries {
-            print!("{:>20}", f(s));
-        }
-        println!();
-    }
+    let headers = report
+        .summaries
+        .iter()
+        .map(|s| Ok(serde_json::to_value(s.constraint_encoding)?.as_str().unwrap_or("?").to_owned()))
+        .collect::<anyhow::Result<Vec<String>>>()?;
+    print_columns(&headers, &rows, &report.summaries, 38, 20);
     let mut reasons: Vec<(String, &str)> = report
         .trials
         .iter()
@@ -158,7 +150,7 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
 
 fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     let mut mission = mission::load(&a.mission)?;
-    if !matches!(mission.model, laplass::mission::ModelSpec::Dubins { .. }) {
+    if !matches!(mission.model, laplass_problem::mission::ModelSpec::Dubins { .. }) {
         anyhow::bail!(
             "{}: `bench dubins` repeats Dubins missions (`model.kind: dubins`); for a learned one use `bench latent`",
             a.mission.display()
@@ -212,7 +204,24 @@ fn spread(s: Option<Spread>, digits: usize) -> String {
 }
 
 /// A table row: its label and how to print a variant's value.
-type Row = (&'static str, Box<dyn Fn(&laplass::bench::MethodSummary) -> String>);
+type Row<S> = (&'static str, Box<dyn Fn(&S) -> String>);
+
+/// Prints one column per variant (`headers`, `items`) and one line per row, labels
+/// `label_width` wide and values `width` wide.
+fn print_columns<S>(headers: &[String], rows: &[Row<S>], items: &[S], label_width: usize, width: usize) {
+    print!("{:<label_width$}", "");
+    for h in headers {
+        print!("{h:>width$}");
+    }
+    println!();
+    for (name, f) in rows {
+        print!("{name:<label_width$}");
+        for s in items {
+            print!("{:>width$}", f(s));
+        }
+        println!();
+    }
+}
 
 fn print_table(r: &BenchReport) {
     println!(
@@ -239,7 +248,7 @@ fn print_table(r: &BenchReport) {
         " `samples`: path risk counted on the sampled trajectories instead of the paper's flow tube;
  `+mlc`: safety constraints at the most likely collision point instead of the paper's largest axis)"
     );
-    let rows: Vec<Row> = vec![
+    let rows: Vec<Row<laplass::bench::MethodSummary>> = vec![
         ("reported safe", Box::new(|s| format!("{:.0} %", 100.0 * s.reported_safe))),
         ("safe under MC (<= delta)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe))),
         ("safe under MC (<= delta + 3 se)", Box::new(|s| format!("{:.0} %", 100.0 * s.mc_safe_within_3se))),
@@ -262,16 +271,6 @@ fn print_table(r: &BenchReport) {
         ("cost / MC-tuned margin reference", Box::new(|s| spread(s.cost_over_reference, 3))),
         ("reference margin", Box::new(|s| spread(s.reference_margin, 3))),
     ];
-    print!("{:<34}", "");
-    for s in &r.summaries {
-        print!("{:>17}", s.method);
-    }
-    println!();
-    for (name, f) in rows {
-        print!("{name:<34}");
-        for s in &r.summaries {
-            print!("{:>17}", f(s));
-        }
-        println!();
-    }
+    let headers: Vec<String> = r.summaries.iter().map(|s| s.method.to_string()).collect();
+    print_columns(&headers, &rows, &r.summaries, 34, 17);
 }

@@ -34,8 +34,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         println!(
             "model {} ({:?} state, step {} ms, {} hidden layers x {}, latents {}/{})",
             a.model.display(),
-            model.meta.layout,
-            (model.meta.dt_s * 1000.0).round(),
+            model.meta.region.layout,
+            (model.meta.region.dt_s * 1000.0).round(),
             model.meta.architecture.layers,
             model.meta.architecture.width,
             model.meta.architecture.latent_state,

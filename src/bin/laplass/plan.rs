@@ -2,10 +2,10 @@
 
 use anyhow::Context;
 use clap::Args;
-use laplass::mission;
 use laplass::plan::{LatentReport, MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
-use laplass::risk::RiskMethod;
+use laplass_problem::mission;
+use laplass_problem::settings::RiskMethod;
 use std::path::PathBuf;
 
 #[derive(Args)]
@@ -22,20 +22,20 @@ pub struct PlanArgs {
     /// Seed of the validator's sampling (default: the mission's `planner.seed`).
     #[arg(long)]
     seed: Option<u64>,
-    /// Risk method of the validator (default: the mission's `planner.risk_method`).
+    /// Risk method of the validator (default: the mission's `planner.settings.risk_method`).
     #[arg(long, value_parser = ["exact", "ltz"])]
     risk: Option<String>,
     /// What the validator's path risk is computed from (default: the mission's
-    /// `planner.risk_estimate`).
+    /// `planner.settings.risk_estimate`).
     #[arg(long, value_enum)]
-    risk_estimate: Option<laplass::validator::RiskEstimate>,
-    /// How safety constraints are built (default: the mission's `planner.safety_direction`).
+    risk_estimate: Option<laplass_problem::settings::RiskEstimate>,
+    /// How safety constraints are built (default: the mission's `planner.settings.safety_direction`).
     #[arg(long, value_enum)]
-    safety_direction: Option<laplass::validator::SafetyDirection>,
+    safety_direction: Option<laplass_problem::settings::SafetyDirection>,
     /// Learned missions: how safety constraints enter the latent space (default: the
-    /// mission's `planner.constraint_encoding`).
+    /// mission's `planner.settings.constraint_encoding`).
     #[arg(long, value_enum)]
-    constraint_encoding: Option<laplass::planner::latent::ConstraintEncoding>,
+    constraint_encoding: Option<laplass_problem::settings::ConstraintEncoding>,
     /// Learned missions: open-loop flights of the plan in the quadrotor physics, with
     /// process noise (0: none).
     #[arg(long, default_value_t = 1000)]
@@ -50,18 +50,18 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     let mut planner = MissionPlanner::new(&mission)?;
     let seed = args.seed.unwrap_or(mission.planner.seed);
     match args.risk.as_deref() {
-        Some("ltz") => planner.risk_method = RiskMethod::Ltz,
-        Some(_) => planner.risk_method = RiskMethod::Exact,
+        Some("ltz") => planner.settings.risk_method = RiskMethod::Ltz,
+        Some(_) => planner.settings.risk_method = RiskMethod::Exact,
         None => {}
     }
     if let Some(e) = args.risk_estimate {
-        planner.risk_estimate = e;
+        planner.settings.risk_estimate = e;
     }
     if let Some(d) = args.safety_direction {
-        planner.safety_direction = d;
+        planner.settings.safety_direction = d;
     }
     if let Some(e) = args.constraint_encoding {
-        planner.constraint_encoding = e;
+        planner.settings.constraint_encoding = e;
     }
     let (outcome, latent) = planner.plan_with_details(seed).context("assessing the risk of a candidate")?;
     let mc = outcome.plan().map(|i| planner.monte_carlo(&i.candidate.controls, seed));
@@ -108,8 +108,8 @@ fn print_summary(r: &PlanReport) {
     );
     if let Some(risk) = r.risk {
         let how = match r.risk_estimate {
-            laplass::validator::RiskEstimate::FlowTube => format!("flow tube, {} risk", r.risk_method),
-            laplass::validator::RiskEstimate::Samples => "share of colliding samples + 2 se".to_string(),
+            laplass_problem::settings::RiskEstimate::FlowTube => format!("flow tube, {} risk", r.risk_method),
+            laplass_problem::settings::RiskEstimate::Samples => "share of colliding samples + 2 se".to_string(),
         };
         println!("risk        {risk:.4} ({how}; {} samples per candidate) against bound {}", r.samples, r.risk_bound);
     }

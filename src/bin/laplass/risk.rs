@@ -9,8 +9,9 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use laplass::flow_tube::Gaussian;
-use laplass::obstacle::Ellipsoid;
-use laplass::risk::{collision_probability, RiskError, RiskMethod};
+use laplass::risk::{collision_probability, RiskError};
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::RiskMethod;
 use nalgebra::{DMatrix, DVector};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -7,9 +7,10 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use laplass::learn::dataset::{load_dataset, DatasetConfig, StateLayout};
+use laplass::learn::dataset::{load_dataset, DatasetConfig};
 use laplass::learn::model::default_device;
 use laplass::learn::train::{train, Phase, TrainSettings};
+use laplass_problem::layout::StateLayout;
 
 #[derive(Args)]
 pub struct TrainArgs {

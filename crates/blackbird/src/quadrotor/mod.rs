@@ -21,8 +21,7 @@ pub mod params;
 pub mod sim;
 
 pub use controller::{
-    attitude_from_thrust_vector, wrap_pi, yaw_of, AttitudeTarget, ControlOutput, Controller, ControllerGains,
-    PositionTarget, Setpoint,
+    attitude_from_thrust_vector, AttitudeTarget, ControlOutput, Controller, ControllerGains, PositionTarget, Setpoint,
 };
 pub use dynamics::{ContactInfo, DynamicsInput, QuadState, QuadrotorDynamics};
 pub use mixer::{MixOutput, Mixer, Wrench};

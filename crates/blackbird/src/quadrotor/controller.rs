@@ -38,6 +38,7 @@
 use super::dynamics::QuadState;
 use super::mixer::{Mixer, Wrench};
 use super::params::QuadrotorParams;
+use crate::frames::{wrap_pi, yaw_of};
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 
 /// A position/velocity/acceleration target in world NED, like MAVLink
@@ -196,23 +197,6 @@ pub struct Controller {
     yaw_hold: f64,
     mixer_saturated: bool,
     thrust_limited: bool,
-}
-
-/// Heading of an attitude: rotation about world z of the body x axis projected on the
-/// horizontal plane.
-pub fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
-    let x = q * Vector3::x();
-    x.y.atan2(x.x)
-}
-
-/// Wraps an angle to (−π, π].
-pub fn wrap_pi(a: f64) -> f64 {
-    let t = (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
-    if t <= -std::f64::consts::PI {
-        t + 2.0 * std::f64::consts::PI
-    } else {
-        t
-    }
 }
 
 impl Controller {
@@ -496,11 +480,5 @@ mod tests {
         assert!(tau_ff.x > 0.0);
         assert!((with_ff.wrench.torque - plain.wrench.torque - tau_ff).norm() < 1e-12);
         assert!((with_ff.wrench.thrust - plain.wrench.thrust).abs() < 1e-12);
-    }
-
-    #[test]
-    fn wrap() {
-        assert!((wrap_pi(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
-        assert!((wrap_pi(-0.5) + 0.5).abs() < 1e-15);
     }
 }

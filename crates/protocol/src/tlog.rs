@@ -3,7 +3,7 @@
 //! A tlog is a plain sequence of records, each an 8-byte big-endian timestamp (microseconds
 //! since the Unix epoch) followed by one raw MAVLink frame (v1 or v2, signed or not). There is
 //! no header; the frame's own length fields say where the next record starts. The replay
-//! writes what it receives with [`TlogWriter`]; [`TlogReader`] reads a tlog back (tests use it,
+//! vehicle and the ground station write what they receive with [`TlogWriter`]; [`TlogReader`] reads a tlog back (tests use it,
 //! and it keeps the timestamps that `mavlink`'s `file:` connection drops).
 
 use std::io::{self, Read, Write};

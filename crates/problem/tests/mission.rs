@@ -1,13 +1,15 @@
 //! Mission files: the paper's benchmark loads with the right values, the obstacle forms
 //! agree, and every kind of bad file is rejected with its file, line and field.
 
-use laplass::mission::{self, AxisBox, MissionError, ModelSpec, RiskMethod};
-use laplass::obstacle::Ellipsoid;
+use laplass_problem::mission::{self, AxisBox, MissionError, ModelSpec};
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::RiskMethod;
 use nalgebra::DVector;
 use std::path::{Path, PathBuf};
 
+/// A path relative to the workspace root, where `missions/` and `models/` are.
 fn repo(relative: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(relative)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(relative)
 }
 
 #[test]
@@ -86,7 +88,7 @@ fn optional_sections_take_their_defaults() {
     let m = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
     assert!(m.obstacles.is_empty());
     assert_eq!(m.control_weights, vec![1.0, 1.0]);
-    assert_eq!(m.planner, mission::PlannerSettings::default());
+    assert_eq!(m.planner, laplass_problem::settings::PlannerSettings::default());
     let m = mission::parse(
         &mission_with("  []\n", "planner: {beta_growth: 2.0, seed: 7, risk_method: ltz, mc_samples: 500}\n"),
         "inline",
@@ -128,7 +130,7 @@ fn a_missing_file_names_the_path() {
 /// Loads a bad fixture and checks that its error names the file, the line and the field, and
 /// says what is wrong.
 fn assert_rejected(file: &str, line: u64, field: &str, says: &str) {
-    let path = repo(&format!("tests/fixtures/missions/{file}"));
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/missions").join(file);
     let err = mission::load(&path).expect_err(file);
     match &err {
         MissionError::Invalid { origin, line: l, field: f, .. } => {
@@ -177,7 +179,7 @@ fn refinement_can_be_switched_off() {
     let m =
         mission::parse(&mission_with("  []\n", "planner: {refine: false, refine_iterations: 2}\n"), "inline").unwrap();
     assert_eq!((m.planner.refine, m.planner.refine_iterations), (false, 2));
-    assert!(mission::PlannerSettings::default().refine);
+    assert!(laplass_problem::settings::PlannerSettings::default().refine);
 }
 
 #[test]
@@ -293,25 +295,4 @@ fn string_where_a_number_goes() {
 #[test]
 fn missing_required_key() {
     assert_rejected("missing_key.yaml", 2, "risk_bound", "required key missing from the top level");
-}
-
-/// `sitl-replay` reads the obstacles and goal of the same files with its own small reader
-/// (it cannot depend on this crate, which depends on it). Both must build the same shapes.
-#[test]
-fn sitl_replay_reads_the_same_obstacles_and_goal() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/dubins.yaml");
-    let ours = laplass::mission::load(&path).unwrap();
-    let theirs = sitl_replay::mission_file::load(&path).unwrap();
-    assert_eq!(ours.obstacles.len(), theirs.obstacles.len());
-    for (a, b) in ours.obstacles.iter().zip(&theirs.obstacles) {
-        assert!((&a.ellipsoid.center - &b.center).amax() < 1e-12);
-        assert!(
-            (&a.ellipsoid.shape - &b.q).amax() < 1e-9 * a.ellipsoid.shape.amax(),
-            "{} vs {}",
-            a.ellipsoid.shape,
-            b.q
-        );
-    }
-    let (lo, hi) = theirs.goal.clone().expect("a goal box");
-    assert_eq!((lo, hi), (ours.goal.aabb.min.clone(), ours.goal.aabb.max.clone()));
 }

@@ -15,9 +15,10 @@
 //!   Blackbird `settings.json` covariances (0.01 rad/s, 0.1 m/s²).
 //!
 //! Everything is a function of the seed. [`write_synthetic_flight`] writes the flight in the
-//! official file layout through [`crate::blackbird::write_flight`].
+//! official file layout through [`crate::log::write_flight`].
 
-use crate::blackbird;
+use crate::frames::{body_to_imu, wrap_pi};
+use crate::log::{self as blackbird, Flight, Imu, Pose, RotorRpm};
 use crate::quadrotor::{PositionTarget, ProcessNoise, QuadState, Setpoint, SimConfig, Simulation};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -25,37 +26,6 @@ use rand_distr::StandardNormal;
 use rand_pcg::Pcg64;
 use std::f64::consts::{FRAC_PI_4, PI};
 use std::path::{Path, PathBuf};
-
-/// One pose sample.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PoseSample {
-    /// Unix time [µs].
-    pub t_us: i64,
-    /// Position, world NED [m].
-    pub position: [f64; 3],
-    /// Attitude body FRD → NED, `(w, x, y, z)`.
-    pub quaternion: [f64; 4],
-}
-
-/// One rotor-speed sample.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct RpmSample {
-    /// Unix time [µs].
-    pub t_us: i64,
-    /// Rotor speeds [rpm], rotors 1–4 (FL, FR, RR, RL).
-    pub rpm: [f64; 4],
-}
-
-/// One IMU sample, IMU frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ImuSample {
-    /// Unix time [µs].
-    pub t_us: i64,
-    /// Angular velocity [rad/s], IMU frame.
-    pub gyro: [f64; 3],
-    /// Specific force [m/s²], IMU frame (z ≈ −9.81 at hover).
-    pub accel: [f64; 3],
-}
 
 /// Settings of the synthetic flight.
 #[derive(Clone, Debug, PartialEq)]
@@ -108,11 +78,11 @@ pub struct SyntheticFlight {
     /// Flight name in the official layout, `<traj>/<yaw>/maxSpeed<X>p<Y>`.
     pub name: String,
     /// Poses at 100 Hz.
-    pub poses: Vec<PoseSample>,
+    pub poses: Vec<Pose>,
     /// Rotor speeds at ~190 Hz.
-    pub rotor_rpm: Vec<RpmSample>,
+    pub rotor_rpm: Vec<RotorRpm>,
     /// IMU at 100 Hz (IMU frame).
-    pub imu: Vec<ImuSample>,
+    pub imu: Vec<Imu>,
     /// Ground height (NED z) [m]: the take-off height, as in `flightNormalizationOffset.csv`.
     pub ground_z: f64,
     /// Take-off point (north, east) [m].
@@ -268,7 +238,7 @@ impl Plan {
         } else if t < self.t_turn {
             vertical(c.ground_z, fly_z, self.t_takeoff, TAKEOFF, self.yaw0, Phase::Fly)
         } else if t < self.t_loop {
-            let dyaw = crate::quadrotor::wrap_pi(self.yaw_loop - self.yaw0);
+            let dyaw = wrap_pi(self.yaw_loop - self.yaw0);
             let (m, dm, _) = min_jerk((t - self.t_turn) / TURN);
             Reference {
                 yaw: self.yaw0 + dyaw * m,
@@ -334,17 +304,14 @@ pub fn generate(cfg: &SynthConfig) -> SyntheticFlight {
         let s = sim.state();
         if ms % 10 == 0 {
             let q = s.attitude.quaternion();
-            poses.push(PoseSample { t_us, position: s.position.into(), quaternion: [q.w, q.i, q.j, q.k] });
+            poses.push(Pose { t_us, position_ned: s.position.into(), q_body_to_ned: [q.w, q.i, q.j, q.k] });
             let gyro = s.body_rates.map(|w| w + cfg.gyro_std * gauss());
             let f = sim.specific_force_body().map(|a| a + cfg.accel_std * gauss());
-            imu.push(ImuSample {
-                t_us,
-                gyro: blackbird::body_to_imu(gyro.into()),
-                accel: blackbird::body_to_imu(f.into()),
-            });
+            imu.push(Imu { t_us, gyro_imu: body_to_imu(gyro.into()), accel_imu: body_to_imu(f.into()) });
         }
         if ms == (next_rpm as f64 * rpm_period_ms).floor() as i64 {
-            rotor_rpm.push(RpmSample { t_us, rpm: s.rotor_rpm.into() });
+            // Rounded to f32 as in the real files.
+            rotor_rpm.push(RotorRpm { t_us, rpm: s.rotor_rpm.map(|r| r as f32).into() });
             next_rpm += 1;
         }
         if ms == total_ms {
@@ -388,36 +355,22 @@ pub fn generate(cfg: &SynthConfig) -> SyntheticFlight {
 }
 
 impl SyntheticFlight {
-    /// The flight as a [`blackbird::Flight`] (rpm rounded to f32 as in the real files). The
-    /// normalisation offset is `(home north, home east, take-off height)`, the official scheme.
-    pub fn to_blackbird(&self) -> blackbird::Flight {
-        blackbird::Flight {
+    /// The flight as a [`Flight`]. The normalisation offset is `(home north, home east,
+    /// take-off height)`, the official scheme.
+    pub fn to_blackbird(&self) -> Flight {
+        Flight {
             name: self.name.clone(),
-            poses: self
-                .poses
-                .iter()
-                .map(|p| blackbird::Pose { t_us: p.t_us, position_ned: p.position, q_body_to_ned: p.quaternion })
-                .collect(),
-            rpm: Some(
-                self.rotor_rpm
-                    .iter()
-                    .map(|r| blackbird::RotorRpm { t_us: r.t_us, rpm: r.rpm.map(|x| x as f32) })
-                    .collect(),
-            ),
-            imu: Some(
-                self.imu
-                    .iter()
-                    .map(|i| blackbird::Imu { t_us: i.t_us, gyro_imu: i.gyro, accel_imu: i.accel })
-                    .collect(),
-            ),
+            poses: self.poses.clone(),
+            rpm: Some(self.rotor_rpm.clone()),
+            imu: Some(self.imu.clone()),
             offset: Some([self.home[0], self.home[1], self.ground_z]),
         }
     }
 
     /// Attitude of pose `i` as a unit quaternion.
     pub fn attitude(&self, i: usize) -> UnitQuaternion<f64> {
-        let q = self.poses[i].quaternion;
-        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]))
+        let q = self.poses[i].q_body_to_ned;
+        crate::frames::unit_quaternion(q)
     }
 }
 
@@ -471,7 +424,7 @@ mod tests {
             let a = plan.reference(t - 1e-7);
             let b = plan.reference(t + 1e-7);
             assert!((a.p - b.p).norm() < 1e-5 && (a.v - b.v).norm() < 1e-4, "jump at {t}");
-            assert!(crate::quadrotor::wrap_pi(a.yaw - b.yaw).abs() < 1e-5, "yaw jump at {t}");
+            assert!(wrap_pi(a.yaw - b.yaw).abs() < 1e-5, "yaw jump at {t}");
         }
     }
 }

@@ -8,10 +8,11 @@
 //! standard deviations are the actual force/torque/rpm spreads whatever the physics step.
 //! All randomness comes from one `Pcg64` seeded from [`SimConfig::seed`].
 
-use super::controller::{yaw_of, ControlOutput, Controller, ControllerGains, PositionTarget, Setpoint};
+use super::controller::{ControlOutput, Controller, ControllerGains, PositionTarget, Setpoint};
 use super::dynamics::{DynamicsInput, QuadState, QuadrotorDynamics};
 use super::mixer::Wrench;
 use super::params::QuadrotorParams;
+use crate::frames::yaw_of;
 use nalgebra::{UnitQuaternion, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;

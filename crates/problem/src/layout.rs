@@ -1,0 +1,77 @@
+//! The state vector of a learned model: which channels, in which order, in which units.
+
+use blackbird::frames::euler_to_quat;
+use serde::{Deserialize, Serialize};
+
+/// Which state vector the models see.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+pub enum StateLayout {
+    /// The paper's pose: `x, y, z` [m, NED], `roll, pitch, yaw` [rad], yaw unwrapped.
+    Pose6,
+    /// `x, y, z` [m], `vx, vy, vz` [m/s, NED], `qw, qx, qy, qz` (body->NED), `p, q, r` [rad/s].
+    Full,
+}
+
+impl StateLayout {
+    /// Both layouts.
+    pub const ALL: [StateLayout; 2] = [StateLayout::Pose6, StateLayout::Full];
+
+    /// Number of channels.
+    pub fn dim(self) -> usize {
+        match self {
+            StateLayout::Pose6 => 6,
+            StateLayout::Full => 13,
+        }
+    }
+
+    /// Channel names with units, in vector order.
+    pub fn channel_names(self) -> &'static [&'static str] {
+        match self {
+            StateLayout::Pose6 => &["x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_unwrapped_rad"],
+            StateLayout::Full => &[
+                "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps", "qw", "qx", "qy", "qz", "p_radps", "q_radps",
+                "r_radps",
+            ],
+        }
+    }
+
+    /// Position [m, NED] of a state vector of this layout.
+    pub fn position(self, x: &[f64]) -> [f64; 3] {
+        [x[0], x[1], x[2]]
+    }
+
+    /// Unit attitude quaternion `[w, x, y, z]` (body->NED) of a state vector of this layout.
+    /// A predicted quaternion need not have unit norm; it is normalised here.
+    pub fn attitude(self, x: &[f64]) -> [f64; 4] {
+        match self {
+            StateLayout::Pose6 => euler_to_quat([x[3], x[4], x[5]]),
+            StateLayout::Full => {
+                let q = [x[6], x[7], x[8], x[9]];
+                let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+                if n > 0.0 && n.is_finite() {
+                    q.map(|c| c / n)
+                } else {
+                    // a diverged prediction: report it as the largest possible error, not NaN
+                    [0.0, 0.0, 0.0, 0.0]
+                }
+            }
+        }
+    }
+
+    /// Indices of the attitude quaternion channels, where the layout has them.
+    pub fn quaternion_channels(self) -> Option<[usize; 4]> {
+        match self {
+            StateLayout::Pose6 => None,
+            StateLayout::Full => Some([6, 7, 8, 9]),
+        }
+    }
+
+    /// Indices of the NED velocity channels, where the layout has them.
+    pub fn velocity_channels(self) -> Option<[usize; 3]> {
+        match self {
+            StateLayout::Pose6 => None,
+            StateLayout::Full => Some([3, 4, 5]),
+        }
+    }
+}

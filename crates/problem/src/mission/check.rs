@@ -1,0 +1,610 @@
+//! The semantic checks of a mission, each reporting the line of the value it rejects.
+
+use super::raw::*;
+use super::*;
+use crate::settings::PlannerSettings;
+use crate::trained::{TrainedRegion, TRAINED_MARGIN};
+use blackbird::ROTOR_NAMES;
+use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
+use serde_saphyr::{Location, Spanned};
+use std::fmt;
+
+/// The coordinates a vector is given in: their names, and what they are for messages.
+struct Space {
+    names: Vec<&'static str>,
+    what: String,
+}
+
+/// The semantic checks, each reporting the line of the value it rejects.
+pub(super) struct Checker<'a> {
+    pub(super) origin: &'a str,
+    /// What relative paths in the mission are resolved against: the file's directory.
+    pub(super) base: &'a Path,
+}
+
+impl Checker<'_> {
+    fn error(&self, at: &Location, field: &str, message: impl Into<String>) -> MissionError {
+        MissionError::Invalid {
+            origin: self.origin.to_string(),
+            line: at.line(),
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+
+    pub(super) fn mission(&self, raw: RawMission) -> Result<Mission, MissionError> {
+        let model = self.model(&raw.model)?;
+        let kind = model.kind();
+        let state = Space { names: model.state_names().to_vec(), what: format!("the {kind} state") };
+        let control = Space { names: model.control_names().to_vec(), what: format!("the {kind} control") };
+        let position = Space {
+            names: model.position_indices().iter().map(|&i| model.state_names()[i]).collect(),
+            what: format!("a {kind} position"),
+        };
+
+        let state_bounds = self.axis_box(&raw.bounds.state, "bounds.state", &state)?;
+        let control_bounds = self.axis_box(&raw.bounds.control, "bounds.control", &control)?;
+
+        let mean = self.vector(&raw.start.mean, "start.mean", &state)?;
+        if !state_bounds.contains(&mean) {
+            return Err(self.error(
+                &raw.start.mean.referenced,
+                "start.mean",
+                format!("{mean:?} lies outside bounds.state; move the start inside the state bounds"),
+            ));
+        }
+        let halfwidth = self.vector(&raw.start.uniform_halfwidth, "start.uniform_halfwidth", &state)?;
+        if let Some(i) = halfwidth.iter().position(|&h| h < 0.0) {
+            return Err(self.error(
+                &raw.start.uniform_halfwidth.referenced,
+                "start.uniform_halfwidth",
+                format!("the {} half-width is {}; half-widths must be >= 0", state.names[i], halfwidth[i]),
+            ));
+        }
+
+        let goal_box = self.axis_box(&raw.goal.bbox.value, "goal.box", &state)?;
+        if let Some(i) = (0..goal_box.min.len())
+            .find(|&i| goal_box.max[i] < state_bounds.min[i] || goal_box.min[i] > state_bounds.max[i])
+        {
+            return Err(self.error(
+                &raw.goal.bbox.referenced,
+                "goal.box",
+                format!(
+                    "lies entirely outside bounds.state: its {} range [{}, {}] misses the state \
+                     range [{}, {}]; the goal must overlap the state bounds",
+                    state.names[i], goal_box.min[i], goal_box.max[i], state_bounds.min[i], state_bounds.max[i]
+                ),
+            ));
+        }
+
+        let obstacles = raw
+            .obstacles
+            .iter()
+            .enumerate()
+            .map(|(k, o)| self.obstacle(k, o, &position))
+            .collect::<Result<Vec<_>, _>>()?;
+        let start_position =
+            DVector::from_iterator(model.position_dim(), model.position_indices().iter().map(|&i| mean[i]));
+        if let Some((k, o)) = obstacles.iter().enumerate().find(|(_, o)| o.ellipsoid.contains(&start_position)) {
+            let which = match &o.name {
+                Some(name) => format!("obstacle `{}` (obstacles[{k}])", name.replace(char::is_control, " ")),
+                None => format!("obstacles[{k}]"),
+            };
+            return Err(self.error(
+                &raw.start.mean.referenced,
+                "start.mean",
+                format!("{mean:?} lies inside {which}; move the start or the obstacle"),
+            ));
+        }
+
+        let horizon = self.checked(
+            &raw.horizon,
+            "horizon",
+            |t| t >= 1,
+            "must be at least 1 (it is the number of control steps)",
+        )?;
+        let risk_bound = self.checked(
+            &raw.risk_bound,
+            "risk_bound",
+            |d| d > 0.0 && d < 1.0,
+            "must lie strictly between 0 and 1 (it bounds the probability of a collision)",
+        )?;
+
+        let control_weights = match &raw.cost.control_weights {
+            Some(w) => {
+                let weights = self.vector(w, "cost.control_weights", &control)?;
+                if let Some(i) = weights.iter().position(|&x| x < 0.0) {
+                    return Err(self.error(
+                        &w.referenced,
+                        "cost.control_weights",
+                        format!("the {} weight is {}; weights must be >= 0", control.names[i], weights[i]),
+                    ));
+                }
+                weights
+            }
+            None => vec![1.0; model.control_dim()],
+        };
+
+        let planner = self.planner(&raw.planner)?;
+        if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.constraint_encoding, &model) {
+            return Err(self.error(
+                &e.referenced,
+                "planner.constraint_encoding",
+                "applies to `kind: learned` models only (how safety constraints enter the latent space); a Dubins mission plans in real space",
+            ));
+        }
+        let mission = Mission {
+            name: raw.name.clone(),
+            origin: self.origin.to_string(),
+            start: Start { mean, uniform_halfwidth: halfwidth },
+            goal: Goal { region: Polytope::from_box(&goal_box.min, &goal_box.max), aabb: goal_box },
+            horizon,
+            risk_bound,
+            obstacles,
+            state_bounds,
+            control_bounds,
+            control_weights,
+            planner,
+            model,
+        };
+        if let ModelSpec::Learned(spec) = &mission.model {
+            self.learned_checks(&spec.region, &raw, &mission)?;
+        }
+        Ok(mission)
+    }
+
+    fn model(&self, raw: &RawModel) -> Result<ModelSpec, MissionError> {
+        match raw {
+            RawModel::Dubins(m) => Ok(ModelSpec::Dubins {
+                dt: self.checked(&m.dt, "model.dt", |dt| dt.is_finite() && dt > 0.0, "the time step must be > 0")?,
+                noise_v: self.interval(&m.noise.v, "model.noise.v")?,
+                noise_theta: self.interval(&m.noise.theta, "model.noise.theta")?,
+            }),
+            RawModel::Learned(m) => {
+                let dir = self.base.join(&m.path.value);
+                let region = TrainedRegion::read(&dir)
+                    .map_err(|e| self.error(&m.path.referenced, "model.path", e.to_string()))?;
+                Ok(ModelSpec::Learned(LearnedSpec { dir, region }))
+            }
+        }
+    }
+
+    /// What a learned model cannot take: a start outside the region it was trained on (with
+    /// a margin of [`TRAINED_MARGIN`] of each channel's range), a spread on quaternion
+    /// components, rotor speeds it has never seen, a box on quaternion components, a goal
+    /// outside the trained positions.
+    fn learned_checks(&self, spec: &TrainedRegion, raw: &RawMission, m: &Mission) -> Result<(), MissionError> {
+        let names = spec.layout.channel_names();
+        let quaternion = spec.layout.quaternion_channels();
+        let margin = |k: usize| TRAINED_MARGIN * (spec.state_max[k] - spec.state_min[k]);
+        let outside = |x: &[f64]| spec.outside_trained_region(x);
+        let mut start = m.start.mean.clone();
+        if let Some(q) = quaternion {
+            let norm = q.iter().map(|&i| start[i] * start[i]).sum::<f64>().sqrt();
+            if (norm - 1.0).abs() > 1e-3 {
+                return Err(self.error(
+                    &raw.start.mean.referenced,
+                    "start.mean",
+                    format!(
+                        "the attitude quaternion (qw, qx, qy, qz) has norm {norm:.4}; it must be a unit quaternion"
+                    ),
+                ));
+            }
+            start = spec.with_trained_quaternion_sign(&start);
+            if let Some(&k) = q.iter().find(|&&k| m.start.uniform_halfwidth[k] != 0.0) {
+                return Err(self.error(
+                    &raw.start.uniform_halfwidth.referenced,
+                    "start.uniform_halfwidth",
+                    format!("the {} half-width is {}; a spread on quaternion components leaves the unit sphere, so quaternion half-widths must be 0", names[k], m.start.uniform_halfwidth[k]),
+                ));
+            }
+        }
+        if let Some(k) = outside(&start) {
+            return Err(self.error(
+                &raw.start.mean.referenced,
+                "start.mean",
+                format!(
+                    "{} = {} lies outside the region the model was trained on ([{}, {}] plus a margin of {:.0} % of that range); the model cannot be trusted there: start inside the trained region or retrain on data that covers it",
+                    names[k], start[k], short(spec.state_min[k]), short(spec.state_max[k]), 100.0 * TRAINED_MARGIN
+                ),
+            ));
+        }
+        let c = &m.control_bounds;
+        for (k, rotor) in ROTOR_NAMES.iter().enumerate().take(c.min.len()) {
+            if c.min[k] < spec.control_min[k] || c.max[k] > spec.control_max[k] {
+                return Err(self.error(
+                    &raw.bounds.control.min.referenced,
+                    "bounds.control",
+                    format!(
+                        "{} range [{}, {}] rpm goes outside the rotor speeds seen in training ([{}, {}] rpm); the model has never seen those rotor speeds: keep the bounds inside that range",
+                        rotor, c.min[k], c.max[k], short(spec.control_min[k]), short(spec.control_max[k])
+                    ),
+                ));
+            }
+        }
+        if let Some(q) = quaternion {
+            for (field, b, at) in [
+                ("goal.box", &m.goal.aabb, &raw.goal.bbox.referenced),
+                ("bounds.state", &m.state_bounds, &raw.bounds.state.min.referenced),
+            ] {
+                if let Some(&k) = q.iter().find(|&&k| b.min[k] > -1.0 || b.max[k] < 1.0) {
+                    return Err(self.error(
+                        at,
+                        field,
+                        format!("restricts {} to [{}, {}]; a box on quaternion components is not a set of attitudes, so give [-1, 1] for qw, qx, qy and qz", names[k], b.min[k], b.max[k]),
+                    ));
+                }
+            }
+        }
+        let g = &m.goal.aabb;
+        if let Some(k) =
+            (0..3).find(|&k| g.max[k] < spec.state_min[k] - margin(k) || g.min[k] > spec.state_max[k] + margin(k))
+        {
+            return Err(self.error(
+                &raw.goal.bbox.referenced,
+                "goal.box",
+                format!(
+                    "its {} range [{}, {}] lies outside the positions the model was trained on ([{}, {}] plus a {:.0} % margin); move the goal inside the trained region",
+                    names[k], g.min[k], g.max[k], short(spec.state_min[k]), short(spec.state_max[k]), 100.0 * TRAINED_MARGIN
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn planner(&self, raw: &RawPlanner) -> Result<PlannerSettings, MissionError> {
+        let defaults = PlannerSettings::default();
+        Ok(PlannerSettings {
+            samples: self.setting(
+                &raw.samples,
+                "planner.samples",
+                defaults.samples,
+                |n| n >= 2,
+                "must be at least 2 (a covariance needs two samples)",
+            )?,
+            screening_samples: self.setting(
+                &raw.screening_samples,
+                "planner.screening_samples",
+                defaults.screening_samples,
+                |n| n == 0 || n >= 2,
+                "must be 0 (no screening) or at least 2",
+            )?,
+            beta0: self.setting(
+                &raw.beta0,
+                "planner.beta0",
+                defaults.beta0,
+                |b| b.is_finite() && b > 0.0,
+                "must be > 0",
+            )?,
+            beta_growth: self.setting(
+                &raw.beta_growth,
+                "planner.beta_growth",
+                defaults.beta_growth,
+                |g| g.is_finite() && g > 1.0,
+                "must be > 1, or beta would never grow past an unsafe candidate",
+            )?,
+            max_iterations: self.setting(
+                &raw.max_iterations,
+                "planner.max_iterations",
+                defaults.max_iterations,
+                |n| n >= 1,
+                "must be at least 1",
+            )?,
+            refine: raw.refine.unwrap_or(defaults.refine),
+            refine_iterations: self.setting(
+                &raw.refine_iterations,
+                "planner.refine_iterations",
+                defaults.refine_iterations,
+                |n| n >= 1,
+                "must be at least 1 (`refine: false` switches refinement off)",
+            )?,
+            seed: raw.seed.unwrap_or(defaults.seed),
+            risk_method: raw.risk_method.unwrap_or(defaults.risk_method),
+            safety_direction: raw.safety_direction.unwrap_or(defaults.safety_direction),
+            risk_estimate: raw.risk_estimate.unwrap_or(defaults.risk_estimate),
+            mc_samples: self.setting(
+                &raw.mc_samples,
+                "planner.mc_samples",
+                defaults.mc_samples,
+                |n| n >= 1,
+                "must be at least 1",
+            )?,
+            constraint_encoding: raw.constraint_encoding.as_ref().map_or(defaults.constraint_encoding, |e| e.value),
+        })
+    }
+
+    fn obstacle(&self, k: usize, raw: &Spanned<RawObstacle>, position: &Space) -> Result<Obstacle, MissionError> {
+        let field = format!("obstacles[{k}]");
+        let o = &raw.value;
+        let center = DVector::from_vec(self.vector(&o.center, &format!("{field}.center"), position)?);
+        let dim = center.len();
+        let ellipsoid = match (&o.semi_axes, &o.matrix) {
+            (Some(axes), None) => self.oriented_ellipsoid(o, &field, center, axes, position)?,
+            (None, Some(matrix)) => {
+                let orientation = o.angle_deg.as_ref().map(|a| (&a.referenced, "angle_deg"));
+                let orientation = orientation.or(o.rotation_deg.as_ref().map(|r| (&r.referenced, "rotation_deg")));
+                if let Some((at, key)) = orientation {
+                    return Err(self.error(
+                        at,
+                        &format!("{field}.{key}"),
+                        "does not apply to a `matrix` obstacle, whose matrix fixes its orientation",
+                    ));
+                }
+                Ellipsoid::from_matrix(center, self.shape_matrix(matrix, &format!("{field}.matrix"), dim)?)
+            }
+            _ => {
+                return Err(self.error(
+                    &raw.referenced,
+                    &field,
+                    "give exactly one of `semi_axes` (with `angle_deg` in 2-D or `rotation_deg` \
+                     in 3-D) or `matrix`",
+                ));
+            }
+        };
+        Ok(Obstacle { name: o.name.clone(), ellipsoid })
+    }
+
+    /// An obstacle given by `semi_axes` and its optional orientation.
+    fn oriented_ellipsoid(
+        &self,
+        o: &RawObstacle,
+        field: &str,
+        center: DVector<f64>,
+        axes: &Spanned<Vec<f64>>,
+        position: &Space,
+    ) -> Result<Ellipsoid, MissionError> {
+        let dim = center.len();
+        let axes_field = format!("{field}.semi_axes");
+        let lengths = self.vector(axes, &axes_field, position)?;
+        if let Some(i) = lengths.iter().position(|&a| a <= 0.0) {
+            return Err(self.error(
+                &axes.referenced,
+                &axes_field,
+                format!("semi_axes[{i}] is {}; semi-axis lengths must be > 0", lengths[i]),
+            ));
+        }
+        if let Some(angle) = o.angle_deg.as_ref().filter(|_| dim != 2) {
+            return Err(self.error(
+                &angle.referenced,
+                &format!("{field}.angle_deg"),
+                format!(
+                    "orients 2-D obstacles only, and this one is {dim}-D; \
+                     orient a 3-D obstacle with rotation_deg: [roll, pitch, yaw]"
+                ),
+            ));
+        }
+        if let Some(rotation) = o.rotation_deg.as_ref().filter(|_| dim != 3) {
+            return Err(self.error(
+                &rotation.referenced,
+                &format!("{field}.rotation_deg"),
+                format!(
+                    "orients 3-D obstacles only, and this one is {dim}-D; \
+                     orient a 2-D obstacle with angle_deg"
+                ),
+            ));
+        }
+        Ok(match (&o.angle_deg, &o.rotation_deg) {
+            (Some(angle), _) => {
+                let angle =
+                    self.checked(angle, &format!("{field}.angle_deg"), f64::is_finite, "must be a finite number")?;
+                Ellipsoid::planar([center[0], center[1]], [lengths[0], lengths[1]], angle.to_radians())
+            }
+            (None, Some(rotation)) => {
+                let angles = Space { names: vec!["roll", "pitch", "yaw"], what: "a rotation".to_string() };
+                let rpy = self.vector(rotation, &format!("{field}.rotation_deg"), &angles)?;
+                let r = Rotation3::from_euler_angles(rpy[0].to_radians(), rpy[1].to_radians(), rpy[2].to_radians());
+                let r = DMatrix::from_column_slice(3, 3, r.matrix().as_slice());
+                Ellipsoid::from_semi_axes(center, &lengths, &r)
+            }
+            (None, None) => Ellipsoid::from_semi_axes(center, &lengths, &DMatrix::identity(dim, dim)),
+        })
+    }
+
+    /// The paper's `Q`: `dim x dim`, symmetric and positive definite.
+    fn shape_matrix(
+        &self,
+        raw: &Spanned<Vec<Vec<f64>>>,
+        field: &str,
+        dim: usize,
+    ) -> Result<DMatrix<f64>, MissionError> {
+        let at = &raw.referenced;
+        let rows = &raw.value;
+        if rows.len() != dim || rows.iter().any(|r| r.len() != dim) {
+            return Err(self.error(
+                at,
+                field,
+                format!(
+                    "must be {dim}x{dim}, written as a list of {dim} rows of {dim} numbers \
+                     (e.g. [[a, b], [b, c]] in 2-D)"
+                ),
+            ));
+        }
+        if rows.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(self.error(at, field, "every entry must be a finite number"));
+        }
+        let q = DMatrix::from_fn(dim, dim, |i, j| rows[i][j]);
+        let tolerance = 1e-9 * q.amax().max(1.0);
+        for i in 0..dim {
+            for j in i + 1..dim {
+                if (q[(i, j)] - q[(j, i)]).abs() > tolerance {
+                    return Err(self.error(
+                        at,
+                        field,
+                        format!(
+                            "not symmetric: row {i} column {j} is {} but row {j} column {i} \
+                             is {}; Q must equal its transpose",
+                            q[(i, j)],
+                            q[(j, i)]
+                        ),
+                    ));
+                }
+            }
+        }
+        let q = (&q + q.transpose()) * 0.5;
+        let mut eigenvalues: Vec<f64> = SymmetricEigen::new(q.clone()).eigenvalues.iter().copied().collect();
+        eigenvalues.sort_by(f64::total_cmp);
+        if eigenvalues[0] <= 0.0 {
+            let listed: Vec<String> = eigenvalues.iter().map(|&l| short(l)).collect();
+            return Err(self.error(
+                at,
+                field,
+                format!(
+                    "not positive definite (eigenvalues {}); all eigenvalues must be > 0 \
+                     for (x - c)^T Q (x - c) <= 1 to be a bounded ellipsoid",
+                    listed.join(", ")
+                ),
+            ));
+        }
+        Ok(q)
+    }
+
+    /// A box in `space` with `min <= max`.
+    fn axis_box(&self, raw: &RawBox, field: &str, space: &Space) -> Result<AxisBox, MissionError> {
+        let min = self.vector(&raw.min, &format!("{field}.min"), space)?;
+        let max = self.vector(&raw.max, &format!("{field}.max"), space)?;
+        if let Some(i) = (0..min.len()).find(|&i| min[i] > max[i]) {
+            return Err(self.error(
+                &raw.min.referenced,
+                field,
+                format!(
+                    "min is above max in {} ({} > {}); every min must be <= its max",
+                    space.names[i], min[i], max[i]
+                ),
+            ));
+        }
+        Ok(AxisBox { min, max })
+    }
+
+    /// A vector of one finite number per coordinate of `space`.
+    fn vector(&self, raw: &Spanned<Vec<f64>>, field: &str, space: &Space) -> Result<Vec<f64>, MissionError> {
+        let names = &space.names;
+        if raw.value.len() != names.len() {
+            return Err(self.error(
+                &raw.referenced,
+                field,
+                format!(
+                    "has {} entries but {} has {} ({}); give one number per coordinate",
+                    raw.value.len(),
+                    space.what,
+                    names.len(),
+                    names.join(", ")
+                ),
+            ));
+        }
+        if let Some(i) = raw.value.iter().position(|x| !x.is_finite()) {
+            return Err(self.error(&raw.referenced, field, format!("the {} entry must be a finite number", names[i])));
+        }
+        Ok(raw.value.clone())
+    }
+
+    /// An interval `[low, high]` of finite numbers with `low <= high`.
+    fn interval(&self, raw: &Spanned<(f64, f64)>, field: &str) -> Result<(f64, f64), MissionError> {
+        let (low, high) = raw.value;
+        if !(low.is_finite() && high.is_finite()) {
+            return Err(self.error(&raw.referenced, field, "both ends must be finite numbers"));
+        }
+        if low > high {
+            return Err(self.error(
+                &raw.referenced,
+                field,
+                format!("[{low}, {high}] has negative width; give [low, high] with low <= high"),
+            ));
+        }
+        Ok(raw.value)
+    }
+
+    /// An optional setting: `default` when absent, else as [`Self::checked`].
+    fn setting<T: Copy + fmt::Display>(
+        &self,
+        raw: &Option<Spanned<T>>,
+        field: &str,
+        default: T,
+        valid: impl Fn(T) -> bool,
+        rule: &str,
+    ) -> Result<T, MissionError> {
+        raw.as_ref().map_or(Ok(default), |v| self.checked(v, field, valid, rule))
+    }
+
+    /// `raw`'s value if `valid` holds for it, else an error that quotes it and states `rule`.
+    fn checked<T: Copy + fmt::Display>(
+        &self,
+        raw: &Spanned<T>,
+        field: &str,
+        valid: impl Fn(T) -> bool,
+        rule: &str,
+    ) -> Result<T, MissionError> {
+        if valid(raw.value) {
+            Ok(raw.value)
+        } else {
+            Err(self.error(&raw.referenced, field, format!("is {}; {rule}", raw.value)))
+        }
+    }
+}
+
+/// `x` to at most six decimals, without trailing zeros.
+fn short(x: f64) -> String {
+    let s = format!("{x:.6}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".to_string()
+    } else {
+        s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Builds an obstacle the way a mission with `names` positions would.
+    fn obstacle(yaml: &str, names: &[&'static str]) -> Result<Obstacle, MissionError> {
+        let raw: Spanned<RawObstacle> = serde_saphyr::from_str(yaml).unwrap();
+        let space = Space { names: names.to_vec(), what: "a test position".to_string() };
+        Checker { origin: "test", base: Path::new("") }.obstacle(0, &raw, &space)
+    }
+
+    #[test]
+    fn rotation_deg_is_intrinsic_zyx() {
+        let (roll, pitch, yaw) = (30f64.to_radians(), 20f64.to_radians(), 10f64.to_radians());
+        let o = obstacle("{center: [1, 2, 3], semi_axes: [3, 2, 1], rotation_deg: [30, 20, 10]}", &["x", "y", "z"])
+            .unwrap();
+        let (lengths, dirs) = o.ellipsoid.axes();
+        let ((sr, cr), (sp, cp), (sy, cy)) = (roll.sin_cos(), pitch.sin_cos(), yaw.sin_cos());
+        let rz = DMatrix::from_row_slice(3, 3, &[cy, -sy, 0.0, sy, cy, 0.0, 0.0, 0.0, 1.0]);
+        let ry = DMatrix::from_row_slice(3, 3, &[cp, 0.0, sp, 0.0, 1.0, 0.0, -sp, 0.0, cp]);
+        let rx = DMatrix::from_row_slice(3, 3, &[1.0, 0.0, 0.0, 0.0, cr, -sr, 0.0, sr, cr]);
+        let r = rz * ry * rx;
+        for i in 0..3 {
+            assert!((lengths[i] - [3.0, 2.0, 1.0][i]).abs() < 1e-12);
+            assert!((dirs.column(i).dot(&r.column(i)).abs() - 1.0).abs() < 1e-12, "axis {i}");
+        }
+        assert_eq!(o.ellipsoid.center, DVector::from_vec(vec![1.0, 2.0, 3.0]));
+    }
+
+    #[test]
+    fn yaw_of_ninety_degrees_turns_the_first_axis_onto_y() {
+        let o =
+            obstacle("{center: [0, 0, 0], semi_axes: [3, 2, 1], rotation_deg: [0, 0, 90]}", &["x", "y", "z"]).unwrap();
+        let (_, dirs) = o.ellipsoid.axes();
+        assert!((dirs[(1, 0)].abs() - 1.0).abs() < 1e-12);
+        assert!((dirs[(0, 1)].abs() - 1.0).abs() < 1e-12);
+        assert!((dirs[(2, 2)].abs() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn orientation_keys_must_match_the_dimension() {
+        let err = obstacle("{center: [0, 0, 0], semi_axes: [3, 2, 1], angle_deg: 10}", &["x", "y", "z"]).unwrap_err();
+        assert!(err.to_string().starts_with("test:1: obstacles[0].angle_deg: orients 2-D obstacles only"), "{err}");
+        let err = obstacle("{center: [0, 0], semi_axes: [3, 2], rotation_deg: [0, 0, 10]}", &["x", "y"]).unwrap_err();
+        assert!(err.to_string().starts_with("test:1: obstacles[0].rotation_deg: orients 3-D obstacles only"), "{err}");
+        let err = obstacle("{center: [0, 0], matrix: [[1, 0], [0, 1]], angle_deg: 10}", &["x", "y"]).unwrap_err();
+        assert!(err.to_string().contains("obstacles[0].angle_deg: does not apply to a `matrix` obstacle"), "{err}");
+    }
+
+    #[test]
+    fn short_numbers() {
+        assert_eq!(short(-0.3), "-0.3");
+        assert_eq!(short(2.0), "2");
+        assert_eq!(short(-1e-12), "0");
+    }
+}

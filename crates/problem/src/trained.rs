@@ -1,0 +1,113 @@
+//! What a mission needs to know of a learned model: the region it was trained on, read from
+//! the model's metadata without loading any weights (and without the neural-network library).
+//!
+//! The metadata file is written by `laplass train` (`laplass::learn::model::ModelMetadata`,
+//! which embeds [`TrainedRegion`]); [`read_metadata`] is the one reader of that file, used both
+//! here, for the region, and there, for everything.
+
+use crate::layout::StateLayout;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Bumped when a model's files change incompatibly.
+pub const FORMAT_VERSION: u32 = 1;
+/// The metadata file inside a model directory (MessagePack, fields by name).
+pub const METADATA_FILE: &str = "metadata.msgpack";
+
+/// How far beyond the trained range of a channel, as a share of that range, a learned
+/// model's start may lie: a network extrapolates a little way, not far.
+pub const TRAINED_MARGIN: f64 = 0.1;
+
+/// The region a learned model knows: its state layout and step, and the per-channel range of
+/// the train states and rotor speeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainedRegion {
+    pub layout: StateLayout,
+    /// Model time step [s] (the dataset's grid step times the grid steps per model step).
+    pub dt_s: f64,
+    /// Per-channel range of the train states (physical units).
+    pub state_min: Vec<f64>,
+    pub state_max: Vec<f64>,
+    /// Per-rotor range of the train controls [rpm]: the rotor speeds the model has seen.
+    pub control_min: Vec<f64>,
+    pub control_max: Vec<f64>,
+}
+
+impl TrainedRegion {
+    /// Reads the region of the model in `dir` from its metadata.
+    pub fn read(dir: &Path) -> Result<TrainedRegion, ModelError> {
+        #[derive(Deserialize)]
+        struct Header {
+            format_version: u32,
+            #[serde(flatten)]
+            region: TrainedRegion,
+        }
+        read_metadata::<Header>(dir, |h| h.format_version).map(|h| h.region)
+    }
+
+    /// Whether the interval `[lo, hi]` on state channel `k` leaves every trained value
+    /// allowed, so that the channel is not restricted by it.
+    pub fn unrestricted(&self, k: usize, lo: f64, hi: f64) -> bool {
+        lo <= self.state_min[k] && hi >= self.state_max[k]
+    }
+
+    /// The first channel of the state `x` outside the region the model was trained on,
+    /// each channel's train range widened by [`TRAINED_MARGIN`] of it.
+    pub fn outside_trained_region(&self, x: &[f64]) -> Option<usize> {
+        let margin = |k: usize| TRAINED_MARGIN * (self.state_max[k] - self.state_min[k]);
+        (0..x.len()).find(|&k| x[k] < self.state_min[k] - margin(k) || x[k] > self.state_max[k] + margin(k))
+    }
+
+    /// `x` with its attitude quaternion negated when only the negation lies in the trained
+    /// range: `q` and `-q` are the same attitude, and the training data holds one of them.
+    pub fn with_trained_quaternion_sign(&self, x: &[f64]) -> Vec<f64> {
+        let Some(q) = self.layout.quaternion_channels() else { return x.to_vec() };
+        let flipped: Vec<f64> = x.iter().enumerate().map(|(k, &v)| if q.contains(&k) { -v } else { v }).collect();
+        let quaternion_outside = |x: &[f64]| self.outside_trained_region(x).is_some_and(|k| q.contains(&k));
+        if quaternion_outside(x) && !quaternion_outside(&flipped) {
+            flipped
+        } else {
+            x.to_vec()
+        }
+    }
+}
+
+/// Why a model's files could not be read or written.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("{}: no such model directory; train one with `laplass train --data DIR --out {}`, or pass the committed models/blackbird-full", .0.display(), .0.display())]
+    Missing(PathBuf),
+    #[error("{}: {message}", .path.display())]
+    File { path: PathBuf, message: String },
+}
+
+impl ModelError {
+    /// An error about the file at `path`.
+    pub fn file(path: &Path, message: impl std::fmt::Display) -> ModelError {
+        ModelError::File { path: path.to_owned(), message: message.to_string() }
+    }
+}
+
+/// Reads the metadata of the model in `dir` as `T` (any subset of its fields), and checks the
+/// format version that `version` reads from it.
+pub fn read_metadata<T: DeserializeOwned>(dir: &Path, version: impl Fn(&T) -> u32) -> Result<T, ModelError> {
+    if !dir.is_dir() {
+        return Err(ModelError::Missing(dir.to_owned()));
+    }
+    let path = dir.join(METADATA_FILE);
+    let bytes = std::fs::read(&path).map_err(|e| ModelError::file(&path, e))?;
+    let meta: T = rmp_serde::from_slice(&bytes).map_err(|e| {
+        ModelError::file(&path, format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"))
+    })?;
+    let found = version(&meta);
+    if found != FORMAT_VERSION {
+        return Err(ModelError::file(
+            &path,
+            format!(
+                "model format version {found} but this laplass reads version {FORMAT_VERSION}; retrain the model with this version's `laplass train`"
+            ),
+        ));
+    }
+    Ok(meta)
+}

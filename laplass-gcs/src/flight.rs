@@ -1,0 +1,508 @@
+//! The in-flight procedure as a pure state machine: fed the vehicle's position samples with
+//! their times, it watches the flight against the plan ([`Monitor`]) and says what to do
+//! next: keep streaming, settle at the goal box's centre once the plan's time is up, hold
+//! and replan after leaving the flow tube, or finish with an [`Ending`] and its reason.
+//!
+//! [`crate::session`] carries the actions out (setpoints, the hold command, the planner, the
+//! operator's question); nothing here does I/O or reads a clock, so the rules are tested
+//! directly.
+
+use crate::monitor::{self, FlightStats, Monitor, Progress};
+use crate::planning::{FlightPlan, PlanError};
+use crate::report::Ending;
+use crate::setpoint::Reference;
+use laplass_problem::mission::Mission;
+
+/// How long the vehicle stays in the goal box after the plan's end before the flight counts
+/// as reached [s].
+pub const GOAL_DWELL_S: f64 = 0.5;
+/// How long after the plan's end the vehicle may take to settle in the goal box [s].
+pub const SETTLE_LIMIT_S: f64 = 5.0;
+
+/// What the session does after a sample.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Keep streaming what is streaming.
+    Continue,
+    /// The plan's time is up and it ends in the goal box: hold at this point (the box's
+    /// centre) while the vehicle settles.
+    Settle([f64; 3]),
+    /// Left the tube before the plan's end, with a replan left: hold at `from` (where the
+    /// vehicle is) and plan again from there, then [`FlightProcedure::fly_replan`] or
+    /// [`FlightProcedure::replan_declined`] / [`FlightProcedure::replan_failed`].
+    Replan { from: [f64; 3] },
+    /// The flight is over: command a hold and end with [`End::ending`] and [`End::reason`].
+    Finish(End),
+}
+
+/// How a flight that took off ends.
+#[derive(Debug, Clone, PartialEq)]
+pub enum End {
+    /// In the goal box after the plan's end.
+    Reached,
+    /// The settle time ran out with the vehicle never in the goal box after the plan's end.
+    NotReached,
+    /// Left the tube with the replan limit used up.
+    ReplanLimit { replans: usize },
+    /// The planner found no plan from where the vehicle left the tube.
+    ReplanFailed(String),
+    /// The operator did not want the new plan.
+    ReplanDeclined,
+}
+
+impl End {
+    pub fn ending(&self) -> Ending {
+        match self {
+            End::Reached => Ending::Reached,
+            End::NotReached => Ending::NotReached,
+            End::ReplanLimit { .. } | End::ReplanFailed(_) | End::ReplanDeclined => Ending::Aborted,
+        }
+    }
+
+    /// The report's reason; `position` is where the vehicle is once the hold is commanded.
+    pub fn reason(&self, position: [f64; 3]) -> String {
+        match self {
+            End::Reached => "goal box reached; vehicle holding there".into(),
+            End::NotReached => format!("plan flown; the vehicle ended at {position:?}, outside the goal box; holding"),
+            End::ReplanLimit { replans } => format!("left the flow tube again after {replans} replans; holding"),
+            End::ReplanFailed(e) => format!("replanning failed: {e}; holding"),
+            End::ReplanDeclined => "the operator declined the replan; holding".into(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// A plan is loaded; its stream has not started yet ([`FlightProcedure::start_leg`]).
+    Ready,
+    Flying,
+    /// Holding while a new plan is made and shown.
+    Replanning,
+    Done,
+}
+
+/// One plan flown: the decision state of the samples since its stream started.
+#[derive(Debug, Clone)]
+struct Leg {
+    start_us: u64,
+    duration_s: f64,
+    /// Time of the last sample taken; the vehicle's state repeats between its messages.
+    last_sample_us: u64,
+    /// When the vehicle was first in the goal box after the plan's end [s into the leg].
+    reached_at_s: Option<f64>,
+    /// The plan's time is up (the settle target, if any, was given).
+    settling: bool,
+}
+
+/// See the module documentation.
+pub struct FlightProcedure {
+    monitor: Monitor,
+    goal: (Vec<f64>, Vec<f64>),
+    position_dim: usize,
+    max_replans: usize,
+    replans: usize,
+    /// The flight's figures as of the end of the last leg (None while the first one flies).
+    stats: Option<FlightStats>,
+    phase: Phase,
+    leg: Leg,
+}
+
+impl FlightProcedure {
+    /// A flight of `plan` in `mission` with at most `max_replans` replans.
+    pub fn new(mission: &Mission, plan: &FlightPlan, max_replans: usize) -> Self {
+        FlightProcedure {
+            monitor: Monitor::new(mission, plan),
+            goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
+            position_dim: mission.model.position_dim(),
+            max_replans,
+            replans: 0,
+            stats: None,
+            phase: Phase::Ready,
+            leg: Leg { start_us: 0, duration_s: 0.0, last_sample_us: 0, reached_at_s: None, settling: false },
+        }
+    }
+
+    /// The reference of the plan being flown (or about to be).
+    pub fn reference(&self) -> &Reference {
+        self.monitor.reference()
+    }
+
+    /// Replans so far (a failed or declined one included).
+    pub fn replans(&self) -> usize {
+        self.replans
+    }
+
+    /// The flight's figures as of the end of the last leg: None until the first leg ends
+    /// (by leaving the tube or finishing).
+    pub fn stats(&self) -> Option<&FlightStats> {
+        self.stats.as_ref()
+    }
+
+    /// The stream of the current plan started at `now_us`: its time counts from here.
+    pub fn start_leg(&mut self, now_us: u64) {
+        debug_assert_eq!(self.phase, Phase::Ready, "a leg starts once per plan");
+        self.phase = Phase::Flying;
+        self.leg = Leg {
+            start_us: now_us,
+            duration_s: self.monitor.reference().duration_s(),
+            last_sample_us: 0,
+            reached_at_s: None,
+            settling: false,
+        };
+    }
+
+    /// Takes the vehicle's position `p` sampled at `t_us`. None when there is nothing to
+    /// decide: no leg flying, or the sample was already taken (the state is polled faster
+    /// than positions arrive).
+    pub fn on_position(&mut self, t_us: u64, p: [f64; 3]) -> Option<(Progress, Action)> {
+        if self.phase != Phase::Flying || t_us == self.leg.last_sample_us {
+            return None;
+        }
+        self.leg.last_sample_us = t_us;
+        let t_s = t_us.saturating_sub(self.leg.start_us) as f64 * 1e-6;
+        let g = self.monitor.update(t_s, p);
+        let action = self.decide(&g, p);
+        Some((g, action))
+    }
+
+    fn decide(&mut self, g: &Progress, p: [f64; 3]) -> Action {
+        let (t_s, duration) = (g.t_s, self.leg.duration_s);
+        // Off the tube after the plan's end is the settling at the goal's centre, not a fault.
+        if monitor::left_tube(g) && t_s < duration {
+            self.stats = Some(self.monitor.stats.clone());
+            if self.replans >= self.max_replans {
+                return self.finish(End::ReplanLimit { replans: self.replans });
+            }
+            self.replans += 1;
+            self.phase = Phase::Replanning;
+            return Action::Replan { from: p };
+        }
+        let mut settle = None;
+        if t_s >= duration && !self.leg.settling {
+            self.leg.settling = true;
+            settle = self.settle_target();
+        }
+        if g.in_goal && t_s >= duration {
+            self.leg.reached_at_s.get_or_insert(t_s);
+        }
+        let dwelt = self.leg.reached_at_s.is_some_and(|r| t_s >= r + GOAL_DWELL_S);
+        if dwelt || t_s > duration + SETTLE_LIMIT_S {
+            self.stats = Some(self.monitor.stats.clone());
+            // In the goal at some time after the plan's end counts, dwell done or not.
+            let end = if self.leg.reached_at_s.is_some() { End::Reached } else { End::NotReached };
+            // A settle target given on this sample too would be stopped by the hold at once.
+            return self.finish(end);
+        }
+        settle.map_or(Action::Continue, Action::Settle)
+    }
+
+    /// The cheapest plan ends on the goal box's edge, where any tracking error is outside.
+    /// Finish at the box's centre: a straight line inside the box, which the mission keeps
+    /// clear of obstacles. Only for a plan that ends in the box; a 2-D mission's box has no
+    /// height, so it keeps the plan's.
+    fn settle_target(&self) -> Option<[f64; 3]> {
+        let last = *self.monitor.reference().knots().last().expect("a plan has knots");
+        if !self.monitor.in_goal(last) {
+            return None;
+        }
+        let (lo, hi) = &self.goal;
+        let z = if self.position_dim == 3 { 0.5 * (lo[2] + hi[2]) } else { last[2] };
+        Some([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), z])
+    }
+
+    fn finish(&mut self, end: End) -> Action {
+        self.phase = Phase::Done;
+        Action::Finish(end)
+    }
+
+    /// The new plan is flown: its leg starts with [`Self::start_leg`]. The flight's figures
+    /// carry on.
+    pub fn fly_replan(&mut self, plan: &FlightPlan) {
+        debug_assert_eq!(self.phase, Phase::Replanning);
+        self.monitor.replace_plan(plan);
+        self.phase = Phase::Ready;
+    }
+
+    /// The operator said no to the new plan.
+    pub fn replan_declined(&mut self) -> End {
+        debug_assert_eq!(self.phase, Phase::Replanning);
+        self.phase = Phase::Done;
+        End::ReplanDeclined
+    }
+
+    /// No new plan.
+    pub fn replan_failed(&mut self, error: &PlanError) -> End {
+        debug_assert_eq!(self.phase, Phase::Replanning);
+        self.phase = Phase::Done;
+        End::ReplanFailed(error.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::planning::{PlanSummary, TubeStep};
+
+    /// The session time the first leg starts at [µs].
+    const START: u64 = 7_000_000;
+
+    fn mission(name: &str) -> Mission {
+        let path = format!("{}/../missions/{name}", env!("CARGO_MANIFEST_DIR"));
+        laplass_problem::mission::load(std::path::Path::new(&path)).unwrap()
+    }
+
+    /// The Dubins mission; its goal box is 0.95..1.05 x 0.45..0.55.
+    fn dubins() -> Mission {
+        mission("dubins.yaml")
+    }
+
+    /// A straight plan of 21 knots 0.1 s apart (2 s) with a tube 5 cm wide (one σ).
+    fn line(from: [f64; 3], to: [f64; 3]) -> FlightPlan {
+        let knots: Vec<[f64; 3]> = (0..=20)
+            .map(|k| {
+                let s = k as f64 / 20.0;
+                [0, 1, 2].map(|i| from[i] + s * (to[i] - from[i]))
+            })
+            .collect();
+        let tube = knots.iter().map(|k| TubeStep { mean: [k[0], k[1]], cov: [[0.0025, 0.0], [0.0, 0.0025]] }).collect();
+        FlightPlan {
+            knots,
+            dt: 0.1,
+            start_velocity: [0.0; 3],
+            tube,
+            rotor_rpm: None,
+            summary: PlanSummary {
+                planner: "test".into(),
+                status: "Success".into(),
+                risk_bound: 0.1,
+                risk: None,
+                cost: None,
+                duration_s: 2.0,
+                clearance: Vec::new(),
+                iterations: 0,
+                plan_ms: 0.0,
+                start: [from[0], from[1]],
+            },
+        }
+    }
+
+    /// Ends inside the goal box, off its centre (1, 0.5).
+    fn into_goal() -> FlightPlan {
+        line([0.0, 0.0, -1.5], [0.97, 0.47, -1.5])
+    }
+
+    fn at(leg_start_us: u64, t_s: f64) -> u64 {
+        leg_start_us + (t_s * 1e6).round() as u64
+    }
+
+    /// A flight of `plan` whose first leg has started.
+    fn flying(m: &Mission, plan: &FlightPlan, max_replans: usize) -> FlightProcedure {
+        let mut f = FlightProcedure::new(m, plan, max_replans);
+        f.start_leg(START);
+        f
+    }
+
+    /// Feeds the vehicle on the plan's knots every 0.1 s, the last one just after the plan's
+    /// end (2.05 s: clear of the boundary); returns the actions.
+    fn fly_on_plan(f: &mut FlightProcedure, leg_start_us: u64, plan: &FlightPlan) -> Vec<Action> {
+        let n = plan.knots.len();
+        (0..n)
+            .map(|k| {
+                let t = if k + 1 == n { k as f64 * 0.1 + 0.05 } else { k as f64 * 0.1 };
+                f.on_position(at(leg_start_us, t), plan.knots[k]).expect("a new sample").1
+            })
+            .collect()
+    }
+
+    fn off_to_the_side(p: [f64; 3]) -> [f64; 3] {
+        [p[0], p[1] + 0.3, p[2]]
+    }
+
+    #[test]
+    fn reaching_the_goal_settles_at_its_centre_and_ends_reached_after_the_dwell() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        let actions = fly_on_plan(&mut f, START, &plan);
+        // Streaming until the plan's time is up, then the box's centre.
+        assert!(actions[..20].iter().all(|a| *a == Action::Continue), "{actions:?}");
+        assert_eq!(actions[20], Action::Settle([1.0, 0.5, -1.5]));
+        assert!(f.stats().is_none(), "no figures before the leg ends");
+        let centre = [1.0, 0.5, -1.5];
+        // In the goal since 2.05 s: still dwelling at 2.5 s, done at 2.6 s.
+        assert_eq!(f.on_position(at(START, 2.2), centre).unwrap().1, Action::Continue);
+        assert_eq!(f.on_position(at(START, 2.5), centre).unwrap().1, Action::Continue);
+        let (g, a) = f.on_position(at(START, 2.6), centre).unwrap();
+        assert!(g.in_goal, "{g:?}");
+        assert_eq!(a, Action::Finish(End::Reached));
+        assert_eq!(End::Reached.ending(), Ending::Reached);
+        assert_eq!(End::Reached.reason(centre), "goal box reached; vehicle holding there");
+        let stats = f.stats().expect("figures once finished");
+        assert!(stats.goal_reached && stats.samples == 24, "{stats:?}");
+        assert_eq!(f.replans(), 0);
+        // Finished: later samples decide nothing.
+        assert_eq!(f.on_position(at(START, 2.7), centre), None);
+    }
+
+    #[test]
+    fn leaving_the_tube_before_the_plan_ends_asks_for_a_hold_and_a_replan() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        for k in 0..=10 {
+            assert_eq!(f.on_position(at(START, k as f64 * 0.1), plan.knots[k]).unwrap().1, Action::Continue);
+        }
+        let off = off_to_the_side(plan.knots[11]);
+        let (g, a) = f.on_position(at(START, 1.1), off).unwrap();
+        assert!(monitor::left_tube(&g), "{g:?}");
+        assert_eq!(a, Action::Replan { from: off });
+        assert_eq!(f.replans(), 1);
+        assert_eq!(f.stats().map(|s| s.samples), Some(12), "figures as the vehicle left the tube");
+        // While replanning, samples decide nothing.
+        assert_eq!(f.on_position(at(START, 1.2), off), None);
+        // The new plan from where it left: on it is in the tube (far from the old one), and
+        // its time counts from its own start.
+        let next = line(off, [0.97, 0.47, -1.5]);
+        f.fly_replan(&next);
+        assert_eq!(f.on_position(at(START, 1.3), off), None, "no leg until its stream starts");
+        let second = at(START, 1.5);
+        f.start_leg(second);
+        let actions = fly_on_plan(&mut f, second, &next);
+        assert!(actions[..20].iter().all(|a| *a == Action::Continue), "{actions:?}");
+        assert_eq!(actions[20], Action::Settle([1.0, 0.5, -1.5]));
+        assert_eq!(f.replans(), 1);
+    }
+
+    #[test]
+    fn leaving_the_tube_after_the_plan_ends_is_no_replan() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        for k in 0..20 {
+            f.on_position(at(START, k as f64 * 0.1), plan.knots[k]);
+        }
+        // Off the tube (and the goal) from the plan's end on: settling, then the timeout.
+        let off = off_to_the_side(plan.knots[20]);
+        for (t, want) in [(2.1, Action::Settle([1.0, 0.5, -1.5])), (3.0, Action::Continue), (6.9, Action::Continue)] {
+            let (g, a) = f.on_position(at(START, t), off).unwrap();
+            assert!(monitor::left_tube(&g) && !g.in_goal, "{g:?}");
+            assert_eq!(a, want, "at {t} s");
+        }
+        assert_eq!(f.on_position(at(START, 7.05), off).unwrap().1, Action::Finish(End::NotReached));
+        assert_eq!(f.replans(), 0);
+    }
+
+    #[test]
+    fn the_settle_timeout_ends_not_reached() {
+        // The plan ends short of the goal: no settle target, and never in the goal.
+        let m = dubins();
+        let plan = line([0.0, 0.0, -1.5], [0.8, 0.3, -1.5]);
+        let mut f = flying(&m, &plan, 3);
+        let actions = fly_on_plan(&mut f, START, &plan);
+        assert!(actions.iter().all(|a| *a == Action::Continue), "no settle target: {actions:?}");
+        let end = plan.knots[20];
+        assert_eq!(f.on_position(at(START, 6.95), end).unwrap().1, Action::Continue);
+        assert_eq!(f.on_position(at(START, 7.05), end).unwrap().1, Action::Finish(End::NotReached));
+        assert_eq!(End::NotReached.ending(), Ending::NotReached);
+        assert_eq!(
+            End::NotReached.reason([0.8, 0.25, -1.5]),
+            "plan flown; the vehicle ended at [0.8, 0.25, -1.5], outside the goal box; holding"
+        );
+        assert!(f.stats().is_some_and(|s| !s.goal_reached));
+    }
+
+    #[test]
+    fn in_the_goal_only_late_still_ends_reached_at_the_settle_timeout() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        for k in 0..20 {
+            f.on_position(at(START, k as f64 * 0.1), plan.knots[k]);
+        }
+        // Short of the box at the plan's end, in it from 6.8 s: the dwell is not done by the
+        // timeout, and the flight counts as reached (as it always has).
+        let short = [0.9, 0.47, -1.5];
+        assert_eq!(f.on_position(at(START, 2.05), short).unwrap().1, Action::Settle([1.0, 0.5, -1.5]));
+        assert_eq!(f.on_position(at(START, 4.0), short).unwrap().1, Action::Continue);
+        assert_eq!(f.on_position(at(START, 6.8), [1.0, 0.5, -1.5]).unwrap().1, Action::Continue);
+        assert_eq!(f.on_position(at(START, 7.05), [1.0, 0.5, -1.5]).unwrap().1, Action::Finish(End::Reached));
+    }
+
+    #[test]
+    fn the_replan_limit_aborts() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 1);
+        let off = off_to_the_side(plan.knots[5]);
+        assert_eq!(f.on_position(at(START, 0.5), off).unwrap().1, Action::Replan { from: off });
+        let next = line(off, [0.97, 0.47, -1.5]);
+        f.fly_replan(&next);
+        let second = at(START, 1.0);
+        f.start_leg(second);
+        let off_again = off_to_the_side(next.knots[3]);
+        let end = End::ReplanLimit { replans: 1 };
+        assert_eq!(f.on_position(at(second, 0.3), off_again).unwrap().1, Action::Finish(end.clone()));
+        assert_eq!(f.replans(), 1, "no replan past the limit");
+        assert_eq!(f.stats().map(|s| s.samples), Some(2));
+        assert_eq!(end.ending(), Ending::Aborted);
+        assert_eq!(end.reason(off_again), "left the flow tube again after 1 replans; holding");
+        // No replans allowed: the first exit aborts.
+        let mut f = flying(&m, &plan, 0);
+        assert_eq!(f.on_position(at(START, 0.5), off).unwrap().1, Action::Finish(End::ReplanLimit { replans: 0 }));
+    }
+
+    #[test]
+    fn a_repeated_sample_time_is_ignored() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        let t = at(START, 0.5);
+        assert_eq!(f.on_position(t, plan.knots[5]).unwrap().1, Action::Continue);
+        // The same sample again, even one that would be off the tube, is not looked at.
+        assert_eq!(f.on_position(t, off_to_the_side(plan.knots[5])), None);
+        assert_eq!(f.replans(), 0);
+        let (g, _) = f.on_position(at(START, 0.6), plan.knots[6]).unwrap();
+        assert!(!monitor::left_tube(&g));
+        let off = off_to_the_side(plan.knots[7]);
+        assert_eq!(f.on_position(at(START, 0.7), off).unwrap().1, Action::Replan { from: off });
+        assert_eq!(f.stats().map(|s| s.samples), Some(3), "the repeat was not counted");
+    }
+
+    #[test]
+    fn a_declined_or_failed_replan_ends_aborted_with_its_reason() {
+        let (m, plan) = (dubins(), into_goal());
+        let off = off_to_the_side(plan.knots[5]);
+        let mut f = flying(&m, &plan, 3);
+        assert!(matches!(f.on_position(at(START, 0.5), off).unwrap().1, Action::Replan { .. }));
+        let end = f.replan_declined();
+        assert_eq!(end.ending(), Ending::Aborted);
+        assert_eq!(end.reason(off), "the operator declined the replan; holding");
+        assert_eq!(f.on_position(at(START, 0.6), off), None, "over");
+        assert_eq!(f.replans(), 1, "a declined replan counts");
+
+        let mut f = flying(&m, &plan, 3);
+        assert!(matches!(f.on_position(at(START, 0.5), off).unwrap().1, Action::Replan { .. }));
+        let e = PlanError::InsideObstacle { x: 0.5, y: 0.25, name: "obstacle 0".into() };
+        let end = f.replan_failed(&e);
+        assert_eq!(end.ending(), Ending::Aborted);
+        assert_eq!(
+            end.reason(off),
+            "replanning failed: the vehicle is at (0.50, 0.25), inside obstacle obstacle 0; move it out before planning; holding"
+        );
+        assert_eq!(f.on_position(at(START, 0.6), off), None, "over");
+    }
+
+    #[test]
+    fn the_settle_target_is_the_goal_centre_at_the_plans_height_in_2d_and_the_boxs_in_3d() {
+        // 2-D: the box has no height; the plan's (-2.0) is kept.
+        let m = dubins();
+        let plan = line([0.0, 0.0, -2.0], [1.04, 0.54, -2.0]);
+        let mut f = flying(&m, &plan, 3);
+        assert_eq!(fly_on_plan(&mut f, START, &plan)[20], Action::Settle([1.0, 0.5, -2.0]));
+        // 3-D: the avoid mission's box is -3.5..-2.7 x 0.85..1.65 x -1.8..-1.2.
+        let m = mission("avoid.yaml");
+        let plan = line([0.0, 0.0, -1.5], [-3.0, 1.0, -1.3]);
+        let mut f = flying(&m, &plan, 3);
+        let a = fly_on_plan(&mut f, START, &plan)[20].clone();
+        let Action::Settle(c) = a else { panic!("{a:?}") };
+        assert!(c.iter().zip([-3.1, 1.25, -1.5]).all(|(a, b)| (a - b).abs() < 1e-12), "{c:?}");
+        // A 3-D plan ending above the box (z -1.0) is not in it: no settle target.
+        let plan = line([0.0, 0.0, -1.5], [-3.0, 1.0, -1.0]);
+        let mut f = flying(&m, &plan, 3);
+        assert!(fly_on_plan(&mut f, START, &plan).iter().all(|a| *a == Action::Continue));
+    }
+}

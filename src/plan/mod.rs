@@ -1,0 +1,369 @@
+//! From a mission to a plan: builds the model, the validator and the candidate generator
+//! the mission names (real space for the Dubins car, the latent space for a learned model),
+//! runs generate and test, and checks the result by an independent Monte Carlo of the true
+//! model.
+
+use crate::flow_tube::Gaussian;
+use crate::learn::model::{Dynamics, LearnedModel};
+use crate::model::dubins::DubinsCar;
+use crate::model::{sample_seed, StartDistribution, StochasticModel};
+use crate::physics::PhysicsCheck;
+use crate::planner::latent::{LatentPlanner, LatentTimings};
+use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
+use crate::planner::{
+    generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome,
+    PlanStatus, RefineTrial,
+};
+use crate::risk::RiskError;
+use crate::validator::{empirical_collision_rate, MonteCarloRate, Validator};
+use blackbird::RotorSpeeds;
+use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
+use laplass_problem::obstacle::Ellipsoid;
+use laplass_problem::settings::{ConstraintEncoding, PlannerSettings, RiskEstimate, SafetyDirection};
+use laplass_problem::trained::ModelError;
+use nalgebra::DVector;
+use serde::Serialize;
+
+mod report;
+mod scene;
+
+pub use report::*;
+
+/// Salt that separates the Monte Carlo check's seed from the validator's.
+const MC_SEED_SALT: u64 = 0x6d63_5f63_6865_636b;
+
+/// The model a mission plans with.
+pub enum Vehicle {
+    Dubins(DubinsCar),
+    Learned(std::sync::Arc<LearnedModel>),
+}
+
+/// A mission ready to plan.
+pub struct MissionPlanner<'a> {
+    pub mission: &'a Mission,
+    /// The planner's settings: the mission's `planner` section unless changed (a command-line
+    /// override, a benchmark variant). The one source of every setting the planning reads.
+    pub settings: PlannerSettings,
+    vehicle: Vehicle,
+    obstacles: Vec<Ellipsoid>,
+    start: StartDistribution,
+}
+
+/// What the latent generator adds to a plan's outcome.
+#[derive(Debug, Clone)]
+pub struct LatentDetails {
+    pub trim_rpm: f64,
+    pub timings: LatentTimings,
+    /// See [`LatentPlanner::constant_map_gap`].
+    pub constant_map_gap: Vec<f64>,
+    /// See [`LatentPlanner::start_decoding_gap`].
+    pub start_decoding_gap: f64,
+}
+
+impl<'a> MissionPlanner<'a> {
+    /// Builds the mission's model (for a learned model: loads its weights).
+    pub fn new(mission: &'a Mission) -> Result<Self, ModelError> {
+        let model = match &mission.model {
+            ModelSpec::Dubins { .. } => None,
+            ModelSpec::Learned(spec) => Some(std::sync::Arc::new(LearnedModel::load(&spec.dir)?)),
+        };
+        Ok(Self::with_model(mission, model))
+    }
+
+    /// As [`Self::new`], with a learned mission's model already loaded (`None` for a Dubins
+    /// mission): a ground station plans many times with one model.
+    ///
+    /// # Panics
+    /// When `model` is `None` for a learned mission.
+    pub fn with_model(mission: &'a Mission, model: Option<std::sync::Arc<LearnedModel>>) -> Self {
+        let vehicle = match (&mission.model, model) {
+            (ModelSpec::Dubins { dt, noise_v, noise_theta }, _) => {
+                Vehicle::Dubins(DubinsCar { dt: *dt, noise_v: *noise_v, noise_theta: *noise_theta })
+            }
+            (ModelSpec::Learned(_), Some(m)) => Vehicle::Learned(m),
+            (ModelSpec::Learned(spec), None) => {
+                panic!("{}: a learned mission needs its model ({})", mission.origin, spec.dir.display())
+            }
+        };
+        let start = StartDistribution::Uniform {
+            mean: DVector::from_column_slice(&mission.start.mean),
+            halfwidth: DVector::from_column_slice(&mission.start.uniform_halfwidth),
+        };
+        let obstacles = mission.obstacles.iter().map(|o| o.ellipsoid.clone()).collect();
+        Self { mission, settings: mission.planner, vehicle, obstacles, start }
+    }
+
+    /// The Dubins car of a Dubins mission.
+    ///
+    /// # Panics
+    /// On a learned mission: the real-space helpers that call this exist for the Dubins
+    /// benchmark only.
+    pub fn dubins(&self) -> &DubinsCar {
+        match &self.vehicle {
+            Vehicle::Dubins(m) => m,
+            Vehicle::Learned(_) => {
+                panic!("{}: the real-space planner applies to `kind: dubins` missions only", self.mission.origin)
+            }
+        }
+    }
+
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+
+    /// The learned model and its spec, for a learned mission.
+    pub fn learned(&self) -> Option<(&LearnedModel, &LearnedSpec)> {
+        match (&self.vehicle, &self.mission.model) {
+            (Vehicle::Learned(m), ModelSpec::Learned(s)) => Some((m, s)),
+            _ => None,
+        }
+    }
+
+    /// The same problem from another start distribution (another initial condition).
+    pub fn with_start(mut self, start: StartDistribution) -> Self {
+        self.start = start;
+        self
+    }
+
+    pub fn stochastic_model(&self) -> &DubinsCar {
+        self.dubins()
+    }
+
+    pub fn start_distribution(&self) -> &StartDistribution {
+        &self.start
+    }
+
+    pub fn obstacles(&self) -> &[Ellipsoid] {
+        &self.obstacles
+    }
+
+    fn goal_centre(&self) -> DVector<f64> {
+        let goal = &self.mission.goal.aabb;
+        DVector::from_iterator(goal.min.len(), goal.min.iter().zip(&goal.max).map(|(a, b)| 0.5 * (a + b)))
+    }
+
+    /// The real-space generator, starting from the straight line to the goal's centre.
+    pub fn generator(&self) -> RealSpacePlanner<'_, DubinsCar> {
+        let guess = self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+        self.generator_from(guess)
+    }
+
+    /// First guesses, shortest first: the straight line to the goal, then detours past
+    /// either side of each obstacle through a waypoint beside it, clear of it by three
+    /// standard deviations of the start spread (a point that lies in an obstacle or
+    /// outside the state bounds is skipped).
+    pub fn first_guesses(&self) -> Vec<Vec<DVector<f64>>> {
+        let m = self.mission;
+        let (x0, target) = (self.start.mean().clone(), self.goal_centre());
+        let line = &target - &x0;
+        let side = DVector::from_vec(vec![-line[1], line[0]]).normalize();
+        let StartDistribution::Uniform { halfwidth, .. } = &self.start;
+        let spread = 3.0 * halfwidth.amax() / 3f64.sqrt();
+        let mut routes: Vec<(f64, Vec<DVector<f64>>)> = vec![(line.norm(), vec![x0.clone(), target.clone()])];
+        for o in &self.obstacles {
+            let (len, _) = o.axes();
+            for s in [1.0, -1.0] {
+                let via = &o.center + &side * (s * (len[0] + spread));
+                let blocked =
+                    self.obstacles.iter().any(|q| q.contains(&via)) || !m.state_bounds.contains(via.as_slice());
+                if !blocked {
+                    routes.push(((&via - &x0).norm() + (&target - &via).norm(), vec![x0.clone(), via, target.clone()]));
+                }
+            }
+        }
+        routes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        routes.into_iter().map(|(_, points)| self.dubins().polyline_guess(&points, m.horizon)).collect()
+    }
+
+    /// The real-space generator from the first guess `guess`.
+    pub fn generator_from(&self, guess: Vec<DVector<f64>>) -> RealSpacePlanner<'_, DubinsCar> {
+        let m = self.mission;
+        RealSpacePlanner {
+            model: self.dubins(),
+            guess,
+            x0: self.start.mean().clone(),
+            goal: m.goal.region.clone(),
+            state_bounds: (
+                DVector::from_column_slice(&m.state_bounds.min),
+                DVector::from_column_slice(&m.state_bounds.max),
+            ),
+            control_bounds: (
+                DVector::from_column_slice(&m.control_bounds.min),
+                DVector::from_column_slice(&m.control_bounds.max),
+            ),
+            control_weights: DVector::from_column_slice(&m.control_weights),
+            obstacles: &self.obstacles,
+            settings: ScpSettings::default(),
+        }
+    }
+
+    fn validator<'m, M: StochasticModel>(&'m self, model: &'m M, seed: u64) -> Validator<'m, M> {
+        let p = &self.settings;
+        Validator {
+            model,
+            start: self.start.clone(),
+            obstacles: &self.obstacles,
+            risk_bound: self.mission.risk_bound,
+            samples: p.samples,
+            screening_samples: p.screening_samples,
+            risk_method: self.settings.risk_method,
+            risk_estimate: self.settings.risk_estimate,
+            seed,
+        }
+    }
+
+    fn loop_settings(&self) -> LoopSettings {
+        let p = &self.settings;
+        LoopSettings {
+            max_iterations: p.max_iterations,
+            beta0: p.beta0,
+            beta_growth: p.beta_growth,
+            safety_direction: self.settings.safety_direction,
+            refine_iterations: if p.refine { p.refine_iterations } else { 0 },
+        }
+    }
+
+    /// Generate and test with the validator seeded by `seed`.
+    pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
+        self.plan_with_details(seed).map(|(outcome, _)| outcome)
+    }
+
+    /// [`Self::plan`], with what the latent generator adds for a learned mission.
+    pub fn plan_with_details(&self, seed: u64) -> Result<(PlanOutcome, Option<LatentDetails>), RiskError> {
+        match &self.vehicle {
+            Vehicle::Dubins(model) => {
+                let generators = self.first_guesses().into_iter().map(|g| self.generator_from(g));
+                Ok((generate_and_test_from(generators, &self.validator(model, seed), &self.loop_settings())?, None))
+            }
+            Vehicle::Learned(model) => {
+                let t = std::time::Instant::now();
+                let mut generator = self.latent_generator().expect("a learned mission");
+                let setup = t.elapsed();
+                let mut outcome =
+                    generate_and_test(&mut generator, &self.validator(model.as_ref(), seed), &self.loop_settings())?;
+                // The problem is encoded before the loop starts; it is part of planning.
+                outcome.timings.generate += setup;
+                outcome.timings.total += setup;
+                let details = LatentDetails {
+                    trim_rpm: generator.trim_rpm,
+                    timings: generator.timings,
+                    constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default(),
+                    start_decoding_gap: generator.start_decoding_gap,
+                };
+                Ok((outcome, Some(details)))
+            }
+        }
+    }
+
+    /// The latent generator of a learned mission, the problem encoded.
+    pub fn latent_generator(&self) -> Option<LatentPlanner<'_>> {
+        let (model, spec) = self.learned()?;
+        let m = self.mission;
+        Some(LatentPlanner::new(
+            model,
+            spec,
+            self.start.mean().iter().copied().collect(),
+            m.goal.aabb.clone(),
+            m.state_bounds.clone(),
+            m.control_bounds.clone(),
+            m.horizon,
+            &m.control_weights,
+            self.settings.constraint_encoding,
+        ))
+    }
+
+    /// The cheapest nominal plan when the obstacles are removed: a floor for the cost.
+    /// (The latent generator knows obstacles only through safety constraints, so its
+    /// first candidate is that plan.)
+    pub fn plan_without_obstacles(&self) -> Result<Candidate, GenerateError> {
+        if let Some(mut g) = self.latent_generator() {
+            return g.generate(&[]);
+        }
+        let mut g = self.generator();
+        g.obstacles = &[];
+        g.generate(&[])
+    }
+
+    /// A reference for the cost the risk bound really forces: the cheapest nominal plan
+    /// around obstacles inflated by a uniform margin, with the margin found by bisection as
+    /// the smallest whose plan the Monte Carlo check finds within the bound. No validator
+    /// is involved, so this measures what the validator's conservatism costs. Returns the
+    /// margin and the plan, or `None` when no margin up to `max_margin` is safe.
+    pub fn margin_reference(&self, seed: u64, max_margin: f64) -> Option<(f64, Candidate)> {
+        let delta = self.mission.risk_bound;
+        let plan = |margin: f64| -> Option<Candidate> {
+            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+            self.first_guesses().into_iter().find_map(|guess| {
+                let mut g = self.generator_from(guess);
+                g.obstacles = &inflated;
+                g.generate(&[]).ok()
+            })
+        };
+        let safe = |c: &Candidate| self.monte_carlo(&c.controls, seed).rate <= delta;
+        let mut best = plan(max_margin).filter(|c| safe(c)).map(|c| (max_margin, c))?;
+        if let Some(c) = plan(0.0).filter(|c| safe(c)) {
+            return Some((0.0, c));
+        }
+        let (mut lo, mut hi) = (0.0, max_margin);
+        // 1 mm is far below what the start spread (centimetres) resolves.
+        while hi - lo > 1e-3 {
+            let mid = 0.5 * (lo + hi);
+            match plan(mid).filter(|c| safe(c)) {
+                Some(c) => {
+                    hi = mid;
+                    best = (mid, c);
+                }
+                None => lo = mid,
+            }
+        }
+        Some(best)
+    }
+
+    /// The independent Monte Carlo check, with a seed derived apart from the validator's.
+    pub fn monte_carlo(&self, controls: &[DVector<f64>], seed: u64) -> MonteCarloRate {
+        let samples = self.settings.mc_samples;
+        let seed = Self::mc_seed(seed);
+        match &self.vehicle {
+            Vehicle::Dubins(m) => empirical_collision_rate(m, &self.start, controls, &self.obstacles, samples, seed),
+            Vehicle::Learned(m) => {
+                empirical_collision_rate(m.as_ref(), &self.start, controls, &self.obstacles, samples, seed)
+            }
+        }
+    }
+
+    /// The plan's rotor speeds flown open loop `runs` times in the quadrotor physics (see
+    /// [`crate::physics`]), compared with the learned model's mean rollout; `None` for a
+    /// Dubins mission.
+    pub fn physics_check(&self, controls: &[DVector<f64>], runs: usize, seed: u64) -> Option<PhysicsCheck> {
+        let (model, spec) = self.learned()?;
+        let m = self.mission;
+        let reference: Vec<[f64; 3]> =
+            self.model_rollout(model, controls).iter().map(|x| spec.region.layout.position(x)).collect();
+        let StartDistribution::Uniform { mean, halfwidth } = &self.start;
+        Some(crate::physics::fly_open_loop(
+            spec.region.layout,
+            mean.as_slice(),
+            halfwidth.as_slice(),
+            controls,
+            spec.region.dt_s,
+            &self.obstacles,
+            &m.goal.aabb,
+            &reference,
+            runs,
+            seed,
+        ))
+    }
+
+    /// The learned model's mean (accurate) rollout of `controls` from the start, `0..=T`.
+    fn model_rollout(&self, model: &LearnedModel, controls: &[DVector<f64>]) -> Vec<Vec<f64>> {
+        let x0: Vec<f64> = self.start.mean().iter().copied().collect();
+        let us = RotorSpeeds::sequence(controls);
+        let mut states = vec![x0.clone()];
+        states.extend(model.predict(&[&x0], &[&us], Dynamics::Accurate).remove(0));
+        states
+    }
+
+    pub fn mc_seed(seed: u64) -> u64 {
+        sample_seed(seed, MC_SEED_SALT)
+    }
+}
