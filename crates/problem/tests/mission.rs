@@ -296,3 +296,97 @@ fn string_where_a_number_goes() {
 fn missing_required_key() {
     assert_rejected("missing_key.yaml", 2, "risk_bound", "required key missing from the top level");
 }
+
+/// The error of `mission_with("  []\n", rest)`, as text.
+fn rejected(rest: &str) -> String {
+    mission::parse(&mission_with("  []\n", rest), "inline").unwrap_err().to_string()
+}
+
+#[test]
+fn null_is_an_error_not_the_default() {
+    for (rest, field) in [
+        ("planner: {samples: null}\n", "planner.samples"),
+        ("planner: {refine: ~}\n", "planner.refine"),
+        ("planner: {risk_method: null}\n", "planner.risk_method"),
+        ("cost: {control_weights: null}\n", "cost.control_weights"),
+        ("cost: null\n", "cost"),
+        ("planner: null\n", "planner"),
+    ] {
+        let err = rejected(rest);
+        assert!(err.starts_with(&format!("inline:12: {field}")), "{rest}: {err}");
+    }
+    let text = mission_with("  - {name: null, center: [0.5, 0.25], semi_axes: [0.1, 0.1]}\n", "");
+    let err = mission::parse(&text, "inline").unwrap_err().to_string();
+    assert!(err.starts_with("inline:8: obstacles") && err.contains("`null`"), "{err}");
+    let err = mission::parse(&mission_with(" null\n", ""), "inline").unwrap_err().to_string();
+    assert!(err.starts_with("inline:8: obstacles: `null`"), "{err}");
+}
+
+#[test]
+fn sizes_are_limited_before_anything_is_allocated() {
+    use mission::limits;
+    for (rest, says) in [
+        ("planner: {samples: 1000000000000}\n", "planner.samples: is 1000000000000; must be at least 2"),
+        ("planner: {mc_samples: 1000000000000}\n", "planner.mc_samples: is 1000000000000"),
+        ("planner: {max_iterations: 1000000000}\n", "planner.max_iterations: is 1000000000"),
+        ("planner: {refine_iterations: 1000000}\n", "planner.refine_iterations: is 1000000"),
+        ("planner: {screening_samples: 10000000}\n", "planner.screening_samples: is 10000000"),
+        ("planner: {risk_method: {mc: {samples: 1000000000000, seed: 1}}}\n", "planner.risk_method.mc.samples"),
+    ] {
+        let err = rejected(rest);
+        assert!(err.starts_with(&format!("inline:12: {says}")), "{rest}: {err}");
+    }
+    let text = mission_with("  []\n", "planner: {samples: 1000000}\n").replace("horizon: 20", "horizon: 100");
+    let err = mission::parse(&text, "inline").unwrap_err().to_string();
+    assert!(err.starts_with("inline:12: planner.samples: planner.samples x (horizon + 1) is 1000000 x 101"), "{err}");
+    let text = mission_with("  []\n", "").replace("horizon: 20", "horizon: 1000000000");
+    let err = mission::parse(&text, "inline").unwrap_err().to_string();
+    assert!(err.starts_with("inline:5: horizon: is 1000000000"), "{err}");
+    // The largest settings each alone are accepted.
+    let m = mission::parse(&mission_with("  []\n", &format!("planner: {{mc_samples: {}}}\n", limits::MC_SAMPLES)), "x");
+    assert_eq!(m.unwrap().planner.mc_samples, limits::MC_SAMPLES);
+    let many: String = (0..=limits::OBSTACLES)
+        .map(|k| format!("  - {{center: [{}, 0.9], semi_axes: [0.001, 0.001]}}\n", k as f64 * 0.003))
+        .collect();
+    let err = mission::parse(&mission_with(&many, ""), "inline").unwrap_err().to_string();
+    assert!(err.contains("obstacles: has 101 obstacles; a mission may have at most 100"), "{err}");
+}
+
+#[test]
+fn numbers_too_large_to_compute_with_are_rejected() {
+    let text = mission_with("  []\n", "").replace("uniform_halfwidth: [0.1, 0.1]", "uniform_halfwidth: [1e308, 0.1]");
+    let err = mission::parse(&text, "inline").unwrap_err().to_string();
+    assert!(
+        err.starts_with("inline:3: start.uniform_halfwidth: the x entry is 1e308; every number must be finite"),
+        "{err}"
+    );
+    let text = mission_with("  []\n", "").replace("v: [-0.1, 0.1]", "v: [-1e308, 1e308]");
+    let err = mission::parse(&text, "inline").unwrap_err().to_string();
+    assert!(err.starts_with("inline:2: model.noise.v: [-1e308, 1e308]: every number must be finite"), "{err}");
+}
+
+#[test]
+fn names_are_kept_with_control_characters_escaped() {
+    let text = mission_with("  - {name: \"pil\\e[2Jlar\", center: [0.5, 0.25], semi_axes: [0.1, 0.1]}\n", "")
+        .replace("name: test", "name: \"red\\e[31m\\nmission\"");
+    let m = mission::parse(&text, "inline").unwrap();
+    assert_eq!(m.name, "red\\u{1b}[31m\\nmission");
+    assert_eq!(m.obstacles[0].name.as_deref(), Some("pil\\u{1b}[2Jlar"));
+    assert!(!m.name.chars().any(char::is_control));
+}
+
+#[test]
+fn a_mission_path_that_is_not_a_regular_file_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let err = mission::load(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("not a regular file"), "{err}");
+    let big = dir.path().join("big.yaml");
+    std::fs::write(&big, vec![b'#'; (mission::limits::FILE_BYTES + 1) as usize]).unwrap();
+    let err = mission::load(&big).unwrap_err().to_string();
+    assert!(err.starts_with(&format!("{}: cannot read the mission file: 1048577 bytes", big.display())), "{err}");
+    #[cfg(unix)]
+    {
+        let err = mission::load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(err.contains("/dev/zero") && err.contains("not a regular file"), "{err}");
+    }
+}

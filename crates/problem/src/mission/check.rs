@@ -1,8 +1,9 @@
 //! The semantic checks of a mission, each reporting the line of the value it rejects.
 
+use super::limits;
 use super::raw::*;
 use super::*;
-use crate::settings::PlannerSettings;
+use crate::settings::{PlannerSettings, RiskMethod};
 use crate::trained::{TrainedRegion, TRAINED_MARGIN};
 use blackbird::ROTOR_NAMES;
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
@@ -77,6 +78,14 @@ impl Checker<'_> {
             ));
         }
 
+        if raw.obstacles.len() > limits::OBSTACLES {
+            let at = &raw.obstacles[limits::OBSTACLES].referenced;
+            return Err(self.error(
+                at,
+                "obstacles",
+                format!("has {} obstacles; a mission may have at most {}", raw.obstacles.len(), limits::OBSTACLES),
+            ));
+        }
         let obstacles = raw
             .obstacles
             .iter()
@@ -87,7 +96,7 @@ impl Checker<'_> {
             DVector::from_iterator(model.position_dim(), model.position_indices().iter().map(|&i| mean[i]));
         if let Some((k, o)) = obstacles.iter().enumerate().find(|(_, o)| o.ellipsoid.contains(&start_position)) {
             let which = match &o.name {
-                Some(name) => format!("obstacle `{}` (obstacles[{k}])", name.replace(char::is_control, " ")),
+                Some(name) => format!("obstacle `{name}` (obstacles[{k}])"),
                 None => format!("obstacles[{k}]"),
             };
             return Err(self.error(
@@ -100,8 +109,8 @@ impl Checker<'_> {
         let horizon = self.checked(
             &raw.horizon,
             "horizon",
-            |t| t >= 1,
-            "must be at least 1 (it is the number of control steps)",
+            |t| (1..=limits::HORIZON).contains(&t),
+            &format!("must be at least 1 (it is the number of control steps) and at most {}", limits::HORIZON),
         )?;
         let risk_bound = self.checked(
             &raw.risk_bound,
@@ -126,6 +135,11 @@ impl Checker<'_> {
         };
 
         let planner = self.planner(&raw.planner)?;
+        if let Some(at) = raw.planner.samples.as_ref().map(|s| &s.referenced) {
+            self.sample_steps(at, "planner.samples", planner.samples, horizon)?;
+        } else {
+            self.sample_steps(&raw.horizon.referenced, "horizon", planner.samples, horizon)?;
+        }
         if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.constraint_encoding, &model) {
             return Err(self.error(
                 &e.referenced,
@@ -134,7 +148,7 @@ impl Checker<'_> {
             ));
         }
         let mission = Mission {
-            name: raw.name.clone(),
+            name: self.name(&raw.name.referenced, "name", &raw.name.value)?,
             origin: self.origin.to_string(),
             start: Start { mean, uniform_halfwidth: halfwidth },
             goal: Goal { region: Polytope::from_box(&goal_box.min, &goal_box.max), aabb: goal_box },
@@ -156,7 +170,7 @@ impl Checker<'_> {
     fn model(&self, raw: &RawModel) -> Result<ModelSpec, MissionError> {
         match raw {
             RawModel::Dubins(m) => Ok(ModelSpec::Dubins {
-                dt: self.checked(&m.dt, "model.dt", |dt| dt.is_finite() && dt > 0.0, "the time step must be > 0")?,
+                dt: self.checked(&m.dt, "model.dt", |dt| in_range(dt) && dt > 0.0, "the time step must be > 0")?,
                 noise_v: self.interval(&m.noise.v, "model.noise.v")?,
                 noise_theta: self.interval(&m.noise.theta, "model.noise.theta")?,
             }),
@@ -259,55 +273,73 @@ impl Checker<'_> {
                 &raw.samples,
                 "planner.samples",
                 defaults.samples,
-                |n| n >= 2,
-                "must be at least 2 (a covariance needs two samples)",
+                |n| (2..=limits::SAMPLES).contains(&n),
+                &format!("must be at least 2 (a covariance needs two samples) and at most {}", limits::SAMPLES),
             )?,
             screening_samples: self.setting(
                 &raw.screening_samples,
                 "planner.screening_samples",
                 defaults.screening_samples,
-                |n| n == 0 || n >= 2,
-                "must be 0 (no screening) or at least 2",
+                |n| n == 0 || (2..=limits::SAMPLES).contains(&n),
+                &format!("must be 0 (no screening) or between 2 and {}", limits::SAMPLES),
             )?,
             beta0: self.setting(
                 &raw.beta0,
                 "planner.beta0",
                 defaults.beta0,
-                |b| b.is_finite() && b > 0.0,
-                "must be > 0",
+                |b| b > 0.0 && b <= limits::MAGNITUDE,
+                &format!("must be > 0 and at most {}", limits::MAGNITUDE),
             )?,
             beta_growth: self.setting(
                 &raw.beta_growth,
                 "planner.beta_growth",
                 defaults.beta_growth,
-                |g| g.is_finite() && g > 1.0,
-                "must be > 1, or beta would never grow past an unsafe candidate",
+                |g| g > 1.0 && g <= limits::MAGNITUDE,
+                &format!(
+                    "must be > 1, or beta would never grow past an unsafe candidate, and at most {}",
+                    limits::MAGNITUDE
+                ),
             )?,
             max_iterations: self.setting(
                 &raw.max_iterations,
                 "planner.max_iterations",
                 defaults.max_iterations,
-                |n| n >= 1,
-                "must be at least 1",
+                |n| (1..=limits::ITERATIONS).contains(&n),
+                &format!("must be at least 1 and at most {}", limits::ITERATIONS),
             )?,
             refine: raw.refine.unwrap_or(defaults.refine),
             refine_iterations: self.setting(
                 &raw.refine_iterations,
                 "planner.refine_iterations",
                 defaults.refine_iterations,
-                |n| n >= 1,
-                "must be at least 1 (`refine: false` switches refinement off)",
+                |n| (1..=limits::ITERATIONS).contains(&n),
+                &format!(
+                    "must be at least 1 (`refine: false` switches refinement off) and at most {}",
+                    limits::ITERATIONS
+                ),
             )?,
             seed: raw.seed.unwrap_or(defaults.seed),
-            risk_method: raw.risk_method.unwrap_or(defaults.risk_method),
+            risk_method: match &raw.risk_method {
+                None => defaults.risk_method,
+                Some(m) => match m.value {
+                    RiskMethod::MonteCarlo { samples, .. } if !(1..=limits::MC_SAMPLES).contains(&samples) => {
+                        return Err(self.error(
+                            &m.referenced,
+                            "planner.risk_method.mc.samples",
+                            format!("is {samples}; must be at least 1 and at most {}", limits::MC_SAMPLES),
+                        ))
+                    }
+                    method => method,
+                },
+            },
             safety_direction: raw.safety_direction.unwrap_or(defaults.safety_direction),
             risk_estimate: raw.risk_estimate.unwrap_or(defaults.risk_estimate),
             mc_samples: self.setting(
                 &raw.mc_samples,
                 "planner.mc_samples",
                 defaults.mc_samples,
-                |n| n >= 1,
-                "must be at least 1",
+                |n| (1..=limits::MC_SAMPLES).contains(&n),
+                &format!("must be at least 1 and at most {}", limits::MC_SAMPLES),
             )?,
             constraint_encoding: raw.constraint_encoding.as_ref().map_or(defaults.constraint_encoding, |e| e.value),
         })
@@ -341,7 +373,8 @@ impl Checker<'_> {
                 ));
             }
         };
-        Ok(Obstacle { name: o.name.clone(), ellipsoid })
+        let name = o.name.as_ref().map(|n| self.name(&raw.referenced, &format!("{field}.name"), n)).transpose()?;
+        Ok(Obstacle { name, ellipsoid })
     }
 
     /// An obstacle given by `semi_axes` and its optional orientation.
@@ -385,8 +418,7 @@ impl Checker<'_> {
         }
         Ok(match (&o.angle_deg, &o.rotation_deg) {
             (Some(angle), _) => {
-                let angle =
-                    self.checked(angle, &format!("{field}.angle_deg"), f64::is_finite, "must be a finite number")?;
+                let angle = self.checked(angle, &format!("{field}.angle_deg"), in_range, &magnitude_rule())?;
                 Ellipsoid::planar([center[0], center[1]], [lengths[0], lengths[1]], angle.to_radians())
             }
             (None, Some(rotation)) => {
@@ -419,8 +451,8 @@ impl Checker<'_> {
                 ),
             ));
         }
-        if rows.iter().flatten().any(|x| !x.is_finite()) {
-            return Err(self.error(at, field, "every entry must be a finite number"));
+        if rows.iter().flatten().any(|&x| !in_range(x)) {
+            return Err(self.error(at, field, format!("{}", magnitude_rule())));
         }
         let q = DMatrix::from_fn(dim, dim, |i, j| rows[i][j]);
         let tolerance = 1e-9 * q.amax().max(1.0);
@@ -491,8 +523,12 @@ impl Checker<'_> {
                 ),
             ));
         }
-        if let Some(i) = raw.value.iter().position(|x| !x.is_finite()) {
-            return Err(self.error(&raw.referenced, field, format!("the {} entry must be a finite number", names[i])));
+        if let Some(i) = raw.value.iter().position(|x| !in_range(*x)) {
+            return Err(self.error(
+                &raw.referenced,
+                field,
+                format!("the {} entry is {}; {}", names[i], number(raw.value[i]), magnitude_rule()),
+            ));
         }
         Ok(raw.value.clone())
     }
@@ -500,8 +536,12 @@ impl Checker<'_> {
     /// An interval `[low, high]` of finite numbers with `low <= high`.
     fn interval(&self, raw: &Spanned<(f64, f64)>, field: &str) -> Result<(f64, f64), MissionError> {
         let (low, high) = raw.value;
-        if !(low.is_finite() && high.is_finite()) {
-            return Err(self.error(&raw.referenced, field, "both ends must be finite numbers"));
+        if !(in_range(low) && in_range(high)) {
+            return Err(self.error(
+                &raw.referenced,
+                field,
+                format!("[{}, {}]: {}", number(low), number(high), magnitude_rule()),
+            ));
         }
         if low > high {
             return Err(self.error(
@@ -525,6 +565,39 @@ impl Checker<'_> {
         raw.as_ref().map_or(Ok(default), |v| self.checked(v, field, valid, rule))
     }
 
+    /// The `samples x (horizon + 1)` positions a validation holds, within
+    /// [`limits::SAMPLE_STEPS`]; reported at `field`, the key that set the larger of the two.
+    fn sample_steps(&self, at: &Location, field: &str, samples: usize, horizon: usize) -> Result<(), MissionError> {
+        if samples.saturating_mul(horizon + 1) <= limits::SAMPLE_STEPS {
+            return Ok(());
+        }
+        Err(self.error(
+            at,
+            field,
+            format!(
+                "planner.samples x (horizon + 1) is {samples} x {} = {}; the validator holds that many sampled positions, at most {}: lower planner.samples or the horizon",
+                horizon + 1,
+                samples as u128 * (horizon as u128 + 1),
+                limits::SAMPLE_STEPS
+            ),
+        ))
+    }
+
+    /// A name for reports, with control characters escaped (`\u{1b}`, `\n`) so that printing it
+    /// cannot move the cursor or recolour the operator's terminal.
+    fn name(&self, at: &Location, field: &str, raw: &str) -> Result<String, MissionError> {
+        let name = printable(raw);
+        if raw.chars().count() > limits::NAME_CHARS {
+            let start: String = name.chars().take(40).collect();
+            return Err(self.error(
+                at,
+                field,
+                format!("`{start}...` is longer than {} characters", limits::NAME_CHARS),
+            ));
+        }
+        Ok(name)
+    }
+
     /// `raw`'s value if `valid` holds for it, else an error that quotes it and states `rule`.
     fn checked<T: Copy + fmt::Display>(
         &self,
@@ -539,6 +612,29 @@ impl Checker<'_> {
             Err(self.error(&raw.referenced, field, format!("is {}; {rule}", raw.value)))
         }
     }
+}
+
+/// Whether `x` is a number a mission may hold (see [`limits::MAGNITUDE`]).
+fn in_range(x: f64) -> bool {
+    x.is_finite() && x.abs() <= limits::MAGNITUDE
+}
+
+/// `x` as written in a file, in exponent form when it is large.
+fn number(x: f64) -> String {
+    if x.abs() >= 1e6 {
+        format!("{x:e}")
+    } else {
+        x.to_string()
+    }
+}
+
+fn magnitude_rule() -> String {
+    format!("every number must be finite and at most {:e} in magnitude", limits::MAGNITUDE)
+}
+
+/// `s` with every control character written as its escape (`\u{1b}`, `\n`, `\t`).
+pub(crate) fn printable(s: &str) -> String {
+    s.chars().map(|c| if c.is_control() { c.escape_default().to_string() } else { c.to_string() }).collect()
 }
 
 /// `x` to at most six decimals, without trailing zeros.

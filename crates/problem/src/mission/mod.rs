@@ -56,8 +56,27 @@
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
 //! | `planner.constraint_encoding` | learned models: how the goal, state-bound and safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
 //!
-//! Every number must be finite. Keys not listed here are errors, at any depth, so that a
-//! misspelt optional key is not silently replaced by its default.
+//! Every number must be finite and at most 10^6 in magnitude. Keys not listed here are
+//! errors, at any depth, so that a misspelt optional key is not silently replaced by its
+//! default; so is `key: null` (leave the key out to take the default). Names are kept with
+//! their control characters escaped (`\u{1b}`), so that printing them cannot drive the
+//! operator's terminal.
+//!
+//! ## Limits
+//!
+//! Checked before anything is allocated or started (see [`limits`]): a ground station must not
+//! be taken down by a typo such as `samples: 1000000000000`.
+//!
+//! | what | at most |
+//! |---|---|
+//! | the file | 1 MiB, a regular file |
+//! | `horizon` | 1000 |
+//! | `planner.samples`, `planner.screening_samples` | 10^6 |
+//! | `planner.samples x (horizon + 1)` | 5 x 10^7 (the sampled positions a validation holds: 1.2 GB in 3-D) |
+//! | `planner.mc_samples`, `risk_method: {mc: {samples}}` | 10^7 (rolled out in chunks of 10^4) |
+//! | `planner.max_iterations`, `planner.refine_iterations` | 1000 |
+//! | `obstacles` | 100 |
+//! | `name`, obstacle names | 200 characters |
 //!
 //! The planner's defaults are not all the paper's: `risk_estimate: samples`,
 //! `safety_direction: most_likely_collision` and `refine: true` plan within a few per cent
@@ -130,6 +149,28 @@
 
 mod check;
 mod raw;
+
+/// The largest mission a planner takes (see the format's table). Each is far above what a plan
+/// at online speed uses (the paper: 10^4 samples, 30 steps), and low enough that memory and
+/// time stay bounded on a ground station's computer.
+pub mod limits {
+    /// Size of a mission file [bytes].
+    pub const FILE_BYTES: u64 = 1 << 20;
+    pub const HORIZON: usize = 1000;
+    /// Trajectories of one validation.
+    pub const SAMPLES: usize = 1_000_000;
+    /// Sampled positions one validation holds: samples x (horizon + 1).
+    pub const SAMPLE_STEPS: usize = 50_000_000;
+    /// Trajectories of the Monte Carlo check.
+    pub const MC_SAMPLES: usize = 10_000_000;
+    /// Generate-and-test or refinement iterations.
+    pub const ITERATIONS: usize = 1000;
+    pub const OBSTACLES: usize = 100;
+    /// Magnitude of any number in a mission.
+    pub const MAGNITUDE: f64 = 1e6;
+    /// Characters of a name.
+    pub const NAME_CHARS: usize = 200;
+}
 
 use crate::obstacle::Ellipsoid;
 use crate::polytope::Polytope;
@@ -296,10 +337,19 @@ fn field_prefix(field: &str) -> String {
     }
 }
 
-/// Reads and checks the mission file at `path`.
+/// Reads and checks the mission file at `path`: a regular file (not a FIFO or a device, which
+/// could block or never end) of at most [`limits::FILE_BYTES`].
 pub fn load(path: &Path) -> Result<Mission, MissionError> {
-    let text =
-        std::fs::read_to_string(path).map_err(|source| MissionError::Read { path: path.to_path_buf(), source })?;
+    let error = |source| MissionError::Read { path: path.to_path_buf(), source };
+    let invalid = |message: String| error(std::io::Error::new(std::io::ErrorKind::InvalidData, message));
+    let meta = std::fs::metadata(path).map_err(error)?;
+    if !meta.is_file() {
+        return Err(invalid("not a regular file; give the path of a mission YAML file".into()));
+    }
+    if meta.len() > limits::FILE_BYTES {
+        return Err(invalid(format!("{} bytes; a mission file is at most {} bytes", meta.len(), limits::FILE_BYTES)));
+    }
+    let text = std::fs::read_to_string(path).map_err(error)?;
     parse(&text, &path.display().to_string())
 }
 

@@ -11,21 +11,36 @@ use serde_saphyr::{ExternalMessageSource, MessageFormatter, Spanned, UserMessage
 use std::fmt;
 use std::path::PathBuf;
 
+/// `Some` when the key is present, from its value, which may not be `null`: with serde's
+/// own `Option`, `key: null` would silently take the default, as a misspelt key would
+/// without `deny_unknown_fields`.
+fn present<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<Option<T>, D::Error> {
+    match Option::<T>::deserialize(d)? {
+        Some(v) => Ok(Some(v)),
+        None => Err(de::Error::custom("`null` is not a value here; leave the key out to take its default")),
+    }
+}
+
+/// As [`present`], for a section or list that has a default: the default only when absent.
+fn present_or_default<'de, D: Deserializer<'de>, T: Deserialize<'de>>(d: D) -> Result<T, D::Error> {
+    present(d).map(|v| v.expect("present returns a value or an error"))
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct RawMission {
-    pub(super) name: String,
+    pub(super) name: Spanned<String>,
     pub(super) model: RawModel,
     pub(super) start: RawStart,
     pub(super) goal: RawGoal,
     pub(super) horizon: Spanned<usize>,
     pub(super) risk_bound: Spanned<f64>,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present_or_default")]
     pub(super) obstacles: Vec<Spanned<RawObstacle>>,
     pub(super) bounds: RawBounds,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present_or_default")]
     pub(super) cost: RawCost,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "present_or_default")]
     pub(super) planner: RawPlanner,
 }
 
@@ -123,35 +138,54 @@ pub(super) struct RawBounds {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct RawObstacle {
+    #[serde(default, deserialize_with = "present")]
     pub(super) name: Option<String>,
     pub(super) center: Spanned<Vec<f64>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) semi_axes: Option<Spanned<Vec<f64>>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) angle_deg: Option<Spanned<f64>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) rotation_deg: Option<Spanned<Vec<f64>>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) matrix: Option<Spanned<Vec<Vec<f64>>>>,
 }
 
 #[derive(Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct RawCost {
+    #[serde(default, deserialize_with = "present")]
     pub(super) control_weights: Option<Spanned<Vec<f64>>>,
 }
 
 #[derive(Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub(super) struct RawPlanner {
+    #[serde(default, deserialize_with = "present")]
     pub(super) samples: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) screening_samples: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) beta0: Option<Spanned<f64>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) beta_growth: Option<Spanned<f64>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) max_iterations: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) refine: Option<bool>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) refine_iterations: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) seed: Option<u64>,
-    pub(super) risk_method: Option<RiskMethod>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) risk_method: Option<Spanned<RiskMethod>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) safety_direction: Option<SafetyDirection>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) risk_estimate: Option<RiskEstimate>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) mc_samples: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) constraint_encoding: Option<Spanned<ConstraintEncoding>>,
 }
 
