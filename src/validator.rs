@@ -72,7 +72,7 @@ impl<M: StochasticModel> Validator<'_, M> {
 
     fn run(&self, controls: &[nalgebra::DVector<f64>], strictly: bool) -> Result<Validation, RiskError> {
         let t = Instant::now();
-        if let Some(unsafe_) = self.screen(controls) {
+        if let Some(unsafe_) = self.screen(controls)? {
             return Ok(unsafe_);
         }
         let screening = t.elapsed();
@@ -89,13 +89,13 @@ impl<M: StochasticModel> Validator<'_, M> {
     /// as every candidate but the last usually is, a fifth of the samples tells as much as
     /// all of them; a safe verdict always rests on the full `samples`, so screening never
     /// makes a plan safe that the full pass would not.
-    fn screen(&self, controls: &[nalgebra::DVector<f64>]) -> Option<Validation> {
+    fn screen(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Option<Validation>, RiskError> {
         let n = self.screening_samples;
         if n == 0 || n >= self.samples || self.risk_estimate != RiskEstimate::Samples {
-            return None;
+            return Ok(None);
         }
         let t0 = Instant::now();
-        let samples = self.model.sample(&self.start, controls, n, self.seed);
+        let samples = finite(self.model.sample(&self.start, controls, n, self.seed))?;
         let t1 = Instant::now();
         let lower: f64 = self
             .obstacles
@@ -106,14 +106,14 @@ impl<M: StochasticModel> Validator<'_, M> {
             })
             .sum();
         if lower <= self.risk_bound {
-            return None;
+            return Ok(None);
         }
         let t2 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t3 = Instant::now();
         let risk = sampled_path_risk(&samples, self.obstacles);
         let t4 = Instant::now();
-        Some(Validation {
+        Ok(Some(Validation {
             tube,
             risk,
             sampled_risk: None,
@@ -122,7 +122,7 @@ impl<M: StochasticModel> Validator<'_, M> {
             sample_time: t1 - t0,
             fit_time: t3 - t2,
             risk_time: (t2 - t1) + (t4 - t3),
-        })
+        }))
     }
 
     fn run_with(
@@ -132,7 +132,7 @@ impl<M: StochasticModel> Validator<'_, M> {
         strictly: bool,
     ) -> Result<Validation, RiskError> {
         let t0 = Instant::now();
-        let samples = self.model.sample(&self.start, controls, count, self.seed);
+        let samples = finite(self.model.sample(&self.start, controls, count, self.seed))?;
         let t1 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t2 = Instant::now();
@@ -146,6 +146,9 @@ impl<M: StochasticModel> Validator<'_, M> {
         let sampled_risk = (strictly && self.risk_estimate == RiskEstimate::FlowTube)
             .then(|| sampled_path_risk(&samples, self.obstacles).total);
         let t3 = Instant::now();
+        if !(risk.total.is_finite() && sampled_risk.is_none_or(f64::is_finite)) {
+            return Err(RiskError::NonFinite { what: "the path risk" });
+        }
         let safe = risk.total <= self.risk_bound && sampled_risk.is_none_or(|r| r <= self.risk_bound);
         Ok(Validation {
             tube,
@@ -158,6 +161,18 @@ impl<M: StochasticModel> Validator<'_, M> {
             risk_time: t3 - t2,
         })
     }
+}
+
+/// `samples` when every position is finite, else [`RiskError::NonFiniteSamples`].
+fn finite(samples: Samples) -> Result<Samples, RiskError> {
+    let per_sample = samples.steps * samples.dim;
+    let bad = |i: usize| samples.data[i * per_sample..(i + 1) * per_sample].iter().position(|v| !v.is_finite());
+    let count = (0..samples.count).filter(|&i| bad(i).is_some()).count();
+    if count == 0 {
+        return Ok(samples);
+    }
+    let step = (0..samples.count).filter_map(bad).map(|k| k / samples.dim).min().unwrap_or(0);
+    Err(RiskError::NonFiniteSamples { count, total: samples.count, step })
 }
 
 /// For one obstacle: per step `1..T`, the samples inside it, and the samples that enter it
@@ -320,7 +335,8 @@ impl SafetyConstraint {
 /// An independent check of a plan: the share of `count` rollouts of the stochastic model
 /// (seeded apart from the validator) whose position is inside some obstacle at some step
 /// `1..=T`. Unlike the validator's estimate it assumes neither Gaussian steps nor
-/// independence across time.
+/// independence across time. A rollout with a non-finite position counts as a collision:
+/// nothing says where it is.
 pub fn empirical_collision_rate<M: StochasticModel>(
     model: &M,
     start: &StartDistribution,
@@ -339,7 +355,12 @@ pub fn empirical_collision_rate<M: StochasticModel>(
             let s = model.sample(start, controls, n, crate::model::sample_seed(seed, c as u64));
             (0..n)
                 .into_par_iter()
-                .filter(|&i| (1..s.steps).any(|t| obstacles.iter().any(|o| o.contains_point(s.at(i, t)))))
+                .filter(|&i| {
+                    (1..s.steps).any(|t| {
+                        let p = s.at(i, t);
+                        p.iter().any(|v| !v.is_finite()) || obstacles.iter().any(|o| o.contains_point(p))
+                    })
+                })
                 .count()
         })
         .sum();
@@ -400,6 +421,75 @@ mod tests {
         assert_eq!((screened.samples, full.samples), (4000, 4000));
         assert_eq!(screened.risk.total, full.risk.total);
         assert_eq!(screened.tube.steps[20].mean, full.tube.steps[20].mean);
+    }
+
+    /// The Dubins car with the positions of every `every`-th sample NaN from step 5 on: what a
+    /// model with a NaN in its metadata or weights gives.
+    struct Poisoned {
+        car: crate::model::dubins::DubinsCar,
+        every: usize,
+    }
+
+    impl StochasticModel for Poisoned {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn control_dim(&self) -> usize {
+            2
+        }
+        fn position_dim(&self) -> usize {
+            2
+        }
+        fn sample(&self, start: &StartDistribution, controls: &[DVector<f64>], count: usize, seed: u64) -> Samples {
+            let mut s = self.car.sample(start, controls, count, seed);
+            for i in (0..count).step_by(self.every) {
+                for t in 5..s.steps {
+                    let o = (i * s.steps + t) * s.dim;
+                    s.data[o] = f64::NAN;
+                }
+            }
+            s
+        }
+    }
+
+    #[test]
+    fn non_finite_samples_are_refused_not_counted_as_collision_free() {
+        let model = Poisoned {
+            car: crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) },
+            every: 100,
+        };
+        // Right on the path: only the NaN samples (which "miss" it) could make this look safe.
+        let obstacles = [Ellipsoid::planar([1.0, 0.0], [0.3, 0.3], 0.0)];
+        let controls = vec![DVector::from_vec(vec![1.0, 0.0]); 20];
+        for (estimate, screening) in
+            [(RiskEstimate::Samples, 0), (RiskEstimate::Samples, 500), (RiskEstimate::FlowTube, 0)]
+        {
+            let validator = Validator {
+                model: &model,
+                start: StartDistribution::Uniform {
+                    mean: DVector::zeros(2),
+                    halfwidth: DVector::from_element(2, 0.05),
+                },
+                obstacles: &obstacles,
+                risk_bound: 0.05,
+                samples: 2000,
+                screening_samples: screening,
+                risk_method: RiskMethod::Exact,
+                risk_estimate: estimate,
+                seed: 7,
+            };
+            match validator.validate(&controls) {
+                Err(RiskError::NonFiniteSamples { count, total, step }) => {
+                    assert_eq!((count, step), (total.div_ceil(100), 5), "{estimate:?}")
+                }
+                other => panic!("{estimate:?}, screening {screening}: {other:?}"),
+            }
+        }
+        // The independent check counts a rollout that is nowhere as a collision.
+        let far = [Ellipsoid::planar([10.0, 10.0], [0.3, 0.3], 0.0)];
+        let start = StartDistribution::Uniform { mean: DVector::zeros(2), halfwidth: DVector::from_element(2, 0.05) };
+        let mc = empirical_collision_rate(&model, &start, &controls, &far, 1000, 3);
+        assert_eq!(mc.hits, 10);
     }
 
     fn gaussian(mean: [f64; 2], cov: [f64; 4]) -> Gaussian {

@@ -15,7 +15,9 @@ use blackbird::RotorSpeeds;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use laplass_problem::trained::{read_metadata, ModelError, TrainedRegion, METADATA_FILE};
+use laplass_problem::trained::{
+    check_regular_file, read_metadata, read_regular_file, ModelError, TrainedRegion, METADATA_FILE,
+};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
 use rand_pcg::Pcg64Mcg;
@@ -30,6 +32,8 @@ use laplass_problem::layout::StateLayout;
 
 pub const ACCURATE_FILE: &str = "accurate.safetensors";
 pub const LINEAR_FILE: &str = "latent_linear.safetensors";
+/// The largest weights file read [bytes]: the paper's 4 x 500 architecture is about 20 MB.
+pub const WEIGHTS_BYTES: u64 = 1 << 30;
 
 /// Everything about a model that is not a weight.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -58,13 +62,108 @@ pub struct ModelMetadata {
     pub settings: super::train::TrainSettings,
     pub training: TrainingRecord,
     pub evaluation: Option<Evaluation>,
+    /// SHA-256 of each weights file as written, checked on load, so that a file damaged on
+    /// disk or in transfer is refused rather than planned with. Absent in files written before
+    /// it existed (`laplass upgrade-model` adds it).
+    #[serde(default)]
+    pub weights_sha256: Option<WeightsDigest>,
 }
 
+/// SHA-256 of a model's weights files, lower-case hex.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WeightsDigest {
+    pub accurate: String,
+    pub latent_linear: String,
+}
+
+impl WeightsDigest {
+    /// The digest of the weights files in `dir`.
+    pub fn of(dir: &Path) -> Result<WeightsDigest, ModelError> {
+        let hash = |name: &str| -> Result<String, ModelError> {
+            use sha2::Digest;
+            let bytes = read_regular_file(&dir.join(name), WEIGHTS_BYTES)?;
+            Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+        };
+        Ok(WeightsDigest { accurate: hash(ACCURATE_FILE)?, latent_linear: hash(LINEAR_FILE)? })
+    }
+}
+
+/// Bounds on an architecture read from disk: far above any model trained here (the paper's
+/// is 4 x 500 with latents of 9 and 7), low enough that building the networks cannot exhaust
+/// memory.
+const MAX_LAYERS: usize = 16;
+const MAX_WIDTH: usize = 4096;
+const MAX_LATENT: usize = 256;
+/// Bounds on the calibrated noise: a spread this many times the encoders' own is no model.
+const MAX_NOISE: f64 = 100.0;
+
 impl ModelMetadata {
-    /// Reads only the metadata of the model in `dir`: enough to check a mission against the
-    /// model (dimensions, trained region) without loading any weights.
+    /// Reads only the metadata of the model in `dir`, checked ([`Self::check`]): enough to
+    /// check a mission against the model (dimensions, trained region) without loading any
+    /// weights.
     pub fn read(dir: &Path) -> Result<ModelMetadata, ModelError> {
-        read_metadata(dir, |m: &ModelMetadata| m.format_version)
+        let meta = read_metadata(dir, |m: &ModelMetadata| m.format_version)?;
+        meta.check().map_err(|e| ModelError::file(&dir.join(METADATA_FILE), e))?;
+        Ok(meta)
+    }
+
+    /// Whether every number a plan depends on is one a model can have: sizes bounded and
+    /// consistent with the layout, the normalisation finite with positive spreads, the noise
+    /// calibration finite and bounded. Metadata is data from disk: a NaN `noise_scale` made
+    /// every sample NaN, which no collision test catches. Names the field that fails.
+    pub fn check(&self) -> Result<(), String> {
+        self.region.check()?;
+        let a = &self.architecture;
+        let layout = self.region.layout;
+        if a.state_dim != layout.dim() || a.control_dim != CONTROL_DIM {
+            return Err(format!(
+                "architecture.state_dim {} and control_dim {} do not match the {layout:?} layout ({} and {CONTROL_DIM})",
+                a.state_dim,
+                a.control_dim,
+                layout.dim()
+            ));
+        }
+        for (name, v, max) in [
+            ("layers", a.layers, MAX_LAYERS),
+            ("width", a.width, MAX_WIDTH),
+            ("latent_state", a.latent_state, MAX_LATENT),
+            ("latent_control", a.latent_control, MAX_LATENT),
+        ] {
+            if !(1..=max).contains(&v) {
+                return Err(format!("architecture.{name} is {v}; it must lie in 1..={max}"));
+            }
+        }
+        let n = &self.normalization;
+        if n.layout != layout {
+            return Err(format!("normalization.layout is {:?} but the model's layout is {layout:?}", n.layout));
+        }
+        for (name, mean, std, len) in [
+            ("state", &n.state_mean, &n.state_std, a.state_dim),
+            ("control", &n.control_mean, &n.control_std, CONTROL_DIM),
+        ] {
+            if mean.len() != len || std.len() != len {
+                return Err(format!("normalization.{name}_mean and {name}_std need {len} entries each"));
+            }
+            if let Some(k) = (0..len).find(|&k| !(mean[k].is_finite() && std[k].is_finite() && std[k] > 0.0)) {
+                return Err(format!(
+                    "normalization.{name}_mean[{k}] = {}, {name}_std[{k}] = {}: a mean must be finite and a spread finite and > 0",
+                    mean[k], std[k]
+                ));
+            }
+        }
+        if !(1..=1000).contains(&self.grid_steps_per_step) {
+            return Err(format!("grid_steps_per_step is {}; it must lie in 1..=1000", self.grid_steps_per_step));
+        }
+        if !(n.dt_s.is_finite() && n.dt_s > 0.0) {
+            return Err(format!("normalization.dt_s is {}; a grid step must be > 0", n.dt_s));
+        }
+        if !(self.noise_scale.is_finite() && self.noise_scale > 0.0 && self.noise_scale <= MAX_NOISE) {
+            return Err(format!("noise_scale is {:?}; it must be > 0 and at most {MAX_NOISE}", self.noise_scale));
+        }
+        if !(self.process_noise.is_finite() && (0.0..=MAX_NOISE).contains(&self.process_noise)) {
+            return Err(format!("process_noise is {:?}; it must lie in [0, {MAX_NOISE}]", self.process_noise));
+        }
+        Ok(())
     }
 }
 
@@ -171,17 +270,73 @@ impl LearnedModel {
         LearnedModel { meta, nets: Mutex::new(nets) }
     }
 
-    /// Reads `dir` (see the module docs) onto [`default_device`].
+    /// Reads `dir` (see the module docs) onto [`default_device`], refusing a model whose
+    /// metadata fails [`ModelMetadata::check`], whose weights files do not match the checksum
+    /// in its metadata, or whose weights are not all finite.
     pub fn load(dir: &Path) -> Result<LearnedModel, ModelError> {
         let meta = ModelMetadata::read(dir)?;
+        let metadata = dir.join(METADATA_FILE);
+        let Some(expected) = &meta.weights_sha256 else {
+            return Err(ModelError::file(
+                &metadata,
+                format!("no checksum of the weights (written before laplass kept one); if you trust these files, add it with `laplass upgrade-model {}`", dir.display()),
+            ));
+        };
+        let found = WeightsDigest::of(dir)?;
+        for (name, want, got) in [
+            (ACCURATE_FILE, &expected.accurate, &found.accurate),
+            (LINEAR_FILE, &expected.latent_linear, &found.latent_linear),
+        ] {
+            if want != got {
+                return Err(ModelError::file(
+                    &dir.join(name),
+                    format!("SHA-256 {got} does not match {want} in {METADATA_FILE}: the file is damaged or was changed; copy the model again or retrain it"),
+                ));
+            }
+        }
+        Self::load_weights(dir, meta)
+    }
+
+    /// The weights of `dir` with `meta`, every weight checked finite.
+    fn load_weights(dir: &Path, meta: ModelMetadata) -> Result<LearnedModel, ModelError> {
         let mut nets = Networks::new(&meta.architecture, default_device());
         for (vs, name) in [(&mut nets.accurate_vs, ACCURATE_FILE), (&mut nets.linear_vs, LINEAR_FILE)] {
             let path = dir.join(name);
+            check_regular_file(&path, WEIGHTS_BYTES)?;
             vs.load(&path).map_err(|e| {
                 ModelError::file(&path, format!("cannot load the weights ({e}); the directory must be written by `laplass train` with the same architecture as its metadata"))
             })?;
+            let mut variables: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+            variables.sort_by(|a, b| a.0.cmp(&b.0));
+            if let Some((var, _)) = variables.iter().find(|(_, t)| t.isfinite().all().int64_value(&[]) == 0) {
+                return Err(ModelError::file(
+                    &path,
+                    format!("weight `{var}` has a non-finite entry; retrain the model"),
+                ));
+            }
         }
         Ok(LearnedModel::from_parts(meta, nets))
+    }
+
+    /// Adds the weights' checksum to the metadata of a model written before laplass kept one,
+    /// after the checks [`Self::load`] makes otherwise (metadata, finite weights). Returns the
+    /// digest. A model that has one already is left as it is.
+    pub fn upgrade(dir: &Path) -> Result<WeightsDigest, ModelError> {
+        let meta = ModelMetadata::read(dir)?;
+        if meta.weights_sha256.is_some() {
+            return Self::load(dir).map(|m| m.meta.weights_sha256.expect("checked above"));
+        }
+        let digest = WeightsDigest::of(dir)?;
+        let mut model = Self::load_weights(dir, meta)?;
+        model.meta.weights_sha256 = Some(digest.clone());
+        let path = dir.join(METADATA_FILE);
+        let bytes = rmp_serde::to_vec_named(&model.meta).map_err(|e| ModelError::file(&path, e))?;
+        let tmp = dir.join(format!(".{METADATA_FILE}.tmp-{}", std::process::id()));
+        std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &path)).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            ModelError::file(&path, e)
+        })?;
+        Ok(digest)
     }
 
     /// Writes the model into `dir`, all or nothing: the files go to a sibling temporary
@@ -463,7 +618,8 @@ pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> R
     let write = || -> Result<(), ModelError> {
         nets.accurate_vs.save(tmp.join(ACCURATE_FILE)).map_err(|e| ModelError::file(&tmp.join(ACCURATE_FILE), e))?;
         nets.linear_vs.save(tmp.join(LINEAR_FILE)).map_err(|e| ModelError::file(&tmp.join(LINEAR_FILE), e))?;
-        let bytes = rmp_serde::to_vec_named(meta).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
+        let meta = ModelMetadata { weights_sha256: Some(WeightsDigest::of(&tmp)?), ..meta.clone() };
+        let bytes = rmp_serde::to_vec_named(&meta).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
         std::fs::write(tmp.join(METADATA_FILE), bytes).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
         if dir.exists() {
             std::fs::remove_dir_all(dir).map_err(|e| ModelError::file(dir, e))?;

@@ -416,6 +416,7 @@ pub fn train(
             history,
         },
         evaluation: None,
+        weights_sha256: None,
     };
     let mut model = LearnedModel::from_parts(meta, nets);
 

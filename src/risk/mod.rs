@@ -47,6 +47,10 @@ pub enum RiskError {
     InvalidForm(String),
     #[error("Monte Carlo needs at least one sample")]
     NoSamples,
+    /// The stochastic model's samples are not all finite numbers: a NaN position lies in no
+    /// obstacle, so counting them would call the plan safe on nothing.
+    #[error("{count} of {total} sampled trajectories have a non-finite position (first at step {step}); the model or its metadata is corrupt: check it with `laplass eval-model`, or retrain it")]
+    NonFiniteSamples { count: usize, total: usize, step: usize },
     #[error("{method} did not converge within {terms} terms")]
     NoConvergence { method: &'static str, terms: usize },
 }

@@ -18,6 +18,10 @@ pub const METADATA_FILE: &str = "metadata.msgpack";
 /// How far beyond the trained range of a channel, as a share of that range, a learned
 /// model's start may lie: a network extrapolates a little way, not far.
 pub const TRAINED_MARGIN: f64 = 0.1;
+/// The largest metadata file read [bytes]: the committed models' are a few kilobytes.
+pub const METADATA_BYTES: u64 = 16 << 20;
+/// The longest model time step [s].
+const MAX_DT_S: f64 = 10.0;
 
 /// The region a learned model knows: its state layout and step, and the per-channel range of
 /// the train states and rotor speeds.
@@ -43,7 +47,41 @@ impl TrainedRegion {
             #[serde(flatten)]
             region: TrainedRegion,
         }
-        read_metadata::<Header>(dir, |h| h.format_version).map(|h| h.region)
+        let path = dir.join(METADATA_FILE);
+        let region = read_metadata::<Header>(dir, |h| h.format_version)?.region;
+        region.check().map_err(|e| ModelError::file(&path, e))?;
+        Ok(region)
+    }
+
+    /// Whether the region is one a model can have: vectors as long as the layout and the
+    /// rotors, finite numbers, `min <= max`, a positive step. A model's metadata is data from
+    /// disk; a short vector or a NaN here would otherwise surface as a panic or a NaN plan.
+    pub fn check(&self) -> Result<(), String> {
+        let dim = self.layout.dim();
+        let rotors = blackbird::ROTOR_NAMES.len();
+        if !(self.dt_s.is_finite() && self.dt_s > 0.0 && self.dt_s <= MAX_DT_S) {
+            return Err(format!("dt_s is {}; a model step must be > 0 and at most {MAX_DT_S} s", self.dt_s));
+        }
+        for (name, min, max, len) in [
+            ("state", &self.state_min, &self.state_max, dim),
+            ("control", &self.control_min, &self.control_max, rotors),
+        ] {
+            if min.len() != len || max.len() != len {
+                return Err(format!(
+                    "{name}_min and {name}_max have {} and {} entries; the {:?} layout needs {len}",
+                    min.len(),
+                    max.len(),
+                    self.layout
+                ));
+            }
+            if let Some(k) = (0..len).find(|&k| !(min[k].is_finite() && max[k].is_finite() && min[k] <= max[k])) {
+                return Err(format!(
+                    "{name}_min[{k}] = {} and {name}_max[{k}] = {}: the trained range must be finite with min <= max",
+                    min[k], max[k]
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Whether the interval `[lo, hi]` on state channel `k` leaves every trained value
@@ -96,7 +134,7 @@ pub fn read_metadata<T: DeserializeOwned>(dir: &Path, version: impl Fn(&T) -> u3
         return Err(ModelError::Missing(dir.to_owned()));
     }
     let path = dir.join(METADATA_FILE);
-    let bytes = std::fs::read(&path).map_err(|e| ModelError::file(&path, e))?;
+    let bytes = read_regular_file(&path, METADATA_BYTES)?;
     let meta: T = rmp_serde::from_slice(&bytes).map_err(|e| {
         ModelError::file(&path, format!("not LaPlaSS model metadata ({e}); retrain the model with `laplass train`"))
     })?;
@@ -110,4 +148,29 @@ pub fn read_metadata<T: DeserializeOwned>(dir: &Path, version: impl Fn(&T) -> u3
         ));
     }
     Ok(meta)
+}
+
+/// The bytes of the regular file at `path`, at most `limit` of them: a FIFO, a device such as
+/// `/dev/zero` or a runaway file in a model directory is refused rather than read forever.
+pub fn read_regular_file(path: &Path, limit: u64) -> Result<Vec<u8>, ModelError> {
+    check_regular_file(path, limit)?;
+    std::fs::read(path).map_err(|e| ModelError::file(path, e))
+}
+
+/// Refuses `path` unless it is a regular file of at most `limit` bytes.
+pub fn check_regular_file(path: &Path, limit: u64) -> Result<(), ModelError> {
+    let meta = std::fs::metadata(path).map_err(|e| ModelError::file(path, e))?;
+    if !meta.is_file() {
+        return Err(ModelError::file(
+            path,
+            "not a regular file; a model directory holds the files `laplass train` wrote",
+        ));
+    }
+    if meta.len() > limit {
+        return Err(ModelError::file(
+            path,
+            format!("{} bytes, more than the {limit} a model file may have", meta.len()),
+        ));
+    }
+    Ok(())
 }

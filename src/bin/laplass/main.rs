@@ -1,4 +1,4 @@
-//! `laplass`: the offline tools (plan, risk, train, eval-model, bench).
+//! `laplass`: the offline tools (plan, risk, train, eval-model, upgrade-model, bench).
 //!
 //! Exit status: 0 on success, 1 on bad input or failure (the message says what to fix),
 //! 2 when `plan` ran but found no safe plan.
@@ -29,8 +29,17 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a trained model against the baselines on the test split.
     EvalModel(eval_model::EvalArgs),
+    /// Add the checksum of its weights to a model written before laplass kept one (after
+    /// checking its metadata and weights); planning refuses a model without it.
+    UpgradeModel(UpgradeArgs),
     /// Run the paper's experiments.
     Bench(bench::BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct UpgradeArgs {
+    /// The model directory (as `laplass train --out` wrote it).
+    dir: std::path::PathBuf,
 }
 
 fn main() -> std::process::ExitCode {
@@ -40,6 +49,17 @@ fn main() -> std::process::ExitCode {
         Command::Risk(args) => risk::run(args).map(|()| std::process::ExitCode::SUCCESS),
         Command::Train(args) => train::run(args).map(|()| std::process::ExitCode::SUCCESS),
         Command::EvalModel(args) => eval_model::run(args).map(|()| std::process::ExitCode::SUCCESS),
+        Command::UpgradeModel(args) => laplass::learn::model::LearnedModel::upgrade(&args.dir)
+            .map(|d| {
+                println!(
+                    "{}: weights checksummed (accurate {}, latent_linear {})",
+                    args.dir.display(),
+                    d.accurate,
+                    d.latent_linear
+                );
+                std::process::ExitCode::SUCCESS
+            })
+            .map_err(anyhow::Error::from),
         Command::Bench(args) => bench::run(args).map(|()| std::process::ExitCode::SUCCESS),
     };
     match result {

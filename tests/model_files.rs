@@ -1,0 +1,149 @@
+//! A model directory is data from disk: damaged or hostile metadata and weights are refused
+//! with the file and the field, before any plan is made with them. Each case starts from a copy
+//! of the committed model (`models/blackbird-full`) with one thing changed.
+
+use laplass::learn::model::{LearnedModel, ModelMetadata, WeightsDigest, ACCURATE_FILE, LINEAR_FILE};
+use laplass_problem::mission;
+use laplass_problem::trained::METADATA_FILE;
+use std::path::{Path, PathBuf};
+
+mod common;
+use common::temp_dir;
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/blackbird-full")
+}
+
+/// A copy of the committed model in a fresh directory named `tag`.
+fn copy(tag: &str) -> PathBuf {
+    let dir = temp_dir(tag).join("model");
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in [ACCURATE_FILE, LINEAR_FILE, METADATA_FILE] {
+        std::fs::copy(committed().join(f), dir.join(f)).unwrap();
+    }
+    dir
+}
+
+/// The metadata as stored, read without the checks (as a hostile writer would see it).
+fn raw_metadata(dir: &Path) -> ModelMetadata {
+    rmp_serde::from_slice(&std::fs::read(dir.join(METADATA_FILE)).unwrap()).unwrap()
+}
+
+fn write_metadata(dir: &Path, meta: &ModelMetadata) {
+    std::fs::write(dir.join(METADATA_FILE), rmp_serde::to_vec_named(meta).unwrap()).unwrap();
+}
+
+/// `missions/avoid.yaml` with its model at `dir`, written beside it.
+fn avoid_mission_for(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("missions/avoid.yaml")).unwrap();
+    let text = text.replace("path: ../models/blackbird-full", &format!("path: {}", dir.display()));
+    let path = dir.parent().unwrap().join("avoid.yaml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn the_committed_model_carries_the_checksum_of_its_weights() {
+    let meta = ModelMetadata::read(&committed()).unwrap();
+    assert_eq!(meta.weights_sha256, Some(WeightsDigest::of(&committed()).unwrap()));
+    LearnedModel::load(&committed()).unwrap();
+}
+
+#[test]
+fn metadata_out_of_range_is_refused_with_the_field() {
+    type Change = fn(&mut ModelMetadata);
+    let cases: [(&str, Change, &str); 11] = [
+        ("noise-nan", |m| m.noise_scale = f64::NAN, "noise_scale is NaN"),
+        ("noise-huge", |m| m.noise_scale = 1e300, "noise_scale is 1e300"),
+        ("process-inf", |m| m.process_noise = f64::INFINITY, "process_noise is inf"),
+        ("dt-nan", |m| m.region.dt_s = f64::NAN, "dt_s is NaN"),
+        ("short-min", |m| m.region.state_min.truncate(3), "state_min and state_max have 3 and 13 entries"),
+        ("nan-max", |m| m.region.control_max[2] = f64::NAN, "control_max[2] = NaN"),
+        ("width-0", |m| m.architecture.width = 0, "architecture.width is 0"),
+        ("width-huge", |m| m.architecture.width = 1 << 40, "architecture.width is 1099511627776"),
+        ("state-dim", |m| m.architecture.state_dim = 7, "architecture.state_dim 7"),
+        ("std-zero", |m| m.normalization.state_std[4] = 0.0, "normalization.state_mean[4]"),
+        ("short-mean", |m| m.normalization.control_mean.pop().map_or((), drop), "normalization.control_mean"),
+    ];
+    for (tag, change, says) in cases {
+        let dir = copy(tag);
+        let mut meta = raw_metadata(&dir);
+        change(&mut meta);
+        write_metadata(&dir, &meta);
+        let file = dir.join(METADATA_FILE).display().to_string();
+        let e = LearnedModel::load(&dir).unwrap_err().to_string();
+        assert!(e.starts_with(&file) && e.contains(says), "{tag}: {e}");
+        assert!(ModelMetadata::read(&dir).is_err(), "{tag}");
+        // A mission names the model and why; the region's own checks run without libtorch.
+        let e = mission::load(&avoid_mission_for(&dir)).and_then(|m| {
+            laplass::plan::MissionPlanner::new(&m).map(drop).map_err(|e| mission::MissionError::Invalid {
+                origin: "planner".into(),
+                line: 0,
+                field: String::new(),
+                message: e.to_string(),
+            })
+        });
+        let e = e.unwrap_err().to_string();
+        assert!(e.contains(&file) && e.contains(says), "{tag}: {e}");
+    }
+}
+
+#[test]
+fn a_changed_weights_file_fails_its_checksum() {
+    let dir = copy("bitflip");
+    let path = dir.join(ACCURATE_FILE);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let k = bytes.len() - 100;
+    bytes[k] ^= 0x10;
+    std::fs::write(&path, bytes).unwrap();
+    let e = LearnedModel::load(&dir).unwrap_err().to_string();
+    assert!(e.starts_with(&path.display().to_string()) && e.contains("does not match"), "{e}");
+}
+
+#[test]
+fn a_non_finite_weight_is_refused_even_with_a_matching_checksum() {
+    let dir = copy("nanweight");
+    let path = dir.join(LINEAR_FILE);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The last four bytes are the last f32 of the last tensor (safetensors: header, then data).
+    let n = bytes.len();
+    bytes[n - 4..].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&path, bytes).unwrap();
+    let mut meta = raw_metadata(&dir);
+    meta.weights_sha256 = Some(WeightsDigest::of(&dir).unwrap());
+    write_metadata(&dir, &meta);
+    let e = LearnedModel::load(&dir).unwrap_err().to_string();
+    assert!(e.starts_with(&path.display().to_string()) && e.contains("non-finite"), "{e}");
+}
+
+#[test]
+fn a_model_without_a_checksum_is_refused_until_upgraded() {
+    let dir = copy("nochecksum");
+    let mut meta = raw_metadata(&dir);
+    meta.weights_sha256 = None;
+    write_metadata(&dir, &meta);
+    let e = LearnedModel::load(&dir).unwrap_err().to_string();
+    assert!(e.contains(&format!("laplass upgrade-model {}", dir.display())), "{e}");
+    let digest = LearnedModel::upgrade(&dir).unwrap();
+    assert_eq!(Some(digest), ModelMetadata::read(&committed()).unwrap().weights_sha256);
+    LearnedModel::load(&dir).unwrap();
+}
+
+#[cfg(unix)]
+#[test]
+fn model_files_must_be_regular_files() {
+    let dir = copy("fifo");
+    let metadata = dir.join(METADATA_FILE);
+    std::fs::remove_file(&metadata).unwrap();
+    let status = std::process::Command::new("mkfifo").arg(&metadata).status().unwrap();
+    assert!(status.success());
+    let e = LearnedModel::load(&dir).unwrap_err().to_string();
+    assert!(e.contains("not a regular file"), "{e}");
+
+    let dir = copy("devzero");
+    let weights = dir.join(ACCURATE_FILE);
+    std::fs::remove_file(&weights).unwrap();
+    std::os::unix::fs::symlink("/dev/zero", &weights).unwrap();
+    let e = LearnedModel::load(&dir).unwrap_err().to_string();
+    assert!(e.starts_with(&weights.display().to_string()) && e.contains("not a regular file"), "{e}");
+}
