@@ -32,6 +32,25 @@ pub struct LiveState {
     pub rotor_rpm: Option<RotorSpeeds>,
 }
 
+impl LiveState {
+    /// The first channel that is not a finite number, if any: telemetry is data from the
+    /// network, and a NaN start would make a NaN plan.
+    pub fn non_finite(&self) -> Option<&'static str> {
+        let groups: [(&'static str, &[f64]); 4] = [
+            ("position", &self.position_ned),
+            ("velocity", &self.velocity_ned),
+            ("attitude", &self.attitude),
+            ("body rates", &self.body_rates),
+        ];
+        let rotors = self.rotor_rpm.as_ref().map(|r| r.as_slice().iter().all(|v| v.is_finite()));
+        groups
+            .into_iter()
+            .find(|(_, v)| v.iter().any(|x| !x.is_finite()))
+            .map(|(name, _)| name)
+            .or((rotors == Some(false)).then_some("rotor speeds"))
+    }
+}
+
 /// One step of the flow tube in x-y: mean and covariance.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TubeStep {
@@ -142,8 +161,42 @@ pub enum PlanError {
     NotSafe { status: String, reason: Option<String> },
     #[error("the vehicle's {channel} is {value:.3}, outside the region the model was trained on ([{lo:.3}, {hi:.3}] plus a margin); its predictions cannot be trusted there: bring the vehicle into a state like those in the training flights, or retrain on flights that cover this one")]
     OutsideTrainedRegion { channel: String, value: f64, lo: f64, hi: f64 },
+    #[error("the vehicle reports a non-finite {0}; no plan starts from it: check the vehicle's estimator")]
+    NonFiniteState(&'static str),
+    /// The planner called a plan safe that the station will not fly: its risk is not a
+    /// number, or its nominal path enters an obstacle (a damaged model can do both).
+    #[error("the plan was refused: {0}; check the model with `laplass eval-model`")]
+    Refused(String),
     #[error("the planner failed: {0}")]
     Failed(String),
+}
+
+/// The report of a plan the station may offer: safe, with a finite risk, a finite nominal
+/// path, and every obstacle's nominal clearance positive. Returns the report and its status.
+fn offerable(
+    planner: &MissionPlanner<'_>,
+    outcome: &laplass::planner::PlanOutcome,
+    seed: u64,
+) -> Result<(PlanReport, String), PlanError> {
+    let report = PlanReport::new(planner, outcome, seed, None);
+    let status =
+        serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+    if outcome.status != PlanStatus::Safe {
+        return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
+    }
+    if !report.risk.is_some_and(f64::is_finite) {
+        return Err(PlanError::Refused(format!("its risk is {:?}", report.risk)));
+    }
+    if report.states.iter().flatten().chain(report.controls.iter().flatten()).any(|v| !v.is_finite()) {
+        return Err(PlanError::Refused("its nominal states or controls are not all finite".into()));
+    }
+    if let Some((k, c)) = report.clearance.iter().enumerate().find(|(_, c)| !(c.is_finite() && **c > 0.0)) {
+        return Err(PlanError::Refused(format!(
+            "its nominal path comes {c:.3} m from {} (inside it)",
+            obstacle_name(planner.mission, k)
+        )));
+    }
+    Ok((report, status))
 }
 
 /// Something that turns the live state into a plan.
@@ -182,6 +235,9 @@ impl Planner for RealSpace2d {
 
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
         let m = &self.mission;
+        if let Some(channel) = state.non_finite() {
+            return Err(PlanError::NonFiniteState(channel));
+        }
         let [x, y, z] = state.position_ned;
         if !m.state_bounds.contains(&[x, y]) {
             return Err(PlanError::OutsideBounds {
@@ -202,12 +258,7 @@ impl Planner for RealSpace2d {
         };
         let planner = MissionPlanner::new(m).map_err(|e| PlanError::Failed(e.to_string()))?.with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
-        let report = PlanReport::new(&planner, &outcome, self.seed, None);
-        let status =
-            serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
-        if outcome.status != PlanStatus::Safe {
-            return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
-        }
+        let (report, status) = offerable(&planner, &outcome, self.seed)?;
         let dt = m.model.dt();
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = tube_xy(&report);
@@ -292,6 +343,9 @@ impl Planner for Latent3d {
 
     fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
         let m = &self.mission;
+        if let Some(channel) = state.non_finite() {
+            return Err(PlanError::NonFiniteState(channel));
+        }
         let spec = self.spec();
         let x0 = self.model_state(state);
         let [x, y, _] = state.position_ned;
@@ -321,12 +375,7 @@ impl Planner for Latent3d {
         };
         let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
-        let report = PlanReport::new(&planner, &outcome, self.seed, None);
-        let status =
-            serde_json::to_value(outcome.status).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
-        if outcome.status != PlanStatus::Safe {
-            return Err(PlanError::NotSafe { status, reason: outcome.reason.clone() });
-        }
+        let (report, status) = offerable(&planner, &outcome, self.seed)?;
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.region.layout.position(s)).collect();
         // One row per knot: the last knot keeps the last planned rotor speeds.
         let mut rotor_rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();

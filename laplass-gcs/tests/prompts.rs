@@ -29,7 +29,9 @@ struct Terminal {
 impl Terminal {
     fn start(dir: &Path, args: &[&str]) -> Terminal {
         let mut c = Command::new(env!("CARGO_BIN_EXE_laplass-gcs"));
-        c.args(args).current_dir(dir).env("LAPLASS_SITL_REPLAY", sitl_replay());
+        // A pseudo-terminal is a terminal whatever the caller's TERM says (`dumb` in an editor's
+        // shell or some CI consoles hides the progress line these tests read).
+        c.args(args).current_dir(dir).env("LAPLASS_SITL_REPLAY", sitl_replay()).env("TERM", "xterm");
         let mut p = Session::spawn(c).expect("start laplass-gcs on a pseudo-terminal");
         p.set_expect_timeout(Some(Duration::from_secs(30)));
         Terminal { p, seen: String::new() }
