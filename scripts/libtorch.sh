@@ -8,7 +8,9 @@
 #   LIBTORCH_USE_PYTORCH=1. The download is about 4.7 GB, once; later runs reuse it.
 #   The wheel carries CUDA libraries: libtorch uses a GPU when it finds one and the
 #   CPU otherwise, with no change to the code.
-# - Either way the torch libraries are put on LD_LIBRARY_PATH so the built binaries run.
+# - Either way the torch libraries are put on LD_LIBRARY_PATH for this shell, and their
+#   directory is exported as LAPLASS_TORCH_LIB, which the build records as the binaries' run
+#   path (build/torch_rpath.rs): a built binary runs later without either.
 
 laplass_torch_version="2.13.0"
 
@@ -17,6 +19,7 @@ if [ -n "${LIBTORCH:-}" ]; then
         echo "error: LIBTORCH=$LIBTORCH has no lib/ folder; point it at an unpacked libtorch $laplass_torch_version, or unset it to let this script install one" >&2
         return 1 2>/dev/null || exit 1
     fi
+    export LAPLASS_TORCH_LIB="$LIBTORCH/lib"
     export LD_LIBRARY_PATH="$LIBTORCH/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 else
     laplass_cache="${LAPLASS_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/laplass}"
@@ -37,5 +40,6 @@ else
     export PATH="$laplass_venv/bin:$PATH"
     export LIBTORCH_USE_PYTORCH=1
     laplass_torch_lib="$("$laplass_venv/bin/python" -W ignore -c 'import os, torch; print(os.path.join(os.path.dirname(torch.__file__), "lib"))')"
+    export LAPLASS_TORCH_LIB="$laplass_torch_lib"
     export LD_LIBRARY_PATH="$laplass_torch_lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 fi

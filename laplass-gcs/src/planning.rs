@@ -415,6 +415,17 @@ mod tests {
     }
 
     #[test]
+    fn no_plan_from_a_non_finite_state() {
+        let p = RealSpace2d { mission: dubins(), seed: 0 };
+        let mut s = at(0.02, f64::NAN);
+        assert!(matches!(p.plan(&s), Err(PlanError::NonFiniteState("position"))));
+        s = LiveState { velocity_ned: [0.0, f64::INFINITY, 0.0], ..at(0.0, 0.0) };
+        assert!(matches!(p.plan(&s), Err(PlanError::NonFiniteState("velocity"))));
+        s = LiveState { rotor_rpm: Some(RotorSpeeds([1.0, f64::NAN, 1.0, 1.0])), ..at(0.0, 0.0) };
+        assert_eq!(s.non_finite(), Some("rotor speeds"));
+    }
+
+    #[test]
     fn plans_the_dubins_mission_from_the_live_position_at_its_altitude() {
         let p = RealSpace2d { mission: dubins(), seed: 0 };
         let plan = p.plan(&at(0.02, -0.03)).unwrap();
