@@ -2,7 +2,7 @@
 //! with the file and the field, before any plan is made with them. Each case starts from a copy
 //! of the committed model (`models/blackbird-full`) with one thing changed.
 
-use laplass::learn::model::{LearnedModel, ModelMetadata, WeightsDigest, ACCURATE_FILE, LINEAR_FILE};
+use laplass::learn::model::{Checksums, LearnedModel, ModelMetadata, ACCURATE_FILE, LINEAR_FILE};
 use laplass_problem::mission;
 use laplass_problem::trained::METADATA_FILE;
 use std::path::{Path, PathBuf};
@@ -43,9 +43,9 @@ fn avoid_mission_for(dir: &Path) -> PathBuf {
 }
 
 #[test]
-fn the_committed_model_carries_the_checksum_of_its_weights() {
+fn the_committed_model_carries_the_checksums_of_its_files() {
     let meta = ModelMetadata::read(&committed()).unwrap();
-    assert_eq!(meta.weights_sha256, Some(WeightsDigest::of(&committed()).unwrap()));
+    assert_eq!(meta.checksums, Some(Checksums::of(&committed(), &meta).unwrap()));
     LearnedModel::load(&committed()).unwrap();
 }
 
@@ -110,7 +110,7 @@ fn a_non_finite_weight_is_refused_even_with_a_matching_checksum() {
     bytes[n - 4..].copy_from_slice(&f32::NAN.to_le_bytes());
     std::fs::write(&path, bytes).unwrap();
     let mut meta = raw_metadata(&dir);
-    meta.weights_sha256 = Some(WeightsDigest::of(&dir).unwrap());
+    meta.checksums = Some(Checksums::of(&dir, &meta).unwrap());
     write_metadata(&dir, &meta);
     let e = LearnedModel::load(&dir).unwrap_err().to_string();
     assert!(e.starts_with(&path.display().to_string()) && e.contains("non-finite"), "{e}");
@@ -120,12 +120,12 @@ fn a_non_finite_weight_is_refused_even_with_a_matching_checksum() {
 fn a_model_without_a_checksum_is_refused_until_upgraded() {
     let dir = copy("nochecksum");
     let mut meta = raw_metadata(&dir);
-    meta.weights_sha256 = None;
+    meta.checksums = None;
     write_metadata(&dir, &meta);
     let e = LearnedModel::load(&dir).unwrap_err().to_string();
     assert!(e.contains(&format!("laplass upgrade-model {}", dir.display())), "{e}");
     let digest = LearnedModel::upgrade(&dir).unwrap();
-    assert_eq!(Some(digest), ModelMetadata::read(&committed()).unwrap().weights_sha256);
+    assert_eq!(Some(digest), ModelMetadata::read(&committed()).unwrap().checksums);
     LearnedModel::load(&dir).unwrap();
 }
 
@@ -146,4 +146,51 @@ fn model_files_must_be_regular_files() {
     std::os::unix::fs::symlink("/dev/zero", &weights).unwrap();
     let e = LearnedModel::load(&dir).unwrap_err().to_string();
     assert!(e.starts_with(&weights.display().to_string()) && e.contains("not a regular file"), "{e}");
+}
+
+/// Random damage to a model's metadata (flipped and overwritten bytes, cuts, insertions): the
+/// load ends in a model or an error that names a file of the directory, never a panic. What
+/// it may allocate is bounded by the file-size caps (metadata 16 MiB, weights 1 GiB): serde
+/// caps what a length prefix preallocates.
+#[test]
+fn damaged_metadata_is_refused_by_name_without_panics() {
+    use proptest::prelude::*;
+    let original = std::fs::read(committed().join(METADATA_FILE)).unwrap();
+    let dir = copy("fuzz");
+    let name = dir.display().to_string();
+    let damage = prop_oneof![
+        (any::<usize>(), any::<u8>()).prop_map(|(k, b)| (0u8, k, vec![b])),
+        (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16)).prop_map(|(k, v)| (1u8, k, v)),
+        any::<usize>().prop_map(|k| (2u8, k, vec![])),
+        (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..64)).prop_map(|(k, v)| (3u8, k, v)),
+    ];
+    let loaded = std::cell::Cell::new(0usize);
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig { cases: 400, ..ProptestConfig::default() });
+    runner
+        .run(&proptest::collection::vec(damage, 1..4), |edits| {
+            let mut bytes = original.clone();
+            for (kind, k, v) in &edits {
+                let k = k % bytes.len().max(1);
+                match kind {
+                    0 => bytes[k] = v[0],
+                    1 => bytes.splice(k..(k + v.len()).min(bytes.len()), v.iter().copied()).for_each(drop),
+                    2 => bytes.truncate(k),
+                    _ => bytes.splice(k..k, v.iter().copied()).for_each(drop),
+                }
+                if bytes.is_empty() {
+                    break;
+                }
+            }
+            std::fs::write(dir.join(METADATA_FILE), &bytes).unwrap();
+            match LearnedModel::load(&dir) {
+                Ok(_) => loaded.set(loaded.get() + 1),
+                Err(e) => prop_assert!(e.to_string().starts_with(&name), "{e}"),
+            }
+            Ok(())
+        })
+        .unwrap();
+    println!(
+        "400 damaged metadata files: {} loaded (a change that decodes to the same content), the rest refused by name",
+        loaded.get()
+    );
 }

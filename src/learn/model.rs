@@ -62,30 +62,53 @@ pub struct ModelMetadata {
     pub settings: super::train::TrainSettings,
     pub training: TrainingRecord,
     pub evaluation: Option<Evaluation>,
-    /// SHA-256 of each weights file as written, checked on load, so that a file damaged on
-    /// disk or in transfer is refused rather than planned with. Absent in files written before
-    /// it existed (`laplass upgrade-model` adds it).
+    /// Checksums of the weights files and of this metadata as written, checked on load, so
+    /// that a file damaged on disk or in transfer is refused rather than planned with. Absent
+    /// in files written before they existed (`laplass upgrade-model` adds them).
     #[serde(default)]
-    pub weights_sha256: Option<WeightsDigest>,
+    pub checksums: Option<Checksums>,
 }
 
-/// SHA-256 of a model's weights files, lower-case hex.
+/// SHA-256 of a model's files, lower-case hex. `metadata` is that of the metadata itself with
+/// `checksums` left out (a file cannot hold its own hash), so a changed normalisation or noise
+/// calibration, which no range check can tell from a true one, is caught as well.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct WeightsDigest {
+pub struct Checksums {
     pub accurate: String,
     pub latent_linear: String,
+    pub metadata: String,
 }
 
-impl WeightsDigest {
-    /// The digest of the weights files in `dir`.
-    pub fn of(dir: &Path) -> Result<WeightsDigest, ModelError> {
-        let hash = |name: &str| -> Result<String, ModelError> {
-            use sha2::Digest;
-            let bytes = read_regular_file(&dir.join(name), WEIGHTS_BYTES)?;
-            Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
-        };
-        Ok(WeightsDigest { accurate: hash(ACCURATE_FILE)?, latent_linear: hash(LINEAR_FILE)? })
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl Checksums {
+    /// The checksums of the weights files in `dir` and of `meta`.
+    pub fn of(dir: &Path, meta: &ModelMetadata) -> Result<Checksums, ModelError> {
+        let file = |name: &str| read_regular_file(&dir.join(name), WEIGHTS_BYTES).map(|b| sha256_hex(&b));
+        let unsealed = ModelMetadata { checksums: None, ..meta.clone() };
+        let bytes = rmp_serde::to_vec_named(&unsealed).map_err(|e| ModelError::file(&dir.join(METADATA_FILE), e))?;
+        Ok(Checksums {
+            accurate: file(ACCURATE_FILE)?,
+            latent_linear: file(LINEAR_FILE)?,
+            metadata: sha256_hex(&bytes),
+        })
     }
+}
+
+/// Writes `meta` with the checksums of it and of the weights files beside it into `dir`
+/// (through a temporary file, so a reader never sees half of it).
+fn write_sealed_metadata(dir: &Path, meta: &ModelMetadata) -> Result<(), ModelError> {
+    let path = dir.join(METADATA_FILE);
+    let sealed = ModelMetadata { checksums: Some(Checksums::of(dir, meta)?), ..meta.clone() };
+    let bytes = rmp_serde::to_vec_named(&sealed).map_err(|e| ModelError::file(&path, e))?;
+    let tmp = dir.join(format!(".{METADATA_FILE}.tmp-{}", std::process::id()));
+    std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &path)).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        ModelError::file(&path, e)
+    })
 }
 
 /// Bounds on an architecture read from disk: far above any model trained here (the paper's
@@ -276,16 +299,17 @@ impl LearnedModel {
     pub fn load(dir: &Path) -> Result<LearnedModel, ModelError> {
         let meta = ModelMetadata::read(dir)?;
         let metadata = dir.join(METADATA_FILE);
-        let Some(expected) = &meta.weights_sha256 else {
+        let Some(expected) = &meta.checksums else {
             return Err(ModelError::file(
                 &metadata,
-                format!("no checksum of the weights (written before laplass kept one); if you trust these files, add it with `laplass upgrade-model {}`", dir.display()),
+                format!("no checksums of the model's files (written before laplass kept them); if you trust these files, add them with `laplass upgrade-model {}`", dir.display()),
             ));
         };
-        let found = WeightsDigest::of(dir)?;
+        let found = Checksums::of(dir, &meta)?;
         for (name, want, got) in [
             (ACCURATE_FILE, &expected.accurate, &found.accurate),
             (LINEAR_FILE, &expected.latent_linear, &found.latent_linear),
+            (METADATA_FILE, &expected.metadata, &found.metadata),
         ] {
             if want != got {
                 return Err(ModelError::file(
@@ -318,25 +342,16 @@ impl LearnedModel {
         Ok(LearnedModel::from_parts(meta, nets))
     }
 
-    /// Adds the weights' checksum to the metadata of a model written before laplass kept one,
-    /// after the checks [`Self::load`] makes otherwise (metadata, finite weights). Returns the
-    /// digest. A model that has one already is left as it is.
-    pub fn upgrade(dir: &Path) -> Result<WeightsDigest, ModelError> {
+    /// Adds the checksums to the metadata of a model written before laplass kept them, after
+    /// the checks [`Self::load`] makes otherwise (metadata, finite weights). Returns them. A
+    /// model that has them already is only checked.
+    pub fn upgrade(dir: &Path) -> Result<Checksums, ModelError> {
         let meta = ModelMetadata::read(dir)?;
-        if meta.weights_sha256.is_some() {
-            return Self::load(dir).map(|m| m.meta.weights_sha256.expect("checked above"));
+        if meta.checksums.is_none() {
+            let model = Self::load_weights(dir, meta)?;
+            write_sealed_metadata(dir, &model.meta)?;
         }
-        let digest = WeightsDigest::of(dir)?;
-        let mut model = Self::load_weights(dir, meta)?;
-        model.meta.weights_sha256 = Some(digest.clone());
-        let path = dir.join(METADATA_FILE);
-        let bytes = rmp_serde::to_vec_named(&model.meta).map_err(|e| ModelError::file(&path, e))?;
-        let tmp = dir.join(format!(".{METADATA_FILE}.tmp-{}", std::process::id()));
-        std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, &path)).map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            ModelError::file(&path, e)
-        })?;
-        Ok(digest)
+        Self::load(dir).map(|m| m.meta.checksums.expect("checked by load"))
     }
 
     /// Writes the model into `dir`, all or nothing: the files go to a sibling temporary
@@ -618,9 +633,7 @@ pub(crate) fn save_parts(meta: &ModelMetadata, nets: &Networks, dir: &Path) -> R
     let write = || -> Result<(), ModelError> {
         nets.accurate_vs.save(tmp.join(ACCURATE_FILE)).map_err(|e| ModelError::file(&tmp.join(ACCURATE_FILE), e))?;
         nets.linear_vs.save(tmp.join(LINEAR_FILE)).map_err(|e| ModelError::file(&tmp.join(LINEAR_FILE), e))?;
-        let meta = ModelMetadata { weights_sha256: Some(WeightsDigest::of(&tmp)?), ..meta.clone() };
-        let bytes = rmp_serde::to_vec_named(&meta).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
-        std::fs::write(tmp.join(METADATA_FILE), bytes).map_err(|e| ModelError::file(&tmp.join(METADATA_FILE), e))?;
+        write_sealed_metadata(&tmp, meta)?;
         if dir.exists() {
             std::fs::remove_dir_all(dir).map_err(|e| ModelError::file(dir, e))?;
         }

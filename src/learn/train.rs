@@ -416,7 +416,7 @@ pub fn train(
             history,
         },
         evaluation: None,
-        weights_sha256: None,
+        checksums: None,
     };
     let mut model = LearnedModel::from_parts(meta, nets);
 

@@ -29,8 +29,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a trained model against the baselines on the test split.
     EvalModel(eval_model::EvalArgs),
-    /// Add the checksum of its weights to a model written before laplass kept one (after
-    /// checking its metadata and weights); planning refuses a model without it.
+    /// Add the checksums of its files to a model written before laplass kept them (after
+    /// checking its metadata and weights); planning refuses a model without them.
     UpgradeModel(UpgradeArgs),
     /// Run the paper's experiments.
     Bench(bench::BenchArgs),
@@ -52,10 +52,11 @@ fn main() -> std::process::ExitCode {
         Command::UpgradeModel(args) => laplass::learn::model::LearnedModel::upgrade(&args.dir)
             .map(|d| {
                 println!(
-                    "{}: weights checksummed (accurate {}, latent_linear {})",
+                    "{}: checksums in place (accurate {}, latent_linear {}, metadata {})",
                     args.dir.display(),
                     d.accurate,
-                    d.latent_linear
+                    d.latent_linear,
+                    d.metadata
                 );
                 std::process::ExitCode::SUCCESS
             })
