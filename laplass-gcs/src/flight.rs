@@ -1,7 +1,11 @@
 //! The in-flight procedure as a pure state machine: fed the vehicle's position samples with
 //! their times, it watches the flight against the plan ([`Monitor`]) and says what to do
 //! next: keep streaming, settle at the goal box's centre once the plan's time is up, hold
-//! and replan after leaving the flow tube, or finish with an [`Ending`] and its reason.
+//! and replan after leaving the flow tube, or finish with an [`Ending`] and its reason. A
+//! non-finite position, or none for [`POSITION_TIMEOUT_US`], is a fault that ends the flight.
+//! Clearance is watched over every position, holds and replans included, and after the end
+//! until the vehicle is at rest ([`FlightProcedure::watch_after_end`]): a hold commanded at
+//! speed is a manoeuvre that can hit something.
 //!
 //! [`crate::session`] carries the actions out (setpoints, the hold command, the planner, the
 //! operator's question); nothing here does I/O or reads a clock, so the rules are tested
@@ -18,6 +22,15 @@ use laplass_problem::mission::Mission;
 pub const GOAL_DWELL_S: f64 = 0.5;
 /// How long after the plan's end the vehicle may take to settle in the goal box [s].
 pub const SETTLE_LIMIT_S: f64 = 5.0;
+/// Silence of the vehicle's position in flight after which it is a fault [µs]: the plan is
+/// flown blind past this (positions come at 30-50 Hz).
+pub const POSITION_TIMEOUT_US: u64 = 500_000;
+/// The vehicle is at rest after the end once slower than this [m/s] ...
+pub const REST_SPEED_MPS: f64 = 0.15;
+/// ... for this long [s].
+pub const REST_DWELL_S: f64 = 0.5;
+/// The longest watch after the end [s]: a vehicle drifting in wind never comes to rest.
+pub const WATCH_LIMIT_S: f64 = 10.0;
 
 /// What the session does after a sample.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,6 +61,10 @@ pub enum End {
     ReplanFailed(String),
     /// The operator did not want the new plan.
     ReplanDeclined,
+    /// The vehicle reported a position that is not a number.
+    BadPosition([f64; 3]),
+    /// No position from the vehicle for this long [s].
+    PositionLost { silent_s: f64 },
 }
 
 impl End {
@@ -55,7 +72,11 @@ impl End {
         match self {
             End::Reached => Ending::Reached,
             End::NotReached => Ending::NotReached,
-            End::ReplanLimit { .. } | End::ReplanFailed(_) | End::ReplanDeclined => Ending::Aborted,
+            End::ReplanLimit { .. }
+            | End::ReplanFailed(_)
+            | End::ReplanDeclined
+            | End::BadPosition(_)
+            | End::PositionLost { .. } => Ending::Aborted,
         }
     }
 
@@ -67,6 +88,10 @@ impl End {
             End::ReplanLimit { replans } => format!("left the flow tube again after {replans} replans; holding"),
             End::ReplanFailed(e) => format!("replanning failed: {e}; holding"),
             End::ReplanDeclined => "the operator declined the replan; holding".into(),
+            End::BadPosition(p) => format!("the vehicle reported a non-finite position {p:?}; holding"),
+            End::PositionLost { silent_s } => {
+                format!("no position from the vehicle for {silent_s:.1} s in flight; holding")
+            }
         }
     }
 }
@@ -101,10 +126,14 @@ pub struct FlightProcedure {
     position_dim: usize,
     max_replans: usize,
     replans: usize,
-    /// The flight's figures as of the end of the last leg (None while the first one flies).
-    stats: Option<FlightStats>,
+    /// Whether a leg has ended (the flight's figures are shown from then on).
+    leg_ended: bool,
     phase: Phase,
     leg: Leg,
+    /// Time of the last position taken outside a leg (holds, replans, after the end).
+    last_watch_us: u64,
+    /// After the end: when the watch started, and since when the vehicle has been at rest.
+    watch: Option<(u64, Option<u64>)>,
 }
 
 impl FlightProcedure {
@@ -116,9 +145,11 @@ impl FlightProcedure {
             position_dim: mission.model.position_dim(),
             max_replans,
             replans: 0,
-            stats: None,
+            leg_ended: false,
             phase: Phase::Ready,
             leg: Leg { start_us: 0, duration_s: 0.0, last_sample_us: 0, reached_at_s: None, settling: false },
+            last_watch_us: 0,
+            watch: None,
         }
     }
 
@@ -132,10 +163,10 @@ impl FlightProcedure {
         self.replans
     }
 
-    /// The flight's figures as of the end of the last leg: None until the first leg ends
-    /// (by leaving the tube or finishing).
+    /// The flight's figures: None until the first leg ends (by leaving the tube or
+    /// finishing); the clearance and collisions count every position taken since.
     pub fn stats(&self) -> Option<&FlightStats> {
-        self.stats.as_ref()
+        self.leg_ended.then_some(&self.monitor.stats)
     }
 
     /// The stream of the current plan started at `now_us`: its time counts from here.
@@ -154,22 +185,85 @@ impl FlightProcedure {
     /// Takes the vehicle's position `p` sampled at `t_us`. None when there is nothing to
     /// decide: no leg flying, or the sample was already taken (the state is polled faster
     /// than positions arrive).
+    ///
+    /// Outside a leg (holding for a replan, before a leg) the position still counts for the
+    /// clearance and collisions. A non-finite position in a leg ends the flight
+    /// ([`End::BadPosition`]); outside one it is left out.
     pub fn on_position(&mut self, t_us: u64, p: [f64; 3]) -> Option<(Progress, Action)> {
-        if self.phase != Phase::Flying || t_us == self.leg.last_sample_us {
+        let finite = p.iter().all(|v| v.is_finite());
+        if self.phase != Phase::Flying {
+            if finite && t_us != self.last_watch_us {
+                self.last_watch_us = t_us;
+                self.monitor.clearance(p);
+            }
+            return None;
+        }
+        if t_us == self.leg.last_sample_us {
             return None;
         }
         self.leg.last_sample_us = t_us;
         let t_s = t_us.saturating_sub(self.leg.start_us) as f64 * 1e-6;
+        if !finite {
+            self.leg_ended = true;
+            let d = self.leg.duration_s;
+            let fraction = if d > 0.0 { (t_s / d).clamp(0.0, 1.0) } else { 1.0 };
+            let g = Progress {
+                t_s,
+                fraction,
+                tracking_error_m: f64::NAN,
+                path_distance_m: f64::NAN,
+                tube_sigma: f64::INFINITY,
+                clearance_m: f64::NAN,
+                in_goal: false,
+            };
+            return Some((g, self.finish(End::BadPosition(p))));
+        }
         let g = self.monitor.update(t_s, p);
         let action = self.decide(&g, p);
         Some((g, action))
+    }
+
+    /// The time-driven part, at `now_us`: in a leg, a vehicle whose position has been silent
+    /// for [`POSITION_TIMEOUT_US`] ends the flight ([`End::PositionLost`]).
+    pub fn on_time(&mut self, now_us: u64) -> Option<Action> {
+        if self.phase != Phase::Flying {
+            return None;
+        }
+        let last = self.leg.start_us.max(self.leg.last_sample_us);
+        let silent = now_us.saturating_sub(last);
+        if silent <= POSITION_TIMEOUT_US {
+            return None;
+        }
+        self.leg_ended = true;
+        Some(self.finish(End::PositionLost { silent_s: silent as f64 * 1e-6 }))
+    }
+
+    /// After the flight's end (the hold commanded): takes the vehicle's position and speed at
+    /// `t_us`; true while the watch goes on, until the vehicle has been slower than
+    /// [`REST_SPEED_MPS`] for [`REST_DWELL_S`], or [`WATCH_LIMIT_S`] after the first call.
+    pub fn watch_after_end(&mut self, t_us: u64, p: [f64; 3], speed_mps: f64) -> bool {
+        debug_assert_eq!(self.phase, Phase::Done, "the watch follows the end");
+        let (start, rest_since) = self.watch.get_or_insert((t_us, None));
+        let start = *start;
+        if p.iter().all(|v| v.is_finite()) && t_us != self.last_watch_us {
+            self.last_watch_us = t_us;
+            self.monitor.clearance(p);
+        }
+        *rest_since =
+            if speed_mps.is_finite() && speed_mps < REST_SPEED_MPS { rest_since.or(Some(t_us)) } else { None };
+        let at_rest = rest_since.is_some_and(|r| t_us.saturating_sub(r) as f64 * 1e-6 >= REST_DWELL_S);
+        let watched = t_us.saturating_sub(start) as f64 * 1e-6;
+        let stats = &mut self.monitor.stats;
+        stats.watched_after_end_s = watched;
+        stats.at_rest_after_end = Some(at_rest);
+        !at_rest && watched < WATCH_LIMIT_S
     }
 
     fn decide(&mut self, g: &Progress, p: [f64; 3]) -> Action {
         let (t_s, duration) = (g.t_s, self.leg.duration_s);
         // Off the tube after the plan's end is the settling at the goal's centre, not a fault.
         if monitor::left_tube(g) && t_s < duration {
-            self.stats = Some(self.monitor.stats.clone());
+            self.leg_ended = true;
             if self.replans >= self.max_replans {
                 return self.finish(End::ReplanLimit { replans: self.replans });
             }
@@ -187,7 +281,7 @@ impl FlightProcedure {
         }
         let dwelt = self.leg.reached_at_s.is_some_and(|r| t_s >= r + GOAL_DWELL_S);
         if dwelt || t_s > duration + SETTLE_LIMIT_S {
-            self.stats = Some(self.monitor.stats.clone());
+            self.leg_ended = true;
             // In the goal at some time after the plan's end counts, dwell done or not.
             let end = if self.leg.reached_at_s.is_some() { End::Reached } else { End::NotReached };
             // A settle target given on this sample too would be stopped by the hold at once.
@@ -504,5 +598,71 @@ mod tests {
         let plan = line([0.0, 0.0, -1.5], [-3.0, 1.0, -1.0]);
         let mut f = flying(&m, &plan, 3);
         assert!(fly_on_plan(&mut f, START, &plan).iter().all(|a| *a == Action::Continue));
+    }
+
+    #[test]
+    fn a_non_finite_position_in_flight_ends_it_and_is_left_out_of_the_figures() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        f.on_position(at(START, 0.0), plan.knots[0]).unwrap();
+        let bad = [f64::NAN, 0.1, -1.5];
+        let (g, a) = f.on_position(at(START, 0.1), bad).unwrap();
+        assert!(!monitor::left_tube(&g) || g.tube_sigma.is_infinite());
+        let Action::Finish(end) = a else { panic!("{a:?}") };
+        assert!(matches!(end, End::BadPosition([x, y, _]) if x.is_nan() && y == 0.1), "{end:?}");
+        assert_eq!(end.ending(), Ending::Aborted);
+        assert!(end.reason([0.0; 3]).contains("non-finite position"));
+        let s = f.stats().unwrap();
+        assert!(s.min_clearance_m.iter().all(|c| c.1.is_finite()), "{s:?}");
+        assert_eq!(s.samples, 1);
+    }
+
+    #[test]
+    fn silence_of_the_position_in_flight_is_a_fault() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        assert_eq!(f.on_time(START + POSITION_TIMEOUT_US), None, "no sample yet, but not silent long");
+        f.on_position(at(START, 0.2), plan.knots[2]).unwrap();
+        assert_eq!(f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US), None);
+        let a = f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US + 1).unwrap();
+        assert!(matches!(a, Action::Finish(End::PositionLost { silent_s }) if (silent_s - 0.5).abs() < 1e-5), "{a:?}");
+        assert_eq!(f.on_time(at(START, 5.0)), None, "once");
+    }
+
+    #[test]
+    fn clearance_counts_the_holds_and_the_stop_after_the_end() {
+        let (m, plan) = (dubins(), into_goal());
+        let mut f = flying(&m, &plan, 3);
+        for k in 0..=10 {
+            f.on_position(at(START, k as f64 * 0.1), plan.knots[k]).unwrap();
+        }
+        let off = off_to_the_side(plan.knots[11]);
+        assert!(matches!(f.on_position(at(START, 1.1), off).unwrap().1, Action::Replan { .. }));
+        let (before, clear) = f.stats().map(|s| (s.collision_samples, s.min_clearance_m[1].1)).unwrap();
+        assert!(clear > 0.0);
+        // Holding for the replan, the vehicle overshoots into the second obstacle (centre
+        // (0.62, 0.48)): no decision, but the collision counts.
+        assert_eq!(f.on_position(at(START, 1.2), [0.62, 0.48, -1.5]), None);
+        let s = f.stats().unwrap();
+        assert_eq!(s.collision_samples, before + 1);
+        assert!(s.min_clearance_m[1].1 < 0.0, "{s:?}");
+        // Declined: the flight ends; the watch goes on while the vehicle brakes, until it has
+        // been below the rest speed for the dwell.
+        f.replan_declined();
+        let t0 = at(START, 1.3);
+        assert!(f.watch_after_end(t0, [0.6, 0.9, -1.5], 1.0));
+        assert!(f.watch_after_end(t0 + 100_000, [0.61, 0.9, -1.5], 0.1));
+        assert!(f.watch_after_end(t0 + 400_000, [0.61, 0.9, -1.5], 0.05), "not yet the dwell");
+        assert!(!f.watch_after_end(t0 + 600_000, [0.61, 0.9, -1.5], 0.05), "at rest");
+        let s = f.stats().unwrap();
+        assert_eq!((s.at_rest_after_end, s.watched_after_end_s), (Some(true), 0.6));
+        // A vehicle that never stops is watched for the limit, then given up on.
+        let mut f = flying(&m, &plan, 0);
+        f.on_position(at(START, 0.0), plan.knots[0]).unwrap();
+        let a = f.on_position(at(START, 0.1), off_to_the_side(plan.knots[1])).unwrap().1;
+        assert!(matches!(a, Action::Finish(End::ReplanLimit { replans: 0 })), "{a:?}");
+        assert!(f.watch_after_end(t0, [0.0, 1.0, -1.5], 2.0));
+        assert!(!f.watch_after_end(t0 + (WATCH_LIMIT_S * 1e6) as u64, [0.0, 1.0, -1.5], 2.0));
+        assert_eq!(f.stats().unwrap().at_rest_after_end, Some(false));
     }
 }

@@ -43,9 +43,14 @@ pub struct FlightStats {
     pub max_tube_sigma: f64,
     /// Per obstacle, by name: the smallest clearance seen [m].
     pub min_clearance_m: Vec<(String, f64)>,
-    /// Samples inside an obstacle.
+    /// Samples inside an obstacle, those taken while holding or stopping included.
     pub collision_samples: usize,
     pub goal_reached: bool,
+    /// Seconds the vehicle was watched after the flight's end until it was at rest (the hold
+    /// is a manoeuvre too: clearance and collisions count it).
+    pub watched_after_end_s: f64,
+    /// Whether it came to rest within the watch (else the watch gave up).
+    pub at_rest_after_end: Option<bool>,
 }
 
 /// See the module documentation.
@@ -99,7 +104,24 @@ impl Monitor {
         (0..self.dim).all(|i| p[i] >= self.goal.0[i] && p[i] <= self.goal.1[i])
     }
 
-    /// Takes the vehicle's position `t_s` seconds after the plan started.
+    /// Clearance at `p` (finite), counted in the flight's minimum clearances and collisions:
+    /// every position the vehicle reports goes through here, while it flies a plan and while
+    /// it holds, replans or stops.
+    pub fn clearance(&mut self, p: [f64; 3]) -> f64 {
+        let here = DVector::from_column_slice(&p[..self.dim]);
+        let mut clearance = f64::INFINITY;
+        for (j, (_, e)) in self.obstacles.iter().enumerate() {
+            let c = e.signed_distance(&here);
+            clearance = clearance.min(c);
+            let m = &mut self.stats.min_clearance_m[j].1;
+            *m = m.min(c);
+        }
+        self.stats.collision_samples += usize::from(clearance < 0.0);
+        clearance
+    }
+
+    /// Takes the vehicle's position `t_s` seconds after the plan started (finite: a
+    /// non-finite position is the caller's fault to handle, see [`crate::flight`]).
     pub fn update(&mut self, t_s: f64, p: [f64; 3]) -> Progress {
         let r = self.reference.at(t_s);
         let tracking = (0..3).map(|i| (p[i] - r.p[i]).powi(2)).sum::<f64>().sqrt();
@@ -110,14 +132,7 @@ impl Monitor {
         // where it is. The lag shows in the tracking error instead.
         let tube_sigma = self.plan.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
         let tube_sigma = if tube_sigma.is_finite() { tube_sigma } else { 0.0 };
-        let here = DVector::from_column_slice(&p[..self.dim]);
-        let mut clearance = f64::INFINITY;
-        for (j, (_, e)) in self.obstacles.iter().enumerate() {
-            let c = e.signed_distance(&here);
-            clearance = clearance.min(c);
-            let m = &mut self.stats.min_clearance_m[j].1;
-            *m = m.min(c);
-        }
+        let clearance = self.clearance(p);
         let in_goal = self.in_goal(p);
         let s = &mut self.stats;
         s.samples += 1;
@@ -126,7 +141,6 @@ impl Monitor {
         s.max_tracking_error_m = s.max_tracking_error_m.max(tracking);
         s.max_path_distance_m = s.max_path_distance_m.max(path);
         s.max_tube_sigma = s.max_tube_sigma.max(tube_sigma);
-        s.collision_samples += usize::from(clearance < 0.0);
         s.goal_reached |= in_goal;
         let d = self.reference.duration_s();
         Progress {
