@@ -452,7 +452,7 @@ impl Checker<'_> {
             ));
         }
         if rows.iter().flatten().any(|&x| !in_range(x)) {
-            return Err(self.error(at, field, format!("{}", magnitude_rule())));
+            return Err(self.error(at, field, magnitude_rule()));
         }
         let q = DMatrix::from_fn(dim, dim, |i, j| rows[i][j]);
         let tolerance = 1e-9 * q.amax().max(1.0);
