@@ -133,7 +133,7 @@ pub struct FlightProcedure {
     /// Time of the last position taken outside a leg (holds, replans, after the end).
     last_watch_us: u64,
     /// After the end: when the watch started, and since when the vehicle has been at rest.
-    watch: Option<(u64, Option<u64>)>,
+    stopping: Option<(u64, Option<u64>)>,
 }
 
 impl FlightProcedure {
@@ -149,7 +149,7 @@ impl FlightProcedure {
             phase: Phase::Ready,
             leg: Leg { start_us: 0, duration_s: 0.0, last_sample_us: 0, reached_at_s: None, settling: false },
             last_watch_us: 0,
-            watch: None,
+            stopping: None,
         }
     }
 
@@ -185,20 +185,10 @@ impl FlightProcedure {
     /// Takes the vehicle's position `p` sampled at `t_us`. None when there is nothing to
     /// decide: no leg flying, or the sample was already taken (the state is polled faster
     /// than positions arrive).
-    ///
-    /// Outside a leg (holding for a replan, before a leg) the position still counts for the
-    /// clearance and collisions. A non-finite position in a leg ends the flight
-    /// ([`End::BadPosition`]); outside one it is left out.
+    /// A non-finite position ends the flight ([`End::BadPosition`]).
     pub fn on_position(&mut self, t_us: u64, p: [f64; 3]) -> Option<(Progress, Action)> {
         let finite = p.iter().all(|v| v.is_finite());
-        if self.phase != Phase::Flying {
-            if finite && t_us != self.last_watch_us {
-                self.last_watch_us = t_us;
-                self.monitor.clearance(p);
-            }
-            return None;
-        }
-        if t_us == self.leg.last_sample_us {
+        if self.phase != Phase::Flying || t_us == self.leg.last_sample_us {
             return None;
         }
         self.leg.last_sample_us = t_us;
@@ -223,6 +213,17 @@ impl FlightProcedure {
         Some((g, action))
     }
 
+    /// Takes the vehicle's position `p` sampled at `t_us` outside a leg (holding for a replan
+    /// or the operator's answer, before a leg, after the end): it decides nothing, but counts
+    /// for the clearance and collisions. In a leg [`Self::on_position`] takes the samples, so
+    /// this does nothing then; a non-finite or repeated sample is left out.
+    pub fn watch(&mut self, t_us: u64, p: [f64; 3]) {
+        if self.phase != Phase::Flying && p.iter().all(|v| v.is_finite()) && t_us != self.last_watch_us {
+            self.last_watch_us = t_us;
+            self.monitor.clearance(p);
+        }
+    }
+
     /// The time-driven part, at `now_us`: in a leg, a vehicle whose position has been silent
     /// for [`POSITION_TIMEOUT_US`] ends the flight ([`End::PositionLost`]).
     pub fn on_time(&mut self, now_us: u64) -> Option<Action> {
@@ -243,12 +244,9 @@ impl FlightProcedure {
     /// [`REST_SPEED_MPS`] for [`REST_DWELL_S`], or [`WATCH_LIMIT_S`] after the first call.
     pub fn watch_after_end(&mut self, t_us: u64, p: [f64; 3], speed_mps: f64) -> bool {
         debug_assert_eq!(self.phase, Phase::Done, "the watch follows the end");
-        let (start, rest_since) = self.watch.get_or_insert((t_us, None));
+        self.watch(t_us, p);
+        let (start, rest_since) = self.stopping.get_or_insert((t_us, None));
         let start = *start;
-        if p.iter().all(|v| v.is_finite()) && t_us != self.last_watch_us {
-            self.last_watch_us = t_us;
-            self.monitor.clearance(p);
-        }
         *rest_since =
             if speed_mps.is_finite() && speed_mps < REST_SPEED_MPS { rest_since.or(Some(t_us)) } else { None };
         let at_rest = rest_since.is_some_and(|r| t_us.saturating_sub(r) as f64 * 1e-6 >= REST_DWELL_S);
@@ -643,6 +641,8 @@ mod tests {
         // Holding for the replan, the vehicle overshoots into the second obstacle (centre
         // (0.62, 0.48)): no decision, but the collision counts.
         assert_eq!(f.on_position(at(START, 1.2), [0.62, 0.48, -1.5]), None);
+        f.watch(at(START, 1.2), [0.62, 0.48, -1.5]);
+        f.watch(at(START, 1.2), [0.62, 0.48, -1.5]);
         let s = f.stats().unwrap();
         assert_eq!(s.collision_samples, before + 1);
         assert!(s.min_clearance_m[1].1 < 0.0, "{s:?}");
