@@ -5,6 +5,8 @@
 //! - [`messages`]: the ground-station messages that more than one place builds.
 //! - [`CAPABILITY_SET_ACTUATOR_TARGET`]: how a vehicle says it takes rotor speeds.
 //! - [`tlog`]: the `.tlog` telemetry-log format, read and written.
+//! - [`signing`]: MAVLink 2 signing keys, signing and verifying frames, datagrams split
+//!   into frames.
 //! - [`process`]: stopping a vehicle process the way it expects.
 //!
 //! Only the message definitions of the `mavlink` crate are used here, no transport and no
@@ -13,6 +15,7 @@
 pub mod messages;
 mod mode;
 pub mod process;
+pub mod signing;
 pub mod tlog;
 
 pub use mode::{px4, Mode};
