@@ -122,8 +122,21 @@ struct ReplayArgs {
     cut_for: Option<f64>,
     /// Refuse every arming command (MAV_RESULT_DENIED, STATUSTEXT with REASON), as a vehicle
     /// failing its pre-arm checks does.
-    #[arg(long, value_name = "REASON")]
+    #[arg(long, value_name = "REASON", conflicts_with = "false_arm_ack")]
     deny_arming: Option<String>,
+    /// Answer arming commands with ACCEPTED but stay disarmed: what a spoofed or stale
+    /// COMMAND_ACK looks like to a ground station (which must check the heartbeat).
+    #[arg(long)]
+    false_arm_ack: bool,
+    /// Switch to HOLD on its own this many seconds after first entering offboard, with a
+    /// STATUSTEXT, as PX4's failsafes do: a ground station must notice and stop streaming.
+    #[arg(long, value_name = "SECONDS")]
+    hold_after_offboard: Option<f64>,
+    /// Sign every frame sent with this MAVLink 2 key (64 hex digits or a 32-byte file, as
+    /// laplass-gcs --signing-key reads it) and take only frames signed with it (needs
+    /// --mavlink 2).
+    #[arg(long, value_name = "FILE")]
+    signing_key: Option<PathBuf>,
     /// Neither take SET_ACTUATOR_CONTROL_TARGET (rotor-speed feed-forward, controls 0-3 =
     /// rpm / 21000) nor advertise it in AUTOPILOT_VERSION, as PX4 and ArduPilot; by default
     /// both.
@@ -145,7 +158,8 @@ struct ReplayArgs {
     #[arg(long, value_enum, default_value_t = FaultDirection::Both)]
     fault_direction: FaultDirection,
     /// Write every frame received from the ground station to this .tlog. Default:
-    /// sitl-replay-<unix time>.tlog next to --summary, or in the current directory.
+    /// sitl-replay-<unix time>-<pid>.tlog next to --summary, or else in the system's
+    /// temporary directory (never the current one).
     #[arg(long, value_name = "FILE")]
     tlog: Option<PathBuf>,
     /// Write a JSON summary of the run here on exit.
@@ -182,6 +196,23 @@ fn main() -> anyhow::Result<()> {
         }
         None => replay_cmd(cli.replay),
     }
+}
+
+/// Where the tlog goes without --tlog: beside the summary when it names a directory, else
+/// in the system's temporary directory, so runs leave no files in the current directory
+/// (a checkout, typically). The name carries the time and the process id, so runs started
+/// in the same second do not overwrite each other.
+fn default_tlog(summary: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let name = format!("sitl-replay-{t}-{}.tlog", std::process::id());
+    if let Some(dir) = summary.and_then(Path::parent).filter(|d| !d.as_os_str().is_empty()) {
+        return Ok(dir.join(name));
+    }
+    let dir = std::env::temp_dir().join("sitl-replay");
+    std::fs::create_dir_all(&dir).with_context(|| {
+        format!("cannot create {} for the run's tlog; pass --tlog FILE in a writable directory", dir.display())
+    })?;
+    Ok(dir.join(name))
 }
 
 fn info_cmd(dir: &Path) -> anyhow::Result<()> {
@@ -237,6 +268,22 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         }
         _ => None,
     };
+
+    let hold_after_offboard_us = match args.hold_after_offboard {
+        Some(s) => {
+            anyhow::ensure!(
+                s >= 0.0 && s.is_finite(),
+                "--hold-after-offboard must be a number of seconds >= 0, got {s}"
+            );
+            Some((s * 1e6) as u64)
+        }
+        None => None,
+    };
+    let signing_key = args.signing_key.as_deref().map(laplass_protocol::signing::read_key).transpose()?;
+    anyhow::ensure!(
+        signing_key.is_none() || args.mavlink == 2,
+        "--signing-key needs --mavlink 2: MAVLink 1 frames cannot be signed"
+    );
 
     // The mission first: a bad file is named before anything else is read or started.
     let mission = args.mission.as_deref().map(MissionGeometry::load).transpose()?;
@@ -298,16 +345,10 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
     } else {
         Source::Replay(Schedule::new(flight, &replay)?)
     };
-    let tlog = args.tlog.clone().unwrap_or_else(|| {
-        let name = format!(
-            "sitl-replay-{}.tlog",
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
-        );
-        match args.summary.as_ref().and_then(|p| p.parent()) {
-            Some(dir) if !dir.as_os_str().is_empty() => dir.join(name),
-            _ => PathBuf::from(name),
-        }
-    });
+    let tlog = match &args.tlog {
+        Some(t) => t.clone(),
+        None => default_tlog(args.summary.as_deref())?,
+    };
     let cfg = RunConfig {
         mission,
         duration_s: if args.sim { args.duration } else { None },
@@ -323,6 +364,9 @@ fn replay_cmd(args: ReplayArgs) -> anyhow::Result<()> {
         pause_until_offboard: args.pause_until_offboard,
         cut,
         mavlink_version: args.mavlink,
+        signing_key,
+        false_arm_ack: args.false_arm_ack,
+        hold_after_offboard_us,
     };
     let rt =
         tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;

@@ -6,7 +6,9 @@
 //! the answers to the ground station, [`crate::link::FaultyLink`] for the faults); this module
 //! only owns the socket and the clock, and records the path and the mission monitor's events.
 //! Frames are encoded and decoded here rather than through `mavlink`'s connection types, because
-//! the fault model and the tlog need the raw bytes of each frame.
+//! the fault model and the tlog need the raw bytes of each frame. With a signing key every
+//! frame sent is signed, and a received frame without a valid signature is logged and
+//! counted but never reaches the autopilot.
 
 use crate::autopilot::{Action, Autopilot, AutopilotConfig, VehicleView};
 use crate::link::{FaultConfig, FaultyLink, LinkCut};
@@ -16,10 +18,11 @@ use crate::simvehicle::SimVehicle;
 use crate::summary::{PathPoint, SimInfo, Summary, TlogInfo};
 use anyhow::{bail, Context};
 use blackbird::quadrotor::QuadrotorParams;
+use laplass_protocol::signing::{self, Auth, Signer};
 use laplass_protocol::tlog::TlogWriter;
 use laplass_protocol::Mode;
 use mavlink::dialects::ardupilotmega::{MavMessage, MavSeverity};
-use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
+use mavlink::{MavHeader, Message};
 use nalgebra::Vector3;
 use std::collections::{BTreeSet, HashMap};
 use std::fs::File;
@@ -116,6 +119,13 @@ pub struct RunConfig {
     pub cut: Option<LinkCut>,
     /// MAVLink version of the frames sent (1 or 2).
     pub mavlink_version: u8,
+    /// Sign what is sent and take only frames signed with this key (`--signing-key`).
+    pub signing_key: Option<[u8; 32]>,
+    /// Acknowledge arming without arming (`--false-arm-ack`).
+    pub false_arm_ack: bool,
+    /// Switch to HOLD on its own this long after first entering offboard [µs]
+    /// (`--hold-after-offboard`).
+    pub hold_after_offboard_us: Option<u64>,
 }
 
 fn unix_us() -> u64 {
@@ -131,11 +141,14 @@ struct Inbox {
     malformed: u64,
     undecodable: u64,
     system_ids: BTreeSet<u32>,
+    signer: Option<Signer>,
+    unsigned_refused: u64,
+    bad_signature: u64,
 }
 
 impl Inbox {
     /// An empty inbox, recording to `tlog` if given.
-    fn new(tlog: Option<(PathBuf, TlogWriter<BufWriter<File>>)>) -> Self {
+    fn new(tlog: Option<(PathBuf, TlogWriter<BufWriter<File>>)>, signer: Option<Signer>) -> Self {
         Inbox {
             tlog,
             by_type: HashMap::new(),
@@ -144,26 +157,36 @@ impl Inbox {
             malformed: 0,
             undecodable: 0,
             system_ids: BTreeSet::new(),
+            signer,
+            unsigned_refused: 0,
+            bad_signature: 0,
         }
     }
 
     /// Splits a datagram into CRC-valid frames (MAVLink 1 or 2); logs and counts them; counts
-    /// leftovers. Returns the decoded messages.
+    /// leftovers. Returns the decoded messages (with a key, only the validly signed ones).
     fn handle(&mut self, data: &[u8]) -> anyhow::Result<Vec<(MavHeader, MavMessage)>> {
         let mut decoded = Vec::new();
-        let mut reader = MavlinkReader::new(data);
-        let mut consumed = 0;
-        // The reader skips bytes that do not form a CRC-valid frame and ends with an EOF error.
-        while let Ok(raw) = reader.read_any_raw_message::<MavMessage>() {
-            let bytes = match &raw {
-                MAVLinkMessageRaw::V1(m) => m.raw_bytes(),
-                MAVLinkMessageRaw::V2(m) => m.raw_bytes(),
-            };
-            consumed += bytes.len();
+        let (frames, garbage) = signing::split_frames(data);
+        for raw in frames {
+            let bytes = signing::raw_bytes(&raw);
             self.frames += 1;
             self.system_ids.insert(raw.system_id());
             if let Some((path, w)) = &mut self.tlog {
                 w.write_frame(unix_us(), bytes).with_context(|| format!("writing the tlog {}", path.display()))?;
+            }
+            if let Some(s) = &self.signer {
+                match s.verify(&raw) {
+                    Auth::Signed => {}
+                    Auth::Unsigned => {
+                        self.unsigned_refused += 1;
+                        continue;
+                    }
+                    Auth::BadSignature => {
+                        self.bad_signature += 1;
+                        continue;
+                    }
+                }
             }
             match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
                 Ok(msg) => {
@@ -182,13 +205,9 @@ impl Inbox {
                 }
             }
         }
-        if consumed < data.len() {
+        if garbage > 0 {
             self.malformed += 1;
-            debug!(
-                "dropped {} bytes of a {}-byte datagram that are not a valid frame",
-                data.len() - consumed,
-                data.len()
-            );
+            debug!("dropped {garbage} bytes of a {}-byte datagram that are not a valid frame", data.len());
         }
         Ok(decoded)
     }
@@ -303,7 +322,12 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         }
         None => None,
     };
-    let mut inbox = Inbox::new(tlog);
+    anyhow::ensure!(
+        cfg.signing_key.is_none() || cfg.mavlink_version == 2,
+        "--signing-key needs MAVLink 2 (--mavlink 2): MAVLink 1 frames cannot be signed"
+    );
+    let signer = cfg.signing_key.map(Signer::new);
+    let mut inbox = Inbox::new(tlog, cfg.signing_key.map(Signer::new));
     let mut peers: BTreeSet<SocketAddr> = BTreeSet::new();
     let mut sent: HashMap<&'static str, u64> = HashMap::new();
     let mut unsent = 0u64;
@@ -349,9 +373,12 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
         mode: mode0,
         t0_us: 0,
         deny_arming: cfg.deny_arming.clone(),
+        false_arm_ack: cfg.false_arm_ack,
         actuator_targets: cfg.actuator_targets,
     });
     let mut cut = cfg.cut;
+    // When the vehicle's own switch to HOLD is due, and whether it happened.
+    let mut own_hold: (Option<u64>, bool) = (None, false);
     let mut tracker =
         Tracker { path: Vec::new(), every_us: 100_000, next_us: 0, monitor: cfg.mission.clone().map(Monitor::new) };
     let mut notes: Vec<(MavSeverity, String)> = Vec::new();
@@ -428,6 +455,15 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
             }
         }
         let mut actions = Vec::new();
+        if let Some(after) = cfg.hold_after_offboard_us {
+            if ap.mode() == Mode::Offboard && own_hold.0.is_none() {
+                own_hold.0 = Some(now + after);
+            }
+            if !own_hold.1 && own_hold.0.is_some_and(|t| now >= t) {
+                own_hold.1 = true;
+                actions.extend(ap.own_mode_change(now, Mode::Hold, &view, "fault"));
+            }
+        }
         for data in in_link.poll(now) {
             for (header, msg) in inbox.handle(&data)? {
                 actions.extend(ap.handle(now, &header, &msg, &view));
@@ -500,7 +536,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
             if cfg.mavlink_version == 1 {
                 mavlink::write_v1_msg(&mut frame, header, &msg).context("encoding a MAVLink 1 frame")?;
             } else {
-                mavlink::write_v2_msg(&mut frame, header, &msg).context("encoding a MAVLink frame")?;
+                frame.extend_from_slice(signing::encode_v2(signer.as_ref(), header, &msg).raw_bytes());
             }
             *sent.entry(msg.message_name()).or_default() += 1;
             match &mut cut {
@@ -595,6 +631,9 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
     summary.received.undecodable_frames = inbox.undecodable;
     summary.received.peers = peers.iter().map(|p| p.to_string()).collect();
     summary.received.system_ids = inbox.system_ids.into_iter().collect();
+    summary.received.unsigned_refused = inbox.unsigned_refused;
+    summary.received.bad_signature = inbox.bad_signature;
+    summary.received.signed = signer.is_some();
     summary.link.seed = cfg.seed;
     summary.link.outgoing_faults = (!out_faults.is_clean()).then_some(out_faults);
     summary.link.incoming_faults = (!in_faults.is_clean()).then_some(in_faults);
@@ -676,7 +715,7 @@ mod tests {
 
     #[test]
     fn inbox_counts_frames_and_garbage() {
-        let mut inbox = Inbox::new(None);
+        let mut inbox = Inbox::new(None, None);
         let mut frame = Vec::new();
         let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::default());
         mavlink::write_v2_msg(&mut frame, MavHeader { system_id: 255, component_id: 190, sequence: 0 }, &hb).unwrap();
@@ -694,5 +733,21 @@ mod tests {
         assert_eq!((inbox.frames, inbox.malformed), (2, 2));
         assert_eq!(inbox.by_type["HEARTBEAT"], 2);
         assert_eq!(inbox.system_ids.iter().copied().collect::<Vec<_>>(), vec![255]);
+    }
+
+    #[test]
+    fn with_a_key_only_signed_frames_reach_the_autopilot() {
+        let mut inbox = Inbox::new(None, Some(Signer::new([3; 32])));
+        let h = MavHeader { system_id: 255, component_id: 190, sequence: 0 };
+        let hb = MavMessage::HEARTBEAT(mavlink::dialects::ardupilotmega::HEARTBEAT_DATA::default());
+        let signed = signing::encode_v2(Some(&Signer::new([3; 32])), h, &hb).raw_bytes().to_vec();
+        let other_key = signing::encode_v2(Some(&Signer::new([4; 32])), h, &hb).raw_bytes().to_vec();
+        let plain = signing::encode_v2(None, h, &hb).raw_bytes().to_vec();
+        assert_eq!(inbox.handle(&signed).unwrap().len(), 1);
+        assert!(inbox.handle(&plain).unwrap().is_empty());
+        assert!(inbox.handle(&other_key).unwrap().is_empty());
+        // The same signed frame again is a replay.
+        assert!(inbox.handle(&signed).unwrap().is_empty());
+        assert_eq!((inbox.frames, inbox.unsigned_refused, inbox.bad_signature), (4, 1, 2));
     }
 }

@@ -127,6 +127,12 @@ pub struct ReceivedInfo {
     pub peers: Vec<String>,
     /// System ids seen in received frames.
     pub system_ids: Vec<u32>,
+    /// Whether a signing key was given (`--signing-key`): then only signed frames count.
+    pub signed: bool,
+    /// With a key: frames without a signature, refused.
+    pub unsigned_refused: u64,
+    /// With a key: frames signed with another key or replayed, refused.
+    pub bad_signature: u64,
 }
 
 /// Link fault configuration and counters.

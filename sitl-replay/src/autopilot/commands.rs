@@ -110,6 +110,10 @@ impl Autopilot {
                         self.say(now_us, MavSeverity::MAV_SEVERITY_CRITICAL, &format!("Arming denied: {reason}"), out);
                         return MavResult::MAV_RESULT_DENIED;
                     }
+                    // The fault: the answer a ground station must not believe on its own.
+                    if !self.armed && self.cfg.false_arm_ack {
+                        return MavResult::MAV_RESULT_ACCEPTED;
+                    }
                     if !self.armed {
                         self.set_armed(now_us, true, v, "command");
                         self.say(now_us, MavSeverity::MAV_SEVERITY_INFO, "Armed by ground station", out);

@@ -89,6 +89,9 @@ pub struct AutopilotConfig {
     /// Refuse every arming command with this reason (a vehicle failing its pre-arm checks),
     /// so ground stations can be tested against a denial.
     pub deny_arming: Option<String>,
+    /// Answer arming with ACCEPTED and stay disarmed: what a spoofed or stale COMMAND_ACK
+    /// looks like to a ground station, which must check the heartbeat.
+    pub false_arm_ack: bool,
 }
 
 /// One command and what became of it.
@@ -502,6 +505,23 @@ impl Autopilot {
         for (sev, text) in std::mem::take(&mut self.mission.notes) {
             self.say(now_us, sev, &text, out);
         }
+    }
+
+    /// The vehicle changes mode on its own, as a failsafe does (`--hold-after-offboard`):
+    /// recorded with `reason` and said in a STATUSTEXT.
+    pub fn own_mode_change(&mut self, now_us: u64, mode: Mode, v: &VehicleView, reason: &str) -> Vec<Action> {
+        let mut out = Vec::new();
+        if mode == self.mode {
+            return out;
+        }
+        self.set_mode(now_us, mode, v, reason);
+        self.say(
+            now_us,
+            MavSeverity::MAV_SEVERITY_WARNING,
+            &format!("Failsafe: switching to {} ({reason})", mode.name()),
+            &mut out,
+        );
+        out
     }
 
     /// The time-driven part; call it often (every few milliseconds, or at

@@ -20,6 +20,7 @@ fn ap() -> Autopilot {
         mode: Mode::Hold,
         t0_us: 0,
         deny_arming: None,
+        false_arm_ack: false,
         actuator_targets: true,
     })
 }
@@ -268,6 +269,35 @@ fn arming_denied_with_the_configured_reason() {
     assert!(out
         .iter()
         .any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
+}
+
+#[test]
+fn a_false_arm_ack_says_accepted_and_stays_disarmed() {
+    let mut a = Autopilot::new(AutopilotConfig { false_arm_ack: true, ..ap().cfg });
+    let out = a.handle(
+        0,
+        &GCS,
+        &long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0),
+        &ground(),
+    );
+    assert!(out
+        .iter()
+        .any(|x| matches!(x, Action::Send(MavMessage::COMMAND_ACK(k)) if k.result == MavResult::MAV_RESULT_ACCEPTED)));
+    assert!(!a.armed(), "the heartbeat keeps saying disarmed");
+    assert!(!a.heartbeat_fields().0.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED));
+}
+
+#[test]
+fn its_own_mode_change_is_recorded_and_said() {
+    let mut a = ap();
+    let out = a.own_mode_change(2 * MS, Mode::Hold, &air(), "fault");
+    assert!(out.is_empty(), "already in HOLD: no change");
+    let mut a = Autopilot::new(AutopilotConfig { mode: Mode::Offboard, armed: true, ..ap().cfg });
+    let out = a.own_mode_change(3 * MS, Mode::Hold, &air(), "fault");
+    assert_eq!(a.mode(), Mode::Hold);
+    assert!(out.iter().any(|x| matches!(x, Action::Send(MavMessage::STATUSTEXT(_)))));
+    let last = a.report().mode_changes.last().cloned().unwrap();
+    assert_eq!((last.from.as_str(), last.to.as_str(), last.reason.as_str()), ("OFFBOARD", "HOLD", "fault"));
 }
 
 #[test]
