@@ -8,8 +8,9 @@
 //!
 //! | module | what |
 //! |---|---|
-//! | [`link`] | our 1 Hz heartbeat, vehicle discovery, link loss after 3 s and recovery |
+//! | [`link`] | which frames are the vehicle's (signature, system, component, address), our 1 Hz heartbeat, vehicle discovery, link loss after 3 s and recovery |
 //! | [`command`] | COMMAND_LONG / COMMAND_ACK with timeouts, resends (`confirmation` + 1), IN_PROGRESS |
+//! | [`confirm`] | an accepted command believed only once the heartbeat shows it; in flight, a mode the station did not command ends the flight |
 //! | [`mission`] | mission upload: MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK |
 //! | [`setpoint`] | the plan as a smooth reference, its rotor speeds, and the setpoint stream on a fixed grid (positions; rotor speeds as SET_ACTUATOR_CONTROL_TARGET where the vehicle takes them) |
 //! | [`telemetry`] | position, attitude, rotor speeds; SET_MESSAGE_INTERVAL rates; STATUSTEXT |
@@ -17,7 +18,7 @@
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
 //! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
 //! | [`report`] | the end report (text and JSON) |
-//! | [`connection`] | the thin I/O layer: mavlink's async connection, signing, the tlog |
+//! | [`connection`] | the thin I/O layer: the UDP socket (mavlink's connection for TCP and serial), signing, the tlog |
 //! | [`keys`] | the abort key at the terminal in flight (non-canonical mode, restored on drop) |
 //! | [`session`] | the event loop and the mission flow over a connection |
 //! | [`sim`] | `--sim`: starting the `sitl-replay` vehicle on loopback |
@@ -28,6 +29,7 @@
 //! dependency.
 
 pub mod command;
+pub mod confirm;
 pub mod connection;
 pub mod flight;
 pub mod keys;

@@ -4,6 +4,7 @@
 use anyhow::Context;
 use clap::Parser;
 use laplass_gcs::connection::{read_signing_key, Connection};
+use laplass_gcs::link::Signing;
 use laplass_gcs::planning::{Latent3d, Planner, RealSpace2d};
 use laplass_gcs::report::Ending;
 use laplass_gcs::session::{Operator, Session, Settings, UploadMode};
@@ -54,12 +55,18 @@ struct Cli {
     #[arg(long, value_name = "FILE")]
     tlog: Option<PathBuf>,
     /// Sign outgoing frames with this MAVLink 2 key (64 hex digits or 32 bytes) and accept
-    /// only signed frames.
+    /// only frames signed with it. Without a key the link is not authenticated: anything
+    /// that can send to --connect's address can pose as the vehicle.
     #[arg(long, value_name = "FILE")]
     signing_key: Option<PathBuf>,
-    /// With --signing-key: also accept unsigned frames from the vehicle.
+    /// With --signing-key: also accept unsigned frames from the vehicle (badly signed ones
+    /// are still refused).
     #[arg(long, requires = "signing_key")]
     accept_unsigned: bool,
+    /// The vehicle's MAVLink system id: autopilots of other systems are never taken for it.
+    /// Needed when several autopilots answer and there is no terminal to ask on.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=255))]
+    system_id: Option<u8>,
     /// Seconds to listen for the vehicle before giving up.
     #[arg(long, value_name = "S", default_value_t = 10.0)]
     wait: f64,
@@ -136,7 +143,16 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
                 _ if mission.model.position_dim() == 3 => s[..3].to_vec(),
                 _ => vec![s[0], s[1], -1.5],
             };
-            let v = sim::start(&bin, &log, port, &place, &cli.mission, cli.sim_summary.as_deref(), &scratch)?;
+            let v = sim::start(
+                &bin,
+                &log,
+                port,
+                &place,
+                &cli.mission,
+                cli.sim_summary.as_deref(),
+                cli.signing_key.as_deref(),
+                &scratch,
+            )?;
             (format!("udpin:127.0.0.1:{port}"), Some(v))
         }
         None => (cli.connect.clone(), None),
@@ -145,7 +161,12 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     let rt =
         tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
     let report = rt.block_on(async {
-        let conn = Connection::open(&address, &tlog, key, cli.accept_unsigned).await?;
+        let conn = Connection::open(&address, &tlog, key).await?;
+        let signing = match (key.is_some(), cli.accept_unsigned) {
+            (false, _) => Signing::Off,
+            (true, false) => Signing::Required,
+            (true, true) => Signing::AcceptUnsigned,
+        };
         let settings = Settings {
             operator: Operator::detect(cli.yes),
             auto_replan: cli.auto_replan,
@@ -160,6 +181,8 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             rotor_rpm_max: cli
                 .rotor_rpm_max
                 .or(cli.sim.is_some().then_some(blackbird::quadrotor::params::QuadrotorParams::blackbird().rpm_max)),
+            signing,
+            system_id: cli.system_id,
         };
         Session::new(conn, settings).run(&mission, planner).await
     });

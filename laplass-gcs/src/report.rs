@@ -1,8 +1,9 @@
 //! The end-of-run report: text for the operator, JSON for `--report FILE`.
 
 use crate::command::CommandRecord;
+use crate::confirm::Takeover;
 use crate::connection::ConnStats;
-use crate::link::{LinkEvent, VehicleId};
+use crate::link::{Ignored, LinkEvent, VehicleId};
 use crate::monitor::FlightStats;
 use crate::planning::PlanSummary;
 use crate::setpoint::StreamStats;
@@ -152,6 +153,14 @@ pub struct Report {
     /// What became of the plans' rotor speeds (None: no plan had any).
     pub rotor_speeds: Option<String>,
     pub link_events: Vec<LinkEvent>,
+    /// Whether the link was authenticated (signing) and how.
+    pub link_security: String,
+    /// Frames that changed nothing (unsigned, another address, system or component).
+    pub link_ignored: Ignored,
+    /// Autopilots heard that were not the vehicle.
+    pub others_heard: Vec<VehicleId>,
+    /// The vehicle changed mode or arming on its own in flight (the flight ended there).
+    pub takeover: Option<Takeover>,
     pub commands: Vec<CommandRecord>,
     pub mission_upload: Option<String>,
     pub statustext: Vec<StatusText>,
@@ -208,11 +217,22 @@ impl Report {
                 self.actuator_setpoints
             ));
         }
+        line(format!("security    link {}", self.link_security));
+        let addr = |a: &Option<std::net::SocketAddr>| a.map_or("-".to_owned(), |a| a.to_string());
         for e in &self.link_events {
             line(match e {
                 LinkEvent::Discovered { t_s, vehicle } => format!(
-                    "link        {t_s:.2} s: vehicle {}/{} ({}, MAVLink {})",
-                    vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavlink_version
+                    "link        {t_s:.2} s: vehicle {}/{} ({}, MAVLink {}) at {}",
+                    vehicle.system_id,
+                    vehicle.component_id,
+                    vehicle.autopilot,
+                    vehicle.mavlink_version,
+                    addr(&vehicle.address)
+                ),
+                LinkEvent::Several { t_s, candidates } => format!(
+                    "link        {t_s:.2} s: {} autopilots answered: {}",
+                    candidates.len(),
+                    candidates.iter().map(VehicleId::describe).collect::<Vec<_>>().join("; ")
                 ),
                 LinkEvent::Lost { t_s, silent_s } => {
                     format!("link        {t_s:.2} s: LOST after {silent_s:.1} s without a heartbeat")
@@ -220,7 +240,35 @@ impl Report {
                 LinkEvent::Regained { t_s, after_s, state } => {
                     format!("link        {t_s:.2} s: regained after {after_s:.1} s, vehicle {state}")
                 }
+                LinkEvent::Moved { t_s, after_s, previous, vehicle, state } => format!(
+                    "link        {t_s:.2} s: vehicle back after {after_s:.1} s at a NEW address {} (was {}), vehicle {state}",
+                    addr(&vehicle.address),
+                    addr(previous)
+                ),
+                LinkEvent::Impostor { t_s, system_id, component_id, address } => format!(
+                    "link        {t_s:.2} s: heartbeats as vehicle {system_id}/{component_id} from {}: ignored",
+                    addr(address)
+                ),
+                LinkEvent::OtherAutopilot { t_s, vehicle } => {
+                    format!("link        {t_s:.2} s: another autopilot, {}: ignored", vehicle.describe())
+                }
             });
+        }
+        let i = &self.link_ignored;
+        if i.total() > 0 {
+            line(format!(
+                "ignored     {} frames: {} unsigned, {} badly signed, {} from another address, {} another system, {} another component, {} before discovery",
+                i.total(),
+                i.unsigned,
+                i.bad_signature,
+                i.other_address,
+                i.other_system,
+                i.other_component,
+                i.before_discovery
+            ));
+        }
+        if let Some(t) = &self.takeover {
+            line(format!("vehicle     {:.2} s: reported {} instead of {}: flight ended", t.t_s, t.seen, t.expected));
         }
         for c in &self.commands {
             line(format!(

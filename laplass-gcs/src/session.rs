@@ -8,12 +8,19 @@
 //! Abort: Ctrl-C anywhere, and in flight a key at the terminal ([`crate::keys`]); either
 //! stops the stream and commands a hold once the vehicle was moved, and leaves it alone
 //! before that.
+//!
+//! What the vehicle says is checked ([`crate::confirm`]): an accepted offboard switch, arm
+//! or hold counts once its heartbeat shows it; in flight a heartbeat with another mode or
+//! disarmed ends the flight as the vehicle's doing. Every failure once something that moves
+//! the vehicle went out ends with a hold commanded (when the link is up), so the vehicle is
+//! never left armed with nobody streaming to it.
 
 use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, Step};
+use crate::confirm::{Check, Confirmation, ModeGuard, Takeover, Want};
 use crate::connection::{Connection, Incoming};
 use crate::flight::{Action, End, FlightProcedure};
 use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
-use crate::link::{Link, LinkEvent, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
+use crate::link::{Link, LinkEvent, Policy, Signing, VehicleId, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
 use crate::monitor::{self, Progress};
 use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
@@ -82,6 +89,10 @@ pub struct Settings {
     /// The vehicle's top rotor speed [rpm]: the 1.0 of SET_ACTUATOR_CONTROL_TARGET's controls
     /// (`--rotor-rpm-max`). Without it planned rotor speeds are not sent.
     pub rotor_rpm_max: Option<f64>,
+    /// How frames are authenticated (`--signing-key`, `--accept-unsigned`).
+    pub signing: Signing,
+    /// The vehicle's MAVLink system (`--system-id`), when the operator said.
+    pub system_id: Option<u8>,
 }
 
 /// Why a step stopped the flow.
@@ -89,6 +100,8 @@ pub struct Settings {
 pub enum Stop {
     Interrupted,
     LinkLost,
+    /// The vehicle changed mode or arming on its own in flight.
+    Takeover(Takeover),
     Failed(anyhow::Error),
 }
 
@@ -109,6 +122,8 @@ struct FlightRecord {
     /// The flight, from the moment the plan is flown.
     flight: Option<FlightProcedure>,
     upload_note: Option<String>,
+    /// The vehicle changed its state on its own in flight.
+    takeover: Option<Takeover>,
 }
 
 /// See the module documentation.
@@ -145,11 +160,17 @@ pub struct Session {
     /// Whether anything that moves the vehicle went out (a setpoint or a mode change), so an
     /// abort before that leaves the vehicle alone.
     took_control: bool,
+    /// In flight: the state the vehicle must keep reporting.
+    guard: ModeGuard,
+    /// A takeover seen by the guard, for the pump to end the flow with.
+    takeover: Option<Takeover>,
     record: FlightRecord,
 }
 
 impl Session {
     pub fn new(conn: Connection, settings: Settings) -> Self {
+        let policy =
+            Policy { signing: settings.signing, system_id: settings.system_id, fixed_address: conn.fixed_peer() };
         let interrupted = Arc::new(AtomicBool::new(false));
         let interrupt = Arc::new(Notify::new());
         let (flag, notify) = (interrupted.clone(), interrupt.clone());
@@ -163,7 +184,7 @@ impl Session {
             conn,
             t0: Instant::now(),
             settings,
-            link: Link::new(),
+            link: Link::new(policy),
             state: VehicleState::default(),
             texts: StatusTexts::default(),
             command: None,
@@ -183,6 +204,8 @@ impl Session {
             fail_on_loss: false,
             operator_us: 0,
             took_control: false,
+            guard: ModeGuard::default(),
+            takeover: None,
             record: FlightRecord::default(),
         }
     }
@@ -235,6 +258,9 @@ impl Session {
             if let Some(m) = got {
                 self.handle(m).await?;
             }
+            if let Some(t) = self.takeover.take() {
+                return Err(Stop::Takeover(t));
+            }
         }
     }
 
@@ -244,8 +270,7 @@ impl Session {
             self.conn.send(&hb).await?;
         }
         if let Some(e) = self.link.tick(now) {
-            self.show_link_event(&e);
-            self.woke = true;
+            self.on_link_event(&e);
         }
         let target = self.target();
         let due = self.stream.as_mut().map(|s| s.tick(now, target)).unwrap_or_default();
@@ -302,14 +327,21 @@ impl Session {
 
     async fn handle(&mut self, m: Incoming) -> Flow<()> {
         let now = self.now_us();
-        if let MavMessage::HEARTBEAT(h) = &m.msg {
-            if let Some(e) = self.link.on_heartbeat(now, &m.header, h, m.version) {
-                self.show_link_event(&e);
-                self.woke = true;
-            }
+        // The link decides whose frame it is; nothing else is looked at.
+        let verdict = self.link.on_frame(now, &m.origin, &m.header, &m.msg, m.version);
+        if let Some(e) = &verdict.event {
+            self.on_link_event(e);
+        }
+        if !verdict.from_vehicle {
             return Ok(());
         }
-        if !self.link.is_from_vehicle(&m.header) {
+        if let MavMessage::HEARTBEAT(_) = &m.msg {
+            if let Some(t) = self.link.status().and_then(|s| self.guard.on_status(now, &s)) {
+                warn!("the vehicle now reports {} instead of {}: ending the flight", t.seen, t.expected);
+                self.takeover = Some(t);
+            }
+            // A step waiting for the heartbeat to show a command's effect looks again.
+            self.woke = true;
             return Ok(());
         }
         if self.state.update(now, &m.msg) {
@@ -353,15 +385,40 @@ impl Session {
         Ok(())
     }
 
-    fn show_link_event(&self, e: &LinkEvent) {
+    /// Shows a link event; replies follow the link's pinned address.
+    fn on_link_event(&mut self, e: &LinkEvent) {
+        self.conn.set_reply_to(self.link.reply_address());
+        self.woke = true;
         match e {
             LinkEvent::Discovered { vehicle, .. } => info!(
-                "vehicle {}/{} found: {} {} (MAVLink {})",
-                vehicle.system_id, vehicle.component_id, vehicle.autopilot, vehicle.mavtype, vehicle.mavlink_version
+                "vehicle {}/{} found: {} {} (MAVLink {}){}",
+                vehicle.system_id,
+                vehicle.component_id,
+                vehicle.autopilot,
+                vehicle.mavtype,
+                vehicle.mavlink_version,
+                vehicle.address.map(|a| format!(" at {a}")).unwrap_or_default()
             ),
+            LinkEvent::Several { candidates, .. } => {
+                warn!("{} autopilots answered: {}", candidates.len(), describe_all(candidates))
+            }
             LinkEvent::Lost { silent_s, .. } => warn!("LINK LOST: no heartbeat from the vehicle for {silent_s:.1} s"),
             LinkEvent::Regained { after_s, state, .. } => {
                 warn!("link regained after {after_s:.1} s: vehicle is {state}")
+            }
+            LinkEvent::Moved { after_s, previous, vehicle, state, .. } => warn!(
+                "the vehicle is back after {after_s:.1} s at a NEW address: {} (was {}); it reports {state}; replies go there now",
+                vehicle.describe(),
+                previous.map_or("-".into(), |a| a.to_string())
+            ),
+            LinkEvent::Impostor { system_id, component_id, address, .. } => warn!(
+                "heartbeats as vehicle {system_id}/{component_id} also come from {}: ignored, replies stay with {} where the vehicle was found (a second link to it, or something posing as it{})",
+                address.map_or("-".into(), |a| a.to_string()),
+                self.link.reply_address().map_or("the vehicle".into(), |a| a.to_string()),
+                if self.settings.signing == Signing::Off { "; --signing-key keeps such senders out" } else { "" }
+            ),
+            LinkEvent::OtherAutopilot { vehicle, .. } => {
+                warn!("another autopilot on the link: {}; ignored", vehicle.describe())
             }
         }
     }
@@ -388,9 +445,13 @@ impl Session {
         match self.command(spec).await? {
             Outcome::Accepted => Ok(()),
             o => {
+                // Refused offboard or arming: nothing for the stream to do any more.
+                self.stop_stream();
                 // Autopilots send the reason as STATUSTEXT right after the ACK.
-                self.pump(Instant::now() + Duration::from_millis(300)).await?;
-                self.pump(Instant::now() + Duration::from_millis(300)).await.ok();
+                let end = Instant::now() + Duration::from_millis(600);
+                while self.texts.latest_problem_since(since).is_none() && Instant::now() < end {
+                    self.pump(end).await?;
+                }
                 let reason = self
                     .texts
                     .latest_problem_since(since)
@@ -407,6 +468,30 @@ impl Session {
         }
     }
 
+    /// A command that must be accepted *and* show in the vehicle's heartbeat: the ACK alone
+    /// is not believed (it may be lost, stale or, on an unsigned link, made up).
+    async fn command_confirmed(&mut self, spec: CommandSpec, want: Want, what: &str, next: &str) -> Flow<()> {
+        let name = spec.name();
+        self.command_ok(spec, what, next).await?;
+        let c = Confirmation::new(self.now_us(), want);
+        loop {
+            match c.check(self.now_us(), self.link.status_at()) {
+                Check::Met => return Ok(()),
+                Check::NotShown(why) => {
+                    return Err(Stop::Failed(anyhow::anyhow!(
+                        "{what}: {name} was acknowledged, but {why}: the acknowledgement is not believed; {next}{}",
+                        if self.settings.signing == Signing::Off {
+                            " (on an unsigned link anything can answer for the vehicle: --signing-key prevents that)"
+                        } else {
+                            ""
+                        }
+                    )))
+                }
+                Check::Waiting => self.pump(self.at(c.deadline_us())).await?,
+            }
+        }
+    }
+
     fn set_mode_spec(&self, mode: Mode) -> CommandSpec {
         let c = mode.custom_mode();
         let (main, sub) = ((c >> 16) & 0xff, (c >> 24) & 0xff);
@@ -414,18 +499,91 @@ impl Session {
         CommandSpec::new(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0], self.target())
     }
 
-    /// Waits for the vehicle's heartbeat.
+    /// Waits for the vehicle's heartbeat, and when several autopilots answer, for the
+    /// operator's choice. Says once how far the link can be trusted.
     pub async fn discover(&mut self) -> Flow<()> {
         let end = Instant::now() + self.settings.discover_timeout;
         while self.link.vehicle().is_none() {
-            if Instant::now() >= end {
+            if let Some(candidates) = self.link.choices() {
+                self.choose_vehicle(candidates).await?;
+                continue;
+            }
+            // Once an autopilot was heard, its discovery window ends the wait, not the timeout.
+            if Instant::now() >= end && !self.link.heard_any() {
+                let i = self.link.ignored();
+                let refused = match (i.unsigned, i.bad_signature) {
+                    (0, 0) => String::new(),
+                    (u, b) => format!(
+                        " ({u} unsigned and {b} badly signed frames were refused: the vehicle does not sign, or with another key)"
+                    ),
+                };
+                let others = match self.link.others() {
+                    [] => String::new(),
+                    o => format!("; heard, but not the vehicle: {}", describe_all(o)),
+                };
                 return Err(Stop::Failed(anyhow::anyhow!(
-                    "no vehicle heard on {} in {:.0} s: check that the vehicle (or router) sends to this address and port, that nothing else listens there, and that --signing-key matches the vehicle's",
+                    "no vehicle heard on {} in {:.0} s{refused}{others}: check that the vehicle (or router) sends to this address and port, that nothing else listens there, that --system-id names it, and that --signing-key matches the vehicle's",
                     self.settings.address,
                     self.settings.discover_timeout.as_secs_f64()
                 )));
             }
-            self.pump(end).await?;
+            self.pump(end.max(Instant::now() + Duration::from_millis(100))).await?;
+        }
+        let v = self.link.vehicle().cloned().expect("the loop ends with a vehicle");
+        if !self.link.others().is_empty() {
+            info!("not the vehicle, ignored: {}", describe_all(self.link.others()));
+        }
+        match self.settings.signing {
+            Signing::Off => warn!(
+                "the link is NOT AUTHENTICATED (no --signing-key): anything that can send to {} can pose as the vehicle; only {} is listened to. Sign the link with --signing-key FILE (the vehicle's MAVLink 2 key)",
+                self.settings.address,
+                v.describe()
+            ),
+            Signing::AcceptUnsigned => warn!(
+                "unsigned frames are accepted (--accept-unsigned): the vehicle's frames are not authenticated; only {} is listened to",
+                v.describe()
+            ),
+            Signing::Required => info!("link signed: only frames signed with --signing-key count"),
+        }
+        Ok(())
+    }
+
+    /// Several autopilots answered: a person at the terminal chooses; otherwise (`--yes`,
+    /// no terminal) nothing is guessed.
+    async fn choose_vehicle(&mut self, candidates: Vec<VehicleId>) -> Flow<()> {
+        let list =
+            candidates.iter().enumerate().map(|(k, c)| format!("  {}) {}", k + 1, c.describe())).collect::<Vec<_>>();
+        let hint = match self.settings.system_id {
+            None => "pass --system-id N to say which system is the vehicle",
+            Some(_) => {
+                "more than one sender claims to be --system-id's system: something on the network poses as the vehicle"
+            }
+        };
+        let address = self.settings.address.clone();
+        let refuse = |why: &str| {
+            Stop::Failed(anyhow::anyhow!(
+                "{} autopilots answered on {address}:\n{}\n{why}; {hint}, and sign the link with --signing-key so that only the vehicle can answer",
+                candidates.len(),
+                list.join("\n")
+            ))
+        };
+        if self.settings.operator != Operator::Terminal {
+            return Err(refuse(if self.settings.operator == Operator::Yes {
+                "--yes does not choose a vehicle"
+            } else {
+                "no terminal to ask which is the vehicle"
+            }));
+        }
+        eprintln!("{} autopilots answered on {}:\n{}", candidates.len(), self.settings.address, list.join("\n"));
+        let question = format!("Which one is the vehicle? [1-{}, Enter: none]", candidates.len());
+        let line = self.read_answer(&question).await?;
+        let pick = line.trim().parse::<usize>().ok().filter(|k| (1..=candidates.len()).contains(k));
+        let Some(k) = pick else {
+            return Err(refuse("the operator chose none"));
+        };
+        let now = self.now_us();
+        if let Some(e) = self.link.choose(now, k - 1) {
+            self.on_link_event(&e);
         }
         Ok(())
     }
@@ -602,20 +760,25 @@ impl Session {
                 Ok(false)
             }
             Operator::Terminal => {
-                eprint!("{question} [y/N] ");
-                let mut job = tokio::task::spawn_blocking(|| {
-                    let mut s = String::new();
-                    std::io::stdin().read_line(&mut s).map(|_| s)
-                });
-                loop {
-                    tokio::select! {
-                        r = &mut job => {
-                            let line = r.context("the prompt thread panicked")?.context("cannot read the answer from the terminal")?;
-                            return Ok(matches!(line.trim().to_lowercase().as_str(), "y" | "yes"));
-                        }
-                        r = self.pump(Instant::now() + Duration::from_secs(3600)) => r?,
-                    }
+                let line = self.read_answer(&format!("{question} [y/N]")).await?;
+                Ok(matches!(line.trim().to_lowercase().as_str(), "y" | "yes"))
+            }
+        }
+    }
+
+    /// Shows `prompt` and reads a line at the terminal while the loop keeps running.
+    async fn read_answer(&mut self, prompt: &str) -> Flow<String> {
+        eprint!("{prompt} ");
+        let mut job = tokio::task::spawn_blocking(|| {
+            let mut s = String::new();
+            std::io::stdin().read_line(&mut s).map(|_| s)
+        });
+        loop {
+            tokio::select! {
+                r = &mut job => {
+                    return Ok(r.context("the prompt thread panicked")?.context("cannot read the answer from the terminal")?);
                 }
+                r = self.pump(Instant::now() + Duration::from_secs(3600)) => r?,
             }
         }
     }
@@ -656,15 +819,48 @@ impl Session {
         self.stream = None;
     }
 
-    /// Stops the stream and commands a hold (the abort).
-    async fn hold(&mut self) -> Flow<()> {
+    /// Stops the stream and commands a hold (the abort and every end after taking control).
+    /// Returns what became of it, for the report: the vehicle is believed to hold only once
+    /// its heartbeat says HOLD.
+    async fn hold(&mut self) -> Flow<Held> {
         self.stop_stream();
+        self.guard.release();
         let spec = self.set_mode_spec(Mode::Hold);
         match self.command(spec).await? {
-            Outcome::Accepted => info!("vehicle holding position"),
-            o => warn!("HOLD refused ({}): take over manually", command::describe(&o)),
+            Outcome::Accepted => {}
+            o => {
+                let why = command::describe(&o);
+                warn!("HOLD refused ({why}): take over manually");
+                return Ok(Held::Refused(why));
+            }
         }
-        Ok(())
+        let c = Confirmation::new(self.now_us(), Want::Mode(Mode::Hold));
+        loop {
+            match c.check(self.now_us(), self.link.status_at()) {
+                Check::Met => {
+                    info!("vehicle holding position");
+                    return Ok(Held::Holding);
+                }
+                Check::NotShown(why) => {
+                    warn!("{why}: take over manually");
+                    return Ok(Held::NotShown(why));
+                }
+                Check::Waiting => self.pump(self.at(c.deadline_us())).await?,
+            }
+        }
+    }
+
+    /// [`hold`](Self::hold) where one is possible, for the end of a run that took control:
+    /// the text says what the vehicle was left doing.
+    async fn hold_at_the_end(&mut self) -> String {
+        if !self.link.is_up() {
+            return "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge"
+                .into();
+        }
+        match self.hold().await {
+            Ok(h) => h.describe(),
+            Err(_) => "a hold was commanded but did not complete: take over manually".into(),
+        }
     }
 
     fn position(&self) -> [f64; 3] {
@@ -675,14 +871,14 @@ impl Session {
     /// is on the ground. Returns the altitude (NED z) to fly at.
     async fn enter_offboard_and_arm(&mut self) -> Flow<Option<f64>> {
         let here = self.position();
-        let armed = self.link.status().is_some_and(|s| s.armed);
         self.start_stream(Source::Hold(here));
         // PX4 enters offboard only after the stream has run above 2 Hz for a while.
         self.pump_for(Duration::from_millis(500)).await?;
         let spec = self.set_mode_spec(Mode::Offboard);
         if let Err(e) = self
-            .command_ok(
+            .command_confirmed(
                 spec,
+                Want::Mode(Mode::Offboard),
                 "the vehicle refused offboard",
                 "check the vehicle's STATUSTEXT and that nothing else controls it",
             )
@@ -692,19 +888,25 @@ impl Session {
             return Err(e);
         }
         info!("vehicle in OFFBOARD");
+        // From here the vehicle must stay as the station put it; its own change ends the flight.
+        let armed = self.link.status().is_some_and(|s| s.armed);
+        self.guard.expect(armed, Mode::Offboard);
         if armed {
             info!("vehicle already armed");
             return Ok(Some(here[2]));
         }
         if !self.ask("Arm the vehicle?").await? {
             self.stop_stream();
+            self.guard.release();
             return Ok(None);
         }
         let spec =
             CommandSpec::new(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
+        self.guard.release();
         if let Err(e) = self
-            .command_ok(
+            .command_confirmed(
                 spec,
+                Want::Armed,
                 "arming refused",
                 "fix what the vehicle reports and run again (the ground station does not retry arming)",
             )
@@ -714,6 +916,7 @@ impl Session {
             return Err(e);
         }
         info!("armed");
+        self.guard.expect(true, Mode::Offboard);
         let z = here[2] - self.settings.takeoff_height_m;
         let up = [here[0], here[1], z];
         self.start_stream(Source::Hold(up));
@@ -769,6 +972,8 @@ impl Session {
         let r = self.fly(mission, planner).await;
         // The terminal back to normal before anything else is shown or asked.
         self.keys = None;
+        // Whatever happens next is commanded by the station, not the vehicle's doing.
+        self.guard.release();
         let (ending, reason) = match r {
             Ok(x) => x,
             Err(Stop::Interrupted) => {
@@ -784,13 +989,8 @@ impl Session {
                     (Ending::Aborted, format!("{how} before the flight; nothing was sent that moves the vehicle"))
                 } else {
                     warn!("{what}: stopping the stream and commanding a hold");
-                    let held = self.link.is_up() && self.hold().await.is_ok();
-                    let what = if held {
-                        "hold commanded"
-                    } else {
-                        "the link is down, so no hold could be commanded: the vehicle's offboard-loss failsafe is in charge"
-                    };
-                    (Ending::Aborted, format!("{how}; setpoints stopped, {what}"))
+                    let held = self.hold_at_the_end().await;
+                    (Ending::Aborted, format!("{how}; setpoints stopped, {held}"))
                 }
             }
             Err(Stop::LinkLost) => {
@@ -799,12 +999,29 @@ impl Session {
                 let reason = self.after_link_loss().await;
                 (Ending::Aborted, reason)
             }
+            Err(Stop::Takeover(t)) => {
+                // The vehicle's own mode (a failsafe's hold or landing) is not overridden.
+                self.stop_stream();
+                self.fail_on_loss = false;
+                warn!("{}", t.reason());
+                self.record.takeover = Some(t.clone());
+                (Ending::Aborted, t.reason())
+            }
             Err(Stop::Failed(e)) => {
                 self.stop_stream();
-                (Ending::Failed, format!("{e:#}"))
+                self.fail_on_loss = false;
+                let mut reason = format!("{e:#}");
+                // Once the vehicle was moved (offboard, armed, flying), a failure leaves it
+                // holding, never armed with nobody streaming to it.
+                if self.took_control {
+                    warn!("{reason}");
+                    warn!("stopping the stream and commanding a hold");
+                    reason = format!("{reason}; setpoints stopped, {}", self.hold_at_the_end().await);
+                }
+                (Ending::Failed, reason)
             }
         };
-        let FlightRecord { plans, flight, upload_note } = std::mem::take(&mut self.record);
+        let FlightRecord { plans, flight, upload_note, takeover } = std::mem::take(&mut self.record);
         let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
         let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
         let final_position = self.state.position_ned();
@@ -819,7 +1036,9 @@ impl Session {
         let statustext = self.texts.all.clone();
         let commands = std::mem::take(&mut self.commands);
         let tlog = self.conn.tlog_path().display().to_string();
-        let traffic = self.conn.close()?;
+        let link_ignored = self.link.ignored().clone();
+        let others_heard = self.link.others().to_vec();
+        let traffic = self.conn.close();
         Ok(Report {
             mission: mission.name.clone(),
             ending,
@@ -835,6 +1054,10 @@ impl Session {
             actuator_setpoints: self.actuator_setpoints,
             rotor_speeds: self.rotor_note.take(),
             link_events,
+            link_security: self.settings.signing.describe().to_owned(),
+            link_ignored,
+            others_heard,
+            takeover,
             commands,
             mission_upload: upload_note,
             statustext,
@@ -865,10 +1088,10 @@ impl Session {
         let status = self.link.status().map(|s| s.describe()).unwrap_or_default();
         let held = match self.link.status() {
             Some(s) if s.armed && s.mode() != Some(Mode::Hold) => match self.hold().await {
-                Ok(()) => ", hold commanded",
-                Err(_) => ", hold could not be commanded",
+                Ok(h) => format!(", {}", h.describe()),
+                Err(_) => ", hold could not be commanded".into(),
             },
-            _ => "",
+            _ => String::new(),
         };
         format!("link lost during the flight; back, vehicle {status}{held}; not re-armed, flight not resumed")
     }
@@ -1028,9 +1251,39 @@ impl Session {
     async fn end_flight(&mut self, bar: &indicatif::ProgressBar, end: End) -> Flow<(Ending, String)> {
         bar.finish_and_clear();
         self.fail_on_loss = false;
-        self.hold().await?;
-        Ok((end.ending(), end.reason(self.position())))
+        let held = self.hold().await?;
+        let reason = end.reason(self.position());
+        Ok(match held {
+            Held::Holding => (end.ending(), reason),
+            // The vehicle not taking the hold is the operator's to act on, whatever the plan did.
+            h => (end.ending(), format!("{reason}; but {}", h.describe())),
+        })
     }
+}
+
+/// What became of a hold command.
+#[derive(Debug, Clone, PartialEq)]
+enum Held {
+    /// Accepted, and the heartbeat says HOLD.
+    Holding,
+    Refused(String),
+    /// Accepted, but the heartbeat never said HOLD (why).
+    NotShown(String),
+}
+
+impl Held {
+    fn describe(&self) -> String {
+        match self {
+            Held::Holding => "hold commanded".into(),
+            Held::Refused(why) => format!("the vehicle refused the hold ({why}): take over manually"),
+            Held::NotShown(why) => format!("hold commanded, but {why}: take over manually"),
+        }
+    }
+}
+
+/// "system 1 component 1 (...) at ...; system 7 ...".
+fn describe_all(v: &[VehicleId]) -> String {
+    v.iter().map(VehicleId::describe).collect::<Vec<_>>().join("; ")
 }
 
 /// Said on leaving the tube, with a replan left or not.

@@ -57,7 +57,10 @@ pub struct SimVehicle {
 /// Starts the vehicle at `place`, sending to `127.0.0.1:port`, monitoring `mission`'s
 /// obstacles and goal, writing its summary to `summary` if given. `place` is either a NED
 /// position (at rest) or a learned mission's 13-D start state (in flight: the vehicle then
-/// holds that state until offboard, see sitl-replay's `--pause-until-offboard`).
+/// holds that state until offboard, see sitl-replay's `--pause-until-offboard`). With
+/// `signing_key` the vehicle signs with the ground station's key and checks what it gets.
+// One argument per thing the vehicle is told; a struct for one call site buys nothing.
+#[allow(clippy::too_many_arguments)]
 pub fn start(
     bin: &Path,
     log: &Path,
@@ -65,6 +68,7 @@ pub fn start(
     place: &[f64],
     mission: &Path,
     summary: Option<&Path>,
+    signing_key: Option<&Path>,
     scratch: &Path,
 ) -> anyhow::Result<SimVehicle> {
     let mut c = Command::new(bin);
@@ -87,6 +91,9 @@ pub fn start(
     }
     if let Some(s) = summary {
         c.arg("--summary").arg(s);
+    }
+    if let Some(k) = signing_key {
+        c.arg("--signing-key").arg(k);
     }
     let child = c.spawn().with_context(|| format!("cannot start {}", bin.display()))?;
     tracing::info!("started the simulated vehicle (sitl-replay, pid {}) from {}", child.id(), log.display());
