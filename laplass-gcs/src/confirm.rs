@@ -78,14 +78,14 @@ impl Confirmation {
             return Check::Waiting;
         }
         let seen = match (fresh, status) {
-            (Some((s, _)), _) => format!("its heartbeat says {}", s.describe()),
-            (None, Some((s, _))) => format!("no heartbeat since (the last said {})", s.describe()),
-            (None, None) => "no heartbeat at all".into(),
+            (Some((s, _)), _) => format!("its heartbeat still says {}", s.describe()),
+            (None, Some((s, _))) => format!("no heartbeat came (the last said {})", s.describe()),
+            (None, None) => "no heartbeat came at all".into(),
         };
         Check::NotShown(format!(
-            "the vehicle acknowledged {} but {seen} {:.0} s later",
-            self.want.describe(),
-            CONFIRM_TIMEOUT_US as f64 * 1e-6
+            "{seen} {:.0} s after the vehicle acknowledged {}",
+            CONFIRM_TIMEOUT_US as f64 * 1e-6,
+            self.want.describe()
         ))
     }
 }
@@ -178,10 +178,10 @@ mod tests {
         let Check::NotShown(why) = c.check(end, Some((status(false, Mode::Offboard), end - 10))) else {
             panic!("not failed")
         };
-        assert_eq!(why, "the vehicle acknowledged ARMED but its heartbeat says DISARMED OFFBOARD 3 s later");
+        assert_eq!(why, "its heartbeat still says DISARMED OFFBOARD 3 s after the vehicle acknowledged ARMED");
         let Check::NotShown(why) = c.check(end, Some((status(false, Mode::Hold), 10))) else { panic!() };
-        assert!(why.contains("no heartbeat since (the last said DISARMED HOLD)"), "{why}");
-        assert!(matches!(c.check(end, None), Check::NotShown(w) if w.contains("no heartbeat at all")));
+        assert!(why.starts_with("no heartbeat came (the last said DISARMED HOLD)"), "{why}");
+        assert!(matches!(c.check(end, None), Check::NotShown(w) if w.starts_with("no heartbeat came at all")));
     }
 
     #[test]
@@ -194,7 +194,7 @@ mod tests {
         );
         assert_eq!(c.check(10, Some((status(true, Mode::Hold), 5))), Check::Waiting);
         let Check::NotShown(why) = c.check(CONFIRM_TIMEOUT_US, Some((status(true, Mode::Hold), 5))) else { panic!() };
-        assert!(why.starts_with("the vehicle acknowledged OFFBOARD but its heartbeat says ARMED HOLD"), "{why}");
+        assert_eq!(why, "its heartbeat still says ARMED HOLD 3 s after the vehicle acknowledged OFFBOARD");
     }
 
     #[test]

@@ -470,16 +470,16 @@ impl Session {
 
     /// A command that must be accepted *and* show in the vehicle's heartbeat: the ACK alone
     /// is not believed (it may be lost, stale or, on an unsigned link, made up).
-    async fn command_confirmed(&mut self, spec: CommandSpec, want: Want, what: &str, next: &str) -> Flow<()> {
+    async fn command_confirmed(&mut self, spec: CommandSpec, want: Want, refused: &str, next: &str) -> Flow<()> {
         let name = spec.name();
-        self.command_ok(spec, what, next).await?;
+        self.command_ok(spec, refused, next).await?;
         let c = Confirmation::new(self.now_us(), want);
         loop {
             match c.check(self.now_us(), self.link.status_at()) {
                 Check::Met => return Ok(()),
                 Check::NotShown(why) => {
                     return Err(Stop::Failed(anyhow::anyhow!(
-                        "{what}: {name} was acknowledged, but {why}: the acknowledgement is not believed; {next}{}",
+                        "{name} was acknowledged but not carried out: {why}, so the acknowledgement is not believed{}; {next}",
                         if self.settings.signing == Signing::Off {
                             " (on an unsigned link anything can answer for the vehicle: --signing-key prevents that)"
                         } else {
