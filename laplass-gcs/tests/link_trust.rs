@@ -429,3 +429,47 @@ fn a_signed_link_flies_end_to_end_and_unsigned_frames_change_nothing() {
     assert_eq!(s["received"]["unsigned_refused"], 0, "everything the station sent was signed");
     assert_eq!(s["goal"]["reached"], true);
 }
+
+#[test]
+fn at_a_terminal_the_operator_is_asked_which_autopilot_is_the_vehicle() {
+    use expectrl::{Eof, Expect};
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
+    let mut v = hovering(tmp.path(), port, &summary, &[]);
+    wait_for_vehicle(port);
+    let attacker = Attacker::start(port, false, vec![frame(7, 1, &px4_heartbeat())]);
+    attacker.go();
+    std::thread::sleep(Duration::from_millis(100));
+    let m = mission("dubins.yaml");
+    let mut c = Command::new(env!("CARGO_BIN_EXE_laplass-gcs"));
+    c.args(["--mission", m.to_str().unwrap(), "--connect", &format!("udpin:127.0.0.1:{port}")])
+        .args(["--report", report.to_str().unwrap(), "--tlog", "t.tlog"])
+        .current_dir(tmp.path());
+    let mut p = expectrl::Session::spawn(c).expect("start laplass-gcs on a pseudo-terminal");
+    p.set_expect_timeout(Some(Duration::from_secs(30)));
+    let asked = p.expect("Which one is the vehicle? [1-2, Enter: none]").expect("the question");
+    let before = String::from_utf8_lossy(asked.before()).into_owned();
+    println!("--- terminal ---\n{before}");
+    // The list numbers the candidates; answer with the vehicle's (system 1).
+    let pick = before
+        .lines()
+        .find(|l| l.contains(") system 1 "))
+        .and_then(|l| l.trim().split(')').next())
+        .and_then(|k| k.trim().parse::<usize>().ok())
+        .unwrap_or_else(|| panic!("system 1 is listed: {before}"));
+    assert!(before.contains(") system 7 component 1"), "{before}");
+    p.send_line(pick.to_string()).unwrap();
+    // The vehicle chosen, the flow goes on to the plan; no to flying.
+    p.expect("Fly this plan (offboard, setpoint stream)? [y/N] ").expect("the fly question");
+    p.send_line("n").unwrap();
+    p.set_expect_timeout(Some(Duration::from_secs(60)));
+    p.expect(Eof).expect("laplass-gcs ends");
+    stop(&mut v);
+    drop(attacker);
+    let r = json(&report);
+    assert_eq!(r["ending"], "declined", "{}", r["reason"]);
+    assert_eq!(r["vehicle"]["system_id"], 1);
+    let events: Vec<_> = r["link_events"].as_array().unwrap().iter().map(|e| e["event"].clone()).collect();
+    assert!(events.contains(&"several".into()) && events.contains(&"discovered".into()), "{events:?}");
+}
