@@ -473,3 +473,44 @@ fn at_a_terminal_the_operator_is_asked_which_autopilot_is_the_vehicle() {
     let events: Vec<_> = r["link_events"].as_array().unwrap().iter().map(|e| e["event"].clone()).collect();
     assert!(events.contains(&"several".into()) && events.contains(&"discovered".into()), "{events:?}");
 }
+
+#[test]
+fn a_vehicle_restarted_on_another_port_in_flight_is_a_new_discovery_reported_not_a_silent_switch() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let report = tmp.path().join("report.json");
+    let first = hovering(tmp.path(), port, &tmp.path().join("v1.json"), &[]);
+    // In flight the vehicle process dies and a new one (a new socket, a new port) starts.
+    let slot = Arc::new(Mutex::new((Some(first), None::<std::process::Child>)));
+    let (s, dir) = (slot.clone(), tmp.path().to_owned());
+    let c = gcs_to(tmp.path(), &mission("dubins.yaml"), port, &["--yes", "--report", report.to_str().unwrap()]);
+    let (code, _, stderr) = run_watching(c, Duration::from_secs(90), move |l| {
+        if l.contains("vehicle in OFFBOARD") {
+            let mut g = s.lock().unwrap();
+            if let Some(mut old) = g.0.take() {
+                let _ = old.kill();
+                let _ = old.wait();
+                g.1 = Some(hovering(&dir, port, &dir.join("v2.json"), &[]));
+            }
+        }
+    });
+    if let Some(mut second) = slot.lock().unwrap().1.take() {
+        stop(&mut second);
+    }
+    let r = json(&report);
+    assert_eq!(code, 2, "{}", r["reason"]);
+    let events = r["link_events"].as_array().unwrap();
+    let found = events.iter().find(|e| e["event"] == "discovered").unwrap();
+    let moved = events.iter().find(|e| e["event"] == "moved").unwrap_or_else(|| panic!("{events:?}"));
+    assert_eq!(moved["previous"], found["vehicle"]["address"]);
+    assert_ne!(moved["vehicle"]["address"], found["vehicle"]["address"]);
+    assert!(events.iter().any(|e| e["event"] == "lost"), "the old address went silent first: {events:?}");
+    assert!(stderr.contains("at a NEW address"), "{stderr}");
+    let reason = r["reason"].as_str().unwrap();
+    assert!(reason.contains("link lost during the flight; back") && reason.contains("not re-armed"), "{reason}");
+    // The new vehicle heard nothing that moves it: no arming, no offboard, no setpoints.
+    let s2 = json(&tmp.path().join("v2.json"));
+    let sent: Vec<String> = commands(&s2).into_iter().map(|c| c.0).collect();
+    assert!(!sent.iter().any(|c| c == "MAV_CMD_COMPONENT_ARM_DISARM"), "{sent:?}");
+    assert_eq!(s2["autopilot"]["setpoints"]["count"], 0);
+}
