@@ -280,6 +280,9 @@ impl Report {
             line(format!("mission     {m}"));
         }
         line(format!("tlog        {} ({} frames)", self.tlog, self.traffic.tlog_records));
+        if let Some(e) = &self.traffic.tlog_error {
+            line(format!("tlog        INCOMPLETE: {e}"));
+        }
         s
     }
 }

@@ -1,7 +1,9 @@
 //! Bad input stops the ground station with an error that says what to do, before anything
 //! is sent that should not be: a broken mission file (nothing connects), no vehicle on the
 //! address, a vehicle that refuses to arm (one arming command, no retry, stream stopped),
-//! and no terminal without --yes (nothing armed, no mode change, no setpoints).
+//! and no terminal without --yes (nothing armed, no mode change, no setpoints); and a tlog
+//! that cannot be written is reported without stopping anything (it is a record, not a
+//! safety function).
 
 mod common;
 
@@ -115,4 +117,27 @@ fn without_terminal_or_yes_nothing_is_armed_or_flown() {
     let sent: Vec<String> = commands(&s).into_iter().map(|c| c.0).collect();
     assert!(sent.iter().all(|c| c == "MAV_CMD_SET_MESSAGE_INTERVAL"), "only telemetry requests: {sent:?}");
     assert_eq!(s["autopilot"]["setpoints"]["count"], 0);
+}
+
+#[test]
+fn a_tlog_that_cannot_be_written_is_reported_and_stops_nothing() {
+    // /dev/full takes the file's creation and fails every write (no space left).
+    if !std::path::Path::new("/dev/full").exists() {
+        println!("SKIPPED: no /dev/full on this system");
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
+    let m = mission("dubins.yaml");
+    let mut v = vehicle(tmp.path(), port, &m, &summary, &["--place=0,0,-1.5", "--ground-z=10"]);
+    // No terminal and no --yes: it plans from the vehicle's state, then declines.
+    let c = gcs_to(tmp.path(), &m, port, &["--tlog", "/dev/full", "--report", report.to_str().unwrap()]);
+    let (code, stdout, _) = run(c, Duration::from_secs(40));
+    stop(&mut v);
+    let r = json(&report);
+    assert_eq!(code, 3, "declined as usual, not failed: {}", r["reason"]);
+    let e = r["traffic"]["tlog_error"].as_str().unwrap_or_else(|| panic!("{}", r["traffic"]));
+    assert!(e.contains("/dev/full"), "{e}");
+    assert!(stdout.contains("tlog        INCOMPLETE"), "{stdout}");
 }
