@@ -60,7 +60,10 @@ pub struct ConnStats {
     /// Frames not sent because nobody was known to send them to (before discovery).
     pub unsent: u64,
     pub tlog_records: u64,
-    /// The first tlog write that failed: the log stops there, the flight does not.
+    /// Bytes written to the tlog (records: 8-byte time stamp and frame).
+    pub tlog_bytes: u64,
+    /// Why the tlog stopped early: the first write that failed, or its size cap reached. The
+    /// log stops there, the flight does not.
     pub tlog_error: Option<String>,
 }
 
@@ -87,6 +90,8 @@ pub struct Connection {
     signer: Option<Signer>,
     sequence: u8,
     tlog: (PathBuf, TlogWriter<BufWriter<File>>),
+    /// The tlog's size cap [bytes]: a flood of frames must not fill the disk.
+    tlog_limit: u64,
     /// Frames of the last datagram not handed out yet.
     pending: std::collections::VecDeque<Incoming>,
     pub stats: ConnStats,
@@ -105,9 +110,15 @@ const ADDRESS_HELP: &str =
     "use udpin:HOST:PORT to listen for a vehicle, udpout:HOST:PORT to send to one, or tcpout:HOST:PORT";
 
 impl Connection {
-    /// Opens `address` and the tlog. With `signing_key`, outgoing frames are signed and each
-    /// incoming frame's signature is checked (its [`Origin::auth`]).
-    pub async fn open(address: &str, tlog_path: &Path, signing_key: Option<[u8; 32]>) -> anyhow::Result<Self> {
+    /// Opens `address` and the tlog, which stops at `tlog_limit` bytes. With `signing_key`,
+    /// outgoing frames are signed and each incoming frame's signature is checked (its
+    /// [`Origin::auth`]).
+    pub async fn open(
+        address: &str,
+        tlog_path: &Path,
+        tlog_limit: u64,
+        signing_key: Option<[u8; 32]>,
+    ) -> anyhow::Result<Self> {
         let (tx, rx) = mpsc::channel(QUEUE);
         let overflow = Arc::new(AtomicU64::new(0));
         let (transport, fixed_peer, reader) = if let Some(at) = address.strip_prefix("udpin:") {
@@ -148,6 +159,7 @@ impl Connection {
             signer: signing_key.map(Signer::new),
             sequence: 0,
             tlog: (tlog_path.to_owned(), TlogWriter::new(BufWriter::new(f))),
+            tlog_limit,
             pending: Default::default(),
             stats: ConnStats::default(),
         })
@@ -172,8 +184,22 @@ impl Connection {
         if self.stats.tlog_error.is_some() {
             return;
         }
+        let record = 8 + bytes.len() as u64;
+        if self.stats.tlog_bytes + record > self.tlog_limit {
+            let e = format!(
+                "the tlog {} reached its size cap of {} bytes (--tlog-max-mb); later frames are not logged",
+                self.tlog.0.display(),
+                self.tlog_limit
+            );
+            warn!("{e}");
+            self.stats.tlog_error = Some(e);
+            return;
+        }
         match self.tlog.1.write_frame(unix_us(), bytes) {
-            Ok(()) => self.stats.tlog_records = self.tlog.1.records(),
+            Ok(()) => {
+                self.stats.tlog_records = self.tlog.1.records();
+                self.stats.tlog_bytes += record;
+            }
             Err(e) => {
                 let e = format!("writing the tlog {} failed: {e}; it ends there", self.tlog.0.display());
                 warn!("{e}");

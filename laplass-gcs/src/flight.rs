@@ -224,15 +224,17 @@ impl FlightProcedure {
         }
     }
 
-    /// The time-driven part, at `now_us`: in a leg, a vehicle whose position has been silent
-    /// for [`POSITION_TIMEOUT_US`] ends the flight ([`End::PositionLost`]).
-    pub fn on_time(&mut self, now_us: u64) -> Option<Action> {
+    /// The time-driven part, at `now_us`, with `heard_us` the time of the vehicle's last
+    /// heartbeat: in a leg, a vehicle that is heard but whose position has been silent for
+    /// [`POSITION_TIMEOUT_US`] ends the flight ([`End::PositionLost`]). A vehicle that is not
+    /// heard either is a link loss, which the link's own timeout and procedure handle.
+    pub fn on_time(&mut self, now_us: u64, heard_us: u64) -> Option<Action> {
         if self.phase != Phase::Flying {
             return None;
         }
         let last = self.leg.start_us.max(self.leg.last_sample_us);
         let silent = now_us.saturating_sub(last);
-        if silent <= POSITION_TIMEOUT_US {
+        if silent <= POSITION_TIMEOUT_US || heard_us <= last {
             return None;
         }
         self.leg_ended = true;
@@ -242,8 +244,10 @@ impl FlightProcedure {
     /// After the flight's end (the hold commanded): takes the vehicle's position and speed at
     /// `t_us`; true while the watch goes on, until the vehicle has been slower than
     /// [`REST_SPEED_MPS`] for [`REST_DWELL_S`], or [`WATCH_LIMIT_S`] after the first call.
+    /// However the flight ended (an abort or a failure included), it is over from here.
     pub fn watch_after_end(&mut self, t_us: u64, p: [f64; 3], speed_mps: f64) -> bool {
-        debug_assert_eq!(self.phase, Phase::Done, "the watch follows the end");
+        self.phase = Phase::Done;
+        self.leg_ended = true;
         self.watch(t_us, p);
         let (start, rest_since) = self.stopping.get_or_insert((t_us, None));
         let start = *start;
@@ -619,12 +623,15 @@ mod tests {
     fn silence_of_the_position_in_flight_is_a_fault() {
         let (m, plan) = (dubins(), into_goal());
         let mut f = flying(&m, &plan, 3);
-        assert_eq!(f.on_time(START + POSITION_TIMEOUT_US), None, "no sample yet, but not silent long");
+        let heard = at(START, 0.6);
+        assert_eq!(f.on_time(START + POSITION_TIMEOUT_US, heard), None, "no sample yet, but not silent long");
         f.on_position(at(START, 0.2), plan.knots[2]).unwrap();
-        assert_eq!(f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US), None);
-        let a = f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US + 1).unwrap();
+        assert_eq!(f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US, heard), None);
+        // Silent and not heard since: a link loss, not this fault.
+        assert_eq!(f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US + 1, at(START, 0.2)), None);
+        let a = f.on_time(at(START, 0.2) + POSITION_TIMEOUT_US + 1, heard).unwrap();
         assert!(matches!(a, Action::Finish(End::PositionLost { silent_s }) if (silent_s - 0.5).abs() < 1e-5), "{a:?}");
-        assert_eq!(f.on_time(at(START, 5.0)), None, "once");
+        assert_eq!(f.on_time(at(START, 5.0), at(START, 5.0)), None, "once");
     }
 
     #[test]

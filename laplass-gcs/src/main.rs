@@ -54,6 +54,10 @@ struct Cli {
     /// The telemetry log of this run (both directions). Default laplass-gcs-<unix time>.tlog.
     #[arg(long, value_name = "FILE")]
     tlog: Option<PathBuf>,
+    /// The tlog's size cap in MB: a flood of frames stops the log there (the report says
+    /// so), not the flight. A 60 s flight logs about 1 MB.
+    #[arg(long, value_name = "MB", default_value_t = 100.0)]
+    tlog_max_mb: f64,
     /// Sign outgoing frames with this MAVLink 2 key (64 hex digits or 32 bytes) and accept
     /// only frames signed with it. Without a key the link is not authenticated: anything
     /// that can send to --connect's address can pose as the vehicle.
@@ -112,6 +116,11 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         "--wait must be a positive number of seconds, got {}",
         cli.wait
     );
+    anyhow::ensure!(
+        cli.tlog_max_mb >= 0.01 && cli.tlog_max_mb.is_finite(),
+        "--tlog-max-mb must be at least 0.01 MB, got {}",
+        cli.tlog_max_mb
+    );
     let key = cli.signing_key.as_deref().map(read_signing_key).transpose()?;
     let tlog = cli.tlog.clone().unwrap_or_else(|| {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
@@ -161,7 +170,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     let rt =
         tokio::runtime::Builder::new_current_thread().enable_all().build().context("cannot start the async runtime")?;
     let report = rt.block_on(async {
-        let conn = Connection::open(&address, &tlog, key).await?;
+        let conn = Connection::open(&address, &tlog, (cli.tlog_max_mb * 1e6) as u64, key).await?;
         let signing = match (key.is_some(), cli.accept_unsigned) {
             (false, _) => Signing::Off,
             (true, false) => Signing::Required,

@@ -190,6 +190,13 @@ impl Report {
             for (n, c) in &f.min_clearance_m {
                 line(format!("clearance   {n}: {c:.3} m"));
             }
+            if f.collision_samples > 0 {
+                line(format!("COLLISION   {} position samples inside an obstacle", f.collision_samples));
+            }
+            if let Some(rest) = f.at_rest_after_end {
+                let how = if rest { "until at rest" } else { "and it was still moving when the watch gave up" };
+                line(format!("stop        watched {:.1} s after the end, {how}", f.watched_after_end_s));
+            }
         }
         for (k, t) in self.plans.iter().enumerate().filter_map(|(k, p)| Some((k, p.timing.as_ref()?))) {
             line(format!(

@@ -258,6 +258,11 @@ impl Session {
             if let Some(m) = got {
                 self.handle(m).await?;
             }
+            // Holds, replans and questions are manoeuvres too: their positions count for
+            // the flight's clearance (in a leg the leg's loop takes them instead).
+            if let (Some(f), Some((p, _, t))) = (self.record.flight.as_mut(), self.state.position) {
+                f.watch(t, p);
+            }
             if let Some(t) = self.takeover.take() {
                 return Err(Stop::Takeover(t));
             }
@@ -850,6 +855,27 @@ impl Session {
         }
     }
 
+    /// After a flight's end, however it ended: keeps taking the vehicle's positions until it is
+    /// at rest ([`FlightProcedure::watch_after_end`]), so that the report's clearance and
+    /// collisions cover the stop as well (a hold commanded at speed once carried the vehicle
+    /// through a pillar after the monitor had stopped looking). Ends early if the link fails
+    /// or the operator interrupts.
+    async fn watch_until_rest(&mut self) {
+        if self.record.flight.is_none() || !self.link.is_up() {
+            return;
+        }
+        loop {
+            if self.pump(Instant::now() + Duration::from_millis(50)).await.is_err() {
+                return;
+            }
+            let Some((p, v, t)) = self.state.position else { continue };
+            let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+            if !self.flight().watch_after_end(t, p, speed) {
+                return;
+            }
+        }
+    }
+
     /// [`hold`](Self::hold) where one is possible, for the end of a run that took control:
     /// the text says what the vehicle was left doing.
     async fn hold_at_the_end(&mut self) -> String {
@@ -1021,6 +1047,9 @@ impl Session {
                 (Ending::Failed, reason)
             }
         };
+        if self.took_control {
+            self.watch_until_rest().await;
+        }
         let FlightRecord { plans, flight, upload_note, takeover } = std::mem::take(&mut self.record);
         let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
         let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
@@ -1185,6 +1214,11 @@ impl Session {
                     if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
                         rec.timing = Some(clock.finish(f));
                     }
+                }
+                let (now, heard) = (self.now_us(), self.link.status_at().map_or(0, |(_, t)| t));
+                if let Some(Action::Finish(end)) = self.flight().on_time(now, heard) {
+                    warn!("{}", end.reason(self.position()));
+                    return self.end_flight(&bar, end).await;
                 }
                 let Some((p, _, t)) = self.state.position else { continue };
                 let Some((g, action)) = self.flight().on_position(t, p) else { continue };

@@ -95,6 +95,21 @@ pub fn start(
     if let Some(k) = signing_key {
         c.arg("--signing-key").arg(k);
     }
+    // The vehicle ends with the ground station however that ends, a SIGKILL or an abort
+    // included, where no destructor runs: the kernel sends it SIGTERM when its parent dies.
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            c.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
     let child = c.spawn().with_context(|| format!("cannot start {}", bin.display()))?;
     tracing::info!("started the simulated vehicle (sitl-replay, pid {}) from {}", child.id(), log.display());
     Ok(SimVehicle { child })

@@ -514,3 +514,61 @@ fn a_vehicle_restarted_on_another_port_in_flight_is_a_new_discovery_reported_not
     assert!(!sent.iter().any(|c| c == "MAV_CMD_COMPONENT_ARM_DISARM"), "{sent:?}");
     assert_eq!(s2["autopilot"]["setpoints"]["count"], 0);
 }
+
+#[test]
+fn the_tlog_stops_at_its_size_cap_and_the_flight_does_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report, tlog) =
+        (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
+    let mut v = hovering(tmp.path(), port, &summary, &[]);
+    // A flood of garbage beside the flight, and a cap of 10 kB, far below what the flight logs.
+    let attacker = Arc::new(Attacker::start(port, true, vec![]));
+    attacker.go();
+    let args =
+        ["--yes", "--tlog-max-mb", "0.01", "--report", report.to_str().unwrap(), "--tlog", tlog.to_str().unwrap()];
+    let (code, _, _) = run(gcs_to(tmp.path(), &mission("dubins.yaml"), port, &args), Duration::from_secs(60));
+    stop(&mut v);
+    drop(Arc::into_inner(attacker).unwrap().finish());
+    let r = json(&report);
+    assert_eq!(code, 0, "{}", r["reason"]);
+    assert_eq!(r["reached"], true);
+    let size = std::fs::metadata(&tlog).unwrap().len();
+    assert!(size <= 10_000 && size > 1_000, "tlog of {size} bytes");
+    assert_eq!(r["traffic"]["tlog_bytes"].as_u64(), Some(size));
+    assert!(r["traffic"]["tlog_error"].as_str().unwrap().contains("size cap of 10000 bytes"), "{}", r["traffic"]);
+}
+
+/// Every exit path ends the `--sim` vehicle, even one where no destructor runs.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_killed_ground_station_takes_its_sim_vehicle_with_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tlog = tmp.path().join("gcs.tlog");
+    let m = mission("dubins.yaml");
+    let mut c =
+        gcs(tmp.path(), &["--mission", m.to_str().unwrap(), "--sim", "--yes", "--tlog", tlog.to_str().unwrap()]);
+    let mut child = c.stderr(Stdio::piped()).stdout(Stdio::null()).spawn().unwrap();
+    let mut pid = None;
+    for line in BufReader::new(child.stderr.take().unwrap()).lines().map_while(Result::ok) {
+        if let Some(rest) = line.split("sitl-replay, pid ").nth(1) {
+            pid = rest.split(')').next().and_then(|p| p.parse::<u32>().ok());
+        }
+        if line.contains("vehicle in OFFBOARD") {
+            break;
+        }
+    }
+    let pid = pid.expect("the ground station said which vehicle it started");
+    let running = |pid: u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .is_ok_and(|s| s.rsplit(')').next().is_some_and(|r| !r.trim_start().starts_with('Z')))
+    };
+    assert!(running(pid), "the vehicle flies");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    while running(pid) && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(!running(pid), "sitl-replay {pid} outlived the killed ground station");
+}

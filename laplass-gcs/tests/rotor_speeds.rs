@@ -58,7 +58,7 @@ fn fly(vehicle_args: &[&str], rotor_rpm_max: Option<f64>) -> (Report, serde_json
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     let report = rt
         .block_on(async {
-            let conn = Connection::open(&address, &tmp.path().join("gcs.tlog"), None).await?;
+            let conn = Connection::open(&address, &tmp.path().join("gcs.tlog"), u64::MAX, None).await?;
             let settings = Settings {
                 operator: Operator::Yes,
                 auto_replan: true,
