@@ -247,7 +247,8 @@ impl FlightProcedure {
     /// However the flight ended (an abort or a failure included), it is over from here.
     pub fn watch_after_end(&mut self, t_us: u64, p: [f64; 3], speed_mps: f64) -> bool {
         self.phase = Phase::Done;
-        self.leg_ended = true;
+        // An end before any leg flew (a failure as the first stream started) has no figures.
+        self.leg_ended |= self.monitor.stats.samples > 0;
         self.watch(t_us, p);
         let (start, rest_since) = self.stopping.get_or_insert((t_us, None));
         let start = *start;
