@@ -247,14 +247,9 @@ impl Connection {
                 MAVLinkMessageRaw::V1(_) => 1u8,
                 MAVLinkMessageRaw::V2(_) => 2u8,
             };
-            match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-                Ok(msg) => {
+            match signing::decode(&raw) {
+                Ok((header, msg)) => {
                     *self.stats.received.entry(msg.message_name().to_owned()).or_default() += 1;
-                    let header = MavHeader {
-                        system_id: raw.system_id(),
-                        component_id: raw.component_id(),
-                        sequence: raw.sequence(),
-                    };
                     self.pending.push_back(Incoming { header, msg, version, origin: Origin { address: r.from, auth } });
                 }
                 Err(e) => {

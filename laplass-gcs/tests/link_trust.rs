@@ -21,7 +21,7 @@ use mavlink::dialects::ardupilotmega::{
 };
 use mavlink::{MavHeader, Message};
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::net::UdpSocket;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -134,41 +134,12 @@ impl Drop for Attacker {
     }
 }
 
-/// Runs the ground station to its end (killed after `limit`), calling `on_line` for each
-/// line of its stderr as it comes; returns (exit code, stdout, stderr).
-fn run_watching(mut c: Command, limit: Duration, on_line: impl Fn(&str) + Send + 'static) -> (i32, String, String) {
-    let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start laplass-gcs");
-    let mut so = child.stdout.take().unwrap();
-    let se = child.stderr.take().unwrap();
-    let t_out = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = so.read_to_string(&mut s);
-        s
-    });
-    let t_err = std::thread::spawn(move || {
-        let mut all = String::new();
-        for line in BufReader::new(se).lines().map_while(Result::ok) {
-            on_line(&line);
-            all.push_str(&line);
-            all.push('\n');
-        }
-        all
-    });
-    let end = Instant::now() + limit;
-    let status = loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            break Some(st);
-        }
-        if Instant::now() >= end {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let (so, se) = (t_out.join().unwrap(), t_err.join().unwrap());
+/// Runs the ground station to its end, calling `on_line` for each line of its stderr as it
+/// comes; returns (exit code, stdout, stderr), printed.
+fn run_watching(c: Command, limit: Duration, on_line: impl Fn(&str) + Send + 'static) -> (i32, String, String) {
+    let (code, so, se) = run_with_lines(c, limit, on_line);
     println!("--- laplass-gcs stdout ---\n{so}--- stderr ---\n{se}");
-    (status.expect("laplass-gcs ran past its time limit").code().unwrap_or(-1), so, se)
+    (code.expect("laplass-gcs ran past its time limit"), so, se)
 }
 
 /// Waits until the vehicle sending to `port` is up (a datagram arrives there), so that a

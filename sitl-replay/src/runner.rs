@@ -188,14 +188,9 @@ impl Inbox {
                     }
                 }
             }
-            match MavMessage::parse(raw.version(), raw.message_id(), raw.payload()) {
-                Ok(msg) => {
+            match signing::decode(&raw) {
+                Ok((header, msg)) => {
                     *self.by_type.entry(msg.message_name()).or_default() += 1;
-                    let header = MavHeader {
-                        system_id: raw.system_id(),
-                        component_id: raw.component_id(),
-                        sequence: raw.sequence(),
-                    };
                     decoded.push((header, msg));
                 }
                 Err(e) => {

@@ -8,7 +8,7 @@
 //! recorded frame played again is refused too.
 
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, SigningConfig, SigningData};
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, Message, SigningConfig, SigningData};
 use std::path::{Path, PathBuf};
 
 /// A key file larger than this is not a key (and is not read whole).
@@ -139,6 +139,13 @@ pub fn split_frames(data: &[u8]) -> (Vec<MAVLinkMessageRaw>, usize) {
         frames.push(raw);
     }
     (frames, data.len().saturating_sub(used))
+}
+
+/// A frame's header and message (`Err`: a message this dialect does not know).
+pub fn decode(raw: &MAVLinkMessageRaw) -> Result<(MavHeader, MavMessage), mavlink::error::ParserError> {
+    let msg = MavMessage::parse(raw.version(), raw.message_id(), raw.payload())?;
+    let header = MavHeader { system_id: raw.system_id(), component_id: raw.component_id(), sequence: raw.sequence() };
+    Ok((header, msg))
 }
 
 /// The bytes of a frame as it travelled.

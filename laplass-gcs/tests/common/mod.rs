@@ -101,20 +101,34 @@ pub fn run(c: Command, limit: Duration) -> (i32, String, String) {
 }
 
 /// [`run`] without printing; the exit code is None when it ran past `limit`.
-pub fn run_quietly(mut c: Command, limit: Duration) -> (Option<i32>, String, String) {
-    use std::io::Read;
+pub fn run_quietly(c: Command, limit: Duration) -> (Option<i32>, String, String) {
+    run_with_lines(c, limit, |_| {})
+}
+
+/// [`run_quietly`], calling `on_line` for each line of stderr as it comes (a test that acts
+/// at a point of the flight).
+pub fn run_with_lines(
+    mut c: Command,
+    limit: Duration,
+    on_line: impl Fn(&str) + Send + 'static,
+) -> (Option<i32>, String, String) {
+    use std::io::{BufRead, Read};
     let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("start laplass-gcs");
     let mut so = child.stdout.take().unwrap();
-    let mut se = child.stderr.take().unwrap();
+    let se = child.stderr.take().unwrap();
     let t_out = std::thread::spawn(move || {
         let mut s = String::new();
         let _ = so.read_to_string(&mut s);
         s
     });
     let t_err = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = se.read_to_string(&mut s);
-        s
+        let mut all = String::new();
+        for line in std::io::BufReader::new(se).lines().map_while(Result::ok) {
+            on_line(&line);
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
     });
     let end = Instant::now() + limit;
     let status = loop {
