@@ -5,10 +5,58 @@
 use laplass::learn::model::{Checksums, LearnedModel, ModelMetadata, ACCURATE_FILE, LINEAR_FILE};
 use laplass_problem::mission;
 use laplass_problem::trained::METADATA_FILE;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 mod common;
 use common::temp_dir;
+
+/// The most one load of a damaged model may allocate at once [bytes], over what it held
+/// before: the metadata file is capped at 16 MiB, and serde caps what a length prefix
+/// preallocates.
+const ALLOCATION_BOUND: isize = 64 << 20;
+
+/// Counts the bytes held by each thread (the tests of this file run side by side, and the
+/// fuzz test's loads run on its own thread; libtorch's own allocations are not Rust's and
+/// are bounded by the weights files' cap).
+struct Counting;
+
+thread_local! {
+    static HELD: Cell<isize> = const { Cell::new(0) };
+    static PEAK: Cell<isize> = const { Cell::new(0) };
+}
+
+fn count(delta: isize) {
+    // `try_with`: a thread's last frees come after its locals are gone.
+    let _ = HELD.try_with(|h| {
+        let now = h.get() + delta;
+        h.set(now);
+        let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
+    });
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count(layout.size() as isize);
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        count(-(layout.size() as isize));
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// The most `f` allocated at once on this thread beyond what was held before, and its value.
+fn peak_allocation<T>(f: impl FnOnce() -> T) -> (isize, T) {
+    let before = HELD.with(Cell::get);
+    PEAK.with(|p| p.set(before));
+    let out = f();
+    (PEAK.with(Cell::get) - before, out)
+}
 
 fn committed() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("models/blackbird-full")
@@ -148,49 +196,113 @@ fn model_files_must_be_regular_files() {
     assert!(e.starts_with(&weights.display().to_string()) && e.contains("not a regular file"), "{e}");
 }
 
-/// Random damage to a model's metadata (flipped and overwritten bytes, cuts, insertions): the
-/// load ends in a model or an error that names a file of the directory, never a panic. What
-/// it may allocate is bounded by the file-size caps (metadata 16 MiB, weights 1 GiB): serde
-/// caps what a length prefix preallocates.
-#[test]
-fn damaged_metadata_is_refused_by_name_without_panics() {
+/// Random damage (flipped and overwritten bytes, cuts, insertions) as proptest draws it: a
+/// list of edits that [`damaged`] applies.
+fn damage() -> impl proptest::strategy::Strategy<Value = Vec<(u8, usize, Vec<u8>)>> {
     use proptest::prelude::*;
-    let original = std::fs::read(committed().join(METADATA_FILE)).unwrap();
-    let dir = copy("fuzz");
-    let name = dir.display().to_string();
-    let damage = prop_oneof![
+    let edit = prop_oneof![
         (any::<usize>(), any::<u8>()).prop_map(|(k, b)| (0u8, k, vec![b])),
         (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..16)).prop_map(|(k, v)| (1u8, k, v)),
         any::<usize>().prop_map(|k| (2u8, k, vec![])),
         (any::<usize>(), proptest::collection::vec(any::<u8>(), 1..64)).prop_map(|(k, v)| (3u8, k, v)),
     ];
-    let loaded = std::cell::Cell::new(0usize);
-    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig { cases: 400, ..ProptestConfig::default() });
+    proptest::collection::vec(edit, 1..4)
+}
+
+fn damaged(original: &[u8], edits: &[(u8, usize, Vec<u8>)]) -> Vec<u8> {
+    let mut bytes = original.to_vec();
+    for (kind, k, v) in edits {
+        let k = k % bytes.len().max(1);
+        match kind {
+            0 => bytes[k] = v[0],
+            1 => bytes.splice(k..(k + v.len()).min(bytes.len()), v.iter().copied()).for_each(drop),
+            2 => bytes.truncate(k),
+            _ => bytes.splice(k..k, v.iter().copied()).for_each(drop),
+        }
+        if bytes.is_empty() {
+            break;
+        }
+    }
+    bytes
+}
+
+/// Runs `cases` damaged files through `load`: each ends in a model or an error that names a
+/// file of `dir`, never a panic, and never allocates more than [`ALLOCATION_BOUND`] at once.
+/// Returns how many loaded and the largest allocation [bytes].
+fn fuzz(
+    cases: u32,
+    dir: &Path,
+    write: impl Fn(&[(u8, usize, Vec<u8>)]),
+    load: impl Fn() -> Result<(), String>,
+) -> (usize, isize) {
+    use proptest::prelude::*;
+    let name = dir.display().to_string();
+    let (loaded, peak) = (Cell::new(0usize), Cell::new(0isize));
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig {
+        cases,
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    });
     runner
-        .run(&proptest::collection::vec(damage, 1..4), |edits| {
-            let mut bytes = original.clone();
-            for (kind, k, v) in &edits {
-                let k = k % bytes.len().max(1);
-                match kind {
-                    0 => bytes[k] = v[0],
-                    1 => bytes.splice(k..(k + v.len()).min(bytes.len()), v.iter().copied()).for_each(drop),
-                    2 => bytes.truncate(k),
-                    _ => bytes.splice(k..k, v.iter().copied()).for_each(drop),
-                }
-                if bytes.is_empty() {
-                    break;
-                }
-            }
-            std::fs::write(dir.join(METADATA_FILE), &bytes).unwrap();
-            match LearnedModel::load(&dir) {
-                Ok(_) => loaded.set(loaded.get() + 1),
-                Err(e) => prop_assert!(e.to_string().starts_with(&name), "{e}"),
+        .run(&damage(), |edits| {
+            write(&edits);
+            let (bytes, result) = peak_allocation(&load);
+            peak.set(peak.get().max(bytes));
+            prop_assert!(bytes <= ALLOCATION_BOUND, "a load allocated {bytes} bytes at once");
+            match result {
+                Ok(()) => loaded.set(loaded.get() + 1),
+                Err(e) => prop_assert!(e.starts_with(&name), "{e}"),
             }
             Ok(())
         })
         .unwrap();
+    (loaded.get(), peak.get())
+}
+
+fn mib(bytes: isize) -> f64 {
+    bytes as f64 / (1 << 20) as f64
+}
+
+/// Damaged metadata: its checksum refuses almost all of it; the rest is checked field by field.
+#[test]
+fn damaged_metadata_is_refused_by_name_without_panics() {
+    let original = std::fs::read(committed().join(METADATA_FILE)).unwrap();
+    let dir = copy("fuzz");
+    let (loaded, peak) = fuzz(
+        400,
+        &dir,
+        |edits| std::fs::write(dir.join(METADATA_FILE), damaged(&original, edits)).unwrap(),
+        || LearnedModel::load(&dir).map(drop).map_err(|e| e.to_string()),
+    );
     println!(
-        "400 damaged metadata files: {} loaded (a change that decodes to the same content), the rest refused by name",
-        loaded.get()
+        "400 damaged metadata files: {loaded} loaded (a change that decodes to the same content), the rest refused \
+         by name; largest allocation at once {:.2} MiB (bound {} MiB)",
+        mib(peak),
+        ALLOCATION_BOUND >> 20
+    );
+}
+
+/// Damaged weights with no checksum to catch them, as `laplass upgrade-model` reads them: the
+/// weights file itself is parsed (header, shapes against the architecture, values).
+#[test]
+fn damaged_weights_without_a_checksum_are_refused_by_name_without_panics() {
+    let original = std::fs::read(committed().join(ACCURATE_FILE)).unwrap();
+    let dir = copy("fuzz-weights");
+    let mut meta = raw_metadata(&dir);
+    meta.checksums = None;
+    let (loaded, peak) = fuzz(
+        300,
+        &dir,
+        |edits| {
+            std::fs::write(dir.join(ACCURATE_FILE), damaged(&original, edits)).unwrap();
+            write_metadata(&dir, &meta);
+        },
+        || LearnedModel::upgrade(&dir).map(drop).map_err(|e| e.to_string()),
+    );
+    println!(
+        "300 damaged weights files: {loaded} loaded (changed values that are finite), the rest refused by name; \
+         largest allocation at once {:.2} MiB (bound {} MiB)",
+        mib(peak),
+        ALLOCATION_BOUND >> 20
     );
 }

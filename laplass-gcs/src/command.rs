@@ -32,7 +32,8 @@ impl CommandSpec {
         CommandSpec { command, params, target_system: target.0, target_component: target.1 }
     }
 
-    fn message(&self, confirmation: u8) -> MavMessage {
+    /// The COMMAND_LONG that carries it; `confirmation` counts the resends.
+    pub fn message(&self, confirmation: u8) -> MavMessage {
         laplass_protocol::messages::command_long(
             self.command,
             self.params,

@@ -13,6 +13,7 @@
 //! the exact bytes that went out; received frames are taken raw for the same reason. What a
 //! frame's origin or signature means is the link's decision, not made here.
 
+use crate::last_resort::SendHold;
 use crate::link::{Origin, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use anyhow::Context;
 use laplass_protocol::signing::{self, Signer};
@@ -87,7 +88,9 @@ pub struct Connection {
     rx: mpsc::Receiver<Received>,
     overflow: Arc<AtomicU64>,
     reader: tokio::task::JoinHandle<()>,
-    signer: Option<Signer>,
+    /// Shared with [`Self::last_resort`]'s sender, so that its frames' signing timestamps
+    /// keep rising.
+    signer: Option<Arc<Signer>>,
     sequence: u8,
     tlog: (PathBuf, TlogWriter<BufWriter<File>>),
     /// The tlog's size cap [bytes]: a flood of frames must not fill the disk.
@@ -156,7 +159,7 @@ impl Connection {
             rx,
             overflow,
             reader,
-            signer: signing_key.map(Signer::new),
+            signer: signing_key.map(|k| Arc::new(Signer::new(k))),
             sequence: 0,
             tlog: (tlog_path.to_owned(), TlogWriter::new(BufWriter::new(f))),
             tlog_limit,
@@ -213,7 +216,7 @@ impl Connection {
         let header =
             MavHeader { system_id: GCS_SYSTEM_ID as u32, component_id: GCS_COMPONENT_ID, sequence: self.sequence };
         self.sequence = self.sequence.wrapping_add(1);
-        let raw = signing::encode_v2(self.signer.as_ref(), header, msg);
+        let raw = signing::encode_v2(self.signer.as_deref(), header, msg);
         self.log(raw.raw_bytes());
         *self.stats.sent.entry(msg.message_name().to_owned()).or_default() += 1;
         // A send that fails is what UDP does (nobody listening yet); it is not an error.
@@ -236,13 +239,27 @@ impl Connection {
         Ok(())
     }
 
+    /// A sender of `msg` for [`crate::last_resort`], which runs in a panic hook: it builds and
+    /// sends the frame without the async runtime or this connection (not logged: the tlog is
+    /// this connection's). UDP only, where a send is one non-blocking system call; None for a
+    /// stream transport or before the vehicle's address is known.
+    pub fn last_resort(&self, msg: MavMessage) -> Option<SendHold> {
+        let (Transport::Udp(socket), Some(to)) = (&self.transport, self.reply_to) else { return None };
+        let (socket, signer) = (socket.clone(), self.signer.clone());
+        Some(Box::new(move || {
+            let header = MavHeader { system_id: GCS_SYSTEM_ID as u32, component_id: GCS_COMPONENT_ID, sequence: 0 };
+            let raw = signing::encode_v2(signer.as_deref(), header, &msg);
+            socket.try_send_to(raw.raw_bytes(), to).is_ok()
+        }))
+    }
+
     /// Splits what arrived into frames: each logged, its signature checked, decoded.
     fn take(&mut self, r: Received) {
         let (frames, garbage) = signing::split_frames(&r.bytes);
         self.stats.garbage_bytes += garbage as u64;
         for raw in frames {
             self.log(signing::raw_bytes(&raw));
-            let auth = signing::verify(self.signer.as_ref(), &raw);
+            let auth = signing::verify(self.signer.as_deref(), &raw);
             let version = match raw {
                 MAVLinkMessageRaw::V1(_) => 1u8,
                 MAVLinkMessageRaw::V2(_) => 2u8,

@@ -19,6 +19,7 @@
 //! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: the UDP socket (mavlink's connection for TCP and serial), signing, the tlog |
+//! | [`last_resort`] | a panic in flight: a HOLD sent from the panic hook, before anything is printed |
 //! | [`keys`] | the abort key at the terminal in flight (non-canonical mode, restored on drop) |
 //! | [`session`] | the event loop and the mission flow over a connection |
 //! | [`sim`] | `--sim`: starting the `sitl-replay` vehicle on loopback |
@@ -33,6 +34,7 @@ pub mod confirm;
 pub mod connection;
 pub mod flight;
 pub mod keys;
+pub mod last_resort;
 pub mod link;
 pub mod mission;
 pub mod monitor;

@@ -90,6 +90,7 @@ fn main() {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
+    laplass_gcs::last_resort::install();
     let code = match run(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -20,6 +20,7 @@ use crate::confirm::{Check, Confirmation, ModeGuard, Takeover, Want};
 use crate::connection::{Connection, Incoming};
 use crate::flight::{Action, End, FlightProcedure};
 use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
+use crate::last_resort;
 use crate::link::{Link, LinkEvent, Policy, Signing, VehicleId, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
 use crate::monitor::{self, Progress};
@@ -160,6 +161,9 @@ pub struct Session {
     /// Whether anything that moves the vehicle went out (a setpoint or a mode change), so an
     /// abort before that leaves the vehicle alone.
     took_control: bool,
+    /// The hold a panic sends ([`last_resort`]): from taking control until the flight's end
+    /// has been handled.
+    hold_on_panic: Option<last_resort::Guard>,
     /// In flight: the state the vehicle must keep reporting.
     guard: ModeGuard,
     /// A takeover seen by the guard, for the pump to end the flow with.
@@ -204,6 +208,7 @@ impl Session {
             fail_on_loss: false,
             operator_us: 0,
             took_control: false,
+            hold_on_panic: None,
             guard: ModeGuard::default(),
             takeover: None,
             record: FlightRecord::default(),
@@ -791,6 +796,10 @@ impl Session {
     fn start_stream(&mut self, source: Source) {
         let now = self.now_us();
         self.took_control = true;
+        if self.hold_on_panic.is_none() {
+            let hold = self.set_mode_spec(Mode::Hold).message(0);
+            self.hold_on_panic = Some(last_resort::hold_on_panic(self.conn.last_resort(hold)));
+        }
         match &mut self.stream {
             Some(s) => s.set_source(now, source),
             None => self.stream = Some(Stream::new(now, self.settings.rate_hz, source, self.actuator_scale().ok())),
@@ -894,9 +903,13 @@ impl Session {
     }
 
     /// Offboard with a hold stream, then arming (asked separately) and a climb when the vehicle
-    /// is on the ground. Returns the altitude (NED z) to fly at.
-    async fn enter_offboard_and_arm(&mut self) -> Flow<Option<f64>> {
+    /// is on the ground. Returns the altitude (NED z) to fly at, or, when the operator declines
+    /// arming, what became of the vehicle (put back in its mode before offboard).
+    async fn enter_offboard_and_arm(&mut self) -> Flow<Result<f64, String>> {
         let here = self.position();
+        // Where a declined arming puts the vehicle back: its own mode, or HOLD where the
+        // station does not know that mode (never left disarmed in OFFBOARD).
+        let before = self.link.status().and_then(|s| s.mode()).filter(|&m| m != Mode::Offboard).unwrap_or(Mode::Hold);
         self.start_stream(Source::Hold(here));
         // PX4 enters offboard only after the stream has run above 2 Hz for a while.
         self.pump_for(Duration::from_millis(500)).await?;
@@ -919,12 +932,27 @@ impl Session {
         self.guard.expect(armed, Mode::Offboard);
         if armed {
             info!("vehicle already armed");
-            return Ok(Some(here[2]));
+            return Ok(Ok(here[2]));
         }
         if !self.ask("Arm the vehicle?").await? {
             self.stop_stream();
             self.guard.release();
-            return Ok(None);
+            let back = self.set_mode_spec(before);
+            let restored = match self
+                .command_confirmed(back, Want::Mode(before), "the vehicle refused", "switch it out of OFFBOARD by hand")
+                .await
+            {
+                Ok(()) => format!("the vehicle is back in {}", before.name()),
+                Err(Stop::Failed(e)) => {
+                    warn!("{e:#}");
+                    format!("switching back to {} failed ({e:#}); it is disarmed in OFFBOARD", before.name())
+                }
+                Err(e) => return Err(e),
+            };
+            info!("{restored}");
+            return Ok(Err(format!(
+                "the operator did not confirm arming; the setpoint stream was stopped and {restored}"
+            )));
         }
         let spec =
             CommandSpec::new(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0], self.target());
@@ -953,7 +981,7 @@ impl Session {
             }
             self.pump(end).await?;
         }
-        Ok(Some(z))
+        Ok(Ok(z))
     }
 
     async fn pump_for(&mut self, d: Duration) -> Flow<()> {
@@ -1047,6 +1075,8 @@ impl Session {
                 (Ending::Failed, reason)
             }
         };
+        // The end is handled: the vehicle holds, or is its own failsafe's.
+        self.hold_on_panic = None;
         if self.took_control {
             self.watch_until_rest().await;
         }
@@ -1177,11 +1207,9 @@ impl Session {
             );
         }
         self.request_capabilities().await?;
-        let Some(z) = self.enter_offboard_and_arm().await? else {
-            return Ok((
-                Ending::Declined,
-                "the operator did not confirm arming; the setpoint stream was stopped".into(),
-            ));
+        let z = match self.enter_offboard_and_arm().await? {
+            Ok(z) => z,
+            Err(declined) => return Ok((Ending::Declined, declined)),
         };
         clock.vehicle_setup((self.now_us() - setup_start).saturating_sub(self.operator_us - operator_in_setup));
         clock.operator(self.operator_us - operator_before);
@@ -1222,6 +1250,11 @@ impl Session {
                 }
                 let Some((p, _, t)) = self.state.position else { continue };
                 let Some((g, action)) = self.flight().on_position(t, p) else { continue };
+                // The fault the panic test injects (debug builds only): a bug mid-flight.
+                #[cfg(debug_assertions)]
+                if g.fraction > 0.3 && std::env::var_os("LAPLASS_GCS_TEST_PANIC").is_some() {
+                    panic!("LAPLASS_GCS_TEST_PANIC is set: a panic in flight");
+                }
                 bar.set_position((g.fraction * 100.0) as u64);
                 bar.set_message(format!(
                     "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",

@@ -1,6 +1,7 @@
 //! The operator's prompts through a pseudo-terminal (expectrl), as a person at a terminal
 //! sees and answers them: the plan summary, "fly?" and, for a vehicle on the ground, "arm?"
-//! asked separately after the offboard switch. Any answer but yes is no and never arms;
+//! asked separately after the offboard switch. Any answer but yes is no and never arms (a no
+//! to arming puts the vehicle back in its mode before offboard);
 //! Ctrl-C at a question leaves the vehicle alone; Ctrl-C or the abort key in flight stops
 //! the stream and commands a hold, and the terminal is back in line mode afterwards. Each is
 //! checked from both sides: what the terminal showed and the vehicle's own record of what
@@ -189,6 +190,10 @@ fn yes_to_fly_and_no_to_arm_never_arms() {
     );
     assert!(!sent.iter().any(|c| c.0 == "MAV_CMD_COMPONENT_ARM_DISARM"), "no arming command: {sent:?}");
     assert_eq!(s["autopilot"]["armed"], false);
+    // Not left disarmed in OFFBOARD: back in the mode it was in (the simulated vehicle waits
+    // on the ground in HOLD), by its own record.
+    assert_eq!(s["autopilot"]["mode"], "HOLD", "{sent:?}");
+    assert!(r["reason"].as_str().unwrap().contains("back in HOLD"), "{}", r["reason"]);
     // The hold stream ran for the offboard switch (PX4 takes offboard only with a stream).
     let sp = &s["autopilot"]["setpoints"];
     assert!(sp["count"].as_u64().unwrap() > 10, "{sp}");
