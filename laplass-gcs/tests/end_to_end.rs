@@ -2,7 +2,7 @@
 //! mission's start, plans from its live state, switches it to offboard, streams the plan and
 //! reaches the goal box. Checked from both sides: the ground station's report and the
 //! vehicle's own summary (mode changes, setpoints as received, goal, collisions), and the
-//! tlog read back record by record. And the same flight with a vehicle that speaks MAVLink 1.
+//! tlog read back record by record and as training data. And the same flight with a vehicle that speaks MAVLink 1.
 
 mod common;
 
@@ -90,6 +90,28 @@ fn flies_the_dubins_mission_with_yes() {
     let from = |sys: u8| recs.iter().filter(|r| r.frame[5] == sys).count();
     assert!(from(255) > 100 && from(1) > 100, "ours {} theirs {}", from(255), from(1));
     assert_eq!(recs.len() as u64, r["traffic"]["tlog_records"].as_u64().unwrap());
+
+    // The same tlog as training data (`laplass train --data FILE.tlog`): the vehicle's poses and
+    // rotor speeds over the whole run, on its own clock.
+    let (flight, read) = laplass_flightlog::read_tlog(&tlog).unwrap();
+    println!("tlog as a flight: {read:?}");
+    assert_eq!(read.vehicle, (1, 1));
+    // (A repeated time stamp is possible: a message requested once beside its stream.)
+    assert_eq!((read.non_finite, read.undecodable), (0, 0), "{read:?}");
+    let rpm = flight.rpm.as_ref().unwrap();
+    let span = |t: &[i64]| (t[t.len() - 1] - t[0]) as f64 * 1e-6;
+    let (poses, rotors) =
+        (flight.poses.iter().map(|p| p.t_us).collect::<Vec<_>>(), rpm.iter().map(|r| r.t_us).collect::<Vec<_>>());
+    assert!(
+        span(&poses) > 2.0 && (span(&poses) - span(&rotors)).abs() < 0.5,
+        "{} s of poses, {} s of rotor speeds",
+        span(&poses),
+        span(&rotors)
+    );
+    // The rotors turn in flight: the hovering Blackbird needs several thousand rpm.
+    let mut speeds: Vec<f32> = rpm.iter().flat_map(|r| r.rpm).collect();
+    speeds.sort_by(f32::total_cmp);
+    assert!(speeds[speeds.len() / 2] > 1000.0, "median rotor speed {} rpm", speeds[speeds.len() / 2]);
 }
 
 /// The report's account of the time from the vehicle's state to the first setpoint adds up

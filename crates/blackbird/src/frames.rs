@@ -97,6 +97,28 @@ pub fn wrap_pi(a: f64) -> f64 {
     }
 }
 
+/// Spherical interpolation of unit quaternions along the shorter arc.
+pub fn slerp(a: [f64; 4], b: [f64; 4], s: f64) -> [f64; 4] {
+    let mut dot: f64 = (0..4).map(|i| a[i] * b[i]).sum();
+    let b = if dot < 0.0 {
+        dot = -dot;
+        b.map(|c| -c)
+    } else {
+        b
+    };
+    let (wa, wb) = if dot > 1.0 - 1e-10 {
+        // nearly equal: the linear blend is exact to rounding and avoids 0/0
+        (1.0 - s, s)
+    } else {
+        let th = dot.min(1.0).acos();
+        let sin = th.sin();
+        (((1.0 - s) * th).sin() / sin, (s * th).sin() / sin)
+    };
+    let q = [0, 1, 2, 3].map(|i| wa * a[i] + wb * b[i]);
+    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    q.map(|c| c / n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

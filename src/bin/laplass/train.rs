@@ -1,4 +1,5 @@
-//! `laplass train`: fits the learned dynamics on Blackbird flights and writes `models/NAME/`.
+//! `laplass train`: fits the learned dynamics on flights (a vehicle's telemetry logs or
+//! Blackbird flight directories) and writes `models/NAME/`.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,8 +15,10 @@ use laplass_problem::layout::StateLayout;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Blackbird flight directories (each with groundTruthPoses.csv and csv/); they need rotor rpm.
-    #[arg(long, required = true, num_args = 1.., value_name = "DIR")]
+    /// Flights: a vehicle's MAVLink telemetry logs (FILE.tlog: LOCAL_POSITION_NED,
+    /// ATTITUDE_QUATERNION and ESC_STATUS), or Blackbird flight directories (each with
+    /// groundTruthPoses.csv and csv/); they need rotor speeds.
+    #[arg(long, required = true, num_args = 1.., value_name = "FILE.tlog|DIR")]
     data: Vec<PathBuf>,
     /// Where to write the model (a directory, replaced when training ends).
     #[arg(long, value_name = "DIR")]

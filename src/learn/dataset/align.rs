@@ -3,6 +3,7 @@
 //! in the parent module's doc).
 
 use super::*;
+use blackbird::frames::slerp;
 use blackbird::RotorSpeeds;
 
 pub(super) fn build_flight(
@@ -169,28 +170,6 @@ fn interpolate_pose(poses: &[Pose], t_us: i64, max_gap_us: i64) -> (Pose, bool) 
     let pos = [0, 1, 2].map(|i| a.position_ned[i] + s * (b.position_ned[i] - a.position_ned[i]));
     let q = slerp(a.q_body_to_ned, b.q_body_to_ned, s);
     (Pose { t_us, position_ned: pos, q_body_to_ned: q }, span <= max_gap_us)
-}
-
-/// Spherical interpolation of unit quaternions along the shorter arc.
-fn slerp(a: [f64; 4], b: [f64; 4], s: f64) -> [f64; 4] {
-    let mut dot: f64 = (0..4).map(|i| a[i] * b[i]).sum();
-    let b = if dot < 0.0 {
-        dot = -dot;
-        b.map(|c| -c)
-    } else {
-        b
-    };
-    let (wa, wb) = if dot > 1.0 - 1e-10 {
-        // nearly equal: the linear blend is exact to rounding and avoids 0/0
-        (1.0 - s, s)
-    } else {
-        let th = dot.min(1.0).acos();
-        let sin = th.sin();
-        (((1.0 - s) * th).sin() / sin, (s * th).sin() / sin)
-    };
-    let q = [0, 1, 2, 3].map(|i| wa * a[i] + wb * b[i]);
-    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
-    q.map(|c| c / n)
 }
 
 /// Time average over `[a, b]` of the piecewise-linear interpolant of the rpm samples (held

@@ -2,7 +2,8 @@
 //!
 //! # What it does
 //!
-//! [`load_dataset`] reads one or more flights with `blackbird::log::load_flight`, puts
+//! [`load_dataset`] reads one or more flights (Blackbird directories with
+//! `blackbird::log::load_flight`, a vehicle's `.tlog` with `laplass_flightlog`), puts
 //! the pose and rotor-rpm streams on one uniform grid, derives velocities, Euler angles and body
 //! rates, keeps the in-flight part, splits it by time into train / validation / test and hands
 //! out state and control vectors in one of two [`StateLayout`]s. [`Dataset::normalization`]
@@ -224,6 +225,9 @@ pub enum DatasetError {
         #[source]
         source: LoadError,
     },
+    /// A telemetry log could not be read.
+    #[error(transparent)]
+    Telemetry { source: laplass_flightlog::FlightLogError },
     /// The flight has no rotor-rpm stream, hence no control input.
     #[error("flight {flight} ({}) has no rotor rpm ({}): training needs the rotor speeds as the control input, and only the clover flight (clover/yawForward/maxSpeed5p0) in shared/blackbird has them; pass that flight (the egg and picasso flights have poses only)", .dir.display(), blackbird::RPM_FILE)]
     NoRpm { flight: String, dir: PathBuf },
@@ -238,15 +242,19 @@ pub enum DatasetError {
     Config { message: String },
 }
 
-/// Loads every flight in `dirs` (each a flight directory, or one directory above exactly one
-/// flight) and builds the dataset.
-pub fn load_dataset<P: AsRef<Path>>(dirs: &[P], config: &DatasetConfig) -> Result<Dataset, DatasetError> {
-    let mut flights = Vec::with_capacity(dirs.len());
-    for dir in dirs {
-        let dir = dir.as_ref();
-        let flight =
-            blackbird::load_flight(dir).map_err(|source| DatasetError::Load { dir: dir.to_owned(), source })?;
-        flights.push((dir.to_owned(), flight));
+/// Loads every flight in `paths` and builds the dataset. A path is a vehicle's telemetry log
+/// (a `.tlog` file, read by [`laplass_flightlog::read_tlog`]) or a Blackbird flight directory
+/// (or one directory above exactly one flight).
+pub fn load_dataset<P: AsRef<Path>>(paths: &[P], config: &DatasetConfig) -> Result<Dataset, DatasetError> {
+    let mut flights = Vec::with_capacity(paths.len());
+    for path in paths {
+        let path = path.as_ref();
+        let flight = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tlog")) {
+            laplass_flightlog::read_tlog(path).map_err(|source| DatasetError::Telemetry { source })?.0
+        } else {
+            blackbird::load_flight(path).map_err(|source| DatasetError::Load { dir: path.to_owned(), source })?
+        };
+        flights.push((path.to_owned(), flight));
     }
     Dataset::from_flights(&flights, config)
 }
