@@ -9,11 +9,14 @@
 //!   latent linear map (tch).
 //! - [`train`] fits them; [`model`] saves, loads and runs them (mean and sampled rollouts);
 //!   [`evaluation`] is what `laplass eval-model` reports, calibration included.
+//! - [`inference`] runs the accurate model's networks on the CPU for the validator and the
+//!   planner (f32, blocks of rows on all cores); tch trains them and runs them on a GPU.
 //! - [`sampler`] makes the learned model a [`crate::model::StochasticModel`] the validator samples.
 
 pub mod baselines;
 pub mod dataset;
 pub mod evaluation;
+pub mod inference;
 pub mod model;
 pub mod networks;
 pub mod sampler;

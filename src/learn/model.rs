@@ -9,7 +9,8 @@
 //! [`LearnedModel`] runs the networks without gradients, batched: deterministic rollouts (the
 //! mean prediction, for evaluation and the planner's decoding) and sampled ones (for the
 //! validator and the calibration). The device is the first CUDA GPU when libtorch finds one,
-//! else the CPU.
+//! else the CPU; on the CPU what the validator and the planner run goes through
+//! [`inference`](super::inference) instead of tch ([`Backend`]).
 
 use blackbird::RotorSpeeds;
 use std::path::{Path, PathBuf};
@@ -26,6 +27,7 @@ use tch::{nn, Device, Kind, Tensor};
 
 use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
 use super::dataset::{DatasetConfig, Normalization, CONTROL_DIM};
+use super::inference;
 use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
 use crate::model::sample_seed;
 use laplass_problem::layout::StateLayout;
@@ -265,12 +267,25 @@ impl Networks {
     }
 }
 
+/// What runs a model's sampled and mean rollouts, its encoders and decoders (training and
+/// [`LearnedModel::predict`] are always tch).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// libtorch on the model's device.
+    Tch,
+    /// [`inference`](super::inference): f32 on all the CPU's cores.
+    Cpu,
+}
+
 /// A trained model, ready to predict and sample.
 pub struct LearnedModel {
     pub meta: ModelMetadata,
     /// tch tensors are `Send` but not `Sync`; the validator's model trait is shared between
     /// threads, so calls take turns (each call is one batched computation anyway).
     nets: Mutex<Networks>,
+    /// The same weights for [`Backend::Cpu`].
+    cpu: inference::Accurate,
+    backend: Backend,
 }
 
 impl std::fmt::Debug for LearnedModel {
@@ -289,8 +304,27 @@ pub enum Dynamics {
 }
 
 impl LearnedModel {
+    /// The model of `meta` and `nets`, on [`Backend::Cpu`] unless the networks are on a GPU.
     pub(crate) fn from_parts(meta: ModelMetadata, nets: Networks) -> LearnedModel {
-        LearnedModel { meta, nets: Mutex::new(nets) }
+        let cpu = tch::no_grad(|| inference::Accurate::from_tch(&nets.accurate));
+        let backend = if nets.device() == Device::Cpu { Backend::Cpu } else { Backend::Tch };
+        LearnedModel { meta, nets: Mutex::new(nets), cpu, backend }
+    }
+
+    /// Freshly initialised (untrained) networks of `meta.architecture` on [`default_device`]:
+    /// the work of a model of that size, for timing one that was never trained.
+    pub fn untrained(meta: ModelMetadata) -> LearnedModel {
+        let nets = Networks::new(&meta.architecture, default_device());
+        LearnedModel::from_parts(meta, nets)
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    /// Runs the rollouts, encoders and decoders on `backend` from now on.
+    pub fn set_backend(&mut self, backend: Backend) {
+        self.backend = backend;
     }
 
     /// Reads `dir` (see the module docs) onto [`default_device`], refusing a model whose
@@ -373,33 +407,68 @@ impl LearnedModel {
         tch::no_grad(|| f(&nets))
     }
 
-    /// Normalised rows as a `[rows, dim]` tensor on `device`.
-    fn tensor(rows: &[Vec<f64>], dim: usize, device: Device) -> Tensor {
-        let flat: Vec<f32> = rows.iter().flat_map(|r| r.iter().map(|&v| v as f32)).collect();
-        Tensor::from_slice(&flat).view([rows.len() as i64, dim as i64]).to_device(device)
+    fn on_cpu(&self) -> bool {
+        self.backend == Backend::Cpu
+    }
+
+    /// Rows as one row-major f32 array.
+    fn flat(rows: &[Vec<f64>]) -> Vec<f32> {
+        rows.iter().flat_map(|r| r.iter().map(|&v| v as f32)).collect()
+    }
+
+    /// A row-major f32 array as rows of `dim`.
+    fn unflat(flat: &[f32], dim: usize) -> Vec<Vec<f64>> {
+        flat.chunks(dim.max(1)).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+    }
+
+    /// The means of an encoder's `[mu, logvar]` rows of a `dim`-wide latent.
+    fn means(encoded: &[f32], dim: usize) -> Vec<f32> {
+        encoded.chunks(2 * dim).flat_map(|c| c[..dim].iter().copied()).collect()
+    }
+
+    fn tensor_values(t: &Tensor) -> Vec<f32> {
+        Vec::try_from(t.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).expect("a float tensor")
+    }
+
+    /// A row-major array as a `[rows, dim]` tensor on `device`.
+    fn tensor(flat: &[f32], dim: usize, device: Device) -> Tensor {
+        Tensor::from_slice(flat).view([(flat.len() / dim) as i64, dim as i64]).to_device(device)
+    }
+
+    fn normalized_states(&self, xs: &[&[f64]]) -> Vec<f32> {
+        let n = &self.meta.normalization;
+        xs.iter().flat_map(|x| n.normalize_state(x)).map(|v| v as f32).collect()
+    }
+
+    /// `[rows][steps][4]` normalised controls.
+    fn normalized_controls(&self, us: &[&[RotorSpeeds]]) -> Vec<f32> {
+        let n = &self.meta.normalization;
+        us.iter().flat_map(|u| u.iter()).flat_map(|u| n.normalize_control(u.as_slice())).map(|v| v as f32).collect()
     }
 
     fn states_tensor(&self, xs: &[&[f64]], device: Device) -> Tensor {
-        let n = &self.meta.normalization;
-        let rows: Vec<Vec<f64>> = xs.iter().map(|x| n.normalize_state(x)).collect();
-        Self::tensor(&rows, self.state_dim(), device)
+        Self::tensor(&self.normalized_states(xs), self.state_dim(), device)
     }
 
     /// `[rows, steps, 4]` normalised controls.
     fn controls_tensor(&self, us: &[&[RotorSpeeds]], device: Device) -> Tensor {
-        let n = &self.meta.normalization;
         let steps = us.first().map_or(0, |u| u.len());
-        let rows: Vec<Vec<f64>> = us.iter().flat_map(|u| u.iter().map(|u| n.normalize_control(u.as_slice()))).collect();
-        Self::tensor(&rows, CONTROL_DIM, device).view([us.len() as i64, steps as i64, CONTROL_DIM as i64])
+        Self::tensor(&self.normalized_controls(us), CONTROL_DIM, device).view([
+            us.len() as i64,
+            steps as i64,
+            CONTROL_DIM as i64,
+        ])
+    }
+
+    /// Physical states from normalised ones, row-major.
+    fn denormalized_states(&self, flat: &[f32]) -> Vec<Vec<f64>> {
+        let n = &self.meta.normalization;
+        Self::unflat(flat, self.state_dim()).iter().map(|x| n.denormalize_state(x)).collect()
     }
 
     /// Physical states from a `[..., state_dim]` tensor of normalised ones, as rows.
     fn rows(&self, x: &Tensor) -> Vec<Vec<f64>> {
-        let d = self.state_dim();
-        let flat: Vec<f32> =
-            Vec::try_from(x.to_device(Device::Cpu).to_kind(Kind::Float).flatten(0, -1)).expect("a float tensor");
-        let n = &self.meta.normalization;
-        flat.chunks(d).map(|c| n.denormalize_state(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>())).collect()
+        self.denormalized_states(&Self::tensor_values(x))
     }
 
     /// Mean predictions: every start encoded to its latent mean, controls to theirs, rolled
@@ -438,14 +507,30 @@ impl LearnedModel {
         // one stream per row: the start latent, each step's control latent, each step's
         // process noise
         let per_row = nz + steps * (nu + nz);
-        let mut eps = vec![0f32; rows * per_row];
-        use rayon::prelude::*;
-        eps.par_chunks_mut(per_row.max(1)).enumerate().for_each(|(r, chunk)| {
+        let draws = |r: usize, chunk: &mut [f32]| {
             let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, r as u64));
             for v in chunk {
                 *v = StandardNormal.sample(&mut rng);
             }
-        });
+        };
+        let n = &self.meta.normalization;
+        if self.backend == Backend::Cpu {
+            let position = |v: &[f64]| [0, 1, 2].map(|c| v[c] as f32);
+            return self.cpu.sample_positions(&inference::SampleSpec {
+                x0: &self.normalized_states(x0s),
+                controls: &self.normalized_controls(controls),
+                shared_controls: controls.len() == 1,
+                steps,
+                draws,
+                noise_scale: self.meta.noise_scale as f32,
+                process_noise: self.meta.process_noise as f32,
+                position_mean: position(&n.state_mean),
+                position_std: position(&n.state_std),
+            });
+        }
+        let mut eps = vec![0f32; rows * per_row];
+        use rayon::prelude::*;
+        eps.par_chunks_mut(per_row.max(1)).enumerate().for_each(|(r, chunk)| draws(r, chunk));
         let scale = self.meta.noise_scale;
         let positions = self.with_networks(|nets| {
             let dev = nets.device();
@@ -464,7 +549,6 @@ impl LearnedModel {
             let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu, Some(&eps_w));
             let x = nets.accurate.state.decode(&z);
             // positions are the first three channels of both layouts
-            let n = &self.meta.normalization;
             let mean =
                 Tensor::from_slice(&n.state_mean[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
             let std =
@@ -481,18 +565,20 @@ impl LearnedModel {
     pub fn latent_mean_rollout(&self, x0: &[f64], controls: &[RotorSpeeds]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
         let nz = self.meta.architecture.latent_state;
         let nu = self.meta.architecture.latent_control;
-        let (z, zu) = self.with_networks(|nets| {
-            let dev = nets.device();
-            let (z0, _) = nets.accurate.state.encode(&self.states_tensor(&[x0], dev));
-            let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(&[controls], dev));
-            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &mu_u, None);
-            (z.to_device(Device::Cpu), mu_u.to_device(Device::Cpu))
-        });
-        let rows = |t: Tensor, d: usize| -> Vec<Vec<f64>> {
-            let flat: Vec<f32> = Vec::try_from(t.flatten(0, -1)).expect("a float tensor");
-            flat.chunks(d).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+        let (z, zu) = if self.on_cpu() {
+            let z0 = Self::means(&self.cpu.state_encoder.forward(&self.normalized_states(&[x0])), nz);
+            let zu = Self::means(&self.cpu.control_encoder.forward(&self.normalized_controls(&[controls])), nu);
+            (self.cpu.mean_rollout(&z0, &zu), zu)
+        } else {
+            self.with_networks(|nets| {
+                let dev = nets.device();
+                let (z0, _) = nets.accurate.state.encode(&self.states_tensor(&[x0], dev));
+                let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(&[controls], dev));
+                let z = latent_rollout(nets, Dynamics::Accurate, &z0, &mu_u, None);
+                (Self::tensor_values(&z), Self::tensor_values(&mu_u))
+            })
         };
-        (rows(z, nz), rows(zu, nu))
+        (Self::unflat(&z, nz), Self::unflat(&zu, nu))
     }
 
     /// One step of the accurate latent dynamics for each row: `z' = z + g(z, z_u)` from the
@@ -500,51 +586,73 @@ impl LearnedModel {
     pub fn latent_steps(&self, zs: &[Vec<f64>], zus: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let nz = self.meta.architecture.latent_state;
         let nu = self.meta.architecture.latent_control;
-        let (z, zu) = (Self::tensor(zs, nz, Device::Cpu), Self::tensor(zus, nu, Device::Cpu));
-        self.encode_with(zs.len(), |nets, dev| nets.accurate.dynamics.step(&z.to_device(dev), &zu.to_device(dev)))
+        let (z, zu) = (Self::flat(zs), Self::flat(zus));
+        let next = if self.on_cpu() {
+            self.cpu.steps(&z, &zu)
+        } else {
+            self.with_networks(|nets| {
+                let dev = nets.device();
+                Self::tensor_values(
+                    &nets.accurate.dynamics.step(&Self::tensor(&z, nz, dev), &Self::tensor(&zu, nu, dev)),
+                )
+            })
+        };
+        Self::unflat(&next, nz)
     }
 
     /// Latent means of states (for the planner's encoding of the problem).
     pub fn encode_states(&self, xs: &[&[f64]]) -> Vec<Vec<f64>> {
-        self.encode_with(xs.len(), |nets, dev| nets.accurate.state.encode(&self.states_tensor(xs, dev)).0)
+        let nz = self.meta.architecture.latent_state;
+        let z = if self.on_cpu() {
+            Self::means(&self.cpu.state_encoder.forward(&self.normalized_states(xs)), nz)
+        } else {
+            self.with_networks(|nets| {
+                Self::tensor_values(&nets.accurate.state.encode(&self.states_tensor(xs, nets.device())).0)
+            })
+        };
+        Self::unflat(&z, nz)
     }
 
     /// Latent means of controls.
     pub fn encode_controls(&self, us: &[RotorSpeeds]) -> Vec<Vec<f64>> {
-        let seq = [us];
-        self.encode_with(us.len(), |nets, dev| {
-            nets.accurate.control.encode(&self.controls_tensor(&seq, dev)).0.squeeze_dim(0)
-        })
-    }
-
-    fn encode_with(&self, n: usize, f: impl FnOnce(&Networks, Device) -> Tensor) -> Vec<Vec<f64>> {
-        let z = self.with_networks(|nets| f(nets, nets.device()).to_device(Device::Cpu));
-        let flat: Vec<f32> = Vec::try_from(z.flatten(0, -1)).expect("a float tensor");
-        let d = flat.len() / n.max(1);
-        flat.chunks(d.max(1)).map(|c| c.iter().map(|&v| f64::from(v)).collect()).collect()
+        let nu = self.meta.architecture.latent_control;
+        let z = if self.on_cpu() {
+            Self::means(&self.cpu.control_encoder.forward(&self.normalized_controls(&[us])), nu)
+        } else {
+            self.with_networks(|nets| {
+                Self::tensor_values(&nets.accurate.control.encode(&self.controls_tensor(&[us], nets.device())).0)
+            })
+        };
+        Self::unflat(&z, nu)
     }
 
     /// Decodes latent controls to rotor speeds [rpm].
     pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<RotorSpeeds> {
         let nu = self.meta.architecture.latent_control;
-        let z = Self::tensor(zs, nu, Device::Cpu);
-        let u =
-            self.with_networks(|nets| nets.accurate.control.decode(&z.to_device(nets.device())).to_device(Device::Cpu));
-        let flat: Vec<f32> = Vec::try_from(u.flatten(0, -1)).expect("a float tensor");
-        let n = &self.meta.normalization;
-        flat.chunks(CONTROL_DIM)
-            .map(|c| {
-                RotorSpeeds::from_slice(&n.denormalize_control(&c.iter().map(|&v| f64::from(v)).collect::<Vec<_>>()))
+        let z = Self::flat(zs);
+        let u = if self.on_cpu() {
+            self.cpu.control_decoder.forward(&z)
+        } else {
+            self.with_networks(|nets| {
+                Self::tensor_values(&nets.accurate.control.decode(&Self::tensor(&z, nu, nets.device())))
             })
-            .collect()
+        };
+        let n = &self.meta.normalization;
+        Self::unflat(&u, CONTROL_DIM).iter().map(|c| RotorSpeeds::from_slice(&n.denormalize_control(c))).collect()
     }
 
     /// Decodes latent states to physical states.
     pub fn decode_states(&self, zs: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let nz = self.meta.architecture.latent_state;
-        let z = Self::tensor(zs, nz, Device::Cpu);
-        let x = self.with_networks(|nets| nets.accurate.state.decode(&z.to_device(nets.device())));
-        self.rows(&x)
+        let z = Self::flat(zs);
+        let x = if self.on_cpu() {
+            self.cpu.state_decoder.forward(&z)
+        } else {
+            self.with_networks(|nets| {
+                Self::tensor_values(&nets.accurate.state.decode(&Self::tensor(&z, nz, nets.device())))
+            })
+        };
+        self.denormalized_states(&x)
     }
 
     /// Decoded positions of latent states and their Jacobians `d position / d z`, one

@@ -68,6 +68,21 @@ impl Mlp {
         Mlp { layers }
     }
 
+    /// Each layer's weight (`[outputs][inputs]` row-major) and bias, copied to the CPU.
+    pub(crate) fn weights(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
+        let flat = |t: &Tensor| -> Vec<f32> {
+            Vec::try_from(t.to_device(tch::Device::Cpu).to_kind(tch::Kind::Float).flatten(0, -1))
+                .expect("a float tensor")
+        };
+        self.layers
+            .iter()
+            .map(|l| {
+                let b = l.bs.as_ref().map_or_else(|| vec![0.0; l.ws.size()[0] as usize], flat);
+                (flat(&l.ws), b)
+            })
+            .collect()
+    }
+
     /// Zeroes the output layer, so the network starts as the constant 0.
     fn zero_output(mut self) -> Mlp {
         let last = self.layers.last_mut().expect("at least one layer");
@@ -93,7 +108,7 @@ impl Module for Mlp {
 
 /// Log-variances are clamped to this range: `exp(-12)` is far below any noise the data
 /// resolve, `exp(4)` far above, and unbounded values overflow `exp` early in training.
-const LOGVAR_RANGE: (f64, f64) = (-12.0, 4.0);
+pub(crate) const LOGVAR_RANGE: (f64, f64) = (-12.0, 4.0);
 
 /// A variational autoencoder with a diagonal Gaussian latent.
 #[derive(Debug)]
@@ -122,6 +137,14 @@ impl Vae {
 
     pub fn decode(&self, z: &Tensor) -> Tensor {
         self.decoder.forward(z)
+    }
+
+    pub(crate) fn encoder(&self) -> &Mlp {
+        &self.encoder
+    }
+
+    pub(crate) fn decoder(&self) -> &Mlp {
+        &self.decoder
     }
 }
 
@@ -154,6 +177,10 @@ impl LatentDynamics {
 
     pub fn step(&self, z: &Tensor, zu: &Tensor) -> Tensor {
         z + self.g.forward(&Tensor::cat(&[z, zu], -1))
+    }
+
+    pub(crate) fn g(&self) -> &Mlp {
+        &self.g
     }
 }
 

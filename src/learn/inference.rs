@@ -1,0 +1,376 @@
+//! The learned model's networks on the CPU in f32, for what the validator and the planner run:
+//! many rows (10^4 samples of 30 steps) through small layers (width 64 in the committed model).
+//!
+//! Why not libtorch there: it runs a network one whole-batch operation at a time, so every
+//! layer's product, its bias and its ELU are separate passes over a `[rows, width]` array in
+//! memory, and at width 64 those element-wise passes, not the products, take most of the time
+//! (`laplass bench sampler` measured 8-12 % of the machine's matmul rate). Here a cache-sized
+//! block of rows goes through every layer of every step before the next block starts, the bias
+//! and ELU applied to each product while it is still in cache, the blocks spread over all cores
+//! with rayon and the products done by `matrixmultiply`'s sgemm, one thread per block. The
+//! weights are copied from the tch networks once, at load; tch stays for training and for a GPU.
+//!
+//! A row's result depends only on its own inputs (a product sums each output in the same order
+//! whatever the block), so a sampled row does not depend on the batch it is in.
+
+use rayon::prelude::*;
+
+use super::networks::{self, AccurateNetworks, LOGVAR_RANGE};
+
+/// One dense layer, `y = x W^T + b`, with `W^T` stored `[inputs][outputs]` row-major.
+#[derive(Debug, Clone)]
+struct Layer {
+    wt: Vec<f32>,
+    b: Vec<f32>,
+    inputs: usize,
+    outputs: usize,
+}
+
+impl Layer {
+    /// `y = x W^T + b` for `rows` rows of `x`, then ELU when `elu`: bias and activation in the
+    /// one pass over the product, while it is in cache.
+    fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], elu: bool) {
+        let (k, n) = (self.inputs, self.outputs);
+        let (x, y) = (&x[..rows * k], &mut y[..rows * n]);
+        // SAFETY: `x` is `rows x k`, `wt` is `k x n` and `y` is `rows x n`, all row-major
+        // (checked by the slicing above and by construction of `wt`), and `y` does not alias
+        // either operand; with beta = 0 sgemm writes `y` without reading it.
+        unsafe {
+            matrixmultiply::sgemm(
+                rows,
+                k,
+                n,
+                1.0,
+                x.as_ptr(),
+                k as isize,
+                1,
+                self.wt.as_ptr(),
+                n as isize,
+                1,
+                0.0,
+                y.as_mut_ptr(),
+                n as isize,
+                1,
+            );
+        }
+        for row in y.chunks_exact_mut(n) {
+            if elu {
+                row.iter_mut().zip(&self.b).for_each(|(v, &b)| *v = elu_f32(*v + b));
+            } else {
+                row.iter_mut().zip(&self.b).for_each(|(v, &b)| *v += b);
+            }
+        }
+    }
+}
+
+/// ELU, `x` for `x > 0` and `e^x - 1` otherwise (NaN stays NaN), branch-free so that the loop
+/// over a row vectorises (`f32::exp_m1` is a library call per element, slower than the product
+/// at width 64).
+#[inline(always)]
+fn elu_f32(x: f32) -> f32 {
+    let e = exp_nonpositive(x.min(0.0)) - 1.0;
+    if x > 0.0 || x.is_nan() {
+        x
+    } else {
+        e
+    }
+}
+
+/// `e^x` for `x <= 0` (Cephes' single-precision polynomial after a reduction by `ln 2`),
+/// within about 2 ulp; below -87 it returns `e^-87` (about 1.6e-38, so `e^x - 1` is -1 in f32
+/// either way). `e^x - 1` computed from it loses relative accuracy near 0 but keeps an absolute
+/// error under 1e-7, the rounding of the layer's other, order-one, outputs.
+#[inline(always)]
+fn exp_nonpositive(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // adding 1.5 * 2^23 rounds to an integer, which then sits in the low mantissa bits
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.max(-87.0);
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    // ln 2 split so that n * LN2_HI is exact
+    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+    let p = 1.987_569_1e-4_f32;
+    let p = p * r + 1.398_199_9e-3;
+    let p = p * r + 8.333_452e-3;
+    let p = p * r + 4.166_579_6e-2;
+    let p = p * r + 1.666_666_5e-1;
+    let p = p * r + 0.5;
+    let p = p * r * r + r + 1.0;
+    let k = shifted.to_bits() as i32 - ROUND.to_bits() as i32;
+    p * f32::from_bits(((k + 127) << 23) as u32)
+}
+
+/// A fully connected network as [`networks::Mlp`]: ELU between layers, linear output.
+#[derive(Debug, Clone)]
+pub(crate) struct Mlp {
+    layers: Vec<Layer>,
+}
+
+/// Two buffers for a block's hidden activations, reused from layer to layer and block to block.
+#[derive(Debug, Default)]
+struct Scratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Mlp {
+    fn from_tch(m: &networks::Mlp) -> Mlp {
+        let layers = m
+            .weights()
+            .into_iter()
+            .map(|(w, b)| {
+                let (outputs, inputs) = (b.len(), w.len() / b.len().max(1));
+                let wt = (0..inputs * outputs).map(|i| w[(i % outputs) * inputs + i / outputs]).collect();
+                Layer { wt, b, inputs, outputs }
+            })
+            .collect();
+        Mlp { layers }
+    }
+
+    /// The same network computing only its first `outputs` outputs.
+    fn first_outputs(&self, outputs: usize) -> Mlp {
+        let mut m = self.clone();
+        let last = m.layers.last_mut().expect("at least one layer");
+        last.wt = last.wt.chunks_exact(last.outputs).flat_map(|r| r[..outputs].iter().copied()).collect();
+        last.b.truncate(outputs);
+        last.outputs = outputs;
+        m
+    }
+
+    pub(crate) fn inputs(&self) -> usize {
+        self.layers[0].inputs
+    }
+
+    pub(crate) fn outputs(&self) -> usize {
+        self.layers.last().expect("at least one layer").outputs
+    }
+
+    fn widest(&self) -> usize {
+        self.layers.iter().map(|l| l.outputs).max().unwrap_or(0)
+    }
+
+    /// Rows per block: two hidden activations of a block take about a quarter of a core's
+    /// L2 cache (512 KiB on the machine measured), at least 64 rows so that the product's
+    /// packing of the weights is spread over enough rows.
+    fn block_rows(&self) -> usize {
+        (32_768 / self.widest().max(1)).clamp(64, 512)
+    }
+
+    /// `out = f(x)` for `rows` rows of `x` (`[rows][inputs]`, `out` `[rows][outputs]`).
+    fn forward_block(&self, x: &[f32], rows: usize, out: &mut [f32], s: &mut Scratch) {
+        let (last, hidden) = self.layers.split_last().expect("at least one layer");
+        let need = rows * self.widest();
+        for v in [&mut s.a, &mut s.b] {
+            if v.len() < need {
+                v.resize(need, 0.0);
+            }
+        }
+        let (mut src, mut dst) = (&mut s.a, &mut s.b);
+        for (i, l) in hidden.iter().enumerate() {
+            l.apply(if i == 0 { x } else { &src[..] }, rows, &mut dst[..], true);
+            std::mem::swap(&mut src, &mut dst);
+        }
+        last.apply(if hidden.is_empty() { x } else { &src[..] }, rows, out, false);
+    }
+
+    /// `f(x)` for every row of `x`, in blocks on all cores.
+    pub(crate) fn forward(&self, x: &[f32]) -> Vec<f32> {
+        let (k, n) = (self.inputs(), self.outputs());
+        let rows = x.len() / k;
+        let mut out = vec![0f32; rows * n];
+        let block = self.block_rows();
+        out.par_chunks_mut(block * n)
+            .zip(x.par_chunks(block * k))
+            .for_each_init(Scratch::default, |s, (y, x)| self.forward_block(x, x.len() / k, y, s));
+        out
+    }
+}
+
+/// Turns an encoder's `[mu, logvar]` rows (`2 d` wide) into `[mu, sigma]`, logvar clamped as
+/// [`networks::Vae::encode`] does: once per encoding rather than once per draw.
+fn to_sigma(encoded: &mut [f32], d: usize) {
+    for row in encoded.chunks_exact_mut(2 * d) {
+        for v in &mut row[d..] {
+            *v = (v.clamp(LOGVAR_RANGE.0 as f32, LOGVAR_RANGE.1 as f32) * 0.5).exp();
+        }
+    }
+}
+
+/// `z = mu + sigma * eps * scale` from a `[mu, sigma]` row, in the order tch computes it.
+fn reparameterise(mu_sigma: &[f32], eps: &[f32], scale: f32, z: &mut [f32]) {
+    let (mu, sigma) = mu_sigma.split_at(z.len());
+    for (((z, &m), &s), &e) in z.iter_mut().zip(mu).zip(sigma).zip(eps) {
+        *z = m + s * e * scale;
+    }
+}
+
+/// What a sampled rollout needs besides the networks (see
+/// [`LearnedModel::sample_positions`](super::model::LearnedModel::sample_positions)).
+pub(crate) struct SampleSpec<'a, F> {
+    /// Normalised start states, `[rows][state_dim]`.
+    pub x0: &'a [f32],
+    /// Normalised controls, `[rows][steps][4]`, or `[steps][4]` shared by every row.
+    pub controls: &'a [f32],
+    pub shared_controls: bool,
+    pub steps: usize,
+    /// Fills row `r`'s standard normal draws: `nz` for the start latent, then `steps * nu`
+    /// for the control latents, then `steps * nz` of process noise.
+    pub draws: F,
+    pub noise_scale: f32,
+    pub process_noise: f32,
+    /// Normalisation of the first three state channels, the position.
+    pub position_mean: [f32; 3],
+    pub position_std: [f32; 3],
+}
+
+/// The accurate model's networks ([`AccurateNetworks`]) for the CPU.
+#[derive(Debug, Clone)]
+pub(crate) struct Accurate {
+    pub state_encoder: Mlp,
+    pub state_decoder: Mlp,
+    /// The state decoder's position outputs only: all a sampled rollout keeps.
+    position_decoder: Mlp,
+    pub control_encoder: Mlp,
+    pub control_decoder: Mlp,
+    /// `g` of the residual step `z' = z + g([z, z_u])`.
+    dynamics: Mlp,
+    nz: usize,
+    nu: usize,
+}
+
+impl Accurate {
+    pub(crate) fn from_tch(n: &AccurateNetworks) -> Accurate {
+        let state_decoder = Mlp::from_tch(n.state.decoder());
+        let dynamics = Mlp::from_tch(n.dynamics.g());
+        let nz = dynamics.outputs();
+        Accurate {
+            state_encoder: Mlp::from_tch(n.state.encoder()),
+            position_decoder: state_decoder.first_outputs(3),
+            state_decoder,
+            control_encoder: Mlp::from_tch(n.control.encoder()),
+            control_decoder: Mlp::from_tch(n.control.decoder()),
+            nu: dynamics.inputs() - nz,
+            dynamics,
+            nz,
+        }
+    }
+
+    /// One residual step for each row of latent states `z` (`[rows][nz]`) and latent controls
+    /// `zu` (`[rows][nu]`).
+    pub(crate) fn steps(&self, z: &[f32], zu: &[f32]) -> Vec<f32> {
+        let (nz, nu) = (self.nz, self.nu);
+        let input: Vec<f32> =
+            z.chunks_exact(nz).zip(zu.chunks_exact(nu)).flat_map(|(a, b)| a.iter().chain(b)).copied().collect();
+        let mut next = self.dynamics.forward(&input);
+        next.iter_mut().zip(z).for_each(|(n, &z)| *n += z);
+        next
+    }
+
+    /// The mean rollout of one start latent `z0` through latent controls `zu` (`[steps][nu]`):
+    /// `[steps + 1][nz]`, the start first.
+    pub(crate) fn mean_rollout(&self, z0: &[f32], zu: &[f32]) -> Vec<f32> {
+        let mut z = z0.to_vec();
+        for u in zu.chunks_exact(self.nu) {
+            let next = self.steps(&z[z.len() - self.nz..], u);
+            z.extend(next);
+        }
+        z
+    }
+
+    /// Sampled rollouts' positions in metres, `[rows][steps + 1][3]` (see [`SampleSpec`]).
+    pub(crate) fn sample_positions<F: Fn(usize, &mut [f32]) + Sync>(&self, spec: &SampleSpec<'_, F>) -> Vec<f64> {
+        let (nz, nu, steps) = (self.nz, self.nu, spec.steps);
+        let dx = self.state_encoder.inputs();
+        let rows = spec.x0.len() / dx;
+        // control latents' [mu, logvar], encoded once for all rows (whole batch, all cores)
+        let mut encoded_u = self.control_encoder.forward(spec.controls);
+        to_sigma(&mut encoded_u, nu);
+        let per_row = nz + steps * (nu + nz);
+        let out_row = (steps + 1) * 3;
+        let block = self.dynamics.block_rows().min(self.position_decoder.block_rows());
+        let mut out = vec![0f64; rows * out_row];
+        out.par_chunks_mut(block * out_row).enumerate().for_each_init(BlockBuffers::default, |b, (i, out)| {
+            let r0 = i * block;
+            let n = out.len() / out_row;
+            b.eps.resize(n * per_row, 0.0);
+            for (r, eps) in b.eps.chunks_exact_mut(per_row).enumerate() {
+                (spec.draws)(r0 + r, eps);
+            }
+            // start latents
+            b.encoded.resize(n * 2 * nz, 0.0);
+            self.state_encoder.forward_block(&spec.x0[r0 * dx..(r0 + n) * dx], n, &mut b.encoded, &mut b.scratch);
+            to_sigma(&mut b.encoded, nz);
+            b.z.resize(n * nz, 0.0);
+            for r in 0..n {
+                let eps = &b.eps[r * per_row..][..nz];
+                reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], eps, spec.noise_scale, &mut b.z[r * nz..][..nz]);
+            }
+            b.positions.resize(n * 3, 0.0);
+            self.positions(b, out, 0, spec);
+            b.input.resize(n * (nz + nu), 0.0);
+            b.g.resize(n * nz, 0.0);
+            for k in 0..steps {
+                for r in 0..n {
+                    let eps = &b.eps[r * per_row + nz + k * nu..][..nu];
+                    let u = if spec.shared_controls { k } else { (r0 + r) * steps + k };
+                    let input = &mut b.input[r * (nz + nu)..][..nz + nu];
+                    input[..nz].copy_from_slice(&b.z[r * nz..][..nz]);
+                    reparameterise(&encoded_u[u * 2 * nu..][..2 * nu], eps, spec.noise_scale, &mut input[nz..]);
+                }
+                self.dynamics.forward_block(&b.input, n, &mut b.g, &mut b.scratch);
+                for r in 0..n {
+                    let w = &b.eps[r * per_row + nz + steps * nu + k * nz..][..nz];
+                    for ((z, &g), &w) in b.z[r * nz..][..nz].iter_mut().zip(&b.g[r * nz..]).zip(w) {
+                        *z = *z + g + w * spec.process_noise;
+                    }
+                }
+                self.positions(b, out, k + 1, spec);
+            }
+        });
+        out
+    }
+
+    /// Decodes the block's latents `b.z` into the positions of step `k` of `out`.
+    fn positions<F>(&self, b: &mut BlockBuffers, out: &mut [f64], k: usize, spec: &SampleSpec<'_, F>) {
+        let n = b.z.len() / self.nz;
+        self.position_decoder.forward_block(&b.z, n, &mut b.positions, &mut b.scratch);
+        let out_row = (spec.steps + 1) * 3;
+        for (p, o) in b.positions.chunks_exact(3).zip(out.chunks_exact_mut(out_row)) {
+            for c in 0..3 {
+                o[k * 3 + c] = f64::from(p[c] * spec.position_std[c] + spec.position_mean[c]);
+            }
+        }
+    }
+}
+
+/// One block's working arrays in [`Accurate::sample_positions`].
+#[derive(Debug, Default)]
+struct BlockBuffers {
+    eps: Vec<f32>,
+    encoded: Vec<f32>,
+    z: Vec<f32>,
+    input: Vec<f32>,
+    g: Vec<f32>,
+    positions: Vec<f32>,
+    scratch: Scratch,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn elu_matches_the_library_to_float_rounding() {
+        let mut worst = 0f32;
+        for i in -200_000..=20_000 {
+            let x = i as f32 * 5e-4;
+            let want = if x > 0.0 { x } else { x.exp_m1() };
+            worst = worst.max((elu_f32(x) - want).abs());
+        }
+        assert!(worst < 2e-7, "largest difference {worst}");
+        assert_eq!(elu_f32(-1e4), -1.0);
+        assert_eq!(elu_f32(f32::NEG_INFINITY), -1.0);
+        assert_eq!(elu_f32(3.0), 3.0);
+    }
+}
