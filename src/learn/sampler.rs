@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use super::dataset::CONTROL_DIM;
-use super::model::LearnedModel;
+use super::model::{Backend, LearnedModel};
 use crate::model::{sample_seed, Samples, StartDistribution, StochasticModel};
 
 /// Keeps the start-state draws apart from the latent draws made with the same seed.
@@ -47,27 +47,37 @@ impl StochasticModel for LearnedModel {
     }
 }
 
-/// What `laplass bench sampler` measures: the validator's sampling of the learned model, and
-/// the machine's own matrix-multiply rate in the same run, so the two can be compared as a
-/// ratio.
+/// What `laplass bench sampler` measures: the validator's sampling of the learned model on
+/// each [`Backend`], and the machine's own matrix-multiply rate in the same run, so that they
+/// can be compared as ratios.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SamplerBench {
     pub samples: usize,
     pub steps: usize,
     pub repeats: usize,
-    pub threads: i32,
+    pub torch_threads: i32,
+    pub rayon_threads: usize,
     pub device: String,
-    /// Median wall time of one `sample` call [s].
-    pub sample_median_s: f64,
-    pub trajectory_steps_per_s: f64,
     /// Network multiply-adds of one trajectory step (latent dynamics + state decoder).
     pub macs_per_step: usize,
-    /// `2 * macs * samples * steps / time`.
-    pub achieved_gflops: f64,
-    /// Median rate of a 1024^3 f32 matmul (the machine's dense peak through libtorch).
+    /// Median rate of a 1024^3 f32 matmul through libtorch (the machine's dense peak).
     pub matmul_gflops: f64,
     /// Median rate of the network's own layer shape, `[samples, width] x [width, width]`.
     pub layer_matmul_gflops: f64,
+    pub backends: Vec<BackendTiming>,
+}
+
+/// One backend's sampling in [`SamplerBench`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BackendTiming {
+    pub backend: String,
+    /// Median wall time of one `sample` call [s].
+    pub median_s: f64,
+    pub trajectory_steps_per_s: f64,
+    /// `2 * macs * samples * steps / time`.
+    pub achieved_gflops: f64,
+    pub percent_of_matmul: f64,
+    pub percent_of_layer_matmul: f64,
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -90,8 +100,9 @@ fn time_median(repeats: usize, mut f: impl FnMut()) -> f64 {
 }
 
 /// Times `samples` trajectories of `steps` steps from the train-mean state with the
-/// train-mean rotor speeds (values do not change the work), `repeats` times.
-pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats: usize) -> SamplerBench {
+/// train-mean rotor speeds (values do not change the work), `repeats` times on each backend
+/// (tch first); leaves the model on the backend it had.
+pub fn bench_sampler(model: &mut LearnedModel, samples: usize, steps: usize, repeats: usize) -> SamplerBench {
     let n = &model.meta.normalization;
     let mut x0 = n.state_mean.clone();
     if model.layout() == laplass_problem::layout::StateLayout::Full {
@@ -101,12 +112,6 @@ pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats
     }
     let start = StartDistribution::Uniform { halfwidth: DVector::zeros(x0.len()), mean: DVector::from_vec(x0) };
     let controls = vec![DVector::from_column_slice(&n.control_mean); steps];
-    let mut seed = 0;
-    let t = time_median(repeats, || {
-        seed += 1;
-        std::hint::black_box(model.sample(&start, &controls, samples, seed));
-    });
-    let macs = model.meta.architecture.sampling_macs_per_step();
     let matmul = |m: i64, k: i64, n: i64| {
         let a = tch::Tensor::randn([m, k], (tch::Kind::Float, tch::Device::Cpu));
         let b = tch::Tensor::randn([k, n], (tch::Kind::Float, tch::Device::Cpu));
@@ -116,17 +121,41 @@ pub fn bench_sampler(model: &LearnedModel, samples: usize, steps: usize, repeats
         2.0 * (m * k * n) as f64 / t / 1e9
     };
     let w = model.meta.architecture.width as i64;
+    let matmul_gflops = matmul(1024, 1024, 1024);
+    let layer_matmul_gflops = matmul(samples as i64, w, w);
+    let macs = model.meta.architecture.sampling_macs_per_step();
+    let was = model.backend();
+    let backends = [Backend::Tch, Backend::Cpu]
+        .into_iter()
+        .map(|backend| {
+            model.set_backend(backend);
+            let mut seed = 0;
+            let t = time_median(repeats, || {
+                seed += 1;
+                std::hint::black_box(model.sample(&start, &controls, samples, seed));
+            });
+            let achieved_gflops = 2.0 * (macs * samples * steps) as f64 / t / 1e9;
+            BackendTiming {
+                backend: format!("{backend:?}").to_lowercase(),
+                median_s: t,
+                trajectory_steps_per_s: (samples * steps) as f64 / t,
+                achieved_gflops,
+                percent_of_matmul: 100.0 * achieved_gflops / matmul_gflops,
+                percent_of_layer_matmul: 100.0 * achieved_gflops / layer_matmul_gflops,
+            }
+        })
+        .collect();
+    model.set_backend(was);
     SamplerBench {
         samples,
         steps,
         repeats,
-        threads: tch::get_num_threads(),
+        torch_threads: tch::get_num_threads(),
+        rayon_threads: rayon::current_num_threads(),
         device: format!("{:?}", super::model::default_device()),
-        sample_median_s: t,
-        trajectory_steps_per_s: (samples * steps) as f64 / t,
         macs_per_step: macs,
-        achieved_gflops: 2.0 * (macs * samples * steps) as f64 / t / 1e9,
-        matmul_gflops: matmul(1024, 1024, 1024),
-        layer_matmul_gflops: matmul(samples as i64, w, w),
+        matmul_gflops,
+        layer_matmul_gflops,
+        backends,
     }
 }
