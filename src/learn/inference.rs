@@ -53,13 +53,49 @@ impl Layer {
                 1,
             );
         }
-        for row in y.chunks_exact_mut(n) {
-            if elu {
-                row.iter_mut().zip(&self.b).for_each(|(v, &b)| *v = elu_f32(*v + b));
-            } else {
+        if elu {
+            bias_elu(y, &self.b);
+        } else {
+            for row in y.chunks_exact_mut(n) {
                 row.iter_mut().zip(&self.b).for_each(|(v, &b)| *v += b);
             }
         }
+    }
+}
+
+/// `y = elu(y + b)` for each row of `y`, with AVX2 and FMA where the CPU has them: the build
+/// targets baseline x86-64 (SSE2), and at width 64 this pass would otherwise take as long as
+/// the product before it.
+fn bias_elu(y: &mut [f32], b: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for (checked just above).
+        unsafe { bias_elu_avx2_fma(y, b) };
+        return;
+    }
+    bias_elu_rows::<false>(y, b);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn bias_elu_avx2_fma(y: &mut [f32], b: &[f32]) {
+    bias_elu_rows::<true>(y, b);
+}
+
+#[inline(always)]
+fn bias_elu_rows<const FMA: bool>(y: &mut [f32], b: &[f32]) {
+    for row in y.chunks_exact_mut(b.len()) {
+        row.iter_mut().zip(b).for_each(|(v, &b)| *v = elu_f32::<FMA>(*v + b));
+    }
+}
+
+/// `a * b + c`, fused where `FMA` says the CPU has it (`mul_add` is a library call otherwise).
+#[inline(always)]
+fn mul_add<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
     }
 }
 
@@ -67,8 +103,8 @@ impl Layer {
 /// over a row vectorises (`f32::exp_m1` is a library call per element, slower than the product
 /// at width 64).
 #[inline(always)]
-fn elu_f32(x: f32) -> f32 {
-    let e = exp_nonpositive(x.min(0.0)) - 1.0;
+fn elu_f32<const FMA: bool>(x: f32) -> f32 {
+    let e = exp_nonpositive::<FMA>(x.min(0.0)) - 1.0;
     if x > 0.0 || x.is_nan() {
         x
     } else {
@@ -81,22 +117,20 @@ fn elu_f32(x: f32) -> f32 {
 /// either way). `e^x - 1` computed from it loses relative accuracy near 0 but keeps an absolute
 /// error under 1e-7, the rounding of the layer's other, order-one, outputs.
 #[inline(always)]
-fn exp_nonpositive(x: f32) -> f32 {
+fn exp_nonpositive<const FMA: bool>(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     // adding 1.5 * 2^23 rounds to an integer, which then sits in the low mantissa bits
     const ROUND: f32 = 12_582_912.0;
     let x = x.max(-87.0);
-    let shifted = x * LOG2E + ROUND;
+    let shifted = mul_add::<FMA>(x, LOG2E, ROUND);
     let n = shifted - ROUND;
     // ln 2 split so that n * LN2_HI is exact
-    let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-    let p = 1.987_569_1e-4_f32;
-    let p = p * r + 1.398_199_9e-3;
-    let p = p * r + 8.333_452e-3;
-    let p = p * r + 4.166_579_6e-2;
-    let p = p * r + 1.666_666_5e-1;
-    let p = p * r + 0.5;
-    let p = p * r * r + r + 1.0;
+    let r = mul_add::<FMA>(n, 2.121_944_4e-4, mul_add::<FMA>(n, -0.693_359_4, x));
+    let mut p = 1.987_569_1e-4_f32;
+    for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 0.5] {
+        p = mul_add::<FMA>(p, r, c);
+    }
+    let p = mul_add::<FMA>(p, r * r, r) + 1.0;
     let k = shifted.to_bits() as i32 - ROUND.to_bits() as i32;
     p * f32::from_bits(((k + 127) << 23) as u32)
 }
@@ -362,15 +396,15 @@ mod tests {
 
     #[test]
     fn elu_matches_the_library_to_float_rounding() {
-        let mut worst = 0f32;
-        for i in -200_000..=20_000 {
-            let x = i as f32 * 5e-4;
-            let want = if x > 0.0 { x } else { x.exp_m1() };
-            worst = worst.max((elu_f32(x) - want).abs());
+        let xs: Vec<f32> = (-200_000..=20_000).map(|i| i as f32 * 5e-4).chain([-1e4, f32::NEG_INFINITY]).collect();
+        let want: Vec<f32> = xs.iter().map(|&x| if x > 0.0 { x } else { x.exp_m1() }).collect();
+        let unfused: Vec<f32> = xs.iter().map(|&x| elu_f32::<false>(x)).collect();
+        let mut dispatched = xs.clone();
+        bias_elu(&mut dispatched, &[0.0]);
+        for got in [unfused, dispatched] {
+            let worst = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(worst < 2e-7, "largest difference {worst}");
         }
-        assert!(worst < 2e-7, "largest difference {worst}");
-        assert_eq!(elu_f32(-1e4), -1.0);
-        assert_eq!(elu_f32(f32::NEG_INFINITY), -1.0);
-        assert_eq!(elu_f32(3.0), 3.0);
+        assert!(elu_f32::<false>(f32::NAN).is_nan());
     }
 }
