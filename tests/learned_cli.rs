@@ -105,24 +105,36 @@ fn train_is_reproducible_from_the_seed() {
 #[test]
 fn bench_sampler_prints_rates() {
     assert!(Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED).is_dir());
-    let out = laplass()
-        .args([
-            "bench",
-            "sampler",
-            "--model",
-            COMMITTED,
-            "--samples",
-            "500",
-            "--steps",
-            "5",
-            "--repeats",
-            "1",
-            "--json",
-        ])
-        .output()
-        .expect("run laplass");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
-    assert!(v["trajectory_steps_per_s"].as_f64().unwrap() > 0.0);
-    assert!(v["matmul_gflops"].as_f64().unwrap() > 0.0);
+    // the committed model, and an untrained one of another architecture
+    for extra in [&[][..], &["--layers", "3", "--width", "40"][..]] {
+        let out = laplass()
+            .args([
+                "bench",
+                "sampler",
+                "--model",
+                COMMITTED,
+                "--samples",
+                "500",
+                "--steps",
+                "5",
+                "--repeats",
+                "1",
+                "--json",
+            ])
+            .args(extra)
+            .output()
+            .expect("run laplass");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        assert!(v["matmul_gflops"].as_f64().unwrap() > 0.0);
+        let backends = v["backends"].as_array().expect("one timing per backend");
+        let names: Vec<&str> = backends.iter().map(|b| b["backend"].as_str().unwrap()).collect();
+        assert_eq!(names, ["tch", "cpu"]);
+        for b in backends {
+            assert!(b["trajectory_steps_per_s"].as_f64().unwrap() > 0.0);
+            assert!(b["percent_of_matmul"].as_f64().unwrap() > 0.0);
+        }
+        let width = if extra.is_empty() { 64 } else { 40 };
+        assert_eq!(v["layer_shape"], serde_json::json!([500, width, width]), "{v}");
+    }
 }

@@ -62,7 +62,9 @@ pub struct SamplerBench {
     pub macs_per_step: usize,
     /// Median rate of a 1024^3 f32 matmul through libtorch (the machine's dense peak).
     pub matmul_gflops: f64,
-    /// Median rate of the network's own layer shape, `[samples, width] x [width, width]`.
+    /// `[samples, width, width]`: the network's own layer shape, `[samples, width] x [width, width]`.
+    pub layer_shape: [usize; 3],
+    /// Median rate of a matmul of `layer_shape` through libtorch.
     pub layer_matmul_gflops: f64,
     pub backends: Vec<BackendTiming>,
 }
@@ -120,9 +122,9 @@ pub fn bench_sampler(model: &mut LearnedModel, samples: usize, steps: usize, rep
         });
         2.0 * (m * k * n) as f64 / t / 1e9
     };
-    let w = model.meta.architecture.width as i64;
+    let w = model.meta.architecture.width;
     let matmul_gflops = matmul(1024, 1024, 1024);
-    let layer_matmul_gflops = matmul(samples as i64, w, w);
+    let layer_matmul_gflops = matmul(samples as i64, w as i64, w as i64);
     let macs = model.meta.architecture.sampling_macs_per_step();
     let was = model.backend();
     let backends = [Backend::Tch, Backend::Cpu]
@@ -155,6 +157,7 @@ pub fn bench_sampler(model: &mut LearnedModel, samples: usize, steps: usize, rep
         device: format!("{:?}", super::model::default_device()),
         macs_per_step: macs,
         matmul_gflops,
+        layer_shape: [samples, w, w],
         layer_matmul_gflops,
         backends,
     }

@@ -73,7 +73,7 @@ pub fn run(a: SamplerArgs) -> anyhow::Result<()> {
     );
     println!(
         "  matmul on this machine: {:.1} GFLOP/s (1024^3), {:.1} GFLOP/s ({} x {} x {} layer shape); {} multiply-adds per trajectory-step",
-        b.matmul_gflops, b.layer_matmul_gflops, b.samples, arch.width, arch.width, b.macs_per_step
+        b.matmul_gflops, b.layer_matmul_gflops, b.layer_shape[0], b.layer_shape[1], b.layer_shape[2], b.macs_per_step
     );
     for t in &b.backends {
         println!(
