@@ -10,6 +10,10 @@
 //! with rayon and the products done by `matrixmultiply`'s sgemm, one thread per block. The
 //! weights are copied from the tch networks once, at load; tch stays for training and for a GPU.
 //!
+//! With this path the validator and the planner make no libtorch calls, so libtorch's OpenMP
+//! pool sleeps while rayon's works and the two never compete for the cores; libtorch keeps its
+//! thread count for training and the tch backend.
+//!
 //! A row's result depends only on its own inputs (a product sums each output in the same order
 //! whatever the block), so a sampled row does not depend on the batch it is in.
 
@@ -184,11 +188,13 @@ impl Mlp {
         self.layers.iter().map(|l| l.outputs).max().unwrap_or(0)
     }
 
-    /// Rows per block: two hidden activations of a block take about a quarter of a core's
-    /// L2 cache (512 KiB on the machine measured), at least 64 rows so that the product's
-    /// packing of the weights is spread over enough rows.
+    /// Rows per block: 512 up to width 512, fewer for wider layers so that a block's
+    /// activation stays about 1 MiB. sgemm packs the weights afresh for every block, and with
+    /// fewer rows that packing shows: at width 500 a 64-row block spent a quarter of its time
+    /// packing and ran 20 % slower than a 512-row one; at width 64, 256 to 2048 rows ran alike
+    /// (one thread on the 2-core Zen 3 measured).
     fn block_rows(&self) -> usize {
-        (32_768 / self.widest().max(1)).clamp(64, 512)
+        (262_144 / self.widest().max(1)).clamp(64, 512)
     }
 
     /// `out = f(x)` for `rows` rows of `x` (`[rows][inputs]`, `out` `[rows][outputs]`).

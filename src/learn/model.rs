@@ -269,7 +269,7 @@ impl Networks {
 
 /// What runs a model's sampled and mean rollouts, its encoders and decoders (training and
 /// [`LearnedModel::predict`] are always tch).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Backend {
     /// libtorch on the model's device.
     Tch,

@@ -102,9 +102,15 @@ fn time_median(repeats: usize, mut f: impl FnMut()) -> f64 {
 }
 
 /// Times `samples` trajectories of `steps` steps from the train-mean state with the
-/// train-mean rotor speeds (values do not change the work), `repeats` times on each backend
-/// (tch first); leaves the model on the backend it had.
-pub fn bench_sampler(model: &mut LearnedModel, samples: usize, steps: usize, repeats: usize) -> SamplerBench {
+/// train-mean rotor speeds (values do not change the work), `repeats` times on each of
+/// `backends` in turn; leaves the model on the backend it had.
+pub fn bench_sampler(
+    model: &mut LearnedModel,
+    backends: &[Backend],
+    samples: usize,
+    steps: usize,
+    repeats: usize,
+) -> SamplerBench {
     let n = &model.meta.normalization;
     let mut x0 = n.state_mean.clone();
     if model.layout() == laplass_problem::layout::StateLayout::Full {
@@ -127,9 +133,9 @@ pub fn bench_sampler(model: &mut LearnedModel, samples: usize, steps: usize, rep
     let layer_matmul_gflops = matmul(samples as i64, w as i64, w as i64);
     let macs = model.meta.architecture.sampling_macs_per_step();
     let was = model.backend();
-    let backends = [Backend::Tch, Backend::Cpu]
-        .into_iter()
-        .map(|backend| {
+    let backends = backends
+        .iter()
+        .map(|&backend| {
             model.set_backend(backend);
             let mut seed = 0;
             let t = time_median(repeats, || {

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use clap::Args;
-use laplass::learn::model::{LearnedModel, ModelMetadata};
+use laplass::learn::model::{Backend, LearnedModel, ModelMetadata};
 use laplass::learn::networks::Architecture;
 use laplass::learn::sampler::bench_sampler;
 
@@ -20,6 +20,9 @@ pub struct SamplerArgs {
     /// Units per hidden layer of the untrained model (with --layers).
     #[arg(long, requires = "layers")]
     width: Option<usize>,
+    /// Backends to time, in this order (a profile of one needs only that one).
+    #[arg(long, value_enum, num_args = 1.., default_values_t = [Backend::Tch, Backend::Cpu])]
+    backend: Vec<Backend>,
     /// Trajectories per validation.
     #[arg(long, default_value_t = 10_000)]
     samples: usize,
@@ -52,7 +55,7 @@ pub fn run(a: SamplerArgs) -> anyhow::Result<()> {
         }
         _ => (LearnedModel::load(&a.model)?, a.model.display().to_string()),
     };
-    let b = bench_sampler(&mut model, a.samples, a.steps, a.repeats);
+    let b = bench_sampler(&mut model, &a.backend, a.samples, a.steps, a.repeats);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&b)?);
         return Ok(());
