@@ -117,15 +117,18 @@ fn elu_f32<const FMA: bool>(x: f32) -> f32 {
 }
 
 /// `e^x` for `x <= 0` (Cephes' single-precision polynomial after a reduction by `ln 2`),
-/// within about 2 ulp; below -87 it returns `e^-87` (about 1.6e-38, so `e^x - 1` is -1 in f32
-/// either way). `e^x - 1` computed from it loses relative accuracy near 0 but keeps an absolute
-/// error under 1e-7, the rounding of the layer's other, order-one, outputs.
+/// within about 2 ulp; below -80 it returns about `e^-80` (`e^x - 1` is -1 in f32 from -17
+/// on). Why -80 and not the f32 limit of -87: the result there would pass through subnormal
+/// floats, which this CPU computes in microcode about a hundred times slower, and inputs far
+/// outside the training data (the planner encodes the environment's corners) reach them in
+/// every unit of a layer. `e^x - 1` computed from it loses relative accuracy near 0 but keeps
+/// an absolute error under 1e-7, the rounding of the layer's other, order-one, outputs.
 #[inline(always)]
 fn exp_nonpositive<const FMA: bool>(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     // adding 1.5 * 2^23 rounds to an integer, which then sits in the low mantissa bits
     const ROUND: f32 = 12_582_912.0;
-    let x = x.max(-87.0);
+    let x = x.max(-80.0);
     let shifted = mul_add::<FMA>(x, LOG2E, ROUND);
     let n = shifted - ROUND;
     // ln 2 split so that n * LN2_HI is exact
@@ -220,10 +223,34 @@ impl Mlp {
         let rows = x.len() / k;
         let mut out = vec![0f32; rows * n];
         let block = self.block_rows();
-        out.par_chunks_mut(block * n)
-            .zip(x.par_chunks(block * k))
-            .for_each_init(Scratch::default, |s, (y, x)| self.forward_block(x, x.len() / k, y, s));
+        for_each_block(&mut out, block * n, Scratch::default, |s, i, y| {
+            let rows = y.len() / n;
+            self.forward_block(&x[i * block * k..][..rows * k], rows, y, s)
+        });
         out
+    }
+}
+
+/// Calls with fewer blocks than this run on the calling thread.
+const MIN_PARALLEL_BLOCKS: usize = 8;
+
+/// `f(state, i, chunk)` for the `i`-th chunk of `len` entries of `out`, each task with its own
+/// `state`: on all cores, or on the calling thread for fewer than [`MIN_PARALLEL_BLOCKS`]
+/// chunks. Why: the planner makes hundreds of calls of a few blocks per plan (about 1 ms of
+/// work each at most), where waking the pool's workers (on a busy machine, waiting for a time
+/// slice) can cost as much as the work. The validator's 10^4 samples are 20 blocks.
+fn for_each_block<T: Send, S>(
+    out: &mut [T],
+    len: usize,
+    init: impl Fn() -> S + Sync + Send,
+    f: impl Fn(&mut S, usize, &mut [T]) + Sync + Send,
+) {
+    if out.is_empty() {
+    } else if out.len() < MIN_PARALLEL_BLOCKS * len {
+        let mut state = init();
+        out.chunks_mut(len).enumerate().for_each(|(i, c)| f(&mut state, i, c));
+    } else {
+        out.par_chunks_mut(len).enumerate().for_each_init(init, |s, (i, c)| f(s, i, c));
     }
 }
 
@@ -330,7 +357,7 @@ impl Accurate {
         let out_row = (steps + 1) * 3;
         let block = self.dynamics.block_rows().min(self.position_decoder.block_rows());
         let mut out = vec![0f64; rows * out_row];
-        out.par_chunks_mut(block * out_row).enumerate().for_each_init(BlockBuffers::default, |b, (i, out)| {
+        for_each_block(&mut out, block * out_row, BlockBuffers::default, |b, i, out| {
             let r0 = i * block;
             let n = out.len() / out_row;
             b.eps.resize(n * per_row, 0.0);
@@ -412,5 +439,7 @@ mod tests {
             assert!(worst < 2e-7, "largest difference {worst}");
         }
         assert!(elu_f32::<false>(f32::NAN).is_nan());
+        // never a subnormal on the way, however negative the input
+        assert!((0..2000).map(|i| -0.1 * i as f32).chain([-1e30]).all(|x| exp_nonpositive::<false>(x).is_normal()));
     }
 }
