@@ -95,7 +95,7 @@ fn flies_the_dubins_mission_with_yes() {
     // rotor speeds over the whole run, on its own clock.
     let (flight, read) = laplass_flightlog::read_tlog(&tlog).unwrap();
     println!("tlog as a flight: {read:?}");
-    assert_eq!(read.vehicle, (1, 1));
+    assert_eq!(read.vehicle, Some((1, 1)));
     // (A repeated time stamp is possible: a message requested once beside its stream.)
     assert_eq!((read.non_finite, read.undecodable), (0, 0), "{read:?}");
     let rpm = flight.rpm.as_ref().unwrap();

@@ -1,4 +1,4 @@
-//! `laplass-flightlog`: a vehicle's own telemetry logs read into the [`Flight`] form that
+//! `laplass-flightlog`: a vehicle's own telemetry logs (MAVLink `.tlog`, PX4 `.ulg`) read into the [`Flight`] form that
 //! LaPlaSS aligns and trains on (the form the Blackbird flights are read into), so that a
 //! model can be learned from the vehicle that is flown.
 //!
@@ -15,10 +15,14 @@
 //!   boot, which alignment uses only as differences.
 //! - **Damage**: frames are put in time order, and repeats of one time stamp (duplicated or
 //!   replayed frames) are dropped; non-finite values are dropped; frames this dialect does not
-//!   decode are skipped. Each is counted in [`TlogSummary`]. A record that does not start a
+//!   decode are skipped. Each is counted in [`LogSummary`]. A record that does not start a
 //!   MAVLink frame, or a log that ends inside one, is an error with its byte offset.
 //! - **Refused**: a log without positions, attitudes or rotor speeds from the chosen vehicle,
 //!   by name: a model of the rotor speeds cannot be learned without them.
+//!
+//! [`read_ulog`] reads a PX4 ULog (`.ulg`, through the `yule_log` crate) the same way, from
+//! the topics `vehicle_local_position`, `vehicle_attitude` and `esc_status` (`esc_rpm` of the
+//! first four ESCs), on the log's own clock.
 
 use blackbird::frames::slerp;
 use blackbird::log::{align_quaternion_signs, Flight, Pose, RotorRpm};
@@ -48,6 +52,16 @@ pub enum FlightLogError {
     /// No autopilot sent positions.
     #[error("{}: no LOCAL_POSITION_NED from any autopilot in {records} records; log the vehicle's local position (laplass-gcs requests it at 50 Hz)", .path.display())]
     NoVehicle { path: PathBuf, records: u64 },
+    /// The ULog parser stopped.
+    #[error("{}: not a readable ULog file ({source}); `laplass train` reads PX4 .ulg logs and MAVLink .tlog logs", .path.display())]
+    Ulog {
+        path: PathBuf,
+        #[source]
+        source: yule_log::errors::ULogError,
+    },
+    /// A ULog without a topic that training needs.
+    #[error("{}: no {topic} ({what}); training needs it: log it on the vehicle (PX4's SDLOG_PROFILE)", .path.display())]
+    MissingTopic { path: PathBuf, topic: &'static str, what: &'static str },
     /// The vehicle did not send a stream that training needs.
     #[error("{}: system {system} sent no {message} ({what}); training needs it: request it from the vehicle (laplass-gcs asks for it with SET_MESSAGE_INTERVAL)", .path.display())]
     Missing { path: PathBuf, system: u32, message: &'static str, what: &'static str },
@@ -55,10 +69,10 @@ pub enum FlightLogError {
 
 /// What reading a log found, for the user and the model's metadata.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct TlogSummary {
+pub struct LogSummary {
     pub records: u64,
-    /// The vehicle's system and component ids.
-    pub vehicle: (u32, u8),
+    /// The vehicle's system and component ids (a `.tlog`; a ULog is one vehicle's own).
+    pub vehicle: Option<(u32, u8)>,
     pub positions: usize,
     pub attitudes: usize,
     pub rotor_speeds: usize,
@@ -76,7 +90,7 @@ pub struct TlogSummary {
 
 /// One stream's samples: time [µs since boot] and value, as received.
 #[derive(Debug)]
-struct Stream<T> {
+pub(crate) struct Stream<T> {
     samples: Vec<(i64, T)>,
     out_of_order: usize,
 }
@@ -88,7 +102,7 @@ impl<T> Default for Stream<T> {
 }
 
 impl<T> Stream<T> {
-    fn push(&mut self, t_us: i64, v: T) {
+    pub(crate) fn push(&mut self, t_us: i64, v: T) {
         if self.samples.last().is_some_and(|(last, _)| t_us < *last) {
             self.out_of_order += 1;
         }
@@ -96,7 +110,7 @@ impl<T> Stream<T> {
     }
 
     /// In time order, one sample per time stamp (the first received); returns the repeats.
-    fn ordered(&mut self) -> usize {
+    pub(crate) fn ordered(&mut self) -> usize {
         self.samples.sort_by_key(|s| s.0);
         let before = self.samples.len();
         self.samples.dedup_by_key(|s| s.0);
@@ -115,7 +129,7 @@ struct Sender {
 
 /// Reads a MAVLink telemetry log (see the crate documentation) into a [`Flight`] named after
 /// the file.
-pub fn read_tlog(path: &Path) -> Result<(Flight, TlogSummary), FlightLogError> {
+pub fn read_tlog(path: &Path) -> Result<(Flight, LogSummary), FlightLogError> {
     let io = |source| FlightLogError::Io { path: path.to_owned(), source };
     let file = std::fs::File::open(path).map_err(io)?;
     if !file.metadata().map_err(io)?.is_file() {
@@ -123,7 +137,7 @@ pub fn read_tlog(path: &Path) -> Result<(Flight, TlogSummary), FlightLogError> {
     }
     let mut reader = TlogReader::new(BufReader::new(file));
     let mut senders: BTreeMap<(u32, u8), Sender> = BTreeMap::new();
-    let mut summary = TlogSummary::default();
+    let mut summary = LogSummary::default();
     let mut offset = 0u64;
     loop {
         let record = match reader.next_record() {
@@ -168,7 +182,7 @@ pub fn read_tlog(path: &Path) -> Result<(Flight, TlogSummary), FlightLogError> {
     if s.rpm.samples.is_empty() {
         return Err(missing("ESC_STATUS", "the rotor speeds, the model's control input"));
     }
-    summary.vehicle = vehicle;
+    summary.vehicle = Some(vehicle);
     summary.out_of_order = s.positions.out_of_order + s.attitudes.out_of_order + s.rpm.out_of_order;
     summary.repeated = s.positions.ordered() + s.attitudes.ordered() + s.rpm.ordered();
     summary.non_finite = s.non_finite;
@@ -176,20 +190,31 @@ pub fn read_tlog(path: &Path) -> Result<(Flight, TlogSummary), FlightLogError> {
     summary.attitudes = s.attitudes.samples.len();
     summary.rotor_speeds = s.rpm.samples.len();
 
-    let mut poses: Vec<Pose> = s
-        .positions
-        .samples
+    let flight = assemble(path, &s.positions.samples, &s.attitudes.samples, &s.rpm.samples, &mut summary);
+    Ok((flight, summary))
+}
+
+/// The [`Flight`] of a log's streams, in time order and without repeats: poses at the
+/// positions' times with the attitude interpolated onto them, named after the file.
+fn assemble(
+    path: &Path,
+    positions: &[(i64, [f64; 3])],
+    attitudes: &[(i64, [f64; 4])],
+    rpm: &[(i64, [f32; 4])],
+    summary: &mut LogSummary,
+) -> Flight {
+    let mut poses: Vec<Pose> = positions
         .iter()
         .filter_map(|&(t_us, position_ned)| {
-            let q = attitude_at(&s.attitudes.samples, t_us)?;
+            let q = attitude_at(attitudes, t_us)?;
             Some(Pose { t_us, position_ned, q_body_to_ned: q })
         })
         .collect();
-    summary.poses_without_attitude = summary.positions - poses.len();
+    summary.poses_without_attitude = positions.len() - poses.len();
     align_quaternion_signs(&mut poses);
-    let rpm = s.rpm.samples.iter().map(|&(t_us, rpm)| RotorRpm { t_us, rpm }).collect();
+    let rpm = rpm.iter().map(|&(t_us, rpm)| RotorRpm { t_us, rpm }).collect();
     let name = path.file_stem().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
-    Ok((Flight { name, poses, rpm: Some(rpm), imu: None, offset: None }, summary))
+    Flight { name, poses, rpm: Some(rpm), imu: None, offset: None }
 }
 
 /// Adds a decoded message to its sender's streams.
@@ -235,6 +260,9 @@ fn attitude_at(attitudes: &[(i64, [f64; 4])], t_us: i64) -> Option<[f64; 4]> {
     }
     Some(slerp(a.1, b.1, (t_us - a.0) as f64 / (b.0 - a.0) as f64))
 }
+
+mod ulog;
+pub use ulog::read_ulog;
 
 #[cfg(test)]
 mod tests;

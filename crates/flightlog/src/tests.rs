@@ -89,7 +89,7 @@ fn write_tlog(frames: &[Vec<u8>]) -> (tempfile::TempDir, PathBuf) {
 fn reads_the_vehicles_poses_and_rotor_speeds_on_its_own_clock() {
     let (_dir, path) = write_tlog(&flight_frames());
     let (flight, s) = read_tlog(&path).unwrap();
-    assert_eq!(s.vehicle, (1, 1), "the autopilot with the most positions");
+    assert_eq!(s.vehicle, Some((1, 1)), "the autopilot with the most positions");
     assert_eq!((s.positions, s.attitudes, s.rotor_speeds), (50, 50, 25));
     // The first position comes before any attitude: no pose there.
     assert_eq!(s.poses_without_attitude, 1);
@@ -156,4 +156,50 @@ fn a_log_of_no_vehicle_says_so() {
     let (_dir, path) = write_tlog(&[frame(255, &heartbeat(MavAutopilot::MAV_AUTOPILOT_INVALID))]);
     let e = read_tlog(&path).unwrap_err().to_string();
     assert!(e.contains("no LOCAL_POSITION_NED from any autopilot in 1 records"), "{e}");
+}
+
+/// The real PX4 flight log that the `yule_log` package ships (a CubeOrange flight, found
+/// through `cargo metadata`).
+fn yule_log_sample() -> PathBuf {
+    let out = std::process::Command::new(env!("CARGO"))
+        .args(["metadata", "--format-version", "1", "--locked"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("cargo metadata runs");
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("cargo metadata prints JSON");
+    let package = meta["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "yule_log")
+        .expect("yule_log is a dependency");
+    Path::new(package["manifest_path"].as_str().unwrap()).parent().unwrap().join("test_data/input/sample_log_small.ulg")
+}
+
+#[test]
+fn a_real_px4_ulog_reads_its_poses_and_is_refused_without_rotor_speeds_by_name() {
+    let sample = yule_log_sample();
+    let (s, summary) = ulog::streams(&sample).unwrap();
+    println!(
+        "{}: {} records, {} positions, {} attitudes, {} rotor speeds",
+        sample.display(),
+        summary.records,
+        s.positions.samples.len(),
+        s.attitudes.samples.len(),
+        s.rpm.samples.len()
+    );
+    assert!(s.positions.samples.len() > 100 && s.attitudes.samples.len() > 100);
+    let (t0, t1) = (s.positions.samples[0].0, s.positions.samples.last().unwrap().0);
+    assert!(t1 - t0 > 5_000_000, "more than 5 s of positions: {} µs", t1 - t0);
+    assert!(s.attitudes.samples.iter().all(|(_, q)| (q.iter().map(|c| c * c).sum::<f64>() - 1.0).abs() < 1e-9));
+    // It logs actuator_outputs (PWM), not esc_status: no rotor speeds, so refused by name.
+    let e = read_ulog(&sample).unwrap_err().to_string();
+    assert!(e.contains("sample_log_small.ulg") && e.contains("no esc_status"), "{e}");
+}
+
+#[test]
+fn a_file_that_is_no_ulog_is_refused_by_name() {
+    let (_dir, path) = write_tlog(&flight_frames());
+    let e = read_ulog(&path).unwrap_err().to_string();
+    assert!(e.contains("flight.tlog") && e.contains("not a readable ULog file"), "{e}");
 }

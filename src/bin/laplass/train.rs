@@ -16,9 +16,10 @@ use laplass_problem::layout::StateLayout;
 #[derive(Args)]
 pub struct TrainArgs {
     /// Flights: a vehicle's MAVLink telemetry logs (FILE.tlog: LOCAL_POSITION_NED,
-    /// ATTITUDE_QUATERNION and ESC_STATUS), or Blackbird flight directories (each with
+    /// ATTITUDE_QUATERNION and ESC_STATUS), PX4 logs (FILE.ulg: vehicle_local_position,
+    /// vehicle_attitude and esc_status), or Blackbird flight directories (each with
     /// groundTruthPoses.csv and csv/); they need rotor speeds.
-    #[arg(long, required = true, num_args = 1.., value_name = "FILE.tlog|DIR")]
+    #[arg(long, required = true, num_args = 1.., value_name = "FILE.tlog|FILE.ulg|DIR")]
     data: Vec<PathBuf>,
     /// Where to write the model (a directory, replaced when training ends).
     #[arg(long, value_name = "DIR")]

@@ -3,7 +3,7 @@
 //! # What it does
 //!
 //! [`load_dataset`] reads one or more flights (Blackbird directories with
-//! `blackbird::log::load_flight`, a vehicle's `.tlog` with `laplass_flightlog`), puts
+//! `blackbird::log::load_flight`, a vehicle's `.tlog` or `.ulg` with `laplass_flightlog`), puts
 //! the pose and rotor-rpm streams on one uniform grid, derives velocities, Euler angles and body
 //! rates, keeps the in-flight part, splits it by time into train / validation / test and hands
 //! out state and control vectors in one of two [`StateLayout`]s. [`Dataset::normalization`]
@@ -243,16 +243,17 @@ pub enum DatasetError {
 }
 
 /// Loads every flight in `paths` and builds the dataset. A path is a vehicle's telemetry log
-/// (a `.tlog` file, read by [`laplass_flightlog::read_tlog`]) or a Blackbird flight directory
-/// (or one directory above exactly one flight).
+/// (a MAVLink `.tlog` or a PX4 `.ulg`, read by `laplass_flightlog`) or a Blackbird flight
+/// directory (or one directory above exactly one flight).
 pub fn load_dataset<P: AsRef<Path>>(paths: &[P], config: &DatasetConfig) -> Result<Dataset, DatasetError> {
     let mut flights = Vec::with_capacity(paths.len());
     for path in paths {
         let path = path.as_ref();
-        let flight = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("tlog")) {
-            laplass_flightlog::read_tlog(path).map_err(|source| DatasetError::Telemetry { source })?.0
-        } else {
-            blackbird::load_flight(path).map_err(|source| DatasetError::Load { dir: path.to_owned(), source })?
+        let telemetry = |source| DatasetError::Telemetry { source };
+        let flight = match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("tlog") => laplass_flightlog::read_tlog(path).map_err(telemetry)?.0,
+            Some("ulg") => laplass_flightlog::read_ulog(path).map_err(telemetry)?.0,
+            _ => blackbird::load_flight(path).map_err(|source| DatasetError::Load { dir: path.to_owned(), source })?,
         };
         flights.push((path.to_owned(), flight));
     }
