@@ -7,6 +7,10 @@
 //! until the vehicle is at rest ([`FlightProcedure::watch_after_end`]): a hold commanded at
 //! speed is a manoeuvre that can hit something.
 //!
+//! An identification program ([`FlightProcedure::program`]) is flown the same way, with no
+//! tube, goal or replan: it ends once its time is up ([`End::Flown`]), or as soon as the
+//! vehicle is outside the program's box ([`End::LeftBox`]).
+//!
 //! [`crate::session`] carries the actions out (setpoints, the hold command, the planner, the
 //! operator's question); nothing here does I/O or reads a clock, so the rules are tested
 //! directly.
@@ -65,6 +69,10 @@ pub enum End {
     BadPosition([f64; 3]),
     /// No position from the vehicle for this long [s].
     PositionLost { silent_s: f64 },
+    /// An identification program flown to its end.
+    Flown,
+    /// The vehicle was outside the identification box, here.
+    LeftBox([f64; 3]),
 }
 
 impl End {
@@ -72,7 +80,9 @@ impl End {
         match self {
             End::Reached => Ending::Reached,
             End::NotReached => Ending::NotReached,
-            End::ReplanLimit { .. }
+            End::Flown => Ending::Flown,
+            End::LeftBox(_)
+            | End::ReplanLimit { .. }
             | End::ReplanFailed(_)
             | End::ReplanDeclined
             | End::BadPosition(_)
@@ -92,6 +102,8 @@ impl End {
             End::PositionLost { silent_s } => {
                 format!("no position from the vehicle for {silent_s:.1} s in flight; holding")
             }
+            End::Flown => "identification program flown to its end; holding".into(),
+            End::LeftBox(p) => format!("the vehicle left the identification box at {p:?}; holding"),
         }
     }
 }
@@ -119,9 +131,14 @@ struct Leg {
     settling: bool,
 }
 
+/// How long an identification program's last hover is watched past its end [s].
+pub const PROGRAM_END_S: f64 = 1.0;
+
 /// See the module documentation.
 pub struct FlightProcedure {
     monitor: Monitor,
+    /// An identification program: flown to its end inside the monitor's goal box (its box).
+    program: bool,
     goal: (Vec<f64>, Vec<f64>),
     position_dim: usize,
     max_replans: usize,
@@ -139,10 +156,27 @@ pub struct FlightProcedure {
 impl FlightProcedure {
     /// A flight of `plan` in `mission` with at most `max_replans` replans.
     pub fn new(mission: &Mission, plan: &FlightPlan, max_replans: usize) -> Self {
+        Self::with(
+            Monitor::new(mission, plan),
+            (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
+            mission.model.position_dim(),
+            max_replans,
+        )
+    }
+
+    /// An identification program's flight: `reference` inside the box `min..max` (NED).
+    pub fn program(reference: Reference, min: [f64; 3], max: [f64; 3]) -> Self {
+        let mut f = Self::with(Monitor::program(reference, min, max), (min.to_vec(), max.to_vec()), 3, 0);
+        f.program = true;
+        f
+    }
+
+    fn with(monitor: Monitor, goal: (Vec<f64>, Vec<f64>), position_dim: usize, max_replans: usize) -> Self {
         FlightProcedure {
-            monitor: Monitor::new(mission, plan),
-            goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
-            position_dim: mission.model.position_dim(),
+            monitor,
+            program: false,
+            goal,
+            position_dim,
             max_replans,
             replans: 0,
             leg_ended: false,
@@ -264,6 +298,14 @@ impl FlightProcedure {
 
     fn decide(&mut self, g: &Progress, p: [f64; 3]) -> Action {
         let (t_s, duration) = (g.t_s, self.leg.duration_s);
+        if self.program {
+            self.leg_ended = !g.in_goal || t_s >= duration + PROGRAM_END_S;
+            return match (g.in_goal, self.leg_ended) {
+                (false, _) => self.finish(End::LeftBox(p)),
+                (true, true) => self.finish(End::Flown),
+                (true, false) => Action::Continue,
+            };
+        }
         // Off the tube after the plan's end is the settling at the goal's centre, not a fault.
         if monitor::left_tube(g) && t_s < duration {
             self.leg_ended = true;
@@ -672,5 +714,38 @@ mod tests {
         assert!(f.watch_after_end(t0, [0.0, 1.0, -1.5], 2.0));
         assert!(!f.watch_after_end(t0 + (WATCH_LIMIT_S * 1e6) as u64, [0.0, 1.0, -1.5], 2.0));
         assert_eq!(f.stats().unwrap().at_rest_after_end, Some(false));
+    }
+
+    /// A program in the box -1..1 x -1..1 x -2..0: 2 s from (0, 0, -1) to (0.5, 0, -1).
+    fn program() -> FlightProcedure {
+        let knots = (0..=20).map(|k| [0.025 * k as f64, 0.0, -1.0]).collect();
+        let mut f = FlightProcedure::program(Reference::new(knots, 0.1, [0.0; 3]), [-1.0, -1.0, -2.0], [1.0, 1.0, 0.0]);
+        f.start_leg(START);
+        f
+    }
+
+    #[test]
+    fn a_program_is_flown_to_its_end_and_never_replanned() {
+        let mut f = program();
+        // Far from the reference (no tube to leave) but in the box: it goes on.
+        for k in 0..=29 {
+            let t = k as f64 * 0.1;
+            assert_eq!(f.on_position(at(START, t), [0.9, -0.9, -1.9]).unwrap().1, Action::Continue, "at {t} s");
+        }
+        // Its time and the last hover's second are up.
+        assert_eq!(f.on_position(at(START, 3.01), [0.5, 0.0, -1.0]).unwrap().1, Action::Finish(End::Flown));
+        assert_eq!(End::Flown.ending(), Ending::Flown);
+        assert_eq!(f.replans(), 0);
+        assert!(f.stats().is_some());
+    }
+
+    #[test]
+    fn a_program_ends_as_soon_as_the_vehicle_leaves_its_box() {
+        let mut f = program();
+        assert_eq!(f.on_position(at(START, 0.5), [0.1, 0.0, -1.0]).unwrap().1, Action::Continue);
+        let out = [0.1, 0.0, 0.05];
+        assert_eq!(f.on_position(at(START, 0.6), out).unwrap().1, Action::Finish(End::LeftBox(out)));
+        assert_eq!(End::LeftBox(out).ending(), Ending::Aborted);
+        assert!(End::LeftBox(out).reason(out).contains("left the identification box"));
     }
 }

@@ -17,6 +17,7 @@
 //! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D for the Dubins car, latent 3-D for a learned model) |
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
 //! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
+//! | [`identify`] | identification flights (`laplass-gcs identify`): a seeded program of hovers, steps, climbs, yaw turns, sweeps and braking inside the operator's box, checked against it |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: the UDP socket (mavlink's connection for TCP and serial), signing, the tlog |
 //! | [`last_resort`] | a panic in flight: a HOLD sent from the panic hook, before anything is printed |
@@ -33,6 +34,7 @@ pub mod command;
 pub mod confirm;
 pub mod connection;
 pub mod flight;
+pub mod identify;
 pub mod keys;
 pub mod last_resort;
 pub mod link;

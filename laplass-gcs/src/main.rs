@@ -1,9 +1,11 @@
 //! `laplass-gcs --mission FILE`: plan from the vehicle's live state and fly the plan.
+//! `laplass-gcs identify --box ...`: fly an identification program inside a box.
 //! See the library documentation (`laplass_gcs`) for the modules.
 
 use anyhow::Context;
 use clap::Parser;
 use laplass_gcs::connection::{read_signing_key, Connection};
+use laplass_gcs::identify;
 use laplass_gcs::link::Signing;
 use laplass_gcs::planning::{Latent3d, Planner, RealSpace2d};
 use laplass_gcs::report::Ending;
@@ -17,27 +19,30 @@ use std::time::Duration;
 #[command(
     name = "laplass-gcs",
     version,
-    about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink"
+    about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink",
+    subcommand_negates_reqs = true
 )]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// The mission (YAML, see `laplass_problem::mission`); checked before anything connects.
-    #[arg(long, value_name = "FILE")]
-    mission: PathBuf,
+    #[arg(long, value_name = "FILE", required = true)]
+    mission: Option<PathBuf>,
     /// Where the vehicle is: udpin:HOST:PORT listens (where vehicles and routers send to
     /// ground stations), udpout:HOST:PORT sends, tcpout:HOST:PORT connects.
-    #[arg(long, value_name = "ADDR", default_value = "udpin:0.0.0.0:14550")]
+    #[arg(long, value_name = "ADDR", default_value = "udpin:0.0.0.0:14550", global = true)]
     connect: String,
     /// Start the sitl-replay vehicle in closed loop on loopback, at rest at the mission's
-    /// start, from the flight in LOG_DIR (default: the Blackbird clover flight, else a
-    /// synthetic one).
-    #[arg(long, value_name = "LOG_DIR")]
+    /// start (at the identification box's centre), from the flight in LOG_DIR (default: the
+    /// Blackbird clover flight, else a synthetic one).
+    #[arg(long, value_name = "LOG_DIR", global = true)]
     sim: Option<Option<PathBuf>>,
     /// With --sim: write the vehicle's JSON summary (what it received, when) here.
-    #[arg(long, value_name = "FILE", requires = "sim")]
+    #[arg(long, value_name = "FILE", requires = "sim", global = true)]
     sim_summary: Option<PathBuf>,
     /// Answer yes to every question (for scripts). Without it and without a terminal,
     /// nothing is armed or flown.
-    #[arg(long)]
+    #[arg(long, global = true)]
     yes: bool,
     /// Fly a new plan without asking when the vehicle leaves the flow tube.
     #[arg(long)]
@@ -46,42 +51,117 @@ struct Cli {
     #[arg(long, value_enum, default_value_t = UploadMode::Setpoints)]
     upload: UploadMode,
     /// Setpoint stream rate [Hz].
-    #[arg(long, value_name = "HZ", default_value_t = 50.0)]
+    #[arg(long, value_name = "HZ", default_value_t = 50.0, global = true)]
     rate: f64,
     /// Write the end report as JSON here.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", global = true)]
     report: Option<PathBuf>,
     /// The telemetry log of this run (both directions). Default laplass-gcs-<unix time>.tlog.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", global = true)]
     tlog: Option<PathBuf>,
     /// The tlog's size cap in MB: a flood of frames stops the log there (the report says
     /// so), not the flight. A 60 s flight logs about 1 MB.
-    #[arg(long, value_name = "MB", default_value_t = 100.0)]
+    #[arg(long, value_name = "MB", default_value_t = 100.0, global = true)]
     tlog_max_mb: f64,
     /// Sign outgoing frames with this MAVLink 2 key (64 hex digits or 32 bytes) and accept
     /// only frames signed with it. Without a key the link is not authenticated: anything
     /// that can send to --connect's address can pose as the vehicle.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", global = true)]
     signing_key: Option<PathBuf>,
     /// With --signing-key: also accept unsigned frames from the vehicle (badly signed ones
     /// are still refused).
-    #[arg(long, requires = "signing_key")]
+    #[arg(long, requires = "signing_key", global = true)]
     accept_unsigned: bool,
     /// The vehicle's MAVLink system id: autopilots of other systems are never taken for it.
     /// Needed when several autopilots answer and there is no terminal to ask on.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=255))]
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u8).range(1..=255), global = true)]
     system_id: Option<u8>,
     /// Seconds to listen for the vehicle before giving up.
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, global = true)]
     wait: f64,
     /// The vehicle's top rotor speed [rpm]: the 1.0 of SET_ACTUATOR_CONTROL_TARGET's rotor
     /// controls. Planned rotor speeds go out only with it and only to a vehicle whose
     /// AUTOPILOT_VERSION says it takes them (sitl-replay: 21000, the Blackbird's).
     #[arg(long, value_name = "RPM")]
     rotor_rpm_max: Option<f64>,
-    /// Seed of the planner's sampling.
-    #[arg(long, default_value_t = 0)]
+    /// Seed of the planner's sampling, or of the identification program.
+    #[arg(long, default_value_t = 0, global = true)]
     seed: u64,
+}
+
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    /// Fly an identification flight: a seeded program of hovers at several heights, steps,
+    /// climbs and descents, yaw turns, smooth random sequences from slow flight to the speed
+    /// limit and braking, every setpoint inside --box, with the same questions, abort and
+    /// report as a mission; the run's tlog is the training data (`laplass train --data`).
+    Identify(IdentifyArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct IdentifyArgs {
+    /// The box to fly in [m, local NED: north, east, down], smaller corner first. Required
+    /// unless --sim, whose vehicle flies in -3,-3,-3.5,3,3,-0.5 by default.
+    #[arg(
+        long = "box",
+        value_name = "MIN_N,MIN_E,MIN_D,MAX_N,MAX_E,MAX_D",
+        value_delimiter = ',',
+        allow_negative_numbers = true
+    )]
+    bounds: Option<Vec<f64>>,
+    /// The vehicle's speed limit [m/s]: the fastest moves reach it. Required unless --sim
+    /// (default there 3).
+    #[arg(long, value_name = "M/S")]
+    speed_max: Option<f64>,
+    /// The fastest climb or descent [m/s].
+    #[arg(long, value_name = "M/S", default_value_t = 1.0)]
+    climb_rate_max: f64,
+    /// How long the program runs before it returns to the box's centre [s].
+    #[arg(long, value_name = "S", default_value_t = 120.0)]
+    duration: f64,
+    /// Distance the program's moves keep from the box's walls [m].
+    #[arg(long, value_name = "M", default_value_t = 0.5)]
+    margin: f64,
+}
+
+/// The --sim vehicle's box and speed limit: the simulated Blackbird's room.
+const SIM_BOX: [f64; 6] = [-3.0, -3.0, -3.5, 3.0, 3.0, -0.5];
+const SIM_SPEED_MAX: f64 = 3.0;
+
+impl IdentifyArgs {
+    /// The checked spec (seeded with `seed`); `sim` gives the defaults of --sim.
+    fn spec(&self, sim: bool, seed: u64) -> anyhow::Result<identify::Spec> {
+        let b = match (&self.bounds, sim) {
+            (Some(b), _) => b.clone(),
+            (None, true) => SIM_BOX.to_vec(),
+            (None, false) => anyhow::bail!(
+                "--box is required: the box the vehicle may fly in, MIN_N,MIN_E,MIN_D,MAX_N,MAX_E,MAX_D [m, local NED]"
+            ),
+        };
+        anyhow::ensure!(b.len() == 6, "--box takes 6 numbers MIN_N,MIN_E,MIN_D,MAX_N,MAX_E,MAX_D, got {}", b.len());
+        let speed_max = match (self.speed_max, sim) {
+            (Some(v), _) => v,
+            (None, true) => SIM_SPEED_MAX,
+            (None, false) => anyhow::bail!("--speed-max is required: the vehicle's speed limit [m/s]"),
+        };
+        let spec = identify::Spec {
+            min: [b[0], b[1], b[2]],
+            max: [b[3], b[4], b[5]],
+            margin_m: self.margin,
+            speed_max,
+            climb_rate_max: self.climb_rate_max,
+            duration_s: self.duration,
+            seed,
+        };
+        spec.check().map_err(anyhow::Error::msg)?;
+        Ok(spec)
+    }
+}
+
+/// What the run flies.
+enum Job {
+    Mission(laplass_problem::mission::Mission),
+    Identify(identify::Spec),
 }
 
 fn main() {
@@ -103,7 +183,18 @@ fn main() {
 
 fn run(cli: Cli) -> anyhow::Result<i32> {
     // Everything that can be wrong with the input is found before anything connects.
-    let mission = laplass_problem::mission::load(&cli.mission)?;
+    let job = match (&cli.command, &cli.mission) {
+        (Some(Command::Identify(a)), None) => {
+            anyhow::ensure!(
+                !cli.auto_replan && cli.upload == UploadMode::Setpoints && cli.rotor_rpm_max.is_none(),
+                "--auto-replan, --upload and --rotor-rpm-max are for missions; an identification program is streamed as positions and headings"
+            );
+            Job::Identify(a.spec(cli.sim.is_some(), cli.seed)?)
+        }
+        (None, Some(path)) => Job::Mission(laplass_problem::mission::load(path)?),
+        (Some(_), Some(_)) => anyhow::bail!("give either --mission FILE or `identify`, not both"),
+        (None, None) => anyhow::bail!("--mission FILE is required (or `identify`)"),
+    };
     anyhow::ensure!(
         cli.rate > 20.0 && cli.rate <= 500.0,
         "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}",
@@ -127,38 +218,47 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         let t = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         PathBuf::from(format!("laplass-gcs-{t}.tlog"))
     });
-    let planner: Arc<dyn Planner + Sync> = match &mission.model {
-        laplass_problem::mission::ModelSpec::Dubins { .. } => {
-            Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed })
-        }
-        laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
+    let planner: Option<Arc<dyn Planner + Sync>> = match &job {
+        Job::Mission(mission) => Some(match &mission.model {
+            laplass_problem::mission::ModelSpec::Dubins { .. } => {
+                Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed })
+            }
+            laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
+        }),
+        Job::Identify(_) => None,
     };
 
     // --sim: a vehicle on loopback, placed at the mission's start: at rest (1.5 m up for a
-    // 2-D mission), or for a learned model in flight in the start state.
+    // 2-D mission), or for a learned model in flight in the start state; for an
+    // identification flight at rest at the box's centre.
     let scratch = tempfile_dir()?;
     let (address, vehicle) = match &cli.sim {
         Some(dir) => {
             let bin = sim::sitl_replay_binary()?;
             let log = sim::flight_dir(dir.as_deref(), &scratch)?;
             let port = sim::free_port()?;
-            let s = &mission.start.mean;
-            let place = match &mission.model {
-                // A learned model plans from states like those it was trained on, in flight.
-                laplass_problem::mission::ModelSpec::Learned(spec)
-                    if spec.region.layout == laplass_problem::layout::StateLayout::Full =>
-                {
-                    s.clone()
+            let place = match &job {
+                Job::Mission(mission) => {
+                    let s = &mission.start.mean;
+                    match &mission.model {
+                        // A learned model plans from states like those it was trained on, in flight.
+                        laplass_problem::mission::ModelSpec::Learned(spec)
+                            if spec.region.layout == laplass_problem::layout::StateLayout::Full =>
+                        {
+                            s.clone()
+                        }
+                        _ if mission.model.position_dim() == 3 => s[..3].to_vec(),
+                        _ => vec![s[0], s[1], -1.5],
+                    }
                 }
-                _ if mission.model.position_dim() == 3 => s[..3].to_vec(),
-                _ => vec![s[0], s[1], -1.5],
+                Job::Identify(spec) => (0..3).map(|i| 0.5 * (spec.min[i] + spec.max[i])).collect(),
             };
             let v = sim::start(
                 &bin,
                 &log,
                 port,
                 &place,
-                &cli.mission,
+                cli.mission.as_deref(),
                 cli.sim_summary.as_deref(),
                 cli.signing_key.as_deref(),
                 &scratch,
@@ -194,7 +294,12 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             signing,
             system_id: cli.system_id,
         };
-        Session::new(conn, settings).run(&mission, planner).await
+        let session = Session::new(conn, settings);
+        match (&job, planner) {
+            (Job::Mission(mission), Some(planner)) => session.run(mission, planner).await,
+            (Job::Identify(spec), _) => session.identify(spec).await,
+            (Job::Mission(_), None) => unreachable!("a mission has its planner"),
+        }
     });
     // A prompt's blocking read of the terminal cannot be cancelled (after Ctrl-C at a
     // question); dropping the runtime would wait for it, so leave it behind.

@@ -4,7 +4,7 @@
 //! in x-y (the plane every mission moves in); obstacles and the goal in the mission's own
 //! dimension.
 
-use crate::planning::FlightPlan;
+use crate::planning::{FlightPlan, TubeStep};
 use crate::setpoint::Reference;
 use laplass_problem::mission::Mission;
 use laplass_problem::obstacle::Ellipsoid;
@@ -56,7 +56,8 @@ pub struct FlightStats {
 /// See the module documentation.
 pub struct Monitor {
     reference: Reference,
-    plan: FlightPlan,
+    /// The plan's flow tube (empty: none, never left).
+    tube: Vec<TubeStep>,
     obstacles: Vec<(String, Ellipsoid)>,
     goal: (Vec<f64>, Vec<f64>),
     /// The mission's position dimension: 2 (north, east: obstacles are columns, the goal a
@@ -74,25 +75,35 @@ impl Monitor {
             .enumerate()
             .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), o.ellipsoid.clone()))
             .collect();
+        let goal = (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone());
+        let reference = Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity);
+        Self::with(reference, plan.tube.clone(), obstacles, goal, mission.model.position_dim())
+    }
+
+    /// An identification program flown in the box `min..max` (NED): no tube and no
+    /// obstacles; "in the goal" is inside the box.
+    pub fn program(reference: Reference, min: [f64; 3], max: [f64; 3]) -> Self {
+        Self::with(reference, Vec::new(), Vec::new(), (min.to_vec(), max.to_vec()), 3)
+    }
+
+    fn with(
+        reference: Reference,
+        tube: Vec<TubeStep>,
+        obstacles: Vec<(String, Ellipsoid)>,
+        goal: (Vec<f64>, Vec<f64>),
+        dim: usize,
+    ) -> Self {
         let stats = FlightStats {
             min_clearance_m: obstacles.iter().map(|(n, _)| (n.clone(), f64::INFINITY)).collect(),
             ..Default::default()
         };
-        Monitor {
-            reference: Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity),
-            plan: plan.clone(),
-            obstacles,
-            goal: (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
-            dim: mission.model.position_dim(),
-            sum_sq: 0.0,
-            stats,
-        }
+        Monitor { reference, tube, obstacles, goal, dim, sum_sq: 0.0, stats }
     }
 
     /// Follows a new plan (a replan), keeping the flight's figures so far.
     pub fn replace_plan(&mut self, plan: &FlightPlan) {
         self.reference = Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity);
-        self.plan = plan.clone();
+        self.tube = plan.tube.clone();
     }
 
     pub fn reference(&self) -> &Reference {
@@ -130,7 +141,7 @@ impl Monitor {
         // says: a quadrotor cannot jump to the Dubins model's speed at once and lags behind
         // the timed reference by a few tenths of a second, while collision risk depends on
         // where it is. The lag shows in the tracking error instead.
-        let tube_sigma = self.plan.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
+        let tube_sigma = self.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
         let tube_sigma = if tube_sigma.is_finite() { tube_sigma } else { 0.0 };
         let clearance = self.clearance(p);
         let in_goal = self.in_goal(p);

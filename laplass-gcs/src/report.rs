@@ -18,6 +18,8 @@ pub enum Ending {
     Reached,
     /// Flown to the end of the plan without reaching the goal box.
     NotReached,
+    /// An identification program flown to its end.
+    Flown,
     /// Stopped before the end: by the operator, a lost link or a refused command.
     Aborted,
     /// The operator (or the lack of a terminal) said no; nothing was flown.
@@ -29,11 +31,11 @@ pub enum Ending {
 }
 
 impl Ending {
-    /// The process exit code: 0 reached or uploaded, 2 flown or stopped without reaching,
+    /// The process exit code: 0 reached, flown (an identification program) or uploaded, 2 flown or stopped without reaching,
     /// 3 declined, 1 failure.
     pub fn exit_code(self) -> i32 {
         match self {
-            Ending::Reached | Ending::Uploaded => 0,
+            Ending::Reached | Ending::Flown | Ending::Uploaded => 0,
             Ending::NotReached | Ending::Aborted => 2,
             Ending::Declined => 3,
             Ending::Failed => 1,
@@ -166,6 +168,8 @@ pub struct Report {
     pub statustext: Vec<StatusText>,
     pub tlog: String,
     pub traffic: ConnStats,
+    /// The identification program flown (None: a mission).
+    pub identification: Option<crate::identify::Summary>,
 }
 
 impl Report {
@@ -178,7 +182,10 @@ impl Report {
         };
         line(format!("== laplass-gcs report: {} ==", self.mission));
         line(format!("result      {:?}: {}", self.ending, self.reason));
-        line(format!("goal        {}", if self.reached { "reached" } else { "not reached" }));
+        match &self.identification {
+            Some(p) => p.lines().into_iter().for_each(&mut line),
+            None => line(format!("goal        {}", if self.reached { "reached" } else { "not reached" })),
+        }
         if let Some(c) = self.min_clearance_m {
             line(format!("clearance   {c:.3} m minimum over the flight"));
         }
@@ -323,12 +330,19 @@ mod tests {
 
     #[test]
     fn exit_codes_tell_the_endings_apart() {
-        let codes: Vec<i32> =
-            [Ending::Reached, Ending::NotReached, Ending::Aborted, Ending::Declined, Ending::Uploaded, Ending::Failed]
-                .iter()
-                .map(|e| e.exit_code())
-                .collect();
-        assert_eq!(codes, vec![0, 2, 2, 3, 0, 1]);
+        let codes: Vec<i32> = [
+            Ending::Reached,
+            Ending::NotReached,
+            Ending::Aborted,
+            Ending::Declined,
+            Ending::Uploaded,
+            Ending::Failed,
+            Ending::Flown,
+        ]
+        .iter()
+        .map(|e| e.exit_code())
+        .collect();
+        assert_eq!(codes, vec![0, 2, 2, 3, 0, 1, 0]);
         assert_eq!(serde_json::to_value(Ending::NotReached).unwrap(), "not_reached");
     }
 }

@@ -3,7 +3,8 @@
 //! ([`crate::command`], [`crate::mission`], [`crate::link`]) exchange messages, and the steps
 //! of a flight built on it (discover, wait for state, plan, ask, offboard, arm, fly, hold).
 //! In flight, what to do after each position sample is [`crate::flight`]'s decision; the
-//! session carries it out.
+//! session carries it out. An identification flight ([`crate::identify`]) takes the same
+//! steps with its program in place of a plan.
 //!
 //! Abort: Ctrl-C anywhere, and in flight a key at the terminal ([`crate::keys`]); either
 //! stops the stream and commands a hold once the vehicle was moved, and leaves it alone
@@ -19,6 +20,7 @@ use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, S
 use crate::confirm::{Check, Confirmation, ModeGuard, Takeover, Want};
 use crate::connection::{Connection, Incoming};
 use crate::flight::{Action, End, FlightProcedure};
+use crate::identify;
 use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
 use crate::last_resort;
 use crate::link::{Link, LinkEvent, Policy, Signing, VehicleId, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
@@ -27,7 +29,7 @@ use crate::monitor::{self, Progress};
 use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
 use crate::report::{Ending, PlanClock, PlanRecord, Report};
 use crate::setpoint::{self, RotorSchedule, Source, Stream};
-use crate::telemetry::{StatusTexts, VehicleState, INTERVALS};
+use crate::telemetry::{StatusTexts, VehicleState, IDENTIFICATION_INTERVALS, INTERVALS};
 use anyhow::Context;
 use laplass_problem::mission::Mission;
 use laplass_protocol::Mode;
@@ -125,6 +127,8 @@ struct FlightRecord {
     upload_note: Option<String>,
     /// The vehicle changed its state on its own in flight.
     takeover: Option<Takeover>,
+    /// The identification program, when one is flown instead of a mission.
+    program: Option<identify::Summary>,
 }
 
 /// See the module documentation.
@@ -599,9 +603,9 @@ impl Session {
     }
 
     /// Asks for the telemetry rates; a refusal is shown, not fatal (the defaults may do).
-    pub async fn request_rates(&mut self) -> Flow<()> {
+    pub async fn request_rates(&mut self, intervals: &[(u32, &str, f32)]) -> Flow<()> {
         let target = self.target();
-        for (id, name, interval) in INTERVALS {
+        for &(id, name, interval) in intervals {
             let spec = CommandSpec::new(
                 MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
                 [id as f32, interval, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -806,10 +810,9 @@ impl Session {
         }
     }
 
-    /// The stream source for a plan starting at `start_us`, with its rotor speeds when it
-    /// has them (they go out when the stream's actuator targets are enabled; the report
-    /// says what became of them).
-    fn plan_source(&mut self, plan: &FlightPlan, reference: setpoint::Reference, start_us: u64) -> Flow<Source> {
+    /// A plan's rotor speeds, when it has them (they go out when the stream's actuator
+    /// targets are enabled; the report says what became of them).
+    fn plan_rotors(&mut self, plan: &FlightPlan) -> Flow<Option<RotorSchedule>> {
         let rotors = match &plan.rotor_rpm {
             None => None,
             Some(rpm) => {
@@ -826,7 +829,7 @@ impl Session {
                 Some(s)
             }
         };
-        Ok(Source::Plan { reference, rotors, start_us })
+        Ok(rotors)
     }
 
     fn stop_stream(&mut self) {
@@ -1024,6 +1027,18 @@ impl Session {
     /// The whole flow. Returns the report; errors become a `Failed` report too.
     pub async fn run(mut self, mission: &Mission, planner: Arc<dyn Planner + Sync>) -> anyhow::Result<Report> {
         let r = self.fly(mission, planner).await;
+        self.conclude(&mission.name, r).await
+    }
+
+    /// An identification flight ([`identify`]) in place of a mission; the same report.
+    pub async fn identify(mut self, spec: &identify::Spec) -> anyhow::Result<Report> {
+        let r = self.fly_identification(spec).await;
+        self.conclude(&spec.name(), r).await
+    }
+
+    /// However the flight ended: the vehicle left holding (or to its failsafe), then the
+    /// report.
+    async fn conclude(mut self, name: &str, r: Flow<(Ending, String)>) -> anyhow::Result<Report> {
         // The terminal back to normal before anything else is shown or asked.
         self.keys = None;
         // Whatever happens next is commanded by the station, not the vehicle's doing.
@@ -1080,7 +1095,7 @@ impl Session {
         if self.took_control {
             self.watch_until_rest().await;
         }
-        let FlightRecord { plans, flight, upload_note, takeover } = std::mem::take(&mut self.record);
+        let FlightRecord { plans, flight, upload_note, takeover, program } = std::mem::take(&mut self.record);
         let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
         let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
         let final_position = self.state.position_ned();
@@ -1099,7 +1114,7 @@ impl Session {
         let others_heard = self.link.others().to_vec();
         let traffic = self.conn.close();
         Ok(Report {
-            mission: mission.name.clone(),
+            mission: name.to_owned(),
             ending,
             reason,
             reached,
@@ -1122,6 +1137,7 @@ impl Session {
             statustext,
             tlog,
             traffic,
+            identification: program,
         })
     }
 
@@ -1157,7 +1173,7 @@ impl Session {
 
     async fn fly(&mut self, mission: &Mission, planner: Arc<dyn Planner + Sync>) -> Flow<(Ending, String)> {
         self.discover().await?;
-        self.request_rates().await?;
+        self.request_rates(&INTERVALS).await?;
         let state = self
             .wait_for_state(planner.needs_rotor_speeds(), planner.starts_from_rest(), Duration::from_secs(10))
             .await?;
@@ -1197,17 +1213,8 @@ impl Session {
                 format!("{note}; start it from the vehicle (this ground station flies plans only as setpoints)"),
             ));
         }
-        // From here a lost link ends the flight.
-        self.fail_on_loss = true;
         let (setup_start, operator_in_setup) = (self.now_us(), self.operator_us);
-        self.watch_keys();
-        if self.keys.is_some() {
-            eprintln!(
-                "press {ABORT_KEYS_TEXT} to abort: stops the setpoints and commands a hold (Ctrl-C does the same)"
-            );
-        }
-        self.request_capabilities().await?;
-        let z = match self.enter_offboard_and_arm().await? {
+        let z = match self.take_control().await? {
             Ok(z) => z,
             Err(declined) => return Ok((Ending::Declined, declined)),
         };
@@ -1225,63 +1232,11 @@ impl Session {
         self.record.flight = Some(FlightProcedure::new(mission, &plan, self.settings.max_replans));
         let mut flying = plan;
         let bar = progress_bar();
-        let abort_hint = if self.keys.is_some() { format!("  [{ABORT_KEYS_TEXT}: abort]") } else { String::new() };
         loop {
-            let start = self.now_us();
-            let reference = self.flight().reference().clone();
-            let duration = reference.duration_s();
-            let source = self.plan_source(&flying, reference, start)?;
-            self.start_stream(source);
-            clock.stream_started(start);
-            self.flight().start_leg(start);
-            // Fly the leg until it ends in a replan (from where the vehicle left the tube) or
-            // the flight's end.
-            let here = loop {
-                self.pump(Instant::now() + Duration::from_millis(100)).await?;
-                if let (Some(s), Some(rec)) = (&self.stream, self.record.plans.last_mut()) {
-                    if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
-                        rec.timing = Some(clock.finish(f));
-                    }
-                }
-                let (now, heard) = (self.now_us(), self.link.status_at().map_or(0, |(_, t)| t));
-                if let Some(Action::Finish(end)) = self.flight().on_time(now, heard) {
-                    warn!("{}", end.reason(self.position()));
-                    return self.end_flight(&bar, end).await;
-                }
-                let Some((p, _, t)) = self.state.position else { continue };
-                let Some((g, action)) = self.flight().on_position(t, p) else { continue };
-                // The fault the panic test injects (debug builds only): a bug mid-flight.
-                #[cfg(debug_assertions)]
-                if g.fraction > 0.3 && std::env::var_os("LAPLASS_GCS_TEST_PANIC").is_some() {
-                    panic!("LAPLASS_GCS_TEST_PANIC is set: a panic in flight");
-                }
-                bar.set_position((g.fraction * 100.0) as u64);
-                bar.set_message(format!(
-                    "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",
-                    g.t_s,
-                    duration,
-                    g.tracking_error_m,
-                    g.path_distance_m,
-                    g.tube_sigma,
-                    g.clearance_m,
-                    if g.in_goal { "  IN GOAL" } else { "" }
-                ));
-                match action {
-                    Action::Continue => {}
-                    Action::Settle(centre) => self.start_stream(Source::Hold(centre)),
-                    Action::Replan { from } => {
-                        // Off the tube: stop where it is and plan again from there.
-                        self.start_stream(Source::Hold(from));
-                        warn_left_tube(&g);
-                        break from;
-                    }
-                    Action::Finish(end) => {
-                        if let End::ReplanLimit { .. } = end {
-                            warn_left_tube(&g);
-                        }
-                        return self.end_flight(&bar, end).await;
-                    }
-                }
+            let rotors = self.plan_rotors(&flying)?;
+            let here = match self.fly_leg(rotors, None, &bar, &mut clock).await? {
+                LegEnd::Replan { from } => from,
+                LegEnd::Finished(ending) => return Ok(ending),
             };
             clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
             let live = LiveState { position_ned: here, ..self.live_state() };
@@ -1309,6 +1264,143 @@ impl Session {
         }
     }
 
+    /// From the operator's yes to the vehicle flying in offboard: from here a lost link ends
+    /// the flight, and the abort key is watched. Returns the altitude (NED z) to fly at, or
+    /// why the flight was declined (see [`Self::enter_offboard_and_arm`]).
+    async fn take_control(&mut self) -> Flow<Result<f64, String>> {
+        self.fail_on_loss = true;
+        self.watch_keys();
+        if self.keys.is_some() {
+            eprintln!(
+                "press {ABORT_KEYS_TEXT} to abort: stops the setpoints and commands a hold (Ctrl-C does the same)"
+            );
+        }
+        self.request_capabilities().await?;
+        self.enter_offboard_and_arm().await
+    }
+
+    /// Flies the flight procedure's current reference, with `rotors` and `heading` when
+    /// given, until the procedure says to replan (from where the vehicle left the tube) or
+    /// the flight is over (the hold commanded).
+    async fn fly_leg(
+        &mut self,
+        rotors: Option<RotorSchedule>,
+        heading: Option<setpoint::Heading>,
+        bar: &indicatif::ProgressBar,
+        clock: &mut PlanClock,
+    ) -> Flow<LegEnd> {
+        let abort_hint = if self.keys.is_some() { format!("  [{ABORT_KEYS_TEXT}: abort]") } else { String::new() };
+        let start = self.now_us();
+        let reference = self.flight().reference().clone();
+        let duration = reference.duration_s();
+        self.start_stream(Source::Plan { reference, rotors, heading, start_us: start });
+        clock.stream_started(start);
+        self.flight().start_leg(start);
+        loop {
+            self.pump(Instant::now() + Duration::from_millis(100)).await?;
+            if let (Some(s), Some(rec)) = (&self.stream, self.record.plans.last_mut()) {
+                if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
+                    rec.timing = Some(clock.finish(f));
+                }
+            }
+            let (now, heard) = (self.now_us(), self.link.status_at().map_or(0, |(_, t)| t));
+            if let Some(Action::Finish(end)) = self.flight().on_time(now, heard) {
+                warn!("{}", end.reason(self.position()));
+                return self.end_flight(bar, end).await.map(LegEnd::Finished);
+            }
+            let Some((p, _, t)) = self.state.position else { continue };
+            let Some((g, action)) = self.flight().on_position(t, p) else { continue };
+            // The fault the panic test injects (debug builds only): a bug mid-flight.
+            #[cfg(debug_assertions)]
+            if g.fraction > 0.3 && std::env::var_os("LAPLASS_GCS_TEST_PANIC").is_some() {
+                panic!("LAPLASS_GCS_TEST_PANIC is set: a panic in flight");
+            }
+            bar.set_position((g.fraction * 100.0) as u64);
+            bar.set_message(if self.record.program.is_some() {
+                // No tube, goal or obstacles: the program's time and how well it is followed.
+                format!("{:.1}/{:.1} s  err {:.3} m{abort_hint}", g.t_s, duration, g.tracking_error_m)
+            } else {
+                format!(
+                    "{:.1}/{:.1} s  err {:.3} m  path {:.3} m  tube {:.1}σ  clearance {:.3} m{}{abort_hint}",
+                    g.t_s,
+                    duration,
+                    g.tracking_error_m,
+                    g.path_distance_m,
+                    g.tube_sigma,
+                    g.clearance_m,
+                    if g.in_goal { "  IN GOAL" } else { "" }
+                )
+            });
+            match action {
+                Action::Continue => {}
+                Action::Settle(centre) => self.start_stream(Source::Hold(centre)),
+                Action::Replan { from } => {
+                    // Off the tube: stop where it is and plan again from there.
+                    self.start_stream(Source::Hold(from));
+                    warn_left_tube(&g);
+                    return Ok(LegEnd::Replan { from });
+                }
+                Action::Finish(end) => {
+                    if let End::ReplanLimit { .. } = end {
+                        warn_left_tube(&g);
+                    }
+                    if let End::LeftBox(_) = end {
+                        warn!("{}", end.reason(p));
+                    }
+                    return self.end_flight(bar, end).await.map(LegEnd::Finished);
+                }
+            }
+        }
+    }
+
+    /// An identification flight ([`identify`]): the same steps as a mission's, with the
+    /// program in place of a plan. Everything the program will send is checked against the
+    /// box before the operator is asked, and a vehicle outside the box is refused before
+    /// anything that moves it is sent.
+    async fn fly_identification(&mut self, spec: &identify::Spec) -> Flow<(Ending, String)> {
+        self.discover().await?;
+        self.request_rates(&IDENTIFICATION_INTERVALS).await?;
+        self.wait_for_state(false, false, Duration::from_secs(10)).await?;
+        let here = self.position();
+        let on_ground = self.link.status().is_some_and(|s| !s.armed);
+        let start = if on_ground { [here[0], here[1], here[2] - self.settings.takeoff_height_m] } else { here };
+        for (what, p) in [("is", here), ("would climb to", start)] {
+            if !spec.contains(p) {
+                return Err(Stop::Failed(anyhow::anyhow!(
+                    "the vehicle {what} ({:.2}, {:.2}, {:.2}) NED, outside the identification box {:?}..{:?}: fly it into the box (or give a --box around it); nothing was sent that moves it",
+                    p[0],
+                    p[1],
+                    p[2],
+                    spec.min,
+                    spec.max
+                )));
+            }
+        }
+        let attitude = self.live_state().attitude;
+        let yaw = blackbird::frames::yaw_of(&blackbird::frames::unit_quaternion(attitude));
+        let program = identify::generate(spec, start, yaw);
+        program.check_inside(spec).map_err(|e| Stop::Failed(anyhow::anyhow!(e)))?;
+        let summary = program.summary(spec);
+        eprintln!("{}", summary.lines().join("\n"));
+        self.record.program = Some(summary);
+        if !self.ask("Fly this identification program (offboard, setpoint stream)?").await? {
+            return Ok((
+                Ending::Declined,
+                "the operator did not confirm; nothing was sent to the vehicle besides telemetry requests".into(),
+            ));
+        }
+        if let Err(declined) = self.take_control().await? {
+            return Ok((Ending::Declined, declined));
+        }
+        let heading = setpoint::Heading::new(program.yaw.clone(), identify::DT_S).map_err(|e| anyhow::anyhow!(e))?;
+        self.record.flight = Some(FlightProcedure::program(program.reference(), spec.min, spec.max));
+        let bar = progress_bar();
+        match self.fly_leg(None, Some(heading), &bar, &mut PlanClock::default()).await? {
+            LegEnd::Finished(ending) => Ok(ending),
+            LegEnd::Replan { .. } => unreachable!("a program has no tube to leave"),
+        }
+    }
+
     /// The flight's procedure; set by `fly` before the first leg.
     fn flight(&mut self) -> &mut FlightProcedure {
         self.record.flight.as_mut().expect("set before the first leg")
@@ -1326,6 +1418,14 @@ impl Session {
             h => (end.ending(), format!("{reason}; but {}", h.describe())),
         })
     }
+}
+
+/// How a leg ended.
+enum LegEnd {
+    /// Off the tube: holding at `from`, to plan again from there.
+    Replan { from: [f64; 3] },
+    /// The flight is over, the hold commanded.
+    Finished((Ending, String)),
 }
 
 /// What became of a hold command.

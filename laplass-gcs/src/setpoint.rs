@@ -108,10 +108,21 @@ impl Reference {
     }
 }
 
-/// SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration (yaw left to the
-/// vehicle: a 2-D plan says nothing about heading).
-pub fn position_target(time_boot_ms: u32, r: &RefState, target: (u8, u8)) -> MavMessage {
+/// SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration, and the heading
+/// and its rate where `heading` gives them (else yaw is left to the vehicle: a 2-D plan says
+/// nothing about heading).
+pub fn position_target(time_boot_ms: u32, r: &RefState, heading: Option<(f64, f64)>, target: (u8, u8)) -> MavMessage {
     let f = |x: f64| x as f32;
+    let (yaw, yaw_rate, type_mask) = match heading {
+        // MAVLink's yaw is in -pi..pi.
+        Some((y, rate)) => (blackbird::frames::wrap_pi(y), rate, PositionTargetTypemask::empty()),
+        None => (
+            0.0,
+            0.0,
+            PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        ),
+    };
     MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
         time_boot_ms,
         x: f(r.p[0]),
@@ -123,10 +134,9 @@ pub fn position_target(time_boot_ms: u32, r: &RefState, target: (u8, u8)) -> Mav
         afx: f(r.a[0]),
         afy: f(r.a[1]),
         afz: f(r.a[2]),
-        yaw: 0.0,
-        yaw_rate: 0.0,
-        type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+        yaw: yaw as f32,
+        yaw_rate: yaw_rate as f32,
+        type_mask,
         target_system: target.0,
         target_component: target.1,
         coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
@@ -164,14 +174,46 @@ impl RotorSchedule {
 
     /// The rotor speeds `t` seconds after the start [rpm].
     pub fn at(&self, t: f64) -> RotorSpeeds {
-        let n = self.rpm.len();
-        let x = (t.max(0.0) / self.dt).min((n - 1) as f64);
-        let k = (x.floor() as usize).min(n.saturating_sub(2));
-        if n == 1 {
-            return self.rpm[0];
+        let (k, s) = between(self.rpm.len(), self.dt, t);
+        let next = self.rpm[(k + 1).min(self.rpm.len() - 1)];
+        RotorSpeeds(std::array::from_fn(|i| (1.0 - s) * self.rpm[k][i] + s * next[i]))
+    }
+}
+
+/// Where `t` [s] falls among `n` rows `dt` apart: row `k` and the share `s` of the way to
+/// the next, clamped to the rows (the last past the end).
+fn between(n: usize, dt: f64, t: f64) -> (usize, f64) {
+    let x = (t.max(0.0) / dt).min(n.saturating_sub(1) as f64);
+    let k = (x.floor() as usize).min(n.saturating_sub(2));
+    (k, if n == 1 { 0.0 } else { x - k as f64 })
+}
+
+/// Headings [rad] every `dt` (an identification program's yaw turns), linear between knots,
+/// the yaw rate their slope, the last heading past the end with no rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Heading {
+    yaw: Vec<f64>,
+    dt: f64,
+}
+
+impl Heading {
+    pub fn new(yaw: Vec<f64>, dt: f64) -> Result<Self, String> {
+        if yaw.is_empty() || yaw.iter().any(|y| !y.is_finite()) {
+            return Err("a heading schedule needs finite headings".into());
         }
-        let s = x - k as f64;
-        RotorSpeeds(std::array::from_fn(|i| (1.0 - s) * self.rpm[k][i] + s * self.rpm[k + 1][i]))
+        assert!(dt > 0.0, "a schedule needs a positive step");
+        Ok(Heading { yaw, dt })
+    }
+
+    /// Heading and yaw rate `t` seconds after the start [rad, rad/s].
+    pub fn at(&self, t: f64) -> (f64, f64) {
+        let n = self.yaw.len();
+        let (k, s) = between(n, self.dt, t);
+        if n == 1 || t >= (n - 1) as f64 * self.dt {
+            return (self.yaw[n - 1], 0.0);
+        }
+        let (a, b) = (self.yaw[k], self.yaw[k + 1]);
+        (a + s * (b - a), (b - a) / self.dt)
     }
 }
 
@@ -215,8 +257,9 @@ pub fn actuator_scale(capabilities: Option<u64>, rpm_max: Option<f64>) -> Result
 pub enum Source {
     /// Hold this position (no rotor speeds: the vehicle's own controller knows how to hover).
     Hold([f64; 3]),
-    /// Fly a plan that started at `start_us`, with its rotor speeds when it has them.
-    Plan { reference: Reference, rotors: Option<RotorSchedule>, start_us: u64 },
+    /// Fly a plan that started at `start_us`, with its rotor speeds and headings when it has
+    /// them.
+    Plan { reference: Reference, rotors: Option<RotorSchedule>, heading: Option<Heading>, start_us: u64 },
 }
 
 /// The setpoint stream: on each tick of its [`Schedule`], the position target of its
@@ -280,16 +323,16 @@ impl Stream {
         if !self.schedule.due(now_us) {
             return Vec::new();
         }
-        let (r, rpm) = match &self.source {
-            Source::Hold(p) => (RefState { p: *p, v: [0.0; 3], a: [0.0; 3] }, None),
-            Source::Plan { reference, rotors, start_us } => {
+        let (r, rpm, heading) = match &self.source {
+            Source::Hold(p) => (RefState { p: *p, v: [0.0; 3], a: [0.0; 3] }, None, None),
+            Source::Plan { reference, rotors, heading, start_us } => {
                 let t = now_us.saturating_sub(*start_us) as f64 * 1e-6;
-                (reference.at(t), rotors.as_ref().map(|s| s.at(t)))
+                (reference.at(t), rotors.as_ref().map(|s| s.at(t)), heading.as_ref().map(|h| h.at(t)))
             }
         };
         self.first_sent_us.get_or_insert(now_us);
         self.position_sent.push(now_us);
-        let mut out = vec![position_target((now_us / 1000) as u32, &r, target)];
+        let mut out = vec![position_target((now_us / 1000) as u32, &r, heading, target)];
         if let (Some(rpm), Some(max)) = (rpm, self.actuator_rpm_max) {
             self.actuator_sent += 1;
             out.push(actuator_target(now_us, &rpm, max, target));
@@ -446,7 +489,7 @@ mod tests {
 
     fn line_plan(rotors: Option<RotorSchedule>) -> Source {
         let knots: Vec<[f64; 3]> = (0..=10).map(|k| [0.1 * k as f64, 0.0, -1.5]).collect();
-        Source::Plan { reference: Reference::new(knots, 0.1, [0.0; 3]), rotors, start_us: 0 }
+        Source::Plan { reference: Reference::new(knots, 0.1, [0.0; 3]), rotors, heading: None, start_us: 0 }
     }
 
     fn names(m: &[MavMessage]) -> Vec<&'static str> {
@@ -543,6 +586,16 @@ mod tests {
     }
 
     #[test]
+    fn heading_interpolates_with_its_rate_and_holds_past_the_end() {
+        let h = Heading::new(vec![0.0, 0.1, 0.3], 0.1).unwrap();
+        let (y, r) = h.at(0.15);
+        assert!((y - 0.2).abs() < 1e-12 && (r - 2.0).abs() < 1e-12);
+        assert_eq!(h.at(0.0), (0.0, 1.0));
+        assert_eq!(h.at(9.0), (0.3, 0.0));
+        assert!(Heading::new(vec![f64::NAN], 0.1).is_err() && Heading::new(Vec::new(), 0.1).is_err());
+    }
+
+    #[test]
     fn actuator_target_clamps_to_the_unit_range() {
         match actuator_target(5, &RotorSpeeds([0.0, 10_500.0, 30_000.0, 21_000.0]), 21_000.0, (1, 1)) {
             MavMessage::SET_ACTUATOR_CONTROL_TARGET(a) => {
@@ -555,15 +608,24 @@ mod tests {
     #[test]
     fn position_target_sends_all_three_groups() {
         let r = RefState { p: [1.0, 2.0, -1.5], v: [0.5, 0.0, 0.0], a: [0.0, 0.1, 0.0] };
-        match position_target(7, &r, (1, 1)) {
+        use PositionTargetTypemask as T;
+        match position_target(7, &r, None, (1, 1)) {
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
-                use PositionTargetTypemask as T;
                 assert!(!m.type_mask.intersects(
                     T::POSITION_TARGET_TYPEMASK_X_IGNORE
                         | T::POSITION_TARGET_TYPEMASK_VX_IGNORE
                         | T::POSITION_TARGET_TYPEMASK_AX_IGNORE
                 ));
+                assert!(m.type_mask.contains(T::POSITION_TARGET_TYPEMASK_YAW_IGNORE));
                 assert_eq!((m.x, m.vx, m.afy, m.coordinate_frame), (1.0, 0.5, 0.1, MavFrame::MAV_FRAME_LOCAL_NED));
+            }
+            m => panic!("{m:?}"),
+        }
+        // With a heading: yaw (wrapped into -pi..pi) and its rate go out too.
+        match position_target(7, &r, Some((4.0, 0.5)), (1, 1)) {
+            MavMessage::SET_POSITION_TARGET_LOCAL_NED(m) => {
+                assert!(m.type_mask.is_empty(), "{:?}", m.type_mask);
+                assert!((m.yaw as f64 - (4.0 - std::f64::consts::TAU)).abs() < 1e-6 && m.yaw_rate == 0.5);
             }
             m => panic!("{m:?}"),
         }

@@ -55,7 +55,7 @@ pub struct SimVehicle {
 }
 
 /// Starts the vehicle at `place`, sending to `127.0.0.1:port`, monitoring `mission`'s
-/// obstacles and goal, writing its summary to `summary` if given. `place` is either a NED
+/// obstacles and goal (if any: an identification flight has none), writing its summary to `summary` if given. `place` is either a NED
 /// position (at rest) or a learned mission's 13-D start state (in flight: the vehicle then
 /// holds that state until offboard, see sitl-replay's `--pause-until-offboard`). With
 /// `signing_key` the vehicle signs with the ground station's key and checks what it gets.
@@ -66,7 +66,7 @@ pub fn start(
     log: &Path,
     port: u16,
     place: &[f64],
-    mission: &Path,
+    mission: Option<&Path>,
     summary: Option<&Path>,
     signing_key: Option<&Path>,
     scratch: &Path,
@@ -80,12 +80,13 @@ pub fn start(
         .arg(format!("--place={}", place.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")))
         // The floor well below: the vehicle starts in the air, whatever height the log had.
         .arg("--ground-z=10")
-        .arg("--mission")
-        .arg(mission)
         .arg("--tlog")
         .arg(scratch.join("sitl-replay.tlog"))
         .stdout(Stdio::null())
         .stderr(Stdio::null());
+    if let Some(m) = mission {
+        c.arg("--mission").arg(m);
+    }
     if place.len() > 3 {
         c.arg("--pause-until-offboard");
     }

@@ -60,14 +60,20 @@ pub fn gcs_to(dir: &Path, mission: &Path, port: impl std::fmt::Display, args: &[
 
 /// The vehicle on loopback sending to `port`, monitoring `mission`, summary to `summary`.
 pub fn vehicle(tmp: &Path, port: u16, mission: &Path, summary: &Path, args: &[&str]) -> Child {
+    let mut all = vec!["--mission", mission.to_str().unwrap()];
+    all.extend_from_slice(args);
+    bare_vehicle(tmp, port, summary, &all)
+}
+
+/// [`vehicle`] without a mission to monitor (an identification flight has none); its tlog of
+/// what it received is `tmp/vehicle.tlog`.
+pub fn bare_vehicle(tmp: &Path, port: u16, summary: &Path, args: &[&str]) -> Child {
     Command::new(sitl_replay())
         .arg("--log")
         .arg(flight(tmp))
         .arg("--connect")
         .arg(format!("udpout:127.0.0.1:{port}"))
         .arg("--sim")
-        .arg("--mission")
-        .arg(mission)
         .arg("--summary")
         .arg(summary)
         .arg("--tlog")
