@@ -53,15 +53,15 @@ impl Spec {
         if let Some(v) = self.min.iter().chain(&self.max).find(|v| !v.is_finite()) {
             return Err(format!("--box: {v} is not a finite number of metres"));
         }
-        for i in 0..3 {
+        for (i, axis) in AXES.iter().enumerate() {
             if self.min[i] > self.max[i] {
                 return Err(format!(
                     "--box: the {} extent {} .. {} is inverted (give the smaller corner first: MIN_N,MIN_E,MIN_D,MAX_N,MAX_E,MAX_D)",
-                    AXES[i], self.min[i], self.max[i]
+                    axis, self.min[i], self.max[i]
                 ));
             }
             if self.min[i] == self.max[i] {
-                return Err(format!("--box: the {} extent {} .. {} is empty", AXES[i], self.min[i], self.max[i]));
+                return Err(format!("--box: the {} extent {} .. {} is empty", axis, self.min[i], self.max[i]));
             }
         }
         if !(self.margin_m.is_finite() && self.margin_m >= 0.0) {
@@ -572,7 +572,9 @@ mod tests {
 
     #[test]
     fn bad_specs_name_the_option() {
-        let cases: [(fn(&mut Spec), &str); 7] = [
+        /// What breaks the spec, and what the error must say.
+        type Case = (fn(&mut Spec), &'static str);
+        let cases: [Case; 7] = [
             (|s| s.min[0] = f64::NAN, "--box: NaN"),
             (|s| s.min[1] = 4.0, "east extent 4 .. 3 is inverted"),
             (|s| s.max[2] = s.min[2], "down extent -3.5 .. -3.5 is empty"),

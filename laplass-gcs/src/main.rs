@@ -160,7 +160,7 @@ impl IdentifyArgs {
 
 /// What the run flies.
 enum Job {
-    Mission(laplass_problem::mission::Mission),
+    Mission(Box<laplass_problem::mission::Mission>),
     Identify(identify::Spec),
 }
 
@@ -191,7 +191,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             );
             Job::Identify(a.spec(cli.sim.is_some(), cli.seed)?)
         }
-        (None, Some(path)) => Job::Mission(laplass_problem::mission::load(path)?),
+        (None, Some(path)) => Job::Mission(Box::new(laplass_problem::mission::load(path)?)),
         (Some(_), Some(_)) => anyhow::bail!("give either --mission FILE or `identify`, not both"),
         (None, None) => anyhow::bail!("--mission FILE is required (or `identify`)"),
     };
@@ -221,9 +221,9 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
     let planner: Option<Arc<dyn Planner + Sync>> = match &job {
         Job::Mission(mission) => Some(match &mission.model {
             laplass_problem::mission::ModelSpec::Dubins { .. } => {
-                Arc::new(RealSpace2d { mission: mission.clone(), seed: cli.seed })
+                Arc::new(RealSpace2d { mission: (**mission).clone(), seed: cli.seed })
             }
-            laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new(mission.clone(), cli.seed)?),
+            laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new((**mission).clone(), cli.seed)?),
         }),
         Job::Identify(_) => None,
     };

@@ -190,9 +190,14 @@ impl Report {
             line(format!("clearance   {c:.3} m minimum over the flight"));
         }
         if let Some(f) = &self.flight {
+            // An identification program has no flow tube.
+            let tube = match self.identification {
+                None => format!("; {:.2} sigma max from the flow tube", f.max_tube_sigma),
+                Some(_) => String::new(),
+            };
             line(format!(
-                "tracking    {:.3} m max, {:.3} m rms; {:.3} m max from the nominal path; {:.2} sigma max from the flow tube",
-                f.max_tracking_error_m, f.rms_tracking_error_m, f.max_path_distance_m, f.max_tube_sigma
+                "tracking    {:.3} m max, {:.3} m rms; {:.3} m max from the nominal path{tube}",
+                f.max_tracking_error_m, f.rms_tracking_error_m, f.max_path_distance_m
             ));
             for (n, c) in &f.min_clearance_m {
                 line(format!("clearance   {n}: {c:.3} m"));

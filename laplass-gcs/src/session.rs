@@ -1101,8 +1101,10 @@ impl Session {
         let final_position = self.state.position_ned();
         let setpoints = (!self.all_setpoints.is_empty())
             .then(|| setpoint::StreamStats::from_times(&self.all_setpoints, (1e6 / self.settings.rate_hz) as u64));
+        // Nothing to clear without obstacles (an identification flight).
         let min_clearance_m = monitor_stats
             .as_ref()
+            .filter(|f| !f.min_clearance_m.is_empty())
             .map(|f: &monitor::FlightStats| f.min_clearance_m.iter().map(|c| c.1).fold(f64::INFINITY, f64::min));
         let reached = monitor_stats.as_ref().is_some_and(|f| f.goal_reached) && ending == Ending::Reached;
         let link_events = self.link.events().to_vec();

@@ -3,7 +3,8 @@
 //! lies inside the box (its own tlog and summary), the flight has a hover after braking and a
 //! fast stretch, the ground station's tlog reads back as training data with poses and rotor
 //! speeds over the flight and the IMU at the requested rate, and the flight ends holding.
-//! Bad boxes and speed limits are refused before anything connects.
+//! A link cut mid-program ends it as a mission's: the vehicle holds, is not re-armed, the
+//! program is not resumed. Bad boxes and speed limits are refused before anything connects.
 
 mod common;
 
@@ -134,6 +135,47 @@ fn flies_a_short_identification_program_inside_its_box() {
     let imu =
         messages(&tlog).iter().filter(|(h, m)| h.system_id == 1 && matches!(m, MavMessage::HIGHRES_IMU(_))).count();
     assert!(imu as f64 > 25.0 * flown_s, "{imu} HIGHRES_IMU in {flown_s} s");
+}
+
+#[test]
+fn a_link_cut_mid_program_ends_it_holding() {
+    let tmp = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
+    let mut v = bare_vehicle(
+        tmp.path(),
+        port,
+        &summary,
+        &["--place=0,0,-2", "--ground-z=10", "--cut-after-offboard", "3", "--cut-for", "5"],
+    );
+    let c = gcs(
+        tmp.path(),
+        &[
+            "identify",
+            "--box=-3,-3,-3.5,3,3,-0.5",
+            "--speed-max",
+            "3",
+            "--duration",
+            "20",
+            "--connect",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--yes",
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            tmp.path().join("gcs.tlog").to_str().unwrap(),
+        ],
+    );
+    let (code, _, stderr) = run(c, Duration::from_secs(120));
+    stop(&mut v);
+    let r = json(&report);
+    assert_eq!((code, r["ending"].as_str()), (2, Some("aborted")), "{}", r["reason"]);
+    assert!(stderr.contains("LINK LOST"), "the loss is shown");
+    assert!(r["reason"].as_str().unwrap().contains("not re-armed, flight not resumed"), "{}", r["reason"]);
+    let s = json(&summary);
+    assert_eq!(s["autopilot"]["mode"], "HOLD");
+    let offboards = s["autopilot"]["mode_changes"].as_array().unwrap().iter().filter(|c| c["to"] == "OFFBOARD").count();
+    assert_eq!(offboards, 1, "the program is not resumed after the cut");
 }
 
 #[test]
