@@ -9,6 +9,7 @@
 mod common;
 
 use common::*;
+use std::path::Path;
 use std::time::Duration;
 
 const BOX: ([f64; 3], [f64; 3]) = ([-3.0, -3.0, -3.5], [3.0, 3.0, -0.5]);
@@ -17,8 +18,19 @@ fn inside(p: [f64; 3]) -> bool {
     (0..3).all(|i| BOX.0[i] <= p[i] && p[i] <= BOX.1[i])
 }
 
+/// `laplass-gcs identify` for 20 s in [`BOX`] at up to 3 m/s, with the vehicle on loopback
+/// `port`, `--yes`, then `extra`.
+fn identify(dir: &Path, port: u16, report: &Path, tlog: &Path, extra: &[&str]) -> std::process::Command {
+    let connect = format!("udpin:127.0.0.1:{port}");
+    let mut args = vec!["identify", "--box=-3,-3,-3.5,3,3,-0.5", "--speed-max", "3", "--duration", "20"];
+    args.extend(["--connect", &connect, "--yes", "--report", report.to_str().unwrap()]);
+    args.extend(["--tlog", tlog.to_str().unwrap()]);
+    args.extend_from_slice(extra);
+    gcs(dir, &args)
+}
+
 /// Every frame of a tlog, decoded.
-fn messages(tlog: &std::path::Path) -> Vec<(mavlink::MavHeader, mavlink::dialects::ardupilotmega::MavMessage)> {
+fn messages(tlog: &Path) -> Vec<(mavlink::MavHeader, mavlink::dialects::ardupilotmega::MavMessage)> {
     let f = std::fs::File::open(tlog).unwrap();
     let recs: Vec<_> =
         laplass_protocol::tlog::TlogReader::new(std::io::BufReader::new(f)).collect::<Result<_, _>>().unwrap();
@@ -37,26 +49,7 @@ fn flies_a_short_identification_program_inside_its_box() {
         (tmp.path().join("vehicle.json"), tmp.path().join("report.json"), tmp.path().join("gcs.tlog"));
     // At rest in the air at the box's centre, as --sim places it.
     let mut v = bare_vehicle(tmp.path(), port, &summary, &["--place=0,0,-2", "--ground-z=10"]);
-    let c = gcs(
-        tmp.path(),
-        &[
-            "identify",
-            "--box=-3,-3,-3.5,3,3,-0.5",
-            "--speed-max",
-            "3",
-            "--duration",
-            "20",
-            "--seed",
-            "7",
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            tlog.to_str().unwrap(),
-        ],
-    );
+    let c = identify(tmp.path(), port, &report, &tlog, &["--seed", "7"]);
     let (code, stdout, stderr) = run(c, Duration::from_secs(120));
     stop(&mut v);
     let r = json(&report);
@@ -148,24 +141,7 @@ fn a_link_cut_mid_program_ends_it_holding() {
         &summary,
         &["--place=0,0,-2", "--ground-z=10", "--cut-after-offboard", "3", "--cut-for", "5"],
     );
-    let c = gcs(
-        tmp.path(),
-        &[
-            "identify",
-            "--box=-3,-3,-3.5,3,3,-0.5",
-            "--speed-max",
-            "3",
-            "--duration",
-            "20",
-            "--connect",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--yes",
-            "--report",
-            report.to_str().unwrap(),
-            "--tlog",
-            tmp.path().join("gcs.tlog").to_str().unwrap(),
-        ],
-    );
+    let c = identify(tmp.path(), port, &report, &tmp.path().join("gcs.tlog"), &[]);
     let (code, _, stderr) = run(c, Duration::from_secs(120));
     stop(&mut v);
     let r = json(&report);
