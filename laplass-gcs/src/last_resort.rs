@@ -7,7 +7,9 @@
 //! stack has not unwound yet. [`install`] puts the hook in place (`main` does); while a
 //! [`Guard`] from [`hold_on_panic`] lives, a panic on the thread that made it sends the hold.
 //! A panic on another thread (the planner's) is the session's to handle: it sees the failed
-//! job and holds the normal way.
+//! job and holds the normal way. The hold goes to the address the vehicle had when the station
+//! took control; after a link loss and a new discovery elsewhere the flight is over anyway
+//! (never resumed), and the session's own hold has gone to the new address.
 
 use std::sync::Mutex;
 use std::thread::ThreadId;
