@@ -5,7 +5,9 @@
 //! parts), it prints the grid row (the row of the flight's groundTruthPoses.csv, 10 ms
 //! apart), the split, how far the state's encoding decodes from it (m), how far the model
 //! (its latent linear map, as the planner uses it) lands from the flight 1 and 10 steps
-//! ahead with the rotor speeds that were flown (m), the horizontal speed and the state.
+//! ahead with the rotor speeds that were flown (m), the distance of the state to the nearest
+//! training state of the joint state check (`laplass_problem::known`; the threshold is in the
+//! first line), the horizontal speed and the state.
 //!
 //! ```text
 //! cargo run --release --example start_states -- models/blackbird-full ../shared/blackbird/clover/yawForward/maxSpeed5p0
@@ -29,7 +31,9 @@ fn main() -> anyhow::Result<()> {
     let step = model.meta.settings.grid_steps_per_step;
     let data = load_dataset(&[flight_dir], &model.meta.data.dataset)?.with_model_step(step);
     let layout = model.layout();
-    println!("row split decoding_gap_m error_1_step_m error_10_steps_m speed_mps state");
+    let known = model.meta.region.known_states.as_ref();
+    println!("# known-state threshold {:?}", known.map(|k| k.threshold));
+    println!("row split decoding_gap_m error_1_step_m error_10_steps_m known_distance speed_mps state");
     for split in [Split::Train, Split::Validation, Split::Test] {
         for seg in data.segments(split) {
             let s = &seg.samples;
@@ -42,11 +46,12 @@ fn main() -> anyhow::Result<()> {
                     |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&s[k + j].state(layout)));
                 let v = s[k].velocity_ned;
                 println!(
-                    "{} {split:?} {:.3} {:.3} {:.3} {:.2} {:?}",
+                    "{} {split:?} {:.3} {:.3} {:.3} {:.2} {:.2} {:?}",
                     seg.first_step + k * step,
                     distance(layout.position(&decoded[0]), layout.position(&x0)),
                     ahead(1),
                     ahead(10),
+                    known.map_or(f64::NAN, |k| k.distance(layout, &x0)),
                     v[0].hypot(v[1]),
                     x0.iter().map(|x| (x * 1e4).round() / 1e4).collect::<Vec<_>>()
                 );

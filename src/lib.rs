@@ -16,6 +16,7 @@ pub mod model;
 pub mod physics;
 pub mod plan;
 pub mod planner;
+pub mod reference;
 pub mod risk;
 pub mod svg;
 pub mod validator;

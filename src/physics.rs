@@ -1,4 +1,9 @@
-//! Ground truth that is not the planner's model: a plan's rotor speeds flown open loop in the
+//! Ground truth that is not the planner's model, two ways: [`fly_closed_loop`] flies a
+//! plan's positions the way the ground station does (the plant's own controller tracking
+//! the streamed reference: the check of what the vehicle will do), and [`fly_open_loop`]
+//! flies its rotor speeds without feedback (the check of what the model says they do).
+//!
+//! Open loop: a plan's rotor speeds flown open loop in the
 //! rigid-body quadrotor simulation of `sitl-replay` (Blackbird's physical parameters, RK4 at
 //! 1 ms, first-order rotors), many times with process noise, and the collision rate counted
 //! the way the planner's risk is: a run collides when its position is inside an obstacle at
@@ -10,7 +15,7 @@
 //! hiding it.
 
 use crate::model::sample_seed;
-use blackbird::quadrotor::controller::Setpoint;
+use blackbird::quadrotor::controller::{PositionTarget, Setpoint};
 use blackbird::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 use blackbird::RotorSpeeds;
 use laplass_problem::layout::StateLayout;
@@ -23,6 +28,8 @@ use serde::Serialize;
 
 /// Salt of the physics runs' seeds, apart from the validator's and the Monte Carlo check's.
 const PHYSICS_SEED_SALT: u64 = 0x0070_6879_7369_6373;
+/// Salt of the closed-loop plant check's seeds.
+const PLANT_SEED_SALT: u64 = 0x0070_6c61_6e74;
 
 /// What the open-loop flights showed.
 #[derive(Debug, Clone, Serialize)]
@@ -71,6 +78,33 @@ fn quad_state(layout: StateLayout, x: &[f64], rpm: RotorSpeeds) -> QuadState {
     }
 }
 
+impl NoiseLevels {
+    fn of(noise: &ProcessNoise) -> Self {
+        NoiseLevels {
+            force_std_n: noise.force_std.x,
+            torque_std_nm: noise.torque_std.x,
+            rotor_rpm_std: noise.rotor_rpm_std,
+        }
+    }
+}
+
+/// One run's simulation: from a start drawn uniformly from `start ± halfwidth`, rotors at
+/// `rpm`, with `noise` seeded by `run_seed` (which also draws the start).
+fn noisy_run(
+    layout: StateLayout,
+    start: &[f64],
+    halfwidth: &[f64],
+    rpm: RotorSpeeds,
+    noise: &ProcessNoise,
+    run_seed: u64,
+) -> Simulation {
+    let mut rng = Pcg64Mcg::seed_from_u64(run_seed);
+    let x0: Vec<f64> =
+        start.iter().zip(halfwidth).map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m }).collect();
+    let cfg = SimConfig { noise: noise.clone(), ground_z: None, seed: run_seed, ..SimConfig::default() };
+    Simulation::new(cfg, quad_state(layout, &x0, rpm))
+}
+
 /// Flies `rotor_speeds` (one row per model step of `dt` seconds) open loop `runs` times, each
 /// from a start drawn uniformly from `start ± halfwidth` with its own noise seed derived from
 /// `seed`, and compares the runs with `reference` (positions `0..=T`).
@@ -94,15 +128,14 @@ pub fn fly_open_loop(
     let flights: Vec<(Vec<[f64; 3]>, Vec<f64>)> = (0..runs)
         .into_par_iter()
         .map(|i| {
-            let run_seed = sample_seed(sample_seed(seed, PHYSICS_SEED_SALT), i as u64);
-            let mut rng = Pcg64Mcg::seed_from_u64(run_seed);
-            let x0: Vec<f64> = start
-                .iter()
-                .zip(halfwidth)
-                .map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m })
-                .collect();
-            let cfg = SimConfig { noise: noise.clone(), ground_z: None, seed: run_seed, ..SimConfig::default() };
-            let mut sim = Simulation::new(cfg, quad_state(layout, &x0, first));
+            let mut sim = noisy_run(
+                layout,
+                start,
+                halfwidth,
+                first,
+                &noise,
+                sample_seed(sample_seed(seed, PHYSICS_SEED_SALT), i as u64),
+            );
             let record = |s: &Simulation| {
                 let st = s.state();
                 let up = st.attitude * Vector3::z();
@@ -144,16 +177,110 @@ pub fn fly_open_loop(
     let rate = hits as f64 / n;
     PhysicsCheck {
         runs,
-        noise: NoiseLevels {
-            force_std_n: noise.force_std.x,
-            torque_std_nm: noise.torque_std.x,
-            rotor_rpm_std: noise.rotor_rpm_std,
-        },
+        noise: NoiseLevels::of(&noise),
         collision_rate: rate,
         collision_std_error: (rate * (1.0 - rate) / n).sqrt(),
         goal_rate: in_goal as f64 / n,
         mean_positions,
         gap_to_reference,
         mean_tilt_deg,
+    }
+}
+
+/// How long the closed-loop check keeps flying after the plan's end, holding its last point
+/// [s]: the stop at the goal is part of the flight (a vehicle that overshoots into an
+/// obstacle there has collided).
+pub const HOLD_AFTER_S: f64 = 1.0;
+/// The setpoint period of the closed-loop check [s]: the ground station's stream (50 Hz).
+pub const SETPOINT_PERIOD_S: f64 = 0.02;
+
+/// What flying a plan's positions in closed loop showed: the plant's own position
+/// controller tracking the reference the ground station streams, with process noise.
+#[derive(Debug, Clone, Serialize)]
+pub struct PlantCheck {
+    pub runs: usize,
+    pub noise: NoiseLevels,
+    /// Share of runs inside some obstacle at some setpoint tick of the plan or of the
+    /// [`HOLD_AFTER_S`] after it.
+    pub collision_rate: f64,
+    pub collision_std_error: f64,
+    /// Share of runs whose position at the plan's end is inside the goal box.
+    pub goal_rate: f64,
+    /// The largest distance of a run from the reference during the plan [m]: median and
+    /// largest over the runs.
+    pub tracking_error_median_m: f64,
+    pub tracking_error_max_m: f64,
+}
+
+/// Flies the planned positions `knots` (one every `dt` seconds, `0..=T`) `runs` times in
+/// closed loop: the reference of [`crate::reference::Reference`] streamed every
+/// [`SETPOINT_PERIOD_S`] as position, velocity and acceleration setpoints to the plant's
+/// controller, each run from a start drawn uniformly from `start ± halfwidth` (rotors at
+/// `first_rpm`) with its own process-noise seed derived from `seed`.
+#[allow(clippy::too_many_arguments)]
+pub fn fly_closed_loop(
+    layout: StateLayout,
+    start: &[f64],
+    halfwidth: &[f64],
+    first_rpm: RotorSpeeds,
+    knots: &[[f64; 3]],
+    dt: f64,
+    obstacles: &[Ellipsoid],
+    goal: &laplass_problem::mission::AxisBox,
+    runs: usize,
+    seed: u64,
+) -> PlantCheck {
+    let noise = ProcessNoise::moderate();
+    let start_velocity = layout.velocity_channels().map_or([0.0; 3], |v| [start[v[0]], start[v[1]], start[v[2]]]);
+    let reference = crate::reference::Reference::new(knots.to_vec(), dt, start_velocity);
+    let plan_ticks = (reference.duration_s() / SETPOINT_PERIOD_S).round() as usize;
+    let ticks = plan_ticks + (HOLD_AFTER_S / SETPOINT_PERIOD_S).round() as usize;
+    // (collided, in the goal at the end, largest tracking error)
+    let flights: Vec<(bool, bool, f64)> = (0..runs)
+        .into_par_iter()
+        .map(|i| {
+            let mut sim = noisy_run(
+                layout,
+                start,
+                halfwidth,
+                first_rpm,
+                &noise,
+                sample_seed(sample_seed(seed, PLANT_SEED_SALT), i as u64),
+            );
+            let (mut collided, mut in_goal, mut worst) = (false, false, 0.0f64);
+            for tick in 0..=ticks {
+                let r = reference.at(tick as f64 * SETPOINT_PERIOD_S);
+                let p = sim.state().position;
+                let p = [p.x, p.y, p.z];
+                collided |= tick > 0 && obstacles.iter().any(|o| o.contains_point(&p));
+                if tick <= plan_ticks {
+                    worst = worst.max((0..3).map(|k| (p[k] - r.p[k]).powi(2)).sum::<f64>().sqrt());
+                }
+                if tick == plan_ticks {
+                    in_goal = (0..3).all(|k| goal.min[k] <= p[k] && p[k] <= goal.max[k]);
+                }
+                sim.set_setpoint(Setpoint::Position(PositionTarget {
+                    position: Some(Vector3::from(r.p)),
+                    velocity: Some(Vector3::from(r.v)),
+                    acceleration: Some(Vector3::from(r.a)),
+                    ..PositionTarget::default()
+                }));
+                sim.step(SETPOINT_PERIOD_S);
+            }
+            (collided, in_goal, worst)
+        })
+        .collect();
+    let n = runs.max(1) as f64;
+    let rate = flights.iter().filter(|f| f.0).count() as f64 / n;
+    let mut worst: Vec<f64> = flights.iter().map(|f| f.2).collect();
+    worst.sort_by(f64::total_cmp);
+    PlantCheck {
+        runs,
+        noise: NoiseLevels::of(&noise),
+        collision_rate: rate,
+        collision_std_error: (rate * (1.0 - rate) / n).sqrt(),
+        goal_rate: flights.iter().filter(|f| f.1).count() as f64 / n,
+        tracking_error_median_m: worst.get(worst.len() / 2).copied().unwrap_or(f64::NAN),
+        tracking_error_max_m: worst.last().copied().unwrap_or(f64::NAN),
     }
 }

@@ -73,8 +73,13 @@ fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
             );
         }
     }
-    let report = PlanReport::new(&planner, &outcome, 0, Some(mc));
+    let mut report = PlanReport::new(&planner, &outcome, 0, Some(mc));
     assert_eq!(report.goal_reached, Some(true), "{name}: the decoded nominal path misses the goal");
+    // Physical, and the plant flying its positions in closed loop does not refute its risk.
+    let knots: Vec<[f64; 3]> = last.candidate.positions.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    report.plant = planner.plant_check(&knots, &last.candidate.controls, 200, 0);
+    assert!(report.consistency.is_some(), "{name}: a learned plan reports its consistency");
+    assert_eq!(report.physical_refusal(), None, "{name}");
     assert_eq!(report.states.len(), m.horizon + 1);
     assert_eq!(report.states[0].len(), 13);
     // The latent report: one gap per step, and the start itself has none. Sequential
@@ -167,6 +172,43 @@ fn a_start_outside_the_trained_region_is_refused() {
     // (1.17-1.79 m) by more than the margin.
     let err = variant("avoid.yaml", "-0.7442, -1.5195, -1.9955", "-0.7442, -1.05, -1.9955").unwrap_err().to_string();
     assert!(err.contains("start.mean") && err.contains("outside the region the model was trained on"), "{err}");
+}
+
+#[test]
+fn a_hover_the_flight_never_flew_is_refused_though_every_channel_is_in_range() {
+    if !model_present() {
+        return;
+    }
+    // At rest, level, facing north at the start's place: every channel lies inside its
+    // trained range (the flight has velocities through 0, qw near 1, rates through 0), but the
+    // clover flight never hovers (its slowest state is 0.29 m/s at 27 degrees of tilt).
+    let err = variant(
+        "avoid.yaml",
+        "mean: [-0.5862, -0.7442, -1.5195, -1.9955, -1.5683, 0.1131, 0.5565, -0.1276, -0.1967, -0.797, 0.4433, 1.0992, 1.3633]",
+        "mean: [-0.5862, -0.7442, -1.5195, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("start.mean") && err.contains("from the nearest state the model was trained on"), "{err}");
+}
+
+#[test]
+fn the_hover_mission_of_the_embedded_vehicle_starts_where_its_model_knows_and_says_how_it_ends() {
+    if !root().join("models/sim-quad").is_dir() {
+        return blackbird::fixtures::missing("the committed model models/sim-quad", "restore it from git");
+    }
+    // Loading checks the hover start against the identification flights' states.
+    let m = mission::load(&root().join("missions/hover.yaml")).unwrap();
+    let planner = MissionPlanner::new(&m).unwrap();
+    let outcome = planner.plan(0).unwrap();
+    assert!(outcome.status == PlanStatus::Safe || outcome.reason.is_some(), "{:?} without a reason", outcome.status);
+    // The plan without the pillar (the loop's first candidate) is physical: a hover start
+    // of a model that learned hovers.
+    let free = &outcome.iterations[0].candidate;
+    let c = planner.consistency(&free.states, &free.controls).expect("a full-state plan");
+    assert!(c.consistent(), "{:?}", c.failures);
+    let report = PlanReport::new(&planner, &outcome, 0, None);
+    assert!(report.consistency.is_some());
 }
 
 #[test]

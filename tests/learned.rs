@@ -1,7 +1,7 @@
 //! A short training on the real clover flight (or, where the Blackbird fixtures are absent, a
 //! synthetic flight in the same layout): the loss goes down, the saved files load back and
 //! give the same predictions and samples, the sampler is reproducible, and bad model
-//! directories are reported with the file. The full training is `laplass train` with its
+//! directories are reported with the file, a flight held out is evaluated whole. The full training is `laplass train` with its
 //! defaults (see models/README.md); CI runs only this short one.
 
 use blackbird::RotorSpeeds;
@@ -57,8 +57,40 @@ fn short_training_lowers_the_loss() {
     let m = &trained().meta;
     assert!(m.noise_scale > 0.0 && m.noise_scale.is_finite());
     let e = m.evaluation.as_ref().expect("evaluation in the metadata");
-    assert_eq!(e.accurate.horizons.len(), 3);
+    assert_eq!(e.accurate.horizons.len(), laplass::learn::baselines::HORIZONS.len());
     assert!(e.calibration.iter().all(|c| (0.0..=1.0).contains(&c.share)));
+    // What missions and plans are checked with comes with the model: the training states
+    // of the joint state check (which knows the test states) and the rotors' thrust.
+    let known = m.region.known_states.as_ref().expect("the joint state check's training states");
+    let coarse = dataset().with_model_step(m.grid_steps_per_step);
+    let test: Vec<Vec<f64>> =
+        coarse.segments(Split::Test).flat_map(|g| &g.samples).map(|s| s.state(m.region.layout)).collect();
+    let known_share =
+        test.iter().filter(|x| known.judge(m.region.layout, x).is_ok()).count() as f64 / test.len() as f64;
+    assert!(known_share > 0.95, "only {:.1} % of the test states are known", 100.0 * known_share);
+    let thrust = m.thrust.as_ref().expect("a thrust fit");
+    assert!(thrust.per_rpm2 > 1e-9 && thrust.per_rpm2 < 1e-7, "{thrust:?}");
+}
+
+#[test]
+fn a_flight_held_out_is_evaluated_whole_with_arx_fitted_on_the_training_data() {
+    let m = trained();
+    let whole = load_dataset(&[&clover_dir().0], &DatasetConfig { gap_steps: 0, ..DatasetConfig::default() })
+        .unwrap()
+        .held_out();
+    assert!(whole.segments.iter().all(|s| s.split == Split::Test));
+    let e = laplass::learn::evaluation::evaluate_model_on(m, dataset(), &whole, 0).unwrap();
+    let test_only = m.meta.evaluation.as_ref().unwrap();
+    // Every step of the flight, not its last 15 %: several times the starts.
+    assert!(
+        e.accurate.starts > 4 * test_only.accurate.starts,
+        "{} vs {}",
+        e.accurate.starts,
+        test_only.accurate.starts
+    );
+    for model in [&e.accurate, &e.arx, &e.constant_velocity] {
+        assert!(model.horizons.iter().all(|h| h.position_rms_m.is_finite()), "{}", model.model);
+    }
 }
 
 #[test]

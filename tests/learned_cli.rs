@@ -28,7 +28,7 @@ fn eval_model_reports_every_model_and_horizon_as_json() {
     for m in ["accurate", "latent_linear", "arx", "constant_velocity"] {
         let h = v[m]["horizons"].as_array().unwrap_or_else(|| panic!("{m} horizons"));
         let steps: Vec<u64> = h.iter().map(|h| h["steps"].as_u64().unwrap()).collect();
-        assert_eq!(steps, [1, 10, 50], "{m}");
+        assert_eq!(steps, [1, 10, 30, 50], "{m}");
         assert!(h.iter().all(|h| h["position_rms_m"].as_f64().unwrap() >= 0.0));
     }
     let shares: Vec<f64> = v["calibration"].as_array().unwrap().iter().map(|c| c["share"].as_f64().unwrap()).collect();
@@ -36,7 +36,7 @@ fn eval_model_reports_every_model_and_horizon_as_json() {
     if clover_dir().1 {
         // the committed model's claims (models/README.md), on the real test split
         let rms = |m: &str, k: usize| v[m]["horizons"][k]["position_rms_m"].as_f64().unwrap();
-        for k in [1, 2] {
+        for k in [1, 2, 3] {
             assert!(rms("accurate", k) < rms("arx", k) && rms("accurate", k) < rms("constant_velocity", k));
         }
         assert!((0.80..=0.97).contains(&shares[0]), "1-step calibration {}", shares[0]);

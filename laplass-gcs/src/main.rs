@@ -37,6 +37,10 @@ struct Cli {
     /// Blackbird clover flight, else a synthetic one).
     #[arg(long, value_name = "LOG_DIR", global = true)]
     sim: Option<Option<PathBuf>>,
+    /// With --sim: the vehicle's process noise, a multiple of sitl-replay's gusty-indoor
+    /// level (0: none), seeded with --seed.
+    #[arg(long, value_name = "SCALE", default_value_t = 0.0, requires = "sim", global = true)]
+    sim_noise: f64,
     /// With --sim: write the vehicle's JSON summary (what it received, when) here.
     #[arg(long, value_name = "FILE", requires = "sim", global = true)]
     sim_summary: Option<PathBuf>,
@@ -196,6 +200,11 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
         (None, None) => anyhow::bail!("--mission FILE is required (or `identify`)"),
     };
     anyhow::ensure!(
+        cli.sim_noise.is_finite() && cli.sim_noise >= 0.0,
+        "--sim-noise must be a scale >= 0 (1: sitl-replay's gusty-indoor level), got {}",
+        cli.sim_noise
+    );
+    anyhow::ensure!(
         cli.rate > 20.0 && cli.rate <= 500.0,
         "--rate must be above 20 Hz (PX4 and ArduPilot need a steady stream) and at most 500, got {}",
         cli.rate
@@ -223,7 +232,14 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             laplass_problem::mission::ModelSpec::Dubins { .. } => {
                 Arc::new(RealSpace2d { mission: (**mission).clone(), seed: cli.seed })
             }
-            laplass_problem::mission::ModelSpec::Learned(_) => Arc::new(Latent3d::new((**mission).clone(), cli.seed)?),
+            laplass_problem::mission::ModelSpec::Learned(_) => {
+                let mut p = Latent3d::new((**mission).clone(), cli.seed)?;
+                // Against the embedded vehicle, every plan is flown by it in closed loop first.
+                if cli.sim.is_some() {
+                    p.plant_runs = laplass_gcs::planning::PLANT_RUNS;
+                }
+                Arc::new(p)
+            }
         }),
         Job::Identify(_) => None,
     };
@@ -261,6 +277,8 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
                 cli.mission.as_deref(),
                 cli.sim_summary.as_deref(),
                 cli.signing_key.as_deref(),
+                cli.sim_noise,
+                cli.seed,
                 &scratch,
             )?;
             (format!("udpin:127.0.0.1:{port}"), Some(v))

@@ -161,11 +161,16 @@ pub enum PlanError {
     NotSafe { status: String, reason: Option<String> },
     #[error("the vehicle's {channel} is {value:.3}, outside the region the model was trained on ([{lo:.3}, {hi:.3}] plus a margin); its predictions cannot be trusted there: bring the vehicle into a state like those in the training flights, or retrain on flights that cover this one")]
     OutsideTrainedRegion { channel: String, value: f64, lo: f64, hi: f64 },
+    #[error("the vehicle's state is not one the model knows: {0}")]
+    UnknownState(laplass_problem::trained::KnownError),
     #[error("the vehicle reports a non-finite {0}; no plan starts from it: check the vehicle's estimator")]
     NonFiniteState(&'static str),
     /// The planner called a plan safe that the station will not fly: its risk is not a
-    /// number, or its nominal path enters an obstacle (a damaged model can do both).
-    #[error("the plan was refused: {0}; check the model with `laplass eval-model`")]
+    /// number, its nominal path enters an obstacle (a damaged model can do both), its
+    /// states are not physical, or the plant collides flying it.
+    #[error(
+        "the plan was refused: {0}; check the model with `laplass eval-model` (and its plans with `laplass plan`)"
+    )]
     Refused(String),
     #[error("the planner failed: {0}")]
     Failed(String),
@@ -189,6 +194,9 @@ fn offerable(
     }
     if report.states.iter().flatten().chain(report.controls.iter().flatten()).any(|v| !v.is_finite()) {
         return Err(PlanError::Refused("its nominal states or controls are not all finite".into()));
+    }
+    if let Some(why) = report.physical_refusal() {
+        return Err(PlanError::Refused(why));
     }
     if let Some((k, c)) = report.clearance.iter().enumerate().find(|(_, c)| !(c.is_finite() && **c > 0.0)) {
         return Err(PlanError::Refused(format!(
@@ -284,8 +292,16 @@ fn tube_xy(report: &PlanReport) -> Vec<TubeStep> {
 pub struct Latent3d {
     pub mission: Mission,
     pub seed: u64,
+    /// Closed-loop flights of each plan by the plant before it is offered (0: none). The
+    /// plant is the embedded simulated vehicle: the check is of the vehicle flown with
+    /// `--sim`, and only a sanity check of any other.
+    pub plant_runs: usize,
     model: Arc<LearnedModel>,
 }
+
+/// The closed-loop plant flights of each learned plan against `--sim`: a rate of 0.05 is
+/// then resolved to about ±0.015, in about a tenth of a second.
+pub const PLANT_RUNS: usize = 200;
 
 impl Latent3d {
     /// Loads the mission's model once: every plan (and replan) reuses it, so that loading
@@ -295,7 +311,7 @@ impl Latent3d {
             panic!("{}: Latent3d plans `kind: learned` missions", mission.origin);
         };
         let model = Arc::new(LearnedModel::load(&spec.dir)?);
-        Ok(Latent3d { mission, seed, model })
+        Ok(Latent3d { mission, seed, plant_runs: 0, model })
     }
 
     fn spec(&self) -> &LearnedSpec {
@@ -369,14 +385,22 @@ impl Planner for Latent3d {
                 hi: spec.region.state_max[k],
             });
         }
+        spec.region.judge_known(&x0).map_err(PlanError::UnknownState)?;
         let start = StartDistribution::Uniform {
             mean: DVector::from_vec(x0),
             halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth),
         };
         let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
-        let (report, status) = offerable(&planner, &outcome, self.seed)?;
+        let (mut report, status) = offerable(&planner, &outcome, self.seed)?;
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.region.layout.position(s)).collect();
+        if self.plant_runs > 0 {
+            let controls = outcome.plan().map(|i| i.candidate.controls.as_slice()).unwrap_or_default();
+            report.plant = planner.plant_check(&knots, controls, self.plant_runs, self.seed);
+            if let Some(why) = report.physical_refusal() {
+                return Err(PlanError::Refused(why));
+            }
+        }
         // One row per knot: the last knot keeps the last planned rotor speeds.
         let mut rotor_rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());

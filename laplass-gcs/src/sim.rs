@@ -59,6 +59,8 @@ pub struct SimVehicle {
 /// position (at rest) or a learned mission's 13-D start state (in flight: the vehicle then
 /// holds that state until offboard, see sitl-replay's `--pause-until-offboard`). With
 /// `signing_key` the vehicle signs with the ground station's key and checks what it gets.
+/// `noise` is the plant's process noise (a multiple of sitl-replay's gusty-indoor level, 0:
+/// none) and `seed` its seed.
 // One argument per thing the vehicle is told; a struct for one call site buys nothing.
 #[allow(clippy::too_many_arguments)]
 pub fn start(
@@ -69,6 +71,8 @@ pub fn start(
     mission: Option<&Path>,
     summary: Option<&Path>,
     signing_key: Option<&Path>,
+    noise: f64,
+    seed: u64,
     scratch: &Path,
 ) -> anyhow::Result<SimVehicle> {
     let mut c = Command::new(bin);
@@ -82,6 +86,8 @@ pub fn start(
         .arg("--ground-z=10")
         .arg("--tlog")
         .arg(scratch.join("sitl-replay.tlog"))
+        .arg(format!("--noise={noise}"))
+        .arg(format!("--seed={seed}"))
         .stdout(Stdio::null())
         .stderr(Stdio::null());
     if let Some(m) = mission {

@@ -30,6 +30,28 @@ fn broken_mission_file_is_named_before_connecting() {
 }
 
 #[test]
+fn a_negative_sim_noise_is_refused_before_the_vehicle_starts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tlog = tmp.path().join("never.tlog");
+    let c = gcs(
+        tmp.path(),
+        &[
+            "--mission",
+            mission("dubins.yaml").to_str().unwrap(),
+            "--sim",
+            "--sim-noise=-1",
+            "--yes",
+            "--tlog",
+            tlog.to_str().unwrap(),
+        ],
+    );
+    let (code, _, stderr) = run(c, Duration::from_secs(20));
+    assert_eq!(code, 1, "{stderr}");
+    assert!(stderr.contains("--sim-noise must be a scale >= 0"), "{stderr}");
+    assert!(!tlog.exists(), "nothing was opened");
+}
+
+#[test]
 fn no_vehicle_says_where_it_listened() {
     let tmp = tempfile::tempdir().unwrap();
     let port = free_port();

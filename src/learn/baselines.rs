@@ -35,7 +35,7 @@ use blackbird::frames::attitude_error_rad;
 use laplass_problem::layout::StateLayout;
 
 /// The horizons `laplass eval-model` reports, in steps of the dataset's grid.
-pub const HORIZONS: [usize; 3] = [1, 10, 50];
+pub const HORIZONS: [usize; 4] = [1, 10, 30, 50];
 
 /// A dynamics model that can be rolled out from a state with given controls.
 pub trait Predictor {

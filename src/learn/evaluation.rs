@@ -82,13 +82,15 @@ pub fn calibration(
     })
 }
 
-/// Horizon [model steps] at which the process noise is calibrated: 1 s, a third of a
-/// typical planning horizon, where the process noise dominates the encoders' spread.
-pub const PROCESS_NOISE_HORIZON: usize = 10;
+/// Horizons [model steps] at which the process noise is calibrated: 1 s, where the process
+/// noise starts to dominate the encoders' spread, and 3 s, a planning horizon. The process
+/// noise is the smallest that gives 90 % at both: a tube too narrow at the horizon's end
+/// would make the validator's risk too small where the vehicle is least certain.
+pub const PROCESS_NOISE_HORIZONS: [usize; 2] = [10, 30];
 
 /// Fits the two noise parameters on `split` of `data` (at the model's step): the encoder
-/// noise scale for the 1-step share and the process noise for the
-/// [`PROCESS_NOISE_HORIZON`]-step share, both to 90 %. Each share grows with its parameter
+/// noise scale for the 1-step share and the process noise for the shares at every
+/// [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
 /// (the same draws are used at every trial), so each is a bisection on the logarithm; the
 /// process noise changes the 1-step share a little, so the pair is fitted twice in turn.
 pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<(), BaselineError> {
@@ -103,14 +105,21 @@ pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<
         })?;
         model.meta.noise_scale = s;
         model.meta.process_noise = 0.0;
-        if share(model, PROCESS_NOISE_HORIZON)? >= 0.9 {
-            break; // the encoders' spread already covers the longer horizon
+        let mut w: f64 = 0.0;
+        for k in PROCESS_NOISE_HORIZONS {
+            model.meta.process_noise = w;
+            if share(model, k)? >= 0.9 {
+                continue; // the spread so far already covers this horizon
+            }
+            w = bisect_log(1e-4, 1e1, |v| {
+                model.meta.process_noise = v;
+                share(model, k)
+            })?;
         }
-        let w = bisect_log(1e-4, 1e1, |v| {
-            model.meta.process_noise = v;
-            share(model, PROCESS_NOISE_HORIZON)
-        })?;
         model.meta.process_noise = w;
+        if w == 0.0 {
+            break; // the encoders' spread already covers the longer horizons
+        }
     }
     Ok(())
 }
@@ -137,18 +146,31 @@ fn bisect_log(
 }
 
 /// Everything `laplass eval-model` reports, on the test split of `data` (the 10 ms dataset,
-/// built with the model's dataset settings).
+/// built with the model's dataset settings), the ARX baseline fitted on its train split.
 pub fn evaluate_model(model: &LearnedModel, data: &Dataset, seed: u64) -> Result<Evaluation, BaselineError> {
-    let coarse = data.with_model_step(model.meta.grid_steps_per_step);
+    evaluate_model_on(model, data, data, seed)
+}
+
+/// [`evaluate_model`] on the test split of `test`, with the ARX baseline fitted on the train
+/// split of `fit`: for flights the model was not trained on (see [`Dataset::held_out`]),
+/// `fit` is the model's own training data.
+pub fn evaluate_model_on(
+    model: &LearnedModel,
+    fit: &Dataset,
+    test: &Dataset,
+    seed: u64,
+) -> Result<Evaluation, BaselineError> {
+    let steps = model.meta.grid_steps_per_step;
+    let coarse = test.with_model_step(steps);
     let layout = model.layout();
-    let arx = Arx::fit(&coarse, layout, Arx::DEFAULT_RIDGE)?;
+    let arx = Arx::fit(&fit.with_model_step(steps), layout, Arx::DEFAULT_RIDGE)?;
     let cv = ConstantVelocity::new(layout, coarse.dt_s());
     Ok(Evaluation {
         accurate: evaluate(&MeanPredictor { model, dynamics: Dynamics::Accurate }, &coarse, Split::Test, &HORIZONS)?,
         latent_linear: evaluate(&MeanPredictor { model, dynamics: Dynamics::Linear }, &coarse, Split::Test, &HORIZONS)?,
         arx: evaluate(&arx, &coarse, Split::Test, &HORIZONS)?,
         constant_velocity: evaluate(&cv, &coarse, Split::Test, &HORIZONS)?,
-        calibration: [1, PROCESS_NOISE_HORIZON, 30]
+        calibration: [1, PROCESS_NOISE_HORIZONS[0], PROCESS_NOISE_HORIZONS[1]]
             .into_iter()
             .map(|k| calibration(model, &coarse, Split::Test, k, seed))
             .collect::<Result<_, _>>()?,

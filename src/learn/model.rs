@@ -53,13 +53,19 @@ pub struct ModelMetadata {
     /// split so that the 90 % region of the 1-step prediction holds 90 % of next positions.
     pub noise_scale: f64,
     /// Standard deviation of the latent process noise added after every sampled latent step
-    /// (isotropic, latent units), fitted on the validation split for the 10-step prediction.
+    /// (isotropic, latent units), fitted on the validation split for the 10- and 30-step
+    /// predictions (the 10-step one alone in models trained before).
     /// Why: the encoders' spread is what one step is uncertain about; it does not grow with
     /// the horizon the way a disturbed vehicle's spread does, so without it the tube of a
     /// 30-step plan is too narrow (measured in models/README.md). Absent in files written
     /// before it existed: no process noise.
     #[serde(default)]
     pub process_noise: f64,
+    /// The rotors' specific thrust fitted on the training flights, for the plans'
+    /// consistency check. Absent in files written before it existed (`laplass upgrade-model`
+    /// adds it); not written when absent, so such a file's checksum still matches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thrust: Option<super::dataset::ThrustFit>,
     pub data: DataRecord,
     pub settings: super::train::TrainSettings,
     pub training: TrainingRecord,
@@ -138,6 +144,14 @@ impl ModelMetadata {
     /// every sample NaN, which no collision test catches. Names the field that fails.
     pub fn check(&self) -> Result<(), String> {
         self.region.check()?;
+        if let Some(t) = &self.thrust {
+            if !(t.per_rpm2.is_finite() && t.per_rpm2 > 0.0) {
+                return Err(format!(
+                    "thrust.per_rpm2 is {}; the rotors' thrust must be positive and finite",
+                    t.per_rpm2
+                ));
+            }
+        }
         let a = &self.architecture;
         let layout = self.region.layout;
         if a.state_dim != layout.dim() || a.control_dim != CONTROL_DIM {
@@ -376,15 +390,31 @@ impl LearnedModel {
         Ok(LearnedModel::from_parts(meta, nets))
     }
 
-    /// Adds the checksums to the metadata of a model written before laplass kept them, after
-    /// the checks [`Self::load`] makes otherwise (metadata, finite weights). Returns them. A
-    /// model that has them already is only checked.
+    /// Brings a model written by an earlier laplass up to date: adds the checksums (after
+    /// the checks [`Self::load`] makes otherwise: metadata, finite weights), the training
+    /// states of the joint state check and the thrust fit (both rebuilt from the flights its
+    /// metadata names, read from the directory this runs in). Returns the checksums. A model that has both is
+    /// only checked.
     pub fn upgrade(dir: &Path) -> Result<Checksums, ModelError> {
         let meta = ModelMetadata::read(dir)?;
-        if meta.checksums.is_none() {
-            let model = Self::load_weights(dir, meta)?;
-            write_sealed_metadata(dir, &model.meta)?;
+        let sealed = meta.checksums.is_some();
+        let mut model = if sealed { Self::load(dir)? } else { Self::load_weights(dir, meta)? };
+        if model.meta.region.known_states.is_none() || model.meta.thrust.is_none() {
+            let m = &model.meta;
+            let data = super::dataset::load_dataset(&m.data.flights, &m.data.dataset).map_err(|e| {
+                ModelError::file(
+                    &dir.join(METADATA_FILE),
+                    format!("the joint state check and the thrust fit are built from the flights the model was trained on, which cannot be read ({e}); run from the directory it was trained in"),
+                )
+            })?;
+            let coarse = data.with_model_step(m.grid_steps_per_step);
+            let known = super::train::known_states(&coarse, m.region.layout, m.settings.symmetry_augmentation);
+            model.meta.region.known_states = model.meta.region.known_states.take().or(known);
+            model.meta.thrust = model.meta.thrust.take().or_else(|| coarse.thrust_fit());
+        } else if sealed {
+            return Ok(model.meta.checksums.expect("sealed"));
         }
+        write_sealed_metadata(dir, &model.meta)?;
         Self::load(dir).map(|m| m.meta.checksums.expect("checked by load"))
     }
 

@@ -20,8 +20,13 @@
 //!    m-step linearity loss (linear rollout of the encoded start against the encoded states).
 //! 3. **Noise calibration** on the validation split (see [`super::evaluation::fit_noise`]):
 //!    the scale of the encoders' standard deviations that puts 90 % of the next-step
-//!    positions inside the predicted 90 % region, and the latent process noise that does the
-//!    same 10 steps ahead.
+//!    positions inside the predicted 90 % region, and the smallest latent process noise that
+//!    does the same 10 and 30 steps ahead.
+//!
+//! With [`TrainSettings::symmetry_augmentation`] every train window of every epoch is moved
+//! to a random place and heading first (see [`super::dataset::symmetry`]), and the
+//! normalisation and the trained region are those of the moved data; validation, calibration
+//! and evaluation use the flights as flown.
 //!
 //! Everything is in normalised coordinates, and reproducible from the seed on a given
 //! device and thread count.
@@ -37,10 +42,11 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::OptimizerConfig, Device, Tensor};
 
-use super::dataset::{Dataset, Split, CONTROL_DIM};
+use super::dataset::{Dataset, Split, Symmetry, CONTROL_DIM};
 use super::evaluation;
 use super::model::{latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord};
 use super::networks::{kl_to_standard_normal, reparameterise, Architecture};
+use laplass_problem::known::KnownStates;
 use laplass_problem::layout::StateLayout;
 use laplass_problem::trained::{TrainedRegion, FORMAT_VERSION};
 
@@ -75,6 +81,11 @@ pub struct TrainSettings {
     pub learning_rate: f64,
     pub weights: LossWeights,
     pub seed: u64,
+    /// Train on every window moved by a random turn about the down axis and a horizontal
+    /// move (see [`super::dataset::symmetry`]). Off for the paper's Blackbird model. Not
+    /// written when off, so the checksums of models written before it existed still match.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub symmetry_augmentation: bool,
 }
 
 impl Default for TrainSettings {
@@ -94,6 +105,7 @@ impl Default for TrainSettings {
             learning_rate: 1e-3,
             weights: LossWeights { reconstruction: 1.0, prediction: 1.0, kl: 1e-3, latent: 0.1 },
             seed: 0,
+            symmetry_augmentation: false,
         }
     }
 }
@@ -172,13 +184,12 @@ struct WindowTensors {
 }
 
 fn window_tensors(
+    w: super::dataset::Windows,
     data: &Dataset,
     split: Split,
-    norm: &super::dataset::Normalization,
-    len: usize,
     device: Device,
 ) -> Result<WindowTensors, TrainError> {
-    let w = data.windows(split, norm, len, 1);
+    let len = w.len;
     if w.count == 0 {
         return Err(TrainError::NoWindows { split, len, step_s: data.dt_s() });
     }
@@ -261,10 +272,24 @@ pub fn train(
     tch::manual_seed(settings.seed as i64);
     let mut rng = Pcg64Mcg::seed_from_u64(settings.seed);
     let coarse = data.with_model_step(settings.grid_steps_per_step);
-    let norm = coarse.normalization(settings.layout);
     let len = settings.horizon + 1;
-    let train_w = window_tensors(&coarse, Split::Train, &norm, len, device)?;
-    let val_w = window_tensors(&coarse, Split::Validation, &norm, len, device)?;
+    // With augmentation: where moved windows may start, and a stream of draws of its own so
+    // that the shuffles stay those of an unaugmented run.
+    let mut moves = Pcg64Mcg::seed_from_u64(settings.seed ^ 0x5eed_5a11);
+    let area = match (settings.symmetry_augmentation, coarse.area(Split::Train)) {
+        (true, Some(area)) => Some(area),
+        _ => None,
+    };
+    let norm = match &area {
+        Some(area) => coarse.moved_normalization(settings.layout, &mut moves, area),
+        None => coarse.normalization(settings.layout),
+    };
+    let train_windows = |moves: &mut Pcg64Mcg| match &area {
+        Some(area) => coarse.moved_windows(Split::Train, &norm, len, 1, moves, area),
+        None => coarse.windows(Split::Train, &norm, len, 1),
+    };
+    let mut train_w = window_tensors(train_windows(&mut moves), &coarse, Split::Train, device)?;
+    let val_w = window_tensors(coarse.windows(Split::Validation, &norm, len, 1), &coarse, Split::Validation, device)?;
     let arch = settings.architecture();
     let mut nets = Networks::new(&arch, device);
     let batch = settings.batch as i64;
@@ -287,6 +312,9 @@ pub fn train(
         // cosine decay to a tenth: large steps early, fine ones for the last digits
         let progress_frac = (epoch - 1) as f64 / settings.epochs.max(1) as f64;
         opt.set_lr(settings.learning_rate * (0.1 + 0.45 * (1.0 + (std::f64::consts::PI * progress_frac).cos())));
+        if area.is_some() && epoch > 1 {
+            train_w = window_tensors(train_windows(&mut moves), &coarse, Split::Train, device)?;
+        }
         order.shuffle(&mut rng);
         let perm = Tensor::from_slice(&order).to_device(device);
         let (mut sum, mut seen) = (0.0, 0);
@@ -386,8 +414,13 @@ pub fn train(
     nets.linear_vs.copy(&best_lin_vs)?;
     nets.linear_vs.freeze();
 
-    let (state_min, state_max) = channel_range(&coarse, |s| s.state(settings.layout));
+    // The region of what training saw: with augmentation, the moved train split.
+    let (state_min, state_max) = match &area {
+        Some(area) => channel_range(&coarse, |s| Symmetry::draw(&mut moves, s, area).apply(s).state(settings.layout)),
+        None => channel_range(&coarse, |s| s.state(settings.layout)),
+    };
     let (control_min, control_max) = channel_range(&coarse, |s| s.control().to_vec());
+    let known_states = known_states(&coarse, settings.layout, settings.symmetry_augmentation);
     let meta = ModelMetadata {
         format_version: FORMAT_VERSION,
         architecture: arch,
@@ -398,11 +431,13 @@ pub fn train(
             state_max,
             control_min,
             control_max,
+            known_states,
         },
         normalization: norm,
         grid_steps_per_step: settings.grid_steps_per_step,
         noise_scale: 1.0,
         process_noise: 0.0,
+        thrust: coarse.thrust_fit(),
         data: DataRecord { flights, dataset: data.config.clone(), samples: Split::ALL.map(|s| coarse.len(s)) },
         settings: settings.clone(),
         training: TrainingRecord {
@@ -442,6 +477,14 @@ pub fn train(
     model.meta.evaluation = Some(evaluation::evaluate_model(&model, data, settings.seed)?);
     model.meta.training.seconds = started.elapsed().as_secs_f64();
     Ok(model)
+}
+
+/// The joint state check of a model trained on `data` (at the model's step): its train
+/// states, the threshold from its validation states (see [`laplass_problem::known`]).
+pub(crate) fn known_states(data: &Dataset, layout: StateLayout, symmetric: bool) -> Option<KnownStates> {
+    let states =
+        |split| -> Vec<Vec<f64>> { data.segments(split).flat_map(|g| &g.samples).map(|s| s.state(layout)).collect() };
+    KnownStates::fit(layout, symmetric, &states(Split::Train), &states(Split::Validation))
 }
 
 /// Sets `A, B, c` to the least-squares fit of `z_{t+1}` on `[z_t, z_u,t, 1]` over every step
@@ -503,7 +546,7 @@ fn least_squares_start(nets: &Networks, zx: &Tensor, zu: &Tensor) -> Result<(), 
 }
 
 /// Per-channel min and max of `f` over the train split.
-fn channel_range(data: &Dataset, f: impl Fn(&super::dataset::Sample) -> Vec<f64>) -> (Vec<f64>, Vec<f64>) {
+fn channel_range(data: &Dataset, mut f: impl FnMut(&super::dataset::Sample) -> Vec<f64>) -> (Vec<f64>, Vec<f64>) {
     let mut lo: Vec<f64> = Vec::new();
     let mut hi: Vec<f64> = Vec::new();
     for seg in data.segments(Split::Train) {

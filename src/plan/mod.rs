@@ -7,7 +7,7 @@ use crate::flow_tube::Gaussian;
 use crate::learn::model::{Dynamics, LearnedModel};
 use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, StartDistribution, StochasticModel};
-use crate::physics::PhysicsCheck;
+use crate::physics::{PhysicsCheck, PlantCheck};
 use crate::planner::latent::{LatentPlanner, LatentTimings};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
 use crate::planner::{
@@ -17,6 +17,8 @@ use crate::planner::{
 use crate::risk::RiskError;
 use crate::validator::{empirical_collision_rate, MonteCarloRate, Validator};
 use blackbird::RotorSpeeds;
+use consistency::Consistency;
+use laplass_problem::layout::StateLayout;
 use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
 use laplass_problem::obstacle::Ellipsoid;
 use laplass_problem::settings::{ConstraintEncoding, PlannerSettings, RiskEstimate, SafetyDirection};
@@ -24,6 +26,7 @@ use laplass_problem::trained::ModelError;
 use nalgebra::DVector;
 use serde::Serialize;
 
+pub mod consistency;
 mod report;
 mod scene;
 
@@ -349,6 +352,49 @@ impl<'a> MissionPlanner<'a> {
             &self.obstacles,
             &m.goal.aabb,
             &reference,
+            runs,
+            seed,
+        ))
+    }
+
+    /// A learned plan's physical consistency (see [`consistency`]): its nominal `states`
+    /// `0..=T` and rotor speeds `controls`; `None` for a Dubins mission or the 6-D pose,
+    /// which has no velocities.
+    pub fn consistency(&self, states: &[DVector<f64>], controls: &[DVector<f64>]) -> Option<Consistency> {
+        let (model, spec) = self.learned()?;
+        if spec.region.layout != StateLayout::Full {
+            return None;
+        }
+        let rows = |v: &[DVector<f64>]| v.iter().map(|x| x.iter().copied().collect()).collect::<Vec<Vec<f64>>>();
+        consistency::check(
+            &rows(states),
+            &rows(controls),
+            spec.region.dt_s,
+            model.meta.thrust.as_ref().map(|t| t.per_rpm2),
+        )
+    }
+
+    /// The plan's nominal positions `knots` (`0..=T`) flown `runs` times in closed loop by
+    /// the plant (see [`crate::physics::fly_closed_loop`]); `None` for a Dubins mission.
+    pub fn plant_check(
+        &self,
+        knots: &[[f64; 3]],
+        controls: &[DVector<f64>],
+        runs: usize,
+        seed: u64,
+    ) -> Option<PlantCheck> {
+        let (_, spec) = self.learned()?;
+        let StartDistribution::Uniform { mean, halfwidth } = &self.start;
+        let first = RotorSpeeds::sequence(controls).first().copied().unwrap_or_default();
+        Some(crate::physics::fly_closed_loop(
+            spec.region.layout,
+            mean.as_slice(),
+            halfwidth.as_slice(),
+            first,
+            knots,
+            spec.region.dt_s,
+            &self.obstacles,
+            &self.mission.goal.aabb,
             runs,
             seed,
         ))

@@ -58,6 +58,10 @@ pub struct PlanReport {
     pub latent: Option<LatentReport>,
     /// A learned mission's rotor speeds flown open loop in the quadrotor physics.
     pub physics: Option<PhysicsCheck>,
+    /// A learned mission's plan: whether its states and rotor speeds are physical.
+    pub consistency: Option<Consistency>,
+    /// A learned mission's planned positions flown in closed loop by the plant.
+    pub plant: Option<PlantCheck>,
 }
 
 /// What planning in the latent space adds to the report. The report's `controls` are the
@@ -205,6 +209,24 @@ fn ms(d: std::time::Duration) -> f64 {
 }
 
 impl PlanReport {
+    /// Why a plan the validator calls safe is still not one to fly: its states and rotor
+    /// speeds are not physical, or the plant, flying it in closed loop, collides more often
+    /// than the bound allows (the one-sided 95 % bound of its rate above `risk_bound`).
+    pub fn physical_refusal(&self) -> Option<String> {
+        if let Some(c) = self.consistency.as_ref().filter(|c| !c.consistent()) {
+            return Some(format!("the plan is not physical: {}", c.failures.join("; ")));
+        }
+        let p = self.plant.as_ref()?;
+        (p.collision_rate - 1.645 * p.collision_std_error > self.risk_bound).then(|| {
+            format!(
+                "the plant, flying the plan in closed loop {} times, collided in {:.1} % of the flights (bound {:.1} %)",
+                p.runs,
+                100.0 * p.collision_rate,
+                100.0 * self.risk_bound
+            )
+        })
+    }
+
     pub fn new(planner: &MissionPlanner<'_>, outcome: &PlanOutcome, seed: u64, mc: Option<MonteCarloRate>) -> Self {
         let m = planner.mission;
         let last = outcome.plan();
@@ -293,6 +315,9 @@ impl PlanReport {
                 .collect(),
             latent: None,
             physics: None,
+            consistency: planner
+                .consistency(&states, last.map(|i| i.candidate.controls.as_slice()).unwrap_or_default()),
+            plant: None,
         }
     }
 }

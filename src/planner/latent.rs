@@ -92,7 +92,9 @@ const TRUST_FRACTION: f64 = 0.15;
 const SCP_TOLERANCE: f64 = 1e-3;
 /// The goal's position box is tightened by this much [m] (at most a quarter of its width),
 /// so that a converged plan, which may miss its rows by a little, ends inside the real one.
-const GOAL_MARGIN: f64 = 0.03;
+/// 3 cm was too little for the model of the embedded vehicle: from a hover its converged
+/// plans ended 2-5 cm outside the goal box (`missions/hover.yaml`).
+const GOAL_MARGIN: f64 = 0.1;
 /// Safety constraints are moved out by this much [m] in the QP (see
 /// [`LatentPlanner::position_rows`]).
 const SAFETY_MARGIN: f64 = 0.01;

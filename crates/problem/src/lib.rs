@@ -7,11 +7,13 @@
 //!   and safety constraints (polytopes).
 //! - [`layout`]: the state vector of a learned model.
 //! - [`settings`]: the planner's settings and the choices they name.
-//! - [`trained`]: the region a learned model was trained on, read from its metadata.
+//! - [`trained`]: the region a learned model was trained on, read from its metadata, and
+//!   [`known`]: whether a state is one it knows, judged on the whole state.
 //!
 //! No solver and no neural-network library: the fake vehicle reads missions through this
 //! crate and builds without libtorch.
 
+pub mod known;
 pub mod layout;
 pub mod mission;
 pub mod obstacle;

@@ -5,6 +5,7 @@
 //! which embeds [`TrainedRegion`]); [`read_metadata`] is the one reader of that file, used both
 //! here, for the region, and there, for everything.
 
+use crate::known::{KnownStates, Unknown};
 use crate::layout::StateLayout;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -36,6 +37,11 @@ pub struct TrainedRegion {
     /// Per-rotor range of the train controls [rpm]: the rotor speeds the model has seen.
     pub control_min: Vec<f64>,
     pub control_max: Vec<f64>,
+    /// The training states the joint check measures against (see [`crate::known`]).
+    /// Absent in files written before it existed (`laplass upgrade-model` adds it); not
+    /// written when absent, so the checksum of such a file still matches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub known_states: Option<KnownStates>,
 }
 
 impl TrainedRegion {
@@ -81,7 +87,20 @@ impl TrainedRegion {
                 ));
             }
         }
+        if let Some(k) = &self.known_states {
+            k.check(self.layout)?;
+        }
         Ok(())
+    }
+
+    /// `Ok` when `x` is a state the model knows (see [`crate::known`]), else why not. A
+    /// model without the joint check's data is refused: without it a hover that no flight
+    /// came near would pass.
+    pub fn judge_known(&self, x: &[f64]) -> Result<(), KnownError> {
+        match &self.known_states {
+            Some(k) => k.judge(self.layout, x).map_err(KnownError::Unknown),
+            None => Err(KnownError::NoCheck),
+        }
     }
 
     /// Whether the interval `[lo, hi]` on state channel `k` leaves every trained value
@@ -109,6 +128,15 @@ impl TrainedRegion {
             x.to_vec()
         }
     }
+}
+
+/// Why a state is not taken as one a model knows.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum KnownError {
+    #[error("{0}; the model cannot be trusted there: start from a state like those it was trained on, or fly an identification flight that covers it (`laplass-gcs identify`) and retrain")]
+    Unknown(Unknown),
+    #[error("the model's metadata has no training states to judge a state by (written before laplass kept them); add them with `laplass upgrade-model DIR`")]
+    NoCheck,
 }
 
 /// Why a model's files could not be read or written.

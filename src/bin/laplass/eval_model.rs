@@ -2,9 +2,10 @@
 
 use std::path::PathBuf;
 
+use anyhow::Context;
 use clap::Args;
-use laplass::learn::dataset::load_dataset;
-use laplass::learn::evaluation::evaluate_model;
+use laplass::learn::dataset::{load_dataset, DatasetConfig};
+use laplass::learn::evaluation::{evaluate_model, evaluate_model_on};
 use laplass::learn::model::{Evaluation, LearnedModel};
 
 #[derive(Args)]
@@ -12,9 +13,15 @@ pub struct EvalArgs {
     /// A model directory written by `laplass train`.
     #[arg(long, value_name = "DIR")]
     model: PathBuf,
-    /// Blackbird flight directories; the test split of each is used.
-    #[arg(long, required = true, num_args = 1.., value_name = "DIR")]
+    /// Flights (telemetry logs or Blackbird flight directories); the test split of each is
+    /// used, or all of it with --held-out.
+    #[arg(long, required = true, num_args = 1.., value_name = "FILE.tlog|FILE.ulg|DIR")]
     data: Vec<PathBuf>,
+    /// The --data flights are ones the model was not trained on: evaluate on all of each,
+    /// with the ARX baseline fitted on the flights the model was trained on (the paths in
+    /// its metadata, from the directory this runs in).
+    #[arg(long)]
+    held_out: bool,
     /// Seed of the calibration draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -26,8 +33,20 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let model = LearnedModel::load(&a.model)?;
     // the model's own dataset settings, so the splits and the grid are the ones it was trained on
-    let data = load_dataset(&a.data, &model.meta.data.dataset)?;
-    let e = evaluate_model(&model, &data, a.seed)?;
+    let config = &model.meta.data.dataset;
+    let e = if a.held_out {
+        let trained_on = &model.meta.data.flights;
+        let fit = load_dataset(trained_on, config).with_context(|| {
+            format!(
+                "--held-out fits the ARX baseline on the flights the model was trained on ({}); run from the directory it was trained in",
+                trained_on.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
+            )
+        })?;
+        let test = load_dataset(&a.data, &DatasetConfig { gap_steps: 0, ..config.clone() })?.held_out();
+        evaluate_model_on(&model, &fit, &test, a.seed)?
+    } else {
+        evaluate_model(&model, &load_dataset(&a.data, config)?, a.seed)?
+    };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&e)?);
     } else {
@@ -49,7 +68,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
 /// The evaluation as a table: RMS (median) position and attitude errors per horizon.
 pub fn print_evaluation(e: &Evaluation) {
     let first = &e.accurate;
-    println!("test split, {} starts; RMS (median) errors, position [m] / attitude [deg]:", first.starts);
+    println!("test data, {} starts; RMS (median) errors, position [m] / attitude [deg]:", first.starts);
     print!("{:<18}", "model");
     for h in &first.horizons {
         print!(" | {:>27}", format!("{} steps ({:.2} s)", h.steps, h.seconds));

@@ -52,7 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::UpgradeModel(args) => laplass::learn::model::LearnedModel::upgrade(&args.dir)
             .map(|d| {
                 println!(
-                    "{}: checksums in place (accurate {}, latent_linear {}, metadata {})",
+                    "{}: up to date: the joint state check's training states and the checksums are in place (accurate {}, latent_linear {}, metadata {})",
                     args.dir.display(),
                     d.accurate,
                     d.latent_linear,

@@ -40,6 +40,11 @@ pub struct PlanArgs {
     /// process noise (0: none).
     #[arg(long, default_value_t = 1000)]
     physics_runs: usize,
+    /// Learned missions: closed-loop flights of the plan's positions by the plant (its own
+    /// controller tracking the reference the ground station streams), with process noise
+    /// (0: none).
+    #[arg(long, default_value_t = 1000)]
+    plant_runs: usize,
 }
 
 /// Exit status when the planner ran but found no safe plan.
@@ -72,6 +77,12 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
             report.physics =
                 outcome.plan().and_then(|i| planner.physics_check(&i.candidate.controls, args.physics_runs, seed));
         }
+        if args.plant_runs > 0 {
+            report.plant = outcome.plan().and_then(|i| {
+                let knots: Vec<[f64; 3]> = i.candidate.positions.iter().map(|p| [p[0], p[1], p[2]]).collect();
+                planner.plant_check(&knots, &i.candidate.controls, args.plant_runs, seed)
+            });
+        }
     }
 
     if let Some(path) = &args.svg {
@@ -84,7 +95,11 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     } else {
         print_summary(&report);
     }
-    Ok(if report.status == PlanStatus::Safe {
+    let refused = report.physical_refusal();
+    if let Some(why) = &refused {
+        eprintln!("not safe to fly: {why}");
+    }
+    Ok(if report.status == PlanStatus::Safe && refused.is_none() {
         std::process::ExitCode::SUCCESS
     } else {
         std::process::ExitCode::from(NOT_SAFE)
@@ -151,6 +166,31 @@ fn print_summary(r: &PlanReport) {
         println!("start gap   the state VAE decodes the start {:.3} m from where it is (the decoded plan carries this from its first step)", l.start_decoding_gap);
         let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
         println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its rotor speeds)");
+    }
+    if let Some(c) = &r.consistency {
+        println!(
+            "physical    {}: velocities {:.2} m/s RMS from the positions' differences, quaternion norms within {:.3} of 1, thrust axis {:.1} deg RMS from the force the motion needs, planned thrust {} of the needed (median){}",
+            if c.consistent() { "consistent" } else { "NOT CONSISTENT" },
+            c.velocity_gap_rms_mps,
+            c.quaternion_norm_error_max,
+            c.thrust_direction_rms_deg,
+            c.thrust_ratio_median.map_or("unknown (no thrust fit)".to_owned(), |m| format!("{m:.2} times")),
+            c.thrust_outside_share.map_or(String::new(), |s| format!(", {:.0} % of steps outside the band", 100.0 * s))
+        );
+        for f in &c.failures {
+            println!("            {f}");
+        }
+    }
+    if let Some(p) = &r.plant {
+        println!(
+            "plant       {} closed-loop flights of the planned positions with noise: collision rate {:.4} ± {:.4}, goal reached by {:.1} %, tracking error {:.3} m (median of the runs' largest; largest {:.3} m)",
+            p.runs,
+            p.collision_rate,
+            p.collision_std_error,
+            100.0 * p.goal_rate,
+            p.tracking_error_median_m,
+            p.tracking_error_max_m
+        );
     }
     if let Some(p) = &r.physics {
         let last = p.gap_to_reference.last().copied().unwrap_or(f64::NAN);

@@ -57,10 +57,15 @@ pub struct TrainArgs {
     batch: Option<usize>,
     #[arg(long)]
     learning_rate: Option<f64>,
+    /// Train on the flights moved to every place and heading (each window turned about the
+    /// down axis and moved horizontally at random): a multirotor's dynamics away from walls
+    /// and the ground do not depend on either, and a few minutes of flight visit few of them.
+    #[arg(long)]
+    augment: bool,
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
-    let mut s = TrainSettings { seed: a.seed, ..TrainSettings::default() };
+    let mut s = TrainSettings { seed: a.seed, symmetry_augmentation: a.augment, ..TrainSettings::default() };
     let config = DatasetConfig::default();
     if let Some(ms) = a.step_ms {
         let grid_ms = (config.dt_us / 1000) as u64;
@@ -78,7 +83,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let data = load_dataset(&a.data, &config)?;
     let device = default_device();
     eprintln!(
-        "training a {:?} model ({} hidden layers x {}, latents {}/{}, step {} ms, m = {}) on {device:?}, seed {}",
+        "training a {:?} model ({} hidden layers x {}, latents {}/{}, step {} ms, m = {}{}) on {device:?}, seed {}",
         s.layout,
         s.layers,
         s.width,
@@ -86,6 +91,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         s.latent_control,
         s.grid_steps_per_step * 10,
         s.horizon,
+        if s.symmetry_augmentation { ", moved to every place and heading" } else { "" },
         s.seed
     );
 

@@ -61,9 +61,11 @@ use serde::{Deserialize, Serialize};
 
 mod align;
 mod normalization;
+pub mod symmetry;
 
 use align::build_flight;
 pub use normalization::Normalization;
+pub use symmetry::{Area, Symmetry};
 
 /// How flights are turned into samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -330,6 +332,15 @@ impl Dataset {
         }
     }
 
+    /// The same flights, every segment taken as test data: for flights a model was not
+    /// trained on, evaluated whole. Build them with `gap_steps` 0, so no step is left out.
+    pub fn held_out(mut self) -> Dataset {
+        for seg in &mut self.segments {
+            seg.split = Split::Test;
+        }
+        self
+    }
+
     /// Segments of one split.
     pub fn segments(&self, split: Split) -> impl Iterator<Item = &Segment> {
         self.segments.iter().filter(move |s| s.split == split)
@@ -345,6 +356,36 @@ impl Dataset {
     /// crosses a segment, hence never a split or a break in flight. `stride` is the distance
     /// between window starts (1: every window).
     pub fn windows(&self, split: Split, norm: &Normalization, len: usize, stride: usize) -> Windows {
+        self.collect_windows(split, norm, len, stride, |_| None)
+    }
+
+    /// [`Dataset::windows`], each window moved by its own random [`Symmetry`] that starts it
+    /// in `area` (see [`symmetry`]).
+    pub fn moved_windows(
+        &self,
+        split: Split,
+        norm: &Normalization,
+        len: usize,
+        stride: usize,
+        rng: &mut impl rand::Rng,
+        area: &Area,
+    ) -> Windows {
+        self.collect_windows(split, norm, len, stride, |start| Some(Symmetry::draw(rng, start, area)))
+    }
+
+    /// The horizontal extent of one split's positions.
+    pub fn area(&self, split: Split) -> Option<Area> {
+        Area::of(self.segments(split).flat_map(|s| &s.samples))
+    }
+
+    fn collect_windows(
+        &self,
+        split: Split,
+        norm: &Normalization,
+        len: usize,
+        stride: usize,
+        mut moved: impl FnMut(&Sample) -> Option<Symmetry>,
+    ) -> Windows {
         let layout = norm.layout;
         let (dx, du) = (layout.dim(), CONTROL_DIM);
         let mut w =
@@ -353,23 +394,66 @@ impl Dataset {
             return w;
         }
         let stride = stride.max(1);
+        let state = |s: &Sample| norm.normalize_state(&s.state(layout));
         for seg in self.segments(split) {
             let n = seg.samples.len();
             if n < len {
                 continue;
             }
-            let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| norm.normalize_state(&s.state(layout))).collect();
+            let xs: Vec<Vec<f64>> = seg.samples.iter().map(state).collect();
             let us: Vec<Vec<f64>> =
                 seg.samples.iter().map(|s| norm.normalize_control(s.control().as_slice())).collect();
             for start in (0..=n - len).step_by(stride) {
+                let sym = moved(&seg.samples[start]);
                 for k in start..start + len {
-                    w.states.extend(xs[k].iter().map(|&v| v as f32));
+                    match &sym {
+                        None => w.states.extend(xs[k].iter().map(|&v| v as f32)),
+                        Some(sym) => w.states.extend(state(&sym.apply(&seg.samples[k])).into_iter().map(|v| v as f32)),
+                    }
                     w.controls.extend(us[k].iter().map(|&v| v as f32));
                 }
                 w.count += 1;
             }
         }
         w
+    }
+}
+
+/// The specific thrust of the rotors: acceleration without gravity [m/s²] per squared rotor
+/// speed summed over the rotors [rpm²], fitted on a vehicle's own flights
+/// ([`Dataset::thrust_fit`]). What a plan's rotor speeds are checked against
+/// (`crate::plan::consistency`), without assuming any physical parameter of the vehicle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThrustFit {
+    pub per_rpm2: f64,
+    /// RMS of the fit's residual [m/s²]: drag, rotor lag and the averaging over a step.
+    pub residual_rms_mps2: f64,
+    /// Model steps it was fitted on.
+    pub steps: usize,
+}
+
+impl Dataset {
+    /// The least-squares [`ThrustFit`] over every pair of consecutive train samples: the
+    /// magnitude of the mean acceleration over the step with gravity removed, against
+    /// the step's `Σ ω²`. `None` without such a pair.
+    pub fn thrust_fit(&self) -> Option<ThrustFit> {
+        let dt = self.dt_s();
+        let mut pairs = Vec::new();
+        for seg in self.segments(Split::Train) {
+            for w in seg.samples.windows(2) {
+                let (a, b) = (w[0].velocity_ned, w[1].velocity_ned);
+                let f: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) / dt - if i == 2 { 9.80665 } else { 0.0 });
+                let need = f.iter().map(|c| c * c).sum::<f64>().sqrt();
+                pairs.push((need, w[0].rpm.as_slice().iter().map(|r| r * r).sum::<f64>()));
+            }
+        }
+        let den: f64 = pairs.iter().map(|(_, s)| s * s).sum();
+        if pairs.is_empty() || den.is_nan() || den <= 0.0 {
+            return None;
+        }
+        let c = pairs.iter().map(|(n, s)| n * s).sum::<f64>() / den;
+        let rms = (pairs.iter().map(|(n, s)| (n - c * s).powi(2)).sum::<f64>() / pairs.len() as f64).sqrt();
+        Some(ThrustFit { per_rpm2: c, residual_rms_mps2: rms, steps: pairs.len() })
     }
 }
 

@@ -87,11 +87,21 @@ impl ChannelStats {
 impl Dataset {
     /// Per-channel mean and std of states and controls over the train split only.
     pub fn normalization(&self, layout: StateLayout) -> Normalization {
+        self.normalization_of(layout, |s| *s)
+    }
+
+    /// [`Dataset::normalization`] of the train split with each sample moved by its own
+    /// random [`Symmetry`] into `area`: the statistics of what an augmented training sees.
+    pub fn moved_normalization(&self, layout: StateLayout, rng: &mut impl rand::Rng, area: &Area) -> Normalization {
+        self.normalization_of(layout, |s| Symmetry::draw(rng, s, area).apply(s))
+    }
+
+    fn normalization_of(&self, layout: StateLayout, mut map: impl FnMut(&Sample) -> Sample) -> Normalization {
         let mut states = ChannelStats::new(layout.dim());
         let mut controls = ChannelStats::new(CONTROL_DIM);
         for seg in self.segments(Split::Train) {
             for s in &seg.samples {
-                states.add(&s.state(layout));
+                states.add(&map(s).state(layout));
                 controls.add(s.control().as_slice());
             }
         }

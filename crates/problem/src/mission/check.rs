@@ -184,7 +184,8 @@ impl Checker<'_> {
     }
 
     /// What a learned model cannot take: a start outside the region it was trained on (with
-    /// a margin of [`TRAINED_MARGIN`] of each channel's range), a spread on quaternion
+    /// a margin of [`TRAINED_MARGIN`] of each channel's range) or not one it knows as a whole
+    /// state (see [`crate::known`]), a spread on quaternion
     /// components, rotor speeds it has never seen, a box on quaternion components, a goal
     /// outside the trained positions.
     fn learned_checks(&self, spec: &TrainedRegion, raw: &RawMission, m: &Mission) -> Result<(), MissionError> {
@@ -223,6 +224,7 @@ impl Checker<'_> {
                 ),
             ));
         }
+        spec.judge_known(&start).map_err(|e| self.error(&raw.start.mean.referenced, "start.mean", e.to_string()))?;
         let c = &m.control_bounds;
         for (k, rotor) in ROTOR_NAMES.iter().enumerate().take(c.min.len()) {
             if c.min[k] < spec.control_min[k] || c.max[k] > spec.control_max[k] {

@@ -1,0 +1,143 @@
+//! The reference a vehicle tracks: planned positions every model step as a smooth path
+//! (position, velocity and acceleration at any time). The ground station streams it as
+//! setpoints, and the plant check ([`crate::physics::fly_closed_loop`]) flies the same one,
+//! so that what is checked is what is flown.
+
+use serde::Serialize;
+
+/// A reference state [m, m/s, m/s², NED].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RefState {
+    pub p: [f64; 3],
+    pub v: [f64; 3],
+    pub a: [f64; 3],
+}
+
+/// Planned positions every `dt`, as a C¹ reference: cubic Hermite segments with the knot
+/// velocities of central differences (Catmull-Rom), the vehicle's velocity at the plan's
+/// start at the first knot (zero from a hover; a plan from a state in flight must not ask
+/// the vehicle to stop first) and zero at the last, because it should stop at the goal.
+/// Past the end it holds the last point.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    knots: Vec<[f64; 3]>,
+    vel: Vec<[f64; 3]>,
+    dt: f64,
+}
+
+impl Reference {
+    pub fn new(knots: Vec<[f64; 3]>, dt: f64, start_velocity: [f64; 3]) -> Self {
+        assert!(!knots.is_empty() && dt > 0.0, "a reference needs a point and a positive step");
+        let n = knots.len();
+        let vel = (0..n)
+            .map(|k| {
+                if k + 1 == n {
+                    [0.0; 3]
+                } else if k == 0 {
+                    start_velocity
+                } else {
+                    std::array::from_fn(|i| (knots[k + 1][i] - knots[k - 1][i]) / (2.0 * dt))
+                }
+            })
+            .collect();
+        Reference { knots, vel, dt }
+    }
+
+    pub fn duration_s(&self) -> f64 {
+        (self.knots.len() - 1) as f64 * self.dt
+    }
+
+    pub fn knots(&self) -> &[[f64; 3]] {
+        &self.knots
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    /// The reference `t` seconds after the start (clamped to the ends).
+    pub fn at(&self, t: f64) -> RefState {
+        let n = self.knots.len();
+        if n == 1 || t >= self.duration_s() {
+            return RefState { p: self.knots[n - 1], v: [0.0; 3], a: [0.0; 3] };
+        }
+        let t = t.max(0.0);
+        let k = ((t / self.dt).floor() as usize).min(n - 2);
+        let s = t / self.dt - k as f64;
+        let (p0, p1, m0, m1) = (self.knots[k], self.knots[k + 1], self.vel[k], self.vel[k + 1]);
+        let h = self.dt;
+        // Hermite basis on s ∈ [0, 1]; tangents scaled by h.
+        let (h00, h10, h01, h11) = (
+            2.0 * s.powi(3) - 3.0 * s * s + 1.0,
+            s.powi(3) - 2.0 * s * s + s,
+            -2.0 * s.powi(3) + 3.0 * s * s,
+            s.powi(3) - s * s,
+        );
+        let (d00, d10, d01, d11) =
+            (6.0 * s * s - 6.0 * s, 3.0 * s * s - 4.0 * s + 1.0, -6.0 * s * s + 6.0 * s, 3.0 * s * s - 2.0 * s);
+        let (e00, e10, e01, e11) = (12.0 * s - 6.0, 6.0 * s - 4.0, -12.0 * s + 6.0, 6.0 * s - 2.0);
+        let f = |c: [f64; 4], i: usize| c[0] * p0[i] + c[1] * h * m0[i] + c[2] * p1[i] + c[3] * h * m1[i];
+        RefState {
+            p: std::array::from_fn(|i| f([h00, h10, h01, h11], i)),
+            v: std::array::from_fn(|i| f([d00, d10, d01, d11], i) / h),
+            a: std::array::from_fn(|i| f([e00, e10, e01, e11], i) / (h * h)),
+        }
+    }
+
+    /// Distance from `p` to the nominal path (the polyline through the knots) in x-y [m].
+    pub fn distance_xy(&self, p: [f64; 3]) -> f64 {
+        if self.knots.len() == 1 {
+            return ((p[0] - self.knots[0][0]).powi(2) + (p[1] - self.knots[0][1]).powi(2)).sqrt();
+        }
+        self.knots
+            .windows(2)
+            .map(|w| {
+                let (a, b) = ([w[0][0], w[0][1]], [w[1][0], w[1][1]]);
+                let d = [b[0] - a[0], b[1] - a[1]];
+                let l2 = d[0] * d[0] + d[1] * d[1];
+                let s =
+                    if l2 > 0.0 { (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / l2).clamp(0.0, 1.0) } else { 0.0 };
+                ((p[0] - a[0] - s * d[0]).powi(2) + (p[1] - a[1] - s * d[1]).powi(2)).sqrt()
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reference_passes_the_knots_smoothly_and_stops_at_the_ends() {
+        let knots: Vec<[f64; 3]> = (0..=10).map(|k| [0.1 * k as f64, 0.05 * (k as f64).powi(2) * 0.1, -1.5]).collect();
+        let r = Reference::new(knots.clone(), 0.1, [0.0; 3]);
+        assert!((r.duration_s() - 1.0).abs() < 1e-12);
+        for (k, q) in knots.iter().enumerate() {
+            let s = r.at(k as f64 * 0.1);
+            assert!((0..3).all(|i| (s.p[i] - q[i]).abs() < 1e-12), "knot {k}: {:?} vs {q:?}", s.p);
+        }
+        assert_eq!(r.at(0.0).v, [0.0; 3]);
+        assert_eq!(r.at(5.0), RefState { p: knots[10], v: [0.0; 3], a: [0.0; 3] });
+        // Velocity is the derivative of position, acceleration of velocity (finite differences).
+        let h = 1e-6;
+        for t in [0.05, 0.33, 0.71] {
+            let (a, b, m) = (r.at(t - h), r.at(t + h), r.at(t));
+            for i in 0..2 {
+                assert!(((b.p[i] - a.p[i]) / (2.0 * h) - m.v[i]).abs() < 1e-5);
+                assert!(((b.v[i] - a.v[i]) / (2.0 * h) - m.a[i]).abs() < 1e-3);
+            }
+        }
+        // Continuous velocity across a knot.
+        let (l, rr) = (r.at(0.3 - 1e-9), r.at(0.3 + 1e-9));
+        assert!((l.v[0] - rr.v[0]).abs() < 1e-6);
+        assert!((r.at(0.5).v[0] - 1.0).abs() < 1e-9, "interior speed is the planned one");
+        let line = Reference::new(vec![[0.0, 0.0, -1.0], [1.0, 0.0, -1.0]], 0.1, [0.0; 3]);
+        assert!((line.distance_xy([0.5, 0.3, 0.0]) - 0.3).abs() < 1e-12);
+        assert!((line.distance_xy([2.0, 0.0, -1.0]) - 1.0).abs() < 1e-12);
+        // From a state in flight the reference starts at the vehicle's velocity.
+        let moving = Reference::new(knots.clone(), 0.1, [1.0, 0.5, 0.0]);
+        assert_eq!(moving.at(0.0).v, [1.0, 0.5, 0.0]);
+        assert_eq!(moving.at(0.0).p, knots[0]);
+        assert_eq!(moving.at(0.3), r.at(0.3), "only the first segment changes");
+    }
+}
