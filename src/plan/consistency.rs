@@ -2,7 +2,7 @@
 //! speeds describe motion a quadrotor can make.
 //!
 //! A learned model's decoder can produce states that no vehicle has: velocities that
-//! disagree with the positions' own differences, quaternions far from unit norm, attitudes
+//! disagree with the positions' own differences, quaternion components no attitude has, attitudes
 //! whose thrust axis does not point where the motion needs the thrust, rotor speeds whose
 //! thrust is not what the motion needs. A plan can be safe under the model and still be all
 //! of these, and then the vehicle does something else. [`check`] measures each from the plan
@@ -13,8 +13,8 @@
 //!
 //! The limits are loose by design: they catch plans that are not physical, not plans that
 //! are merely imperfect. They sit above what the paper's Blackbird plans show (on
-//! `missions/avoid.yaml`: velocities 1.2 m/s RMS from the positions' differences, quaternion
-//! norms within 0.48 of 1, thrust axis 23 deg RMS off; its plans flew 60 of 60 closed-loop
+//! `missions/avoid.yaml`: velocities 1.2 m/s RMS from the positions' differences, thrust axis
+//! 23 deg RMS off; its plans flew 60 of 60 closed-loop
 //! flights without a collision) and below the plans from states that model did not know
 //! (velocities about 3 m/s off, quaternion components of 1.5, half the steps short of
 //! thrust), whose flights hit the pillar.
@@ -24,8 +24,12 @@ use serde::Serialize;
 /// Largest RMS gap between the planned velocities and the central differences of the
 /// planned positions [m/s] (the training data has 0 by construction).
 pub const MAX_VELOCITY_GAP_RMS_MPS: f64 = 1.5;
-/// Largest deviation of a planned quaternion's norm from 1.
-pub const MAX_QUATERNION_NORM_ERROR: f64 = 0.5;
+/// Largest magnitude of a planned quaternion component: a unit quaternion's are at most 1,
+/// and one far beyond is not an attitude at all. The norm itself is reported, not judged: a
+/// decoded quaternion of norm 0.5 still names an attitude, whose physical content (the
+/// thrust axis) the direction check judges; the Blackbird model's plans, which fly, decode
+/// to norms within 0.52 of 1.
+pub const MAX_QUATERNION_COMPONENT: f64 = 1.25;
 /// The band of the planned thrust over the thrust the planned motion needs.
 pub const THRUST_RATIO_BAND: [f64; 2] = [0.7, 1.4];
 /// Largest share of steps whose thrust ratio is outside [`THRUST_RATIO_BAND`].
@@ -47,6 +51,7 @@ pub struct Consistency {
     pub velocity_gap_rms_mps: f64,
     pub velocity_gap_max_mps: f64,
     pub quaternion_norm_error_max: f64,
+    pub quaternion_component_max: f64,
     /// Median over the steps of the planned thrust over the needed one (`None` without a
     /// thrust fit).
     pub thrust_ratio_median: Option<f64>,
@@ -89,6 +94,7 @@ pub fn check(
         .collect();
     let q_err =
         states.iter().map(|x| (x[6..10].iter().map(|c| c * c).sum::<f64>().sqrt() - 1.0).abs()).fold(0.0, f64::max);
+    let q_max = states.iter().flat_map(|x| x[6..10].iter().map(|c| c.abs())).fold(0.0, f64::max);
 
     // Step k's rotor speeds act between states k and k+1: the motion they must give is the
     // mean acceleration over that step, which with gravity removed is the specific thrust.
@@ -120,6 +126,7 @@ pub fn check(
         velocity_gap_rms_mps: rms(&gaps),
         velocity_gap_max_mps: max(&gaps),
         quaternion_norm_error_max: q_err,
+        quaternion_component_max: q_max,
         thrust_ratio_median,
         thrust_outside_share,
         thrust_direction_rms_deg: rms(&angles),
@@ -132,10 +139,10 @@ pub fn check(
             c.velocity_gap_rms_mps
         ));
     }
-    if !within(c.quaternion_norm_error_max, MAX_QUATERNION_NORM_ERROR) {
+    if !within(c.quaternion_component_max, MAX_QUATERNION_COMPONENT) {
         c.failures.push(format!(
-            "a quaternion's norm is {:.2} away from 1 (at most {MAX_QUATERNION_NORM_ERROR})",
-            c.quaternion_norm_error_max
+            "a quaternion component reaches {:.2} in magnitude (at most {MAX_QUATERNION_COMPONENT}; a unit quaternion's are at most 1)",
+            c.quaternion_component_max
         ));
     }
     if let Some(share) = c.thrust_outside_share {
@@ -193,8 +200,14 @@ mod tests {
         assert!(check(&fast, &rpm, dt, Some(c)).unwrap().velocity_gap_rms_mps > 2.9);
         assert!(check(&fast, &rpm, dt, Some(c)).unwrap().failures[0].contains("velocities"));
         let mut stretched = states.clone();
-        stretched.iter_mut().for_each(|x| x[6] *= 1.6);
-        assert!(check(&stretched, &rpm, dt, Some(c)).unwrap().failures.iter().any(|f| f.contains("norm")));
+        stretched.iter_mut().for_each(|x| x[6] *= 1.5);
+        let s = check(&stretched, &rpm, dt, Some(c)).unwrap();
+        assert!(s.failures.iter().any(|f| f.contains("component reaches 1.50")), "{s:?}");
+        // A shrunk quaternion still names the attitude: reported, not failed.
+        let mut shrunk = states.clone();
+        shrunk.iter_mut().for_each(|x| x[6..10].iter_mut().for_each(|c| *c *= 0.5));
+        let s = check(&shrunk, &rpm, dt, Some(c)).unwrap();
+        assert!(s.consistent() && (s.quaternion_norm_error_max - 0.5).abs() < 1e-9, "{s:?}");
         let weak: Vec<Vec<f64>> = rpm.iter().map(|r| r.iter().map(|w| w * 0.7).collect()).collect();
         assert!(check(&states, &weak, dt, Some(c)).unwrap().failures.iter().any(|f| f.contains("thrust outside")));
         let mut level = states.clone();

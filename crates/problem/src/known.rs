@@ -151,7 +151,7 @@ impl KnownStates {
         let mut d: Vec<f64> = validation.iter().map(|x| known.nearest(layout, x).0).collect();
         d.sort_by(f64::total_cmp);
         let q = d.get(((d.len() as f64 * THRESHOLD_QUANTILE) as usize).min(d.len().saturating_sub(1))).copied();
-        // Without validation states, the training states' own spacing is all there is.
+        // Without validation states nothing measures how far held-out states lie: one spread.
         known.threshold = THRESHOLD_FACTOR * q.unwrap_or(1.0).max(0.1);
         Some(known)
     }

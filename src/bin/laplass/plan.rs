@@ -47,7 +47,8 @@ pub struct PlanArgs {
     plant_runs: usize,
 }
 
-/// Exit status when the planner ran but found no safe plan.
+/// Exit status when the planner ran but found no safe plan, or one that is not safe to fly
+/// ([`PlanReport::physical_refusal`]).
 pub const NOT_SAFE: u8 = 2;
 
 pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
@@ -169,10 +170,11 @@ fn print_summary(r: &PlanReport) {
     }
     if let Some(c) = &r.consistency {
         println!(
-            "physical    {}: velocities {:.2} m/s RMS from the positions' differences, quaternion norms within {:.3} of 1, thrust axis {:.1} deg RMS from the force the motion needs, planned thrust {} of the needed (median){}",
+            "physical    {}: velocities {:.2} m/s RMS from the positions' differences, quaternion norms within {:.3} of 1 (components up to {:.2}), thrust axis {:.1} deg RMS from the force the motion needs, planned thrust {} of the needed (median){}",
             if c.consistent() { "consistent" } else { "NOT CONSISTENT" },
             c.velocity_gap_rms_mps,
             c.quaternion_norm_error_max,
+            c.quaternion_component_max,
             c.thrust_direction_rms_deg,
             c.thrust_ratio_median.map_or("unknown (no thrust fit)".to_owned(), |m| format!("{m:.2} times")),
             c.thrust_outside_share.map_or(String::new(), |s| format!(", {:.0} % of steps outside the band", 100.0 * s))
