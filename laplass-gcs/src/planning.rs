@@ -300,7 +300,8 @@ pub struct Latent3d {
 }
 
 /// The closed-loop plant flights of each learned plan against `--sim`: a rate of 0.05 is
-/// then resolved to about ±0.015, in about a tenth of a second.
+/// then resolved to about ±0.015, for 0.12-0.15 s more plan time here (`laplass plan
+/// --plant-runs 200` against `--plant-runs 0` on `missions/avoid.yaml`).
 pub const PLANT_RUNS: usize = 200;
 
 impl Latent3d {
