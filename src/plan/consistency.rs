@@ -19,6 +19,7 @@
 //! (velocities about 3 m/s off, quaternion components of 1.5, half the steps short of
 //! thrust), whose flights hit the pillar.
 
+use crate::learn::dataset::specific_thrust;
 use serde::Serialize;
 
 /// Largest RMS gap between the planned velocities and the central differences of the
@@ -41,9 +42,6 @@ pub const MAX_THRUST_DIRECTION_RMS_DEG: f64 = 30.0;
 fn within(v: f64, max: f64) -> bool {
     v <= max
 }
-
-/// Standard gravity [m/s²].
-const G: f64 = 9.80665;
 
 /// The consistency figures of one plan, and what fails.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -101,8 +99,7 @@ pub fn check(
     let mut ratios = Vec::new();
     let mut angles = Vec::new();
     for k in 0..n - 1 {
-        let (a, b) = (v(k), v(k + 1));
-        let needed: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) / dt - if i == 2 { G } else { 0.0 });
+        let needed = specific_thrust(v(k), v(k + 1), dt);
         let q = blackbird::frames::unit_quaternion([states[k][6], states[k][7], states[k][8], states[k][9]]);
         let axis = q * nalgebra::Vector3::new(0.0, 0.0, -1.0);
         let need = nalgebra::Vector3::from(needed);
@@ -168,6 +165,7 @@ pub fn check(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::learn::dataset::STANDARD_GRAVITY as G;
     use blackbird::frames::euler_to_quat;
 
     /// A hover at 1.5 m, then a constant 1 m/s² acceleration north with the attitude and

@@ -432,6 +432,16 @@ pub struct ThrustFit {
     pub steps: usize,
 }
 
+/// Standard gravity [m/s²], along NED `+z`.
+pub const STANDARD_GRAVITY: f64 = 9.80665;
+
+/// The specific thrust [m/s², NED] that takes a vehicle from velocity `v0` to `v1` in `dt`
+/// seconds: the mean acceleration over the step with gravity removed. What the rotors must
+/// give, both for the thrust fit and for a plan's consistency check.
+pub fn specific_thrust(v0: [f64; 3], v1: [f64; 3], dt: f64) -> [f64; 3] {
+    std::array::from_fn(|i| (v1[i] - v0[i]) / dt - if i == 2 { STANDARD_GRAVITY } else { 0.0 })
+}
+
 impl Dataset {
     /// The least-squares [`ThrustFit`] over every pair of consecutive train samples: the
     /// magnitude of the mean acceleration over the step with gravity removed, against
@@ -441,8 +451,7 @@ impl Dataset {
         let mut pairs = Vec::new();
         for seg in self.segments(Split::Train) {
             for w in seg.samples.windows(2) {
-                let (a, b) = (w[0].velocity_ned, w[1].velocity_ned);
-                let f: [f64; 3] = std::array::from_fn(|i| (b[i] - a[i]) / dt - if i == 2 { 9.80665 } else { 0.0 });
+                let f = specific_thrust(w[0].velocity_ned, w[1].velocity_ned, dt);
                 let need = f.iter().map(|c| c * c).sum::<f64>().sqrt();
                 pairs.push((need, w[0].rpm.as_slice().iter().map(|r| r * r).sum::<f64>()));
             }
