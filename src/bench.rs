@@ -9,6 +9,7 @@
 //! the methods see the same samples.
 
 pub mod latent;
+pub mod random;
 
 use crate::model::{sample_seed, StartDistribution};
 use crate::plan::MissionPlanner;
@@ -34,7 +35,7 @@ pub struct Trial {
     pub iterations: usize,
     /// Candidates the refinement post-step tried (0 when it did not run).
     pub refine_iterations: usize,
-    /// First guesses tried (see `MissionPlanner::first_guesses`).
+    /// Routes whose loop ran (see `laplass::planner::routes`).
     pub starts: usize,
     pub qp_solves: usize,
     pub risk: Option<f64>,
@@ -124,6 +125,9 @@ pub struct BenchReport {
 
 /// Largest obstacle inflation the margin reference tries, in position units.
 const REFERENCE_MAX_MARGIN: f64 = 0.3;
+/// Routes the margin reference searches, at most: every choice of side for up to six
+/// obstacles near the path.
+const REFERENCE_ROUTES: usize = 64;
 
 /// One validator configuration under test.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -175,7 +179,7 @@ pub fn dubins(
         let mut planner =
             MissionPlanner::new(mission).expect("a Dubins mission needs no model files").with_start(start);
         let floor_cost = planner.plan_without_obstacles().ok().map(|c| c.cost);
-        let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN);
+        let reference = planner.margin_reference(sample_seed(seed, i as u64), REFERENCE_MAX_MARGIN, REFERENCE_ROUTES);
         let trial_seed = sample_seed(seed ^ 0x7472_6961_6c73, i as u64);
         for v in variants {
             planner.settings.risk_method = v.risk_method;

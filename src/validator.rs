@@ -48,10 +48,55 @@ pub struct Validation {
     pub risk_time: Duration,
 }
 
+/// Steps of one obstacle that get a safety constraint in one iteration, at most (see
+/// [`Validation::risky`]).
+const STEPS_PER_OBSTACLE: usize = 3;
+/// A step gets a constraint in the same iteration as its obstacle's riskiest one when its
+/// risk is at least this share of that step's.
+const STEP_SHARE: f64 = 0.5;
+
 impl Validation {
     /// The riskiest `(obstacle, step)`, the step counted in the tube's numbering.
     pub fn riskiest(&self) -> Option<(usize, usize)> {
         self.risk.riskiest().map(|(k, s)| (k, s + 1))
+    }
+
+    /// Every `(obstacle, step)` that gets a safety constraint in this iteration under
+    /// [`laplass_problem::settings::SafetyConstraints::EveryRisky`], steps in the tube's numbering, riskiest first:
+    /// for each obstacle whose risk exceeds its share `delta / K` of the bound (`K`
+    /// obstacles), its riskiest step and up to [`STEPS_PER_OBSTACLE`]` - 1` more whose risk
+    /// is at least [`STEP_SHARE`] of that one's, not next to a step already taken; always at
+    /// least the riskiest `(obstacle, step)`. When two obstacles both bind, the paper's rule
+    /// constrains one per iteration while `beta` grows for both; and a tube that passes an
+    /// obstacle over several steps needs a constraint at each, which one per iteration finds
+    /// one by one.
+    pub fn risky(&self, delta: f64) -> Vec<(usize, usize)> {
+        let share = delta / self.risk.per_obstacle.len().max(1) as f64;
+        let mut picked = Vec::new();
+        for (k, steps) in self.risk.per_step.iter().enumerate() {
+            if self.risk.per_obstacle[k] <= share {
+                continue;
+            }
+            let mut order: Vec<usize> = (0..steps.len()).filter(|&s| steps[s] > 0.0).collect();
+            order.sort_by(|&a, &b| steps[b].total_cmp(&steps[a]));
+            let Some(&peak) = order.first() else { continue };
+            let mut taken: Vec<usize> = Vec::new();
+            for s in order {
+                if taken.len() == STEPS_PER_OBSTACLE || steps[s] < STEP_SHARE * steps[peak] {
+                    break;
+                }
+                if taken.iter().all(|&t| t.abs_diff(s) > 1) {
+                    taken.push(s);
+                }
+            }
+            picked.extend(taken.into_iter().map(|s| (steps[s], k, s + 1)));
+        }
+        picked.sort_by(|a, b| b.0.total_cmp(&a.0));
+        let mut out: Vec<(usize, usize)> = picked.into_iter().map(|(_, k, m)| (k, m)).collect();
+        if out.is_empty() {
+            out.extend(self.riskiest());
+        }
+        out
     }
 }
 
@@ -239,6 +284,9 @@ pub enum Construction {
     Radial,
     /// At the most likely collision point, with the obstacle's outward normal there.
     MostLikelyCollision,
+    /// Not the validator's: a route constraint (see [`crate::planner::routes`]), the
+    /// obstacle's tangent plane on the side a route passes it, with no offset.
+    Route,
 }
 
 impl SafetyConstraint {
@@ -320,6 +368,21 @@ impl SafetyConstraint {
     pub fn scaled(&self, scale: f64) -> Self {
         let point = &self.boundary_point + (&self.point - &self.boundary_point) * scale;
         SafetyConstraint { point, beta: self.beta * scale * scale, ..self.clone() }
+    }
+
+    /// How far the constraint lies beyond the obstacle, in words: its offset from the
+    /// boundary point and the flow tube's spread along its normal that gave it, or that it
+    /// is a route constraint. For the reason of an infeasible plan.
+    pub fn clearance_note(&self) -> String {
+        let offset = (&self.point - &self.boundary_point).norm();
+        if self.construction == Construction::Route || self.beta <= 0.0 {
+            return "the route's side of the obstacle".into();
+        }
+        format!(
+            "{offset:.2} beyond the obstacle: sqrt(beta) = {:.2} times the flow tube's spread there, {:.2}",
+            self.beta.sqrt(),
+            offset / self.beta.sqrt()
+        )
     }
 
     /// `normal^T point`: the constraint reads `normal^T x >= offset()`.
@@ -565,6 +628,43 @@ mod tests {
             .map(|x| maha(&x))
             .fold(f64::INFINITY, f64::min);
         assert!((maha(&c.boundary_point) - best).abs() < 1e-6 * best.max(1.0), "{} vs {best}", maha(&c.boundary_point));
+    }
+
+    /// A validation whose risk is `per_step` (its tube is not used by [`Validation::risky`]).
+    fn with_risk(per_step: Vec<Vec<f64>>) -> Validation {
+        let per_obstacle: Vec<f64> =
+            per_step.iter().map(|s| 1.0 - s.iter().map(|p| 1.0 - p).product::<f64>()).collect();
+        let total = per_obstacle.iter().sum();
+        Validation {
+            tube: FlowTube { steps: Vec::new() },
+            risk: PathRisk { per_step, per_obstacle, total },
+            sampled_risk: None,
+            safe: false,
+            samples: 1,
+            sample_time: Duration::ZERO,
+            fit_time: Duration::ZERO,
+            risk_time: Duration::ZERO,
+        }
+    }
+
+    #[test]
+    fn every_risky_constrains_each_obstacle_that_binds_at_its_riskiest_steps() {
+        // Obstacle 0 is passed over steps 1-5 (tube steps 2-6), obstacle 1 at one step, and
+        // obstacle 2 stays within its share of delta = 0.09 (0.03 each).
+        let v = with_risk(vec![
+            vec![0.0, 0.05, 0.08, 0.1, 0.09, 0.07, 0.02],
+            vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.07, 0.0],
+            vec![0.0, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ]);
+        // Riskiest first: obstacle 0 at its peak (tube step 4) and at the steps at least half
+        // as risky that are not next to one taken (tube steps 6 and 2; 3 and 5 are next to 4),
+        // and obstacle 1 at its one step.
+        assert_eq!(v.risky(0.09), vec![(0, 4), (0, 6), (1, 6), (0, 2)]);
+        // The paper's rule picks the first of them only.
+        assert_eq!(v.riskiest(), Some((0, 4)));
+        // Nothing over its share: the riskiest alone.
+        let low = with_risk(vec![vec![0.0, 0.01], vec![0.02, 0.0]]);
+        assert_eq!(low.risky(0.09), vec![(1, 1)]);
     }
 
     #[test]

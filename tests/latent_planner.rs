@@ -202,9 +202,8 @@ fn the_hover_mission_of_the_embedded_vehicle_starts_where_its_model_knows_and_sa
     let planner = MissionPlanner::new(&m).unwrap();
     let outcome = planner.plan(0).unwrap();
     assert!(outcome.status == PlanStatus::Safe || outcome.reason.is_some(), "{:?} without a reason", outcome.status);
-    // The plan without the pillar (the loop's first candidate) is physical: a hover start
-    // of a model that learned hovers.
-    let free = &outcome.iterations[0].candidate;
+    // The plan without the pillar is physical: a hover start of a model that learned hovers.
+    let free = planner.plan_without_obstacles().unwrap();
     let c = planner.consistency(&free.states, &free.controls).expect("a full-state plan");
     assert!(c.consistent(), "{:?}", c.failures);
     let report = PlanReport::new(&planner, &outcome, 0, None);
@@ -267,4 +266,26 @@ fn a_learned_mission_path_is_resolved_against_the_mission_file() {
         }
         other => panic!("expected a learned model, got {other:?}"),
     }
+}
+
+#[test]
+fn the_random_benchmark_checks_learned_plans_against_the_model_and_the_plant() {
+    if !model_present() {
+        return;
+    }
+    let mut m = mission::load(&root().join("missions/avoid.yaml")).unwrap();
+    m.planner.mc_samples = 2000;
+    let report = laplass::bench::random::random(&m, &[2], 1, 0, |_, _| {}).unwrap();
+    let (t, s) = (&report.trials[0], &report.summaries[0]);
+    assert_eq!((report.model, t.obstacles_drawn.len()), ("learned", 2));
+    if t.status == PlanStatus::Safe {
+        // Every plan called safe is checked three ways: the model's Monte Carlo, the
+        // plant in closed loop, and its physical consistency.
+        assert!(t.mc_risk.is_some() && t.plant_risk.is_some() && t.consistent.is_some());
+    } else {
+        assert!(t.reason.is_some());
+    }
+    // No reference planner for a learned model: no feasibility or cost columns.
+    assert!(s.feasible.is_none() && s.cost_over_reference.is_none());
+    assert!(s.flyable.is_some() && s.plant_safe_within_3se.is_some());
 }

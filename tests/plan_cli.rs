@@ -51,7 +51,9 @@ fn plan_json_and_svg() {
     assert_eq!(v["states"].as_array().unwrap().len(), 21);
     assert_eq!(v["flow_tube"].as_array().unwrap().len(), 21);
     assert_eq!(v["goal_reached"], true);
-    assert_eq!(v["safety_constraints"].as_array().unwrap().len() + 1, v["iterations"].as_u64().unwrap() as usize);
+    // Every iteration but the last, safe one added at least one safety constraint.
+    let added = v["safety_constraints"].as_array().unwrap().iter().filter(|c| !c["iteration"].is_null()).count();
+    assert!(added + 1 >= v["iterations"].as_u64().unwrap() as usize);
 
     let drawing = std::fs::read_to_string(&svg).unwrap();
     assert!(drawing.starts_with("<svg"));

@@ -6,13 +6,14 @@
 use crate::flow_tube::Gaussian;
 use crate::learn::model::{Dynamics, LearnedModel};
 use crate::model::dubins::DubinsCar;
-use crate::model::{sample_seed, StartDistribution, StochasticModel};
+use crate::model::{sample_seed, NominalModel, StartDistribution, StochasticModel};
 use crate::physics::{PhysicsCheck, PlantCheck};
 use crate::planner::latent::{LatentPlanner, LatentTimings};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
+use crate::planner::routes::{Route, RouteSettings};
 use crate::planner::{
-    generate_and_test, generate_and_test_from, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome,
-    PlanStatus, RefineTrial,
+    generate_and_test_routes, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus,
+    RefineTrial, RouteTrial, Timings, ROUTE_BATCHES,
 };
 use crate::risk::RiskError;
 use crate::validator::{empirical_collision_rate, MonteCarloRate, Validator};
@@ -151,31 +152,37 @@ impl<'a> MissionPlanner<'a> {
         self.generator_from(guess)
     }
 
-    /// First guesses, shortest first: the straight line to the goal, then detours past
-    /// either side of each obstacle through a waypoint beside it, clear of it by three
-    /// standard deviations of the start spread (a point that lies in an obstacle or
-    /// outside the state bounds is skipped).
-    pub fn first_guesses(&self) -> Vec<Vec<DVector<f64>>> {
-        let m = self.mission;
-        let (x0, target) = (self.start.mean().clone(), self.goal_centre());
-        let line = &target - &x0;
-        let side = DVector::from_vec(vec![-line[1], line[0]]).normalize();
-        let StartDistribution::Uniform { halfwidth, .. } = &self.start;
-        let spread = 3.0 * halfwidth.amax() / 3f64.sqrt();
-        let mut routes: Vec<(f64, Vec<DVector<f64>>)> = vec![(line.norm(), vec![x0.clone(), target.clone()])];
-        for o in &self.obstacles {
-            let (len, _) = o.axes();
-            for s in [1.0, -1.0] {
-                let via = &o.center + &side * (s * (len[0] + spread));
-                let blocked =
-                    self.obstacles.iter().any(|q| q.contains(&via)) || !m.state_bounds.contains(via.as_slice());
-                if !blocked {
-                    routes.push(((&via - &x0).norm() + (&target - &via).norm(), vec![x0.clone(), via, target.clone()]));
-                }
-            }
+    /// The routes past the obstacles (see [`crate::planner::routes`]), best first, at most
+    /// `max_routes`, from the obstacle-free nominal positions `free` (`0..=T`).
+    pub fn routes(&self, free: &[DVector<f64>], max_routes: usize) -> Vec<Route> {
+        let dim = free.first().map_or(0, |p| p.len());
+        let b = &self.mission.state_bounds;
+        let settings = RouteSettings { max_routes, clearance: self.settings.route_clearance };
+        crate::planner::routes::routes(free, &self.obstacles, (&b.min[..dim], &b.max[..dim]), &settings)
+    }
+
+    /// Routes [`Self::plan`] may try: `planner.routes` per batch, [`ROUTE_BATCHES`] batches;
+    /// `planner.routes: 1` is the paper's single start, the free route alone.
+    fn route_cap(&self) -> usize {
+        match self.settings.routes {
+            1 => 1,
+            n => n * ROUTE_BATCHES,
         }
-        routes.sort_by(|a, b| a.0.total_cmp(&b.0));
-        routes.into_iter().map(|(_, points)| self.dubins().polyline_guess(&points, m.horizon)).collect()
+    }
+
+    /// The Dubins routes (at most `max_routes`), from the straight line to the goal's
+    /// centre, each with its first guess: the polyline through the route's waypoints.
+    pub fn dubins_routes(&self, max_routes: usize) -> Vec<(Route, Vec<DVector<f64>>)> {
+        let car = self.dubins();
+        let straight = car.straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+        let free = car.rollout(self.start.mean(), &straight);
+        self.routes(&free, max_routes)
+            .into_iter()
+            .map(|r| {
+                let guess = car.polyline_guess(&r.waypoints, self.mission.horizon);
+                (r, guess)
+            })
+            .collect()
     }
 
     /// The real-space generator from the first guess `guess`.
@@ -222,11 +229,13 @@ impl<'a> MissionPlanner<'a> {
             beta0: p.beta0,
             beta_growth: p.beta_growth,
             safety_direction: self.settings.safety_direction,
+            safety_constraints: self.settings.safety_constraints,
             refine_iterations: if p.refine { p.refine_iterations } else { 0 },
         }
     }
 
-    /// Generate and test with the validator seeded by `seed`.
+    /// Generate and test on each route (see [`generate_and_test_routes`]), with the
+    /// validator seeded by `seed`.
     pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
         self.plan_with_details(seed).map(|(outcome, _)| outcome)
     }
@@ -235,25 +244,59 @@ impl<'a> MissionPlanner<'a> {
     pub fn plan_with_details(&self, seed: u64) -> Result<(PlanOutcome, Option<LatentDetails>), RiskError> {
         match &self.vehicle {
             Vehicle::Dubins(model) => {
-                let generators = self.first_guesses().into_iter().map(|g| self.generator_from(g));
-                Ok((generate_and_test_from(generators, &self.validator(model, seed), &self.loop_settings())?, None))
+                let starts = self
+                    .dubins_routes(self.route_cap())
+                    .into_iter()
+                    .map(|(r, guess)| (self.generator_from(guess), r))
+                    .collect();
+                let (outcome, _) = generate_and_test_routes(
+                    starts,
+                    self.settings.routes,
+                    &self.validator(model, seed),
+                    &self.loop_settings(),
+                )?;
+                Ok((outcome, None))
             }
             Vehicle::Learned(model) => {
                 let t = std::time::Instant::now();
-                let mut generator = self.latent_generator().expect("a learned mission");
+                let mut base = self.latent_generator().expect("a learned mission");
+                // The obstacle-free plan, which the routes are chosen from and each route's
+                // generator starts from.
+                let free = base.generate(&[]);
                 let setup = t.elapsed();
-                let mut outcome =
-                    generate_and_test(&mut generator, &self.validator(model.as_ref(), seed), &self.loop_settings())?;
-                // The problem is encoded before the loop starts; it is part of planning.
+                let details = |g: &LatentPlanner<'_>, timings| LatentDetails {
+                    trim_rpm: g.trim_rpm,
+                    timings,
+                    constant_map_gap: g.constant_map_gap.clone().unwrap_or_default(),
+                    start_decoding_gap: g.start_decoding_gap,
+                };
+                let free = match free {
+                    Ok(c) => c,
+                    Err(e) => {
+                        let timings = Timings { generate: setup, total: setup, ..Timings::default() };
+                        return Ok((
+                            PlanOutcome::infeasible(e.to_string(), timings),
+                            Some(details(&base, base.timings)),
+                        ));
+                    }
+                };
+                let starts =
+                    self.routes(&free.positions, self.route_cap()).into_iter().map(|r| (base.fork(), r)).collect();
+                let (mut outcome, generators) = generate_and_test_routes(
+                    starts,
+                    self.settings.routes,
+                    &self.validator(model.as_ref(), seed),
+                    &self.loop_settings(),
+                )?;
+                // The problem is encoded and the free plan found before the routes start;
+                // both are part of planning.
                 outcome.timings.generate += setup;
                 outcome.timings.total += setup;
-                let details = LatentDetails {
-                    trim_rpm: generator.trim_rpm,
-                    timings: generator.timings,
-                    constant_map_gap: generator.constant_map_gap.clone().unwrap_or_default(),
-                    start_decoding_gap: generator.start_decoding_gap,
-                };
-                Ok((outcome, Some(details)))
+                let mut timings = base.timings;
+                for g in &generators {
+                    timings += g.timings;
+                }
+                Ok((outcome, Some(details(&base, timings))))
             }
         }
     }
@@ -289,37 +332,72 @@ impl<'a> MissionPlanner<'a> {
 
     /// A reference for the cost the risk bound really forces: the cheapest nominal plan
     /// around obstacles inflated by a uniform margin, with the margin found by bisection as
-    /// the smallest whose plan the Monte Carlo check finds within the bound. No validator
-    /// is involved, so this measures what the validator's conservatism costs. Returns the
-    /// margin and the plan, or `None` when no margin up to `max_margin` is safe.
-    pub fn margin_reference(&self, seed: u64, max_margin: f64) -> Option<(f64, Candidate)> {
+    /// the smallest whose plan the Monte Carlo check finds within the bound, searched on
+    /// every route of [`Self::dubins_routes`] with `routes` routes at most (a route is
+    /// skipped when its plan with no margin already costs at least the best found). No
+    /// validator is involved, so this measures what the validator's conservatism, and the
+    /// planner's own route cap, cost. Returns the margin and the plan, or `None` when no
+    /// margin up to `max_margin` is safe on any route.
+    pub fn margin_reference(&self, seed: u64, max_margin: f64, routes: usize) -> Option<(f64, Candidate)> {
         let delta = self.mission.risk_bound;
-        let plan = |margin: f64| -> Option<Candidate> {
-            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
-            self.first_guesses().into_iter().find_map(|guess| {
-                let mut g = self.generator_from(guess);
-                g.obstacles = &inflated;
-                g.generate(&[]).ok()
-            })
-        };
         let safe = |c: &Candidate| self.monte_carlo(&c.controls, seed).rate <= delta;
-        let mut best = plan(max_margin).filter(|c| safe(c)).map(|c| (max_margin, c))?;
-        if let Some(c) = plan(0.0).filter(|c| safe(c)) {
-            return Some((0.0, c));
-        }
-        let (mut lo, mut hi) = (0.0, max_margin);
-        // 1 mm is far below what the start spread (centimetres) resolves.
-        while hi - lo > 1e-3 {
-            let mid = 0.5 * (lo + hi);
-            match plan(mid).filter(|c| safe(c)) {
-                Some(c) => {
-                    hi = mid;
-                    best = (mid, c);
+        let mut best: Option<(f64, Candidate)> = None;
+        let straight = self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+        for (route, guess) in self.dubins_routes(routes) {
+            // From the route's own first guess and from the straight line, the cheaper:
+            // sequential convexification is local, and the reference should not share the
+            // planner's first guess alone.
+            let plan = |margin: f64| -> Option<Candidate> {
+                let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+                [&guess, &straight]
+                    .into_iter()
+                    .filter_map(|guess| {
+                        let mut g = self.generator_from(guess.clone());
+                        g.obstacles = &inflated;
+                        g.generate(&route.constraints).ok()
+                    })
+                    .min_by(|a, b| a.cost.total_cmp(&b.cost))
+            };
+            let Some(floor) = plan(0.0) else { continue };
+            if best.as_ref().is_some_and(|b| floor.cost >= b.1.cost) {
+                continue;
+            }
+            if safe(&floor) {
+                best = Some((0.0, floor));
+                continue;
+            }
+            // The smallest safe margin on a doubling ladder up to `max_margin` (a large
+            // margin may close the route altogether), then bisection below it.
+            let ladder = (0..6).rev().map(|k| max_margin / f64::powi(2.0, k));
+            let mut lo = 0.0;
+            let mut first_safe = None;
+            for m in ladder {
+                match plan(m).filter(|c| safe(c)) {
+                    Some(c) => {
+                        first_safe = Some((m, c));
+                        break;
+                    }
+                    None => lo = m,
                 }
-                None => lo = mid,
+            }
+            let Some(mut found) = first_safe else { continue };
+            let mut hi = found.0;
+            // 1 mm is far below what the start spread (centimetres) resolves.
+            while hi - lo > 1e-3 {
+                let mid = 0.5 * (lo + hi);
+                match plan(mid).filter(|c| safe(c)) {
+                    Some(c) => {
+                        hi = mid;
+                        found = (mid, c);
+                    }
+                    None => lo = mid,
+                }
+            }
+            if best.as_ref().is_none_or(|b| found.1.cost < b.1.cost) {
+                best = Some(found);
             }
         }
-        Some(best)
+        best
     }
 
     /// The independent Monte Carlo check, with a seed derived apart from the validator's.

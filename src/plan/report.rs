@@ -32,7 +32,8 @@ pub struct PlanReport {
     pub refine_iterations: usize,
     /// The refinement post-step, when it ran.
     pub refinement: Option<RefinementReport>,
-    /// First guesses the planner started from before this plan (see `first_guesses`).
+    /// Routes whose generate-and-test loop ran (the others were pruned by cost or had no
+    /// candidate).
     pub starts: usize,
     /// QP solves of the loop and the refinement.
     pub qp_solves: usize,
@@ -49,9 +50,13 @@ pub struct PlanReport {
     /// Nominal states `0..=T`.
     pub states: Vec<Vec<f64>>,
     pub flow_tube: Vec<TubeStep>,
-    /// The safety constraints as the plan was planned under them: as the loop added them,
-    /// with their offsets scaled by the refinement's `scale` (and `beta` by its square).
+    /// The constraints the plan was planned under: its route's, then the safety constraints
+    /// as the loop added them, with their offsets scaled by the refinement's `scale` (and
+    /// `beta` by its square).
     pub safety_constraints: Vec<SafetyConstraintReport>,
+    /// The routes past the obstacles the planner considered, in the order tried (see
+    /// `laplass::planner::routes`); empty with `planner.routes: 1`.
+    pub routes: Vec<RouteTrial>,
     /// The loop's candidates.
     pub history: Vec<IterationReport>,
     /// A learned mission's latent plan: see [`LatentReport`].
@@ -182,8 +187,9 @@ impl From<&Gaussian> for TubeStep {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SafetyConstraintReport {
-    /// The iteration (0-based) whose validation produced it.
-    pub iteration: usize,
+    /// The iteration (0-based) whose validation produced it; `None` for a route constraint
+    /// (the side of an obstacle the plan's route passes it on).
+    pub iteration: Option<usize>,
     pub step: usize,
     pub obstacle: usize,
     pub normal: Vec<f64>,
@@ -286,24 +292,31 @@ impl PlanReport {
             states: rows(&states),
             flow_tube: outcome.tube.as_ref().map(|t| t.steps.iter().map(TubeStep::from).collect()).unwrap_or_default(),
             safety_constraints: outcome
-                .iterations
+                .route
                 .iter()
-                .enumerate()
-                .filter_map(|(k, i)| {
-                    i.safety_constraint.as_ref().map(|c| c.scaled(outcome.plan_scale())).map(|c| {
-                        SafetyConstraintReport {
-                            iteration: k,
-                            step: c.step,
-                            obstacle: c.obstacle,
-                            normal: c.normal.iter().copied().collect(),
-                            point: c.point.iter().copied().collect(),
-                            boundary_point: c.boundary_point.iter().copied().collect(),
-                            beta: c.beta,
-                            construction: format!("{:?}", c.construction).to_lowercase(),
-                        }
-                    })
+                .map(|c| (None, c))
+                .chain(
+                    outcome
+                        .iterations
+                        .iter()
+                        .enumerate()
+                        .flat_map(|(k, i)| i.safety_constraints.iter().map(move |c| (Some(k), c))),
+                )
+                .map(|(iteration, c)| {
+                    let c = c.scaled(outcome.plan_scale());
+                    SafetyConstraintReport {
+                        iteration,
+                        step: c.step,
+                        obstacle: c.obstacle,
+                        normal: c.normal.iter().copied().collect(),
+                        point: c.point.iter().copied().collect(),
+                        boundary_point: c.boundary_point.iter().copied().collect(),
+                        beta: c.beta,
+                        construction: format!("{:?}", c.construction).to_lowercase(),
+                    }
                 })
                 .collect(),
+            routes: outcome.routes.clone(),
             history: outcome
                 .iterations
                 .iter()

@@ -141,7 +141,10 @@ impl PlanReport {
                             let n = view.point(&c.normal);
                             let len = (n[0] * n[0] + n[1] * n[1]).sqrt();
                             (len > 0.3).then(|| HalfPlane {
-                                label: format!("#{} t={} β={:.1}", c.iteration + 1, c.step, c.beta),
+                                label: match c.iteration {
+                                    Some(i) => format!("#{} t={} β={:.1}", i + 1, c.step, c.beta),
+                                    None => format!("route t={}", c.step),
+                                },
                                 normal: [n[0] / len, n[1] / len],
                                 point: xy(&c.point),
                                 anchor: xy(&c.boundary_point),

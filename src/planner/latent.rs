@@ -159,6 +159,15 @@ pub struct LatentTimings {
     pub rollout: Duration,
 }
 
+impl std::ops::AddAssign for LatentTimings {
+    fn add_assign(&mut self, other: Self) {
+        self.encode += other.encode;
+        self.linearise += other.linearise;
+        self.qp += other.qp;
+        self.rollout += other.rollout;
+    }
+}
+
 /// A latent plan and what it decodes to.
 #[derive(Debug, Clone)]
 pub struct LatentPlan {
@@ -172,7 +181,9 @@ pub struct LatentPlan {
     pub decoded_states: Vec<Vec<f64>>,
 }
 
-/// The latent problem and its generator state.
+/// The latent problem and its generator state. A clone carries on from the same state:
+/// each route past the obstacles starts from a clone (see [`super::routes`]).
+#[derive(Clone)]
 pub struct LatentPlanner<'a> {
     pub model: &'a LearnedModel,
     pub spec: &'a LearnedSpec,
@@ -655,8 +666,10 @@ impl<'a> LatentPlanner<'a> {
             .max_by(|a, b| a.1.total_cmp(&b.1))?;
         Some(match &r.kind {
             RowKind::Safety(i) => format!(
-                "safety constraint {i} (obstacle {}, step {}) cannot be met together with the goal and the bounds: missed by {v:.3} m",
-                safety[*i].obstacle, safety[*i].step
+                "safety constraint {i} (obstacle {}, step {}; {}) cannot be met together with the goal and the bounds: missed by {v:.3} m",
+                safety[*i].obstacle,
+                safety[*i].step,
+                safety[*i].clearance_note()
             ),
             _ => format!("the position bounds of bounds.state cannot be kept at step {}: left by {v:.3} m", r.step),
         })
@@ -683,12 +696,14 @@ impl<'a> LatentPlanner<'a> {
         Ok(())
     }
 
-    /// The first restricted channel of the state bounds the decoded nominal path leaves.
+    /// The first restricted channel of the state bounds the decoded nominal path leaves,
+    /// positions aside: they are rows of the problem, judged with [`FEASIBILITY_TOLERANCE`]
+    /// by [`Self::explain`].
     fn leaves_state_bounds(&self, states: &[Vec<f64>]) -> Option<String> {
         let b = &self.state_bounds;
         let names = self.layout().channel_names();
         for (t, x) in states.iter().enumerate().skip(1) {
-            if let Some(k) = (0..x.len()).find(|&k| {
+            if let Some(k) = (3..x.len()).find(|&k| {
                 !self.spec.region.unrestricted(k, b.min[k], b.max[k]) && (x[k] < b.min[k] || x[k] > b.max[k])
             }) {
                 return Some(format!(
@@ -797,6 +812,11 @@ impl CandidateGenerator for LatentPlanner<'_> {
 }
 
 impl LatentPlanner<'_> {
+    /// A generator that carries on from this one's state with its own timings, from zero.
+    pub fn fork(&self) -> Self {
+        LatentPlanner { timings: LatentTimings::default(), ..self.clone() }
+    }
+
     /// The decoded rotor speeds clamped onto the mission's rotor limits.
     fn clamped(&self, rpm: &[RotorSpeeds]) -> Vec<DVector<f64>> {
         let b = &self.control_bounds;

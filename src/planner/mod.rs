@@ -7,18 +7,23 @@
 //! After the loop's first safe candidate, an optional post-step of ours, [`refine`], backs
 //! the safety constraints off towards the risk bound (the paper stops at that candidate);
 //! [`LoopSettings::refine_iterations`] `= 0` leaves the paper's loop alone.
+//!
+//! The loop is local in its route choice; [`generate_and_test_routes`] runs it once per
+//! route past the obstacles (see [`routes`]) and keeps the cheapest safe plan.
 
 pub mod latent;
 pub mod qp;
 pub mod real_space;
+pub mod routes;
 pub mod trust_region;
 
 use crate::flow_tube::FlowTube;
 use crate::model::StochasticModel;
 use crate::risk::{PathRisk, RiskError};
 use crate::validator::{SafetyConstraint, Validator};
-use laplass_problem::settings::SafetyDirection;
+use laplass_problem::settings::{SafetyConstraints, SafetyDirection};
 use nalgebra::DVector;
+use routes::Route;
 use std::time::{Duration, Instant};
 
 /// A candidate trajectory: controls and the nominal states the planner expects.
@@ -65,6 +70,8 @@ pub struct LoopSettings {
     /// Factor applied to `beta` each time a new candidate is still unsafe.
     pub beta_growth: f64,
     pub safety_direction: SafetyDirection,
+    /// Which risky steps get a safety constraint in one iteration.
+    pub safety_constraints: SafetyConstraints,
     /// Candidates the refinement post-step may try after the loop's safe plan; 0 runs
     /// the paper's loop alone. See [`refine`].
     pub refine_iterations: usize,
@@ -83,8 +90,8 @@ pub enum PlanStatus {
 pub struct Iteration {
     pub candidate: Candidate,
     pub risk: PathRisk,
-    /// The constraint this iteration added (none for the last, safe one).
-    pub safety_constraint: Option<SafetyConstraint>,
+    /// The constraints this iteration added (none for the last, safe one).
+    pub safety_constraints: Vec<SafetyConstraint>,
 }
 
 /// Wall-clock time spent in each part of the loop.
@@ -136,10 +143,41 @@ pub struct PlanOutcome {
     pub refinement: Option<Refinement>,
     /// The tube of [`PlanOutcome::plan`].
     pub tube: Option<FlowTube>,
-    /// First guesses tried (see [`generate_and_test_from`]); 1 for a single run.
+    /// The route the plan was planned on: its route constraints, which the generator saw
+    /// before the loop's safety constraints (empty for the free route).
+    pub route: Vec<SafetyConstraint>,
+    /// Every route [`generate_and_test_routes`] considered, in the order tried; empty for a
+    /// single run.
+    pub routes: Vec<RouteTrial>,
+    /// Routes whose loop ran; 1 for a single run.
     pub starts: usize,
-    /// Time of all starts together.
+    /// Time of all routes together.
     pub timings: Timings,
+}
+
+/// What became of one route (see [`generate_and_test_routes`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct RouteTrial {
+    pub passages: Vec<routes::Passage>,
+    /// Cost of the route's first candidate (its route constraints, no safety constraint):
+    /// the bound it is pruned by. `None` when there was none.
+    pub first_cost: Option<f64>,
+    pub outcome: RouteOutcome,
+    /// Cost of the route's plan, when it is safe.
+    pub cost: Option<f64>,
+    /// Why it is not safe, when its loop ran and failed or its first candidate failed.
+    pub reason: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RouteOutcome {
+    /// Its loop ran to this status.
+    Planned(PlanStatus),
+    /// No first candidate: the route itself cannot be flown.
+    NoCandidate,
+    /// Not run: its first candidate already cost at least the best safe plan.
+    Pruned,
 }
 
 impl PlanOutcome {
@@ -152,9 +190,26 @@ impl PlanOutcome {
     pub fn plan(&self) -> Option<&Iteration> {
         self.refinement.as_ref().and_then(|r| r.plan.as_ref()).or_else(|| self.last())
     }
-    /// Every safety constraint the loop added.
+    /// Every constraint the plan was planned under, as the generator saw them: the route
+    /// constraints, then the safety constraints the loop added.
     pub fn safety_constraints(&self) -> Vec<SafetyConstraint> {
-        self.iterations.iter().filter_map(|i| i.safety_constraint.clone()).collect()
+        let added = self.iterations.iter().flat_map(|i| i.safety_constraints.iter().cloned());
+        self.route.iter().cloned().chain(added).collect()
+    }
+
+    /// An outcome with no candidate: the problem is infeasible before the loop starts.
+    pub fn infeasible(reason: String, timings: Timings) -> Self {
+        PlanOutcome {
+            status: PlanStatus::Infeasible,
+            reason: Some(reason),
+            iterations: Vec::new(),
+            refinement: None,
+            tube: None,
+            route: Vec::new(),
+            routes: Vec::new(),
+            starts: 0,
+            timings,
+        }
     }
     /// QP solves of the loop and the refinement together.
     pub fn qp_solves(&self) -> usize {
@@ -175,9 +230,25 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
 ) -> Result<PlanOutcome, RiskError> {
+    generate_and_test_on(generator, validator, settings, &[], None)
+}
+
+/// [`generate_and_test`] on a route: every candidate also meets the route constraints
+/// `route`, and `first`, when given, is the generator's candidate under them alone, already
+/// generated.
+fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
+    generator: &mut G,
+    validator: &Validator<'_, M>,
+    settings: &LoopSettings,
+    route: &[SafetyConstraint],
+    first: Option<Candidate>,
+) -> Result<PlanOutcome, RiskError> {
     let start = Instant::now();
-    let mut outcome = paper_loop(generator, validator, settings)?;
-    if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 {
+    let mut outcome = paper_loop(generator, validator, settings, route, first)?;
+    // Refinement backs the loop's safety constraints off; a first candidate that is already
+    // safe has none (route constraints have no offset to back off).
+    let added = outcome.iterations.iter().any(|i| !i.safety_constraints.is_empty());
+    if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 && added {
         let t = Instant::now();
         let safety = outcome.safety_constraints();
         let (refinement, tube) = refine(
@@ -197,60 +268,126 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
 }
 
 /// The paper's generate-and-test loop, as the paper describes it: it stops at the first
-/// candidate the validator calls safe.
+/// candidate the validator calls safe. Every candidate meets the route constraints `route`
+/// besides the safety constraints the loop adds; `first`, when given, is the first
+/// candidate, already generated under `route` alone.
+///
+/// Each unsafe candidate adds safety constraints at the validator's risky steps: the
+/// paper's one, at the riskiest, with a `beta` that grows every iteration after the first;
+/// or one per obstacle that binds and step that is nearly as risky
+/// ([`SafetyConstraints::EveryRisky`], see [`crate::validator::Validation::risky`]), each
+/// obstacle with its own `beta`, grown when it is risky again after a constraint of its own.
 pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
     generator: &mut G,
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
+    route: &[SafetyConstraint],
+    mut first: Option<Candidate>,
 ) -> Result<PlanOutcome, RiskError> {
     let start = Instant::now();
     let mut timings = Timings::default();
     let mut iterations: Vec<Iteration> = Vec::new();
-    let mut safety: Vec<SafetyConstraint> = Vec::new();
+    let mut safety: Vec<SafetyConstraint> = route.to_vec();
     let mut tube = None;
-    let mut beta = settings.beta0;
+    // Per obstacle; the paper's rule grows them all together.
+    let mut beta = vec![settings.beta0; validator.obstacles.len()];
+    let mut constrained = vec![false; validator.obstacles.len()];
     let finish = |status, reason, iterations, tube, mut timings: Timings| {
         timings.total = start.elapsed();
-        Ok(PlanOutcome { status, reason, iterations, refinement: None, tube, starts: 1, timings })
+        Ok(PlanOutcome {
+            status,
+            reason,
+            iterations,
+            refinement: None,
+            tube,
+            route: route.to_vec(),
+            routes: Vec::new(),
+            starts: 1,
+            timings,
+        })
     };
 
     for i in 0..settings.max_iterations {
         let t = Instant::now();
-        let candidate = match generator.generate(&safety) {
-            Ok(c) => c,
-            Err(e) => {
-                timings.generate += t.elapsed();
-                return finish(PlanStatus::Infeasible, Some(e.to_string()), iterations, tube, timings);
-            }
+        let mut generated = match first.take() {
+            Some(c) => Ok(c),
+            None => generator.generate(&safety),
         };
+        // The last iteration's constraints may have closed a gap the risk bound leaves open:
+        // their offsets, `sqrt(beta)` tube spreads, are a rule of thumb. Before giving up,
+        // try them once at half their offsets (a quarter of `beta`); the validator judges
+        // the candidate as any other, so this never makes an unsafe plan safe.
+        if generated.is_err() && settings.safety_constraints == SafetyConstraints::EveryRisky {
+            if let Some(last) = iterations.last_mut().filter(|l| !l.safety_constraints.is_empty()) {
+                let kept = safety.len() - last.safety_constraints.len();
+                let halved: Vec<SafetyConstraint> = last.safety_constraints.iter().map(|c| c.scaled(0.5)).collect();
+                let mut retry = safety[..kept].to_vec();
+                retry.extend(halved.iter().cloned());
+                generator.restart_from(&last.candidate.controls);
+                if let Ok(c) = generator.generate(&retry) {
+                    for c in &halved {
+                        beta[c.obstacle] = beta[c.obstacle].min(c.beta);
+                    }
+                    safety = retry;
+                    last.safety_constraints = halved;
+                    generated = Ok(c);
+                }
+            }
+        }
         timings.generate += t.elapsed();
+        let candidate = match generated {
+            Ok(c) => c,
+            Err(e) => return finish(PlanStatus::Infeasible, Some(e.to_string()), iterations, tube, timings),
+        };
 
         let validation = validator.validate(&candidate.controls)?;
         timings.sample += validation.sample_time;
         timings.fit += validation.fit_time;
         timings.risk += validation.risk_time;
         if validation.safe {
-            iterations.push(Iteration { candidate, risk: validation.risk, safety_constraint: None });
+            iterations.push(Iteration { candidate, risk: validation.risk, safety_constraints: Vec::new() });
             return finish(PlanStatus::Safe, None, iterations, Some(validation.tube), timings);
         }
-        // The paper grows beta each time a constrained candidate is still unsafe.
-        if i > 0 {
-            beta *= settings.beta_growth;
-        }
-        let constraint = validation.riskiest().map(|(k, m)| {
-            SafetyConstraint::compute(
-                m,
-                k,
-                &validation.tube.steps[m],
-                &validator.obstacles[k],
-                beta,
-                settings.safety_direction,
-            )
-        });
-        if let Some(c) = &constraint {
-            safety.push(c.clone());
-        }
-        iterations.push(Iteration { candidate, risk: validation.risk, safety_constraint: constraint });
+        let risky = match settings.safety_constraints {
+            SafetyConstraints::Riskiest => {
+                // The paper grows beta each time a constrained candidate is still unsafe.
+                if i > 0 {
+                    beta.iter_mut().for_each(|b| *b *= settings.beta_growth);
+                }
+                validation.riskiest().into_iter().collect()
+            }
+            SafetyConstraints::EveryRisky => {
+                // Each obstacle's beta grows when it is still risky after a constraint of its
+                // own: with the paper's global rule every obstacle that binds pays for the
+                // others' iterations, and several constraints grown that way close the gaps
+                // between obstacles that the risk bound leaves open.
+                let risky = validation.risky(validator.risk_bound);
+                let mut grown = vec![false; beta.len()];
+                for &(k, _) in &risky {
+                    if constrained[k] && !grown[k] {
+                        beta[k] *= settings.beta_growth;
+                        grown[k] = true;
+                    }
+                }
+                risky
+            }
+        };
+        let added: Vec<SafetyConstraint> = risky
+            .into_iter()
+            .map(|(k, m)| {
+                constrained[k] = true;
+                SafetyConstraint::compute(
+                    m,
+                    k,
+                    &validation.tube.steps[m],
+                    &validator.obstacles[k],
+                    beta[k],
+                    settings.safety_direction,
+                )
+            })
+            .collect();
+        safety.extend(added.iter().cloned());
+        iterations.push(Iteration { candidate, risk: validation.risk, safety_constraints: added });
         tube = Some(validation.tube);
     }
     let reason = format!("still unsafe after {} iterations", settings.max_iterations);
@@ -366,7 +503,7 @@ pub fn refine<G: CandidateGenerator, M: StochasticModel>(
         if candidate.cost < best_cost {
             best_cost = candidate.cost;
             refinement.scale = scale;
-            refinement.plan = Some(Iteration { candidate, risk: validation.risk, safety_constraint: None });
+            refinement.plan = Some(Iteration { candidate, risk: validation.risk, safety_constraints: Vec::new() });
             tube = Some(validation.tube);
         }
     }
@@ -398,40 +535,129 @@ fn next_scale(known: &[(f64, f64)], lo: f64, hi: f64, aim: f64) -> f64 {
     s.clamp(lo + margin, hi - margin)
 }
 
-/// Generate and test from each generator (each with its own first guess) in turn until
-/// one gives a safe plan. Sequential convexification is local: from one first guess it can
-/// settle in a gap between obstacles too narrow for the flow tube, and a safety constraint
-/// at one step cannot move the path to the other side of an obstacle, so the loop ends
-/// infeasible there. When no start is safe the first start's outcome is returned.
-pub fn generate_and_test_from<G: CandidateGenerator, M: StochasticModel>(
-    generators: impl IntoIterator<Item = G>,
+/// Batches of routes [`generate_and_test_routes`] tries at most: when no route of a batch
+/// gives a safe plan, the next as many routes are tried.
+pub const ROUTE_BATCHES: usize = 4;
+
+/// Generate and test on each route, keeping the cheapest plan the validator calls safe.
+///
+/// Each start is a generator and the route it plans on, best route first. The starts are
+/// taken in batches of `batch`: first every route's first candidate (its route constraints
+/// alone) is generated, in parallel; the batch's routes are then run in the order of those
+/// candidates' costs, and a route whose first candidate already costs at least the best safe
+/// plan found is pruned: safety constraints only add to a candidate's cost (exactly for a
+/// convex problem; sequential convexification is local, so this is the usual case rather
+/// than a guarantee). The next batch is taken only when no route so far gave a safe plan,
+/// and at most [`ROUTE_BATCHES`] batches are: at most `ROUTE_BATCHES * batch` loops run,
+/// however many obstacles there are. With one start this is [`generate_and_test`].
+///
+/// When no route gives a safe plan, the outcome of the first route run is returned, its
+/// reason naming how many others failed. Returns the generators too (their own timings).
+pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel>(
+    starts: Vec<(G, Route)>,
+    batch: usize,
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
-) -> Result<PlanOutcome, RiskError> {
-    let mut first: Option<PlanOutcome> = None;
+) -> Result<(PlanOutcome, Vec<G>), RiskError> {
+    use rayon::prelude::*;
+    let start = Instant::now();
     let mut total = Timings::default();
-    let mut starts = 0;
-    for mut generator in generators {
-        let outcome = generate_and_test(&mut generator, validator, settings)?;
-        starts += 1;
-        let t = &outcome.timings;
-        total.generate += t.generate;
-        total.sample += t.sample;
-        total.fit += t.fit;
-        total.risk += t.risk;
-        total.refine += t.refine;
-        total.total += t.total;
-        if outcome.status == PlanStatus::Safe {
-            return Ok(PlanOutcome { starts, timings: total, ..outcome });
+    let mut trials = Vec::new();
+    let mut best: Option<PlanOutcome> = None;
+    let mut first_run: Option<PlanOutcome> = None;
+    let mut first_failure: Option<String> = None;
+    let mut generators = Vec::new();
+    let mut runs = 0;
+    let mut pending = starts.into_iter();
+    for _ in 0..ROUTE_BATCHES {
+        let this: Vec<(G, Route)> = pending.by_ref().take(batch.max(1)).collect();
+        if this.is_empty() || best.is_some() {
+            break;
         }
-        first.get_or_insert(outcome);
+        let t = Instant::now();
+        let mut firsts: Vec<(G, Route, Result<Candidate, GenerateError>)> = this
+            .into_par_iter()
+            .map(|(mut g, route)| {
+                let first = g.generate(&route.constraints);
+                (g, route, first)
+            })
+            .collect();
+        total.generate += t.elapsed();
+        let cost = |c: &Result<Candidate, GenerateError>| c.as_ref().map_or(f64::INFINITY, |c| c.cost);
+        firsts.sort_by(|a, b| cost(&a.2).total_cmp(&cost(&b.2)));
+        for (mut g, route, first) in firsts {
+            let passages = route.passages.clone();
+            let first = match first {
+                Ok(c) => c,
+                Err(e) => {
+                    first_failure.get_or_insert_with(|| e.to_string());
+                    trials.push(RouteTrial {
+                        passages,
+                        first_cost: None,
+                        outcome: RouteOutcome::NoCandidate,
+                        cost: None,
+                        reason: Some(e.to_string()),
+                    });
+                    generators.push(g);
+                    continue;
+                }
+            };
+            let first_cost = Some(first.cost);
+            let best_cost = best.as_ref().and_then(|b| b.plan()).map_or(f64::INFINITY, |p| p.candidate.cost);
+            if first.cost >= best_cost {
+                trials.push(RouteTrial {
+                    passages,
+                    first_cost,
+                    outcome: RouteOutcome::Pruned,
+                    cost: None,
+                    reason: None,
+                });
+                generators.push(g);
+                continue;
+            }
+            let outcome = generate_and_test_on(&mut g, validator, settings, &route.constraints, Some(first))?;
+            generators.push(g);
+            runs += 1;
+            let t = &outcome.timings;
+            total.generate += t.generate;
+            total.sample += t.sample;
+            total.fit += t.fit;
+            total.risk += t.risk;
+            total.refine += t.refine;
+            let safe = outcome.status == PlanStatus::Safe;
+            let plan_cost = outcome.plan().map(|p| p.candidate.cost).filter(|_| safe);
+            trials.push(RouteTrial {
+                passages,
+                first_cost,
+                outcome: RouteOutcome::Planned(outcome.status),
+                cost: plan_cost,
+                reason: outcome.reason.clone(),
+            });
+            if plan_cost.is_some_and(|c| c < best_cost) {
+                best = Some(outcome);
+            } else if first_run.is_none() && !safe {
+                first_run = Some(outcome);
+            }
+        }
     }
-    let mut outcome = first.expect("at least one generator");
-    if starts > 1 {
-        outcome.reason =
-            outcome.reason.map(|r| format!("{r} (and no safe plan from {} other first guesses)", starts - 1));
-    }
-    Ok(PlanOutcome { starts, timings: total, ..outcome })
+    total.total = start.elapsed();
+    let failed = trials.iter().filter(|t| t.cost.is_none() && t.outcome != RouteOutcome::Pruned).count();
+    let mut outcome = match (best, first_run) {
+        (Some(b), _) => b,
+        (None, Some(mut f)) => {
+            if failed > 1 {
+                f.reason = f.reason.map(|r| format!("{r} (and no safe plan on {} other routes)", failed - 1));
+            }
+            f
+        }
+        (None, None) => {
+            PlanOutcome::infeasible(first_failure.unwrap_or_else(|| "no route to plan on".into()), Timings::default())
+        }
+    };
+    outcome.routes = trials;
+    outcome.starts = runs;
+    outcome.timings = total;
+    Ok((outcome, generators))
 }
 
 #[cfg(test)]

@@ -267,8 +267,10 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
                 RowKind::StateBound => format!("the state bounds cannot be kept at step {}", worst.step),
                 RowKind::ObstacleSeparation(k) => format!("no path clears obstacle {k} at step {}", worst.step),
                 RowKind::Safety(i) => format!(
-                    "safety constraint {i} (obstacle {}, step {}) cannot be met together with the goal and bounds",
-                    safety[*i].obstacle, safety[*i].step
+                    "safety constraint {i} (obstacle {}, step {}; {}) cannot be met together with the goal and bounds",
+                    safety[*i].obstacle,
+                    safety[*i].step,
+                    safety[*i].clearance_note()
                 ),
             };
             return Err(GenerateError::Infeasible(format!(

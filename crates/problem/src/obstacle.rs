@@ -159,7 +159,24 @@ impl Ellipsoid {
             }
         }
         let t = 0.5 * (lo + hi);
-        let p = DVector::from_iterator(n, (0..n).map(|i| y[i] * a[i] * a[i] / (a[i] * a[i] + t)));
+        let mut p = DVector::from_iterator(n, (0..n).map(|i| y[i] * a[i] * a[i] / (a[i] * a[i] + t)));
+        // Inside, with no component along the shortest axis (`f` then stays negative up to
+        // its pole): the closest points lie on that axis's side, `t = -min a_i^2`, and the
+        // formula is 0 / 0 there. The shortest axis takes what is left of the boundary.
+        if inside && t + amin2 <= 1e-9 * amin2 {
+            let shortest = (0..n).filter(|&i| a[i] * a[i] <= amin2 * (1.0 + 1e-9)).collect::<Vec<_>>();
+            let mut used = 0.0;
+            for i in 0..n {
+                if shortest.contains(&i) {
+                    p[i] = 0.0;
+                } else {
+                    p[i] = y[i] * a[i] * a[i] / (a[i] * a[i] - amin2);
+                    used += (p[i] / a[i]).powi(2);
+                }
+            }
+            let k = shortest[0];
+            p[k] = a[k] * (1.0 - used).max(0.0).sqrt() * if y[k] < 0.0 { -1.0 } else { 1.0 };
+        }
         let d = (&y - &p).norm();
         (&self.center + &dirs * p, if inside { -d } else { d })
     }
@@ -168,6 +185,27 @@ impl Ellipsoid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn closest_boundary_point_inside_on_the_long_axis() {
+        // Inside, on the long axis off the centre: the closest boundary point is across the
+        // short axis (the case where the multiplier sits at its pole).
+        let e = Ellipsoid::planar([1.0, 0.05], [0.2, 0.3], 0.0);
+        let x = DVector::from_vec(vec![1.0, 0.0]);
+        let (p, d) = e.closest_boundary_point(&x);
+        // Brute force over the boundary.
+        let best = (0..100_000)
+            .map(|k| {
+                let s = k as f64 * std::f64::consts::TAU / 100_000.0;
+                ((1.0 + 0.2 * s.cos() - 1.0).powi(2) + (0.05 + 0.3 * s.sin()).powi(2)).sqrt()
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!((d + best).abs() < 1e-6, "{d} against {best}");
+        assert!((e.level(&p) - 1.0).abs() < 1e-9 && ((&p - &x).norm() - best).abs() < 1e-6, "{p}");
+        // Just off the axis the general formula gives the same.
+        let (_, near) = e.closest_boundary_point(&DVector::from_vec(vec![1.0 + 1e-7, 0.0]));
+        assert!((near - d).abs() < 1e-5, "{near} against {d}");
+    }
 
     #[test]
     fn contains_point_agrees_with_contains() {

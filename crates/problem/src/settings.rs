@@ -31,6 +31,14 @@ pub struct PlannerSettings {
     pub mc_samples: usize,
     /// How a learned model's planner puts safety constraints into the latent space.
     pub constraint_encoding: ConstraintEncoding,
+    /// Which risky steps get a safety constraint in one iteration.
+    pub safety_constraints: SafetyConstraints,
+    /// Routes past the obstacles the planner starts from together, a batch (1: the paper's
+    /// single start); see `laplass::planner::routes` and `generate_and_test_routes`.
+    pub routes: usize,
+    /// An obstacle the obstacle-free path passes within this distance of gets a side
+    /// choice [position units].
+    pub route_clearance: f64,
 }
 
 impl Default for PlannerSettings {
@@ -49,6 +57,9 @@ impl Default for PlannerSettings {
             risk_estimate: RiskEstimate::Samples,
             mc_samples: 100_000,
             constraint_encoding: ConstraintEncoding::default(),
+            safety_constraints: SafetyConstraints::default(),
+            routes: 4,
+            route_clearance: 0.3,
         }
     }
 }
@@ -126,4 +137,18 @@ pub enum ConstraintEncoding {
     /// position Jacobian at the current rollout.
     #[default]
     DecoderJacobian,
+}
+
+/// Which of the validator's risky steps get a safety constraint in one iteration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyConstraints {
+    /// The paper's: one, at the riskiest step of the riskiest obstacle.
+    Riskiest,
+    /// Each obstacle over its share of the bound at its riskiest step, and at up to two more
+    /// of its steps nearly as risky (see `laplass::validator::Validation::risky`): obstacles
+    /// that bind together are constrained together. The default.
+    #[default]
+    EveryRisky,
 }

@@ -390,3 +390,29 @@ fn a_mission_path_that_is_not_a_regular_file_is_refused() {
         assert!(err.contains("/dev/zero") && err.contains("not a regular file"), "{err}");
     }
 }
+
+#[test]
+fn route_choice_settings_are_read_and_checked() {
+    use laplass_problem::settings::SafetyConstraints;
+    let m = mission::parse(
+        &mission_with("  []\n", "planner: {routes: 1, route_clearance: 0.1, safety_constraints: riskiest}\n"),
+        "inline",
+    )
+    .unwrap();
+    assert_eq!((m.planner.routes, m.planner.route_clearance), (1, 0.1));
+    assert_eq!(m.planner.safety_constraints, SafetyConstraints::Riskiest);
+    let defaults = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
+    assert_eq!(defaults.planner.safety_constraints, SafetyConstraints::EveryRisky);
+    for (rest, field) in [
+        ("planner: {routes: 0}\n", "planner.routes"),
+        ("planner: {routes: 65}\n", "planner.routes"),
+        ("planner: {route_clearance: -0.1}\n", "planner.route_clearance"),
+    ] {
+        let err = mission::parse(&mission_with("  []\n", rest), "inline").unwrap_err().to_string();
+        assert!(err.contains(field), "{rest}: {err}");
+    }
+    let err = mission::parse(&mission_with("  []\n", "planner: {safety_constraints: all}\n"), "inline")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("planner.safety_constraints"), "{err}");
+}

@@ -20,6 +20,42 @@ enum Experiment {
     Sampler(crate::bench_sampler::SamplerArgs),
     /// Planning a learned mission in the latent space: end-to-end time and its breakdown.
     Latent(LatentArgs),
+    /// Generated missions with 1 to 8 obstacles: route choice and obstacles that bind
+    /// together, checked by Monte Carlo (and for Dubins against a margin reference).
+    Random(RandomArgs),
+}
+
+#[derive(Args)]
+struct RandomArgs {
+    /// The mission whose start, goal, bounds and planner the generated missions keep
+    /// (Dubins or learned); its obstacles are replaced.
+    #[arg(long, default_value = "missions/dubins.yaml")]
+    mission: PathBuf,
+    /// Obstacle counts to generate.
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [1, 2, 3, 4, 5, 6, 7, 8])]
+    obstacles: Vec<usize>,
+    /// Missions per obstacle count.
+    #[arg(long, default_value_t = 10)]
+    missions: usize,
+    /// Routes per batch the planner starts from (default: the mission's `planner.routes`;
+    /// 1 is the paper's single start).
+    #[arg(long)]
+    routes: Option<usize>,
+    /// Which risky steps get a safety constraint per iteration (default: the mission's
+    /// `planner.safety_constraints`; `riskiest` is the paper's).
+    #[arg(long, value_enum)]
+    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    /// The risk bound (default: the mission's).
+    #[arg(long)]
+    delta: Option<f64>,
+    /// Independent Monte Carlo rollouts per plan (default: the mission's `planner.mc_samples`).
+    #[arg(long)]
+    mc_samples: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the full report (summaries and every mission) as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -72,7 +108,83 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         Experiment::Dubins(a) => dubins(a),
         Experiment::Sampler(a) => crate::bench_sampler::run(a),
         Experiment::Latent(a) => latent(a),
+        Experiment::Random(a) => random(a),
     }
+}
+
+fn random(a: RandomArgs) -> anyhow::Result<()> {
+    use laplass::bench::random::SizeSummary;
+    let mut mission = mission::load(&a.mission)?;
+    if let Some(r) = a.routes {
+        anyhow::ensure!(
+            (1..=mission::limits::ROUTES).contains(&r),
+            "--routes must be between 1 and {}",
+            mission::limits::ROUTES
+        );
+        mission.planner.routes = r;
+    }
+    if let Some(c) = a.safety_constraints {
+        mission.planner.safety_constraints = c;
+    }
+    if let Some(d) = a.delta {
+        anyhow::ensure!(d > 0.0 && d < 1.0, "--delta must lie in (0, 1)");
+        mission.risk_bound = d;
+    }
+    if let Some(n) = a.mc_samples {
+        anyhow::ensure!(
+            (1..=mission::limits::MC_SAMPLES).contains(&n),
+            "--mc-samples must be between 1 and {}",
+            mission::limits::MC_SAMPLES
+        );
+        mission.planner.mc_samples = n;
+    }
+    anyhow::ensure!(
+        a.obstacles.iter().all(|&n| (1..=mission::limits::OBSTACLES).contains(&n)),
+        "--obstacles: each count must be between 1 and {}",
+        mission::limits::OBSTACLES
+    );
+    let bar = indicatif::ProgressBar::new((a.obstacles.len() * a.missions) as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} missions, {eta} left").expect("valid template"),
+    );
+    let report = laplass::bench::random::random(&mission, &a.obstacles, a.missions, a.seed, |done, _| {
+        bar.set_position(done as u64)
+    })?;
+    bar.finish_and_clear();
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        return Ok(());
+    }
+    println!(
+        "{} ({}): {} generated missions per obstacle count, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} routes per batch, safety constraints: {}",
+        report.base_mission,
+        report.model,
+        a.missions,
+        report.risk_bound,
+        report.samples,
+        report.mc_samples,
+        report.routes,
+        serde_json::to_value(report.safety_constraints)?.as_str().unwrap_or("?")
+    );
+    println!("(median / 90th percentile; safety shares over the plans called safe; feasible: the margin reference found a plan)");
+    let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+    let rows: Vec<Row<SizeSummary>> = vec![
+        ("missions", Box::new(|s| s.missions.to_string())),
+        ("planned safe", Box::new(move |s| pct(s.planned_safe))),
+        ("safe under MC (<= delta + 3 se)", Box::new(move |s| pct(s.mc_safe_within_3se))),
+        ("safe in the plant (<= delta + 3 se)", Box::new(move |s| s.plant_safe_within_3se.map_or("-".into(), pct))),
+        ("flyable (safe, physical, plant safe)", Box::new(move |s| s.flyable.map_or("-".into(), pct))),
+        ("infeasible", Box::new(move |s| pct(s.infeasible))),
+        ("iteration limit", Box::new(move |s| pct(s.iteration_limit))),
+        ("feasible (reference)", Box::new(|s| s.feasible.map_or("-".into(), |n| n.to_string()))),
+        ("feasible, not planned safe", Box::new(move |s| s.feasible_not_safe.map_or("-".into(), pct))),
+        ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 0))),
+        ("routes run", Box::new(|s| spread(s.routes_run, 0))),
+        ("cost / reference", Box::new(|s| spread(s.cost_over_reference, 3))),
+    ];
+    let headers: Vec<String> = report.summaries.iter().map(|s| format!("{} obst.", s.obstacles)).collect();
+    print_columns(&headers, &rows, &report.summaries, 38, 14);
+    Ok(())
 }
 
 fn latent(a: LatentArgs) -> anyhow::Result<()> {
@@ -257,7 +369,7 @@ fn print_table(r: &BenchReport) {
         ("iterations", Box::new(|s| spread(s.iterations, 0))),
         ("QP solves", Box::new(|s| spread(s.qp_solves, 0))),
         ("refinement candidates", Box::new(|s| spread(s.refine_iterations, 0))),
-        ("first guesses tried", Box::new(|s| spread(s.starts, 0))),
+        ("routes run", Box::new(|s| spread(s.starts, 0))),
         ("QP solves (last start)", Box::new(|s| spread(s.qp_solves, 0))),
         ("validator risk", Box::new(|s| spread(s.risk, 4))),
         ("Monte Carlo risk", Box::new(|s| spread(s.mc_risk, 4))),

@@ -136,7 +136,25 @@ fn print_summary(r: &PlanReport) {
         let floor = r.floor_cost.map_or(String::new(), |f| format!(" (without obstacles: {f:.4})"));
         println!("cost        {cost:.4}{floor}");
     }
-    println!("iterations  {} ({} QP solves; first guesses tried: {})", r.iterations, r.qp_solves, r.starts);
+    println!("iterations  {} ({} QP solves)", r.iterations, r.qp_solves);
+    for t in &r.routes {
+        use laplass::planner::RouteOutcome;
+        let side = |p: &laplass::planner::routes::Passage| {
+            format!(
+                "{} of obstacle {}",
+                if p.side == laplass::planner::routes::Side::Left { "left" } else { "right" },
+                p.obstacle
+            )
+        };
+        let what = match t.outcome {
+            RouteOutcome::Planned(s) => serde_json::to_value(s).unwrap().as_str().unwrap_or("?").to_owned(),
+            RouteOutcome::NoCandidate => "no candidate".into(),
+            RouteOutcome::Pruned => "pruned".into(),
+        };
+        let cost = t.cost.map_or(String::new(), |c| format!(", cost {c:.4}"));
+        let first = t.first_cost.map_or(String::new(), |c| format!(" (first candidate {c:.4})"));
+        println!("route       {}: {what}{cost}{first}", t.passages.iter().map(side).collect::<Vec<_>>().join(", "));
+    }
     if let Some(f) = &r.refinement {
         println!(
             "refinement  {} candidates; safety offsets scaled by {:.3} (loop's plan: cost {:.4}, risk {:.4})",

@@ -344,6 +344,21 @@ impl Checker<'_> {
                 &format!("must be at least 1 and at most {}", limits::MC_SAMPLES),
             )?,
             constraint_encoding: raw.constraint_encoding.as_ref().map_or(defaults.constraint_encoding, |e| e.value),
+            safety_constraints: raw.safety_constraints.unwrap_or(defaults.safety_constraints),
+            routes: self.setting(
+                &raw.routes,
+                "planner.routes",
+                defaults.routes,
+                |n| (1..=limits::ROUTES).contains(&n),
+                &format!("must be at least 1 (1: the paper's single start) and at most {}", limits::ROUTES),
+            )?,
+            route_clearance: self.setting(
+                &raw.route_clearance,
+                "planner.route_clearance",
+                defaults.route_clearance,
+                |c| (0.0..=limits::MAGNITUDE).contains(&c),
+                &format!("must be >= 0 and at most {}", limits::MAGNITUDE),
+            )?,
         })
     }
 

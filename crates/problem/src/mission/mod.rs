@@ -54,6 +54,9 @@
 //! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`](crate::settings::RiskEstimate) | `samples` (not the paper's: see below) |
 //! | `planner.safety_direction` | `largest_axis` (the paper's rule) or `most_likely_collision`, see [`SafetyDirection`](crate::settings::SafetyDirection) | `most_likely_collision` (not the paper's: see below) |
 //! | `planner.mc_samples` | trajectories of the independent Monte Carlo check of the final plan, at least 1 | 100000 |
+//! | `planner.safety_constraints` | which risky steps get a safety constraint in one iteration: `riskiest` (the paper's: one) or `every_risky` (each obstacle over its share of the bound, at up to three of its riskiest steps), see [`SafetyConstraints`](crate::settings::SafetyConstraints) | `every_risky` |
+//! | `planner.routes` | routes past the obstacles (a side of each obstacle the obstacle-free path passes within `route_clearance` of, see `laplass::planner::routes`) the planner starts from together, keeping the cheapest safe plan; when none of them gives one, the next as many are tried, up to four batches; 1 is the paper's single start | 4 |
+//! | `planner.route_clearance` | an obstacle the obstacle-free path passes within this distance of gets a side choice, `>= 0` (position units) | 0.3 |
 //! | `planner.constraint_encoding` | learned models: how the goal, state-bound and safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
 //!
 //! Every number must be finite and at most 10^6 in magnitude. Keys not listed here are
@@ -75,6 +78,7 @@
 //! | `planner.samples x (horizon + 1)` | 5 x 10^7 (the sampled positions a validation holds: 1.2 GB in 3-D) |
 //! | `planner.mc_samples`, `risk_method: {mc: {samples}}` | 10^7 (rolled out in chunks of 10^4) |
 //! | `planner.max_iterations`, `planner.refine_iterations` | 1000 |
+//! | `planner.routes` | 64 |
 //! | `obstacles` | 100 |
 //! | `name`, obstacle names | 200 characters |
 //!
@@ -166,6 +170,8 @@ pub mod limits {
     /// Generate-and-test or refinement iterations.
     pub const ITERATIONS: usize = 1000;
     pub const OBSTACLES: usize = 100;
+    /// Routes the planner starts from (each a generate-and-test run at worst).
+    pub const ROUTES: usize = 64;
     /// Magnitude of any number in a mission.
     pub const MAGNITUDE: f64 = 1e6;
     /// Characters of a name.

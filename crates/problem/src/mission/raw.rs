@@ -3,7 +3,7 @@
 //! and field path.
 
 use super::MissionError;
-use crate::settings::{ConstraintEncoding, RiskEstimate, RiskMethod, SafetyDirection};
+use crate::settings::{ConstraintEncoding, RiskEstimate, RiskMethod, SafetyConstraints, SafetyDirection};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 use serde_path_to_error::Segment;
@@ -187,6 +187,12 @@ pub(super) struct RawPlanner {
     pub(super) mc_samples: Option<Spanned<usize>>,
     #[serde(default, deserialize_with = "present")]
     pub(super) constraint_encoding: Option<Spanned<ConstraintEncoding>>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) safety_constraints: Option<SafetyConstraints>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) routes: Option<Spanned<usize>>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) route_clearance: Option<Spanned<f64>>,
 }
 
 /// A syntax or type error from the YAML reader, with the path `serde_path_to_error`

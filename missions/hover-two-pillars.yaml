@@ -1,0 +1,27 @@
+# The hover start of `missions/hover.yaml` (the embedded vehicle's own model,
+# `models/sim-quad`) with two pillars on the straight path to the goal, at a third and two
+# thirds of the way, each a little to one side of it: both bind.
+# What it plans: see `models/README.md` (`laplass plan --mission missions/hover-two-pillars.yaml`).
+# Positions are NED in metres (z = -2 is 2 m up); the state, bounds and rotor limits are
+# those of `missions/hover.yaml`, which explains them.
+name: sim-quad-two-pillars
+model: {kind: learned, path: ../models/sim-quad}
+start:
+  mean: [-2.0, -1.4, -2.0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0]
+  uniform_halfwidth: [0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0, 0, 0, 0, 0, 0, 0]
+goal:
+  box:
+    min: [0.8, 0.6, -2.5, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
+    max: [1.8, 1.6, -1.5, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
+horizon: 40
+risk_bound: 0.05
+obstacles:
+  - {name: first, center: [-0.99, -0.45, -2.0], semi_axes: [0.3, 0.3, 1.2]}
+  - {name: second, center: [0.29, 0.15, -2.0], semi_axes: [0.3, 0.3, 1.2]}
+bounds:
+  state:
+    min: [-2.5, -2.5, -3.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
+    max: [2.5, 2.5, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
+  control: {min: [8100, 5900, 8000, 5900], max: [13200, 12500, 13200, 12400]}
+cost: {control_weights: [1.0, 1.0, 1.0, 1.0]}
+planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}
