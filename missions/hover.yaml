@@ -2,13 +2,15 @@
 # identification flights (`models/sim-quad`, made by `scripts/learn-sim-vehicle`), from where
 # an operator starts: hovering 2 m up, facing north, in the south-west of the room; to a goal
 # box about 4.1 m away to the north-east in 4 s, past a pillar on the straight path.
-# What it plans today (`laplass plan --mission missions/hover.yaml`): the plan without the
-# pillar is physical (velocities 0.3 m/s RMS from the positions' differences, quaternion
-# norms within 0.05 of 1, thrust axis 1.6 deg off) and reaches the goal, but the first safety
-# constraint sends the latent planner's path west out of bounds.state, so the mission comes
-# out infeasible, with that reason, although a path round the pillar exists (the route-choice
-# issue). The start is one the model knows: the joint state check measures it against the
-# hovers of the identification flights.
+# What it plans (`laplass plan --mission missions/hover.yaml`): the plan without the pillar is
+# physical (velocities 0.3 m/s RMS from the positions' differences, thrust axis 1.7 deg off)
+# and the plant flies it to the goal, but the model's flow tube is wide (its spread is 0.35 m
+# after 0.5 s and 1 m after 3 s: the learned dynamics are open loop in the rotor speeds),
+# so a safe plan must pass the pillar 1.4 m off, and the only such plan the latent planner
+# finds is not physical (velocities 2.4 m/s RMS off the positions' differences): `laplass
+# plan` refuses it and exits 2. The plant itself, in closed loop, tracks the plan without the
+# pillar to 8 cm. The start is one the model knows: the joint state check measures it against
+# the hovers of the identification flights.
 # Positions are NED in metres: x north, y east, z DOWN (z = -2 is 2 m above the origin).
 # State (the model's full layout): x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r.
 # Rotor-speed limits: per rotor, the range of the 100 ms mean rotor speeds the model was

@@ -254,6 +254,7 @@ impl<'a> MissionPlanner<'a> {
                     self.settings.routes,
                     &self.validator(model, seed),
                     &self.loop_settings(),
+                    &|_| None,
                 )?;
                 Ok((outcome, None))
             }
@@ -282,12 +283,21 @@ impl<'a> MissionPlanner<'a> {
                 };
                 let starts =
                     self.routes(&free.positions, self.route_cap()).into_iter().map(|r| (base.fork(), r)).collect();
+                // A route whose safe plan is not physical is not the plan while another
+                // route may give one that is.
+                let refuse = |c: &Candidate| {
+                    self.consistency(&c.states, &c.controls)
+                        .filter(|k| !k.consistent())
+                        .map(|k| format!("not physical: {}", k.failures.join("; ")))
+                };
                 let (mut outcome, generators) = generate_and_test_routes(
                     starts,
                     self.settings.routes,
                     &self.validator(model.as_ref(), seed),
                     &self.loop_settings(),
+                    &refuse,
                 )?;
+                outcome.free_cost = Some(free.cost);
                 // The problem is encoded and the free plan found before the routes start;
                 // both are part of planning.
                 outcome.timings.generate += setup;

@@ -260,10 +260,10 @@ impl PlanReport {
             mc_seed: MissionPlanner::mc_seed(seed),
             seed,
             cost: last.map(|i| i.candidate.cost),
-            // The latent generator sees obstacles only through safety constraints, so the
-            // loop's first candidate is the plan without obstacles (and costs no second plan).
+            // The latent planner chose its routes from the plan without obstacles, so it
+            // costs no second plan.
             floor_cost: match planner.vehicle() {
-                Vehicle::Learned(_) => outcome.iterations.first().map(|i| i.candidate.cost),
+                Vehicle::Learned(_) => outcome.free_cost,
                 Vehicle::Dubins(_) => planner.plan_without_obstacles().ok().map(|c| c.cost),
             },
             iterations: outcome.iterations.len(),

@@ -151,6 +151,9 @@ pub struct PlanOutcome {
     pub routes: Vec<RouteTrial>,
     /// Routes whose loop ran; 1 for a single run.
     pub starts: usize,
+    /// Cost of the candidate planned without obstacles, when the planner planned one to
+    /// choose the routes from (the learned planner does).
+    pub free_cost: Option<f64>,
     /// Time of all routes together.
     pub timings: Timings,
 }
@@ -178,6 +181,9 @@ pub enum RouteOutcome {
     NoCandidate,
     /// Not run: its first candidate already cost at least the best safe plan.
     Pruned,
+    /// Its loop gave a plan the validator calls safe, refused by the caller's check (see
+    /// [`generate_and_test_routes`]); the trial's reason says why.
+    Refused,
 }
 
 impl PlanOutcome {
@@ -208,6 +214,7 @@ impl PlanOutcome {
             route: Vec::new(),
             routes: Vec::new(),
             starts: 0,
+            free_cost: None,
             timings,
         }
     }
@@ -303,6 +310,7 @@ pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
             route: route.to_vec(),
             routes: Vec::new(),
             starts: 1,
+            free_cost: None,
             timings,
         })
     };
@@ -553,17 +561,24 @@ pub const ROUTE_BATCHES: usize = 4;
 ///
 /// When no route gives a safe plan, the outcome of the first route run is returned, its
 /// reason naming how many others failed. Returns the generators too (their own timings).
+///
+/// `refuse` judges a plan the validator calls safe beyond the validator (for a learned model,
+/// its physical consistency): a refused plan does not count as the route's safe plan, so the
+/// other routes are tried; when every safe plan is refused, the cheapest refused one is
+/// returned, for the caller's own checks to report.
 pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel>(
     starts: Vec<(G, Route)>,
     batch: usize,
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
+    refuse: &dyn Fn(&Candidate) -> Option<String>,
 ) -> Result<(PlanOutcome, Vec<G>), RiskError> {
     use rayon::prelude::*;
     let start = Instant::now();
     let mut total = Timings::default();
     let mut trials = Vec::new();
     let mut best: Option<PlanOutcome> = None;
+    let mut refused: Option<PlanOutcome> = None;
     let mut first_run: Option<PlanOutcome> = None;
     let mut first_failure: Option<String> = None;
     let mut generators = Vec::new();
@@ -626,14 +641,24 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
             total.refine += t.refine;
             let safe = outcome.status == PlanStatus::Safe;
             let plan_cost = outcome.plan().map(|p| p.candidate.cost).filter(|_| safe);
+            let refusal = outcome.plan().filter(|_| safe).and_then(|p| refuse(&p.candidate));
             trials.push(RouteTrial {
                 passages,
                 first_cost,
-                outcome: RouteOutcome::Planned(outcome.status),
+                outcome: match refusal {
+                    Some(_) => RouteOutcome::Refused,
+                    None => RouteOutcome::Planned(outcome.status),
+                },
                 cost: plan_cost,
-                reason: outcome.reason.clone(),
+                reason: refusal.clone().or(outcome.reason.clone()),
             });
-            if plan_cost.is_some_and(|c| c < best_cost) {
+            if refusal.is_some() {
+                let cheaper =
+                    |r: &PlanOutcome| r.plan().is_some_and(|p| plan_cost.is_some_and(|c| c < p.candidate.cost));
+                if refused.as_ref().is_none_or(cheaper) {
+                    refused = Some(outcome);
+                }
+            } else if plan_cost.is_some_and(|c| c < best_cost) {
                 best = Some(outcome);
             } else if first_run.is_none() && !safe {
                 first_run = Some(outcome);
@@ -642,7 +667,7 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
     }
     total.total = start.elapsed();
     let failed = trials.iter().filter(|t| t.cost.is_none() && t.outcome != RouteOutcome::Pruned).count();
-    let mut outcome = match (best, first_run) {
+    let mut outcome = match (best.or(refused), first_run) {
         (Some(b), _) => b,
         (None, Some(mut f)) => {
             if failed > 1 {

@@ -143,10 +143,7 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
         "--obstacles: each count must be between 1 and {}",
         mission::limits::OBSTACLES
     );
-    let bar = indicatif::ProgressBar::new((a.obstacles.len() * a.missions) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} missions, {eta} left").expect("valid template"),
-    );
+    let bar = progress_bar(a.obstacles.len() * a.missions, "missions");
     let report = laplass::bench::random::random(&mission, &a.obstacles, a.missions, a.seed, |done, _| {
         bar.set_position(done as u64)
     })?;
@@ -202,10 +199,7 @@ fn latent(a: LatentArgs) -> anyhow::Result<()> {
     } else {
         a.constraint_encoding.clone()
     };
-    let bar = indicatif::ProgressBar::new((a.trials * encodings.len()) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"),
-    );
+    let bar = progress_bar(a.trials * encodings.len(), "plans");
     let report = laplass::bench::latent::latent(&mission, a.trials, &encodings, a.seed, a.mc_samples, |done, _| {
         bar.set_position(done as u64)
     })?;
@@ -296,10 +290,7 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
             })
         })
         .collect();
-    let bar = indicatif::ProgressBar::new((a.trials * variants.len()) as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} plans, {eta} left").expect("valid template"),
-    );
+    let bar = progress_bar(a.trials * variants.len(), "plans");
     let report =
         laplass::bench::dubins(&mission, a.trials, &variants, a.seed, |done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
@@ -309,6 +300,14 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
         print_table(&report);
     }
     Ok(())
+}
+
+/// A progress bar over `len` items called `unit`.
+fn progress_bar(len: usize, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len as u64);
+    let template = format!("{{bar:40}} {{pos}}/{{len}} {unit}, {{eta}} left");
+    bar.set_style(indicatif::ProgressStyle::with_template(&template).expect("valid template"));
+    bar
 }
 
 fn spread(s: Option<Spread>, digits: usize) -> String {

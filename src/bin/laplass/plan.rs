@@ -150,6 +150,7 @@ fn print_summary(r: &PlanReport) {
             RouteOutcome::Planned(s) => serde_json::to_value(s).unwrap().as_str().unwrap_or("?").to_owned(),
             RouteOutcome::NoCandidate => "no candidate".into(),
             RouteOutcome::Pruned => "pruned".into(),
+            RouteOutcome::Refused => format!("safe, refused ({})", t.reason.as_deref().unwrap_or("?")),
         };
         let cost = t.cost.map_or(String::new(), |c| format!(", cost {c:.4}"));
         let first = t.first_cost.map_or(String::new(), |c| format!(" (first candidate {c:.4})"));
