@@ -98,6 +98,14 @@ struct DubinsArgs {
     /// Stop at the paper's loop's first safe plan (the mission's `planner.refine: false`).
     #[arg(long)]
     no_refine: bool,
+    /// Routes per batch (default: the mission's `planner.routes`; 1 is the paper's single
+    /// start).
+    #[arg(long)]
+    routes: Option<usize>,
+    /// Which risky steps get a safety constraint per iteration (default: the mission's
+    /// `planner.safety_constraints`; `riskiest` is the paper's).
+    #[arg(long, value_enum)]
+    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
     /// Print the full report (summaries and every trial) as JSON.
     #[arg(long)]
     json: bool,
@@ -118,7 +126,7 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
     if let Some(r) = a.routes {
         anyhow::ensure!(
             (1..=mission::limits::ROUTES).contains(&r),
-            "--routes must be between 1 and {}",
+            "--routes {r}: must be between 1 and {}",
             mission::limits::ROUTES
         );
         mission.planner.routes = r;
@@ -264,6 +272,17 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     }
     if a.no_refine {
         mission.planner.refine = false;
+    }
+    if let Some(r) = a.routes {
+        anyhow::ensure!(
+            (1..=mission::limits::ROUTES).contains(&r),
+            "--routes {r}: must be between 1 and {}",
+            mission::limits::ROUTES
+        );
+        mission.planner.routes = r;
+    }
+    if let Some(c) = a.safety_constraints {
+        mission.planner.safety_constraints = c;
     }
     let risks =
         if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };

@@ -32,6 +32,17 @@ pub struct PlanArgs {
     /// How safety constraints are built (default: the mission's `planner.settings.safety_direction`).
     #[arg(long, value_enum)]
     safety_direction: Option<laplass_problem::settings::SafetyDirection>,
+    /// Routes past the obstacles per batch (default: the mission's `planner.routes`; 1 is
+    /// the paper's single start).
+    #[arg(long)]
+    routes: Option<usize>,
+    /// Which risky steps get a safety constraint per iteration (default: the mission's
+    /// `planner.safety_constraints`; `riskiest` is the paper's).
+    #[arg(long, value_enum)]
+    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    /// The risk bound delta (default: the mission's `risk_bound`).
+    #[arg(long)]
+    delta: Option<f64>,
     /// Learned missions: how safety constraints enter the latent space (default: the
     /// mission's `planner.settings.constraint_encoding`).
     #[arg(long, value_enum)]
@@ -52,8 +63,23 @@ pub struct PlanArgs {
 pub const NOT_SAFE: u8 = 2;
 
 pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
-    let mission = mission::load(&args.mission)?;
+    let mut mission = mission::load(&args.mission)?;
+    if let Some(d) = args.delta {
+        anyhow::ensure!(d > 0.0 && d < 1.0, "--delta {d}: the risk bound must lie in (0, 1)");
+        mission.risk_bound = d;
+    }
     let mut planner = MissionPlanner::new(&mission)?;
+    if let Some(r) = args.routes {
+        anyhow::ensure!(
+            (1..=mission::limits::ROUTES).contains(&r),
+            "--routes {r}: must be between 1 and {}",
+            mission::limits::ROUTES
+        );
+        planner.settings.routes = r;
+    }
+    if let Some(c) = args.safety_constraints {
+        planner.settings.safety_constraints = c;
+    }
     let seed = args.seed.unwrap_or(mission.planner.seed);
     match args.risk.as_deref() {
         Some("ltz") => planner.settings.risk_method = RiskMethod::Ltz,
