@@ -37,14 +37,8 @@ struct RandomArgs {
     /// Missions per obstacle count.
     #[arg(long, default_value_t = 10)]
     missions: usize,
-    /// Routes per batch the planner starts from (default: the mission's `planner.routes`;
-    /// 1 is the paper's single start).
-    #[arg(long)]
-    routes: Option<usize>,
-    /// Which risky steps get a safety constraint per iteration (default: the mission's
-    /// `planner.safety_constraints`; `riskiest` is the paper's).
-    #[arg(long, value_enum)]
-    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    #[command(flatten)]
+    route_args: crate::plan::RouteArgs,
     /// The risk bound (default: the mission's).
     #[arg(long)]
     delta: Option<f64>,
@@ -98,14 +92,8 @@ struct DubinsArgs {
     /// Stop at the paper's loop's first safe plan (the mission's `planner.refine: false`).
     #[arg(long)]
     no_refine: bool,
-    /// Routes per batch (default: the mission's `planner.routes`; 1 is the paper's single
-    /// start).
-    #[arg(long)]
-    routes: Option<usize>,
-    /// Which risky steps get a safety constraint per iteration (default: the mission's
-    /// `planner.safety_constraints`; `riskiest` is the paper's).
-    #[arg(long, value_enum)]
-    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    #[command(flatten)]
+    route_args: crate::plan::RouteArgs,
     /// Print the full report (summaries and every trial) as JSON.
     #[arg(long)]
     json: bool,
@@ -123,17 +111,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
 fn random(a: RandomArgs) -> anyhow::Result<()> {
     use laplass::bench::random::SizeSummary;
     let mut mission = mission::load(&a.mission)?;
-    if let Some(r) = a.routes {
-        anyhow::ensure!(
-            (1..=mission::limits::ROUTES).contains(&r),
-            "--routes {r}: must be between 1 and {}",
-            mission::limits::ROUTES
-        );
-        mission.planner.routes = r;
-    }
-    if let Some(c) = a.safety_constraints {
-        mission.planner.safety_constraints = c;
-    }
+    a.route_args.apply(&mut mission.planner);
     if let Some(d) = a.delta {
         anyhow::ensure!(d > 0.0 && d < 1.0, "--delta must lie in (0, 1)");
         mission.risk_bound = d;
@@ -273,17 +251,7 @@ fn dubins(a: DubinsArgs) -> anyhow::Result<()> {
     if a.no_refine {
         mission.planner.refine = false;
     }
-    if let Some(r) = a.routes {
-        anyhow::ensure!(
-            (1..=mission::limits::ROUTES).contains(&r),
-            "--routes {r}: must be between 1 and {}",
-            mission::limits::ROUTES
-        );
-        mission.planner.routes = r;
-    }
-    if let Some(c) = a.safety_constraints {
-        mission.planner.safety_constraints = c;
-    }
+    a.route_args.apply(&mut mission.planner);
     let risks =
         if a.risk.is_empty() { vec!["exact".to_string(), "ltz".into(), "samples".into()] } else { a.risk.clone() };
     let methods: Vec<(RiskEstimate, RiskMethod)> = risks

@@ -32,14 +32,8 @@ pub struct PlanArgs {
     /// How safety constraints are built (default: the mission's `planner.settings.safety_direction`).
     #[arg(long, value_enum)]
     safety_direction: Option<laplass_problem::settings::SafetyDirection>,
-    /// Routes past the obstacles per batch (default: the mission's `planner.routes`; 1 is
-    /// the paper's single start).
-    #[arg(long)]
-    routes: Option<usize>,
-    /// Which risky steps get a safety constraint per iteration (default: the mission's
-    /// `planner.safety_constraints`; `riskiest` is the paper's).
-    #[arg(long, value_enum)]
-    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    #[command(flatten)]
+    route_args: RouteArgs,
     /// The risk bound delta (default: the mission's `risk_bound`).
     #[arg(long)]
     delta: Option<f64>,
@@ -58,6 +52,31 @@ pub struct PlanArgs {
     plant_runs: usize,
 }
 
+/// The route-choice options of `plan` and the benchmarks.
+#[derive(clap::Args)]
+pub struct RouteArgs {
+    /// Routes past the obstacles per batch (default: the mission's `planner.routes`; 1 is
+    /// the paper's single start).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=mission::limits::ROUTES as u64))]
+    routes: Option<u64>,
+    /// Which risky steps get a safety constraint per iteration (default: the mission's
+    /// `planner.safety_constraints`; `riskiest` is the paper's).
+    #[arg(long, value_enum)]
+    safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+}
+
+impl RouteArgs {
+    /// Overrides the settings the options give.
+    pub fn apply(&self, settings: &mut laplass_problem::settings::PlannerSettings) {
+        if let Some(r) = self.routes {
+            settings.routes = r as usize;
+        }
+        if let Some(c) = self.safety_constraints {
+            settings.safety_constraints = c;
+        }
+    }
+}
+
 /// Exit status when the planner ran but found no safe plan, or one that is not safe to fly
 /// ([`PlanReport::physical_refusal`]).
 pub const NOT_SAFE: u8 = 2;
@@ -69,17 +88,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
         mission.risk_bound = d;
     }
     let mut planner = MissionPlanner::new(&mission)?;
-    if let Some(r) = args.routes {
-        anyhow::ensure!(
-            (1..=mission::limits::ROUTES).contains(&r),
-            "--routes {r}: must be between 1 and {}",
-            mission::limits::ROUTES
-        );
-        planner.settings.routes = r;
-    }
-    if let Some(c) = args.safety_constraints {
-        planner.settings.safety_constraints = c;
-    }
+    args.route_args.apply(&mut planner.settings);
     let seed = args.seed.unwrap_or(mission.planner.seed);
     match args.risk.as_deref() {
         Some("ltz") => planner.settings.risk_method = RiskMethod::Ltz,
