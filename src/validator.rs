@@ -146,7 +146,7 @@ impl<M: StochasticModel> Validator<'_, M> {
             .obstacles
             .iter()
             .map(|o| {
-                let p = collisions(&samples, o).1 as f64 / n as f64;
+                let p = collisions(&samples, o).1.iter().sum::<usize>() as f64 / n as f64;
                 (p - 3.0 * (p * (1.0 - p) / n as f64).sqrt()).max(0.0)
             })
             .sum();
@@ -222,39 +222,52 @@ fn finite(samples: Samples) -> Result<Samples, RiskError> {
 
 /// For one obstacle: per step `1..T`, the samples inside it, and the samples that enter it
 /// at some step.
-fn collisions(samples: &Samples, o: &Ellipsoid) -> (Vec<usize>, usize) {
+fn collisions(samples: &Samples, o: &Ellipsoid) -> (Vec<usize>, Vec<usize>) {
     let mut inside = vec![0usize; samples.steps - 1];
-    let mut entered = 0usize;
+    let mut first = vec![0usize; samples.steps - 1];
     for i in 0..samples.count {
         let mut hit = false;
         for (t, count) in inside.iter_mut().enumerate() {
             if o.contains_point(samples.at(i, t + 1)) {
                 *count += 1;
+                if !hit {
+                    first[t] += 1;
+                }
                 hit = true;
             }
         }
-        entered += hit as usize;
     }
-    (inside, entered)
+    (inside, first)
 }
 
 /// Path risk from the sampled trajectories themselves (see [`RiskEstimate::Samples`]):
 /// `per_step[k][s]` is the share of samples inside obstacle `k` at step `s + 1`, and
-/// `per_obstacle[k]` the share that enter it at some step, raised by two standard errors.
+/// `per_obstacle[k]` the share that enter it at some step, raised by two standard errors
+/// (`by_step[k][s]` likewise for the share that entered it by step `s + 1`).
 fn sampled_path_risk(samples: &Samples, obstacles: &[Ellipsoid]) -> PathRisk {
     use rayon::prelude::*;
-    let n = samples.count;
-    let (per_step, per_obstacle): (Vec<Vec<f64>>, Vec<f64>) = obstacles
+    let n = samples.count as f64;
+    let upper = |entered: usize| {
+        let p = entered as f64 / n;
+        (p + 2.0 * (p * (1.0 - p) / n).sqrt()).min(1.0)
+    };
+    let (per_step, by_step): (Vec<Vec<f64>>, Vec<Vec<f64>>) = obstacles
         .par_iter()
         .map(|o| {
-            let (inside, entered) = collisions(samples, o);
-            let p = entered as f64 / n as f64;
-            let upper = (p + 2.0 * (p * (1.0 - p) / n as f64).sqrt()).min(1.0);
-            (inside.iter().map(|&c| c as f64 / n as f64).collect(), upper)
+            let (inside, first) = collisions(samples, o);
+            let by_step = first
+                .iter()
+                .scan(0, |entered, &f| {
+                    *entered += f;
+                    Some(upper(*entered))
+                })
+                .collect();
+            (inside.iter().map(|&c| c as f64 / n).collect(), by_step)
         })
         .unzip();
+    let per_obstacle: Vec<f64> = by_step.iter().map(|b| b.last().copied().unwrap_or(0.0)).collect();
     let total = per_obstacle.iter().sum();
-    PathRisk { per_step, per_obstacle, total }
+    PathRisk { per_step, per_obstacle, by_step, total }
 }
 
 /// A safety constraint: the nominal state at `step` must lie in the half-space
@@ -632,12 +645,9 @@ mod tests {
 
     /// A validation whose risk is `per_step` (its tube is not used by [`Validation::risky`]).
     fn with_risk(per_step: Vec<Vec<f64>>) -> Validation {
-        let per_obstacle: Vec<f64> =
-            per_step.iter().map(|s| 1.0 - s.iter().map(|p| 1.0 - p).product::<f64>()).collect();
-        let total = per_obstacle.iter().sum();
         Validation {
             tube: FlowTube { steps: Vec::new() },
-            risk: PathRisk { per_step, per_obstacle, total },
+            risk: PathRisk::of_independent_steps(per_step),
             sampled_risk: None,
             safe: false,
             samples: 1,

@@ -414,12 +414,11 @@ fn path_risk_keeps_tiny_probabilities() {
 
 #[test]
 fn riskiest_handles_empty_and_ties() {
-    let empty = PathRisk { per_step: vec![], per_obstacle: vec![], total: 0.0 };
+    let empty = PathRisk::of_independent_steps(vec![]);
     assert_eq!(empty.riskiest(), None);
-    let no_steps = PathRisk { per_step: vec![vec![]], per_obstacle: vec![0.0], total: 0.0 };
+    let no_steps = PathRisk::of_independent_steps(vec![vec![]]);
     assert_eq!(no_steps.riskiest(), None);
-    let ties =
-        PathRisk { per_step: vec![vec![0.1, 0.2, 0.2], vec![0.2, 0.1, 0.2]], per_obstacle: vec![0.5, 0.5], total: 1.0 };
+    let ties = PathRisk::of_independent_steps(vec![vec![0.1, 0.2, 0.2], vec![0.2, 0.1, 0.2]]);
     assert_eq!(ties.riskiest(), Some((0, 1)));
 }
 

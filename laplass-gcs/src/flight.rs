@@ -362,6 +362,19 @@ impl FlightProcedure {
         self.phase = Phase::Ready;
     }
 
+    /// The plan flown continues with a replan from knot `at` ([`FlightPlan::splice`]): the
+    /// leg goes on, its time counted from the same start.
+    pub fn splice(&mut self, plan: &FlightPlan) {
+        debug_assert_eq!(self.phase, Phase::Flying);
+        self.monitor.replace_plan(plan);
+        self.leg.duration_s = self.monitor.reference().duration_s();
+    }
+
+    /// The leg's start [µs on the session clock] and the seconds flown of it by `now_us`.
+    pub fn leg_time(&self, now_us: u64) -> (u64, f64) {
+        (self.leg.start_us, now_us.saturating_sub(self.leg.start_us) as f64 * 1e-6)
+    }
+
     /// The operator said no to the new plan.
     pub fn replan_declined(&mut self) -> End {
         debug_assert_eq!(self.phase, Phase::Replanning);
@@ -380,7 +393,7 @@ impl FlightProcedure {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::planning::{PlanSummary, TubeStep};
+    use crate::planning::{LiveState, PlanSummary, TubeStep};
 
     /// The session time the first leg starts at [µs].
     const START: u64 = 7_000_000;
@@ -404,12 +417,24 @@ mod tests {
             })
             .collect();
         let tube = knots.iter().map(|k| TubeStep { mean: [k[0], k[1]], cov: [[0.0025, 0.0], [0.0, 0.0025]] }).collect();
+        let states = knots
+            .iter()
+            .map(|&p| LiveState {
+                position_ned: p,
+                velocity_ned: [0.0; 3],
+                attitude: [1.0, 0.0, 0.0, 0.0],
+                body_rates: [0.0; 3],
+                rotor_rpm: None,
+            })
+            .collect();
         FlightPlan {
             knots,
             dt: 0.1,
             start_velocity: [0.0; 3],
             tube,
             rotor_rpm: None,
+            states,
+            risk_by_step: vec![(1..=20).map(|s| s as f64 * 0.001).collect()],
             summary: PlanSummary {
                 planner: "test".into(),
                 status: "Success".into(),

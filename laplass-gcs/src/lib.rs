@@ -17,6 +17,7 @@
 //! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D for the Dubins car, latent 3-D for a learned model) |
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
 //! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
+//! | [`receding`] | receding-horizon flight: replans every period from the plan's state at a hand-over knot, spliced in without a hold; the risk bound charged step by step |
 //! | [`identify`] | identification flights (`laplass-gcs identify`): a seeded program of hovers, steps, climbs, yaw turns, sweeps and braking inside the operator's box, checked against it |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: the UDP socket (mavlink's connection for TCP and serial), signing, the tlog |
@@ -41,6 +42,7 @@ pub mod link;
 pub mod mission;
 pub mod monitor;
 pub mod planning;
+pub mod receding;
 pub mod report;
 pub mod session;
 pub mod setpoint;

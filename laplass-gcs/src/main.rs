@@ -51,6 +51,12 @@ struct Cli {
     /// Fly a new plan without asking when the vehicle leaves the flow tube.
     #[arg(long)]
     auto_replan: bool,
+    /// Receding-horizon flight: while flying, plan again every S seconds (at most 0.5) from
+    /// the plan's state a lead time ahead and splice the new plan in without a hold, charging
+    /// each plan's flown steps to the mission's risk bound. Without it the station replans
+    /// only after the vehicle leaves the flow tube.
+    #[arg(long, value_name = "S", value_parser = replan_period)]
+    replan_period: Option<f64>,
     /// How the plan goes to the vehicle.
     #[arg(long, value_enum, default_value_t = UploadMode::Setpoints)]
     upload: UploadMode,
@@ -185,13 +191,26 @@ fn main() {
     std::process::exit(code);
 }
 
+/// `--replan-period`: seconds in (0, 0.5].
+fn replan_period(s: &str) -> Result<f64, String> {
+    let max = laplass_gcs::receding::MAX_PERIOD_S;
+    match s.parse::<f64>() {
+        Ok(p) if p > 0.0 && p <= max => Ok(p),
+        Ok(p) => Err(format!("{p} s is not a replan period: give one above 0 and at most {max} s")),
+        Err(e) => Err(format!("{s:?} is not a number of seconds ({e})")),
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<i32> {
     // Everything that can be wrong with the input is found before anything connects.
     let job = match (&cli.command, &cli.mission) {
         (Some(Command::Identify(a)), None) => {
             anyhow::ensure!(
-                !cli.auto_replan && cli.upload == UploadMode::Setpoints && cli.rotor_rpm_max.is_none(),
-                "--auto-replan, --upload and --rotor-rpm-max are for missions; an identification program is streamed as positions and headings"
+                !cli.auto_replan
+                    && cli.replan_period.is_none()
+                    && cli.upload == UploadMode::Setpoints
+                    && cli.rotor_rpm_max.is_none(),
+                "--auto-replan, --replan-period, --upload and --rotor-rpm-max are for missions; an identification program is streamed as positions and headings"
             );
             Job::Identify(a.spec(cli.sim.is_some(), cli.seed)?)
         }
@@ -304,6 +323,7 @@ fn run(cli: Cli) -> anyhow::Result<i32> {
             recovery_timeout: Duration::from_secs(15),
             takeoff_height_m: 1.0,
             max_replans: 3,
+            replan_period_s: cli.replan_period,
             address: address.clone(),
             // The simulated vehicle is sitl-replay's Blackbird.
             rotor_rpm_max: cli

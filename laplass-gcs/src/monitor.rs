@@ -184,13 +184,16 @@ mod tests {
         )))
         .unwrap();
         let plan = RealSpace2d { mission: m.clone(), seed: 0 }
-            .plan(&LiveState {
-                position_ned: [0.0, 0.0, -1.5],
-                velocity_ned: [0.0; 3],
-                attitude: [1.0, 0.0, 0.0, 0.0],
-                body_rates: [0.0; 3],
-                rotor_rpm: None,
-            })
+            .plan(
+                &LiveState {
+                    position_ned: [0.0, 0.0, -1.5],
+                    velocity_ned: [0.0; 3],
+                    attitude: [1.0, 0.0, 0.0, 0.0],
+                    body_rates: [0.0; 3],
+                    rotor_rpm: None,
+                },
+                crate::planning::PlanBudget::of(&m),
+            )
             .unwrap();
         let mut mon = Monitor::new(&m, &plan);
         for k in 0..=20 {

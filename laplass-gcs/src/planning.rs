@@ -132,6 +132,28 @@ impl PlanSummary {
     }
 }
 
+/// What a plan is asked for besides its start: how many steps, and the risk bound it must
+/// meet. The first plan of a flight gets the mission's ([`PlanBudget::of`]); a replan in flight
+/// the steps left of the flight and the part of the bound its flown steps have not spent
+/// ([`crate::receding`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlanBudget {
+    pub horizon: usize,
+    pub risk_bound: f64,
+}
+
+impl PlanBudget {
+    /// The mission's own horizon and risk bound.
+    pub fn of(m: &Mission) -> Self {
+        PlanBudget { horizon: m.horizon, risk_bound: m.risk_bound }
+    }
+
+    /// `m` with this horizon and risk bound.
+    fn applied_to(self, m: &Mission) -> Mission {
+        Mission { horizon: self.horizon, risk_bound: self.risk_bound, ..m.clone() }
+    }
+}
+
 /// A plan to fly.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FlightPlan {
@@ -147,7 +169,66 @@ pub struct FlightPlan {
     /// quadrotor planner); None for the 2-D planner. Streamed as SET_ACTUATOR_CONTROL_TARGET
     /// where the vehicle accepts it (see [`crate::setpoint::Stream`]).
     pub rotor_rpm: Option<Vec<RotorSpeeds>>,
+    /// The nominal state at each knot, as the vehicle would report it: where a replan in
+    /// flight starts from ([`crate::receding`]). A 2-D plan's has the position only.
+    pub states: Vec<LiveState>,
+    /// `risk_by_step[k][s]`: the risk of entering obstacle `k` by knot `s + 1`, by the
+    /// validator's account (`laplass::plan::PlanReport::risk_by_step`); for a spliced plan,
+    /// the pieces' risks added up ([`FlightPlan::splice`]).
+    pub risk_by_step: Vec<Vec<f64>>,
     pub summary: PlanSummary,
+}
+
+impl FlightPlan {
+    /// The risk of entering any obstacle in the first `steps` steps of this plan, summed over
+    /// the obstacles as the validator sums a whole plan's. A replan from knot `steps` that
+    /// meets the bound less this keeps the flight within the bound: the flight collides only
+    /// if it collides in the first steps or in the replan (a union bound).
+    pub fn risk_of_first(&self, steps: usize) -> f64 {
+        match steps {
+            0 => 0.0,
+            n => self.risk_by_step.iter().filter(|r| !r.is_empty()).map(|r| r[(n - 1).min(r.len() - 1)]).sum(),
+        }
+    }
+
+    /// This plan flown to knot `at`, then `next`, which starts there (its first knot replaces
+    /// knot `at`): one plan from this one's start, so that the stream, the monitor and the
+    /// rotor speeds carry on without a restart. The summary stays this plan's.
+    ///
+    /// # Panics
+    /// When `at` is not a knot of this plan, or the plans' steps or obstacles differ.
+    pub fn splice(&self, at: usize, next: &FlightPlan) -> FlightPlan {
+        assert!(at < self.knots.len(), "splice at knot {at} of {}", self.knots.len());
+        assert!((self.dt - next.dt).abs() < 1e-12, "spliced plans share their step");
+        assert_eq!(self.risk_by_step.len(), next.risk_by_step.len(), "spliced plans share their obstacles");
+        fn joined<T: Clone>(a: &[T], b: &[T], at: usize) -> Vec<T> {
+            a[..at].iter().chain(b).cloned().collect()
+        }
+        let rotor_rpm = match (&self.rotor_rpm, &next.rotor_rpm) {
+            (Some(a), Some(b)) => Some(joined(a, b, at)),
+            (None, None) => None,
+            _ => panic!("spliced plans both have rotor speeds or neither has"),
+        };
+        FlightPlan {
+            knots: joined(&self.knots, &next.knots, at),
+            dt: self.dt,
+            start_velocity: self.start_velocity,
+            tube: joined(&self.tube, &next.tube, at),
+            rotor_rpm,
+            states: joined(&self.states, &next.states, at),
+            // By a knot of `next`: this plan's risk by knot `at`, plus `next`'s by that knot.
+            risk_by_step: self
+                .risk_by_step
+                .iter()
+                .zip(&next.risk_by_step)
+                .map(|(a, b)| {
+                    let before = if at == 0 { 0.0 } else { a[at - 1] };
+                    a[..at].iter().copied().chain(b.iter().map(|r| before + r)).collect()
+                })
+                .collect(),
+            summary: self.summary.clone(),
+        }
+    }
 }
 
 /// Why there is no plan to fly; each says what to do.
@@ -174,6 +255,9 @@ pub enum PlanError {
     Refused(String),
     #[error("the planner failed: {0}")]
     Failed(String),
+    /// A replan after a hold: the plans flown so far have taken the whole risk bound.
+    #[error("the steps flown so far have taken the flight's whole risk bound {bound}; no plan is left that keeps the flight within it")]
+    BudgetSpent { bound: f64 },
 }
 
 /// The report of a plan the station may offer: safe, with a finite risk, a finite nominal
@@ -215,7 +299,8 @@ pub trait Planner: Send {
     /// Whether the planner's model starts from rest (the ground station then waits for the
     /// vehicle to stop before planning).
     fn starts_from_rest(&self) -> bool;
-    fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError>;
+    /// A plan from `state` for `budget`'s horizon and risk bound.
+    fn plan(&self, state: &LiveState, budget: PlanBudget) -> Result<FlightPlan, PlanError>;
 }
 
 /// The real-space planner for 2-D missions.
@@ -241,8 +326,8 @@ impl Planner for RealSpace2d {
         true
     }
 
-    fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
-        let m = &self.mission;
+    fn plan(&self, state: &LiveState, budget: PlanBudget) -> Result<FlightPlan, PlanError> {
+        let m = &budget.applied_to(&self.mission);
         if let Some(channel) = state.non_finite() {
             return Err(PlanError::NonFiniteState(channel));
         }
@@ -271,8 +356,25 @@ impl Planner for RealSpace2d {
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = tube_xy(&report);
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), dt, [x, y]);
-        Ok(FlightPlan { knots, dt, start_velocity: [0.0; 3], tube, rotor_rpm: None, summary })
+        let states = knots.iter().map(|&p| LiveState { position_ned: p, ..state.clone() }).collect();
+        Ok(FlightPlan {
+            knots,
+            dt,
+            start_velocity: [0.0; 3],
+            tube,
+            rotor_rpm: None,
+            states,
+            risk_by_step: report.risk_by_step,
+            summary,
+        })
     }
+}
+
+/// The velocity at knot `k` of `knots` by central differences (one-sided at the ends).
+fn velocity_at(knots: &[[f64; 3]], k: usize, dt: f64) -> [f64; 3] {
+    let (a, b) = (k.saturating_sub(1), (k + 1).min(knots.len() - 1));
+    let span = (b - a).max(1) as f64 * dt;
+    [0, 1, 2].map(|i| (knots[b][i] - knots[a][i]) / span)
 }
 
 /// The plan's flow tube in x-y: the marginal of each step's Gaussian.
@@ -358,8 +460,8 @@ impl Planner for Latent3d {
         false
     }
 
-    fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
-        let m = &self.mission;
+    fn plan(&self, state: &LiveState, budget: PlanBudget) -> Result<FlightPlan, PlanError> {
+        let m = &budget.applied_to(&self.mission);
         if let Some(channel) = state.non_finite() {
             return Err(PlanError::NonFiniteState(channel));
         }
@@ -406,12 +508,31 @@ impl Planner for Latent3d {
         let mut rotor_rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();
         rotor_rpm.extend(rotor_rpm.last().copied());
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.region.dt_s, [x, y]);
+        let layout = spec.region.layout;
+        let states = report
+            .states
+            .iter()
+            .zip(&rotor_rpm)
+            .enumerate()
+            .map(|(k, (x, rpm))| LiveState {
+                position_ned: layout.position(x),
+                velocity_ned: match layout.velocity_channels() {
+                    Some(c) => c.map(|i| x[i]),
+                    None => velocity_at(&knots, k, spec.region.dt_s),
+                },
+                attitude: layout.attitude(x),
+                body_rates: layout.body_rate_channels().map_or([0.0; 3], |c| c.map(|i| x[i])),
+                rotor_rpm: Some(*rpm),
+            })
+            .collect();
         Ok(FlightPlan {
             knots,
             dt: spec.region.dt_s,
             start_velocity: state.velocity_ned,
             tube: tube_xy(&report),
             rotor_rpm: Some(rotor_rpm),
+            states,
+            risk_by_step: report.risk_by_step,
             summary,
         })
     }
@@ -443,9 +564,9 @@ mod tests {
     fn no_plan_from_a_non_finite_state() {
         let p = RealSpace2d { mission: dubins(), seed: 0 };
         let mut s = at(0.02, f64::NAN);
-        assert!(matches!(p.plan(&s), Err(PlanError::NonFiniteState("position"))));
+        assert!(matches!(p.plan(&s, PlanBudget::of(&p.mission)), Err(PlanError::NonFiniteState("position"))));
         s = LiveState { velocity_ned: [0.0, f64::INFINITY, 0.0], ..at(0.0, 0.0) };
-        assert!(matches!(p.plan(&s), Err(PlanError::NonFiniteState("velocity"))));
+        assert!(matches!(p.plan(&s, PlanBudget::of(&p.mission)), Err(PlanError::NonFiniteState("velocity"))));
         s = LiveState { rotor_rpm: Some(RotorSpeeds([1.0, f64::NAN, 1.0, 1.0])), ..at(0.0, 0.0) };
         assert_eq!(s.non_finite(), Some("rotor speeds"));
     }
@@ -453,7 +574,7 @@ mod tests {
     #[test]
     fn plans_the_dubins_mission_from_the_live_position_at_its_altitude() {
         let p = RealSpace2d { mission: dubins(), seed: 0 };
-        let plan = p.plan(&at(0.02, -0.03)).unwrap();
+        let plan = p.plan(&at(0.02, -0.03), PlanBudget::of(&p.mission)).unwrap();
         assert_eq!(plan.knots[0], [0.02, -0.03, -1.5]);
         assert_eq!(plan.knots.len(), 21);
         assert!(plan.knots.iter().all(|k| k[2] == -1.5));
@@ -473,12 +594,12 @@ mod tests {
     #[test]
     fn refuses_to_plan_from_outside_or_inside_an_obstacle() {
         let p = RealSpace2d { mission: dubins(), seed: 0 };
-        let e = p.plan(&at(-0.68, 2.31)).unwrap_err();
+        let e = p.plan(&at(-0.68, 2.31), PlanBudget::of(&p.mission)).unwrap_err();
         assert!(
             matches!(e, PlanError::OutsideBounds { .. }) && e.to_string().contains("fly it into the mission area"),
             "{e}"
         );
-        let e = p.plan(&at(0.5, 0.25)).unwrap_err();
+        let e = p.plan(&at(0.5, 0.25), PlanBudget::of(&p.mission)).unwrap_err();
         assert!(e.to_string().contains("inside obstacle obstacle 0"), "{e}");
     }
 
@@ -507,7 +628,7 @@ mod tests {
         let m = avoid();
         let p = Latent3d::new(m.clone(), 0).unwrap();
         assert!(p.needs_rotor_speeds() && !p.starts_from_rest());
-        let plan = p.plan(&at_start(&m)).unwrap();
+        let plan = p.plan(&at_start(&m), PlanBudget::of(&p.mission)).unwrap();
         assert_eq!(plan.knots.len(), m.horizon + 1);
         assert_eq!(plan.knots[0], [m.start.mean[0], m.start.mean[1], m.start.mean[2]]);
         assert!((plan.dt - 0.1).abs() < 1e-12);
@@ -523,18 +644,65 @@ mod tests {
         assert!((0..3).all(|k| g.min[k] <= end[k] && end[k] <= g.max[k]), "{end:?}");
     }
 
+    /// Receding-horizon flight replans from a knot of the flown plan, for the steps and the
+    /// risk that are left; the new plan starts at that knot and the spliced plan stays within
+    /// the mission's bound. A knot whose state the model does not know (the Blackbird model
+    /// does not know the bank its own plans take round the pillar) is refused by name, as any
+    /// start is, and the station flies on.
+    #[test]
+    fn replans_the_learned_mission_from_a_knot_of_its_own_plan() {
+        let m = avoid();
+        let p = Latent3d::new(m.clone(), 0).unwrap();
+        let plan = p.plan(&at_start(&m), PlanBudget::of(&m)).unwrap();
+        let known: Vec<bool> =
+            plan.states.iter().map(|s| p.spec().region.judge_known(&p.model_state(s)).is_ok()).collect();
+        eprintln!("knots the model knows: {known:?}");
+        let budget_at =
+            |k: usize| PlanBudget { horizon: m.horizon - k, risk_bound: m.risk_bound - plan.risk_of_first(k) };
+        // The first knot in flight whose replan is offered: the Blackbird model's plans from
+        // its own predicted states are mostly refused as not physical (`laplass plan` shows
+        // why: velocities that disagree with the positions), each refused by name.
+        let (k, next) = (5..m.horizon - 5)
+            .filter(|&k| known[k])
+            .find_map(|k| match p.plan(&plan.states[k], budget_at(k)) {
+                Ok(next) => Some((k, next)),
+                Err(e @ (PlanError::Refused(_) | PlanError::NotSafe { .. })) => {
+                    eprintln!("knot {k}: {e}");
+                    None
+                }
+                Err(e) => panic!("knot {k}: {e}"),
+            })
+            .expect("a replan from a knot in flight");
+        let budget = budget_at(k);
+        assert_eq!(next.knots.len(), m.horizon - k + 1);
+        assert_eq!(next.knots[0], plan.knots[k]);
+        assert!(next.summary.risk.unwrap() <= budget.risk_bound, "{:?} over {budget:?}", next.summary.risk);
+        let spliced = plan.splice(k, &next);
+        assert_eq!(spliced.knots.len(), plan.knots.len());
+        assert_eq!(spliced.rotor_rpm.as_ref().unwrap().len(), plan.knots.len());
+        let whole = spliced.risk_of_first(m.horizon);
+        assert!(whole <= m.risk_bound + 1e-12, "the spliced plan takes {whole}");
+        let end = spliced.knots.last().unwrap();
+        let g = &m.goal.aabb;
+        assert!((0..3).all(|i| g.min[i] <= end[i] && end[i] <= g.max[i]), "{end:?}");
+        if let Some(u) = (1..m.horizon - 5).find(|&k| !known[k]) {
+            let e = p.plan(&plan.states[u], budget_at(u)).unwrap_err();
+            assert!(matches!(e, PlanError::UnknownState(_)), "knot {u}: {e}");
+        }
+    }
+
     #[test]
     fn refuses_a_live_state_the_model_never_saw() {
         let m = avoid();
         let p = Latent3d::new(m.clone(), 0).unwrap();
         let mut s = at_start(&m);
         s.body_rates[2] = -9.0;
-        let e = p.plan(&s).unwrap_err();
+        let e = p.plan(&s, PlanBudget::of(&p.mission)).unwrap_err();
         assert!(matches!(e, PlanError::OutsideTrainedRegion { .. }) && e.to_string().contains("r_radps"), "{e}");
         let mut s = at_start(&m);
         let pillar = &m.obstacles[0].ellipsoid.center;
         s.position_ned = [pillar[0], pillar[1], pillar[2]];
-        assert!(p.plan(&s).unwrap_err().to_string().contains("inside obstacle pillar"));
+        assert!(p.plan(&s, PlanBudget::of(&p.mission)).unwrap_err().to_string().contains("inside obstacle pillar"));
     }
 
     #[test]

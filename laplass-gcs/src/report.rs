@@ -143,7 +143,15 @@ pub struct Report {
     pub reached: bool,
     pub vehicle: Option<VehicleId>,
     pub plans: Vec<PlanRecord>,
+    /// Replans after leaving the tube (each from a hold).
     pub replans: usize,
+    /// Receding-horizon replans made in flight (`--replan-period`), spliced or not.
+    pub in_flight_replans: Vec<crate::receding::ReplanRecord>,
+    /// Why no replan could be made in flight, when `--replan-period` asked for them.
+    pub in_flight_note: Option<String>,
+    /// The risk the flight's plans take by the validator's accounting, over the steps flown
+    /// of each plan and the rest of the last ([`crate::receding`]); at most the mission's bound.
+    pub charged_risk: Option<f64>,
     /// Smallest clearance to any obstacle over the flight [m] (None: nothing flown).
     pub min_clearance_m: Option<f64>,
     pub flight: Option<FlightStats>,
@@ -224,6 +232,17 @@ impl Report {
             ));
         }
         line(format!("replans     {}", self.replans));
+        if !self.in_flight_replans.is_empty() {
+            line(crate::receding::summary(&self.in_flight_replans));
+        }
+        if let Some(why) = &self.in_flight_note {
+            line(format!("in flight   {why}"));
+        }
+        if let Some(r) = self.charged_risk {
+            line(format!(
+                "risk        {r:.4} charged to the flight by its plans (flown steps and the last plan's rest)"
+            ));
+        }
         if let Some(st) = &self.setpoints {
             line(format!(
                 "setpoints   {} sent at {:.1} Hz (period {:.1} ms, jitter {:.2} ms std, {:.2} ms max)",

@@ -3,7 +3,9 @@
 //! ([`crate::command`], [`crate::mission`], [`crate::link`]) exchange messages, and the steps
 //! of a flight built on it (discover, wait for state, plan, ask, offboard, arm, fly, hold).
 //! In flight, what to do after each position sample is [`crate::flight`]'s decision; the
-//! session carries it out. An identification flight ([`crate::identify`]) takes the same
+//! session carries it out. With a replan period it also replans while flying
+//! ([`crate::receding`]): the planner runs on its own thread, and a plan that comes in time
+//! is spliced into the stream. An identification flight ([`crate::identify`]) takes the same
 //! steps with its program in place of a plan.
 //!
 //! Abort: Ctrl-C anywhere, and in flight a key at the terminal ([`crate::keys`]); either
@@ -26,7 +28,8 @@ use crate::last_resort;
 use crate::link::{Link, LinkEvent, Policy, Signing, VehicleId, GCS_COMPONENT_ID, GCS_SYSTEM_ID};
 use crate::mission::{self, MissionUpload, UploadResult};
 use crate::monitor::{self, Progress};
-use crate::planning::{FlightPlan, LiveState, PlanError, Planner};
+use crate::planning::{FlightPlan, LiveState, PlanBudget, PlanError, Planner};
+use crate::receding::{Receding, ReplanRecord, Request};
 use crate::report::{Ending, PlanClock, PlanRecord, Report};
 use crate::setpoint::{self, RotorSchedule, Source, Stream};
 use crate::telemetry::{StatusTexts, VehicleState, IDENTIFICATION_INTERVALS, INTERVALS};
@@ -88,6 +91,9 @@ pub struct Settings {
     /// Height to climb to when the vehicle starts on the ground [m].
     pub takeoff_height_m: f64,
     pub max_replans: usize,
+    /// Receding-horizon flight: replan every this many seconds while flying (None: only
+    /// after leaving the tube). See [`crate::receding`].
+    pub replan_period_s: Option<f64>,
     pub address: String,
     /// The vehicle's top rotor speed [rpm]: the 1.0 of SET_ACTUATOR_CONTROL_TARGET's controls
     /// (`--rotor-rpm-max`). Without it planned rotor speeds are not sent.
@@ -129,6 +135,30 @@ struct FlightRecord {
     takeover: Option<Takeover>,
     /// The identification program, when one is flown instead of a mission.
     program: Option<identify::Summary>,
+    /// Replans made in flight (receding horizon), spliced or not.
+    in_flight_replans: Vec<ReplanRecord>,
+    /// The risk the flight's plans are charged, as flown so far and to the current plan's end
+    /// ([`Receding::charged`]).
+    charged_risk: Option<f64>,
+    /// Why replanning in flight could not be done, when it was asked for and could not.
+    in_flight_note: Option<String>,
+}
+
+/// What a leg needs to replan while it flies: the planner, the receding-horizon state and
+/// the plan flown (replaced by each splice).
+struct InFlight<'a> {
+    planner: &'a Arc<dyn Planner + Sync>,
+    receding: &'a mut Receding,
+    plan: &'a mut FlightPlan,
+    /// The replan running on its own thread, if any.
+    job: Option<ReplanJob>,
+}
+
+/// A replan on its worker thread.
+struct ReplanJob {
+    request: Request,
+    started_us: u64,
+    result: std::sync::mpsc::Receiver<Result<FlightPlan, PlanError>>,
 }
 
 /// See the module documentation.
@@ -720,6 +750,7 @@ impl Session {
         &mut self,
         planner: Arc<dyn Planner + Sync>,
         state: LiveState,
+        budget: PlanBudget,
     ) -> Flow<Result<FlightPlan, PlanError>> {
         info!(
             "planning from ({:.2}, {:.2}, {:.2}) with {}",
@@ -728,7 +759,7 @@ impl Session {
             state.position_ned[2],
             planner.name()
         );
-        let mut job = tokio::task::spawn_blocking(move || planner.plan(&state));
+        let mut job = tokio::task::spawn_blocking(move || planner.plan(&state, budget));
         loop {
             tokio::select! {
                 r = &mut job => return Ok(r.context("the planner thread panicked")?),
@@ -1095,7 +1126,16 @@ impl Session {
         if self.took_control {
             self.watch_until_rest().await;
         }
-        let FlightRecord { plans, flight, upload_note, takeover, program } = std::mem::take(&mut self.record);
+        let FlightRecord {
+            plans,
+            flight,
+            upload_note,
+            takeover,
+            program,
+            in_flight_replans,
+            charged_risk,
+            in_flight_note,
+        } = std::mem::take(&mut self.record);
         let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
         let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
         let final_position = self.state.position_ned();
@@ -1123,6 +1163,9 @@ impl Session {
             vehicle,
             plans,
             replans,
+            in_flight_replans,
+            in_flight_note,
+            charged_risk,
             min_clearance_m,
             flight: monitor_stats,
             final_position,
@@ -1188,11 +1231,12 @@ impl Session {
         }
         let mut clock = PlanClock::new(state_us);
         let plan_start = self.now_us();
-        let plan = match self.plan(planner.clone(), plan_state).await? {
+        let plan = match self.plan(planner.clone(), plan_state, PlanBudget::of(mission)).await? {
             Ok(p) => p,
             Err(e) => return Err(Stop::Failed(anyhow::anyhow!("cannot plan: {e}"))),
         };
         clock.planned(plan_start, self.now_us());
+        let mut receding = Receding::new(self.settings.replan_period_s, mission.risk_bound, self.now_us() - plan_start);
         eprintln!("{}", plan.summary.lines().join("\n"));
         self.record.plans.push(PlanRecord { summary: plan.summary.clone(), timing: None });
         let operator_before = self.operator_us;
@@ -1236,14 +1280,26 @@ impl Session {
         let bar = progress_bar();
         loop {
             let rotors = self.plan_rotors(&flying)?;
-            let here = match self.fly_leg(rotors, None, &bar, &mut clock).await? {
+            self.record.charged_risk = Some(receding.charged(&flying));
+            if let Some(why) = receding.out_of_reach(&flying) {
+                warn!("{why}");
+                self.record.in_flight_note = Some(why);
+            }
+            let in_flight = InFlight { planner: &planner, receding: &mut receding, plan: &mut flying, job: None };
+            let here = match self.fly_leg(rotors, None, &bar, &mut clock, Some(in_flight)).await? {
                 LegEnd::Replan { from } => from,
                 LegEnd::Finished(ending) => return Ok(ending),
             };
             clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
             let live = LiveState { position_ned: here, ..self.live_state() };
+            let budget = receding.after_hold(mission.horizon);
+            if budget.risk_bound <= 0.0 {
+                let e = PlanError::BudgetSpent { bound: mission.risk_bound };
+                let end = self.flight().replan_failed(&e);
+                return self.end_flight(&bar, end).await;
+            }
             let plan_start = self.now_us();
-            let next = self.plan(planner.clone(), live).await?;
+            let next = self.plan(planner.clone(), live, budget).await?;
             clock.planned(plan_start, self.now_us());
             let next = match next {
                 Ok(p) => p,
@@ -1290,6 +1346,24 @@ impl Session {
         heading: Option<setpoint::Heading>,
         bar: &indicatif::ProgressBar,
         clock: &mut PlanClock,
+        mut in_flight: Option<InFlight<'_>>,
+    ) -> Flow<LegEnd> {
+        let end = self.fly_leg_replanning(rotors, heading, bar, clock, &mut in_flight).await;
+        // A replan still running when the leg ends is dropped (its thread finishes alone).
+        if let Some(job) = in_flight.and_then(|f| f.job.map(|j| (j, f.receding))) {
+            let record = job.1.abandoned(&job.0.request);
+            self.record.in_flight_replans.push(record);
+        }
+        end
+    }
+
+    async fn fly_leg_replanning(
+        &mut self,
+        rotors: Option<RotorSchedule>,
+        heading: Option<setpoint::Heading>,
+        bar: &indicatif::ProgressBar,
+        clock: &mut PlanClock,
+        in_flight: &mut Option<InFlight<'_>>,
     ) -> Flow<LegEnd> {
         let abort_hint = if self.keys.is_some() { format!("  [{ABORT_KEYS_TEXT}: abort]") } else { String::new() };
         let start = self.now_us();
@@ -1300,6 +1374,9 @@ impl Session {
         self.flight().start_leg(start);
         loop {
             self.pump(Instant::now() + Duration::from_millis(100)).await?;
+            if let Some(f) = in_flight.as_mut() {
+                self.replan_in_flight(f)?;
+            }
             if let (Some(s), Some(rec)) = (&self.stream, self.record.plans.last_mut()) {
                 if let (Some(f), None) = (s.first_sent_us(), &rec.timing) {
                     rec.timing = Some(clock.finish(f));
@@ -1339,6 +1416,10 @@ impl Session {
                 Action::Replan { from } => {
                     // Off the tube: stop where it is and plan again from there.
                     self.start_stream(Source::Hold(from));
+                    if let Some(f) = in_flight.as_mut() {
+                        let (_, flown_s) = self.flight().leg_time(t);
+                        f.receding.left_at_hold(f.plan, flown_s);
+                    }
                     warn_left_tube(&g);
                     return Ok(LegEnd::Replan { from });
                 }
@@ -1353,6 +1434,59 @@ impl Session {
                 }
             }
         }
+    }
+
+    /// The receding-horizon step of a leg: takes a finished replan (spliced into the flown
+    /// plan and the stream when it is in time and safe; see [`crate::receding`]) and starts
+    /// the next one when it is due.
+    fn replan_in_flight(&mut self, f: &mut InFlight<'_>) -> Flow<()> {
+        let now = self.now_us();
+        if let Some(job) = &f.job {
+            let result = match job.result.try_recv() {
+                Ok(r) => r,
+                Err(std::sync::mpsc::TryRecvError::Empty) => return Ok(()),
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => {
+                    Err(PlanError::Failed("the planner thread panicked".into()))
+                }
+            };
+            let job = f.job.take().expect("checked above");
+            let (record, next) = f.receding.judge(&job.request, result, now, now - job.started_us);
+            if let Some(next) = next {
+                let spliced = f.plan.splice(job.request.handover_knot, &next);
+                let rotors = self.plan_rotors(&spliced)?;
+                self.flight().splice(&spliced);
+                let (start_us, _) = self.flight().leg_time(now);
+                let reference = self.flight().reference().clone();
+                if let Some(s) = &mut self.stream {
+                    s.continue_with(Source::Plan { reference, rotors, heading: None, start_us });
+                }
+                *f.plan = spliced;
+                self.record.charged_risk = Some(f.receding.charged(f.plan));
+                info!(
+                    "replan spliced at knot {} ({:.0} ms planning, {:.0} ms to spare)",
+                    record.handover_knot,
+                    record.planning_ms.unwrap_or(0.0),
+                    record.margin_ms.unwrap_or(0.0)
+                );
+            } else {
+                warn!("replan not used ({:?}); flying on the current plan", record.outcome);
+            }
+            self.record.in_flight_replans.push(record);
+        }
+        let (leg_start, _) = self.flight().leg_time(now);
+        if let Some(request) = f.receding.due(now, leg_start, f.plan) {
+            let (tx, rx) = std::sync::mpsc::channel();
+            let (planner, start, budget) = (f.planner.clone(), request.start.clone(), request.budget);
+            std::thread::Builder::new()
+                .name("replan".into())
+                .spawn(move || {
+                    // The receiver is gone when the leg ended first: nothing to tell.
+                    let _ = tx.send(planner.plan(&start, budget));
+                })
+                .context("cannot start the replanning thread")?;
+            f.job = Some(ReplanJob { request, started_us: now, result: rx });
+        }
+        Ok(())
     }
 
     /// An identification flight ([`identify`]): the same steps as a mission's, with the
@@ -1397,7 +1531,7 @@ impl Session {
         let heading = setpoint::Heading::new(program.yaw.clone(), identify::DT_S).map_err(|e| anyhow::anyhow!(e))?;
         self.record.flight = Some(FlightProcedure::program(program.reference(), spec.min, spec.max));
         let bar = progress_bar();
-        match self.fly_leg(None, Some(heading), &bar, &mut PlanClock::default()).await? {
+        match self.fly_leg(None, Some(heading), &bar, &mut PlanClock::default(), None).await? {
             LegEnd::Finished(ending) => Ok(ending),
             LegEnd::Replan { .. } => unreachable!("a program has no tube to leave"),
         }

@@ -207,6 +207,13 @@ impl Stream {
         self.first_sent_us = None;
     }
 
+    /// Switches to a plan that continues the one flown (a receding-horizon splice): the grid
+    /// goes on, so the vehicle sees one steady stream.
+    pub fn continue_with(&mut self, source: Source) {
+        debug_assert!(matches!(source, Source::Plan { .. }), "a splice continues a plan");
+        self.source = source;
+    }
+
     pub fn next_due_us(&self) -> u64 {
         self.schedule.next_due_us()
     }

@@ -25,6 +25,11 @@
 //! (loss, duplicates and reordering each with that probability; default 0), which also counts
 //! false link losses. `LAPLASS_FLIGHT_MISSION` (default `dubins.yaml`) names another mission
 //! in `missions/`: a learned one (`avoid.yaml`, delta 0.05) needs N >= 59 for the bound.
+//! `LAPLASS_FLIGHT_SEED` (default 1000) is the first flight's seed (flight `k` has seed
+//! `LAPLASS_FLIGHT_SEED + k`), to fly one flight of a series again.
+//! `LAPLASS_FLIGHT_GCS_ARGS` adds ground-station flags (split at spaces), e.g.
+//! `--replan-period 0.5` for receding-horizon flights; each flight's in-flight replans and
+//! the stream as the vehicle received it are printed too.
 
 mod common;
 
@@ -104,6 +109,8 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
     let noise: f64 = env_or("LAPLASS_FLIGHT_NOISE", 1.0);
     let loss: f64 = env_or("LAPLASS_FLIGHT_LOSS", 0.0);
     let name: String = env_or("LAPLASS_FLIGHT_MISSION", "dubins.yaml".to_string());
+    let extra: String = env_or("LAPLASS_FLIGHT_GCS_ARGS", String::new());
+    let seed0: usize = env_or("LAPLASS_FLIGHT_SEED", 1000);
     let m = mission(&name);
     let loaded = laplass_problem::mission::load(&m).unwrap();
     let delta = loaded.risk_bound;
@@ -120,14 +127,27 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
     let rpm_max = blackbird::quadrotor::params::QuadrotorParams::blackbird().rpm_max.to_string();
     let (mut collided, mut reached, mut false_losses) = (0, 0, 0);
     let mut overheads = Vec::new();
-    println!("{n} flights of {name}, noise {noise}, link faults {loss}, risk bound {delta}");
-    println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms (state age)");
+    let (mut spliced, mut requested, mut stream_std, mut stream_max) = (0, 0, Vec::new(), Vec::new());
+    println!("{n} flights of {name}, noise {noise}, link faults {loss}, risk bound {delta}, flags {extra:?}");
+    println!("flight  ending       vehicle-goal  collisions  min-clearance  link-losses  overhead-ms (state age)  replans (spliced)  stream std/max ms");
     for k in 0..n {
         let tmp = tempfile::tempdir().unwrap();
         let port = free_port();
         let (summary, report) = (tmp.path().join("vehicle.json"), tmp.path().join("report.json"));
-        let seed = (1000 + k).to_string();
+        let seed = (seed0 + k).to_string();
         let (noise, loss) = (noise.to_string(), loss.to_string());
+        let mut gcs_args = vec![
+            "--yes",
+            "--seed",
+            &seed,
+            "--report",
+            report.to_str().unwrap(),
+            "--tlog",
+            "t.tlog",
+            "--rotor-rpm-max",
+            &rpm_max,
+        ];
+        gcs_args.extend(extra.split_whitespace());
         let mut args = vec![place.as_str(), "--ground-z=10", "--noise", &noise, "--seed", &seed];
         if loaded.model.position_dim() == 3 {
             args.push("--pause-until-offboard");
@@ -136,22 +156,7 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
             args.extend(["--loss", &loss, "--dup", &loss, "--reorder", &loss]);
         }
         let mut v = vehicle(tmp.path(), port, &m, &summary, &args);
-        let c = gcs_to(
-            tmp.path(),
-            &m,
-            port,
-            &[
-                "--yes",
-                "--seed",
-                &seed,
-                "--report",
-                report.to_str().unwrap(),
-                "--tlog",
-                "t.tlog",
-                "--rotor-rpm-max",
-                &rpm_max,
-            ],
-        );
+        let c = gcs_to(tmp.path(), &m, port, &gcs_args);
         let (code, _, stderr) = run_quietly(c, Duration::from_secs(90));
         stop(&mut v);
         let s = json(&summary);
@@ -161,19 +166,38 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         let losses = r["link_events"].as_array().unwrap().iter().filter(|e| e["event"] == "lost").count();
         let overhead = r["plans"][0]["timing"]["overhead_ms"].as_f64();
         let state_age = r["plans"][0]["timing"]["state_age_ms"].as_f64();
+        let replans = r["in_flight_replans"].as_array().unwrap();
+        let spliced_here = replans.iter().filter(|x| x["outcome"] == "spliced").count();
+        let sp = &s["autopilot"]["setpoints"];
+        let (std, max) =
+            (sp["interval_std_ms"].as_f64().unwrap_or(f64::NAN), sp["interval_max_ms"].as_f64().unwrap_or(f64::NAN));
+        (spliced, requested) = (spliced + spliced_here, requested + replans.len());
+        stream_std.push(std);
+        stream_max.push(max);
         collided += usize::from(hit);
         reached += usize::from(goal);
         false_losses += losses;
         overheads.extend(overhead);
         println!(
-            "{k:>6}  {:<11}  {:<12}  {:<10}  {:>13}  {losses:>11}  {:>11} ({})",
+            "{k:>6}  {:<11}  {:<12}  {:<10}  {:>13}  {losses:>11}  {:>11} ({})  {:>7} ({spliced_here})  {std:.2}/{max:.1}",
             r["ending"].as_str().unwrap_or("?"),
             goal,
             s["collisions"].as_array().unwrap().len(),
             r["min_clearance_m"].as_f64().map_or("-".into(), |c| format!("{c:.3}")),
             overhead.map_or("-".into(), |o| format!("{o:.1}")),
-            state_age.map_or("-".into(), |o| format!("{o:.1}"))
+            state_age.map_or("-".into(), |o| format!("{o:.1}")),
+            replans.len()
         );
+        if hit {
+            let outcomes: Vec<String> = replans
+                .iter()
+                .map(|x| format!("{}@{}:{}", x["outcome"].as_str().unwrap_or("?"), x["handover_knot"], x["horizon"]))
+                .collect();
+            println!(
+                "        seed {seed}: hold replans {}, in flight {outcomes:?}; vehicle collisions {}",
+                r["replans"], s["collisions"]
+            );
+        }
         if code != Some(0) {
             println!(
                 "        exit {code:?}: {}\n        {}",
@@ -199,6 +223,17 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
         reached as f64 / n as f64
     );
     println!("link losses declared: {false_losses}");
+    println!("in-flight replans: {requested} requested, {spliced} spliced");
+    for v in [&mut stream_std, &mut stream_max] {
+        v.sort_by(f64::total_cmp);
+    }
+    println!(
+        "stream at the vehicle: interval std median {:.2} ms (worst {:.2}), largest gap median {:.1} ms (worst {:.1})",
+        stream_std[n / 2],
+        stream_std[n - 1],
+        stream_max[n / 2],
+        stream_max[n - 1]
+    );
     if let (Some(lo), Some(hi)) = (overheads.first(), overheads.last()) {
         println!(
             "state-to-setpoint overhead beyond planning: {lo:.1}..{hi:.1} ms, median {:.1} ms",

@@ -13,7 +13,7 @@ mod common;
 use blackbird::quadrotor::QuadrotorParams;
 use common::*;
 use laplass_gcs::connection::Connection;
-use laplass_gcs::planning::{FlightPlan, LiveState, PlanError, Planner, RealSpace2d};
+use laplass_gcs::planning::{FlightPlan, LiveState, PlanBudget, PlanError, Planner, RealSpace2d};
 use laplass_gcs::report::{Ending, Report};
 use laplass_gcs::session::{Operator, Session, Settings, UploadMode};
 use std::sync::Arc;
@@ -35,8 +35,8 @@ impl Planner for WithRotorSpeeds {
         true
     }
 
-    fn plan(&self, state: &LiveState) -> Result<FlightPlan, PlanError> {
-        let mut p = self.0.plan(state)?;
+    fn plan(&self, state: &LiveState, budget: PlanBudget) -> Result<FlightPlan, PlanError> {
+        let mut p = self.0.plan(state, budget)?;
         p.rotor_rpm = Some(vec![blackbird::RotorSpeeds([QuadrotorParams::blackbird().hover_rpm(); 4]); p.knots.len()]);
         Ok(p)
     }
@@ -68,6 +68,7 @@ fn fly(vehicle_args: &[&str], rotor_rpm_max: Option<f64>) -> (Report, serde_json
                 recovery_timeout: Duration::from_secs(5),
                 takeoff_height_m: 1.0,
                 max_replans: 3,
+                replan_period_s: None,
                 address: address.clone(),
                 rotor_rpm_max,
                 signing: laplass_gcs::link::Signing::Off,

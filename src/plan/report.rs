@@ -17,6 +17,10 @@ pub struct PlanReport {
     /// The validator's estimate for the final candidate.
     pub risk: Option<f64>,
     pub risk_per_obstacle: Vec<f64>,
+    /// `risk_by_step[k][s]`: the validator's risk of entering obstacle `k` by step `s + 1`,
+    /// counted as `risk_per_obstacle` is (which it ends at). A ground station that replans in
+    /// flight charges the steps flown of each plan to the risk bound with it.
+    pub risk_by_step: Vec<Vec<f64>>,
     /// Independent Monte Carlo collision rate of the final candidate.
     pub mc_risk: Option<f64>,
     pub mc_std_error: Option<f64>,
@@ -254,6 +258,7 @@ impl PlanReport {
             samples: planner.settings.samples,
             risk: last.map(|i| i.risk.total),
             risk_per_obstacle: last.map(|i| i.risk.per_obstacle.clone()).unwrap_or_default(),
+            risk_by_step: last.map(|i| i.risk.by_step.clone()).unwrap_or_default(),
             mc_risk: mc.map(|r| r.rate),
             mc_std_error: mc.map(|r| r.std_error()),
             mc_samples: mc.map_or(0, |r| r.count),

@@ -421,11 +421,25 @@ pub struct PathRisk {
     pub per_step: Vec<Vec<f64>>,
     /// `R_k = 1 - prod_t (1 - per_step[k][t])`.
     pub per_obstacle: Vec<f64>,
+    /// `by_step[k][t]`: the risk of entering obstacle `k` by step `t`, as `per_obstacle`
+    /// counts it (so `by_step[k]` ends at `R_k`): the risk of a plan's first steps, which a
+    /// ground station that replans in flight charges to the bound.
+    #[serde(default)]
+    pub by_step: Vec<Vec<f64>>,
     /// `sum_k R_k` (Algorithm 1's `risk`; a union bound over obstacles, so it can exceed 1).
     pub total: f64,
 }
 
 impl PathRisk {
+    /// The risk of `per_step`, its steps combined as independent (the paper's Algorithm 1).
+    pub fn of_independent_steps(per_step: Vec<Vec<f64>>) -> Self {
+        let by_step: Vec<Vec<f64>> =
+            per_step.iter().map(|p| (1..=p.len()).map(|t| union_of_independent(&p[..t])).collect()).collect();
+        let per_obstacle: Vec<f64> = per_step.iter().map(|p| union_of_independent(p)).collect();
+        let total = per_obstacle.iter().sum();
+        PathRisk { per_step, per_obstacle, by_step, total }
+    }
+
     /// The riskiest `(obstacle, step)`: the obstacle with the largest `R_k` and, within it,
     /// the step with the largest probability (the first on ties); `None` without obstacles
     /// or steps.
@@ -475,9 +489,7 @@ pub fn path_risk(tube: &FlowTube, obstacles: &[Ellipsoid], method: &RiskMethod) 
         .collect::<Result<_, _>>()?;
     let per_step: Vec<Vec<f64>> =
         if steps == 0 { vec![Vec::new(); obstacles.len()] } else { flat.chunks(steps).map(<[f64]>::to_vec).collect() };
-    let per_obstacle: Vec<f64> = per_step.iter().map(|p| union_of_independent(p)).collect();
-    let total = per_obstacle.iter().sum();
-    Ok(PathRisk { per_step, per_obstacle, total })
+    Ok(PathRisk::of_independent_steps(per_step))
 }
 
 #[cfg(test)]

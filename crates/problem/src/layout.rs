@@ -67,6 +67,14 @@ impl StateLayout {
         }
     }
 
+    /// Indices of the body-rate channels, where the layout has them.
+    pub fn body_rate_channels(self) -> Option<[usize; 3]> {
+        match self {
+            StateLayout::Pose6 => None,
+            StateLayout::Full => Some([10, 11, 12]),
+        }
+    }
+
     /// Indices of the NED velocity channels, where the layout has them.
     pub fn velocity_channels(self) -> Option<[usize; 3]> {
         match self {
