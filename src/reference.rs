@@ -103,6 +103,42 @@ impl Reference {
     }
 }
 
+/// A stop on the planned path: from `t0` seconds into the reference it is followed at a
+/// speed that falls linearly from full to zero over `brake_s`, so the vehicle comes to rest at
+/// the reference's point at [`StopAlong::stop_time`], on the path the plan was validated on,
+/// instead of braking straight ahead wherever its speed carries it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopAlong {
+    pub t0: f64,
+    pub brake_s: f64,
+}
+
+impl StopAlong {
+    /// The reference time reached at `t`, with its first and second derivatives.
+    fn warp(&self, t: f64) -> (f64, f64, f64) {
+        let (b, u) = (self.brake_s, t - self.t0);
+        if u <= 0.0 {
+            (t, 1.0, 0.0)
+        } else if u >= b {
+            (self.stop_time(), 0.0, 0.0)
+        } else {
+            (self.t0 + u - u * u / (2.0 * b), 1.0 - u / b, -1.0 / b)
+        }
+    }
+
+    /// Where in the reference the stop ends [s into it].
+    pub fn stop_time(&self) -> f64 {
+        self.t0 + 0.5 * self.brake_s
+    }
+
+    /// The stopping reference `t` seconds after `r`'s start.
+    pub fn at(&self, r: &Reference, t: f64) -> RefState {
+        let (tau, d, dd) = self.warp(t);
+        let s = r.at(tau);
+        RefState { p: s.p, v: s.v.map(|v| v * d), a: std::array::from_fn(|i| s.a[i] * d * d + s.v[i] * dd) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,5 +175,25 @@ mod tests {
         assert_eq!(moving.at(0.0).v, [1.0, 0.5, 0.0]);
         assert_eq!(moving.at(0.0).p, knots[0]);
         assert_eq!(moving.at(0.3), r.at(0.3), "only the first segment changes");
+    }
+
+    #[test]
+    fn a_stop_along_the_reference_slows_to_rest_on_the_path() {
+        let knots: Vec<[f64; 3]> = (0..=20).map(|k| [0.1 * k as f64, 0.0, -1.5]).collect();
+        let r = Reference::new(knots, 0.1, [1.0, 0.0, 0.0]);
+        let stop = StopAlong { t0: 0.5, brake_s: 0.4 };
+        // Before the stop it is the reference; at its start the speed is the reference's.
+        assert_eq!(stop.at(&r, 0.3), r.at(0.3));
+        assert!((stop.at(&r, 0.5).v[0] - r.at(0.5).v[0]).abs() < 1e-12);
+        // Halfway through the brake, half the speed and a deceleration of speed / brake_s.
+        let mid = stop.at(&r, 0.7);
+        assert!((mid.v[0] - 0.5 * r.at(stop.warp(0.7).0).v[0]).abs() < 1e-12, "{mid:?}");
+        assert!((mid.a[0] + r.at(stop.warp(0.7).0).v[0] / 0.4).abs() < 1e-9, "{mid:?}");
+        // At rest where the reference is at 0.7 s, and stays there.
+        for t in [0.9, 1.5, 5.0] {
+            let s = stop.at(&r, t);
+            assert!((s.p[0] - 0.7).abs() < 1e-9 && s.v == [0.0; 3], "{t}: {s:?}");
+        }
+        assert!((stop.stop_time() - 0.7).abs() < 1e-12);
     }
 }

@@ -1,7 +1,8 @@
 //! The in-flight procedure as a pure state machine: fed the vehicle's position samples with
 //! their times, it watches the flight against the plan ([`Monitor`]) and says what to do
-//! next: keep streaming, settle at the goal box's centre once the plan's time is up, hold
-//! and replan after leaving the flow tube, or finish with an [`Ending`] and its reason. A
+//! next: keep streaming, settle at the goal box's centre once the plan's time is up, stop
+//! (the checked stop of [`crate::stopping`]) and replan after leaving the flow tube, or
+//! continue the plan with a replan spliced in ([`FlightProcedure::splice`]), or finish with an [`Ending`] and its reason. A
 //! non-finite position, or none for [`POSITION_TIMEOUT_US`], is a fault that ends the flight.
 //! Clearance is watched over every position, holds and replans included, and after the end
 //! until the vehicle is at rest ([`FlightProcedure::watch_after_end`]): a hold commanded at
@@ -368,6 +369,13 @@ impl FlightProcedure {
         debug_assert_eq!(self.phase, Phase::Flying);
         self.monitor.replace_plan(plan);
         self.leg.duration_s = self.monitor.reference().duration_s();
+    }
+
+    /// The checked stop ([`crate::stopping`]) for a vehicle at `p` moving at `v` at `t_us`,
+    /// on the plan flown.
+    pub fn choose_stop(&self, t_us: u64, p: [f64; 3], v: [f64; 3]) -> crate::stopping::Stop {
+        let t_s = t_us.saturating_sub(self.leg.start_us) as f64 * 1e-6;
+        crate::stopping::choose(self.monitor.reference(), t_s, p, v, |q| self.monitor.clearance_of(q))
     }
 
     /// The leg's start [µs on the session clock] and the seconds flown of it by `now_us`.

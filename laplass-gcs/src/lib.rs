@@ -19,6 +19,7 @@
 //! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
 //! | [`receding`] | receding-horizon flight: replans every period from the plan's state at a hand-over knot, spliced in without a hold; the risk bound charged step by step |
 //! | [`identify`] | identification flights (`laplass-gcs identify`): a seeded program of hovers, steps, climbs, yaw turns, sweeps and braking inside the operator's box, checked against it |
+//! | [`stopping`] | the stop on leaving the tube: along the plan or in place, whichever the obstacle check prefers |
 //! | [`report`] | the end report (text and JSON) |
 //! | [`connection`] | the thin I/O layer: the UDP socket (mavlink's connection for TCP and serial), signing, the tlog |
 //! | [`last_resort`] | a panic in flight: a HOLD sent from the panic hook, before anything is printed |
@@ -47,4 +48,5 @@ pub mod report;
 pub mod session;
 pub mod setpoint;
 pub mod sim;
+pub mod stopping;
 pub mod telemetry;

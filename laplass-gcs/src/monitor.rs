@@ -115,6 +115,13 @@ impl Monitor {
         (0..self.dim).all(|i| p[i] >= self.goal.0[i] && p[i] <= self.goal.1[i])
     }
 
+    /// The smallest signed distance from `p` to an obstacle (not counted in the figures: a
+    /// prediction, not a position of the vehicle).
+    pub fn clearance_of(&self, p: [f64; 3]) -> f64 {
+        let here = DVector::from_column_slice(&p[..self.dim]);
+        self.obstacles.iter().map(|(_, e)| e.signed_distance(&here)).fold(f64::INFINITY, f64::min)
+    }
+
     /// Clearance at `p` (finite), counted in the flight's minimum clearances and collisions:
     /// every position the vehicle reports goes through here, while it flies a plan and while
     /// it holds, replans or stops.

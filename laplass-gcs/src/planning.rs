@@ -140,12 +140,26 @@ impl PlanSummary {
 pub struct PlanBudget {
     pub horizon: usize,
     pub risk_bound: f64,
+    /// The least spread of the start in north and east [m, one standard deviation]: a replan
+    /// in flight starts from a prediction, as uncertain as the flown plan's flow tube there;
+    /// zero for a start the vehicle reports (the mission's start spread then stands alone).
+    pub start_sigma_ne: [f64; 2],
 }
 
 impl PlanBudget {
     /// The mission's own horizon and risk bound.
     pub fn of(m: &Mission) -> Self {
-        PlanBudget { horizon: m.horizon, risk_bound: m.risk_bound }
+        PlanBudget { horizon: m.horizon, risk_bound: m.risk_bound, start_sigma_ne: [0.0; 2] }
+    }
+
+    /// The start distribution's half-widths: the mission's, widened in north and east to the
+    /// uniform spread of [`Self::start_sigma_ne`] (`sqrt(3) sigma`).
+    fn start_halfwidth(&self, m: &Mission) -> DVector<f64> {
+        let mut h = DVector::from_column_slice(&m.start.uniform_halfwidth);
+        for (k, s) in self.start_sigma_ne.iter().enumerate() {
+            h[k] = h[k].max(3f64.sqrt() * s);
+        }
+        h
     }
 
     /// `m` with this horizon and risk bound.
@@ -345,10 +359,7 @@ impl Planner for RealSpace2d {
             return Err(PlanError::InsideObstacle { x, y, name: obstacle_name(m, k) });
         }
         // The mission's start spread stays: it stands for where the vehicle may really be.
-        let start = StartDistribution::Uniform {
-            mean: here,
-            halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth),
-        };
+        let start = StartDistribution::Uniform { mean: here, halfwidth: budget.start_halfwidth(m) };
         let planner = MissionPlanner::new(m).map_err(|e| PlanError::Failed(e.to_string()))?.with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let (report, status) = offerable(&planner, &outcome, self.seed)?;
@@ -489,10 +500,7 @@ impl Planner for Latent3d {
             });
         }
         spec.region.judge_known(&x0).map_err(PlanError::UnknownState)?;
-        let start = StartDistribution::Uniform {
-            mean: DVector::from_vec(x0),
-            halfwidth: DVector::from_column_slice(&m.start.uniform_halfwidth),
-        };
+        let start = StartDistribution::Uniform { mean: DVector::from_vec(x0), halfwidth: budget.start_halfwidth(m) };
         let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let (mut report, status) = offerable(&planner, &outcome, self.seed)?;
@@ -657,8 +665,11 @@ mod tests {
         let known: Vec<bool> =
             plan.states.iter().map(|s| p.spec().region.judge_known(&p.model_state(s)).is_ok()).collect();
         eprintln!("knots the model knows: {known:?}");
-        let budget_at =
-            |k: usize| PlanBudget { horizon: m.horizon - k, risk_bound: m.risk_bound - plan.risk_of_first(k) };
+        let budget_at = |k: usize| PlanBudget {
+            horizon: m.horizon - k,
+            risk_bound: m.risk_bound - plan.risk_of_first(k),
+            start_sigma_ne: [0.0; 2],
+        };
         // The first knot in flight whose replan is offered: the Blackbird model's plans from
         // its own predicted states are mostly refused as not physical (`laplass plan` shows
         // why: velocities that disagree with the positions), each refused by name.

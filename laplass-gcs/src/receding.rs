@@ -3,12 +3,14 @@
 //! plan at that knot ([`FlightPlan::splice`]), so the stream goes on without a hold or a
 //! restart. Pure: times and plans in, requests and verdicts out; the session runs the planner.
 //!
-//! **Where a replan starts.** At the flown plan's nominal state at the hand-over knot. The
-//! vehicle's controller tracks the plan and the monitor holds it to the flow tube (leaving it
-//! ends the leg with a hold and a replan from where the vehicle is, as without receding);
-//! the mission's start spread, which every plan is validated from, stands for the tracking
-//! error. Starting from the measured state instead would discard the controller's correction
-//! and, for a vehicle that lags its reference, make each plan start further behind.
+//! **Where a replan starts.** At the flown plan's nominal state at the hand-over knot, with
+//! the spread the plan's flow tube has there (north and east, the mission's start spread where
+//! that is wider): the prediction is as uncertain as the tube says, and a replan validated
+//! from a narrower start would make the tube the vehicle is held to shrink at every splice.
+//! The vehicle's controller tracks the plan and the monitor holds it to the tube (leaving it
+//! ends the leg with a checked stop and a replan from there, [`crate::stopping`]). Starting
+//! from the measured state instead would discard the controller's correction and, for a
+//! vehicle that lags its reference, make each plan start further behind.
 //!
 //! **Timing.** Requests come every `period` while no replan is running. The hand-over knot
 //! is the first one the plan reaches more than `lead` from now, plus [`SPLICE_KNOTS`]: the
@@ -174,7 +176,14 @@ impl Receding {
             handover_us: at(handover_knot),
             deadline_us: at(handover_knot - SPLICE_KNOTS),
             start: plan.states[handover_knot].clone(),
-            budget: PlanBudget { horizon: steps - handover_knot, risk_bound },
+            budget: PlanBudget {
+                horizon: steps - handover_knot,
+                risk_bound,
+                start_sigma_ne: plan
+                    .tube
+                    .get(handover_knot)
+                    .map_or([0.0; 2], |t| [t.cov[0][0].sqrt(), t.cov[1][1].sqrt()]),
+            },
         })
     }
 
@@ -246,7 +255,7 @@ impl Receding {
 
     /// The budget of a plan made from a hold: the mission's horizon, the bound not yet spent.
     pub fn after_hold(&self, horizon: usize) -> PlanBudget {
-        PlanBudget { horizon, risk_bound: self.risk_bound - self.spent_before }
+        PlanBudget { horizon, risk_bound: self.risk_bound - self.spent_before, start_sigma_ne: [0.0; 2] }
     }
 }
 
@@ -331,6 +340,8 @@ mod tests {
         assert_eq!(q.handover_us, start + 700_000);
         assert_eq!(q.start.position_ned, flown.knots[7]);
         assert_eq!(q.budget.horizon, 23);
+        // As uncertain as the tube there (0.1 m each way).
+        assert!(q.budget.start_sigma_ne.iter().all(|s| (s - 0.1).abs() < 1e-12), "{:?}", q.budget);
         assert!((q.budget.risk_bound - (0.1 - 0.007)).abs() < 1e-12, "{:?}", q.budget);
         // Not again within the period.
         assert!(r.due(start + 400_000, start, &flown).is_none());

@@ -147,6 +147,8 @@ pub struct Report {
     pub replans: usize,
     /// Receding-horizon replans made in flight (`--replan-period`), spliced or not.
     pub in_flight_replans: Vec<crate::receding::ReplanRecord>,
+    /// The stops on leaving the flow tube, each with both predictions' clearances.
+    pub stops: Vec<crate::stopping::Stop>,
     /// Why no replan could be made in flight, when `--replan-period` asked for them.
     pub in_flight_note: Option<String>,
     /// The risk the flight's plans take by the validator's accounting, over the steps flown
@@ -232,6 +234,20 @@ impl Report {
             ));
         }
         line(format!("replans     {}", self.replans));
+        for s in &self.stops {
+            line(format!(
+                "stopped     {} at ({:.2}, {:.2}, {:.2}): predicted clearance along the plan {:.3} m, in place {:.3} m",
+                match s.kind {
+                    crate::stopping::StopKind::AlongPlan => "along the plan",
+                    crate::stopping::StopKind::InPlace => "in place",
+                },
+                s.at[0],
+                s.at[1],
+                s.at[2],
+                s.along_plan_clearance_m,
+                s.in_place_clearance_m
+            ));
+        }
         if !self.in_flight_replans.is_empty() {
             line(crate::receding::summary(&self.in_flight_replans));
         }

@@ -21,7 +21,7 @@
 use crate::command::{self, CommandClient, CommandRecord, CommandSpec, Outcome, Step};
 use crate::confirm::{Check, Confirmation, ModeGuard, Takeover, Want};
 use crate::connection::{Connection, Incoming};
-use crate::flight::{Action, End, FlightProcedure};
+use crate::flight::{Action, End, FlightProcedure, REST_SPEED_MPS};
 use crate::identify;
 use crate::keys::{KeyWatch, ABORT_KEYS_TEXT};
 use crate::last_resort;
@@ -142,6 +142,8 @@ struct FlightRecord {
     charged_risk: Option<f64>,
     /// Why replanning in flight could not be done, when it was asked for and could not.
     in_flight_note: Option<String>,
+    /// The stops on leaving the tube.
+    stops: Vec<crate::stopping::Stop>,
 }
 
 /// What a leg needs to replan while it flies: the planner, the receding-horizon state and
@@ -1135,6 +1137,7 @@ impl Session {
             in_flight_replans,
             charged_risk,
             in_flight_note,
+            stops,
         } = std::mem::take(&mut self.record);
         let replans = flight.as_ref().map_or(0, FlightProcedure::replans);
         let monitor_stats = flight.as_ref().and_then(|f| f.stats().cloned());
@@ -1166,6 +1169,7 @@ impl Session {
             in_flight_replans,
             in_flight_note,
             charged_risk,
+            stops,
             min_clearance_m,
             flight: monitor_stats,
             final_position,
@@ -1287,7 +1291,14 @@ impl Session {
             }
             let in_flight = InFlight { planner: &planner, receding: &mut receding, plan: &mut flying, job: None };
             let here = match self.fly_leg(rotors, None, &bar, &mut clock, Some(in_flight)).await? {
-                LegEnd::Replan { from } => from,
+                LegEnd::Replan { from, rest_in_s } if planner.starts_from_rest() => {
+                    // A planner whose model starts at rest plans once the stop is done, from
+                    // where the vehicle is then: a plan flown from a point the vehicle is still
+                    // braking towards starts outside its own tube.
+                    self.wait_for_rest(rest_in_s + 1.0).await?;
+                    self.position_or(from)
+                }
+                LegEnd::Replan { from, .. } => from,
                 LegEnd::Finished(ending) => return Ok(ending),
             };
             clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
@@ -1414,18 +1425,21 @@ impl Session {
                 Action::Continue => {}
                 Action::Settle(centre) => self.start_stream(Source::Hold(centre)),
                 Action::Replan { from } => {
-                    // Off the tube: stop where it is and plan again from there.
-                    self.start_stream(Source::Hold(from));
+                    // Off the tube: stop, along the plan or in place as the check says, and
+                    // plan again from where it stops.
+                    let (from, flown_s, rest_in_s) = self.stop_checked(t, from);
                     if let Some(f) = in_flight.as_mut() {
-                        let (_, flown_s) = self.flight().leg_time(t);
                         f.receding.left_at_hold(f.plan, flown_s);
                     }
                     warn_left_tube(&g);
-                    return Ok(LegEnd::Replan { from });
+                    return Ok(LegEnd::Replan { from, rest_in_s });
                 }
                 Action::Finish(end) => {
                     if let End::ReplanLimit { .. } = end {
                         warn_left_tube(&g);
+                        // The hold comes once the checked stop has brought it to rest.
+                        let (_, _, rest_in_s) = self.stop_checked(t, p);
+                        self.wait_for_rest(rest_in_s + 1.0).await?;
                     }
                     if let End::LeftBox(_) = end {
                         warn!("{}", end.reason(p));
@@ -1434,6 +1448,49 @@ impl Session {
                 }
             }
         }
+    }
+
+    /// Stops the vehicle that left the tube at `p` (sampled at `t_us`), along the plan or in
+    /// place, whichever the obstacle check prefers ([`crate::stopping`]). Returns where it
+    /// comes to rest, how far into the plan that is and in how long [s].
+    fn stop_checked(&mut self, t_us: u64, p: [f64; 3]) -> ([f64; 3], f64, f64) {
+        let v = self.state.position.map_or([0.0; 3], |s| s.1);
+        let stop = self.flight().choose_stop(t_us, p, v);
+        let (start_us, flown_s) = self.flight().leg_time(t_us);
+        let (flown_s, rest_in_s) = match stop.along {
+            Some(along) => {
+                let reference = self.flight().reference().clone();
+                self.start_stream(Source::Stop { reference, stop: along, start_us });
+                (along.stop_time(), along.brake_s)
+            }
+            None => {
+                self.start_stream(Source::Hold(p));
+                let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                (flown_s, speed / crate::stopping::BRAKING_MPS2)
+            }
+        };
+        info!(
+            "stopping {:?}: predicted clearance along the plan {:.3} m, in place {:.3} m",
+            stop.kind, stop.along_plan_clearance_m, stop.in_place_clearance_m
+        );
+        let at = stop.at;
+        self.record.stops.push(stop);
+        (at, flown_s, rest_in_s)
+    }
+
+    /// Keeps the loop going until the vehicle is slower than [`REST_SPEED_MPS`], at most
+    /// `limit_s`.
+    async fn wait_for_rest(&mut self, limit_s: f64) -> Flow<()> {
+        let until = Instant::now() + Duration::from_secs_f64(limit_s);
+        while Instant::now() < until && self.state.speed().unwrap_or(0.0) > REST_SPEED_MPS {
+            self.pump(until).await?;
+        }
+        Ok(())
+    }
+
+    /// The vehicle's position, or `fallback` when it has reported none.
+    fn position_or(&self, fallback: [f64; 3]) -> [f64; 3] {
+        self.state.position_ned().unwrap_or(fallback)
     }
 
     /// The receding-horizon step of a leg: takes a finished replan (spliced into the flown
@@ -1558,8 +1615,8 @@ impl Session {
 
 /// How a leg ended.
 enum LegEnd {
-    /// Off the tube: holding at `from`, to plan again from there.
-    Replan { from: [f64; 3] },
+    /// Off the tube: stopping at `from` (at rest in about `rest_in_s`), to plan again there.
+    Replan { from: [f64; 3], rest_in_s: f64 },
     /// The flight is over, the hold commanded.
     Finished((Ending, String)),
 }

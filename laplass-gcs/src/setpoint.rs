@@ -5,7 +5,7 @@
 //! where the vehicle takes them, SET_ACTUATOR_CONTROL_TARGET. Pure: times in, messages out.
 
 use blackbird::RotorSpeeds;
-pub use laplass::reference::{RefState, Reference};
+pub use laplass::reference::{RefState, Reference, StopAlong};
 use mavlink::dialects::ardupilotmega::{
     MavFrame, MavMessage, PositionTargetTypemask, SET_ACTUATOR_CONTROL_TARGET_DATA, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
@@ -163,6 +163,9 @@ pub enum Source {
     /// Fly a plan that started at `start_us`, with its rotor speeds and headings when it has
     /// them.
     Plan { reference: Reference, rotors: Option<RotorSchedule>, heading: Option<Heading>, start_us: u64 },
+    /// Stop along a plan that started at `start_us` ([`crate::stopping`]): positions only, the
+    /// plan's rotor speeds do not fit its slowed timing.
+    Stop { reference: Reference, stop: StopAlong, start_us: u64 },
 }
 
 /// The setpoint stream: on each tick of its [`Schedule`], the position target of its
@@ -238,6 +241,9 @@ impl Stream {
             Source::Plan { reference, rotors, heading, start_us } => {
                 let t = now_us.saturating_sub(*start_us) as f64 * 1e-6;
                 (reference.at(t), rotors.as_ref().map(|s| s.at(t)), heading.as_ref().map(|h| h.at(t)))
+            }
+            Source::Stop { reference, stop, start_us } => {
+                (stop.at(reference, now_us.saturating_sub(*start_us) as f64 * 1e-6), None, None)
             }
         };
         self.first_sent_us.get_or_insert(now_us);

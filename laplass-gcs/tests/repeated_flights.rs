@@ -188,6 +188,12 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
             state_age.map_or("-".into(), |o| format!("{o:.1}")),
             replans.len()
         );
+        for stop in r["stops"].as_array().into_iter().flatten() {
+            println!(
+                "        seed {seed}: left the tube, stopped {} (predicted clearance along the plan {:.3} m, in place {:.3} m)",
+                stop["kind"], stop["along_plan_clearance_m"], stop["in_place_clearance_m"]
+            );
+        }
         if hit {
             let outcomes: Vec<String> = replans
                 .iter()
