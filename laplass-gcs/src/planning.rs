@@ -367,7 +367,15 @@ impl Planner for RealSpace2d {
         let knots: Vec<[f64; 3]> = report.states.iter().map(|s| [s[0], s[1], z]).collect();
         let tube = tube_xy(&report);
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), dt, [x, y]);
-        let states = knots.iter().map(|&p| LiveState { position_ned: p, ..state.clone() }).collect();
+        // The car's state is its position; the velocity is the path's.
+        let states = (0..knots.len())
+            .map(|k| LiveState {
+                position_ned: knots[k],
+                velocity_ned: velocity_at(&knots, k, dt),
+                rotor_rpm: None,
+                ..state.clone()
+            })
+            .collect();
         Ok(FlightPlan {
             knots,
             dt,
