@@ -24,7 +24,7 @@
 //! **The risk bound over a flight.** Each plan's steps are charged to the mission's bound as
 //! they are flown: a replan from knot `h` must meet the bound less the validator's risk of
 //! entering an obstacle in the flown plan's first `h` steps ([`FlightPlan::risk_of_first`])
-//! and less what plans left at a hold took in their flown steps. The flight collides only if
+//! and less what plans left at a stop took in their flown steps. The flight collides only if
 //! one of its pieces does, so by the union bound its risk is at most the sum of the pieces'
 //! charges, which is at most the mission's bound whatever is replanned or dropped. This is
 //! the validator's own accounting; it assumes, as the validator does, that each plan's start
@@ -95,10 +95,10 @@ pub struct ReplanRecord {
 /// See the module documentation.
 #[derive(Debug, Clone)]
 pub struct Receding {
-    /// None: no replans in flight, only the charging of plans left at a hold.
+    /// None: no replans in flight, only the charging of plans left at a stop.
     period_us: Option<u64>,
     risk_bound: f64,
-    /// Risk of the steps flown of plans that were left at a hold.
+    /// Risk of the steps flown of plans that were left at a stop.
     spent_before: f64,
     last_request_us: Option<u64>,
     slowest_plan_us: u64,
@@ -240,21 +240,21 @@ impl Receding {
         }
     }
 
-    /// `plan` was left at a hold after `flown_s` of its leg: the steps begun are charged.
-    pub fn left_at_hold(&mut self, plan: &FlightPlan, flown_s: f64) {
+    /// `plan` was left at a stop ([`crate::stopping`]) `flown_s` into it: the steps begun are charged.
+    pub fn left_at_stop(&mut self, plan: &FlightPlan, flown_s: f64) {
         let steps = ((flown_s / plan.dt).ceil().max(0.0) as usize).min(plan.knots.len() - 1);
         self.spent_before += plan.risk_of_first(steps);
         self.last_request_us = None;
     }
 
     /// The risk the flight is charged if it flies `plan` (the plan of the current leg) to its
-    /// end: the plans left at holds, and all of this one. At most the mission's bound.
+    /// end: the plans left at stops, and all of this one. At most the mission's bound.
     pub fn charged(&self, plan: &FlightPlan) -> f64 {
         self.spent_before + plan.risk_of_first(plan.knots.len() - 1)
     }
 
-    /// The budget of a plan made from a hold: the mission's horizon, the bound not yet spent.
-    pub fn after_hold(&self, horizon: usize) -> PlanBudget {
+    /// The budget of a plan made after a stop: the mission's horizon, the bound not yet spent.
+    pub fn after_stop(&self, horizon: usize) -> PlanBudget {
         PlanBudget { horizon, risk_bound: self.risk_bound - self.spent_before, start_sigma_ne: [0.0; 2] }
     }
 }
@@ -413,23 +413,23 @@ mod tests {
     }
 
     #[test]
-    fn a_hold_charges_the_steps_flown_and_no_budget_means_no_replan() {
+    fn a_stop_charges_the_steps_flown_and_no_budget_means_no_replan() {
         let flown = plan(30, 0.01);
         let mut r = Receding::new(Some(0.5), 0.1, 100_000);
-        r.left_at_hold(&flown, 0.45);
-        assert!((r.after_hold(30).risk_bound - 0.05).abs() < 1e-12);
+        r.left_at_stop(&flown, 0.45);
+        assert!((r.after_stop(30).risk_bound - 0.05).abs() < 1e-12);
         // 5 more steps of this plan (to the hand-over) spend the rest: nothing to replan with.
         assert!(r.due(0, 0, &flown).is_none());
-        r.left_at_hold(&flown, 0.95);
-        assert!(r.after_hold(30).risk_bound <= 1e-12);
+        r.left_at_stop(&flown, 0.95);
+        assert!(r.after_stop(30).risk_bound <= 1e-12);
     }
 
     #[test]
-    fn without_a_period_nothing_is_replanned_but_holds_are_charged() {
+    fn without_a_period_nothing_is_replanned_but_stops_are_charged() {
         let flown = plan(30, 0.01);
         let mut r = Receding::new(None, 0.1, 100_000);
         assert!(r.due(0, 0, &flown).is_none());
-        r.left_at_hold(&flown, 0.25);
-        assert!((r.after_hold(30).risk_bound - 0.07).abs() < 1e-12);
+        r.left_at_stop(&flown, 0.25);
+        assert!((r.after_stop(30).risk_bound - 0.07).abs() < 1e-12);
     }
 }

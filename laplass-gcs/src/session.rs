@@ -1303,7 +1303,7 @@ impl Session {
             };
             clock = PlanClock::new(self.state.position.map_or(0, |p| p.2));
             let live = LiveState { position_ned: here, ..self.live_state() };
-            let budget = receding.after_hold(mission.horizon);
+            let budget = receding.after_stop(mission.horizon);
             if budget.risk_bound <= 0.0 {
                 let e = PlanError::BudgetSpent { bound: mission.risk_bound };
                 let end = self.flight().replan_failed(&e);
@@ -1429,7 +1429,7 @@ impl Session {
                     // plan again from where it stops.
                     let (from, flown_s, rest_in_s) = self.stop_checked(t, from);
                     if let Some(f) = in_flight.as_mut() {
-                        f.receding.left_at_hold(f.plan, flown_s);
+                        f.receding.left_at_stop(f.plan, flown_s);
                     }
                     warn_left_tube(&g);
                     return Ok(LegEnd::Replan { from, rest_in_s });
