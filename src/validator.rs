@@ -643,6 +643,28 @@ mod tests {
         assert!((maha(&c.boundary_point) - best).abs() < 1e-6 * best.max(1.0), "{} vs {best}", maha(&c.boundary_point));
     }
 
+    /// The sampled estimate counts a sample once, at the step it first enters: by step `s` it is
+    /// the share entered so far plus two standard errors, ending at the obstacle's risk.
+    #[test]
+    fn sampled_risk_by_step_counts_first_entries() {
+        // Four samples of three steps (the start, then two), x per step on the line y = 0:
+        // sample 0 is inside at steps 1 and 2, sample 1 at step 2 only, the others never.
+        let data = [[5.0, 0.0, 0.0], [5.0, 5.0, 0.0], [5.0, 5.0, 5.0], [5.0, 5.0, 5.0]];
+        let samples = Samples {
+            count: 4,
+            steps: 3,
+            dim: 2,
+            data: data.iter().flat_map(|s| s.iter().flat_map(|&x| [x, 0.0])).collect(),
+        };
+        let obstacles = [Ellipsoid::planar([0.0, 0.0], [0.5, 0.5], 0.0)];
+        let r = sampled_path_risk(&samples, &obstacles);
+        let upper = |p: f64| p + 2.0 * (p * (1.0 - p) / 4.0).sqrt();
+        assert_eq!(r.per_step[0], vec![0.25, 0.5], "inside at each step");
+        assert!((r.by_step[0][0] - upper(0.25)).abs() < 1e-12, "{:?}", r.by_step);
+        assert!((r.by_step[0][1] - upper(0.5)).abs() < 1e-12, "{:?}", r.by_step);
+        assert_eq!(r.by_step[0][1], r.per_obstacle[0]);
+    }
+
     /// A validation whose risk is `per_step` (its tube is not used by [`Validation::risky`]).
     fn with_risk(per_step: Vec<Vec<f64>>) -> Validation {
         Validation {

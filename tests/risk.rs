@@ -420,6 +420,12 @@ fn riskiest_handles_empty_and_ties() {
     assert_eq!(no_steps.riskiest(), None);
     let ties = PathRisk::of_independent_steps(vec![vec![0.1, 0.2, 0.2], vec![0.2, 0.1, 0.2]]);
     assert_eq!(ties.riskiest(), Some((0, 1)));
+    // The risk by each step: 1 - 0.9, 1 - 0.9 * 0.8, 1 - 0.9 * 0.8 * 0.8, ending at R_0.
+    for (got, want) in ties.by_step[0].iter().zip([0.1, 0.28, 0.424]) {
+        assert!(rel(*got, want) < 1e-12, "{:?}", ties.by_step);
+    }
+    assert_eq!(ties.by_step[0][2], ties.per_obstacle[0]);
+    assert_eq!(no_steps.by_step, vec![Vec::<f64>::new()]);
 }
 
 #[test]

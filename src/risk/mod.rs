@@ -433,8 +433,18 @@ pub struct PathRisk {
 impl PathRisk {
     /// The risk of `per_step`, its steps combined as independent (the paper's Algorithm 1).
     pub fn of_independent_steps(per_step: Vec<Vec<f64>>) -> Self {
-        let by_step: Vec<Vec<f64>> =
-            per_step.iter().map(|p| (1..=p.len()).map(|t| union_of_independent(&p[..t])).collect()).collect();
+        // `union_of_independent` of each prefix, by a running sum of the logs.
+        let by_step: Vec<Vec<f64>> = per_step
+            .iter()
+            .map(|p| {
+                p.iter()
+                    .scan(0.0, |log_none: &mut f64, &x| {
+                        *log_none += (-x).ln_1p();
+                        Some(-log_none.exp_m1())
+                    })
+                    .collect()
+            })
+            .collect();
         let per_obstacle: Vec<f64> = per_step.iter().map(|p| union_of_independent(p)).collect();
         let total = per_obstacle.iter().sum();
         PathRisk { per_step, per_obstacle, by_step, total }
