@@ -223,7 +223,7 @@ impl Mlp {
         let rows = x.len() / k;
         let mut out = vec![0f32; rows * n];
         let block = self.block_rows();
-        for_each_block(&mut out, block * n, Scratch::default, |s, i, y| {
+        for_each_block(&mut out, block * n, 1, Scratch::default, |s, i, y| {
             let rows = y.len() / n;
             self.forward_block(&x[i * block * k..][..rows * k], rows, y, s)
         });
@@ -231,22 +231,27 @@ impl Mlp {
     }
 }
 
-/// Calls with fewer blocks than this run on the calling thread.
-const MIN_PARALLEL_BLOCKS: usize = 8;
+/// Calls with less work than this many passes of a block through a network run on the
+/// calling thread.
+const MIN_PARALLEL_PASSES: usize = 8;
 
 /// `f(state, i, chunk)` for the `i`-th chunk of `len` entries of `out`, each task with its own
-/// `state`: on all cores, or on the calling thread for fewer than [`MIN_PARALLEL_BLOCKS`]
-/// chunks. Why: the planner makes hundreds of calls of a few blocks per plan (about 1 ms of
-/// work each at most), where waking the pool's workers (on a busy machine, waiting for a time
-/// slice) can cost as much as the work. The validator's 10^4 samples are 20 blocks.
+/// `state`, where each chunk is `passes` passes of a block through a network: on all cores,
+/// or on the calling thread for less work than [`MIN_PARALLEL_PASSES`]. Why: the planner
+/// makes hundreds of calls of a few blocks through one network per plan (about 1 ms of work
+/// each at most), where waking the pool's workers (on a busy machine, waiting for a time
+/// slice) can cost as much as the work. A sampled block goes through every step, so the
+/// validator's screening pass of 2000 samples (4 blocks of 30 steps) is spread too: counted
+/// in blocks it ran on one core.
 fn for_each_block<T: Send, S>(
     out: &mut [T],
     len: usize,
+    passes: usize,
     init: impl Fn() -> S + Sync + Send,
     f: impl Fn(&mut S, usize, &mut [T]) + Sync + Send,
 ) {
     if out.is_empty() {
-    } else if out.len() < MIN_PARALLEL_BLOCKS * len {
+    } else if out.len().div_ceil(len) * passes < MIN_PARALLEL_PASSES {
         let mut state = init();
         out.chunks_mut(len).enumerate().for_each(|(i, c)| f(&mut state, i, c));
     } else {
@@ -357,7 +362,7 @@ impl Accurate {
         let out_row = (steps + 1) * 3;
         let block = self.dynamics.block_rows().min(self.position_decoder.block_rows());
         let mut out = vec![0f64; rows * out_row];
-        for_each_block(&mut out, block * out_row, BlockBuffers::default, |b, i, out| {
+        for_each_block(&mut out, block * out_row, steps.max(1), BlockBuffers::default, |b, i, out| {
             let r0 = i * block;
             let n = out.len() / out_row;
             b.eps.resize(n * per_row, 0.0);

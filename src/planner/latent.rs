@@ -30,9 +30,10 @@
 //! [`TrustRegion`]; a rejected step is first retried at half and a quarter of its length on
 //! the rollout alone). The QP's dynamics stay linear in the latent space, time-varying
 //! instead of constant; at convergence the latent plan and the model's rollout agree to
-//! millimetres (`position_gap` in the report). The QP is solved in its condensed form
-//! ([`TrajectoryQp::solve_condensed`]): with dense 16 x 16 latent dynamics and few rows, the
-//! sparse form's KKT system is mostly the states' equality rows.
+//! millimetres (`position_gap` in the report). [`TrajectoryQp::solve`] picks the QP's form:
+//! condensed for these few rows on dense 16 x 16 latent dynamics, where the sparse form's
+//! KKT system is mostly the states' equality rows; sparse for the paper's plan, whose latent
+//! box at every step would make hundreds of dense rows.
 //!
 //! The candidate's controls are the decoded rotor speeds, clamped onto the mission's rotor
 //! limits (which the latent control box only approximates), and its nominal states the
@@ -750,7 +751,7 @@ impl CandidateGenerator for LatentPlanner<'_> {
             let t = Instant::now();
             let solution = self
                 .qp(dynamics, rows, Some((roll.v.clone(), region.radius.clone())))
-                .solve_condensed()
+                .solve()
                 .map_err(|e| GenerateError::Solver(e.to_string()))?;
             self.timings.qp += t.elapsed();
             qp_solves += 1;
@@ -833,10 +834,8 @@ impl LatentPlanner<'_> {
             rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
         let t = Instant::now();
-        let solution = self
-            .qp(self.dynamics.clone(), rows, None)
-            .solve_condensed()
-            .map_err(|e| GenerateError::Solver(e.to_string()))?;
+        let solution =
+            self.qp(self.dynamics.clone(), rows, None).solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
         self.timings.qp += t.elapsed();
         let roll = self.rollout(solution.controls.clone());
         let plan = self.latent_plan(&solution.states, &roll);

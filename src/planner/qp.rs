@@ -16,12 +16,16 @@
 //! The same QP serves any linear model: a linearisation about a previous candidate
 //! (real-space planning) or the learned latent linear map.
 //!
-//! Two formulations of the one problem: [`TrajectoryQp::solve`] keeps the states as
-//! variables with the dynamics as equality rows (sparse; right for small states with many
-//! rows, as in real space), and [`TrajectoryQp::solve_condensed`] eliminates them, so that
-//! each soft row becomes a dense row on the controls (right for the latent space's dense
-//! 16 x 16 dynamics and few rows: the KKT system shrinks from states plus controls to
-//! controls alone).
+//! Two formulations of the one problem: [`TrajectoryQp::solve_sparse`] keeps the states as
+//! variables with the dynamics as equality rows (right for small states, or for many rows,
+//! as in real space and the latent planner's first plan with a latent box at every step),
+//! and [`TrajectoryQp::solve_condensed`] eliminates them, so that each soft row becomes a
+//! dense row on the controls (right for dense latent dynamics with few rows: the KKT system
+//! shrinks from states plus controls to controls alone). [`TrajectoryQp::solve`] picks the
+//! one whose constraint matrix has fewer entries, which is what the factorisation's work
+//! follows: on the latent planner's first plan (a latent box at each of 30 steps) the
+//! condensed form has 113 284 entries and the sparse one 14 660, and that solve is an order
+//! of magnitude faster sparse.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT};
@@ -131,8 +135,32 @@ impl Rows {
 }
 
 impl TrajectoryQp {
-    /// Solves the QP. Variables are laid out `[x_1..x_T, u_0..u_{T-1}, s]`.
+    /// Solves the QP in the formulation whose constraint matrix has fewer entries (see the
+    /// module documentation); both give the same solution to the solver's tolerance.
     pub fn solve(&self) -> Result<QpSolution, QpError> {
+        if self.condensed_entries() < self.sparse_entries() {
+            self.solve_condensed()
+        } else {
+            self.solve_sparse()
+        }
+    }
+
+    /// Entries of [`Self::solve_sparse`]'s constraint matrix, about: the dynamics rows and
+    /// each soft row's state and slack.
+    fn sparse_entries(&self) -> usize {
+        let (n, m) = (self.x0.len(), self.control_min.len());
+        self.dynamics.horizon() * n * (1 + n + m) + self.rows.len() * (n + 2)
+    }
+
+    /// Entries of [`Self::solve_condensed`]'s constraint matrix, about: each soft row is
+    /// dense on the controls before its step.
+    fn condensed_entries(&self) -> usize {
+        let m = self.control_min.len();
+        self.rows.iter().map(|r| r.step * m + 2).sum()
+    }
+
+    /// Solves the QP with the states as variables, laid out `[x_1..x_T, u_0..u_{T-1}, s]`.
+    pub fn solve_sparse(&self) -> Result<QpSolution, QpError> {
         let t_len = self.dynamics.horizon();
         let n = self.x0.len();
         let m = self.control_min.len();
@@ -391,7 +419,10 @@ mod tests {
             trust_region: Some((vec![DVector::zeros(2); t_len], DVector::from_element(2, 0.8))),
             violation_weight: 1e3,
         };
-        let (sparse, dense) = (q.solve().unwrap(), q.solve_condensed().unwrap());
+        let (sparse, dense) = (q.solve_sparse().unwrap(), q.solve_condensed().unwrap());
+        // three rows over six steps: the condensed form has fewer entries, and is the one used
+        assert!(q.condensed_entries() < q.sparse_entries());
+        assert_eq!(q.solve().unwrap().controls, dense.controls);
         for (u, v) in sparse.controls.iter().zip(&dense.controls) {
             assert!((u - v).amax() < 1e-5, "{u} against {v}");
         }
