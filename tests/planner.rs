@@ -70,6 +70,40 @@ fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
 }
 
 #[test]
+fn distance_safety_constraints_keep_each_constrained_position_its_offset_from_the_obstacle() {
+    let m = edited(|t| {
+        t.replace("planner: {samples: 10000,", "planner: {samples: 10000, safety_form: distance, refine: false,")
+    });
+    let planner = MissionPlanner::new(&m).unwrap();
+    for seed in [0, 1] {
+        let outcome = planner.plan(seed).unwrap();
+        assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
+        let mut constraints = outcome.route.clone();
+        let mut checked = 0;
+        for it in &outcome.iterations {
+            for c in constraints.iter().filter(|c| c.construction != laplass::validator::Construction::Route) {
+                let offset = (&c.point - &c.boundary_point).norm();
+                let grown = m.obstacles[c.obstacle].ellipsoid.inflated(offset);
+                let x = &it.candidate.positions[c.step];
+                let (_, distance) = grown.closest_boundary_point(x);
+                assert!(distance >= -1e-3, "seed {seed}, step {}: {distance:e} inside the grown obstacle", c.step);
+                checked += 1;
+            }
+            constraints.extend(it.safety_constraints.iter().cloned());
+        }
+        assert!(checked > 0, "seed {seed}: no candidate came after a safety constraint");
+        let last = outcome.last().unwrap();
+        let mc = planner.monte_carlo(&last.candidate.controls, seed);
+        assert!(
+            mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
+            "seed {seed}: MC risk {} ± {}",
+            mc.rate,
+            mc.std_error()
+        );
+    }
+}
+
+#[test]
 fn obstacles_cost_something_and_the_floor_is_below() {
     let m = dubins();
     let planner = MissionPlanner::new(&m).unwrap();

@@ -203,7 +203,7 @@ impl<'a> MissionPlanner<'a> {
             ),
             control_weights: DVector::from_column_slice(&m.control_weights),
             obstacles: &self.obstacles,
-            settings: ScpSettings::default(),
+            settings: ScpSettings { safety_form: self.settings.safety_form, ..ScpSettings::default() },
         }
     }
 

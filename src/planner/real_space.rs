@@ -7,14 +7,19 @@
 //! the penalised objective of the true nonlinear rollout decreases. This repeats until the
 //! controls stop changing. The first guess is supplied by the caller; later candidates
 //! start from the previous one, which is why the loop's later iterations are cheap.
+//!
+//! The validator's safety constraints enter as its fixed half-spaces (the paper's), or, with
+//! [`SafetyForm::Distance`], as a distance from the obstacle rebuilt at every iterate the way
+//! the separation rows are.
 
 use super::qp::{control_cost, LinearDynamics, QpSolution, RowKind, StepConstraint, TrajectoryQp};
 use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::model::NominalModel;
-use crate::validator::SafetyConstraint;
+use crate::validator::{Construction, SafetyConstraint};
 use laplass_problem::obstacle::Ellipsoid;
 use laplass_problem::polytope::Polytope;
+use laplass_problem::settings::SafetyForm;
 use nalgebra::DVector;
 
 /// Sequential convex programming settings.
@@ -33,6 +38,8 @@ pub struct ScpSettings {
     /// Rows with more slack than this (state units) at the linearisation point are left
     /// out of the QP until a solution violates them.
     pub lazy_margin: f64,
+    /// What a safety constraint asks of the nominal path (see [`SafetyForm`]).
+    pub safety_form: SafetyForm,
 }
 
 impl Default for ScpSettings {
@@ -44,6 +51,7 @@ impl Default for ScpSettings {
             violation_weight: 1e4,
             feasibility_tolerance: 1e-4,
             lazy_margin: 0.1,
+            safety_form: SafetyForm::HalfSpace,
         }
     }
 }
@@ -98,8 +106,32 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
             }
         }
         for (i, c) in safety.iter().enumerate() {
+            if self.relinearised(c) {
+                continue;
+            }
             // normal^T p >= offset  <=>  -normal^T p <= -offset
             rows.push(self.state_row(c.step, &-&c.normal, -c.offset(), RowKind::Safety(i)));
+        }
+        rows
+    }
+
+    /// Whether `c` is a row rebuilt at every iterate ([`SafetyForm::Distance`]) rather than
+    /// a fixed one: a route constraint only picks a side, and stays a half-space.
+    fn relinearised(&self, c: &SafetyConstraint) -> bool {
+        self.settings.safety_form == SafetyForm::Distance && c.construction != Construction::Route
+    }
+
+    /// The [`SafetyForm::Distance`] rows at `states`: for each safety constraint, the
+    /// half-space tangent to its obstacle grown by the constraint's offset, at the grown
+    /// obstacle's boundary point nearest the nominal position. That half-space holds the
+    /// position exactly when it is outside the grown obstacle.
+    fn distance_rows(&self, safety: &[SafetyConstraint], states: &[DVector<f64>]) -> Vec<StepConstraint> {
+        let mut rows = Vec::new();
+        for (i, c) in safety.iter().enumerate().filter(|(_, c)| self.relinearised(c)) {
+            let grown = self.obstacles[c.obstacle].inflated((&c.point - &c.boundary_point).norm());
+            let (q, _) = grown.closest_boundary_point(&self.position(&states[c.step]));
+            let n = (&grown.shape * (&q - &grown.center)).normalize();
+            rows.push(self.state_row(c.step, &-&n, -n.dot(&q), RowKind::Safety(i)));
         }
         rows
     }
@@ -202,6 +234,7 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
         let states = self.model.rollout(&self.x0, &self.guess);
         let mut rows = self.fixed_rows(self.guess.len(), safety);
         rows.extend(self.separation_rows(&states));
+        rows.extend(self.distance_rows(safety, &states));
         self.qp_about(&states, &self.guess, rows, &(&range * self.settings.trust_fraction))
     }
 
@@ -228,6 +261,7 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         for _ in 0..self.settings.max_iterations {
             let mut rows = fixed.clone();
             rows.extend(self.separation_rows(&states));
+            rows.extend(self.distance_rows(safety, &states));
             let merit = control_cost(&controls, &self.control_weights) + rho * Self::violation(&rows, &states);
 
             let (solution, solves) = self.solve_lazily(&states, &controls, &rows, &region.radius)?;
@@ -252,9 +286,11 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
 
         // Judge feasibility on the final true rollout against every row. The separation
         // half-spaces are rebuilt at the final states: a position satisfies the tangent
-        // half-space at its own radial projection exactly when it is outside the obstacle.
+        // half-space at its own radial projection exactly when it is outside the obstacle
+        // (and a distance row at its nearest point, when outside the grown obstacle).
         let mut rows = fixed;
         rows.extend(self.separation_rows(&states));
+        rows.extend(self.distance_rows(safety, &states));
         let violated: Vec<&StepConstraint> =
             rows.iter().filter(|r| r.a.dot(&states[r.step]) - r.b > self.settings.feasibility_tolerance).collect();
         if let Some(worst) =

@@ -33,6 +33,8 @@ pub struct PlannerSettings {
     pub constraint_encoding: ConstraintEncoding,
     /// Which risky steps get a safety constraint in one iteration.
     pub safety_constraints: SafetyConstraints,
+    /// What a safety constraint asks of the real-space planner's nominal path.
+    pub safety_form: SafetyForm,
     /// Routes past the obstacles the planner starts from together, a batch (1: the paper's
     /// single start); see `laplass::planner::routes` and `generate_and_test_routes`.
     pub routes: usize,
@@ -58,6 +60,7 @@ impl Default for PlannerSettings {
             mc_samples: 100_000,
             constraint_encoding: ConstraintEncoding::default(),
             safety_constraints: SafetyConstraints::default(),
+            safety_form: SafetyForm::default(),
             routes: 4,
             route_clearance: 0.3,
         }
@@ -151,4 +154,23 @@ pub enum SafetyConstraints {
     /// that bind together are constrained together. The default.
     #[default]
     EveryRisky,
+}
+
+/// What a safety constraint asks of the real-space planner's nominal path (the latent
+/// planner takes every safety constraint as a half-space).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum SafetyForm {
+    /// The paper's: the nominal position at the constraint's step beyond the validator's
+    /// hyperplane, which stays where the validator put it. The default.
+    #[default]
+    HalfSpace,
+    /// The nominal position at the constraint's step at least the constraint's offset from
+    /// the obstacle: outside the obstacle grown by that offset, linearised at the grown
+    /// obstacle's boundary point nearest each iterate of sequential convexification (the
+    /// validator's hyperplane is only where it starts). Among several obstacles a fixed
+    /// half-space can cut off a channel the risk bound leaves open; this one turns with the
+    /// path.
+    Distance,
 }

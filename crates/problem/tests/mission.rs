@@ -393,16 +393,21 @@ fn a_mission_path_that_is_not_a_regular_file_is_refused() {
 
 #[test]
 fn route_choice_settings_are_read_and_checked() {
-    use laplass_problem::settings::SafetyConstraints;
+    use laplass_problem::settings::{SafetyConstraints, SafetyForm};
     let m = mission::parse(
-        &mission_with("  []\n", "planner: {routes: 1, route_clearance: 0.1, safety_constraints: riskiest}\n"),
+        &mission_with(
+            "  []\n",
+            "planner: {routes: 1, route_clearance: 0.1, safety_constraints: riskiest, safety_form: distance}\n",
+        ),
         "inline",
     )
     .unwrap();
     assert_eq!((m.planner.routes, m.planner.route_clearance), (1, 0.1));
     assert_eq!(m.planner.safety_constraints, SafetyConstraints::Riskiest);
+    assert_eq!(m.planner.safety_form, SafetyForm::Distance);
     let defaults = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
     assert_eq!(defaults.planner.safety_constraints, SafetyConstraints::EveryRisky);
+    assert_eq!(defaults.planner.safety_form, SafetyForm::HalfSpace);
     for (rest, field) in [
         ("planner: {routes: 0}\n", "planner.routes"),
         ("planner: {routes: 65}\n", "planner.routes"),
@@ -415,4 +420,7 @@ fn route_choice_settings_are_read_and_checked() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("planner.safety_constraints"), "{err}");
+    let err =
+        mission::parse(&mission_with("  []\n", "planner: {safety_form: ball}\n"), "inline").unwrap_err().to_string();
+    assert!(err.contains("planner.safety_form"), "{err}");
 }

@@ -139,7 +139,7 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "{} ({}): {} generated missions per obstacle count, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} routes per batch, safety constraints: {}",
+        "{} ({}): {} generated missions per obstacle count, delta {}, {} samples per validation, {} Monte Carlo rollouts per plan, {} routes per batch, safety constraints: {}, safety form: {}",
         report.base_mission,
         report.model,
         a.missions,
@@ -147,7 +147,8 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
         report.samples,
         report.mc_samples,
         report.routes,
-        serde_json::to_value(report.safety_constraints)?.as_str().unwrap_or("?")
+        serde_json::to_value(report.safety_constraints)?.as_str().unwrap_or("?"),
+        serde_json::to_value(report.safety_form)?.as_str().unwrap_or("?")
     );
     println!("(median / 90th percentile; safety shares over the plans called safe; feasible: the margin reference found a plan)");
     let pct = |v: f64| format!("{:.0} %", 100.0 * v);

@@ -63,6 +63,10 @@ pub struct RouteArgs {
     /// `planner.safety_constraints`; `riskiest` is the paper's).
     #[arg(long, value_enum)]
     safety_constraints: Option<laplass_problem::settings::SafetyConstraints>,
+    /// What a safety constraint asks of a Dubins plan's nominal path (default: the mission's
+    /// `planner.safety_form`; `half-space` is the paper's).
+    #[arg(long, value_enum)]
+    safety_form: Option<laplass_problem::settings::SafetyForm>,
 }
 
 impl RouteArgs {
@@ -73,6 +77,9 @@ impl RouteArgs {
         }
         if let Some(c) = self.safety_constraints {
             settings.safety_constraints = c;
+        }
+        if let Some(f) = self.safety_form {
+            settings.safety_form = f;
         }
     }
 }

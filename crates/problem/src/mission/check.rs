@@ -345,6 +345,7 @@ impl Checker<'_> {
             )?,
             constraint_encoding: raw.constraint_encoding.as_ref().map_or(defaults.constraint_encoding, |e| e.value),
             safety_constraints: raw.safety_constraints.unwrap_or(defaults.safety_constraints),
+            safety_form: raw.safety_form.unwrap_or(defaults.safety_form),
             routes: self.setting(
                 &raw.routes,
                 "planner.routes",

@@ -3,7 +3,7 @@
 //! and field path.
 
 use super::MissionError;
-use crate::settings::{ConstraintEncoding, RiskEstimate, RiskMethod, SafetyConstraints, SafetyDirection};
+use crate::settings::{ConstraintEncoding, RiskEstimate, RiskMethod, SafetyConstraints, SafetyDirection, SafetyForm};
 use serde::de::{self, value::MapAccessDeserializer, Deserializer, MapAccess, Visitor};
 use serde::Deserialize;
 use serde_path_to_error::Segment;
@@ -189,6 +189,8 @@ pub(super) struct RawPlanner {
     pub(super) constraint_encoding: Option<Spanned<ConstraintEncoding>>,
     #[serde(default, deserialize_with = "present")]
     pub(super) safety_constraints: Option<SafetyConstraints>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) safety_form: Option<SafetyForm>,
     #[serde(default, deserialize_with = "present")]
     pub(super) routes: Option<Spanned<usize>>,
     #[serde(default, deserialize_with = "present")]
