@@ -16,6 +16,18 @@ fn edited(f: impl FnOnce(&str) -> String) -> Mission {
     mission::parse(&text, "edited dubins.yaml").unwrap()
 }
 
+/// The independent Monte Carlo check of `controls`, seeded by `seed`, within the bound by
+/// three standard errors.
+fn assert_safe_under_monte_carlo(
+    planner: &MissionPlanner,
+    m: &Mission,
+    controls: &[nalgebra::DVector<f64>],
+    seed: u64,
+) {
+    let mc = planner.monte_carlo(controls, seed);
+    assert!(mc.rate <= m.risk_bound + 3.0 * mc.std_error(), "seed {seed}: MC risk {} ± {}", mc.rate, mc.std_error());
+}
+
 #[test]
 fn dubins_plan_is_safe_under_independent_monte_carlo() {
     let m = dubins();
@@ -25,13 +37,7 @@ fn dubins_plan_is_safe_under_independent_monte_carlo() {
         assert_eq!(outcome.status, PlanStatus::Safe, "seed {seed}: {:?}", outcome.reason);
         let last = outcome.last().unwrap();
         assert!(last.risk.total <= m.risk_bound);
-        let mc = planner.monte_carlo(&last.candidate.controls, seed);
-        assert!(
-            mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
-            "seed {seed}: MC risk {} ± {}",
-            mc.rate,
-            mc.std_error()
-        );
+        assert_safe_under_monte_carlo(&planner, &m, &last.candidate.controls, seed);
         // The obstacles force a detour: the plan needed at least one safety constraint or
         // bends around them, and it reaches the goal within the bounds.
         let end = last.candidate.positions.last().unwrap();
@@ -93,13 +99,7 @@ fn distance_safety_constraints_keep_each_constrained_position_its_offset_from_th
         }
         assert!(checked > 0, "seed {seed}: no candidate came after a safety constraint");
         let last = outcome.last().unwrap();
-        let mc = planner.monte_carlo(&last.candidate.controls, seed);
-        assert!(
-            mc.rate <= m.risk_bound + 3.0 * mc.std_error(),
-            "seed {seed}: MC risk {} ± {}",
-            mc.rate,
-            mc.std_error()
-        );
+        assert_safe_under_monte_carlo(&planner, &m, &last.candidate.controls, seed);
     }
 }
 

@@ -82,7 +82,12 @@ fn link_cut_is_declared_within_3_s_vehicle_holds_and_is_not_rearmed() {
     assert!((3.0..3.2).contains(&silent), "{silent}");
     let back = ev.iter().find(|e| e["event"] == "regained").expect("link regained");
     assert_eq!(back["state"], "ARMED HOLD", "the vehicle holds");
-    assert!(stdout.contains("regained") && r["reason"].as_str().unwrap().contains("not re-armed"));
+    // The flight ends on the link loss, or, when a heartbeat slipped out after the last
+    // position before the cut (seen on a machine busy with two CPU-bound jobs), on the
+    // position's silence half a second in; either way it holds and is not resumed (below).
+    let reason = r["reason"].as_str().unwrap();
+    assert!(stdout.contains("regained"), "the regained link is reported");
+    assert!(reason.contains("not re-armed") || reason.contains("no position from the vehicle"), "{reason}");
     let s = json(&summary);
     let cut = &s["link"]["cut"];
     assert!(cut["dropped_in"].as_u64().unwrap() > 0 && cut["dropped_out"].as_u64().unwrap() > 0, "{cut}");
