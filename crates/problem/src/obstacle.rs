@@ -128,7 +128,8 @@ impl Ellipsoid {
     /// The closest point `p` satisfies `x - p = t E (p - c)` for a multiplier `t`; in the
     /// ellipsoid's axes that is `p_i = y_i a_i^2 / (a_i^2 + t)`, and `t` is the root of the
     /// decreasing function `sum_i (y_i a_i / (a_i^2 + t))^2 - 1` on `t > -min a_i^2`,
-    /// found by bisection (robust, and this is not on a hot path). At the centre itself
+    /// found by bisection (robust; the planner calls it a few times per iterate of
+    /// sequential convexification, cheap beside the iterate's QP). At the centre itself
     /// the answer is the tip of the shortest semi-axis.
     pub fn closest_boundary_point(&self, x: &DVector<f64>) -> (DVector<f64>, f64) {
         let (a, dirs) = self.axes();
