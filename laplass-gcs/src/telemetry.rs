@@ -23,11 +23,19 @@ pub const INTERVALS: [(u32, &str, f32); 4] = [
 ];
 
 /// The rates of an identification flight ([`crate::identify`]): [`INTERVALS`], rotor speeds
-/// at 50 Hz and the IMU (HIGHRES_IMU: body rates and specific force as measured) at 50 Hz, so
-/// that the `.tlog` holds everything a model is learned from. A vehicle without an IMU
-/// stream refuses that one; the flight goes on without it.
-pub const IDENTIFICATION_INTERVALS: [(u32, &str, f32); 5] =
-    [INTERVALS[0], INTERVALS[1], INTERVALS[2], (291, "ESC_STATUS", 20_000.0), (105, "HIGHRES_IMU", 20_000.0)];
+/// at 50 Hz, the IMU (HIGHRES_IMU: body rates and specific force as measured) at 50 Hz and
+/// the position target the vehicle's controller tracks (POSITION_TARGET_LOCAL_NED, on the
+/// vehicle's clock: the control of a model of the vehicle under its own position controller)
+/// at 50 Hz, so that the `.tlog` holds everything a model is learned from. A vehicle without
+/// one of the last two refuses it; the flight goes on without it.
+pub const IDENTIFICATION_INTERVALS: [(u32, &str, f32); 6] = [
+    INTERVALS[0],
+    INTERVALS[1],
+    INTERVALS[2],
+    (291, "ESC_STATUS", 20_000.0),
+    (105, "HIGHRES_IMU", 20_000.0),
+    (85, "POSITION_TARGET_LOCAL_NED", 20_000.0),
+];
 
 /// Telemetry older than this does not count as current [µs].
 pub const STALE_US: u64 = 1_000_000;

@@ -102,6 +102,12 @@ fn flies_a_short_identification_program_inside_its_box() {
     let poses_s = span(flight.poses[0].t_us, flight.poses.last().unwrap().t_us);
     let rpm_s = span(rpm[0].t_us, rpm.last().unwrap().t_us);
     assert!(poses_s > flown_s && (poses_s - rpm_s).abs() < 1.0, "{poses_s} s of poses, {rpm_s} s of rotor speeds");
+    // The targets the vehicle's controller tracked, on the vehicle's clock over the program:
+    // each one a setpoint the station sent, so inside the box.
+    let targets = flight.targets.as_ref().expect("position targets in the tlog");
+    let targets_s = span(targets[0].t_us, targets.last().unwrap().t_us);
+    assert!(targets_s > 0.9 * flown_s, "{targets_s} s of targets over {flown_s} s of program");
+    assert!(targets.iter().all(|t| inside(t.position_ned)), "a target outside the box");
     let mut speeds: Vec<f32> = rpm.iter().flat_map(|r| r.rpm).collect();
     speeds.sort_by(f32::total_cmp);
     assert!(speeds[speeds.len() / 2] > 1000.0, "the rotors turn in flight");

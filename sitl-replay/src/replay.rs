@@ -18,6 +18,7 @@
 //! | ODOMETRY | 40 Hz | latest pose; frame LOCAL_NED, child frame BODY_FRD (velocity in body axes), estimator MOCAP |
 //! | ESC_STATUS | 25 Hz | latest logged rpm sample, rounded to whole rpm (not interpolated); flights with rpm only |
 //! | HIGHRES_IMU | 50 Hz | latest logged IMU sample, rotated from the IMU frame into body FRD; flights with IMU only |
+//! | POSITION_TARGET_LOCAL_NED | 50 Hz | not replayed: a log holds no controller target (the simulator sends its own) |
 //!
 //! Every pose-based message uses the *latest sample at or before* the tick (sample and hold, as
 //! an autopilot publishes its latest estimate), so the values are exactly logged values.
@@ -53,11 +54,13 @@ pub enum Stream {
     Odometry,
     EscStatus,
     HighresImu,
+    /// The simulator's controller target; a replayed log has none.
+    PositionTargetLocalNed,
 }
 
 impl Stream {
     /// Every stream.
-    pub const ALL: [Stream; 9] = [
+    pub const ALL: [Stream; 10] = [
         Stream::Heartbeat,
         Stream::SysStatus,
         Stream::SystemTime,
@@ -67,13 +70,14 @@ impl Stream {
         Stream::Odometry,
         Stream::EscStatus,
         Stream::HighresImu,
+        Stream::PositionTargetLocalNed,
     ];
 
     /// Rate in log time, Hz.
     pub fn rate_hz(self) -> f64 {
         match self {
             Stream::Heartbeat | Stream::SysStatus | Stream::SystemTime => 1.0,
-            Stream::Attitude | Stream::AttitudeQuaternion | Stream::HighresImu => 50.0,
+            Stream::Attitude | Stream::AttitudeQuaternion | Stream::HighresImu | Stream::PositionTargetLocalNed => 50.0,
             Stream::LocalPositionNed | Stream::Odometry => 40.0,
             Stream::EscStatus => 25.0,
         }
@@ -97,6 +101,7 @@ impl Stream {
             Stream::Odometry => 331,
             Stream::EscStatus => 291,
             Stream::HighresImu => 105,
+            Stream::PositionTargetLocalNed => 85,
         }
     }
 
@@ -117,6 +122,7 @@ impl Stream {
             Stream::Odometry => "ODOMETRY",
             Stream::EscStatus => "ESC_STATUS",
             Stream::HighresImu => "HIGHRES_IMU",
+            Stream::PositionTargetLocalNed => "POSITION_TARGET_LOCAL_NED",
         }
     }
 }
@@ -222,6 +228,8 @@ impl Schedule {
             .filter(|s| match s {
                 Stream::EscStatus => flight.rpm.is_some(),
                 Stream::HighresImu => flight.imu.is_some(),
+                // A log holds no controller target.
+                Stream::PositionTargetLocalNed => false,
                 _ => true,
             })
             .map(|s| (s, 0))
@@ -354,6 +362,7 @@ impl Schedule {
             custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
             system_status: if armed { MavState::MAV_STATE_ACTIVE } else { MavState::MAV_STATE_STANDBY },
             has_imu: f.imu.is_some(),
+            target: None,
         };
         Some((telemetry::encode(stream, &snapshot)?, sample_t_us))
     }
@@ -434,7 +443,7 @@ mod tests {
                 .map(|i| Imu { t_us: t0 + i * 10_000 + 3, gyro_imu: [0.1, 0.2, 0.3], accel_imu: [1.0, 2.0, -9.8] })
                 .collect()
         });
-        Flight { name: "test".into(), poses, rpm, imu, offset: Some([1.0, 0.0, 0.0]) }
+        Flight { name: "test".into(), poses, rpm, imu, targets: None, offset: Some([1.0, 0.0, 0.0]) }
     }
 
     fn counts(events: &[Event]) -> BTreeMap<Stream, usize> {

@@ -495,7 +495,7 @@ pub async fn run(mut source: Source, cfg: &RunConfig, mut summary: Summary) -> a
                     if let Some(stream) = Stream::from_message_id(message_id) {
                         let m = match &source {
                             Source::Replay(s) => s.build_at(stream, last_elapsed_us),
-                            Source::Sim(v) => Some(v.build(stream)),
+                            Source::Sim(v) => v.build(stream),
                         };
                         outbox.extend(m);
                     }

@@ -10,9 +10,9 @@
 
 use crate::autopilot::VehicleView;
 use crate::replay::{Stream, PX4_CUSTOM_MODE_OFFBOARD};
-use crate::telemetry::{self, ImuSample, RpmSample, VehicleSnapshot};
+use crate::telemetry::{self, ImuSample, RpmSample, TargetSample, VehicleSnapshot};
 use blackbird::log::Flight;
-use blackbird::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
+use blackbird::quadrotor::{ProcessNoise, QuadState, Setpoint, SimConfig, Simulation};
 use mavlink::dialects::ardupilotmega::{MavMessage, MavModeFlag, MavState};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -266,7 +266,10 @@ impl SimVehicle {
             // Skip ticks missed by a late call rather than bursting them out.
             t.next_us += p * (1 + (now - t.next_us) / p);
             let s = t.stream;
-            out.push((s, self.build(s)));
+            // No target to report outside offboard position control.
+            if let Some(m) = self.build(s) {
+                out.push((s, m));
+            }
         }
         out
     }
@@ -303,6 +306,7 @@ impl SimVehicle {
                 gyro: w,
                 specific_force: self.sim.specific_force_body().into(),
             }),
+            target: self.target(),
             // The runner replaces mode and armed state with the autopilot's.
             base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             custom_mode: PX4_CUSTOM_MODE_OFFBOARD,
@@ -311,9 +315,22 @@ impl SimVehicle {
         }
     }
 
-    /// The current value of `stream` (also for REQUEST_MESSAGE).
-    pub fn build(&self, stream: Stream) -> MavMessage {
-        telemetry::encode(stream, &self.snapshot()).expect("the simulator fills every stream's data")
+    /// The current value of `stream` (also for REQUEST_MESSAGE); `None` only for
+    /// POSITION_TARGET_LOCAL_NED while no position target is flown.
+    pub fn build(&self, stream: Stream) -> Option<MavMessage> {
+        telemetry::encode(stream, &self.snapshot())
+    }
+
+    /// The position target the controller tracks, with the heading it holds.
+    fn target(&self) -> Option<TargetSample> {
+        let Setpoint::Position(t) = self.sim.setpoint() else { return None };
+        let v3 = |v: Option<Vector3<f64>>| v.map_or([0.0; 3], Into::into);
+        Some(TargetSample {
+            position: t.position?.into(),
+            velocity: v3(t.velocity),
+            acceleration: v3(t.acceleration),
+            yaw: self.sim.controller().yaw_hold(),
+        })
     }
 }
 
@@ -341,7 +358,14 @@ mod tests {
                 q_body_to_ned: [q.w, q.i, q.j, q.k],
             })
             .collect();
-        let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
+        let f = Flight {
+            name: "t/yawForward/maxSpeed1p0".into(),
+            poses,
+            rpm: None,
+            imu: None,
+            targets: None,
+            offset: None,
+        };
         let v = SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([3.0, -2.0, -2.5])), None, 0.0, 0, 1.0)
             .unwrap();
         let s = v.sim().state();
@@ -362,7 +386,14 @@ mod tests {
                 q_body_to_ned: [1.0, 0.0, 0.0, 0.0],
             })
             .collect();
-        let f = Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, offset: None };
+        let f = Flight {
+            name: "t/yawForward/maxSpeed1p0".into(),
+            poses,
+            rpm: None,
+            imu: None,
+            targets: None,
+            offset: None,
+        };
         let q = UnitQuaternion::from_euler_angles(0.1, 0.05, 1.2);
         let n = [1.0, 2.0, -1.5, 1.3, -0.4, 0.1, q.w, q.i, q.j, q.k, 0.2, -0.1, -2.0];
         let place = Placement::parse(&n).unwrap();

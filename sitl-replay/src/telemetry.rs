@@ -5,10 +5,12 @@
 //! the MAVLink message of a [`Stream`]. Pure: no sockets, no clocks.
 
 use crate::replay::Stream;
+use mavlink::dialects::ardupilotmega::PositionTargetTypemask;
 use mavlink::dialects::ardupilotmega::{
     HighresImuUpdatedFlags, MavAutopilot, MavEstimatorType, MavFrame, MavMessage, MavModeFlag, MavState,
     MavSysStatusSensor, MavSysStatusSensorExtended, MavType, ATTITUDE_DATA, ATTITUDE_QUATERNION_DATA, ESC_STATUS_DATA,
-    HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, SYSTEM_TIME_DATA, SYS_STATUS_DATA,
+    HEARTBEAT_DATA, HIGHRES_IMU_DATA, LOCAL_POSITION_NED_DATA, ODOMETRY_DATA, POSITION_TARGET_LOCAL_NED_DATA,
+    SYSTEM_TIME_DATA, SYS_STATUS_DATA,
 };
 
 /// Rotor speeds measured at their own instant.
@@ -31,6 +33,20 @@ pub struct ImuSample {
     pub specific_force: [f64; 3],
 }
 
+/// The position target the vehicle's controller tracks (POSITION_TARGET_LOCAL_NED): what a
+/// model of the vehicle under its own position controller takes as its control.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetSample {
+    /// Position [m], local NED.
+    pub position: [f64; 3],
+    /// Velocity feed-forward [m/s], local NED.
+    pub velocity: [f64; 3],
+    /// Acceleration feed-forward [m/s^2], local NED.
+    pub acceleration: [f64; 3],
+    /// The heading the controller holds [rad].
+    pub yaw: f64,
+}
+
 /// What the vehicle's telemetry says at one instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleSnapshot {
@@ -51,6 +67,9 @@ pub struct VehicleSnapshot {
     pub rotor_rpm: Option<RpmSample>,
     /// Latest fresh IMU sample; `None`: no HIGHRES_IMU.
     pub imu: Option<ImuSample>,
+    /// The position target being tracked; `None`: none (not in offboard position control, or
+    /// a replayed log).
+    pub target: Option<TargetSample>,
     /// HEARTBEAT `base_mode`.
     pub base_mode: MavModeFlag,
     /// HEARTBEAT `custom_mode`.
@@ -62,7 +81,8 @@ pub struct VehicleSnapshot {
 }
 
 /// The message of `stream` for `s`, or `None` when the snapshot lacks the data the stream
-/// needs (ESC_STATUS without rpm, HIGHRES_IMU without IMU).
+/// needs (ESC_STATUS without rpm, HIGHRES_IMU without IMU, POSITION_TARGET_LOCAL_NED without
+/// a target).
 pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
     let boot_us = s.time_boot_us;
     let boot_ms = (boot_us / 1000) as u32;
@@ -182,6 +202,27 @@ pub fn encode(stream: Stream, s: &VehicleSnapshot) -> Option<MavMessage> {
                 voltage: [f32::NAN; 4],
                 current: [f32::NAN; 4],
                 index: 0,
+            })
+        }
+        Stream::PositionTargetLocalNed => {
+            let t = s.target?;
+            let f = |v: [f64; 3]| v.map(|x| x as f32);
+            let ([x, y, z], [vx, vy, vz], [afx, afy, afz]) = (f(t.position), f(t.velocity), f(t.acceleration));
+            MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+                time_boot_ms: boot_ms,
+                x,
+                y,
+                z,
+                vx,
+                vy,
+                vz,
+                afx,
+                afy,
+                afz,
+                yaw: blackbird::frames::wrap_pi(t.yaw) as f32,
+                yaw_rate: 0.0,
+                type_mask: PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
             })
         }
         Stream::HighresImu => {

@@ -58,6 +58,13 @@ impl From<[f64; 4]> for RotorSpeeds {
     }
 }
 
+// A model's control vector, wherever one of any layout is taken.
+impl AsRef<[f64]> for RotorSpeeds {
+    fn as_ref(&self) -> &[f64] {
+        &self.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

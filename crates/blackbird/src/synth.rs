@@ -363,6 +363,7 @@ impl SyntheticFlight {
             poses: self.poses.clone(),
             rpm: Some(self.rotor_rpm.clone()),
             imu: Some(self.imu.clone()),
+            targets: None,
             offset: Some([self.home[0], self.home[1], self.ground_z]),
         }
     }

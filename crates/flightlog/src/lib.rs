@@ -9,7 +9,11 @@
 //!   holds the ground station's own frames, and may hold other vehicles').
 //! - **Streams**: poses from LOCAL_POSITION_NED (position, NED) with the attitude of
 //!   ATTITUDE_QUATERNION (body FRD to NED, `[w, x, y, z]`) interpolated onto each position's
-//!   time by slerp; rotor speeds from ESC_STATUS (`index` 0, the first four ESCs, rpm).
+//!   time by slerp; rotor speeds from ESC_STATUS (`index` 0, the first four ESCs, rpm); and,
+//!   where the vehicle sends them, the position targets its controller tracks from
+//!   POSITION_TARGET_LOCAL_NED (position, velocity and heading in the local NED frame; a
+//!   target whose mask leaves out its position, velocity or heading is not one a model of the
+//!   vehicle under its position controller can take, and is skipped, counted).
 //! - **Clock**: the vehicle's boot clock in each message (`time_boot_ms`, `time_usec`), not the
 //!   log's reception stamps, which carry the link's jitter. [`Flight`] times are then µs since
 //!   boot, which alignment uses only as differences.
@@ -25,10 +29,10 @@
 //! first four ESCs), on the log's own clock.
 
 use blackbird::frames::slerp;
-use blackbird::log::{align_quaternion_signs, Flight, Pose, RotorRpm};
+use blackbird::log::{align_quaternion_signs, Flight, Pose, RotorRpm, Target};
 use laplass_protocol::signing;
 use laplass_protocol::tlog::TlogReader;
-use mavlink::dialects::ardupilotmega::{MavAutopilot, MavMessage};
+use mavlink::dialects::ardupilotmega::{MavAutopilot, MavFrame, MavMessage, PositionTargetTypemask};
 use std::collections::BTreeMap;
 use std::io::{BufReader, ErrorKind};
 use std::path::{Path, PathBuf};
@@ -76,6 +80,11 @@ pub struct LogSummary {
     pub positions: usize,
     pub attitudes: usize,
     pub rotor_speeds: usize,
+    /// POSITION_TARGET_LOCAL_NED frames taken as position targets.
+    pub targets: usize,
+    /// POSITION_TARGET_LOCAL_NED frames skipped: another frame, or position, velocity or
+    /// heading masked out.
+    pub targets_skipped: usize,
     /// Positions without an attitude on both sides within [`MAX_ATTITUDE_GAP_US`].
     pub poses_without_attitude: usize,
     /// Frames with a time stamp already seen for their stream, dropped.
@@ -123,6 +132,8 @@ struct Sender {
     positions: Stream<[f64; 3]>,
     attitudes: Stream<[f64; 4]>,
     rpm: Stream<[f32; 4]>,
+    targets: Stream<([f64; 3], [f64; 3], f64)>,
+    targets_skipped: usize,
     non_finite: usize,
     autopilot: bool,
 }
@@ -183,14 +194,25 @@ pub fn read_tlog(path: &Path) -> Result<(Flight, LogSummary), FlightLogError> {
         return Err(missing("ESC_STATUS", "the rotor speeds, the model's control input"));
     }
     summary.vehicle = Some(vehicle);
-    summary.out_of_order = s.positions.out_of_order + s.attitudes.out_of_order + s.rpm.out_of_order;
-    summary.repeated = s.positions.ordered() + s.attitudes.ordered() + s.rpm.ordered();
+    summary.out_of_order =
+        s.positions.out_of_order + s.attitudes.out_of_order + s.rpm.out_of_order + s.targets.out_of_order;
+    summary.repeated = s.positions.ordered() + s.attitudes.ordered() + s.rpm.ordered() + s.targets.ordered();
     summary.non_finite = s.non_finite;
     summary.positions = s.positions.samples.len();
     summary.attitudes = s.attitudes.samples.len();
     summary.rotor_speeds = s.rpm.samples.len();
+    summary.targets = s.targets.samples.len();
+    summary.targets_skipped = s.targets_skipped;
 
-    let flight = assemble(path, &s.positions.samples, &s.attitudes.samples, &s.rpm.samples, &mut summary);
+    let mut flight = assemble(path, &s.positions.samples, &s.attitudes.samples, &s.rpm.samples, &mut summary);
+    if !s.targets.samples.is_empty() {
+        let targets = s.targets.samples.iter();
+        flight.targets = Some(
+            targets
+                .map(|&(t_us, (position_ned, velocity_ned, yaw))| Target { t_us, position_ned, velocity_ned, yaw })
+                .collect(),
+        );
+    }
     Ok((flight, summary))
 }
 
@@ -214,7 +236,7 @@ fn assemble(
     align_quaternion_signs(&mut poses);
     let rpm = rpm.iter().map(|&(t_us, rpm)| RotorRpm { t_us, rpm }).collect();
     let name = path.file_stem().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
-    Flight { name, poses, rpm: Some(rpm), imu: None, offset: None }
+    Flight { name, poses, rpm: Some(rpm), imu: None, targets: None, offset: None }
 }
 
 /// Adds a decoded message to its sender's streams.
@@ -235,6 +257,26 @@ fn take(s: &mut Sender, msg: &MavMessage) {
             let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
             if finite(&q) && norm > 0.5 {
                 s.attitudes.push(i64::from(a.time_boot_ms) * 1000, q.map(|c| c / norm));
+            } else {
+                s.non_finite += 1;
+            }
+        }
+        MavMessage::POSITION_TARGET_LOCAL_NED(t) => {
+            let needed = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+                | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+            if t.coordinate_frame != MavFrame::MAV_FRAME_LOCAL_NED || t.type_mask.intersects(needed) {
+                s.targets_skipped += 1;
+                return;
+            }
+            let (p, v) = ([t.x, t.y, t.z].map(f64::from), [t.vx, t.vy, t.vz].map(f64::from));
+            let yaw = f64::from(t.yaw);
+            if finite(&p) && finite(&v) && yaw.is_finite() {
+                s.targets.push(i64::from(t.time_boot_ms) * 1000, (p, v, yaw));
             } else {
                 s.non_finite += 1;
             }

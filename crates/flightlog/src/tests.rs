@@ -2,6 +2,7 @@ use super::*;
 use laplass_protocol::tlog::TlogWriter;
 use mavlink::dialects::ardupilotmega::{
     MavModeFlag, MavState, MavType, ATTITUDE_QUATERNION_DATA, ESC_STATUS_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
+    POSITION_TARGET_LOCAL_NED_DATA,
 };
 use mavlink::MavHeader;
 
@@ -104,6 +105,41 @@ fn reads_the_vehicles_poses_and_rotor_speeds_on_its_own_clock() {
     let rpm = flight.rpm.as_ref().unwrap();
     assert_eq!((rpm[0].t_us, rpm[0].rpm), (1_000_000, [9000.0; 4]));
     assert_eq!((s.repeated, s.out_of_order, s.non_finite, s.undecodable), (0, 0, 0, 0));
+}
+
+#[test]
+fn reads_the_position_targets_the_vehicle_tracked_and_skips_those_it_cannot_take() {
+    let target = |t_ms: u32, x: f32, mask: PositionTargetTypemask| {
+        MavMessage::POSITION_TARGET_LOCAL_NED(POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: t_ms,
+            x,
+            y: 2.0,
+            z: -1.5,
+            vx: 0.5,
+            yaw: 0.3,
+            type_mask: mask,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        })
+    };
+    let mut frames = flight_frames();
+    for k in 0..10u32 {
+        frames.push(frame(1, &target(1000 + 20 * k, 0.1 * k as f32, PositionTargetTypemask::empty())));
+    }
+    // Velocity left out, a NaN, and one the ground station sent (not the vehicle's).
+    frames.push(frame(1, &target(1300, 1.0, PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE)));
+    frames.push(frame(1, &target(1320, f32::NAN, PositionTargetTypemask::empty())));
+    frames.push(frame(255, &target(1340, 1.0, PositionTargetTypemask::empty())));
+    let (_dir, path) = write_tlog(&frames);
+    let (flight, s) = read_tlog(&path).unwrap();
+    assert_eq!((s.targets, s.targets_skipped, s.non_finite), (10, 1, 1));
+    let t = flight.targets.as_ref().unwrap();
+    assert_eq!(t[3].t_us, 1_060_000);
+    assert!((t[3].position_ned[0] - 0.3).abs() < 1e-6 && t[3].velocity_ned == [0.5, 0.0, 0.0]);
+    assert!((t[3].yaw - 0.3).abs() < 1e-6);
+    // A log without targets reads as before, without them.
+    let (_dir, path) = write_tlog(&flight_frames());
+    assert!(read_tlog(&path).unwrap().0.targets.is_none());
 }
 
 #[test]

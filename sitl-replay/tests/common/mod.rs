@@ -36,7 +36,14 @@ pub fn hover_flight() -> Flight {
             }
         })
         .collect();
-    Flight { name: "synthetic/yawForward/maxSpeed0p25".into(), poses, rpm: Some(rpm), imu: None, offset: None }
+    Flight {
+        name: "synthetic/yawForward/maxSpeed0p25".into(),
+        poses,
+        rpm: Some(rpm),
+        imu: None,
+        targets: None,
+        offset: None,
+    }
 }
 
 /// Writes [`hover_flight`] in the official layout under `root`; returns its flight directory.

@@ -68,6 +68,21 @@ pub struct RotorRpm {
     pub rpm: [f32; 4],
 }
 
+/// One position target the vehicle's own controller tracked (MAVLink
+/// POSITION_TARGET_LOCAL_NED): the control of a model of the vehicle under that controller.
+/// The Blackbird logs have none.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    /// Time in microseconds, on the clock of the flight's poses.
+    pub t_us: i64,
+    /// Position [m], NED.
+    pub position_ned: [f64; 3],
+    /// Velocity feed-forward [m/s], NED.
+    pub velocity_ned: [f64; 3],
+    /// Heading [rad].
+    pub yaw: f64,
+}
+
 /// One raw IMU sample, in the IMU frame (see [`imu_to_body`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Imu {
@@ -102,6 +117,8 @@ pub struct Flight {
     pub rpm: Option<Vec<RotorRpm>>,
     /// Raw IMU samples in time order, if the flight has them.
     pub imu: Option<Vec<Imu>>,
+    /// The controller's position targets in time order, if the log has them.
+    pub targets: Option<Vec<Target>>,
     /// The official `flightNormalizationOffset.csv` value `[x, y, z]` (NED metres), if present.
     pub offset: Option<[f64; 3]>,
 }
@@ -230,7 +247,7 @@ pub fn load_flight(path: &Path) -> Result<Flight, LoadError> {
     let imu = imu_path.is_file().then(|| read_imu(&imu_path)).transpose()?;
     let offset_path = dir.join(OFFSET_FILE);
     let offset = offset_path.is_file().then(|| read_offset(&offset_path)).transpose()?;
-    Ok(Flight { name: flight_name(&dir), poses, rpm, imu, offset })
+    Ok(Flight { name: flight_name(&dir), poses, rpm, imu, targets: None, offset })
 }
 
 impl Flight {
@@ -497,6 +514,7 @@ mod tests {
                 RotorRpm { t_us: 200, rpm: [2000.0, 2000.0, 1000.0, 4000.0] },
             ]),
             imu: None,
+            targets: None,
             offset: None,
         };
         assert_eq!(f.rpm_at(99), None);

@@ -220,6 +220,11 @@ impl Controller {
         &self.gains
     }
 
+    /// The heading it holds [rad]: the last commanded one, or the one it found at reset.
+    pub fn yaw_hold(&self) -> f64 {
+        self.yaw_hold
+    }
+
     /// Clears the integrators and holds the current heading.
     pub fn reset(&mut self, state: &QuadState) {
         self.vel_int = Vector3::zeros();
