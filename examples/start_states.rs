@@ -13,7 +13,6 @@
 //! cargo run --release --example start_states -- models/blackbird-full ../shared/blackbird/clover/yawForward/maxSpeed5p0
 //! ```
 
-use blackbird::RotorSpeeds;
 use laplass::learn::dataset::{load_dataset, Split};
 use laplass::learn::model::{Dynamics, LearnedModel};
 use std::path::Path;
@@ -40,7 +39,7 @@ fn main() -> anyhow::Result<()> {
             for k in (0..s.len().saturating_sub(10)).step_by(5) {
                 let x0 = s[k].state(layout);
                 let decoded = model.decode_states(&model.encode_states(&[&x0]));
-                let flown: Vec<RotorSpeeds> = (0..10).map(|j| s[k + j].control()).collect();
+                let flown: Vec<Vec<f64>> = (0..10).map(|j| s[k + j].control(data.config.control)).collect();
                 let predicted = &model.predict(&[&x0], &[&flown], Dynamics::Linear)[0];
                 let ahead =
                     |j: usize| distance(layout.position(&predicted[j - 1]), layout.position(&s[k + j].state(layout)));

@@ -1,6 +1,6 @@
 # `missions/hover.yaml` with a tighter bound on the collision probability: delta 0.01.
 # What it plans: see `models/README.md` (`laplass plan --mission missions/hover-tight.yaml`).
-# Positions are NED in metres (z = -2 is 2 m up); the state, bounds and rotor limits are
+# Positions are NED in metres (z = -2 is 2 m up); the state, bounds and control bounds are
 # those of `missions/hover.yaml`, which explains them.
 name: sim-quad-hover-tight
 model: {kind: learned, path: ../models/sim-quad}
@@ -19,6 +19,6 @@ bounds:
   state:
     min: [-2.5, -2.5, -3.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
     max: [2.5, 2.5, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
-  control: {min: [8100, 5900, 8000, 5900], max: [13200, 12500, 13200, 12400]}
-cost: {control_weights: [1.0, 1.0, 1.0, 1.0]}
+  control: {min: [-0.2, -0.19, -0.05, -0.8, -0.8, -0.25, -0.09], max: [0.2, 0.2, 0.055, 0.8, 0.8, 0.27, 0.09]}
+cost: {control_weights: [1, 1, 1, 1, 1, 1, 1]}
 planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}

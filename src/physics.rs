@@ -14,13 +14,15 @@
 //! report shows how far the physics and the learned model part, step by step, rather than
 //! hiding it.
 
+use crate::flow_tube::FlowTube;
+use crate::learn::evaluation::CHI2_3_090;
 use crate::model::sample_seed;
 use blackbird::quadrotor::controller::{PositionTarget, Setpoint};
 use blackbird::quadrotor::{ProcessNoise, QuadState, SimConfig, Simulation};
 use blackbird::RotorSpeeds;
 use laplass_problem::layout::StateLayout;
 use laplass_problem::obstacle::Ellipsoid;
-use nalgebra::{DVector, Vector3};
+use nalgebra::{DVector, Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
@@ -89,12 +91,13 @@ impl NoiseLevels {
 }
 
 /// One run's simulation: from a start drawn uniformly from `start ± halfwidth`, rotors at
-/// `rpm`, with `noise` seeded by `run_seed` (which also draws the start).
+/// `rpm` (at the plant's hover speed when `None`), with `noise` seeded by `run_seed` (which
+/// also draws the start).
 fn noisy_run(
     layout: StateLayout,
     start: &[f64],
     halfwidth: &[f64],
-    rpm: RotorSpeeds,
+    rpm: Option<RotorSpeeds>,
     noise: &ProcessNoise,
     run_seed: u64,
 ) -> Simulation {
@@ -102,6 +105,7 @@ fn noisy_run(
     let x0: Vec<f64> =
         start.iter().zip(halfwidth).map(|(&m, &h)| if h > 0.0 { m + rng.random_range(-h..=h) } else { m }).collect();
     let cfg = SimConfig { noise: noise.clone(), ground_z: None, seed: run_seed, ..SimConfig::default() };
+    let rpm = rpm.unwrap_or_else(|| RotorSpeeds([cfg.params.hover_rpm(); 4]));
     Simulation::new(cfg, quad_state(layout, &x0, rpm))
 }
 
@@ -124,7 +128,7 @@ pub fn fly_open_loop(
     let noise = ProcessNoise::moderate();
     let steps = rotor_speeds.len();
     let rotor_speeds = RotorSpeeds::sequence(rotor_speeds);
-    let first = rotor_speeds.first().copied().unwrap_or_default();
+    let first = rotor_speeds.first().copied();
     let flights: Vec<(Vec<[f64; 3]>, Vec<f64>)> = (0..runs)
         .into_par_iter()
         .map(|i| {
@@ -204,39 +208,70 @@ pub struct PlantCheck {
     /// [`HOLD_AFTER_S`] after it.
     pub collision_rate: f64,
     pub collision_std_error: f64,
-    /// Share of runs whose position at the plan's end is inside the goal box.
+    /// Share of runs inside the goal box at the plan's end or during the [`HOLD_AFTER_S`]
+    /// after it, on the plan's last point (the ground station counts a flight that settles
+    /// into the box after the plan's end as reached too).
     pub goal_rate: f64,
     /// The largest distance of a run from the reference during the plan [m]: median and
     /// largest over the runs.
     pub tracking_error_median_m: f64,
     pub tracking_error_max_m: f64,
+    /// The model step [s].
+    pub step_s: f64,
+    /// Per model step `1..=T`, the share of runs inside the validator's 90 % flow-tube
+    /// region (empty without a tube): the tube checked against the vehicle.
+    pub inside_tube_by_step: Vec<f64>,
 }
 
-/// Flies the planned positions `knots` (one every `dt` seconds, `0..=T`) `runs` times in
-/// closed loop: the reference of [`crate::reference::Reference`] streamed every
-/// [`SETPOINT_PERIOD_S`] as position, velocity and acceleration setpoints to the plant's
-/// controller, each run from a start drawn uniformly from `start ± halfwidth` (rotors at
-/// `first_rpm`) with its own process-noise seed derived from `seed`.
+impl PlantCheck {
+    /// The mean of [`PlantCheck::inside_tube_by_step`] over the steps of the first second.
+    pub fn inside_tube_first_second(&self) -> Option<f64> {
+        let steps = (1.0 / self.step_s).round().max(1.0) as usize;
+        let s = &self.inside_tube_by_step[..steps.min(self.inside_tube_by_step.len())];
+        (!s.is_empty()).then(|| s.iter().sum::<f64>() / s.len() as f64)
+    }
+
+    /// The median of [`PlantCheck::inside_tube_by_step`].
+    pub fn inside_tube_median(&self) -> Option<f64> {
+        let mut s = self.inside_tube_by_step.clone();
+        s.sort_by(f64::total_cmp);
+        s.get(s.len() / 2).copied()
+    }
+}
+
+/// Flies `reference` (the plan's, as the ground station streams it) `runs` times in closed
+/// loop: streamed every [`SETPOINT_PERIOD_S`] as position, velocity and acceleration
+/// setpoints to the plant's controller, each run from a start drawn uniformly from
+/// `start ± halfwidth` (rotors at `first_rpm`, or at hover) with its own process-noise seed
+/// derived from `seed`. With the plan's flow `tube` (one Gaussian per model step of the
+/// reference), counts the runs inside its 90 % region at each step.
 #[allow(clippy::too_many_arguments)]
 pub fn fly_closed_loop(
     layout: StateLayout,
     start: &[f64],
     halfwidth: &[f64],
-    first_rpm: RotorSpeeds,
-    knots: &[[f64; 3]],
-    dt: f64,
+    first_rpm: Option<RotorSpeeds>,
+    reference: &crate::reference::Reference,
+    tube: Option<&FlowTube>,
     obstacles: &[Ellipsoid],
     goal: &laplass_problem::mission::AxisBox,
     runs: usize,
     seed: u64,
 ) -> PlantCheck {
     let noise = ProcessNoise::moderate();
-    let start_velocity = layout.velocity_channels().map_or([0.0; 3], |v| [start[v[0]], start[v[1]], start[v[2]]]);
-    let reference = crate::reference::Reference::new(knots.to_vec(), dt, start_velocity);
     let plan_ticks = (reference.duration_s() / SETPOINT_PERIOD_S).round() as usize;
     let ticks = plan_ticks + (HOLD_AFTER_S / SETPOINT_PERIOD_S).round() as usize;
-    // (collided, in the goal at the end, largest tracking error)
-    let flights: Vec<(bool, bool, f64)> = (0..runs)
+    let ticks_per_step = (reference.dt() / SETPOINT_PERIOD_S).round().max(1.0) as usize;
+    // The tube's 90 % regions by step, as inverse covariances about the means.
+    let regions: Vec<(Vector3<f64>, Matrix3<f64>)> = tube.map_or_else(Vec::new, |t| {
+        let m = |g: &crate::flow_tube::Gaussian| {
+            let cov = Matrix3::from_fn(|i, j| g.cov[(i, j)]);
+            (Vector3::new(g.mean[0], g.mean[1], g.mean[2]), cov.try_inverse().unwrap_or_else(Matrix3::zeros))
+        };
+        t.steps.iter().skip(1).map(m).collect()
+    });
+    // (collided, in the goal at the end, largest tracking error, inside the tube by step)
+    let flights: Vec<(bool, bool, f64, Vec<bool>)> = (0..runs)
         .into_par_iter()
         .map(|i| {
             let mut sim = noisy_run(
@@ -248,16 +283,23 @@ pub fn fly_closed_loop(
                 sample_seed(sample_seed(seed, PLANT_SEED_SALT), i as u64),
             );
             let (mut collided, mut in_goal, mut worst) = (false, false, 0.0f64);
+            let mut inside = Vec::with_capacity(regions.len());
             for tick in 0..=ticks {
                 let r = reference.at(tick as f64 * SETPOINT_PERIOD_S);
-                let p = sim.state().position;
-                let p = [p.x, p.y, p.z];
+                let here = sim.state().position;
+                if tick > 0 && tick % ticks_per_step == 0 {
+                    if let Some((mean, inv)) = regions.get(tick / ticks_per_step - 1) {
+                        let d = here - mean;
+                        inside.push((d.transpose() * inv * d)[0] <= CHI2_3_090);
+                    }
+                }
+                let p = [here.x, here.y, here.z];
                 collided |= tick > 0 && obstacles.iter().any(|o| o.contains_point(&p));
                 if tick <= plan_ticks {
                     worst = worst.max((0..3).map(|k| (p[k] - r.p[k]).powi(2)).sum::<f64>().sqrt());
                 }
-                if tick == plan_ticks {
-                    in_goal = (0..3).all(|k| goal.min[k] <= p[k] && p[k] <= goal.max[k]);
+                if tick >= plan_ticks {
+                    in_goal |= (0..3).all(|k| goal.min[k] <= p[k] && p[k] <= goal.max[k]);
                 }
                 sim.set_setpoint(Setpoint::Position(PositionTarget {
                     position: Some(Vector3::from(r.p)),
@@ -267,8 +309,11 @@ pub fn fly_closed_loop(
                 }));
                 sim.step(SETPOINT_PERIOD_S);
             }
-            (collided, in_goal, worst)
+            (collided, in_goal, worst, inside)
         })
+        .collect();
+    let inside_tube_by_step = (0..regions.len())
+        .map(|k| flights.iter().filter(|f| f.3.get(k).copied().unwrap_or(false)).count() as f64 / runs.max(1) as f64)
         .collect();
     let n = runs.max(1) as f64;
     let rate = flights.iter().filter(|f| f.0).count() as f64 / n;
@@ -282,5 +327,7 @@ pub fn fly_closed_loop(
         goal_rate: flights.iter().filter(|f| f.1).count() as f64 / n,
         tracking_error_median_m: worst.get(worst.len() / 2).copied().unwrap_or(f64::NAN),
         tracking_error_max_m: worst.last().copied().unwrap_or(f64::NAN),
+        step_s: reference.dt(),
+        inside_tube_by_step,
     }
 }

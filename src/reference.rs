@@ -43,6 +43,35 @@ impl Reference {
         Reference { knots, vel, dt }
     }
 
+    /// The reference of a plan of position targets: `targets[t]` is the target position a
+    /// model of the vehicle under its controller took as the control over step `t`, its
+    /// average over `[t dt, (t + 1) dt)` (how the identification flights' targets were
+    /// averaged). So the knots, at the steps' boundaries, are the midpoints of consecutive
+    /// targets (the first and last half a step outwards, along `start_velocity` and the last
+    /// two targets' difference), and the path through them averages back to the targets. The
+    /// velocities are the knots' central differences, as [`Reference::new`]'s: the planned
+    /// velocity targets are not used as tangents, since where they disagree with the
+    /// positions' differences the path's acceleration swings by `6 / dt` times the gap (tens
+    /// of m/s² for a few tenths of a m/s), which the vehicle's controller then chases.
+    pub fn of_targets(targets: &[[f64; 3]], start_velocity: [f64; 3], dt: f64) -> Self {
+        assert!(!targets.is_empty() && dt > 0.0, "a reference needs a target and a positive step");
+        let n = targets.len();
+        let mid = |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|i| 0.5 * (a[i] + b[i])) };
+        let end_velocity: [f64; 3] = match n {
+            1 => start_velocity,
+            _ => std::array::from_fn(|i| (targets[n - 1][i] - targets[n - 2][i]) / dt),
+        };
+        let mut knots = vec![std::array::from_fn(|i| targets[0][i] - 0.5 * dt * start_velocity[i])];
+        knots.extend(targets.windows(2).map(|w| mid(w[0], w[1])));
+        knots.push(std::array::from_fn(|i| targets[n - 1][i] + 0.5 * dt * end_velocity[i]));
+        Reference::new(knots, dt, start_velocity)
+    }
+
+    /// The velocity at the first knot.
+    pub fn start_velocity(&self) -> [f64; 3] {
+        self.vel[0]
+    }
+
     pub fn duration_s(&self) -> f64 {
         (self.knots.len() - 1) as f64 * self.dt
     }
@@ -142,6 +171,30 @@ impl StopAlong {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_reference_of_targets_averages_back_to_them_over_each_step() {
+        // Targets of a path p(t) = (t^2, sin t, -2), averaged over steps of 0.1 s.
+        let dt = 0.1;
+        let avg = |f: &dyn Fn(f64) -> f64, k: usize| {
+            (0..1000).map(|j| f((k as f64 + (j as f64 + 0.5) / 1000.0) * dt)).sum::<f64>() / 1000.0
+        };
+        let targets: Vec<[f64; 3]> = (0..20).map(|k| [avg(&|t| t * t, k), avg(&f64::sin, k), -2.0]).collect();
+        let r = Reference::of_targets(&targets, [0.0, 1.0, 0.0], dt);
+        assert_eq!(r.knots().len(), 21);
+        // The path's own velocity, against the positions' central differences: no swing.
+        for (k, p) in targets.iter().enumerate().take(targets.len() - 1).skip(1) {
+            let flown: [f64; 3] = std::array::from_fn(|i| avg(&|t| r.at(t).p[i], k));
+            // Up to the path's curvature: a knot (a midpoint of two steps' averages) lies
+            // dt^2/3 of half the acceleration off the path, 3.3 mm here.
+            assert!((0..3).all(|i| (flown[i] - p[i]).abs() < 5e-3), "step {k}: {flown:?} vs {p:?}");
+            // The path stops at its last knot (velocity 0 there), so its last steps brake.
+            if k + 2 < targets.len() {
+                let a = r.at((k as f64 + 0.5) * dt).a;
+                assert!((a[0] - 2.0).abs() < 0.5 && a[1].abs() < 1.5, "step {k}: acceleration {a:?}");
+            }
+        }
+    }
 
     #[test]
     fn reference_passes_the_knots_smoothly_and_stops_at_the_ends() {

@@ -1,11 +1,10 @@
 //! Training data pipeline and baselines on the real clover flight (`blackbird::fixtures`);
 //! where that is absent, on a synthetic flight in the same layout.
 
-use blackbird::RotorSpeeds;
 use std::sync::OnceLock;
 
 use laplass::learn::baselines::{evaluate, evaluate_baselines, Arx, ConstantVelocity, HORIZONS};
-use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, DatasetError, Split, CONTROL_DIM};
+use laplass::learn::dataset::{load_dataset, Dataset, DatasetConfig, DatasetError, Split};
 use laplass_problem::layout::StateLayout;
 
 mod common;
@@ -77,7 +76,7 @@ fn splits_are_disjoint_ordered_and_separated_by_the_gap() {
     let w = data.windows(Split::Test, &norm, 51, 1);
     assert!(w.count > 0);
     assert_eq!(w.states.len(), w.count * 51 * 13);
-    assert_eq!(w.controls.len(), w.count * 51 * CONTROL_DIM);
+    assert_eq!(w.controls.len(), w.count * 51 * data.config.control.dim());
 }
 
 #[test]
@@ -91,7 +90,7 @@ fn normalisation_uses_the_train_split_only() {
         for seg in data.segments(Split::Train) {
             for s in &seg.samples {
                 let mut r = norm.normalize_state(&s.state(layout));
-                r.extend(norm.normalize_control(s.control().as_slice()));
+                r.extend(norm.normalize_control(&s.control(data.config.control)));
                 rows.push(r);
             }
         }
@@ -254,7 +253,7 @@ fn arx_rollout_equals_repeated_steps_and_fit_is_deterministic() {
     assert_eq!(arx.a, again.a);
     let seg = data.segments(Split::Test).next().unwrap();
     let x0 = seg.samples[1].state(StateLayout::Full);
-    let us: Vec<RotorSpeeds> = seg.samples[1..11].iter().map(|s| s.control()).collect();
+    let us: Vec<Vec<f64>> = seg.samples[1..11].iter().map(|s| s.control(data.config.control)).collect();
     use laplass::learn::baselines::Predictor;
     let roll = arx.rollout(&seg.samples[0].state(StateLayout::Full), &x0, &us);
     let mut x = x0.clone();
@@ -270,4 +269,61 @@ fn arx_rollout_equals_repeated_steps_and_fit_is_deterministic() {
     assert!(e.starts > 0);
     let pred = cv.rollout(&x0, &x0, &us);
     assert!((pred[9][0] - (x0[0] + x0[3] * 10.0 * data.dt_s())).abs() < 1e-12);
+}
+
+/// A flight whose vehicle was given targets at fixed offsets from where it was: 0.2 m north,
+/// 0.1 m west and 0.05 m down of it, 0.3 m/s faster northwards, 0.1 rad to the right.
+fn flight_with_targets() -> blackbird::log::Flight {
+    let mut flight = blackbird::synth::generate(&blackbird::synth::SynthConfig::default()).to_blackbird();
+    let v = flight.velocities_ned();
+    let targets = flight
+        .poses
+        .iter()
+        .zip(&v)
+        .step_by(2)
+        .map(|(p, v)| {
+            let yaw = blackbird::frames::quat_to_euler(p.q_body_to_ned)[2];
+            let (o, d) = ([0.2, -0.1, 0.05], [0.3, 0.0, 0.0]);
+            blackbird::log::Target {
+                t_us: p.t_us,
+                position_ned: std::array::from_fn(|i| p.position_ned[i] + o[i]),
+                velocity_ned: std::array::from_fn(|i| v[i] + d[i]),
+                yaw: yaw + 0.1,
+            }
+        })
+        .collect();
+    flight.targets = Some(targets);
+    flight
+}
+
+#[test]
+fn a_position_target_control_is_the_target_relative_to_the_state() {
+    use laplass_problem::layout::ControlLayout;
+    let config = DatasetConfig { control: ControlLayout::PositionTarget, ..DatasetConfig::default() };
+    let flight = flight_with_targets();
+    let data = Dataset::from_flights(&[("synthetic".into(), flight.clone())], &config).unwrap();
+    let want = [0.2, -0.1, 0.05, 0.3, 0.0, 0.0, 0.1];
+    let (mut n, mut worst) = (0, [0.0f64; 7]);
+    for s in data.segments.iter().flat_map(|seg| &seg.samples) {
+        let u = s.control(ControlLayout::PositionTarget);
+        for k in 0..7 {
+            worst[k] = worst[k].max((u[k] - want[k]).abs());
+        }
+        n += 1;
+    }
+    println!("{n} steps, largest offsets from the truth {worst:?}");
+    // The target is averaged over the step, the state taken at its start: half a step of
+    // motion apart.
+    assert!(n > 1000 && worst[..3].iter().all(|&e| e < 0.03) && worst[6] < 0.02, "{worst:?}");
+    assert!(worst[3..6].iter().all(|&e| e < 0.15), "{worst:?}");
+    let norm = data.normalization(StateLayout::Full);
+    assert_eq!(norm.control_channels.len(), 7);
+
+    // Without targets the same flight is refused by name for this control, and trains on
+    // its rotor speeds as before.
+    let bare = blackbird::log::Flight { targets: None, ..flight };
+    let err = Dataset::from_flights(&[("synthetic".into(), bare.clone())], &config).unwrap_err();
+    assert!(matches!(err, DatasetError::NoTargets { .. }), "{err:?}");
+    assert!(err.to_string().contains("POSITION_TARGET_LOCAL_NED"), "{err}");
+    assert!(Dataset::from_flights(&[("synthetic".into(), bare)], &DatasetConfig::default()).is_ok());
 }

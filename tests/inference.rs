@@ -138,8 +138,7 @@ fn both_paths_agree_on_the_planners_calls() {
     let states = both(&mut m, |m| m.decode_states(&z_cpu));
     close("decoded states", &states.0, &states.1);
     let rpm_back = both(&mut m, |m| m.decode_controls(&zu_cpu));
-    let as_rows = |r: &[RotorSpeeds]| r.iter().map(|u| u.as_slice().to_vec()).collect::<Vec<_>>();
-    close("decoded controls", &as_rows(&rpm_back.0), &as_rows(&rpm_back.1));
+    close("decoded controls", &rpm_back.0, &rpm_back.1);
     let encoded = both(&mut m, |m| m.encode_states(&[x0.as_slice()]));
     close("encoded states", &encoded.0, &encoded.1);
     let encoded_u = both(&mut m, |m| m.encode_controls(&rpm));

@@ -76,8 +76,9 @@ fn plan_is_safe_within_limits_and_reaches_the_goal(name: &str) {
     let mut report = PlanReport::new(&planner, &outcome, 0, Some(mc));
     assert_eq!(report.goal_reached, Some(true), "{name}: the decoded nominal path misses the goal");
     // Physical, and the plant flying its positions in closed loop does not refute its risk.
-    let knots: Vec<[f64; 3]> = last.candidate.positions.iter().map(|p| [p[0], p[1], p[2]]).collect();
-    report.plant = planner.plant_check(&knots, &last.candidate.controls, 200, 0);
+    let c = &last.candidate;
+    let reference = planner.reference(&c.states, &c.controls).expect("a learned mission");
+    report.plant = planner.plant_check(&reference, &c.controls, outcome.tube.as_ref(), 200, 0);
     assert!(report.consistency.is_some(), "{name}: a learned plan reports its consistency");
     assert_eq!(report.physical_refusal(), None, "{name}");
     assert_eq!(report.states.len(), m.horizon + 1);
@@ -193,7 +194,7 @@ fn a_hover_the_flight_never_flew_is_refused_though_every_channel_is_in_range() {
 }
 
 #[test]
-fn the_hover_mission_of_the_embedded_vehicle_starts_where_its_model_knows_and_says_how_it_ends() {
+fn the_hover_mission_of_the_embedded_vehicle_plans_safe_physical_targets_the_plant_flies() {
     if !root().join("models/sim-quad").is_dir() {
         return blackbird::fixtures::missing("the committed model models/sim-quad", "restore it from git");
     }
@@ -201,13 +202,23 @@ fn the_hover_mission_of_the_embedded_vehicle_starts_where_its_model_knows_and_sa
     let m = mission::load(&root().join("missions/hover.yaml")).unwrap();
     let planner = MissionPlanner::new(&m).unwrap();
     let outcome = planner.plan(0).unwrap();
-    assert!(outcome.status == PlanStatus::Safe || outcome.reason.is_some(), "{:?} without a reason", outcome.status);
-    // The plan without the pillar is physical: a hover start of a model that learned hovers.
-    let free = planner.plan_without_obstacles().unwrap();
-    let c = planner.consistency(&free.states, &free.controls).expect("a full-state plan");
-    assert!(c.consistent(), "{:?}", c.failures);
-    let report = PlanReport::new(&planner, &outcome, 0, None);
-    assert!(report.consistency.is_some());
+    assert_eq!(outcome.status, PlanStatus::Safe, "{:?}", outcome.reason);
+    let plan = &outcome.plan().unwrap().candidate;
+    // The controls are targets relative to the vehicle, inside the mission's bounds.
+    assert!(plan.controls.iter().all(|u| u.len() == 7));
+    let mc = planner.monte_carlo(&plan.controls, 0);
+    assert!(mc.rate <= m.risk_bound, "Monte Carlo {:.4} over the bound", mc.rate);
+    let mut report = PlanReport::new(&planner, &outcome, 0, Some(mc));
+    // The targets flown by the plant (its own controller, its noise): what the station does.
+    let reference = planner.reference(&plan.states, &plan.controls).unwrap();
+    assert_eq!(reference.knots().len(), plan.states.len());
+    report.plant = planner.plant_check(&reference, &plan.controls, outcome.tube.as_ref(), 200, 0);
+    assert_eq!(report.physical_refusal(), None);
+    let plant = report.plant.as_ref().unwrap();
+    assert!(plant.collision_rate <= m.risk_bound && plant.goal_rate >= 0.95, "{plant:?}");
+    assert_eq!(plant.inside_tube_by_step.len(), plan.states.len() - 1);
+    // The plan has no rotor speeds, so the open-loop rotor check does not apply.
+    assert!(planner.physics_check(&plan.controls, 10, 0).is_none());
 }
 
 #[test]
@@ -219,6 +230,22 @@ fn rotor_speeds_never_seen_in_training_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("bounds.control") && err.contains("rotor speeds seen in training"), "{err}");
+}
+
+#[test]
+fn position_targets_never_seen_in_training_are_refused_by_channel() {
+    if !root().join("models/sim-quad").is_dir() {
+        return blackbird::fixtures::missing("the committed model models/sim-quad", "restore it from git");
+    }
+    let err = variant("hover.yaml", "max: [0.2, 0.2, 0.055,", "max: [0.9, 0.2, 0.055,").unwrap_err().to_string();
+    assert!(
+        err.contains("bounds.control") && err.contains("dx_sp_m") && err.contains("position targets seen"),
+        "{err}"
+    );
+    let err = variant("hover.yaml", "control_weights: [1, 1, 1, 1, 1, 1, 1]", "control_weights: [1, 1, 1, 1]")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cost.control_weights") && err.contains("dyaw_sp_rad"), "{err}");
 }
 
 #[test]

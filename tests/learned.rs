@@ -4,7 +4,6 @@
 //! directories are reported with the file, a flight held out is evaluated whole. The full training is `laplass train` with its
 //! defaults (see models/README.md); CI runs only this short one.
 
-use blackbird::RotorSpeeds;
 use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 
@@ -38,11 +37,11 @@ fn trained() -> &'static LearnedModel {
 }
 
 /// A test state and the controls that followed it.
-fn test_window(steps: usize) -> (Vec<f64>, Vec<RotorSpeeds>) {
+fn test_window(steps: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
     let m = trained();
     let coarse = dataset().with_model_step(m.meta.grid_steps_per_step);
     let seg = coarse.segments(Split::Test).find(|s| s.samples.len() > steps).expect("a test segment");
-    (seg.samples[0].state(m.layout()), seg.samples[..steps].iter().map(|s| s.control()).collect())
+    (seg.samples[0].state(m.layout()), seg.samples[..steps].iter().map(|s| s.control(coarse.config.control)).collect())
 }
 
 #[test]

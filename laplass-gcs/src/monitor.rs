@@ -76,7 +76,7 @@ impl Monitor {
             .map(|(k, o)| (o.name.clone().unwrap_or_else(|| format!("obstacle {k}")), o.ellipsoid.clone()))
             .collect();
         let goal = (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone());
-        let reference = Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity);
+        let reference = plan.reference();
         Self::with(reference, plan.tube.clone(), obstacles, goal, mission.model.position_dim())
     }
 
@@ -102,7 +102,7 @@ impl Monitor {
 
     /// Follows a new plan (a replan), keeping the flight's figures so far.
     pub fn replace_plan(&mut self, plan: &FlightPlan) {
-        self.reference = Reference::new(plan.knots.clone(), plan.dt, plan.start_velocity);
+        self.reference = plan.reference();
         self.tube = plan.tube.clone();
     }
 

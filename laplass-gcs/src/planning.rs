@@ -14,6 +14,8 @@ use laplass::learn::model::LearnedModel;
 use laplass::model::StartDistribution;
 use laplass::plan::{MissionPlanner, PlanReport};
 use laplass::planner::PlanStatus;
+use laplass::reference::Reference;
+use laplass_problem::layout::ControlLayout;
 use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
@@ -194,6 +196,11 @@ pub struct FlightPlan {
 }
 
 impl FlightPlan {
+    /// What the vehicle is told to track: the path through the knots.
+    pub fn reference(&self) -> Reference {
+        Reference::new(self.knots.clone(), self.dt, self.start_velocity)
+    }
+
     /// The risk of entering any obstacle in the first `steps` steps of this plan, summed over
     /// the obstacles as the validator sums a whole plan's. A replan from knot `steps` that
     /// meets the bound less this keeps the flight within the bound: the flight collides only
@@ -457,6 +464,8 @@ impl Latent3d {
             yaw_unwrapped: yaw,
             body_rates: s.body_rates,
             rpm: s.rotor_rpm.unwrap_or_default(),
+            // Only the state is read.
+            target: None,
         };
         let spec = self.spec();
         spec.region.with_trained_quaternion_sign(&sample.state(spec.region.layout))
@@ -512,41 +521,49 @@ impl Planner for Latent3d {
         let planner = MissionPlanner::with_model(m, Some(self.model.clone())).with_start(start);
         let outcome = planner.plan(self.seed).map_err(|e| PlanError::Failed(e.to_string()))?;
         let (mut report, status) = offerable(&planner, &outcome, self.seed)?;
-        let knots: Vec<[f64; 3]> = report.states.iter().map(|s| spec.region.layout.position(s)).collect();
+        let rows = |v: &[Vec<f64>]| v.iter().map(|x| DVector::from_column_slice(x)).collect::<Vec<_>>();
+        let (states, controls) = (rows(&report.states), rows(&report.controls));
+        let reference = planner.reference(&states, &controls).expect("a learned mission");
         if self.plant_runs > 0 {
-            let controls = outcome.plan().map(|i| i.candidate.controls.as_slice()).unwrap_or_default();
-            report.plant = planner.plant_check(&knots, controls, self.plant_runs, self.seed);
+            report.plant =
+                planner.plant_check(&reference, &controls, outcome.tube.as_ref(), self.plant_runs, self.seed);
             if let Some(why) = report.physical_refusal() {
                 return Err(PlanError::Refused(why));
             }
         }
-        // One row per knot: the last knot keeps the last planned rotor speeds.
-        let mut rotor_rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();
-        rotor_rpm.extend(rotor_rpm.last().copied());
+        let knots = reference.knots().to_vec();
+        // A plan of rotor speeds has one row per knot: the last knot keeps the last planned
+        // speeds. A plan of position targets has none: they are in the reference.
+        let targets = spec.region.control == ControlLayout::PositionTarget;
+        let rotor_rpm: Option<Vec<RotorSpeeds>> = (!targets).then(|| {
+            let mut rpm: Vec<RotorSpeeds> = report.controls.iter().map(|u| RotorSpeeds::from_slice(u)).collect();
+            rpm.extend(rpm.last().copied());
+            rpm
+        });
         let summary = PlanSummary::of(self.name(), status, m, &report, knots.len(), spec.region.dt_s, [x, y]);
         let layout = spec.region.layout;
+        let nominal: Vec<[f64; 3]> = report.states.iter().map(|x| layout.position(x)).collect();
         let states = report
             .states
             .iter()
-            .zip(&rotor_rpm)
             .enumerate()
-            .map(|(k, (x, rpm))| LiveState {
+            .map(|(k, x)| LiveState {
                 position_ned: layout.position(x),
                 velocity_ned: match layout.velocity_channels() {
                     Some(c) => c.map(|i| x[i]),
-                    None => velocity_at(&knots, k, spec.region.dt_s),
+                    None => velocity_at(&nominal, k, spec.region.dt_s),
                 },
                 attitude: layout.attitude(x),
                 body_rates: layout.body_rate_channels().map_or([0.0; 3], |c| c.map(|i| x[i])),
-                rotor_rpm: Some(*rpm),
+                rotor_rpm: rotor_rpm.as_ref().map(|r| r[k]),
             })
             .collect();
         Ok(FlightPlan {
             knots,
             dt: spec.region.dt_s,
-            start_velocity: state.velocity_ned,
+            start_velocity: reference.start_velocity(),
             tube: tube_xy(&report),
-            rotor_rpm: Some(rotor_rpm),
+            rotor_rpm,
             states,
             risk_by_step: report.risk_by_step,
             summary,

@@ -346,6 +346,11 @@ mod tests {
         SimVehicle::new(sim, 1.0)
     }
 
+    /// A logged flight of poses alone.
+    fn poses_only(poses: Vec<blackbird::log::Pose>) -> Flight {
+        Flight { name: "t/yawForward/maxSpeed1p0".into(), poses, rpm: None, imu: None, targets: None, offset: None }
+    }
+
     #[test]
     fn placed_vehicle_starts_at_rest_and_level_with_the_log_heading() {
         let yaw = 0.7f64;
@@ -358,14 +363,7 @@ mod tests {
                 q_body_to_ned: [q.w, q.i, q.j, q.k],
             })
             .collect();
-        let f = Flight {
-            name: "t/yawForward/maxSpeed1p0".into(),
-            poses,
-            rpm: None,
-            imu: None,
-            targets: None,
-            offset: None,
-        };
+        let f = poses_only(poses);
         let v = SimVehicle::from_log_placed(&f, 0.0, Some(Placement::AtRest([3.0, -2.0, -2.5])), None, 0.0, 0, 1.0)
             .unwrap();
         let s = v.sim().state();
@@ -386,14 +384,7 @@ mod tests {
                 q_body_to_ned: [1.0, 0.0, 0.0, 0.0],
             })
             .collect();
-        let f = Flight {
-            name: "t/yawForward/maxSpeed1p0".into(),
-            poses,
-            rpm: None,
-            imu: None,
-            targets: None,
-            offset: None,
-        };
+        let f = poses_only(poses);
         let q = UnitQuaternion::from_euler_angles(0.1, 0.05, 1.2);
         let n = [1.0, 2.0, -1.5, 1.3, -0.4, 0.1, q.w, q.i, q.j, q.k, 0.2, -0.1, -2.0];
         let place = Placement::parse(&n).unwrap();

@@ -156,9 +156,14 @@ pub fn random(
             let plan = outcome.plan().filter(|_| outcome.status == PlanStatus::Safe);
             let mc = plan.map(|p| planner.monte_carlo(&p.candidate.controls, plan_seed));
             let plant_risk = plan.and_then(|p| {
-                let knots: Vec<[f64; 3]> =
-                    p.candidate.positions.iter().map(|x| [x[0], x[1], x.get(2).copied().unwrap_or(0.0)]).collect();
-                planner.plant_check(&knots, &p.candidate.controls, PLANT_RUNS, plan_seed)
+                let c = &p.candidate;
+                planner.plant_check(
+                    &planner.reference(&c.states, &c.controls)?,
+                    &c.controls,
+                    None,
+                    PLANT_RUNS,
+                    plan_seed,
+                )
             });
             let reference_cost = match &mission.model {
                 ModelSpec::Dubins { .. } => {

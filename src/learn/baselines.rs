@@ -26,11 +26,10 @@
 //! Caveat for the full state: its velocity and body rates are central differences, so they use
 //! the pose one step ahead. 1-step predictions from it are optimistic for every model alike.
 
-use blackbird::RotorSpeeds;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::dataset::{Dataset, Normalization, Segment, Split, CONTROL_DIM};
+use super::dataset::{Dataset, Normalization, Segment, Split};
 use blackbird::frames::attitude_error_rad;
 use laplass_problem::layout::StateLayout;
 
@@ -44,8 +43,8 @@ pub trait Predictor {
     /// The state layout it reads and writes.
     fn layout(&self) -> StateLayout;
     /// States `x_{t+1} .. x_{t+k}` (physical units) from `x_t`, with `prev` = `x_{t-1}` and
-    /// `controls` = `u_t .. u_{t+k-1}` [rpm].
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>>;
+    /// `controls` = `u_t .. u_{t+k-1}` (physical units of the model's control layout).
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[Vec<f64>]) -> Vec<Vec<f64>>;
     /// [`Predictor::rollout`] of many starts at once; models that batch (the networks)
     /// override it.
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
@@ -58,7 +57,7 @@ pub trait Predictor {
 pub struct RolloutStart<'a> {
     pub prev: &'a [f64],
     pub x0: &'a [f64],
-    pub controls: &'a [RotorSpeeds],
+    pub controls: &'a [Vec<f64>],
 }
 
 /// Why a baseline could not be fitted or evaluated.
@@ -101,7 +100,9 @@ impl Arx {
     pub fn fit(data: &Dataset, layout: StateLayout, ridge: f64) -> Result<Arx, BaselineError> {
         let norm = data.normalization(layout);
         let dx = layout.dim();
-        let p = dx + CONTROL_DIM + 1;
+        let control = data.config.control;
+        let du = control.dim();
+        let p = dx + du + 1;
         let mut gram = DMatrix::<f64>::zeros(p, p);
         let mut rhs = DMatrix::<f64>::zeros(p, dx);
         let mut pairs = 0usize;
@@ -111,7 +112,7 @@ impl Arx {
             let z: Vec<(Vec<f64>, Vec<f64>)> = seg
                 .samples
                 .iter()
-                .map(|s| (norm.normalize_state(&s.state(layout)), norm.normalize_control(s.control().as_slice())))
+                .map(|s| (norm.normalize_state(&s.state(layout)), norm.normalize_control(&s.control(control))))
                 .collect();
             z
         };
@@ -140,7 +141,7 @@ impl Arx {
         for i in 0..dx {
             a[(i, i)] += 1.0;
         }
-        let b = theta.rows(dx, CONTROL_DIM).transpose();
+        let b = theta.rows(dx, du).transpose();
         let c = theta.row(p - 1).transpose();
         let mut arx = Arx {
             layout,
@@ -176,9 +177,9 @@ impl Arx {
     }
 
     /// One step in physical units.
-    pub fn step(&self, x: &[f64], u: &RotorSpeeds) -> Vec<f64> {
+    pub fn step(&self, x: &[f64], u: &[f64]) -> Vec<f64> {
         let n = &self.normalization;
-        n.denormalize_state(&self.step_normalized(&n.normalize_state(x), &n.normalize_control(u.as_slice())))
+        n.denormalize_state(&self.step_normalized(&n.normalize_state(x), &n.normalize_control(u)))
     }
 }
 
@@ -196,12 +197,12 @@ impl Predictor for Arx {
     fn layout(&self) -> StateLayout {
         self.layout
     }
-    fn rollout(&self, _prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
+    fn rollout(&self, _prev: &[f64], x0: &[f64], controls: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let n = &self.normalization;
         let mut z = n.normalize_state(x0);
         let mut out = Vec::with_capacity(controls.len());
         for u in controls {
-            z = self.step_normalized(&z, &n.normalize_control(u.as_slice()));
+            z = self.step_normalized(&z, &n.normalize_control(u));
             out.push(n.denormalize_state(&z));
         }
         out
@@ -229,7 +230,7 @@ impl Predictor for ConstantVelocity {
     fn layout(&self) -> StateLayout {
         self.layout
     }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let v: [f64; 3] = match self.layout.velocity_channels() {
             Some(ch) => ch.map(|c| x0[c]),
             None => [0, 1, 2].map(|i| (x0[i] - prev[i]) / self.dt_s),
@@ -301,7 +302,7 @@ pub fn evaluate(
             continue;
         }
         let xs: Vec<Vec<f64>> = seg.samples.iter().map(|s| s.state(layout)).collect();
-        let us: Vec<RotorSpeeds> = seg.samples.iter().map(|s| s.control()).collect();
+        let us: Vec<Vec<f64>> = seg.samples.iter().map(|s| s.control(data.config.control)).collect();
         let args: Vec<RolloutStart> =
             (1..n - kmax).map(|t| RolloutStart { prev: &xs[t - 1], x0: &xs[t], controls: &us[t..t + kmax] }).collect();
         for (t, pred) in (1..n - kmax).zip(model.rollout_batch(&args)) {

@@ -9,15 +9,15 @@
 //!   is what a well-calibrated model gets to 90 %. The position, because that is what the
 //!   validator's flow tube is fitted to and what obstacles are checked against.
 
-use blackbird::RotorSpeeds;
 use nalgebra::{Matrix3, Vector3};
 
 use super::baselines::{evaluate, Arx, BaselineError, ConstantVelocity, HORIZONS};
 use super::dataset::{Dataset, Split};
 use super::model::{Calibration, Dynamics, Evaluation, LearnedModel, MeanPredictor};
 
-/// Chi-square quantile, 3 degrees of freedom, probability 0.9.
-const CHI2_3_090: f64 = 6.251_388_631_170_325;
+/// Chi-square quantile, 3 degrees of freedom, probability 0.9: a squared Mahalanobis distance
+/// below it is inside a 3-D Gaussian's 90 % region.
+pub const CHI2_3_090: f64 = 6.251_388_631_170_325;
 /// Sampled predictions per start.
 const SAMPLES_PER_START: usize = 100;
 /// Starts used at most (evenly spread over the split), bounding the cost of one calibration.
@@ -33,11 +33,14 @@ pub fn calibration(
     seed: u64,
 ) -> Result<Calibration, BaselineError> {
     let layout = model.layout();
-    let mut starts: Vec<(Vec<f64>, Vec<RotorSpeeds>, [f64; 3])> = Vec::new();
+    let control = data.config.control;
+    // (start state, the controls that followed, the true position `steps` later)
+    type Start = (Vec<f64>, Vec<Vec<f64>>, [f64; 3]);
+    let mut starts: Vec<Start> = Vec::new();
     for seg in data.segments(split) {
         let n = seg.samples.len();
         for t in 0..n.saturating_sub(steps) {
-            let controls = seg.samples[t..t + steps].iter().map(|s| s.control()).collect();
+            let controls = seg.samples[t..t + steps].iter().map(|s| s.control(control)).collect();
             let truth = layout.position(&seg.samples[t + steps].state(layout));
             starts.push((seg.samples[t].state(layout), controls, truth));
         }
@@ -48,7 +51,7 @@ pub fn calibration(
     let stride = starts.len().div_ceil(MAX_STARTS);
     let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
     let x0s: Vec<&[f64]> = starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
-    let us: Vec<&[RotorSpeeds]> =
+    let us: Vec<&[Vec<f64>]> =
         starts.iter().flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START)).collect();
     let pos = model.sample_positions(&x0s, &us, seed);
     let per_row = (steps + 1) * 3;

@@ -12,7 +12,6 @@
 //! else the CPU; on the CPU what the validator and the planner run goes through
 //! [`inference`](super::inference) instead of tch ([`Backend`]).
 
-use blackbird::RotorSpeeds;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
@@ -26,11 +25,11 @@ use serde::{Deserialize, Serialize};
 use tch::{nn, Device, Kind, Tensor};
 
 use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
-use super::dataset::{DatasetConfig, Normalization, CONTROL_DIM};
+use super::dataset::{DatasetConfig, Normalization};
 use super::inference;
 use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
 use crate::model::sample_seed;
-use laplass_problem::layout::StateLayout;
+use laplass_problem::layout::{ControlLayout, StateLayout};
 
 pub const ACCURATE_FILE: &str = "accurate.safetensors";
 pub const LINEAR_FILE: &str = "latent_linear.safetensors";
@@ -154,12 +153,14 @@ impl ModelMetadata {
         }
         let a = &self.architecture;
         let layout = self.region.layout;
-        if a.state_dim != layout.dim() || a.control_dim != CONTROL_DIM {
+        let control = self.region.control;
+        if a.state_dim != layout.dim() || a.control_dim != control.dim() {
             return Err(format!(
-                "architecture.state_dim {} and control_dim {} do not match the {layout:?} layout ({} and {CONTROL_DIM})",
+                "architecture.state_dim {} and control_dim {} do not match the {layout:?} and {control:?} layouts ({} and {})",
                 a.state_dim,
                 a.control_dim,
-                layout.dim()
+                layout.dim(),
+                control.dim()
             ));
         }
         for (name, v, max) in [
@@ -178,7 +179,7 @@ impl ModelMetadata {
         }
         for (name, mean, std, len) in [
             ("state", &n.state_mean, &n.state_std, a.state_dim),
-            ("control", &n.control_mean, &n.control_std, CONTROL_DIM),
+            ("control", &n.control_mean, &n.control_std, a.control_dim),
         ] {
             if mean.len() != len || std.len() != len {
                 return Err(format!("normalization.{name}_mean and {name}_std need {len} entries each"));
@@ -428,6 +429,11 @@ impl LearnedModel {
         self.meta.region.layout
     }
 
+    /// What the model's controls are.
+    pub fn control_layout(&self) -> ControlLayout {
+        self.meta.region.control
+    }
+
     pub fn state_dim(&self) -> usize {
         self.meta.architecture.state_dim
     }
@@ -470,24 +476,21 @@ impl LearnedModel {
         xs.iter().flat_map(|x| n.normalize_state(x)).map(|v| v as f32).collect()
     }
 
-    /// `[rows][steps][4]` normalised controls.
-    fn normalized_controls(&self, us: &[&[RotorSpeeds]]) -> Vec<f32> {
+    /// `[rows][steps][control_dim]` normalised controls.
+    fn normalized_controls<C: AsRef<[f64]>>(&self, us: &[&[C]]) -> Vec<f32> {
         let n = &self.meta.normalization;
-        us.iter().flat_map(|u| u.iter()).flat_map(|u| n.normalize_control(u.as_slice())).map(|v| v as f32).collect()
+        us.iter().flat_map(|u| u.iter()).flat_map(|u| n.normalize_control(u.as_ref())).map(|v| v as f32).collect()
     }
 
     fn states_tensor(&self, xs: &[&[f64]], device: Device) -> Tensor {
         Self::tensor(&self.normalized_states(xs), self.state_dim(), device)
     }
 
-    /// `[rows, steps, 4]` normalised controls.
-    fn controls_tensor(&self, us: &[&[RotorSpeeds]], device: Device) -> Tensor {
+    /// `[rows, steps, control_dim]` normalised controls.
+    fn controls_tensor<C: AsRef<[f64]>>(&self, us: &[&[C]], device: Device) -> Tensor {
         let steps = us.first().map_or(0, |u| u.len());
-        Self::tensor(&self.normalized_controls(us), CONTROL_DIM, device).view([
-            us.len() as i64,
-            steps as i64,
-            CONTROL_DIM as i64,
-        ])
+        let du = self.meta.architecture.control_dim;
+        Self::tensor(&self.normalized_controls(us), du, device).view([us.len() as i64, steps as i64, du as i64])
     }
 
     /// Physical states from normalised ones, row-major.
@@ -504,7 +507,12 @@ impl LearnedModel {
     /// Mean predictions: every start encoded to its latent mean, controls to theirs, rolled
     /// with `dynamics`, decoded. All starts must have the same number of controls. Returns,
     /// per start, the states after each control (physical units).
-    pub fn predict(&self, x0s: &[&[f64]], controls: &[&[RotorSpeeds]], dynamics: Dynamics) -> Vec<Vec<Vec<f64>>> {
+    pub fn predict<C: AsRef<[f64]>>(
+        &self,
+        x0s: &[&[f64]],
+        controls: &[&[C]],
+        dynamics: Dynamics,
+    ) -> Vec<Vec<Vec<f64>>> {
         if x0s.is_empty() {
             return Vec::new();
         }
@@ -529,7 +537,7 @@ impl LearnedModel {
     /// added to the latent after every step. The draws of row `r` come from
     /// `sample_seed(seed, r)`, so a row does not depend on the batch it is in. Returns the
     /// positions of every step including the start, `[row][step][3]` flattened.
-    pub fn sample_positions(&self, x0s: &[&[f64]], controls: &[&[RotorSpeeds]], seed: u64) -> Vec<f64> {
+    pub fn sample_positions<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
@@ -589,10 +597,10 @@ impl LearnedModel {
         flat.into_iter().map(f64::from).collect()
     }
 
-    /// The accurate model's mean rollout from `x0` with rotor speeds `controls`, in the latent
-    /// space: the latent states `z_0 ..= z_T` (what [`Self::predict`] decodes) and the latent
-    /// means of the controls.
-    pub fn latent_mean_rollout(&self, x0: &[f64], controls: &[RotorSpeeds]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    /// The accurate model's mean rollout from `x0` with `controls`, in the latent space: the
+    /// latent states `z_0 ..= z_T` (what [`Self::predict`] decodes) and the latent means of
+    /// the controls.
+    pub fn latent_mean_rollout<C: AsRef<[f64]>>(&self, x0: &[f64], controls: &[C]) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
         let nz = self.meta.architecture.latent_state;
         let nu = self.meta.architecture.latent_control;
         let (z, zu) = if self.on_cpu() {
@@ -644,7 +652,7 @@ impl LearnedModel {
     }
 
     /// Latent means of controls.
-    pub fn encode_controls(&self, us: &[RotorSpeeds]) -> Vec<Vec<f64>> {
+    pub fn encode_controls<C: AsRef<[f64]>>(&self, us: &[C]) -> Vec<Vec<f64>> {
         let nu = self.meta.architecture.latent_control;
         let z = if self.on_cpu() {
             Self::means(&self.cpu.control_encoder.forward(&self.normalized_controls(&[us])), nu)
@@ -656,8 +664,8 @@ impl LearnedModel {
         Self::unflat(&z, nu)
     }
 
-    /// Decodes latent controls to rotor speeds [rpm].
-    pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<RotorSpeeds> {
+    /// Decodes latent controls to physical ones (in [`Self::control_layout`]).
+    pub fn decode_controls(&self, zs: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let nu = self.meta.architecture.latent_control;
         let z = Self::flat(zs);
         let u = if self.on_cpu() {
@@ -668,7 +676,7 @@ impl LearnedModel {
             })
         };
         let n = &self.meta.normalization;
-        Self::unflat(&u, CONTROL_DIM).iter().map(|c| RotorSpeeds::from_slice(&n.denormalize_control(c))).collect()
+        Self::unflat(&u, self.meta.architecture.control_dim).iter().map(|c| n.denormalize_control(c)).collect()
     }
 
     /// Decodes latent states to physical states.
@@ -800,7 +808,7 @@ impl Predictor for MeanPredictor<'_> {
     fn layout(&self) -> StateLayout {
         self.model.layout()
     }
-    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[RotorSpeeds]) -> Vec<Vec<f64>> {
+    fn rollout(&self, prev: &[f64], x0: &[f64], controls: &[Vec<f64>]) -> Vec<Vec<f64>> {
         self.rollout_batch(&[RolloutStart { prev, x0, controls }]).remove(0)
     }
     fn rollout_batch(&self, starts: &[RolloutStart<'_>]) -> Vec<Vec<Vec<f64>>> {
@@ -808,7 +816,7 @@ impl Predictor for MeanPredictor<'_> {
         let mut out = Vec::with_capacity(starts.len());
         for chunk in starts.chunks(4096) {
             let x0s: Vec<&[f64]> = chunk.iter().map(|s| s.x0).collect();
-            let us: Vec<&[RotorSpeeds]> = chunk.iter().map(|s| s.controls).collect();
+            let us: Vec<&[Vec<f64>]> = chunk.iter().map(|s| s.controls).collect();
             out.extend(self.model.predict(&x0s, &us, self.dynamics));
         }
         out

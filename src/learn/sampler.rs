@@ -1,12 +1,10 @@
 //! The learned model as the validator's [`StochasticModel`]: 10^4 trajectories in one batched
 //! pass (see [`LearnedModel::sample_positions`] for how the draws are made).
 
-use blackbird::RotorSpeeds;
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
-use super::dataset::CONTROL_DIM;
 use super::model::{Backend, LearnedModel};
 use crate::model::{sample_seed, Samples, StartDistribution, StochasticModel};
 
@@ -19,7 +17,7 @@ impl StochasticModel for LearnedModel {
     }
 
     fn control_dim(&self) -> usize {
-        CONTROL_DIM
+        self.meta.architecture.control_dim
     }
 
     fn position_dim(&self) -> usize {
@@ -40,7 +38,7 @@ impl StochasticModel for LearnedModel {
                     .collect()
             })
             .collect();
-        let us = RotorSpeeds::sequence(controls);
+        let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
         let data = self.sample_positions(&x0s, &[us.as_slice()], seed);
         Samples { count, steps: controls.len() + 1, dim: 3, data }

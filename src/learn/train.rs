@@ -42,12 +42,12 @@ use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::OptimizerConfig, Device, Tensor};
 
-use super::dataset::{Dataset, Split, Symmetry, CONTROL_DIM};
+use super::dataset::{Dataset, Split, Symmetry};
 use super::evaluation;
 use super::model::{latent_rollout, DataRecord, Dynamics, LearnedModel, ModelMetadata, Networks, TrainingRecord};
 use super::networks::{kl_to_standard_normal, reparameterise, Architecture};
 use laplass_problem::known::KnownStates;
-use laplass_problem::layout::StateLayout;
+use laplass_problem::layout::{ControlLayout, StateLayout};
 use laplass_problem::trained::{TrainedRegion, FORMAT_VERSION};
 
 /// Largest gradient norm of one optimiser step: a rollout through a bad region of the latent
@@ -111,10 +111,11 @@ impl Default for TrainSettings {
 }
 
 impl TrainSettings {
-    pub fn architecture(&self) -> Architecture {
+    /// The networks' shape for controls in `control`.
+    pub fn architecture(&self, control: ControlLayout) -> Architecture {
         Architecture {
             state_dim: self.layout.dim(),
-            control_dim: CONTROL_DIM,
+            control_dim: control.dim(),
             latent_state: self.latent_state,
             latent_control: self.latent_control,
             layers: self.layers,
@@ -290,7 +291,7 @@ pub fn train(
     };
     let mut train_w = window_tensors(train_windows(&mut moves), &coarse, Split::Train, device)?;
     let val_w = window_tensors(coarse.windows(Split::Validation, &norm, len, 1), &coarse, Split::Validation, device)?;
-    let arch = settings.architecture();
+    let arch = settings.architecture(data.config.control);
     let mut nets = Networks::new(&arch, device);
     let batch = settings.batch as i64;
     let eval_batch = 4096;
@@ -419,13 +420,21 @@ pub fn train(
         Some(area) => channel_range(&coarse, |s| Symmetry::draw(&mut moves, s, area).apply(s).state(settings.layout)),
         None => channel_range(&coarse, |s| s.state(settings.layout)),
     };
-    let (control_min, control_max) = channel_range(&coarse, |s| s.control().to_vec());
+    // A position target moves with the vehicle; rotor speeds do not.
+    let control = coarse.config.control;
+    let (control_min, control_max) = match (&area, control) {
+        (Some(area), ControlLayout::PositionTarget) => {
+            channel_range(&coarse, |s| Symmetry::draw(&mut moves, s, area).apply(s).control(control))
+        }
+        _ => channel_range(&coarse, |s| s.control(control)),
+    };
     let known_states = known_states(&coarse, settings.layout, settings.symmetry_augmentation);
     let meta = ModelMetadata {
         format_version: FORMAT_VERSION,
         architecture: arch,
         region: TrainedRegion {
             layout: settings.layout,
+            control,
             dt_s: coarse.dt_s(),
             state_min,
             state_max,

@@ -25,6 +25,13 @@ use serde::Serialize;
 /// Largest RMS gap between the planned velocities and the central differences of the
 /// planned positions [m/s] (the training data has 0 by construction).
 pub const MAX_VELOCITY_GAP_RMS_MPS: f64 = 1.5;
+/// Largest gap at any one step between the planned velocity and the positions' difference
+/// around it [m/s]; the first and last steps are judged by their one-sided difference against
+/// the mean velocity over it. What the RMS limit lets through: one step whose decoded
+/// position jumps (a plan of the embedded vehicle's target model reached its goal by a 0.96 m
+/// jump in its last 100 ms, 4.8 m/s off, which the plant could not follow; the Blackbird
+/// plans' largest gap is 2.1 m/s).
+pub const MAX_VELOCITY_GAP_MPS: f64 = 3.0;
 /// Largest magnitude of a planned quaternion component: a unit quaternion's are at most 1,
 /// and one far beyond is not an attitude at all. The norm itself is reported, not judged: a
 /// decoded quaternion of norm 0.5 still names an attitude, whose physical content (the
@@ -90,6 +97,11 @@ pub fn check(
             norm(std::array::from_fn(|i| vk[i] - (b[i] - a[i]) / (2.0 * dt)))
         })
         .collect();
+    let one_sided = |k: usize| {
+        let (a, b, va, vb) = (p(k), p(k + 1), v(k), v(k + 1));
+        norm(std::array::from_fn(|i| 0.5 * (va[i] + vb[i]) - (b[i] - a[i]) / dt))
+    };
+    let end_gap = one_sided(0).max(one_sided(n - 2));
     let q_err =
         states.iter().map(|x| (x[6..10].iter().map(|c| c * c).sum::<f64>().sqrt() - 1.0).abs()).fold(0.0, f64::max);
     let q_max = states.iter().flat_map(|x| x[6..10].iter().map(|c| c.abs())).fold(0.0, f64::max);
@@ -121,7 +133,7 @@ pub fn check(
     };
     let mut c = Consistency {
         velocity_gap_rms_mps: rms(&gaps),
-        velocity_gap_max_mps: max(&gaps),
+        velocity_gap_max_mps: max(&gaps).max(end_gap),
         quaternion_norm_error_max: q_err,
         quaternion_component_max: q_max,
         thrust_ratio_median,
@@ -134,6 +146,12 @@ pub fn check(
         c.failures.push(format!(
             "its velocities disagree with its positions' differences by {:.2} m/s RMS (at most {MAX_VELOCITY_GAP_RMS_MPS})",
             c.velocity_gap_rms_mps
+        ));
+    }
+    if !within(c.velocity_gap_max_mps, MAX_VELOCITY_GAP_MPS) {
+        c.failures.push(format!(
+            "at one step its velocity disagrees with its positions' difference by {:.2} m/s (at most {MAX_VELOCITY_GAP_MPS}): its position jumps",
+            c.velocity_gap_max_mps
         ));
     }
     if !within(c.quaternion_component_max, MAX_QUATERNION_COMPONENT) {
@@ -197,6 +215,12 @@ mod tests {
         fast.iter_mut().for_each(|x| x[3] += 3.0);
         assert!(check(&fast, &rpm, dt, Some(c)).unwrap().velocity_gap_rms_mps > 2.9);
         assert!(check(&fast, &rpm, dt, Some(c)).unwrap().failures[0].contains("velocities"));
+        // One jump at the last step: within the RMS limit, caught at its step.
+        let mut jump = states.clone();
+        jump[20][1] += 0.9;
+        let j = check(&jump, &rpm, dt, Some(c)).unwrap();
+        assert!(j.velocity_gap_rms_mps < MAX_VELOCITY_GAP_RMS_MPS, "{j:?}");
+        assert!(j.failures.iter().any(|f| f.contains("position jumps")), "{j:?}");
         let mut stretched = states.clone();
         stretched.iter_mut().for_each(|x| x[6] *= 1.5);
         let s = check(&stretched, &rpm, dt, Some(c)).unwrap();

@@ -3,7 +3,7 @@
 //! runs generate and test, and checks the result by an independent Monte Carlo of the true
 //! model.
 
-use crate::flow_tube::Gaussian;
+use crate::flow_tube::{FlowTube, Gaussian};
 use crate::learn::model::{Dynamics, LearnedModel};
 use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, NominalModel, StartDistribution, StochasticModel};
@@ -15,11 +15,12 @@ use crate::planner::{
     generate_and_test_routes, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus,
     RefineTrial, RouteTrial, Timings, ROUTE_BATCHES,
 };
+use crate::reference::Reference;
 use crate::risk::RiskError;
 use crate::validator::{empirical_collision_rate, MonteCarloRate, Validator};
 use blackbird::RotorSpeeds;
 use consistency::Consistency;
-use laplass_problem::layout::StateLayout;
+use laplass_problem::layout::{ControlLayout, StateLayout};
 use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
 use laplass_problem::obstacle::Ellipsoid;
 use laplass_problem::settings::{ConstraintEncoding, PlannerSettings, RiskEstimate, SafetyDirection};
@@ -56,7 +57,8 @@ pub struct MissionPlanner<'a> {
 /// What the latent generator adds to a plan's outcome.
 #[derive(Debug, Clone)]
 pub struct LatentDetails {
-    pub trim_rpm: f64,
+    /// See [`LatentPlanner::trim`].
+    pub trim: Vec<f64>,
     pub timings: LatentTimings,
     /// See [`LatentPlanner::constant_map_gap`].
     pub constant_map_gap: Vec<f64>,
@@ -266,7 +268,7 @@ impl<'a> MissionPlanner<'a> {
                 let free = base.generate(&[]);
                 let setup = t.elapsed();
                 let details = |g: &LatentPlanner<'_>, timings| LatentDetails {
-                    trim_rpm: g.trim_rpm,
+                    trim: g.trim.clone(),
                     timings,
                     constant_map_gap: g.constant_map_gap.clone().unwrap_or_default(),
                     start_decoding_gap: g.start_decoding_gap,
@@ -424,9 +426,14 @@ impl<'a> MissionPlanner<'a> {
 
     /// The plan's rotor speeds flown open loop `runs` times in the quadrotor physics (see
     /// [`crate::physics`]), compared with the learned model's mean rollout; `None` for a
-    /// Dubins mission.
+    /// Dubins mission, and for a model of position targets, whose plan has no rotor speeds
+    /// (its open-loop truth test is [`Self::plant_check`]: the targets flown as planned,
+    /// without the ground station's replanning).
     pub fn physics_check(&self, controls: &[DVector<f64>], runs: usize, seed: u64) -> Option<PhysicsCheck> {
         let (model, spec) = self.learned()?;
+        if spec.region.control != ControlLayout::RotorSpeeds {
+            return None;
+        }
         let m = self.mission;
         let reference: Vec<[f64; 3]> =
             self.model_rollout(model, controls).iter().map(|x| spec.region.layout.position(x)).collect();
@@ -446,8 +453,8 @@ impl<'a> MissionPlanner<'a> {
     }
 
     /// A learned plan's physical consistency (see [`consistency`]): its nominal `states`
-    /// `0..=T` and rotor speeds `controls`; `None` for a Dubins mission or the 6-D pose,
-    /// which has no velocities.
+    /// `0..=T` and controls `controls` (the thrust is judged for rotor speeds only); `None`
+    /// for a Dubins mission or the 6-D pose, which has no velocities.
     pub fn consistency(&self, states: &[DVector<f64>], controls: &[DVector<f64>]) -> Option<Consistency> {
         let (model, spec) = self.learned()?;
         if spec.region.layout != StateLayout::Full {
@@ -458,29 +465,74 @@ impl<'a> MissionPlanner<'a> {
             &rows(states),
             &rows(controls),
             spec.region.dt_s,
-            model.meta.thrust.as_ref().map(|t| t.per_rpm2),
+            model
+                .meta
+                .thrust
+                .as_ref()
+                .filter(|_| spec.region.control == ControlLayout::RotorSpeeds)
+                .map(|t| t.per_rpm2),
         )
     }
 
-    /// The plan's nominal positions `knots` (`0..=T`) flown `runs` times in closed loop by
-    /// the plant (see [`crate::physics::fly_closed_loop`]); `None` for a Dubins mission.
+    /// What the vehicle is told to track for a learned plan with nominal states `states`
+    /// (`0..=T`) and controls `controls`: the nominal positions, for a model of rotor
+    /// speeds; the planned targets, for a model of position targets, each its offset from
+    /// the nominal state of its step (see [`Reference::of_targets`]). `None` for a Dubins
+    /// mission.
+    pub fn reference(&self, states: &[DVector<f64>], controls: &[DVector<f64>]) -> Option<Reference> {
+        let (_, spec) = self.learned()?;
+        let layout = spec.region.layout;
+        let dt = spec.region.dt_s;
+        Some(match spec.region.control {
+            ControlLayout::RotorSpeeds => {
+                let knots = states.iter().map(|x| layout.position(x.as_slice())).collect();
+                let start_velocity = layout.velocity_channels().map_or([0.0; 3], |v| v.map(|k| states[0][k]));
+                Reference::new(knots, dt, start_velocity)
+            }
+            ControlLayout::PositionTarget => {
+                // A target is relative to the state of its step: the nominal one, which is
+                // what the station knows when it sends it.
+                let v = layout.velocity_channels().expect("a model of position targets has the full state");
+                let targets: Vec<[f64; 3]> = controls
+                    .iter()
+                    .zip(states)
+                    .map(|(u, x)| {
+                        let p = layout.position(x.as_slice());
+                        std::array::from_fn(|i| p[i] + u[i])
+                    })
+                    .collect();
+                let start_velocity = std::array::from_fn(|i| states[0][v[i]] + controls[0][3 + i]);
+                Reference::of_targets(&targets, start_velocity, dt)
+            }
+        })
+    }
+
+    /// The plan's `reference` (see [`Self::reference`]) flown `runs` times in closed loop by
+    /// the plant (see [`crate::physics::fly_closed_loop`]), counted against the plan's flow
+    /// `tube` where given; `None` for a Dubins mission.
     pub fn plant_check(
         &self,
-        knots: &[[f64; 3]],
+        reference: &Reference,
         controls: &[DVector<f64>],
+        tube: Option<&FlowTube>,
         runs: usize,
         seed: u64,
     ) -> Option<PlantCheck> {
         let (_, spec) = self.learned()?;
         let StartDistribution::Uniform { mean, halfwidth } = &self.start;
-        let first = RotorSpeeds::sequence(controls).first().copied().unwrap_or_default();
+        // Rotors spun up to the first planned speeds, or to hover for a target model (the
+        // plant's own).
+        let first = match spec.region.control {
+            ControlLayout::RotorSpeeds => RotorSpeeds::sequence(controls).first().copied(),
+            ControlLayout::PositionTarget => None,
+        };
         Some(crate::physics::fly_closed_loop(
             spec.region.layout,
             mean.as_slice(),
             halfwidth.as_slice(),
             first,
-            knots,
-            spec.region.dt_s,
+            reference,
+            tube,
             &self.obstacles,
             &self.mission.goal.aabb,
             runs,
@@ -491,7 +543,7 @@ impl<'a> MissionPlanner<'a> {
     /// The learned model's mean (accurate) rollout of `controls` from the start, `0..=T`.
     fn model_rollout(&self, model: &LearnedModel, controls: &[DVector<f64>]) -> Vec<Vec<f64>> {
         let x0: Vec<f64> = self.start.mean().iter().copied().collect();
-        let us = RotorSpeeds::sequence(controls);
+        let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let mut states = vec![x0.clone()];
         states.extend(model.predict(&[&x0], &[&us], Dynamics::Accurate).remove(0));
         states

@@ -80,12 +80,13 @@ pub struct PlanReport {
 pub struct LatentReport {
     pub model_dir: String,
     pub constraint_encoding: ConstraintEncoding,
-    /// Equal rotor speed at which the model holds the start's altitude, the centre of the
-    /// cost [rpm].
-    pub trim_rpm: f64,
+    /// The control the cost is centred on: equal rotor speeds at which the model holds the
+    /// start's altitude [rpm], or the target that holds the start (see
+    /// `laplass::planner::latent::trim_control`).
+    pub trim: Vec<f64>,
     pub timings_ms: LatentTimingsMs,
-    /// Rotor-speed entries the decoder put outside `bounds.control`, clamped onto it.
-    pub clamped_rotor_speeds: usize,
+    /// Control entries the decoder put outside `bounds.control`, clamped onto it.
+    pub clamped_controls: usize,
     /// The latent plan (the last QP's latent states), decoded, `0..=T`.
     pub planned_states: Vec<Vec<f64>>,
     /// Per step, how far the learned model's rollout lands from the decoded latent plan:
@@ -126,25 +127,25 @@ impl LatentReport {
                 .collect()
         };
         let b = &planner.mission.control_bounds;
-        // A decoded rotor speed lands exactly on a limit only when it was clamped there.
+        // A decoded control lands exactly on a limit only when it was clamped there.
         let clamped = plan.map_or(0, |c| {
             c.controls
                 .iter()
-                .flat_map(|u| (0..4).map(move |k| (u[k], k)))
+                .flat_map(|u| (0..u.len()).map(move |k| (u[k], k)))
                 .filter(|&(v, k)| v == b.min[k] || v == b.max[k])
                 .count()
         });
         Some(LatentReport {
             model_dir: spec.dir.display().to_string(),
             constraint_encoding: planner.settings.constraint_encoding,
-            trim_rpm: details.trim_rpm,
+            trim: details.trim.clone(),
             timings_ms: LatentTimingsMs {
                 encode: ms(details.timings.encode),
                 linearise: ms(details.timings.linearise),
                 qp: ms(details.timings.qp),
                 rollout: ms(details.timings.rollout),
             },
-            clamped_rotor_speeds: clamped,
+            clamped_controls: clamped,
             position_gap: gap([0, 1, 2]),
             velocity_gap: spec.region.layout.velocity_channels().map(gap).unwrap_or_default(),
             constant_map_gap: details.constant_map_gap.clone(),

@@ -76,7 +76,7 @@ use super::{Candidate, CandidateGenerator, GenerateError};
 use crate::learn::model::{Dynamics, LearnedModel};
 use crate::validator::SafetyConstraint;
 use blackbird::RotorSpeeds;
-use laplass_problem::layout::StateLayout;
+use laplass_problem::layout::{ControlLayout, StateLayout};
 use laplass_problem::mission::{AxisBox, LearnedSpec};
 use laplass_problem::settings::ConstraintEncoding;
 use nalgebra::{DMatrix, DVector};
@@ -176,8 +176,8 @@ pub struct LatentPlan {
     pub states: Vec<DVector<f64>>,
     /// `z_u,0 .. z_u,T-1`.
     pub controls: Vec<DVector<f64>>,
-    /// Decoded rotor speeds before clamping to the rotor limits [rpm].
-    pub decoded_rpm: Vec<RotorSpeeds>,
+    /// Decoded controls before clamping to the control bounds (physical units).
+    pub decoded_controls: Vec<Vec<f64>>,
     /// Decoded states `0..=T` (step 0 is the start itself).
     pub decoded_states: Vec<Vec<f64>>,
 }
@@ -194,8 +194,8 @@ pub struct LatentPlanner<'a> {
     pub control_bounds: AxisBox,
     pub horizon: usize,
     pub constraint_encoding: ConstraintEncoding,
-    /// Equal rotor speed at which the model holds the start's altitude [rpm].
-    pub trim_rpm: f64,
+    /// The control the cost is centred on (see [`trim_control`]).
+    pub trim: Vec<f64>,
     pub z0: DVector<f64>,
     pub zu_trim: DVector<f64>,
     pub goal_box: LatentBox,
@@ -221,10 +221,21 @@ pub struct LatentPlanner<'a> {
     pub timings: LatentTimings,
 }
 
+/// The control the cost is centred on, inside `control`: for rotor speeds the model's own
+/// trim ([`trim_rpm`]); for a position target (relative to the vehicle), zero: hold where it
+/// is, so that the cost is how hard the plan pulls the vehicle.
+pub fn trim_control(model: &LearnedModel, x0: &[f64], control: &AxisBox) -> Vec<f64> {
+    let raw = match model.control_layout() {
+        ControlLayout::RotorSpeeds => vec![trim_rpm(model, x0, control); 4],
+        ControlLayout::PositionTarget => vec![0.0; ControlLayout::PositionTarget.dim()],
+    };
+    raw.iter().enumerate().map(|(k, &u)| u.clamp(control.min[k], control.max[k])).collect()
+}
+
 /// The equal rotor speed at which the learned model (mean rollout) from `x0` ends one second
-/// later at the altitude it started: the control the cost is centred on. The model's own trim,
-/// not the physics' hover: the two differ, and the planner plans with the model (which has
-/// never seen the vehicle at rest; see the module docs).
+/// later at the altitude it started. The model's own trim, not the physics' hover: the two
+/// differ, and the planner plans with the model (which has never seen the vehicle at rest;
+/// see the module docs).
 pub fn trim_rpm(model: &LearnedModel, x0: &[f64], control: &AxisBox) -> f64 {
     let steps = (1.0 / model.meta.region.dt_s).round().max(1.0) as usize;
     let lo = control.min.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -321,12 +332,12 @@ impl<'a> LatentPlanner<'a> {
     ) -> Self {
         let t = Instant::now();
         let layout = model.layout();
-        let trim = trim_rpm(model, &x0, &control_bounds);
+        let trim = trim_control(model, &x0, &control_bounds);
         let z0 = dvec(&model.encode_states(&[&x0])[0]);
         let decoded_start = model.layout().position(&model.decode_states(&[z0.iter().copied().collect()])[0]);
         let start = model.layout().position(&x0);
         let start_decoding_gap = (0..3).map(|k| (decoded_start[k] - start[k]).powi(2)).sum::<f64>().sqrt();
-        let zu_trim = dvec(&model.encode_controls(&[RotorSpeeds([trim; 4])])[0]);
+        let zu_trim = dvec(&model.encode_controls(&[trim.as_slice()])[0]);
 
         // The goal: restricted channels over their interval ends, the rest as at the start.
         let goal_states =
@@ -349,9 +360,7 @@ impl<'a> LatentPlanner<'a> {
         );
         let state_box = Self::encode_box(model, &state_states);
 
-        let corners = box_corners(&control_bounds.min, &control_bounds.max);
-        let rotor_corners: Vec<RotorSpeeds> = corners.iter().map(|c| RotorSpeeds::from_slice(c)).collect();
-        let zu = LatentBox::bounding(&model.encode_controls(&rotor_corners));
+        let zu = LatentBox::bounding(&model.encode_controls(&box_corners(&control_bounds.min, &control_bounds.max)));
         let control_box = LatentBox { lo: &zu.lo - &zu_trim, hi: &zu.hi - &zu_trim };
 
         let (a, b, c) = model.linear_map();
@@ -371,7 +380,7 @@ impl<'a> LatentPlanner<'a> {
             control_bounds,
             horizon,
             constraint_encoding,
-            trim_rpm: trim,
+            trim,
             z0,
             zu_trim,
             goal_box,
@@ -465,17 +474,17 @@ impl<'a> LatentPlanner<'a> {
     fn rollout(&mut self, v: Vec<DVector<f64>>) -> Rollout {
         let t = Instant::now();
         let zu: Vec<Vec<f64>> = v.iter().map(|v| (v + &self.zu_trim).iter().copied().collect()).collect();
-        let decoded_rpm = self.model.decode_controls(&zu);
-        let rpm = self.clamped(&decoded_rpm);
-        let us = RotorSpeeds::sequence(&rpm);
+        let decoded = self.model.decode_controls(&zu);
+        let controls = self.clamped(&decoded);
+        let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let (z, zu) = self.model.latent_mean_rollout(&self.x0, &us);
         let mut states = vec![self.x0.clone()];
         states.extend(self.model.decode_states(&z[1..]));
         self.timings.rollout += t.elapsed();
         Rollout {
             v,
-            decoded_rpm,
-            rpm,
+            decoded,
+            controls,
             zu: zu.iter().map(|z| dvec(z)).collect(),
             z: z.iter().map(|z| dvec(z)).collect(),
             states,
@@ -504,8 +513,8 @@ impl<'a> LatentPlanner<'a> {
                 }
             }
         }
-        let rpm = RotorSpeeds::sequence(&self.clamped(&self.model.decode_controls(&controls)));
-        let encoded = self.model.encode_controls(&rpm);
+        let clamped = self.clamped(&self.model.decode_controls(&controls));
+        let encoded = self.model.encode_controls(&clamped.iter().map(|u| u.as_slice()).collect::<Vec<_>>());
         let round_trip: Vec<DMatrix<f64>> = encoded
             .chunks(2 * nu)
             .map(|c| DMatrix::from_fn(nu, nu, |i, k| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H)))
@@ -545,6 +554,21 @@ impl<'a> LatentPlanner<'a> {
         dynamics
     }
 
+    /// The steps whose nominal position must be in the goal box: `T`; for a model of position
+    /// targets `T - 1` too. Its vehicle ends holding at the last target, which is offset from
+    /// the nominal position at `T - 1` by at most the control bounds; and without that row the
+    /// planner reached the goal by one last latent step that only the decoder makes (a plan of
+    /// `models/sim-quad-target` jumped 0.96 m in its last 100 ms, which the plant could not
+    /// follow). Not for rotor speeds: the Blackbird model never hovered, and its plans held in
+    /// the goal for two steps asked the plant to brake harder than it could (goal reached by 0
+    /// of 200 plant flights, against 200 of 200).
+    fn goal_steps(&self) -> std::ops::RangeInclusive<usize> {
+        match self.model.control_layout() {
+            ControlLayout::RotorSpeeds => self.horizon..=self.horizon,
+            ControlLayout::PositionTarget => self.horizon.saturating_sub(1).max(1)..=self.horizon,
+        }
+    }
+
     /// The position rows of the problem: the goal's position box at `T`, the position part
     /// of the state bounds at every step, and the safety constraints. `tightened` moves the
     /// goal's rows in by [`GOAL_MARGIN`] and the safety constraints out by
@@ -558,20 +582,12 @@ impl<'a> LatentPlanner<'a> {
             n
         };
         let (g, b) = (&self.goal, &self.state_bounds);
-        for k in 0..3 {
-            let margin = if tightened { GOAL_MARGIN.min(0.25 * (g.max[k] - g.min[k])) } else { 0.0 };
-            rows.push(PositionRow {
-                step: self.horizon,
-                n: axis(k, 1.0),
-                offset: g.min[k] + margin,
-                kind: RowKind::Goal,
-            });
-            rows.push(PositionRow {
-                step: self.horizon,
-                n: axis(k, -1.0),
-                offset: -(g.max[k] - margin),
-                kind: RowKind::Goal,
-            });
+        for step in self.goal_steps() {
+            for k in 0..3 {
+                let margin = if tightened { GOAL_MARGIN.min(0.25 * (g.max[k] - g.min[k])) } else { 0.0 };
+                rows.push(PositionRow { step, n: axis(k, 1.0), offset: g.min[k] + margin, kind: RowKind::Goal });
+                rows.push(PositionRow { step, n: axis(k, -1.0), offset: -(g.max[k] - margin), kind: RowKind::Goal });
+            }
         }
         for step in 1..=self.horizon {
             for k in 0..3 {
@@ -803,12 +819,12 @@ impl CandidateGenerator for LatentPlanner<'_> {
         let states: Vec<DVector<f64>> = roll.states.iter().map(|x| dvec(x)).collect();
         let positions = roll.positions(self.layout()).iter().map(|p| dvec(p)).collect();
         let planned_states = self.last.as_ref().map(|p| p.decoded_states.iter().map(|x| dvec(x)).collect());
-        Ok(Candidate { controls: roll.rpm, states, positions, planned_states, cost, qp_solves })
+        Ok(Candidate { controls: roll.controls, states, positions, planned_states, cost, qp_solves })
     }
 
     fn restart_from(&mut self, controls: &[DVector<f64>]) {
-        let rpm = RotorSpeeds::sequence(controls);
-        self.guess = Some(self.model.encode_controls(&rpm).iter().map(|z| dvec(z) - &self.zu_trim).collect());
+        let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
+        self.guess = Some(self.model.encode_controls(&us).iter().map(|z| dvec(z) - &self.zu_trim).collect());
     }
 }
 
@@ -818,10 +834,11 @@ impl LatentPlanner<'_> {
         LatentPlanner { timings: LatentTimings::default(), ..self.clone() }
     }
 
-    /// The decoded rotor speeds clamped onto the mission's rotor limits.
-    fn clamped(&self, rpm: &[RotorSpeeds]) -> Vec<DVector<f64>> {
+    /// Decoded controls clamped onto the mission's control bounds.
+    fn clamped(&self, decoded: &[Vec<f64>]) -> Vec<DVector<f64>> {
         let b = &self.control_bounds;
-        rpm.iter().map(|u| DVector::from_iterator(4, (0..4).map(|k| u[k].clamp(b.min[k], b.max[k])))).collect()
+        let clamp = |u: &Vec<f64>| u.iter().enumerate().map(|(k, v)| v.clamp(b.min[k], b.max[k])).collect::<Vec<_>>();
+        decoded.iter().map(|u| DVector::from_vec(clamp(u))).collect()
     }
 
     /// The paper's plan: the latent QP with the constant linear map and the latent boxes of
@@ -855,7 +872,7 @@ impl LatentPlanner<'_> {
         LatentPlan {
             states: states.to_vec(),
             controls: roll.v.iter().map(|v| v + &self.zu_trim).collect(),
-            decoded_rpm: roll.decoded_rpm.clone(),
+            decoded_controls: roll.decoded.clone(),
             decoded_states,
         }
     }
@@ -877,11 +894,11 @@ pub fn position_gap(layout: StateLayout, a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<
 struct Rollout {
     /// The QP's variables: latent controls relative to the trim's.
     v: Vec<DVector<f64>>,
-    /// Rotor speeds decoded from `v`, before clamping [rpm].
-    decoded_rpm: Vec<RotorSpeeds>,
-    /// The same, clamped onto the rotor limits: the candidate's controls.
-    rpm: Vec<DVector<f64>>,
-    /// The latent controls the model steps with: the means of `rpm` encoded.
+    /// Controls decoded from `v`, before clamping (physical units).
+    decoded: Vec<Vec<f64>>,
+    /// The same, clamped onto the control bounds: the candidate's controls.
+    controls: Vec<DVector<f64>>,
+    /// The latent controls the model steps with: the means of `controls` encoded.
     zu: Vec<DVector<f64>>,
     /// Latent states `z_0 ..= z_T`.
     z: Vec<DVector<f64>>,

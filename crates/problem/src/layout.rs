@@ -83,3 +83,48 @@ impl StateLayout {
         }
     }
 }
+
+/// Which control vector the models see: what the planner plans and the ground station sends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum ControlLayout {
+    /// The paper's: the four rotor speeds [rpm], rotors 1-4 (front-left, front-right,
+    /// rear-right, rear-left). The model is of the vehicle without its controller.
+    #[default]
+    RotorSpeeds,
+    /// The position target the vehicle's own position controller tracks (what offboard
+    /// SET_POSITION_TARGET_LOCAL_NED sends), relative to the vehicle's state: the target's
+    /// position less the vehicle's [m, NED], its velocity less the vehicle's [m/s], its
+    /// heading less the vehicle's [rad, wrapped]. The model is of the vehicle under its
+    /// controller, the loop a ground station flies. Relative, because a vehicle is only ever
+    /// given targets near where it is (a model extrapolates far from them), and holding where
+    /// it is, zero, is then the natural centre of a plan's cost.
+    PositionTarget,
+}
+
+impl ControlLayout {
+    /// Number of channels.
+    pub fn dim(self) -> usize {
+        match self {
+            ControlLayout::RotorSpeeds => 4,
+            ControlLayout::PositionTarget => 7,
+        }
+    }
+
+    /// Channel names with units, in vector order.
+    pub fn channel_names(self) -> &'static [&'static str] {
+        match self {
+            ControlLayout::RotorSpeeds => &["rotor1_rpm", "rotor2_rpm", "rotor3_rpm", "rotor4_rpm"],
+            ControlLayout::PositionTarget => {
+                &["dx_sp_m", "dy_sp_m", "dz_sp_m", "dvx_sp_mps", "dvy_sp_mps", "dvz_sp_mps", "dyaw_sp_rad"]
+            }
+        }
+    }
+
+    /// Whether this is the default, rotor speeds (a model's metadata leaves the default out,
+    /// so that models written before the choice existed keep their checksums).
+    pub fn is_rotor_speeds(&self) -> bool {
+        *self == ControlLayout::RotorSpeeds
+    }
+}

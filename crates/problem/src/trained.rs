@@ -6,7 +6,7 @@
 //! here, for the region, and there, for everything.
 
 use crate::known::{KnownStates, Unknown};
-use crate::layout::StateLayout;
+use crate::layout::{ControlLayout, StateLayout};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -24,17 +24,21 @@ pub const METADATA_BYTES: u64 = 16 << 20;
 /// The longest model time step [s].
 const MAX_DT_S: f64 = 10.0;
 
-/// The region a learned model knows: its state layout and step, and the per-channel range of
-/// the train states and rotor speeds.
+/// The region a learned model knows: its state and control layouts and step, and the
+/// per-channel range of the train states and controls.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainedRegion {
     pub layout: StateLayout,
+    /// The control vector; not written when it is the default (rotor speeds), so a model
+    /// written before the choice existed keeps its checksum.
+    #[serde(default, skip_serializing_if = "ControlLayout::is_rotor_speeds")]
+    pub control: ControlLayout,
     /// Model time step [s] (the dataset's grid step times the grid steps per model step).
     pub dt_s: f64,
     /// Per-channel range of the train states (physical units).
     pub state_min: Vec<f64>,
     pub state_max: Vec<f64>,
-    /// Per-rotor range of the train controls [rpm]: the rotor speeds the model has seen.
+    /// Per-channel range of the train controls (physical units: rpm for rotor speeds).
     pub control_min: Vec<f64>,
     pub control_max: Vec<f64>,
     /// The training states the joint check measures against (see [`crate::known`]).
@@ -59,25 +63,24 @@ impl TrainedRegion {
         Ok(region)
     }
 
-    /// Whether the region is one a model can have: vectors as long as the layout and the
-    /// rotors, finite numbers, `min <= max`, a positive step. A model's metadata is data from
-    /// disk; a short vector or a NaN here would otherwise surface as a panic or a NaN plan.
+    /// Whether the region is one a model can have: vectors as long as the layouts, finite
+    /// numbers, `min <= max`, a positive step. A model's metadata is data from disk; a short
+    /// vector or a NaN here would otherwise surface as a panic or a NaN plan.
     pub fn check(&self) -> Result<(), String> {
         let dim = self.layout.dim();
-        let rotors = blackbird::ROTOR_NAMES.len();
         if !(self.dt_s.is_finite() && self.dt_s > 0.0 && self.dt_s <= MAX_DT_S) {
             return Err(format!("dt_s is {}; a model step must be > 0 and at most {MAX_DT_S} s", self.dt_s));
         }
         for (name, min, max, len) in [
             ("state", &self.state_min, &self.state_max, dim),
-            ("control", &self.control_min, &self.control_max, rotors),
+            ("control", &self.control_min, &self.control_max, self.control.dim()),
         ] {
             if min.len() != len || max.len() != len {
+                let layout = if name == "state" { format!("{:?}", self.layout) } else { format!("{:?}", self.control) };
                 return Err(format!(
-                    "{name}_min and {name}_max have {} and {} entries; the {:?} layout needs {len}",
+                    "{name}_min and {name}_max have {} and {} entries; the {layout} layout needs {len}",
                     min.len(),
                     max.len(),
-                    self.layout
                 ));
             }
             if let Some(k) = (0..len).find(|&k| !(min[k].is_finite() && max[k].is_finite() && min[k] <= max[k])) {

@@ -122,8 +122,9 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
         }
         if args.plant_runs > 0 {
             report.plant = outcome.plan().and_then(|i| {
-                let knots: Vec<[f64; 3]> = i.candidate.positions.iter().map(|p| [p[0], p[1], p[2]]).collect();
-                planner.plant_check(&knots, &i.candidate.controls, args.plant_runs, seed)
+                let c = &i.candidate;
+                let reference = planner.reference(&c.states, &c.controls)?;
+                planner.plant_check(&reference, &c.controls, outcome.tube.as_ref(), args.plant_runs, seed)
             });
         }
     }
@@ -216,18 +217,20 @@ fn print_summary(r: &PlanReport) {
     }
     if let Some(l) = &r.latent {
         let t = &l.timings_ms;
+        let trim = l.trim.iter().map(|u| format!("{u:.4}")).collect::<Vec<_>>().join(", ");
+        let trim = format!("[{trim}]");
         println!(
-            "latent      encode {:.1} ms, linearise {:.1} ms, QP {:.1} ms, rollouts {:.1} ms; trim {:.0} rpm; {} rotor speeds clamped to bounds.control",
-            t.encode, t.linearise, t.qp, t.rollout, l.trim_rpm, l.clamped_rotor_speeds
+            "latent      encode {:.1} ms, linearise {:.1} ms, QP {:.1} ms, rollouts {:.1} ms; trim {}; {} controls clamped to bounds.control",
+            t.encode, t.linearise, t.qp, t.rollout, trim, l.clamped_controls
         );
         let max = l.position_gap.iter().copied().fold(0.0, f64::max);
         let last = l.position_gap.last().copied().unwrap_or(f64::NAN);
         if !l.position_gap.is_empty() {
-            println!("model gap   the learned model's rollout of the rotor speeds lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
+            println!("model gap   the learned model's rollout of the controls lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
         }
         println!("start gap   the state VAE decodes the start {:.3} m from where it is (the decoded plan carries this from its first step)", l.start_decoding_gap);
         let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
-        println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its rotor speeds)");
+        println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its controls)");
     }
     if let Some(c) = &r.consistency {
         println!(
@@ -237,7 +240,7 @@ fn print_summary(r: &PlanReport) {
             c.quaternion_norm_error_max,
             c.quaternion_component_max,
             c.thrust_direction_rms_deg,
-            c.thrust_ratio_median.map_or("unknown (no thrust fit)".to_owned(), |m| format!("{m:.2} times")),
+            c.thrust_ratio_median.map_or("not judged (no rotor speeds in the plan, or no thrust fit)".to_owned(), |m| format!("{m:.2} times")),
             c.thrust_outside_share.map_or(String::new(), |s| format!(", {:.0} % of steps outside the band", 100.0 * s))
         );
         for f in &c.failures {
@@ -246,7 +249,7 @@ fn print_summary(r: &PlanReport) {
     }
     if let Some(p) = &r.plant {
         println!(
-            "plant       {} closed-loop flights of the planned positions with noise: collision rate {:.4} ± {:.4}, goal reached by {:.1} %, tracking error {:.3} m (median of the runs' largest; largest {:.3} m)",
+            "plant       {} closed-loop flights of the plan's reference with noise: collision rate {:.4} ± {:.4}, goal reached by {:.1} %, tracking error {:.3} m (median of the runs' largest; largest {:.3} m)",
             p.runs,
             p.collision_rate,
             p.collision_std_error,
@@ -254,6 +257,13 @@ fn print_summary(r: &PlanReport) {
             p.tracking_error_median_m,
             p.tracking_error_max_m
         );
+        if let (Some(first), Some(median)) = (p.inside_tube_first_second(), p.inside_tube_median()) {
+            println!(
+                "            inside the flow tube's 90 % region: {:.1} % of the runs over the first second, {:.1} % at the median step",
+                100.0 * first,
+                100.0 * median
+            );
+        }
     }
     if let Some(p) = &r.physics {
         let last = p.gap_to_reference.last().copied().unwrap_or(f64::NAN);

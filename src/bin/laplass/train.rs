@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use laplass::learn::dataset::{load_dataset, DatasetConfig};
 use laplass::learn::model::default_device;
 use laplass::learn::train::{train, Phase, TrainSettings};
-use laplass_problem::layout::StateLayout;
+use laplass_problem::layout::{ControlLayout, StateLayout};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -62,11 +62,16 @@ pub struct TrainArgs {
     /// and the ground do not depend on either, and a few minutes of flight visit few of them.
     #[arg(long)]
     augment: bool,
+    /// Control: the paper's `rotor-speeds`, or `position-target`, the target the vehicle's own
+    /// position controller tracked (POSITION_TARGET_LOCAL_NED in a .tlog): a model of the
+    /// vehicle under that controller, planned as the setpoints the ground station sends.
+    #[arg(long, value_enum, default_value = "rotor-speeds")]
+    control: ControlLayout,
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let mut s = TrainSettings { seed: a.seed, symmetry_augmentation: a.augment, ..TrainSettings::default() };
-    let config = DatasetConfig::default();
+    let config = DatasetConfig { control: a.control, ..DatasetConfig::default() };
     if let Some(ms) = a.step_ms {
         let grid_ms = (config.dt_us / 1000) as u64;
         anyhow::ensure!(
@@ -83,8 +88,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let data = load_dataset(&a.data, &config)?;
     let device = default_device();
     eprintln!(
-        "training a {:?} model ({} hidden layers x {}, latents {}/{}, step {} ms, m = {}{}) on {device:?}, seed {}",
+        "training a {:?} model of {:?} ({} hidden layers x {}, latents {}/{}, step {} ms, m = {}{}) on {device:?}, seed {}",
         s.layout,
+        config.control,
         s.layers,
         s.width,
         s.latent_state,

@@ -1,4 +1,4 @@
-//! Alignment: one flight's pose and rotor-speed streams put on the uniform grid, with the
+//! Alignment: one flight's pose, rotor-speed and target streams put on the uniform grid, with the
 //! derived velocities, Euler angles and body rates, and the in-flight filter (the choices are
 //! in the parent module's doc).
 
@@ -18,6 +18,20 @@ pub(super) fn build_flight(
         _ => return Err(DatasetError::NoRpm { flight: flight.name.clone(), dir: dir.to_owned() }),
     };
     let rpm_t: Vec<i64> = rpm.iter().map(|r| r.t_us + cfg.rpm_shift_us).collect();
+    let rpm_v: Vec<[f64; 4]> = rpm.iter().map(|r| r.rpm.map(f64::from)).collect();
+    // The targets as control channels (position, velocity, cos and sin of the heading).
+    let targets = flight.targets.as_deref().unwrap_or_default();
+    if cfg.control == ControlLayout::PositionTarget && targets.is_empty() {
+        return Err(DatasetError::NoTargets { flight: flight.name.clone(), dir: dir.to_owned() });
+    }
+    let target_t: Vec<i64> = targets.iter().map(|t| t.t_us).collect();
+    let target_v: Vec<[f64; 8]> = targets
+        .iter()
+        .map(|t| {
+            let (p, v, (s, c)) = (t.position_ned, t.velocity_ned, t.yaw.sin_cos());
+            [p[0], p[1], p[2], v[0], v[1], v[2], c, s]
+        })
+        .collect();
     let poses = &flight.poses;
     if poses.len() < 3 {
         return Err(too_short(format!("{} poses; at least 3 are needed for central differences", poses.len())));
@@ -61,7 +75,12 @@ pub(super) fn build_flight(
             Some((w, u)) => u + wrap_pi(euler[2] - w),
         };
         yaw_prev = Some((euler[2], yaw_unwrapped));
-        let rpm_avg = average_rpm(rpm, &rpm_t, p.t_us, p.t_us + cfg.dt_us);
+        let (a, b) = (p.t_us, p.t_us + cfg.dt_us);
+        let rpm_avg = average(&rpm_v, &rpm_t, a, b);
+        let target = covered(&target_t, a, b).then(|| {
+            let m = average(&target_v, &target_t, a, b);
+            TargetControl { position_ned: [m[0], m[1], m[2]], velocity_ned: [m[3], m[4], m[5]], heading: [m[6], m[7]] }
+        });
         samples.push(Sample {
             t_us: p.t_us,
             position_ned: p.position_ned,
@@ -71,14 +90,17 @@ pub(super) fn build_flight(
             yaw_unwrapped,
             body_rates: rates[k],
             rpm: RotorSpeeds(rpm_avg),
+            target,
         });
     }
     // A step is usable when its pose was interpolated within a short gap, the neighbours used
-    // by the central differences were too, and every rotor is above the in-flight threshold.
+    // by the central differences were too, every rotor is above the in-flight threshold, and
+    // the step has the control its layout needs.
     let usable: Vec<bool> = (0..n)
         .map(|k| {
             let neighbours_ok = (k == 0 || valid[k - 1]) && (k + 1 == n || valid[k + 1]);
-            valid[k] && neighbours_ok && samples[k].rpm.iter().all(|&r| r > cfg.min_rpm)
+            let has_control = cfg.control == ControlLayout::RotorSpeeds || samples[k].target.is_some();
+            valid[k] && neighbours_ok && has_control && samples[k].rpm.iter().all(|&r| r > cfg.min_rpm)
         })
         .collect();
     let in_flight_steps = usable.iter().filter(|&&u| u).count();
@@ -172,21 +194,29 @@ fn interpolate_pose(poses: &[Pose], t_us: i64, max_gap_us: i64) -> (Pose, bool) 
     (Pose { t_us, position_ned: pos, q_body_to_ned: q }, span <= max_gap_us)
 }
 
-/// Time average over `[a, b]` of the piecewise-linear interpolant of the rpm samples (held
-/// constant beyond the first and last sample; the grid keeps `[a, b]` inside the stream).
-fn average_rpm(rpm: &[RotorRpm], t: &[i64], a: i64, b: i64) -> [f64; 4] {
-    let value = |tq: i64| -> [f64; 4] {
+/// Whether samples at `t` bracket `[a, b]`, each side within [`MAX_TARGET_GAP_US`].
+fn covered(t: &[i64], a: i64, b: i64) -> bool {
+    let before = t.partition_point(|&x| x <= a);
+    let after = t.partition_point(|&x| x < b);
+    before > 0 && after < t.len() && a - t[before - 1] <= MAX_TARGET_GAP_US && t[after] - b <= MAX_TARGET_GAP_US
+}
+
+/// Time average over `[a, b]` of the piecewise-linear interpolant of the samples `v` at `t`
+/// (held constant beyond the first and last sample; the grid keeps `[a, b]` inside the rpm
+/// stream, and [`covered`] inside the targets').
+fn average<const N: usize>(v: &[[f64; N]], t: &[i64], a: i64, b: i64) -> [f64; N] {
+    let value = |tq: i64| -> [f64; N] {
         let j = t.partition_point(|&x| x <= tq);
         if j == 0 {
-            return rpm[0].rpm.map(f64::from);
+            return v[0];
         }
         if j == t.len() {
-            return rpm[j - 1].rpm.map(f64::from);
+            return v[j - 1];
         }
         let (ta, tb) = (t[j - 1], t[j]);
         let s = if tb > ta { (tq - ta) as f64 / (tb - ta) as f64 } else { 0.0 };
-        let (ra, rb) = (rpm[j - 1].rpm, rpm[j].rpm);
-        [0, 1, 2, 3].map(|i| f64::from(ra[i]) + s * (f64::from(rb[i]) - f64::from(ra[i])))
+        let (ra, rb) = (v[j - 1], v[j]);
+        std::array::from_fn(|i| ra[i] + s * (rb[i] - ra[i]))
     };
     // breakpoints: the ends and every sample strictly inside; the interpolant is linear between
     // consecutive breakpoints, so the trapezoid rule is exact
@@ -195,12 +225,12 @@ fn average_rpm(rpm: &[RotorRpm], t: &[i64], a: i64, b: i64) -> [f64; 4] {
     let hi = t.partition_point(|&x| x < b);
     knots.extend_from_slice(&t[lo..hi.max(lo)]);
     knots.push(b);
-    let mut acc = [0.0; 4];
+    let mut acc = [0.0; N];
     let mut prev = value(knots[0]);
     for w in knots.windows(2) {
         let next = value(w[1]);
         let h = (w[1] - w[0]) as f64;
-        for i in 0..4 {
+        for i in 0..N {
             acc[i] += 0.5 * h * (prev[i] + next[i]);
         }
         prev = next;
@@ -219,8 +249,8 @@ mod tests {
         // samples at irregular times of r(t) = 1000 + t/10 (t in µs): the average over any
         // interval inside is the value at its midpoint
         let ts = [0i64, 4_000, 9_500, 15_000, 21_000, 26_000];
-        let rpm: Vec<RotorRpm> = ts.iter().map(|&t| RotorRpm { t_us: t, rpm: [1000.0 + t as f32 / 10.0; 4] }).collect();
-        let avg = average_rpm(&rpm, &ts, 3_000, 13_000);
+        let rpm: Vec<[f64; 4]> = ts.iter().map(|&t| [1000.0 + t as f64 / 10.0; 4]).collect();
+        let avg = average(&rpm, &ts, 3_000, 13_000);
         assert!((avg[0] - (1000.0 + 8_000.0 / 10.0)).abs() < 1e-9, "{avg:?}");
     }
 

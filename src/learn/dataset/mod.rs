@@ -47,7 +47,13 @@
 //!   body rates (13 channels). The quaternion, not Euler angles, because it is bounded and has
 //!   no wrap or gimbal singularity: the yaw-forward flights turn round and round, so an
 //!   unwrapped yaw drifts out of the range seen in training, and a wrapped one jumps.
-//! - **Control**: the four rotor speeds in rpm, rotors 1–4 (FL, FR, RR, RL).
+//! - **Control** ([`DatasetConfig::control`]): the paper's four rotor speeds in rpm, rotors
+//!   1–4 (FL, FR, RR, RL), or the position target the vehicle's own controller tracked
+//!   ([`ControlLayout::PositionTarget`], from the log's POSITION_TARGET_LOCAL_NED): averaged
+//!   over the step like the rpm (the heading as its cosine and sine), then taken relative to
+//!   the step's state. A step without targets
+//!   on both sides within [`MAX_TARGET_GAP_US`] is not in flight for that layout (before
+//!   offboard, or across a gap in the stream), and a flight without any is refused by name.
 //! - A flight without rotor rpm is refused ([`DatasetError::NoRpm`]) rather than zero-filled:
 //!   zero rpm would teach the model that the vehicle flies with its rotors stopped.
 
@@ -55,8 +61,8 @@ use blackbird::RotorSpeeds;
 use std::path::{Path, PathBuf};
 
 use blackbird::frames::wrap_pi;
-use blackbird::log::{Flight, LoadError, Pose, RotorRpm};
-use laplass_problem::layout::StateLayout;
+use blackbird::log::{Flight, LoadError, Pose};
+use laplass_problem::layout::{ControlLayout, StateLayout};
 use serde::{Deserialize, Serialize};
 
 mod align;
@@ -66,6 +72,10 @@ pub mod symmetry;
 use align::build_flight;
 pub use normalization::Normalization;
 pub use symmetry::{Area, Symmetry};
+
+/// A position target counts for a step only with target samples on both sides of it within
+/// this [µs] (the station streams at 50 Hz, the vehicle reports at 50 Hz).
+pub const MAX_TARGET_GAP_US: i64 = 100_000;
 
 /// How flights are turned into samples.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,6 +92,9 @@ pub struct DatasetConfig {
     pub rpm_shift_us: i64,
     /// Pose gaps longer than this are not interpolated across: the grid breaks there [µs].
     pub max_pose_gap_us: i64,
+    /// The control vector; left out of a model's metadata when it is the default.
+    #[serde(default, skip_serializing_if = "ControlLayout::is_rotor_speeds")]
+    pub control: ControlLayout,
 }
 
 impl Default for DatasetConfig {
@@ -94,6 +107,7 @@ impl Default for DatasetConfig {
             rpm_shift_us: 0,
             // a few pose periods; the 120 Hz picasso stream has gaps of 16.7 ms at most
             max_pose_gap_us: 50_000,
+            control: ControlLayout::RotorSpeeds,
         }
     }
 }
@@ -131,9 +145,6 @@ impl Split {
     pub const ALL: [Split; 3] = [Split::Train, Split::Validation, Split::Test];
 }
 
-/// Number of control channels.
-pub const CONTROL_DIM: usize = 4;
-
 /// One grid step of one flight.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sample {
@@ -153,12 +164,71 @@ pub struct Sample {
     pub body_rates: [f64; 3],
     /// Rotor speeds [rpm] averaged over `[t, t + dt)`: the control acting during this step.
     pub rpm: RotorSpeeds,
+    /// The controller's position target averaged over `[t, t + dt)`, where the flight has
+    /// targets covering the step.
+    pub target: Option<TargetControl>,
+}
+
+/// The position target a vehicle's controller tracked, averaged over a step: the
+/// [`ControlLayout::PositionTarget`] control.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetControl {
+    /// Position [m], NED.
+    pub position_ned: [f64; 3],
+    /// Velocity [m/s], NED.
+    pub velocity_ned: [f64; 3],
+    /// `[cos, sin]` of the heading: averaging the angle itself would fail across ±π.
+    pub heading: [f64; 2],
+}
+
+impl TargetControl {
+    fn to_array(self) -> [f64; 8] {
+        let (p, v, h) = (self.position_ned, self.velocity_ned, self.heading);
+        [p[0], p[1], p[2], v[0], v[1], v[2], h[0], h[1]]
+    }
+
+    /// The mean of `targets`; `None` if any is missing.
+    fn mean(targets: impl ExactSizeIterator<Item = Option<TargetControl>>) -> Option<TargetControl> {
+        let n = targets.len() as f64;
+        let mut sum = [0.0; 8];
+        for t in targets {
+            for (acc, v) in sum.iter_mut().zip(t?.to_array()) {
+                *acc += v;
+            }
+        }
+        let m = sum.map(|v| v / n);
+        Some(TargetControl {
+            position_ned: [m[0], m[1], m[2]],
+            velocity_ned: [m[3], m[4], m[5]],
+            heading: [m[6], m[7]],
+        })
+    }
 }
 
 impl Sample {
-    /// The control vector (rotor speeds in rpm) of this step.
-    pub fn control(&self) -> RotorSpeeds {
-        self.rpm
+    /// The control vector of this step in `layout`.
+    ///
+    /// # Panics
+    /// For [`ControlLayout::PositionTarget`] on a sample without a target: a dataset of that
+    /// layout keeps only steps with one.
+    pub fn control(&self, layout: ControlLayout) -> Vec<f64> {
+        match layout {
+            ControlLayout::RotorSpeeds => self.rpm.as_slice().to_vec(),
+            ControlLayout::PositionTarget => {
+                let t = self.target.expect("a position-target dataset keeps only steps with a target");
+                let (p, v) = (self.position_ned, self.velocity_ned);
+                let yaw = wrap_pi(t.heading[1].atan2(t.heading[0]) - self.euler[2]);
+                vec![
+                    t.position_ned[0] - p[0],
+                    t.position_ned[1] - p[1],
+                    t.position_ned[2] - p[2],
+                    t.velocity_ned[0] - v[0],
+                    t.velocity_ned[1] - v[1],
+                    t.velocity_ned[2] - v[2],
+                    yaw,
+                ]
+            }
+        }
     }
 
     /// The state vector of this step in `layout`.
@@ -230,6 +300,9 @@ pub enum DatasetError {
     /// A telemetry log could not be read.
     #[error(transparent)]
     Telemetry { source: laplass_flightlog::FlightLogError },
+    /// The flight has no controller targets, the position-target model's control input.
+    #[error("flight {flight} ({}) has no position targets: a model with --control position-target learns the vehicle under its own position controller, from the targets it tracked (POSITION_TARGET_LOCAL_NED, which laplass-gcs identify requests); fly an identification flight with laplass-gcs identify, or train with --control rotor-speeds", .dir.display())]
+    NoTargets { flight: String, dir: PathBuf },
     /// The flight has no rotor-rpm stream, hence no control input.
     #[error("flight {flight} ({}) has no rotor rpm ({}): training needs the rotor speeds as the control input, and only the clover flight (clover/yawForward/maxSpeed5p0) in shared/blackbird has them; pass that flight (the egg and picasso flights have poses only)", .dir.display(), blackbird::RPM_FILE)]
     NoRpm { flight: String, dir: PathBuf },
@@ -308,9 +381,10 @@ impl Dataset {
                     .map(|j| {
                         let span = &seg.samples[j..j + step];
                         let mut s = span[0];
-                        for c in 0..CONTROL_DIM {
+                        for c in 0..4 {
                             s.rpm[c] = span.iter().map(|q| q.rpm[c]).sum::<f64>() / step as f64;
                         }
+                        s.target = TargetControl::mean(span.iter().map(|q| q.target));
                         s
                     })
                     .collect();
@@ -387,7 +461,8 @@ impl Dataset {
         mut moved: impl FnMut(&Sample) -> Option<Symmetry>,
     ) -> Windows {
         let layout = norm.layout;
-        let (dx, du) = (layout.dim(), CONTROL_DIM);
+        let control = self.config.control;
+        let (dx, du) = (layout.dim(), control.dim());
         let mut w =
             Windows { layout, len, state_dim: dx, control_dim: du, count: 0, states: Vec::new(), controls: Vec::new() };
         if len == 0 {
@@ -401,16 +476,23 @@ impl Dataset {
                 continue;
             }
             let xs: Vec<Vec<f64>> = seg.samples.iter().map(state).collect();
-            let us: Vec<Vec<f64>> =
-                seg.samples.iter().map(|s| norm.normalize_control(s.control().as_slice())).collect();
+            let input = |s: &Sample| norm.normalize_control(&s.control(control));
+            let us: Vec<Vec<f64>> = seg.samples.iter().map(input).collect();
             for start in (0..=n - len).step_by(stride) {
                 let sym = moved(&seg.samples[start]);
                 for k in start..start + len {
+                    let f32s = |v: Vec<f64>| v.into_iter().map(|v| v as f32);
                     match &sym {
-                        None => w.states.extend(xs[k].iter().map(|&v| v as f32)),
-                        Some(sym) => w.states.extend(state(&sym.apply(&seg.samples[k])).into_iter().map(|v| v as f32)),
+                        None => {
+                            w.states.extend(xs[k].iter().map(|&v| v as f32));
+                            w.controls.extend(us[k].iter().map(|&v| v as f32));
+                        }
+                        Some(sym) => {
+                            let s = sym.apply(&seg.samples[k]);
+                            w.states.extend(f32s(state(&s)));
+                            w.controls.extend(f32s(input(&s)));
+                        }
                     }
-                    w.controls.extend(us[k].iter().map(|&v| v as f32));
                 }
                 w.count += 1;
             }

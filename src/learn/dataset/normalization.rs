@@ -98,11 +98,13 @@ impl Dataset {
 
     fn normalization_of(&self, layout: StateLayout, mut map: impl FnMut(&Sample) -> Sample) -> Normalization {
         let mut states = ChannelStats::new(layout.dim());
-        let mut controls = ChannelStats::new(CONTROL_DIM);
+        let control = self.config.control;
+        let mut controls = ChannelStats::new(control.dim());
         for seg in self.segments(Split::Train) {
             for s in &seg.samples {
-                states.add(&map(s).state(layout));
-                controls.add(s.control().as_slice());
+                let moved = map(s);
+                states.add(&moved.state(layout));
+                controls.add(&moved.control(control));
             }
         }
         let (state_mean, state_std) = states.finish();
@@ -112,7 +114,11 @@ impl Dataset {
             state_channels: layout.channel_names().iter().map(|s| s.to_string()).collect(),
             state_mean,
             state_std,
-            control_channels: blackbird::ROTOR_NAMES.iter().map(|s| s.to_string()).collect(),
+            control_channels: match control {
+                // The names models were written with before the layouts existed.
+                ControlLayout::RotorSpeeds => blackbird::ROTOR_NAMES.iter().map(|s| s.to_string()).collect(),
+                ControlLayout::PositionTarget => control.channel_names().iter().map(|s| s.to_string()).collect(),
+            },
             control_mean,
             control_std,
             dt_s: self.dt_s(),

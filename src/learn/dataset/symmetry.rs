@@ -12,9 +12,10 @@
 //! A [`Symmetry`] turns the whole window by one heading about the down axis and then moves
 //! it horizontally, so that it starts at a point drawn uniformly over the horizontal extent
 //! of the training positions ([`Area`]). Heights, body rates and rotor speeds are unchanged:
-//! heights matter near the ground, and body-frame quantities do not turn.
+//! heights matter near the ground, and body-frame quantities do not turn. A position target
+//! (the control of a model under the vehicle's controller) moves with the vehicle.
 
-use super::Sample;
+use super::{Sample, TargetControl};
 use blackbird::frames::{quat_mul, wrap_pi};
 use rand::Rng;
 
@@ -77,6 +78,15 @@ impl Symmetry {
         out.quaternion = quat_mul([half_c, 0.0, 0.0, half_s], s.quaternion);
         out.euler[2] = wrap_pi(s.euler[2] + self.yaw);
         out.yaw_unwrapped = s.yaw_unwrapped + self.yaw;
+        out.target = s.target.map(|t| {
+            let p = turn(self.yaw, [t.position_ned[0], t.position_ned[1]]);
+            let v = turn(self.yaw, [t.velocity_ned[0], t.velocity_ned[1]]);
+            TargetControl {
+                position_ned: [p[0] + self.shift[0], p[1] + self.shift[1], t.position_ned[2]],
+                velocity_ned: [v[0], v[1], t.velocity_ned[2]],
+                heading: turn(self.yaw, t.heading),
+            }
+        });
         out
     }
 }
@@ -104,7 +114,30 @@ mod tests {
             yaw_unwrapped: 0.7 + 2.0 * std::f64::consts::PI,
             body_rates: [0.1, 0.2, 0.3],
             rpm: blackbird::RotorSpeeds([1.0, 2.0, 3.0, 4.0]),
+            target: Some(TargetControl {
+                position_ned: [2.0, -1.0, -1.8],
+                velocity_ned: [0.3, -0.4, 0.1],
+                heading: [0.6f64.cos(), 0.6f64.sin()],
+            }),
         }
+    }
+
+    #[test]
+    fn a_position_target_moves_with_the_vehicle() {
+        let s = sample();
+        let sym = Symmetry { yaw: -2.3, shift: [1.0, 5.0] };
+        let t = sym.apply(&s);
+        let (a, b) = (s.target.unwrap(), t.target.unwrap());
+        // The target's offset from the vehicle, and its velocity, turn by the heading; the
+        // distance and the height stay.
+        let offset = |x: &Sample, g: &TargetControl| [0, 1, 2].map(|i| g.position_ned[i] - x.position_ned[i]);
+        let (da, db) = (offset(&s, &a), offset(&t, &b));
+        let heading = |v: [f64; 3]| v[1].atan2(v[0]);
+        let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!((wrap_pi(heading(db) - heading(da)) + 2.3).abs() < 1e-12);
+        assert!((norm(db) - norm(da)).abs() < 1e-12 && (db[2] - da[2]).abs() < 1e-12);
+        assert!((wrap_pi(heading(b.velocity_ned) - heading(a.velocity_ned)) + 2.3).abs() < 1e-12);
+        assert!((b.heading[1].atan2(b.heading[0]) - wrap_pi(0.6 - 2.3)).abs() < 1e-12);
     }
 
     #[test]

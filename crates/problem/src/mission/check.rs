@@ -3,6 +3,7 @@
 use super::limits;
 use super::raw::*;
 use super::*;
+use crate::layout::ControlLayout;
 use crate::settings::{PlannerSettings, RiskMethod};
 use crate::trained::{TrainedRegion, TRAINED_MARGIN};
 use blackbird::ROTOR_NAMES;
@@ -226,16 +227,26 @@ impl Checker<'_> {
         }
         spec.judge_known(&start).map_err(|e| self.error(&raw.start.mean.referenced, "start.mean", e.to_string()))?;
         let c = &m.control_bounds;
-        for (k, rotor) in ROTOR_NAMES.iter().enumerate().take(c.min.len()) {
-            if c.min[k] < spec.control_min[k] || c.max[k] > spec.control_max[k] {
-                return Err(self.error(
-                    &raw.bounds.control.min.referenced,
-                    "bounds.control",
-                    format!(
-                        "{} range [{}, {}] rpm goes outside the rotor speeds seen in training ([{}, {}] rpm); the model has never seen those rotor speeds: keep the bounds inside that range",
-                        rotor, c.min[k], c.max[k], short(spec.control_min[k]), short(spec.control_max[k])
+        let control_names = match spec.control {
+            ControlLayout::RotorSpeeds => &ROTOR_NAMES[..],
+            c => c.channel_names(),
+        };
+        for (k, name) in control_names.iter().enumerate().take(c.min.len()) {
+            // A bound at the trained range's rounded edge is inside.
+            let slack = 1e-3 * (spec.control_max[k] - spec.control_min[k]);
+            if c.min[k] < spec.control_min[k] - slack || c.max[k] > spec.control_max[k] + slack {
+                let (lo, hi) = (short(spec.control_min[k]), short(spec.control_max[k]));
+                let why = match spec.control {
+                    ControlLayout::RotorSpeeds => format!(
+                        "{name} range [{}, {}] rpm goes outside the rotor speeds seen in training ([{lo}, {hi}] rpm); the model has never seen those rotor speeds: keep the bounds inside that range",
+                        c.min[k], c.max[k]
                     ),
-                ));
+                    ControlLayout::PositionTarget => format!(
+                        "{name} range [{}, {}] goes outside the position targets seen in training ([{lo}, {hi}]); the model has never seen the vehicle given those targets: keep the bounds inside that range",
+                        c.min[k], c.max[k]
+                    ),
+                };
+                return Err(self.error(&raw.bounds.control.min.referenced, "bounds.control", why));
             }
         }
         if let Some(q) = quaternion {

@@ -106,13 +106,15 @@
 //!   layout `x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r` (13 entries in every state vector),
 //!   the pose layout `x, y, z, roll, pitch, yaw` (6). **Positions are NED in metres: x north,
 //!   y east, z down** (1.5 m above the origin is `z = -1.5`); velocities NED [m/s], the
-//!   quaternion body FRD to NED, rates body [rad/s]. Controls are the four rotor speeds [rpm]
-//!   (FL, FR, RR, RL); obstacles are 3-D. The planner plans in the latent space (see
+//!   quaternion body FRD to NED, rates body [rad/s]. Controls are the model's: the four rotor
+//!   speeds [rpm] (FL, FR, RR, RL), or for a model of the vehicle under its own controller
+//!   (`laplass train --control position-target`) the position target it is sent, `x, y, z`
+//!   [m], `vx, vy, vz` [m/s], `cos yaw, sin yaw` (8 entries); obstacles are 3-D. The planner plans in the latent space (see
 //!   `laplass::planner::latent`). Checked against the model's metadata:
 //!   - the start must lie in the region the model was trained on: every channel within its
 //!     train range widened by [`TRAINED_MARGIN`](crate::trained::TRAINED_MARGIN) of it (the quaternion may be given with either
 //!     sign), the quaternion of unit norm and its half-widths 0;
-//!   - `bounds.control` inside the rotor speeds seen in training;
+//!   - `bounds.control` inside the controls seen in training;
 //!   - the goal box must overlap the trained positions;
 //!   - `goal.box` and `bounds.state` must give `[-1, 1]` for the quaternion channels (a box of
 //!     quaternion components is not a set of attitudes). A channel whose interval covers its
@@ -179,6 +181,7 @@ pub mod limits {
     pub const NAME_CHARS: usize = 200;
 }
 
+use crate::layout::ControlLayout;
 use crate::obstacle::Ellipsoid;
 use crate::polytope::Polytope;
 use crate::settings::PlannerSettings;
@@ -252,7 +255,10 @@ impl ModelSpec {
     pub fn control_names(&self) -> &'static [&'static str] {
         match self {
             ModelSpec::Dubins { .. } => &["v", "theta"],
-            ModelSpec::Learned(_) => &ROTOR_NAMES,
+            ModelSpec::Learned(l) => match l.region.control {
+                ControlLayout::RotorSpeeds => &ROTOR_NAMES,
+                c => c.channel_names(),
+            },
         }
     }
 
