@@ -1,5 +1,6 @@
 //! The reference a vehicle tracks: planned positions every model step as a smooth path
-//! (position, velocity and acceleration at any time). The ground station streams it as
+//! (position, velocity and acceleration at any time): a plan's nominal positions, or a plan
+//! of position targets' targets ([`Reference::of_targets`]). The ground station streams it as
 //! setpoints, and the plant check ([`crate::physics::fly_closed_loop`]) flies the same one,
 //! so that what is checked is what is flown.
 

@@ -7,7 +7,8 @@
 //!   bounding hyperrectangle in the latent space, as the paper does: the goal region (at step
 //!   `T`), the state bounds (at every step), and the control bounds through the control VAE;
 //! - the cost is `w * sum_t ||z_u,t - z_u,trim||^2`, the deviation of the latent controls from
-//!   the latent of the model's own trim rotor speeds (see [`trim_rpm`]), `w` the mean of the
+//!   the latent of the trim control (see [`trim_control`]: the model's own trim rotor speeds,
+//!   or, for a model of position targets, holding where the vehicle is), `w` the mean of the
 //!   mission's `control_weights`.
 //!
 //! # The paper's plan, then sequential convexification
@@ -35,9 +36,10 @@
 //! KKT system is mostly the states' equality rows; sparse for the paper's plan, whose latent
 //! box at every step would make hundreds of dense rows.
 //!
-//! The candidate's controls are the decoded rotor speeds, clamped onto the mission's rotor
-//! limits (which the latent control box only approximates), and its nominal states the
-//! learned model's rollout of them, decoded: what the validator's tube is about.
+//! The candidate's controls are the decoded controls (rotor speeds, or position targets
+//! relative to the vehicle: the model's [`ControlLayout`]), clamped onto the mission's
+//! control bounds (which the latent control box only approximates), and its nominal states
+//! the learned model's rollout of them, decoded: what the validator's tube is about.
 //!
 //! # Constraints on the decoded position
 //!
@@ -558,8 +560,7 @@ impl<'a> LatentPlanner<'a> {
     /// targets `T - 1` too. Its vehicle ends holding at the last target, which is offset from
     /// the nominal position at `T - 1` by at most the control bounds; and without that row the
     /// planner reached the goal by one last latent step that only the decoder makes (a plan of
-    /// `models/sim-quad-target` jumped 0.96 m in its last 100 ms, which the plant could not
-    /// follow). Not for rotor speeds: the Blackbird model never hovered, and its plans held in
+    /// `models/sim-quad` jumped 0.96 m in its last 100 ms, which the plant could not follow). Not for rotor speeds: the Blackbird model never hovered, and its plans held in
     /// the goal for two steps asked the plant to brake harder than it could (goal reached by 0
     /// of 200 plant flights, against 200 of 200).
     fn goal_steps(&self) -> std::ops::RangeInclusive<usize> {
