@@ -16,7 +16,8 @@ use laplass_problem::layout::{ControlLayout, StateLayout};
 #[derive(Args)]
 pub struct TrainArgs {
     /// Flights: a vehicle's MAVLink telemetry logs (FILE.tlog: LOCAL_POSITION_NED,
-    /// ATTITUDE_QUATERNION and ESC_STATUS), PX4 logs (FILE.ulg: vehicle_local_position,
+    /// ATTITUDE_QUATERNION and ESC_STATUS, and POSITION_TARGET_LOCAL_NED for
+    /// `--control position-target`), PX4 logs (FILE.ulg: vehicle_local_position,
     /// vehicle_attitude and esc_status), or Blackbird flight directories (each with
     /// groundTruthPoses.csv and csv/); they need rotor speeds.
     #[arg(long, required = true, num_args = 1.., value_name = "FILE.tlog|FILE.ulg|DIR")]
