@@ -25,13 +25,7 @@ pub(super) fn build_flight(
         return Err(DatasetError::NoTargets { flight: flight.name.clone(), dir: dir.to_owned() });
     }
     let target_t: Vec<i64> = targets.iter().map(|t| t.t_us).collect();
-    let target_v: Vec<[f64; 8]> = targets
-        .iter()
-        .map(|t| {
-            let (p, v, (s, c)) = (t.position_ned, t.velocity_ned, t.yaw.sin_cos());
-            [p[0], p[1], p[2], v[0], v[1], v[2], c, s]
-        })
-        .collect();
+    let target_v: Vec<[f64; 8]> = targets.iter().map(|t| TargetControl::from_target(t).to_array()).collect();
     let poses = &flight.poses;
     if poses.len() < 3 {
         return Err(too_short(format!("{} poses; at least 3 are needed for central differences", poses.len())));
@@ -77,10 +71,7 @@ pub(super) fn build_flight(
         yaw_prev = Some((euler[2], yaw_unwrapped));
         let (a, b) = (p.t_us, p.t_us + cfg.dt_us);
         let rpm_avg = average(&rpm_v, &rpm_t, a, b);
-        let target = covered(&target_t, a, b).then(|| {
-            let m = average(&target_v, &target_t, a, b);
-            TargetControl { position_ned: [m[0], m[1], m[2]], velocity_ned: [m[3], m[4], m[5]], heading: [m[6], m[7]] }
-        });
+        let target = covered(&target_t, a, b).then(|| TargetControl::from_array(average(&target_v, &target_t, a, b)));
         samples.push(Sample {
             t_us: p.t_us,
             position_ned: p.position_ned,

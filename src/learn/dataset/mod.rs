@@ -182,7 +182,18 @@ pub struct TargetControl {
 }
 
 impl TargetControl {
-    fn to_array(self) -> [f64; 8] {
+    /// Position, velocity, heading's cosine and sine: the channels averaged over a step.
+    pub(super) fn from_array(m: [f64; 8]) -> Self {
+        TargetControl { position_ned: [m[0], m[1], m[2]], velocity_ned: [m[3], m[4], m[5]], heading: [m[6], m[7]] }
+    }
+
+    /// A logged target in the form it is averaged in.
+    pub(super) fn from_target(t: &blackbird::log::Target) -> Self {
+        let (s, c) = t.yaw.sin_cos();
+        TargetControl { position_ned: t.position_ned, velocity_ned: t.velocity_ned, heading: [c, s] }
+    }
+
+    pub(super) fn to_array(self) -> [f64; 8] {
         let (p, v, h) = (self.position_ned, self.velocity_ned, self.heading);
         [p[0], p[1], p[2], v[0], v[1], v[2], h[0], h[1]]
     }
@@ -196,12 +207,7 @@ impl TargetControl {
                 *acc += v;
             }
         }
-        let m = sum.map(|v| v / n);
-        Some(TargetControl {
-            position_ned: [m[0], m[1], m[2]],
-            velocity_ned: [m[3], m[4], m[5]],
-            heading: [m[6], m[7]],
-        })
+        Some(TargetControl::from_array(sum.map(|v| v / n)))
     }
 }
 
