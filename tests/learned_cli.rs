@@ -34,10 +34,12 @@ fn eval_model_reports_every_model_and_horizon_as_json() {
     let shares: Vec<f64> = v["calibration"].as_array().unwrap().iter().map(|c| c["share"].as_f64().unwrap()).collect();
     assert!(shares.iter().all(|s| (0.0..=1.0).contains(s)), "{shares:?}");
     if clover_dir().1 {
-        // the committed model's claims (models/README.md), on the real test split
+        // the committed model's claims (models/README.md), on the real test split: one step
+        // ahead too, where the decoded position's reconstruction error once put it 8 times
+        // behind ARX (see laplass::learn::kinematics)
         let rms = |m: &str, k: usize| v[m]["horizons"][k]["position_rms_m"].as_f64().unwrap();
-        for k in [1, 2, 3] {
-            assert!(rms("accurate", k) < rms("arx", k) && rms("accurate", k) < rms("constant_velocity", k));
+        for k in 0..4 {
+            assert!(rms("accurate", k) < rms("arx", k) && rms("accurate", k) < rms("constant_velocity", k), "{k}");
         }
         assert!((0.80..=0.97).contains(&shares[0]), "1-step calibration {}", shares[0]);
     }

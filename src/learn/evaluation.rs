@@ -92,8 +92,8 @@ pub fn calibration(
 pub const PROCESS_NOISE_HORIZONS: [usize; 2] = [10, 30];
 
 /// Fits the two noise parameters on `split` of `data` (at the model's step): the encoder
-/// noise scale for the 1-step share and the process noise for the shares at every
-/// [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
+/// noise scale for the 1-step share and the process noise (the velocity's random walk) for
+/// the shares at every [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
 /// (the same draws are used at every trial), so each is a bisection on the logarithm; the
 /// process noise changes the 1-step share a little, so the pair is fitted twice in turn.
 pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<(), BaselineError> {

@@ -169,13 +169,13 @@ impl Mlp {
         Mlp { layers }
     }
 
-    /// The same network computing only its first `outputs` outputs.
-    fn first_outputs(&self, outputs: usize) -> Mlp {
+    /// The same network computing only the outputs `range`.
+    fn outputs_of(&self, range: std::ops::Range<usize>) -> Mlp {
         let mut m = self.clone();
         let last = m.layers.last_mut().expect("at least one layer");
-        last.wt = last.wt.chunks_exact(last.outputs).flat_map(|r| r[..outputs].iter().copied()).collect();
-        last.b.truncate(outputs);
-        last.outputs = outputs;
+        last.wt = last.wt.chunks_exact(last.outputs).flat_map(|r| r[range.clone()].iter().copied()).collect();
+        last.b = last.b[range.clone()].to_vec();
+        last.outputs = range.len();
         m
     }
 
@@ -287,13 +287,13 @@ pub(crate) struct SampleSpec<'a, F> {
     pub shared_controls: bool,
     pub steps: usize,
     /// Fills row `r`'s standard normal draws: `nz` for the start latent, then `steps * nu`
-    /// for the control latents, then `steps * nz` of process noise.
+    /// for the control latents.
     pub draws: F,
     pub noise_scale: f32,
-    pub process_noise: f32,
-    /// Normalisation of the first three state channels, the position.
-    pub position_mean: [f32; 3],
-    pub position_std: [f32; 3],
+    /// Normalisation of the three state channels decoded (see
+    /// [`Kinematics::channels`](super::kinematics::Kinematics::channels)).
+    pub channel_mean: [f32; 3],
+    pub channel_std: [f32; 3],
 }
 
 /// The accurate model's networks ([`AccurateNetworks`]) for the CPU.
@@ -301,8 +301,9 @@ pub(crate) struct SampleSpec<'a, F> {
 pub(crate) struct Accurate {
     pub state_encoder: Mlp,
     pub state_decoder: Mlp,
-    /// The state decoder's position outputs only: all a sampled rollout keeps.
-    position_decoder: Mlp,
+    /// The state decoder's outputs of the kinematics' channels only: all a sampled rollout
+    /// keeps.
+    channel_decoder: Mlp,
     pub control_encoder: Mlp,
     pub control_decoder: Mlp,
     /// `g` of the residual step `z' = z + g([z, z_u])`.
@@ -312,13 +313,15 @@ pub(crate) struct Accurate {
 }
 
 impl Accurate {
-    pub(crate) fn from_tch(n: &AccurateNetworks) -> Accurate {
+    /// The CPU copy of `n`, its sampled rollouts decoding the state channels
+    /// `channels..channels + 3` (consecutive).
+    pub(crate) fn from_tch(n: &AccurateNetworks, channels: [usize; 3]) -> Accurate {
         let state_decoder = Mlp::from_tch(n.state.decoder());
         let dynamics = Mlp::from_tch(n.dynamics.g());
         let nz = dynamics.outputs();
         Accurate {
             state_encoder: Mlp::from_tch(n.state.encoder()),
-            position_decoder: state_decoder.first_outputs(3),
+            channel_decoder: state_decoder.outputs_of(channels[0]..channels[0] + 3),
             state_decoder,
             control_encoder: Mlp::from_tch(n.control.encoder()),
             control_decoder: Mlp::from_tch(n.control.decoder()),
@@ -350,17 +353,18 @@ impl Accurate {
         z
     }
 
-    /// Sampled rollouts' positions in metres, `[rows][steps + 1][3]` (see [`SampleSpec`]).
-    pub(crate) fn sample_positions<F: Fn(usize, &mut [f32]) + Sync>(&self, spec: &SampleSpec<'_, F>) -> Vec<f64> {
+    /// Sampled rollouts' decoded channels (physical units), `[rows][steps + 1][3]` (see
+    /// [`SampleSpec`]).
+    pub(crate) fn sample_channels<F: Fn(usize, &mut [f32]) + Sync>(&self, spec: &SampleSpec<'_, F>) -> Vec<f64> {
         let (nz, nu, steps) = (self.nz, self.nu, spec.steps);
         let dx = self.state_encoder.inputs();
         let rows = spec.x0.len() / dx;
         // control latents' [mu, logvar], encoded once for all rows (whole batch, all cores)
         let mut encoded_u = self.control_encoder.forward(spec.controls);
         to_sigma(&mut encoded_u, nu);
-        let per_row = nz + steps * (nu + nz);
+        let per_row = nz + steps * nu;
         let out_row = (steps + 1) * 3;
-        let block = self.dynamics.block_rows().min(self.position_decoder.block_rows());
+        let block = self.dynamics.block_rows().min(self.channel_decoder.block_rows());
         let mut out = vec![0f64; rows * out_row];
         for_each_block(&mut out, block * out_row, steps.max(1), BlockBuffers::default, |b, i, out| {
             let r0 = i * block;
@@ -378,8 +382,8 @@ impl Accurate {
                 let eps = &b.eps[r * per_row..][..nz];
                 reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], eps, spec.noise_scale, &mut b.z[r * nz..][..nz]);
             }
-            b.positions.resize(n * 3, 0.0);
-            self.positions(b, out, 0, spec);
+            b.channels.resize(n * 3, 0.0);
+            self.channels(b, out, 0, spec);
             b.input.resize(n * (nz + nu), 0.0);
             b.g.resize(n * nz, 0.0);
             for k in 0..steps {
@@ -391,26 +395,21 @@ impl Accurate {
                     reparameterise(&encoded_u[u * 2 * nu..][..2 * nu], eps, spec.noise_scale, &mut input[nz..]);
                 }
                 self.dynamics.forward_block(&b.input, n, &mut b.g, &mut b.scratch);
-                for r in 0..n {
-                    let w = &b.eps[r * per_row + nz + steps * nu + k * nz..][..nz];
-                    for ((z, &g), &w) in b.z[r * nz..][..nz].iter_mut().zip(&b.g[r * nz..]).zip(w) {
-                        *z = *z + g + w * spec.process_noise;
-                    }
-                }
-                self.positions(b, out, k + 1, spec);
+                b.z.iter_mut().zip(&b.g).for_each(|(z, &g)| *z += g);
+                self.channels(b, out, k + 1, spec);
             }
         });
         out
     }
 
-    /// Decodes the block's latents `b.z` into the positions of step `k` of `out`.
-    fn positions<F>(&self, b: &mut BlockBuffers, out: &mut [f64], k: usize, spec: &SampleSpec<'_, F>) {
+    /// Decodes the block's latents `b.z` into the channels of step `k` of `out`.
+    fn channels<F>(&self, b: &mut BlockBuffers, out: &mut [f64], k: usize, spec: &SampleSpec<'_, F>) {
         let n = b.z.len() / self.nz;
-        self.position_decoder.forward_block(&b.z, n, &mut b.positions, &mut b.scratch);
+        self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
         let out_row = (spec.steps + 1) * 3;
-        for (p, o) in b.positions.chunks_exact(3).zip(out.chunks_exact_mut(out_row)) {
+        for (p, o) in b.channels.chunks_exact(3).zip(out.chunks_exact_mut(out_row)) {
             for c in 0..3 {
-                o[k * 3 + c] = f64::from(p[c] * spec.position_std[c] + spec.position_mean[c]);
+                o[k * 3 + c] = f64::from(p[c] * spec.channel_std[c] + spec.channel_mean[c]);
             }
         }
     }
@@ -424,7 +423,7 @@ struct BlockBuffers {
     z: Vec<f32>,
     input: Vec<f32>,
     g: Vec<f32>,
-    positions: Vec<f32>,
+    channels: Vec<f32>,
     scratch: Scratch,
 }
 

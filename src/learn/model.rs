@@ -27,6 +27,7 @@ use tch::{nn, Device, Kind, Tensor};
 use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
 use super::dataset::{DatasetConfig, Normalization};
 use super::inference;
+use super::kinematics::Kinematics;
 use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
 use crate::model::sample_seed;
 use laplass_problem::layout::{ControlLayout, StateLayout};
@@ -51,14 +52,14 @@ pub struct ModelMetadata {
     /// Multiplies every encoder standard deviation when sampling, fitted on the validation
     /// split so that the 90 % region of the 1-step prediction holds 90 % of next positions.
     pub noise_scale: f64,
-    /// Standard deviation of the latent process noise added after every sampled latent step
-    /// (isotropic, latent units), fitted on the validation split for the 10- and 30-step
-    /// predictions (the 10-step one alone in models trained before).
-    /// Why: the encoders' spread is what one step is uncertain about; it does not grow with
-    /// the horizon the way a disturbed vehicle's spread does, so without it the tube of a
-    /// 30-step plan is too narrow (measured in models/README.md). Absent in files written
-    /// before it existed: no process noise.
-    #[serde(default)]
+    /// Standard deviation per model step of the random walk a sampled prediction's
+    /// velocity takes (m/s; for the 6-D pose, of its position, m; see
+    /// [`Kinematics::add_walk`]), fitted on the validation split for the 10- and 30-step
+    /// predictions. Why: the encoders' spread is what one step is uncertain about; it does
+    /// not grow with the horizon the way a disturbed vehicle's spread does, and noise added
+    /// in the latent space did not either (a closed-loop vehicle's latent dynamics damp it):
+    /// at the latent noise that held 90 % of 1-step positions, its 10-step region held 41 %
+    /// (`models/sim-quad`).
     pub process_noise: f64,
     /// The rotors' specific thrust fitted on the training flights, for the plans'
     /// consistency check. Absent in files written before it existed (`laplass upgrade-model`
@@ -321,7 +322,8 @@ pub enum Dynamics {
 impl LearnedModel {
     /// The model of `meta` and `nets`, on [`Backend::Cpu`] unless the networks are on a GPU.
     pub(crate) fn from_parts(meta: ModelMetadata, nets: Networks) -> LearnedModel {
-        let cpu = tch::no_grad(|| inference::Accurate::from_tch(&nets.accurate));
+        let channels = Kinematics::new(meta.region.layout, meta.region.dt_s).channels();
+        let cpu = tch::no_grad(|| inference::Accurate::from_tch(&nets.accurate, channels));
         let backend = if nets.device() == Device::Cpu { Backend::Cpu } else { Backend::Tch };
         LearnedModel { meta, nets: Mutex::new(nets), cpu, backend }
     }
@@ -522,29 +524,71 @@ impl LearnedModel {
             let dev = nets.device();
             let (z0, _) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
             let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
-            let z = latent_rollout(nets, dynamics, &z0, &mu_u, None);
-            nets.accurate.state.decode(&z.narrow(1, 1, steps as i64))
+            let z = latent_rollout(nets, dynamics, &z0, &mu_u);
+            nets.accurate.state.decode(&z)
         });
         let rows = self.rows(&x);
-        rows.chunks(steps.max(1)).map(|c| c.to_vec()).collect()
+        let kinematics = self.kinematics();
+        rows.chunks(steps + 1).zip(x0s).map(|(c, x0)| kinematics.trajectory(x0, c).split_off(1)).collect()
+    }
+
+    /// How the model's predicted positions follow from its decoded states.
+    pub fn kinematics(&self) -> Kinematics {
+        Kinematics::new(self.layout(), self.meta.region.dt_s)
+    }
+
+    /// The predicted states `0..=T` of the latent trajectory `zs` (`z_0 ..= z_T`) that starts
+    /// at `x0`: decoded, with the positions of [`Kinematics`].
+    pub fn decode_trajectory(&self, x0: &[f64], zs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.kinematics().trajectory(x0, &self.decode_states(zs))
     }
 
     /// Sampled rollouts, the accurate model as the validator sees it: row `r` starts from
     /// `x0s[r]` with controls `controls[r]` (or `controls[0]` for every row when only one
     /// sequence is given, encoded once), its start latent drawn from the state encoder's
     /// distribution and each control latent from the control encoder's, with standard
-    /// deviations times [`ModelMetadata::noise_scale`], and [`ModelMetadata::process_noise`]
-    /// added to the latent after every step. The draws of row `r` come from
-    /// `sample_seed(seed, r)`, so a row does not depend on the batch it is in. Returns the
-    /// positions of every step including the start, `[row][step][3]` flattened.
+    /// deviations times [`ModelMetadata::noise_scale`]; the decoded [`Kinematics::channels`]
+    /// then take a random walk of [`ModelMetadata::process_noise`] per step and are
+    /// integrated from the row's start, corrected by its reconstruction gap
+    /// ([`Kinematics::gap`]). The draws of row `r` come from `sample_seed(seed, r)`
+    /// (the networks') and `sample_seed(!seed, r)` (the walk's), so a row does not depend on
+    /// the batch it is in. Returns the positions of every step including the start,
+    /// `[row][step][3]` flattened.
     pub fn sample_positions<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
+        let steps = controls.first().map_or(0, |u| u.len());
+        let decoded = self.sample_channels(x0s, controls, seed);
+        let kinematics = self.kinematics();
+        let channels = kinematics.channels();
+        let means = self.decode_states(&self.encode_states(x0s));
+        let sigma = self.meta.process_noise;
+        let mut out = vec![0.0; decoded.len()];
+        use rayon::prelude::*;
+        let per_row = 3 * (steps + 1);
+        out.par_chunks_mut(per_row.max(1)).zip(decoded.par_chunks(per_row.max(1))).enumerate().for_each(
+            |(r, (out, row))| {
+                let mut g: Vec<[f64; 3]> = row.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                if sigma > 0.0 {
+                    let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, r as u64));
+                    Kinematics::add_walk(&mut g, sigma, || StandardNormal.sample(&mut rng));
+                }
+                let gap = kinematics.gap(x0s[r], channels.map(|k| means[r][k]));
+                out.iter_mut()
+                    .zip(kinematics.integrate(x0s[r], gap, &g).1.into_iter().flatten())
+                    .for_each(|(o, p)| *o = p);
+            },
+        );
+        out
+    }
+
+    /// [`Self::sample_positions`] before the integration: the decoded
+    /// [`Kinematics::channels`] of every step including the start, `[row][step][3]` flattened.
+    fn sample_channels<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
         let (nz, nu) = (a.latent_state, a.latent_control);
-        // one stream per row: the start latent, each step's control latent, each step's
-        // process noise
-        let per_row = nz + steps * (nu + nz);
+        // one stream per row: the start latent, then each step's control latent
+        let per_row = nz + steps * nu;
         let draws = |r: usize, chunk: &mut [f32]| {
             let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, r as u64));
             for v in chunk {
@@ -552,18 +596,18 @@ impl LearnedModel {
             }
         };
         let n = &self.meta.normalization;
+        let channels = self.kinematics().channels();
         if self.backend == Backend::Cpu {
-            let position = |v: &[f64]| [0, 1, 2].map(|c| v[c] as f32);
-            return self.cpu.sample_positions(&inference::SampleSpec {
+            let channel = |v: &[f64]| channels.map(|c| v[c] as f32);
+            return self.cpu.sample_channels(&inference::SampleSpec {
                 x0: &self.normalized_states(x0s),
                 controls: &self.normalized_controls(controls),
                 shared_controls: controls.len() == 1,
                 steps,
                 draws,
                 noise_scale: self.meta.noise_scale as f32,
-                process_noise: self.meta.process_noise as f32,
-                position_mean: position(&n.state_mean),
-                position_std: position(&n.state_std),
+                channel_mean: channel(&n.state_mean),
+                channel_std: channel(&n.state_std),
             });
         }
         let mut eps = vec![0f32; rows * per_row];
@@ -575,23 +619,15 @@ impl LearnedModel {
             let eps = Tensor::from_slice(&eps).view([rows as i64, per_row as i64]).to_device(dev);
             let eps_x = eps.narrow(1, 0, nz as i64);
             let eps_u = eps.narrow(1, nz as i64, (steps * nu) as i64).view([rows as i64, steps as i64, nu as i64]);
-            let eps_w = eps.narrow(1, (nz + steps * nu) as i64, (steps * nz) as i64).view([
-                rows as i64,
-                steps as i64,
-                nz as i64,
-            ]) * self.meta.process_noise;
             let (mu_x, lv_x) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
             let z0 = reparameterise(&mu_x, &lv_x, &eps_x, scale);
             let (mu_u, lv_u) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
             let zu = reparameterise(&mu_u, &lv_u, &eps_u, scale);
-            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu, Some(&eps_w));
+            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu);
             let x = nets.accurate.state.decode(&z);
-            // positions are the first three channels of both layouts
-            let mean =
-                Tensor::from_slice(&n.state_mean[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
-            let std =
-                Tensor::from_slice(&n.state_std[..3].iter().map(|&v| v as f32).collect::<Vec<_>>()).to_device(dev);
-            (x.narrow(-1, 0, 3) * std + mean).to_device(Device::Cpu)
+            // the kinematics' three channels are consecutive in both layouts
+            let of = |v: &[f64]| Tensor::from_slice(&channels.map(|c| v[c] as f32)).to_device(dev);
+            (x.narrow(-1, channels[0] as i64, 3) * of(&n.state_std) + of(&n.state_mean)).to_device(Device::Cpu)
         });
         let flat: Vec<f32> = Vec::try_from(positions.flatten(0, -1)).expect("a float tensor");
         flat.into_iter().map(f64::from).collect()
@@ -612,7 +648,7 @@ impl LearnedModel {
                 let dev = nets.device();
                 let (z0, _) = nets.accurate.state.encode(&self.states_tensor(&[x0], dev));
                 let (mu_u, _) = nets.accurate.control.encode(&self.controls_tensor(&[controls], dev));
-                let z = latent_rollout(nets, Dynamics::Accurate, &z0, &mu_u, None);
+                let z = latent_rollout(nets, Dynamics::Accurate, &z0, &mu_u);
                 (Self::tensor_values(&z), Self::tensor_values(&mu_u))
             })
         };
@@ -693,12 +729,13 @@ impl LearnedModel {
         self.denormalized_states(&x)
     }
 
-    /// Decoded positions of latent states and their Jacobians `d position / d z`, one
-    /// `[dx, dy, dz]` column per latent coordinate, by central differences in one batched decoder pass. Differences rather
-    /// than autograd because the decoder runs in f32 without gradients everywhere else and a
-    /// step of 1e-3 latent units (latents are scaled to about unit spread by the KL term)
-    /// keeps the f32 rounding of the decoded metres about 1e-4 of the derivative.
-    pub fn decode_positions_with_jacobians(&self, zs: &[Vec<f64>]) -> Vec<([f64; 3], Vec<[f64; 3]>)> {
+    /// Three decoded state channels `channels` of latent states and their Jacobians, one
+    /// column per latent coordinate, by central differences in one batched decoder pass.
+    /// Differences rather than autograd because the decoder runs in f32 without gradients
+    /// everywhere else and a step of 1e-3 latent units (latents are scaled to about unit
+    /// spread by the KL term) keeps the f32 rounding of the decoded values about 1e-4 of the
+    /// derivative.
+    pub fn decode_with_jacobians(&self, zs: &[Vec<f64>], channels: [usize; 3]) -> Vec<([f64; 3], Vec<[f64; 3]>)> {
         const H: f64 = 1e-3;
         let nz = self.meta.architecture.latent_state;
         let mut batch = Vec::with_capacity(zs.len() * (2 * nz + 1));
@@ -715,11 +752,11 @@ impl LearnedModel {
         let x = self.decode_states(&batch);
         x.chunks(2 * nz + 1)
             .map(|c| {
-                let p = self.layout().position(&c[0]);
+                let p = channels.map(|i| c[0][i]);
                 let jac = (0..nz)
                     .map(|k| {
                         let (a, b) = (&c[1 + 2 * k], &c[2 + 2 * k]);
-                        [0, 1, 2].map(|i| (a[i] - b[i]) / (2.0 * H))
+                        channels.map(|i| (a[i] - b[i]) / (2.0 * H))
                     })
                     .collect();
                 (p, jac)
@@ -741,29 +778,18 @@ impl LearnedModel {
     }
 }
 
-/// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls),
-/// adding `process[:, k]` (`[rows, steps, nz]`) after step k when given; returns
-/// `[rows, steps + 1, nz]` with the start first.
-pub(crate) fn latent_rollout(
-    nets: &Networks,
-    dynamics: Dynamics,
-    z0: &Tensor,
-    zu: &Tensor,
-    process: Option<&Tensor>,
-) -> Tensor {
+/// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls);
+/// returns `[rows, steps + 1, nz]` with the start first.
+pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, zu: &Tensor) -> Tensor {
     let steps = zu.size()[1];
     let rows = z0.size()[0];
     let mut zs = vec![z0.shallow_clone()];
     for k in 0..steps {
         let u = zu.select(1, k).expand([rows, zu.size()[2]], false);
         let z = zs.last().unwrap();
-        let next = match dynamics {
+        zs.push(match dynamics {
             Dynamics::Accurate => nets.accurate.dynamics.step(z, &u),
             Dynamics::Linear => nets.linear.step(z, &u),
-        };
-        zs.push(match process {
-            Some(w) => next + w.select(1, k),
-            None => next,
         });
     }
     Tensor::stack(&zs, 1)

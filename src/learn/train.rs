@@ -20,8 +20,9 @@
 //!    m-step linearity loss (linear rollout of the encoded start against the encoded states).
 //! 3. **Noise calibration** on the validation split (see [`super::evaluation::fit_noise`]):
 //!    the scale of the encoders' standard deviations that puts 90 % of the next-step
-//!    positions inside the predicted 90 % region, and the smallest latent process noise that
-//!    does the same 10 and 30 steps ahead.
+//!    positions inside the predicted 90 % region, and the smallest process noise (a random
+//!    walk of the predicted velocity, see [`super::kinematics`]) that does the same 10 and 30
+//!    steps ahead.
 //!
 //! With [`TrainSettings::symmetry_augmentation`] every train window of every epoch is moved
 //! to a random place and heading first (see [`super::dataset::symmetry`]), and the
@@ -227,7 +228,7 @@ fn accurate_losses(nets: &Networks, x: &Tensor, u: &Tensor, w: &LossWeights, sam
     let reconstruction = a.state.decode(&z_x).mse_loss(x, tch::Reduction::Mean)
         + a.control.decode(&z_u).mse_loss(&u, tch::Reduction::Mean);
     let z0 = z_x.select(1, 0);
-    let rolled = latent_rollout(nets, Dynamics::Accurate, &z0, &z_u, None).narrow(1, 1, m);
+    let rolled = latent_rollout(nets, Dynamics::Accurate, &z0, &z_u).narrow(1, 1, m);
     let prediction = a.state.decode(&rolled).mse_loss(&x.narrow(1, 1, m), tch::Reduction::Mean);
     let latent = rolled.mse_loss(&mu_x.narrow(1, 1, m).detach(), tch::Reduction::Mean);
     let kl = kl_to_standard_normal(&mu_x, &lv_x) + kl_to_standard_normal(&mu_u, &lv_u);
@@ -237,7 +238,7 @@ fn accurate_losses(nets: &Networks, x: &Tensor, u: &Tensor, w: &LossWeights, sam
 
 fn linear_loss(nets: &Networks, mu_x: &Tensor, mu_u: &Tensor) -> Tensor {
     let m = mu_u.size()[1];
-    let rolled = latent_rollout(nets, Dynamics::Linear, &mu_x.select(1, 0), mu_u, None).narrow(1, 1, m);
+    let rolled = latent_rollout(nets, Dynamics::Linear, &mu_x.select(1, 0), mu_u).narrow(1, 1, m);
     rolled.mse_loss(&mu_x.narrow(1, 1, m), tch::Reduction::Mean)
 }
 

@@ -97,8 +97,7 @@ pub struct LatentReport {
     /// guess of sequential convexification) [m].
     pub constant_map_gap: Vec<f64>,
     /// The state VAE's reconstruction error at the start [m] (see
-    /// [`LatentPlanner::start_decoding_gap`]): the decoded plan's first step is this far off
-    /// where the start's own motion would take it, a jump a vehicle tracking it must absorb.
+    /// [`LatentPlanner::start_decoding_gap`]), which the predicted positions do not carry.
     pub start_decoding_gap: f64,
 }
 
@@ -290,7 +289,13 @@ impl PlanReport {
                 risk: ms(outcome.timings.risk),
                 refine: ms(outcome.timings.refine),
             },
-            goal_reached: states.last().map(|x| m.goal.region.contains(x)),
+            // a decoded quaternion need not have unit norm: judge the attitude it stands for
+            goal_reached: states.last().map(|x| match planner.learned() {
+                Some((_, spec)) => {
+                    m.goal.region.contains(&DVector::from_vec(spec.region.layout.with_unit_attitude(x.as_slice())))
+                }
+                None => m.goal.region.contains(x),
+            }),
             clearance,
             state_names: m.model.state_names().iter().map(|s| s.to_string()).collect(),
             control_names: m.model.control_names().iter().map(|s| s.to_string()).collect(),

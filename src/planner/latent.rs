@@ -41,13 +41,16 @@
 //! control bounds (which the latent control box only approximates), and its nominal states
 //! the learned model's rollout of them, decoded: what the validator's tube is about.
 //!
-//! # Constraints on the decoded position
+//! # Constraints on the predicted position
 //!
-//! With [`ConstraintEncoding::DecoderJacobian`] (the default) the goal's position box, the
-//! position part of the state bounds and the validator's safety constraints are stated on the
-//! decoded position and linearised through the decoder at the current rollout,
-//! `n^T (p(z̄) + J (z - z̄)) >= offset`; with [`ConstraintEncoding::BoundingBox`] (the paper's)
-//! they are the latent boxes. Either way a candidate is judged on the model's rollout against
+//! The model's predicted position is not decoded but integrated from the decoded velocity
+//! ([`crate::learn::kinematics`]), so the linearised problem's state is the latent state with
+//! the position, `(z_t, p_t)`, and the position's update is linearised through the decoder
+//! with the latent dynamics ([`LatentPlanner::linearise`]). With
+//! [`ConstraintEncoding::DecoderJacobian`] (the default) the goal's position box, the position
+//! part of the state bounds and the validator's safety constraints are rows on `p_t`,
+//! `n^T p_t >= offset`; with [`ConstraintEncoding::BoundingBox`] (the paper's) they are the
+//! latent boxes. Either way a candidate is judged on the model's rollout against
 //! the physical constraints, and one that misses the goal, leaves the bounds or misses a
 //! safety constraint by more than [`FEASIBILITY_TOLERANCE`] is reported infeasible with the
 //! reason, never returned with the constraint ignored.
@@ -96,8 +99,11 @@ const SCP_TOLERANCE: f64 = 1e-3;
 /// The goal's position box is tightened by this much [m] (at most a quarter of its width),
 /// so that a converged plan, which may miss its rows by a little, ends inside the real one.
 /// 3 cm was too little for the model of the embedded vehicle: from a hover its converged
-/// plans ended 2-5 cm outside the goal box (`missions/hover.yaml`).
-const GOAL_MARGIN: f64 = 0.1;
+/// plans ended 2-5 cm outside the goal box (`missions/hover.yaml`). 10 cm was too little for
+/// the plant to end in the goal once the positions were integrated: the Blackbird avoid plan
+/// reached the box's corner at 1 m/s, and none of 200 plant flights ended inside (all of them
+/// with 20 cm).
+const GOAL_MARGIN: f64 = 0.2;
 /// Safety constraints are moved out by this much [m] in the QP (see
 /// [`LatentPlanner::position_rows`]).
 const SAFETY_MARGIN: f64 = 0.01;
@@ -218,7 +224,8 @@ pub struct LatentPlanner<'a> {
     /// decoded and the learned model's rollout of its rotor speeds.
     pub constant_map_gap: Option<Vec<f64>>,
     /// How far the start's decoded latent mean lies from the start [m]: the state VAE's
-    /// reconstruction error there, which the decoded plan carries from its first step on.
+    /// reconstruction error there, which the predicted positions do not carry (they are
+    /// integrated from the start; see [`crate::learn::kinematics`]).
     pub start_decoding_gap: f64,
     pub timings: LatentTimings,
 }
@@ -450,16 +457,17 @@ impl<'a> LatentPlanner<'a> {
         Ok(Self::encode_box(self.model, &states))
     }
 
-    /// The QP about the latent controls `v` under `dynamics`, with a trust region of
-    /// `radius` about `reference` when given.
+    /// The QP about the latent controls `v` from `x0` under `dynamics`, with a trust region
+    /// of `radius` about `reference` when given.
     fn qp(
         &self,
+        x0: DVector<f64>,
         dynamics: LinearDynamics,
         rows: Vec<StepConstraint>,
         trust: Option<(Vec<DVector<f64>>, DVector<f64>)>,
     ) -> TrajectoryQp {
         TrajectoryQp {
-            x0: self.z0.clone(),
+            x0,
             dynamics,
             control_min: self.control_box.lo.clone(),
             control_max: self.control_box.hi.clone(),
@@ -480,8 +488,7 @@ impl<'a> LatentPlanner<'a> {
         let controls = self.clamped(&decoded);
         let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let (z, zu) = self.model.latent_mean_rollout(&self.x0, &us);
-        let mut states = vec![self.x0.clone()];
-        states.extend(self.model.decode_states(&z[1..]));
+        let states = self.model.decode_trajectory(&self.x0, &z);
         self.timings.rollout += t.elapsed();
         Rollout {
             v,
@@ -493,12 +500,16 @@ impl<'a> LatentPlanner<'a> {
         }
     }
 
-    /// The learned model's latent dynamics linearised along `roll`, in the QP's variables:
-    /// `z_{t+1} ≈ A_t z_t + B_t v_t + c_t`, exact at `roll`. `A_t` and `∂g/∂z_u` are the
-    /// residual network's Jacobians; `B_t` chains the latter with the Jacobian of the
-    /// controls' round trip `v -> rotor speeds (clamped) -> latent mean` that the validator's
-    /// samples go through. Central differences, in two batched passes (see
-    /// [`LearnedModel::decode_positions_with_jacobians`] for the step).
+    /// The learned model linearised along `roll`, in the QP's variables: the latent state
+    /// with the predicted position, `x_t = (z_t, p_t)` (see [`Self::augmented_start`]).
+    /// `z_{t+1} ≈ A_t z_t + B_t v_t + c_t`: `A_t` and `∂g/∂z_u` are the residual network's
+    /// Jacobians; `B_t` chains the latter with the Jacobian of the controls' round trip
+    /// `v -> controls (clamped) -> latent mean` that the validator's samples go through. The
+    /// position follows [`Kinematics::increment`](crate::learn::kinematics::Kinematics::increment), `p_{t+1} = p_t + a g_{t+1} + b g_t`, with
+    /// the decoded channels `g` linearised through the decoder at `roll` (`g_t ≈ g(z̄_t) +
+    /// J_t (z_t - z̄_t)`, plus the start's faded reconstruction gap). Exact at `roll`. Central
+    /// differences, in batched passes (see [`LearnedModel::decode_with_jacobians`] for the
+    /// step).
     fn linearise(&mut self, roll: &Rollout) -> LinearDynamics {
         const H: f64 = 1e-3;
         let t0 = Instant::now();
@@ -540,6 +551,23 @@ impl<'a> LatentPlanner<'a> {
             }
         }
         let next = self.model.latent_steps(&zs, &zus);
+        // The decoded channels the position follows from, and their Jacobians, at z_0 ..= z_T.
+        let kinematics = self.model.kinematics();
+        let points: Vec<Vec<f64>> = roll.z.iter().map(|z| z.iter().copied().collect()).collect();
+        let decoded: Vec<(DVector<f64>, DMatrix<f64>)> = self
+            .model
+            .decode_with_jacobians(&points, kinematics.channels())
+            .into_iter()
+            .map(|(g, jac)| (DVector::from_column_slice(&g), DMatrix::from_fn(3, nz, |i, k| jac[k][i])))
+            .collect();
+        let gap = DVector::from_column_slice(&kinematics.gap(&self.x0, [0, 1, 2].map(|i| decoded[0].0[i])));
+        // the part of a_t g_{t+1} + b_t g_t that is not linear in z: g(z̄) - J z̄ + w gap
+        let offset = |t: usize| {
+            let (g, jac) = &decoded[t];
+            g - jac * &roll.z[t] + &gap * kinematics.anchor_weight(t)
+        };
+        let (inc_next, inc_now) = kinematics.increment();
+        let n = nz + 3;
         let mut dynamics =
             LinearDynamics { a: Vec::with_capacity(steps), b: Vec::with_capacity(steps), c: Vec::with_capacity(steps) };
         for (t, c) in next.chunks(2 * (nz + nu)).enumerate() {
@@ -548,12 +576,30 @@ impl<'a> LatentPlanner<'a> {
             let b_zu = DMatrix::from_fn(nz, nu, |i, k| d(nz + k, i));
             let b = b_zu * &round_trip[t];
             let c = &roll.z[t + 1] - &a * &roll.z[t] - &b * &roll.v[t];
-            dynamics.a.push(a);
-            dynamics.b.push(b);
-            dynamics.c.push(c);
+            let (j_now, j_next) = (&decoded[t].1, &decoded[t + 1].1);
+            // p_{t+1} = p_t + a J_{t+1} (A z_t + B v_t + c) + b J_t z_t + a offset_{t+1} + b offset_t
+            let mut aa = DMatrix::zeros(n, n);
+            aa.view_mut((0, 0), (nz, nz)).copy_from(&a);
+            aa.view_mut((nz, 0), (3, nz)).copy_from(&(j_next * &a * inc_next + j_now * inc_now));
+            aa.view_mut((nz, nz), (3, 3)).fill_with_identity();
+            let mut bb = DMatrix::zeros(n, nu);
+            bb.view_mut((0, 0), (nz, nu)).copy_from(&b);
+            bb.view_mut((nz, 0), (3, nu)).copy_from(&(j_next * &b * inc_next));
+            let mut cc = DVector::zeros(n);
+            cc.rows_mut(0, nz).copy_from(&c);
+            cc.rows_mut(nz, 3).copy_from(&((j_next * &c + offset(t + 1)) * inc_next + offset(t) * inc_now));
+            dynamics.a.push(aa);
+            dynamics.b.push(bb);
+            dynamics.c.push(cc);
         }
         self.timings.linearise += t0.elapsed();
         dynamics
+    }
+
+    /// The start of the linearised problem of [`Self::linearise`]: `(z_0, p_0)`.
+    fn augmented_start(&self) -> DVector<f64> {
+        let p = self.layout().position(&self.x0);
+        DVector::from_iterator(self.z0.len() + 3, self.z0.iter().copied().chain(p))
     }
 
     /// The steps whose nominal position must be in the goal box: `T`; for a model of position
@@ -635,34 +681,20 @@ impl<'a> LatentPlanner<'a> {
         control_cost(&roll.v, &DVector::from_element(self.zu_trim.len(), self.weight)) + VIOLATION_WEIGHT * violation
     }
 
-    /// The position rows that can matter at `roll`, linearised through the decoder there
-    /// (see [`PositionRow::linearised`]): the goal and safety rows, and the state bounds
-    /// within [`LAZY_MARGIN`] of being active.
-    fn linearised_rows(&mut self, roll: &Rollout, rows: &[PositionRow]) -> Vec<StepConstraint> {
-        let t = Instant::now();
+    /// The position rows that can matter at `roll`, as rows of the linearised problem's
+    /// state (see [`PositionRow::row`]): the goal and safety rows, and the state bounds within
+    /// [`LAZY_MARGIN`] of being active.
+    fn active_rows(&self, roll: &Rollout, rows: &[PositionRow]) -> Vec<StepConstraint> {
         let positions = roll.positions(self.layout());
-        let kept: Vec<&PositionRow> = rows
-            .iter()
+        let nz = self.z0.len();
+        rows.iter()
             .filter(|r| {
                 !matches!(r.kind, RowKind::StateBound)
                     || r.violation(&positions) > 0.0
                     || r.slack(&positions) < LAZY_MARGIN
             })
-            .collect();
-        let mut steps: Vec<usize> = kept.iter().map(|r| r.step).collect();
-        steps.sort_unstable();
-        steps.dedup();
-        let points: Vec<Vec<f64>> = steps.iter().map(|&s| roll.z[s].iter().copied().collect()).collect();
-        let jacobians = self.model.decode_positions_with_jacobians(&points);
-        let out = kept
-            .iter()
-            .map(|r| {
-                let (p, jac) = &jacobians[steps.binary_search(&r.step).expect("a linearised step")];
-                r.linearised(&roll.z[r.step], p, jac)
-            })
-            .collect();
-        self.timings.encode += t.elapsed();
-        out
+            .map(|r| r.row(nz))
+            .collect()
     }
 
     /// The first constraint the learned model's rollout `roll` violates, in words.
@@ -763,11 +795,11 @@ impl CandidateGenerator for LatentPlanner<'_> {
         for _ in 0..SCP_ITERATIONS {
             let merit = self.merit(&roll, &position_rows, &latent_rows);
             let dynamics = self.linearise(&roll);
-            let mut rows = latent_rows.clone();
-            rows.extend(self.linearised_rows(&roll, &position_rows));
+            let mut rows: Vec<StepConstraint> = latent_rows.iter().map(|r| r.with_zeros(3)).collect();
+            rows.extend(self.active_rows(&roll, &position_rows));
             let t = Instant::now();
             let solution = self
-                .qp(dynamics, rows, Some((roll.v.clone(), region.radius.clone())))
+                .qp(self.augmented_start(), dynamics, rows, Some((roll.v.clone(), region.radius.clone())))
                 .solve()
                 .map_err(|e| GenerateError::Solver(e.to_string()))?;
             self.timings.qp += t.elapsed();
@@ -786,8 +818,9 @@ impl CandidateGenerator for LatentPlanner<'_> {
                 let actual = merit - self.merit(&next, &position_rows, &latent_rows);
                 match region.judge(merit, alpha * predicted, actual, &(&moved * alpha)) {
                     Verdict::Accept { done } => {
+                        let nz = self.z0.len();
                         let planned: Vec<DVector<f64>> =
-                            roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b - a) * alpha).collect();
+                            roll.z.iter().zip(&solution.states).map(|(a, b)| a + (b.rows(0, nz) - a) * alpha).collect();
                         self.last = Some(self.latent_plan(&planned, &next));
                         roll = next;
                         break done;
@@ -852,8 +885,10 @@ impl LatentPlanner<'_> {
             rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
         let t = Instant::now();
-        let solution =
-            self.qp(self.dynamics.clone(), rows, None).solve().map_err(|e| GenerateError::Solver(e.to_string()))?;
+        let solution = self
+            .qp(self.z0.clone(), self.dynamics.clone(), rows, None)
+            .solve()
+            .map_err(|e| GenerateError::Solver(e.to_string()))?;
         self.timings.qp += t.elapsed();
         let roll = self.rollout(solution.controls.clone());
         let plan = self.latent_plan(&solution.states, &roll);
@@ -866,9 +901,8 @@ impl LatentPlanner<'_> {
     /// controls.
     fn latent_plan(&mut self, states: &[DVector<f64>], roll: &Rollout) -> LatentPlan {
         let t = Instant::now();
-        let zs: Vec<Vec<f64>> = states[1..].iter().map(|z| z.iter().copied().collect()).collect();
-        let mut decoded_states = vec![self.x0.clone()];
-        decoded_states.extend(self.model.decode_states(&zs));
+        let zs: Vec<Vec<f64>> = states.iter().map(|z| z.iter().copied().collect()).collect();
+        let decoded_states = self.model.decode_trajectory(&self.x0, &zs);
         self.timings.rollout += t.elapsed();
         LatentPlan {
             states: states.to_vec(),
@@ -913,7 +947,7 @@ impl Rollout {
     }
 }
 
-/// A constraint on the decoded position at one step, `n^T p(z_step) >= offset`.
+/// A constraint on the predicted position at one step, `n^T p_step >= offset`.
 #[derive(Debug, Clone)]
 struct PositionRow {
     step: usize,
@@ -931,14 +965,11 @@ impl PositionRow {
         (-self.slack(positions)).max(0.0)
     }
 
-    /// The row linearised through the decoder at `zbar` (decoded position `p`, Jacobian
-    /// columns `jac`): `n^T (p + J (z - zbar)) >= offset`, as the QP's
-    /// `-(J^T n)^T z <= -offset + n^T p - (J^T n)^T zbar`.
-    fn linearised(&self, zbar: &DVector<f64>, p: &[f64; 3], jac: &[[f64; 3]]) -> StepConstraint {
-        let g =
-            DVector::from_iterator(jac.len(), jac.iter().map(|col| (0..3).map(|k| self.n[k] * col[k]).sum::<f64>()));
-        let np: f64 = (0..3).map(|k| self.n[k] * p[k]).sum();
-        StepConstraint { step: self.step, a: -&g, b: -self.offset + np - g.dot(zbar), kind: self.kind.clone() }
+    /// The row on the linearised problem's state `(z, p)` (`nz` latent coordinates, then
+    /// the position; see [`LatentPlanner::linearise`]): `-n^T p <= -offset`.
+    fn row(&self, nz: usize) -> StepConstraint {
+        let a = DVector::from_iterator(nz + 3, std::iter::repeat_n(0.0, nz).chain(self.n.iter().map(|v| -v)));
+        StepConstraint { step: self.step, a, b: -self.offset, kind: self.kind.clone() }
     }
 }
 

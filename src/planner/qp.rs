@@ -65,6 +65,15 @@ pub struct StepConstraint {
     pub kind: RowKind,
 }
 
+impl StepConstraint {
+    /// The same row on a state with `extra` more coordinates after its own.
+    pub fn with_zeros(&self, extra: usize) -> StepConstraint {
+        let a =
+            DVector::from_iterator(self.a.len() + extra, self.a.iter().copied().chain(std::iter::repeat_n(0.0, extra)));
+        StepConstraint { a, ..self.clone() }
+    }
+}
+
 /// One QP: the problem data, kept apart from the solver.
 #[derive(Debug, Clone)]
 pub struct TrajectoryQp {

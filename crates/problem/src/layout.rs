@@ -59,6 +59,17 @@ impl StateLayout {
         }
     }
 
+    /// `x` with its attitude quaternion normalised, as [`Self::attitude`] reads it: the
+    /// state a predicted state stands for.
+    pub fn with_unit_attitude(self, x: &[f64]) -> Vec<f64> {
+        let mut out = x.to_vec();
+        if let Some(channels) = self.quaternion_channels() {
+            let q = self.attitude(x);
+            channels.iter().zip(q).for_each(|(&k, v)| out[k] = v);
+        }
+        out
+    }
+
     /// Indices of the attitude quaternion channels, where the layout has them.
     pub fn quaternion_channels(self) -> Option<[usize; 4]> {
         match self {

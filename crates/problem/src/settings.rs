@@ -136,8 +136,8 @@ pub enum ConstraintEncoding {
     /// The paper's: each constraint's polytope (intersected with the environment bounds for
     /// a safety half-space) by the latent bounding box of its encoded vertices.
     BoundingBox,
-    /// Each constraint stated on the decoded position, linearised through the decoder's
-    /// position Jacobian at the current rollout.
+    /// Each constraint stated on the predicted position, which the planner linearises
+    /// through the decoder's Jacobian (of the velocity it integrates) at the current rollout.
     #[default]
     DecoderJacobian,
 }

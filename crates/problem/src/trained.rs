@@ -11,8 +11,10 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Bumped when a model's files change incompatibly.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bumped when a model's files change incompatibly. 2: the process noise is a random walk of
+/// the predicted velocity, no longer latent noise (a model of version 1 would be sampled with
+/// the wrong spread).
+pub const FORMAT_VERSION: u32 = 2;
 /// The metadata file inside a model directory (MessagePack, fields by name).
 pub const METADATA_FILE: &str = "metadata.msgpack";
 

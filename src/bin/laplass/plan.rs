@@ -228,7 +228,7 @@ fn print_summary(r: &PlanReport) {
         if !l.position_gap.is_empty() {
             println!("model gap   the learned model's rollout of the controls lands {last:.3} m from the latent plan at the end (at most {max:.3} m)");
         }
-        println!("start gap   the state VAE decodes the start {:.3} m from where it is (the decoded plan carries this from its first step)", l.start_decoding_gap);
+        println!("start gap   the state VAE decodes the start {:.3} m from where it is (the predicted positions are integrated from the start, not decoded)", l.start_decoding_gap);
         let first = l.constant_map_gap.iter().copied().fold(0.0, f64::max);
         println!("            (the paper's plan, with the constant linear map, landed up to {first:.3} m from the model's rollout of its controls)");
     }

@@ -153,7 +153,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     model.save(&a.out)?;
     let t = &model.meta.training;
     println!(
-        "wrote {}: {} epochs{} in {:.0} s, best epoch {} (validation prediction loss {:.5}), latent linear loss {:.5}, encoder noise scale {:.3}, process noise {:.4}",
+        "wrote {}: {} epochs{} in {:.0} s, best epoch {} (validation prediction loss {:.5}), latent linear loss {:.5}, encoder noise scale {:.3}, process noise {:.4} m/s per step",
         a.out.display(),
         t.epochs_run,
         if t.stopped_early { " (stopped early)" } else { "" },
