@@ -144,11 +144,17 @@ impl Monitor {
         let r = self.reference.at(t_s);
         let tracking = (0..3).map(|i| (p[i] - r.p[i]).powi(2)).sum::<f64>().sqrt();
         let path = self.reference.distance_xy(p);
-        // Inside the tube means inside the ellipse of some step, not of the step the clock
-        // says: a quadrotor cannot jump to the Dubins model's speed at once and lags behind
-        // the timed reference by a few tenths of a second, while collision risk depends on
-        // where it is. The lag shows in the tracking error instead.
-        let tube_sigma = self.tube.iter().map(|s| s.mahalanobis([p[0], p[1]])).fold(f64::INFINITY, f64::min);
+        // Inside the tube means inside the ellipse of some step or between two, not of the
+        // step the clock says: a quadrotor cannot jump to the Dubins model's speed at once
+        // and lags behind the timed reference by a few tenths of a second, while collision
+        // risk depends on where it is. The lag shows in the tracking error instead.
+        let xy = [p[0], p[1]];
+        let tube_sigma = self
+            .tube
+            .iter()
+            .map(|s| s.mahalanobis(xy))
+            .chain(self.tube.windows(2).map(|w| w[0].mahalanobis_between(&w[1], xy)))
+            .fold(f64::INFINITY, f64::min);
         let tube_sigma = if tube_sigma.is_finite() { tube_sigma } else { 0.0 };
         let clearance = self.clearance(p);
         let in_goal = self.in_goal(p);

@@ -72,6 +72,22 @@ impl TubeStep {
         let q = (c[1][1] * d[0] * d[0] - (c[0][1] + c[1][0]) * d[0] * d[1] + c[0][0] * d[1] * d[1]) / det;
         q.max(0.0).sqrt()
     }
+
+    /// Mahalanobis distance of `p` from the tube between this step and `next`: from the
+    /// Gaussian interpolated (mean and covariance, linearly) at the point of the segment
+    /// between their means nearest to `p`. The vehicle flies between the steps, and a tube
+    /// whose ellipses are narrower than the steps are long (centimetres against 25 cm at
+    /// 2.5 m/s) would otherwise put a vehicle exactly on the path between two of them out.
+    pub fn mahalanobis_between(&self, next: &TubeStep, p: [f64; 2]) -> f64 {
+        let (a, b) = (self.mean, next.mean);
+        let ab = [b[0] - a[0], b[1] - a[1]];
+        let len2 = ab[0] * ab[0] + ab[1] * ab[1];
+        let s = if len2 > 0.0 { (((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let mix = |u: f64, v: f64| (1.0 - s) * u + s * v;
+        let c = |i: usize, j: usize| mix(self.cov[i][j], next.cov[i][j]);
+        TubeStep { mean: [mix(a[0], b[0]), mix(a[1], b[1])], cov: [[c(0, 0), c(0, 1)], [c(1, 0), c(1, 1)]] }
+            .mahalanobis(p)
+    }
 }
 
 /// What the operator is shown before flying.
@@ -746,5 +762,18 @@ mod tests {
         let t = TubeStep { mean: [1.0, 0.0], cov: [[4.0, 0.0], [0.0, 1.0]] };
         assert!((t.mahalanobis([3.0, 0.0]) - 1.0).abs() < 1e-12);
         assert!((t.mahalanobis([1.0, 2.0]) - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn between_two_narrow_steps_on_the_path_is_inside_the_tube() {
+        let cov = [[1e-4, 0.0], [0.0, 1e-4]]; // 1 cm, steps 25 cm apart
+        let (a, b) = (TubeStep { mean: [0.0, 0.0], cov }, TubeStep { mean: [0.25, 0.0], cov });
+        // halfway: 12.5 sigma from either step, on the tube between them
+        assert!(a.mahalanobis([0.125, 0.0]) > 12.0 && b.mahalanobis([0.125, 0.0]) > 12.0);
+        assert!(a.mahalanobis_between(&b, [0.125, 0.0]) < 1e-12);
+        // 2 cm beside the path there: 2 sigma
+        assert!((a.mahalanobis_between(&b, [0.125, 0.02]) - 2.0).abs() < 1e-9);
+        // beyond the end: the end step's distance
+        assert!((a.mahalanobis_between(&b, [0.30, 0.0]) - b.mahalanobis([0.30, 0.0])).abs() < 1e-9);
     }
 }
