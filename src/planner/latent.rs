@@ -157,10 +157,10 @@ impl LatentBox {
 /// Wall-clock time the generator spent, by part.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LatentTimings {
-    /// Encoding the problem and the constraints (the latent boxes, or the decoder
-    /// Jacobians of the position rows at every linearisation).
+    /// Encoding the problem and the constraints (the latent boxes and the position rows).
     pub encode: Duration,
-    /// Linearising the learned latent dynamics along each rollout.
+    /// Linearising the learned latent dynamics, and the position's update through the
+    /// decoder, along each rollout.
     pub linearise: Duration,
     pub qp: Duration,
     /// Decoding latent controls into rotor speeds and rolling them through the learned
