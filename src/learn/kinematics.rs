@@ -11,7 +11,8 @@
 //! with nearly the start's error, one far from it is not. For the 6-D pose, which has no
 //! velocity, the decoded position itself is corrected that way.
 //!
-//! The time constant was picked by a sweep of the fading factor per 100 ms step (0 to 1) on
+//! The time constant was picked by a one-off sweep (a scratch program, not kept in the repo)
+//! of the fading factor per 100 ms step (0 to 1) on
 //! the evaluation data of both committed models (the Blackbird test split, the embedded
 //! vehicle's held-out flights; every third start), so the errors quoted for them at 1, 10 and
 //! 30 steps are a little optimistic: 0.5 s (0.82 per step) was within 1 % of the best at
@@ -96,7 +97,8 @@ impl Kinematics {
     /// `normal` drawing standard normal values. A walk in the velocity spreads the
     /// positions as a disturbed vehicle's spread grows, about as `t^1.5`. It starts after
     /// the first step, which the encoders' spread covers: begun at step 1 it put 98.8 % of
-    /// the next positions of `models/sim-quad`'s held-out flights in their 90 % region.
+    /// the next positions of `models/sim-quad`'s held-out flights in their 90 % region (a
+    /// trial run of `scripts/learn-sim-vehicle` with that walk; the code is not kept).
     pub fn add_walk(decoded: &mut [[f64; 3]], sigma: f64, mut normal: impl FnMut() -> f64) {
         let mut walk = [0.0; 3];
         for g in decoded.iter_mut().skip(2) {

@@ -59,7 +59,7 @@ pub struct ModelMetadata {
     /// not grow with the horizon the way a disturbed vehicle's spread does, and noise added
     /// in the latent space did not either (a closed-loop vehicle's latent dynamics damp it):
     /// at the latent noise that held 90 % of 1-step positions, its 10-step region held 41 %
-    /// (`models/sim-quad`).
+    /// (`models/sim-quad`, a one-off grid of noise values, not kept in the repo).
     pub process_noise: f64,
     /// The rotors' specific thrust fitted on the training flights, for the plans'
     /// consistency check. Absent in files written before it existed (`laplass upgrade-model`
