@@ -75,21 +75,29 @@ impl Kinematics {
     /// [`Self::gap`] and the decoded [`Self::channels`] of the latent states `z_0 ..= z_T`.
     /// Returns the corrected channels and the positions, both `0..=T`.
     pub fn integrate(self, x0: &[f64], gap: [f64; 3], decoded: &[[f64; 3]]) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let (a, b) = self.increment();
-        let corrected: Vec<[f64; 3]> = decoded
-            .iter()
-            .enumerate()
-            .map(|(k, g)| {
-                let w = self.anchor_weight(k);
-                [0, 1, 2].map(|i| g[i] + w * gap[i])
-            })
-            .collect();
-        let mut positions = vec![[x0[0], x0[1], x0[2]]];
-        for k in 1..corrected.len() {
-            let p = positions[k - 1];
-            positions.push([0, 1, 2].map(|i| p[i] + a * corrected[k][i] + b * corrected[k - 1][i]));
-        }
+        let mut corrected = decoded.to_vec();
+        let mut positions = vec![[0.0; 3]; decoded.len()];
+        self.integrate_into(x0, gap, &mut corrected, &mut positions);
         (corrected, positions)
+    }
+
+    /// [`Self::integrate`] without allocating, for the validator's 10^4 rows: corrects the
+    /// decoded channels in place and writes the positions into `positions` (as long).
+    pub fn integrate_into(self, x0: &[f64], gap: [f64; 3], channels: &mut [[f64; 3]], positions: &mut [[f64; 3]]) {
+        let (a, b) = self.increment();
+        // the weights of steps 0, 1, 2, ... are the powers of the first's (one exp a row)
+        let (decay, mut w) = (self.anchor_weight(1), 1.0);
+        for g in channels.iter_mut() {
+            *g = [0, 1, 2].map(|i| g[i] + w * gap[i]);
+            w *= decay;
+        }
+        if let Some(p) = positions.first_mut() {
+            *p = [x0[0], x0[1], x0[2]];
+        }
+        for k in 1..channels.len().min(positions.len()) {
+            let p = positions[k - 1];
+            positions[k] = [0, 1, 2].map(|i| p[i] + a * channels[k][i] + b * channels[k - 1][i]);
+        }
     }
 
     /// The sampled model's process noise: a random walk of standard deviation `sigma` per

@@ -556,32 +556,29 @@ impl LearnedModel {
     /// `[row][step][3]` flattened.
     pub fn sample_positions<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
         let steps = controls.first().map_or(0, |u| u.len());
-        let decoded = self.sample_channels(x0s, controls, seed);
+        let mut decoded = self.sample_channels(x0s, controls, seed);
         let kinematics = self.kinematics();
-        let channels = kinematics.channels();
-        let means = self.decode_states(&self.encode_states(x0s));
         let sigma = self.meta.process_noise;
-        let mut out = vec![0.0; decoded.len()];
-        use rayon::prelude::*;
         let per_row = 3 * (steps + 1);
-        out.par_chunks_mut(per_row.max(1)).zip(decoded.par_chunks(per_row.max(1))).enumerate().for_each(
-            |(r, (out, row))| {
-                let mut g: Vec<[f64; 3]> = row.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-                if sigma > 0.0 {
-                    let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, r as u64));
-                    Kinematics::add_walk(&mut g, sigma, || StandardNormal.sample(&mut rng));
-                }
-                let gap = kinematics.gap(x0s[r], channels.map(|k| means[r][k]));
-                out.iter_mut()
-                    .zip(kinematics.integrate(x0s[r], gap, &g).1.into_iter().flatten())
-                    .for_each(|(o, p)| *o = p);
-            },
-        );
+        let mut out = vec![0.0; x0s.len() * per_row];
+        use rayon::prelude::*;
+        out.par_chunks_mut(per_row).zip(decoded.par_chunks_mut(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
+            let (start, g) = row.split_at_mut(3);
+            let g = g.as_chunks_mut::<3>().0;
+            if sigma > 0.0 {
+                let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, r as u64));
+                Kinematics::add_walk(g, sigma, || StandardNormal.sample(&mut rng));
+            }
+            let gap = kinematics.gap(x0s[r], [start[0], start[1], start[2]]);
+            kinematics.integrate_into(x0s[r], gap, g, out.as_chunks_mut::<3>().0);
+        });
         out
     }
 
-    /// [`Self::sample_positions`] before the integration: the decoded
-    /// [`Kinematics::channels`] of every step including the start, `[row][step][3]` flattened.
+    /// [`Self::sample_positions`] before the integration, `[row][1 + step][3]` flattened: first
+    /// the decoded [`Kinematics::channels`] of the row's start latent mean (what its
+    /// reconstruction gap is measured from), then those of every sampled step including the
+    /// start.
     fn sample_channels<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
@@ -623,7 +620,7 @@ impl LearnedModel {
             let z0 = reparameterise(&mu_x, &lv_x, &eps_x, scale);
             let (mu_u, lv_u) = nets.accurate.control.encode(&self.controls_tensor(controls, dev));
             let zu = reparameterise(&mu_u, &lv_u, &eps_u, scale);
-            let z = latent_rollout(nets, Dynamics::Accurate, &z0, &zu);
+            let z = Tensor::cat(&[mu_x.unsqueeze(1), latent_rollout(nets, Dynamics::Accurate, &z0, &zu)], 1);
             let x = nets.accurate.state.decode(&z);
             // the kinematics' three channels are consecutive in both layouts
             let of = |v: &[f64]| Tensor::from_slice(&channels.map(|c| v[c] as f32)).to_device(dev);
