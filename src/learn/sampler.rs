@@ -85,18 +85,22 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// Median seconds of `f` over `repeats` calls after one warm-up call.
-fn time_median(repeats: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    median(
-        (0..repeats.max(1))
-            .map(|_| {
-                let t = std::time::Instant::now();
-                f();
-                t.elapsed().as_secs_f64()
-            })
-            .collect(),
-    )
+/// Median seconds of each of `tasks` tasks (`run(i)` runs task `i`) over `repeats` rounds
+/// after one warm-up round, the tasks taking turns within each round: on a shared machine the
+/// load drifts, and timings taken in turn see the same drift, so that their ratios hold where
+/// back-to-back blocks of repeats did not (the matmul rate measured before the sampling moved
+/// by half between runs).
+fn time_medians(repeats: usize, tasks: usize, mut run: impl FnMut(usize)) -> Vec<f64> {
+    (0..tasks).for_each(&mut run);
+    let mut times = vec![Vec::with_capacity(repeats.max(1)); tasks];
+    for _ in 0..repeats.max(1) {
+        for (i, t) in times.iter_mut().enumerate() {
+            let start = std::time::Instant::now();
+            run(i);
+            t.push(start.elapsed().as_secs_f64());
+        }
+    }
+    times.into_iter().map(median).collect()
 }
 
 /// Times `samples` trajectories of `steps` steps from the train-mean state with the
@@ -118,28 +122,31 @@ pub fn bench_sampler(
     }
     let start = StartDistribution::Uniform { halfwidth: DVector::zeros(x0.len()), mean: DVector::from_vec(x0) };
     let controls = vec![DVector::from_column_slice(&n.control_mean); steps];
-    let matmul = |m: i64, k: i64, n: i64| {
+    let operands = |m: i64, k: i64, n: i64| {
         let a = tch::Tensor::randn([m, k], (tch::Kind::Float, tch::Device::Cpu));
         let b = tch::Tensor::randn([k, n], (tch::Kind::Float, tch::Device::Cpu));
-        let t = time_median(repeats, || {
-            let _ = std::hint::black_box(a.matmul(&b));
-        });
-        2.0 * (m * k * n) as f64 / t / 1e9
+        (a, b, 2.0 * (m * k * n) as f64)
     };
     let w = model.meta.architecture.width;
-    let matmul_gflops = matmul(1024, 1024, 1024);
-    let layer_matmul_gflops = matmul(samples as i64, w as i64, w as i64);
+    let (square_a, square_b, square_flops) = operands(1024, 1024, 1024);
+    let (layer_a, layer_b, layer_flops) = operands(samples as i64, w as i64, w as i64);
     let macs = model.meta.architecture.sampling_macs_per_step();
     let was = model.backend();
+    let mut seed = 0;
+    let times = time_medians(repeats, 2 + backends.len(), |i| match i {
+        0 => drop(std::hint::black_box(square_a.matmul(&square_b))),
+        1 => drop(std::hint::black_box(layer_a.matmul(&layer_b))),
+        b => {
+            model.set_backend(backends[b - 2]);
+            seed += 1;
+            std::hint::black_box(model.sample(&start, &controls, samples, seed));
+        }
+    });
+    let (matmul_gflops, layer_matmul_gflops) = (square_flops / times[0] / 1e9, layer_flops / times[1] / 1e9);
     let backends = backends
         .iter()
-        .map(|&backend| {
-            model.set_backend(backend);
-            let mut seed = 0;
-            let t = time_median(repeats, || {
-                seed += 1;
-                std::hint::black_box(model.sample(&start, &controls, samples, seed));
-            });
+        .zip(&times[2..])
+        .map(|(&backend, &t)| {
             let achieved_gflops = 2.0 * (macs * samples * steps) as f64 / t / 1e9;
             BackendTiming {
                 backend: format!("{backend:?}").to_lowercase(),
