@@ -11,6 +11,7 @@
 //! The loop is local in its route choice; [`generate_and_test_routes`] runs it once per
 //! route past the obstacles (see [`routes`]) and keeps the cheapest safe plan.
 
+pub mod box_qp;
 pub mod latent;
 pub mod qp;
 pub mod real_space;

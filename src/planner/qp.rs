@@ -25,11 +25,15 @@
 //! one whose constraint matrix has fewer entries, which is what the factorisation's work
 //! follows: on the latent planner's first plan (a latent box at each of 30 steps) the
 //! condensed form has 113 284 entries and the sparse one 14 660, and that solve is an order
-//! of magnitude faster sparse.
+//! of magnitude faster sparse. The condensed problem, a separable quadratic in a box with a
+//! few dense rows, is solved through its dual ([`super::box_qp`]); clarabel takes it over
+//! only when that does not settle.
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT};
 use nalgebra::{DMatrix, DVector};
+
+use super::box_qp::BoxQp;
 
 /// Linear time-varying dynamics `x_{t+1} = A_t x_t + B_t u_t + c_t`, one entry per step.
 #[derive(Debug, Clone)]
@@ -246,43 +250,71 @@ impl TrajectoryQp {
         let m = self.control_min.len();
         let ns = self.rows.len();
         let ui = |t: usize, k: usize| t * m + k;
-        let si = |r: usize| m * t_len + r;
-        let nvar = m * t_len + ns;
+        let nu = m * t_len;
         for row in &self.rows {
             if row.step == 0 || row.step > t_len {
                 return Err(QpError::BadStep { step: row.step, horizon: t_len });
             }
         }
         let d = self.rollout(&vec![DVector::zeros(m); t_len]);
-
-        let p_i: Vec<usize> = (0..t_len * m).collect();
-        let p_v: Vec<f64> = (0..t_len).flat_map(|_| (0..m).map(|k| 2.0 * self.control_weights[k])).collect();
-        let mut q = vec![0.0; nvar];
-        for r in 0..ns {
-            q[si(r)] = self.violation_weight;
-        }
-        let mut rows = Rows { i: vec![], j: vec![], v: vec![], b: vec![] };
+        let mut g = DMatrix::zeros(ns, nu);
+        let mut h = DVector::zeros(ns);
         for (r, row) in self.rows.iter().enumerate() {
-            let mut e: Vec<(usize, f64)> = Vec::with_capacity(row.step * m + 1);
             let mut lambda = row.a.clone();
             for s in (0..row.step).rev() {
-                let g = self.dynamics.b[s].tr_mul(&lambda);
-                e.extend((0..m).map(|k| (ui(s, k), g[k])));
+                let coefficients = self.dynamics.b[s].tr_mul(&lambda);
+                for k in 0..m {
+                    g[(r, ui(s, k))] = coefficients[k];
+                }
                 lambda = self.dynamics.a[s].tr_mul(&lambda);
             }
-            e.push((si(r), -1.0));
-            rows.push(e, row.b - row.a.dot(&d[row.step]));
-            rows.push([(si(r), -1.0)], 0.0);
+            h[r] = row.b - row.a.dot(&d[row.step]);
         }
-        self.push_control_box(&mut rows, ui);
-        let n_ineq = rows.b.len();
-        let z = self.run_clarabel(nvar, p_i, p_v, q, rows, &[NonnegativeConeT(n_ineq)])?;
+        let (lo, hi) = self.control_box();
+        let weights: Vec<f64> = (0..t_len).flat_map(|_| self.control_weights.iter().copied()).collect();
+        let by_dual =
+            BoxQp { weights: &weights, lo: &lo, hi: &hi, rows: &g, rhs: &h, rho: self.violation_weight }.solve();
+        let z = match by_dual {
+            Some(solution) => solution.u.as_slice().to_vec(),
+            None => self.condensed_by_clarabel(&g, &h, &lo, &hi)?,
+        };
         let controls: Vec<DVector<f64>> =
             (0..t_len).map(|t| DVector::from_iterator(m, (0..m).map(|k| z[ui(t, k)]))).collect();
         let states = self.rollout(&controls);
-        let slack = (0..ns).map(|r| z[si(r)].max(0.0)).collect();
+        // a row's slack is what its nominal state leaves unmet
+        let slack = self.rows.iter().map(|row| (row.a.dot(&states[row.step]) - row.b).max(0.0)).collect();
         let cost = control_cost(&controls, &self.control_weights);
         Ok(QpSolution { states, controls, cost, slack })
+    }
+
+    /// [`Self::solve_condensed`]'s problem by clarabel, for one [`BoxQp`] gives back:
+    /// variables `[u_0..u_{T-1}, s]`.
+    fn condensed_by_clarabel(
+        &self,
+        g: &DMatrix<f64>,
+        h: &DVector<f64>,
+        lo: &[f64],
+        hi: &[f64],
+    ) -> Result<Vec<f64>, QpError> {
+        let (ns, nu) = g.shape();
+        let nvar = nu + ns;
+        let p_i: Vec<usize> = (0..nu).collect();
+        let p_v: Vec<f64> = (0..nu).map(|i| 2.0 * self.control_weights[i % self.control_min.len()]).collect();
+        let mut q = vec![0.0; nvar];
+        q[nu..].iter_mut().for_each(|v| *v = self.violation_weight);
+        let mut rows = Rows { i: vec![], j: vec![], v: vec![], b: vec![] };
+        for r in 0..ns {
+            let mut e: Vec<(usize, f64)> = (0..nu).map(|i| (i, g[(r, i)])).collect();
+            e.push((nu + r, -1.0));
+            rows.push(e, h[r]);
+            rows.push([(nu + r, -1.0)], 0.0);
+        }
+        for i in 0..nu {
+            rows.push([(i, 1.0)], hi[i]);
+            rows.push([(i, -1.0)], -lo[i]);
+        }
+        let n_ineq = rows.b.len();
+        Ok(self.run_clarabel(nvar, p_i, p_v, q, rows, &[NonnegativeConeT(n_ineq)])?[..nu].to_vec())
     }
 
     /// `x_0 ..= x_T` under the QP's dynamics.
@@ -296,19 +328,35 @@ impl TrajectoryQp {
         states
     }
 
-    /// The control box `u_min <= u_t <= u_max`, tightened by the trust region.
+    /// The control box `u_min <= u_t <= u_max`, tightened by the trust region, as rows.
     fn push_control_box(&self, rows: &mut Rows, ui: impl Fn(usize, usize) -> usize) {
+        let (lo, hi) = self.control_box();
+        let m = self.control_min.len();
         for t in 0..self.dynamics.horizon() {
-            for k in 0..self.control_min.len() {
-                let (mut lo, mut hi) = (self.control_min[k], self.control_max[k]);
-                if let Some((reference, radius)) = &self.trust_region {
-                    lo = lo.max(reference[t][k] - radius[k]);
-                    hi = hi.min(reference[t][k] + radius[k]);
-                }
-                rows.push([(ui(t, k), 1.0)], hi);
-                rows.push([(ui(t, k), -1.0)], -lo);
+            for k in 0..m {
+                rows.push([(ui(t, k), 1.0)], hi[t * m + k]);
+                rows.push([(ui(t, k), -1.0)], -lo[t * m + k]);
             }
         }
+    }
+
+    /// The control box `u_min <= u_t <= u_max`, tightened by the trust region: the lower and
+    /// upper bounds of `u_0 .. u_{T-1}` in turn.
+    fn control_box(&self) -> (Vec<f64>, Vec<f64>) {
+        let m = self.control_min.len();
+        let (mut lo, mut hi) = (Vec::with_capacity(m * self.dynamics.horizon()), Vec::new());
+        for t in 0..self.dynamics.horizon() {
+            for k in 0..m {
+                let (mut l, mut h) = (self.control_min[k], self.control_max[k]);
+                if let Some((reference, radius)) = &self.trust_region {
+                    l = l.max(reference[t][k] - radius[k]);
+                    h = h.min(reference[t][k] + radius[k]);
+                }
+                lo.push(l);
+                hi.push(h);
+            }
+        }
+        (lo, hi)
     }
 
     /// Solves `min 0.5 z^T P z + q^T z, A z + s = b, s in cones` (`P` diagonal, given by
@@ -432,16 +480,22 @@ mod tests {
         // three rows over six steps: the condensed form has fewer entries, and is the one used
         assert!(q.condensed_entries() < q.sparse_entries());
         assert_eq!(q.solve().unwrap().controls, dense.controls);
+        // clarabel's interior-point solution is as accurate as its duality gap, which with
+        // the unreachable row's penalty (1e3 x 50) leaves about 1e-4 in the controls; the
+        // condensed form's dual solution meets its rows to 1e-10, so its objective is the
+        // lower of the two
+        let (a, b) = (dense.objective(q.violation_weight), sparse.objective(q.violation_weight));
+        assert!(a <= b + 1e-9 * b.abs(), "condensed {a} against sparse {b}");
         for (u, v) in sparse.controls.iter().zip(&dense.controls) {
-            assert!((u - v).amax() < 1e-5, "{u} against {v}");
+            assert!((u - v).amax() < 1e-3, "{u} against {v}");
         }
         for (x, y) in sparse.states.iter().zip(&dense.states) {
-            assert!((x - y).amax() < 1e-5, "{x} against {y}");
+            assert!((x - y).amax() < 1e-3, "{x} against {y}");
         }
-        assert!((sparse.cost - dense.cost).abs() < 1e-5);
+        assert!((sparse.cost - dense.cost).abs() < 1e-3);
         assert!(dense.slack[2] > 1.0, "the unreachable row keeps its slack: {:?}", dense.slack);
         for (s, d) in sparse.slack.iter().zip(&dense.slack) {
-            assert!((s - d).abs() < 1e-5);
+            assert!((s - d).abs() < 1e-3);
         }
     }
 
