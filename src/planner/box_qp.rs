@@ -16,10 +16,15 @@
 //! Hessian on the rows not held at a bound is `-G_F D G_F^T` over the unclipped controls `F`
 //! (`D = 1 / 2w`), an `R x R` matrix. Bertsekas' projected Newton method (with his
 //! epsilon-active set and an Armijo search along the projection arc) takes the exact Newton
-//! step once the clipped set settles, so it ends in a few steps of microseconds each.
+//! step once the clipped set settles. Per plan (`laplass plan` on the committed missions,
+//! counted with a temporary log): median 7 Newton steps a solve on `avoid.yaml`, 10 on
+//! `hover.yaml`, 23 on `avoid2.yaml` (p90 92, where many rows are held at a bound and the
+//! held set changes from step to step). Against clarabel in the same run, `avoid2.yaml`'s
+//! condensed solves took 4.1 ms against 9.3 ms each and the plan 2.3 s against 4.7 s, at the
+//! same cost; `hover-two-pillars.yaml` 1.07 s against 1.62 s.
 //!
-//! A problem it does not finish in [`MAX_ITERATIONS`] returns `None`, and the caller solves
-//! it with clarabel instead.
+//! A problem it does not finish in [`MAX_ITERATIONS`] returns `None` (10 of `avoid2.yaml`'s
+//! 264), and the caller solves it with clarabel instead.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -118,17 +123,24 @@ impl BoxQp<'_> {
             let curvature = self.curvature(&free, &moving);
             // A row whose controls are all clipped has no curvature: the dual is linear along
             // its multiplier up to the next control that unclips, where a Newton step cannot
-            // see. Such a row is moved alone, to its exact maximum, before Newton goes on.
+            // see. Such rows are moved one at a time, each to its exact maximum, before
+            // Newton goes on.
             let floor = 1e-9 * curvature.diagonal().amax().max(1.0);
             let flat = |a: usize| curvature[(a, a)] <= floor;
-            let worst_flat = (0..moving.len())
+            // Every such row in turn, each seeing the others' new multipliers, the furthest
+            // from stationary first.
+            let mut flat_rows: Vec<(usize, f64)> = (0..moving.len())
                 .filter(|&a| flat(a))
-                .map(|a| (a, (lambda[moving[a]] - (lambda[moving[a]] + grad[moving[a]]).clamp(0.0, self.rho)).abs()))
+                .map(|a| {
+                    (moving[a], (lambda[moving[a]] - (lambda[moving[a]] + grad[moving[a]]).clamp(0.0, self.rho)).abs())
+                })
                 .filter(|&(_, pg)| pg > tolerance)
-                .max_by(|x, y| x.1.total_cmp(&y.1));
-            if let Some((a, _)) = worst_flat {
-                let i = moving[a];
-                lambda[i] = self.row_maximum(&lambda, i);
+                .collect();
+            flat_rows.sort_by(|x, y| y.1.total_cmp(&x.1));
+            if !flat_rows.is_empty() {
+                for (i, _) in flat_rows {
+                    lambda[i] = self.row_maximum(&lambda, i);
+                }
             } else {
                 let kept: Vec<usize> = (0..moving.len()).filter(|&a| !flat(a)).collect();
                 let direction = self.newton_direction(&grad, &curvature, &moving, &kept);
