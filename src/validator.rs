@@ -100,6 +100,16 @@ impl Validation {
     }
 }
 
+/// What a validation's screening pass found.
+enum Screened {
+    /// The validator does not screen.
+    Off,
+    /// Unsafe from the screening rows alone.
+    Unsafe(Validation),
+    /// Not clearly unsafe: the full pass goes on from these rows.
+    Undecided(Samples),
+}
+
 impl<M: StochasticModel> Validator<'_, M> {
     /// Algorithm 1: the candidate is safe when its estimated path risk is within the bound.
     pub fn validate(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Validation, RiskError> {
@@ -117,11 +127,13 @@ impl<M: StochasticModel> Validator<'_, M> {
 
     fn run(&self, controls: &[nalgebra::DVector<f64>], strictly: bool) -> Result<Validation, RiskError> {
         let t = Instant::now();
-        if let Some(unsafe_) = self.screen(controls)? {
-            return Ok(unsafe_);
-        }
+        let first = match self.screen(controls)? {
+            Screened::Unsafe(validation) => return Ok(validation),
+            Screened::Undecided(samples) => Some(samples),
+            Screened::Off => None,
+        };
         let screening = t.elapsed();
-        let mut validation = self.run_with(controls, self.samples, strictly)?;
+        let mut validation = self.run_with(controls, self.samples, strictly, first)?;
         validation.sample_time += screening;
         Ok(validation)
     }
@@ -133,11 +145,12 @@ impl<M: StochasticModel> Validator<'_, M> {
     /// unsafe from them, with their tube for the safety constraint. Far from the bound,
     /// as every candidate but the last usually is, a fifth of the samples tells as much as
     /// all of them; a safe verdict always rests on the full `samples`, so screening never
-    /// makes a plan safe that the full pass would not.
-    fn screen(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Option<Validation>, RiskError> {
+    /// makes a plan safe that the full pass would not. Undecided, its rows are the full
+    /// pass's first and are not drawn again.
+    fn screen(&self, controls: &[nalgebra::DVector<f64>]) -> Result<Screened, RiskError> {
         let n = self.screening_samples;
         if n == 0 || n >= self.samples || self.risk_estimate != RiskEstimate::Samples {
-            return Ok(None);
+            return Ok(Screened::Off);
         }
         let t0 = Instant::now();
         let samples = finite(self.model.sample(&self.start, controls, n, self.seed))?;
@@ -151,14 +164,14 @@ impl<M: StochasticModel> Validator<'_, M> {
             })
             .sum();
         if lower <= self.risk_bound {
-            return Ok(None);
+            return Ok(Screened::Undecided(samples));
         }
         let t2 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t3 = Instant::now();
         let risk = sampled_path_risk(&samples, self.obstacles);
         let t4 = Instant::now();
-        Ok(Some(Validation {
+        Ok(Screened::Unsafe(Validation {
             tube,
             risk,
             sampled_risk: None,
@@ -175,9 +188,17 @@ impl<M: StochasticModel> Validator<'_, M> {
         controls: &[nalgebra::DVector<f64>],
         count: usize,
         strictly: bool,
+        first: Option<Samples>,
     ) -> Result<Validation, RiskError> {
         let t0 = Instant::now();
-        let samples = finite(self.model.sample(&self.start, controls, count, self.seed))?;
+        // the screening pass's rows are the first rows of this pass: drawn once
+        let samples = match first {
+            Some(mut samples) if samples.count < count => {
+                samples.append(finite(self.model.sample_rows(&self.start, controls, samples.count..count, self.seed))?);
+                samples
+            }
+            _ => finite(self.model.sample(&self.start, controls, count, self.seed))?,
+        };
         let t1 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t2 = Instant::now();

@@ -106,6 +106,25 @@ fn both_paths_sample_the_same_rollouts_of_the_committed_model() {
 }
 
 #[test]
+fn a_range_of_rows_is_those_rows_of_the_whole_sample() {
+    // the validator's full pass draws only the rows its screening pass has not: they must be
+    // the same values as drawn in one batch, on either backend
+    let Some(mut m) = committed() else { return };
+    let (start, us) = (start(&m), controls(&m, 20));
+    for backend in [Backend::Cpu, Backend::Tch] {
+        m.set_backend(backend);
+        let whole = m.sample(&start, &us, 300, 23);
+        let (head, tail) = (m.sample_rows(&start, &us, 0..120, 23), m.sample_rows(&start, &us, 120..300, 23));
+        assert_eq!(head.data, whole.rows(0..120).data, "{backend:?}");
+        assert_eq!(tail.data, whole.rows(120..300).data, "{backend:?}");
+        let mut joined = head;
+        joined.append(tail);
+        assert_eq!((joined.count, joined.data), (whole.count, whole.data), "{backend:?}");
+    }
+    m.set_backend(Backend::Cpu);
+}
+
+#[test]
 fn both_paths_sample_the_same_rollouts_with_a_control_sequence_per_row() {
     let Some(mut m) = committed() else { return };
     let StartDistribution::Uniform { mean, .. } = start(&m);

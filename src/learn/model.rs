@@ -555,8 +555,20 @@ impl LearnedModel {
     /// the batch it is in. Returns the positions of every step including the start,
     /// `[row][step][3]` flattened.
     pub fn sample_positions<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
+        self.sample_positions_from(x0s, controls, 0, seed)
+    }
+
+    /// [`Self::sample_positions`] for the rows `first ..` of a larger batch: `x0s[r]` is row
+    /// `first + r`, drawn with that row's seeds.
+    pub fn sample_positions_from<C: AsRef<[f64]>>(
+        &self,
+        x0s: &[&[f64]],
+        controls: &[&[C]],
+        first: usize,
+        seed: u64,
+    ) -> Vec<f64> {
         let steps = controls.first().map_or(0, |u| u.len());
-        let mut decoded = self.sample_channels(x0s, controls, seed);
+        let mut decoded = self.sample_channels(x0s, controls, first, seed);
         let kinematics = self.kinematics();
         let sigma = self.meta.process_noise;
         let per_row = 3 * (steps + 1);
@@ -566,7 +578,7 @@ impl LearnedModel {
             let (start, g) = row.split_at_mut(3);
             let g = g.as_chunks_mut::<3>().0;
             if sigma > 0.0 {
-                let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, r as u64));
+                let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, (first + r) as u64));
                 Kinematics::add_walk(g, sigma, || StandardNormal.sample(&mut rng));
             }
             let gap = kinematics.gap(x0s[r], [start[0], start[1], start[2]]);
@@ -579,7 +591,7 @@ impl LearnedModel {
     /// the decoded [`Kinematics::channels`] of the row's start latent mean (what its
     /// reconstruction gap is measured from), then those of every sampled step including the
     /// start.
-    fn sample_channels<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
+    fn sample_channels<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], first: usize, seed: u64) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
@@ -587,7 +599,7 @@ impl LearnedModel {
         // one stream per row: the start latent, then each step's control latent
         let per_row = nz + steps * nu;
         let draws = |r: usize, chunk: &mut [f32]| {
-            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, r as u64));
+            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, (first + r) as u64));
             for v in chunk {
                 *v = StandardNormal.sample(&mut rng);
             }

@@ -25,8 +25,19 @@ impl StochasticModel for LearnedModel {
     }
 
     fn sample(&self, start: &StartDistribution, controls: &[DVector<f64>], count: usize, seed: u64) -> Samples {
+        self.sample_rows(start, controls, 0..count, seed)
+    }
+
+    fn sample_rows(
+        &self,
+        start: &StartDistribution,
+        controls: &[DVector<f64>],
+        rows: std::ops::Range<usize>,
+        seed: u64,
+    ) -> Samples {
         let StartDistribution::Uniform { mean, halfwidth } = start;
-        let starts: Vec<Vec<f64>> = (0..count)
+        let starts: Vec<Vec<f64>> = rows
+            .clone()
             .map(|i| {
                 if halfwidth.iter().all(|&h| h == 0.0) {
                     return mean.as_slice().to_vec();
@@ -40,8 +51,8 @@ impl StochasticModel for LearnedModel {
             .collect();
         let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
-        let data = self.sample_positions(&x0s, &[us.as_slice()], seed);
-        Samples { count, steps: controls.len() + 1, dim: 3, data }
+        let data = self.sample_positions_from(&x0s, &[us.as_slice()], rows.start, seed);
+        Samples { count: rows.len(), steps: controls.len() + 1, dim: 3, data }
     }
 }
 

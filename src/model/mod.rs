@@ -42,6 +42,24 @@ impl Samples {
         let o = (i * self.steps + t) * self.dim;
         &self.data[o..o + self.dim]
     }
+
+    /// Samples `rows` of these.
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Samples {
+        let per = self.steps * self.dim;
+        Samples {
+            count: rows.len(),
+            steps: self.steps,
+            dim: self.dim,
+            data: self.data[rows.start * per..rows.end * per].to_vec(),
+        }
+    }
+
+    /// These samples followed by `more` (of the same steps and dimension).
+    pub fn append(&mut self, more: Samples) {
+        assert_eq!((self.steps, self.dim), (more.steps, more.dim), "samples of another shape");
+        self.count += more.count;
+        self.data.extend(more.data);
+    }
 }
 
 /// The accurate model the validator samples.
@@ -56,6 +74,20 @@ pub trait StochasticModel: Sync {
     /// positions at every step including the start. The result depends only on the
     /// arguments (`seed` included), not on the number of threads.
     fn sample(&self, start: &StartDistribution, controls: &[DVector<f64>], count: usize, seed: u64) -> Samples;
+
+    /// The trajectories `rows` of those [`Self::sample`] draws with the same arguments and
+    /// `count = rows.end`, row for row the same values (every row has its own seed): the
+    /// validator's full pass draws only the rows its screening pass has not. This default
+    /// draws them all and keeps `rows`.
+    fn sample_rows(
+        &self,
+        start: &StartDistribution,
+        controls: &[DVector<f64>],
+        rows: std::ops::Range<usize>,
+        seed: u64,
+    ) -> Samples {
+        self.sample(start, controls, rows.end, seed).rows(rows)
+    }
 }
 
 /// The deterministic model `x_{t+1} = f(x_t, u_t)` a real-space planner linearises.
