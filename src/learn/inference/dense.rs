@@ -6,9 +6,9 @@
 //! ELU are a second pass over the product (`laplass bench sampler` profiled 33 % in the
 //! kernel, 15 % in that pass and 9 % packing). Here the weights are packed once, at load, into
 //! panels of 16 (or a last one of 8) output columns; a tile of [`TILE_ROWS`] input rows runs
-//! through a panel with the accumulators in registers, starting from the bias, and the ELU is
-//! applied there before the one store. The input rows are read in place, so nothing is packed
-//! per call.
+//! through a panel with the accumulators in registers, starting from the bias; the ELU then
+//! runs over the stored tile while it is in L1, its constants in the registers the
+//! accumulators have freed. The input rows are read in place, so nothing is packed per call.
 //!
 //! AVX2 with FMA where the CPU has them (the build targets baseline x86-64); elsewhere the same
 //! packing through plain loops, which the compiler vectorises for SSE2. Both sum each output
