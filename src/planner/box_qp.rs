@@ -8,7 +8,7 @@
 //! This is [`TrajectoryQp::solve_condensed`](super::qp::TrajectoryQp::solve_condensed)'s
 //! problem: hundreds of controls (280 for a learned mission of 40 steps) and a few dozen
 //! rows. clarabel, an interior-point method for general conic problems, took 10 to 16
-//! iterations and 4 to 15 ms for it, and the latent planner solves 15 to 40 of them per plan.
+//! iterations and 4 to 15 ms for it (the same one-off log), and the latent planner solves 15 to 40 of them per plan.
 //! The dual has one variable per row, `lambda` in `[0, rho]^R` (a row's slack costs `rho`,
 //! so its multiplier never exceeds it), and for a given `lambda` the controls minimise
 //! coordinate by coordinate: `u_i = clip(-(G^T lambda)_i / (2 w_i), lo_i, hi_i)`. The dual is
@@ -16,15 +16,15 @@
 //! Hessian on the rows not held at a bound is `-G_F D G_F^T` over the unclipped controls `F`
 //! (`D = 1 / 2w`), an `R x R` matrix. Bertsekas' projected Newton method (with his
 //! epsilon-active set and an Armijo search along the projection arc) takes the exact Newton
-//! step once the clipped set settles. Per plan (`laplass plan` on the committed missions,
-//! counted with a temporary log): median 7 Newton steps a solve on `avoid.yaml`, 10 on
-//! `hover.yaml`, 23 on `avoid2.yaml` (p90 92, where many rows are held at a bound and the
-//! held set changes from step to step). Against clarabel in the same run, `avoid2.yaml`'s
-//! condensed solves took 4.1 ms against 9.3 ms each and the plan 2.3 s against 4.7 s, at the
-//! same cost; `hover-two-pillars.yaml` 1.07 s against 1.62 s.
+//! step once the clipped set settles. One-off counts (a temporary log and a temporary switch
+//! to clarabel, neither kept; one `laplass plan` each): median 7 Newton steps a solve on
+//! `avoid.yaml`, 10 on `hover.yaml`, 23 on `avoid2.yaml` (p90 92, where many rows are held at
+//! a bound and the held set changes from step to step); against clarabel in the same run,
+//! `avoid2.yaml`'s condensed solves took 4.1 ms against 9.3 ms each and the plan 2.3 s
+//! against 4.7 s, at the same cost. `laplass bench latent` times the QP as it now is.
 //!
 //! A problem it does not finish in [`MAX_ITERATIONS`] returns `None` (10 of `avoid2.yaml`'s
-//! 264), and the caller solves it with clarabel instead.
+//! 264 in that count), and the caller solves it with clarabel instead.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -151,15 +151,17 @@ impl BoxQp<'_> {
                 for _ in 0..60 {
                     let mut trial = &lambda + &direction * alpha;
                     self.project(&mut trial);
-                    let (v, _, _) = self.dual(&trial);
+                    let (v, tu, tf) = self.dual(&trial);
                     let rise = grad.dot(&(&trial - &lambda));
                     if v >= value + 1e-4 * rise && v.is_finite() {
-                        accepted = Some(trial);
+                        accepted = Some((trial, v, tu, tf));
                         break;
                     }
                     alpha *= 0.5;
                 }
-                lambda = accepted?;
+                // the accepted trial's dual and primal are the next iterate's
+                (lambda, value, u, free) = accepted?;
+                continue;
             }
             (value, u, free) = self.dual(&lambda);
         }
