@@ -84,6 +84,10 @@ pub enum PlanStatus {
     Safe,
     Infeasible,
     IterationLimit,
+    /// Stopped before validating a candidate that cost at least the loop's cost ceiling (in
+    /// route choice, the best safe plan of another route): a safe plan of this loop could
+    /// not be cheaper, since safety constraints only add to the cost.
+    Dearer,
 }
 
 /// One generate-and-test iteration.
@@ -180,7 +184,8 @@ pub enum RouteOutcome {
     Planned(PlanStatus),
     /// No first candidate: the route itself cannot be flown.
     NoCandidate,
-    /// Not run: its first candidate already cost at least the best safe plan.
+    /// Not run: its first candidate already cost at least the best safe plan. (A later
+    /// candidate that does ends the loop as [`PlanStatus::Dearer`].)
     Pruned,
     /// Its loop gave a plan the validator calls safe, refused by the caller's check (see
     /// [`generate_and_test_routes`]); the trial's reason says why.
@@ -238,21 +243,25 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
 ) -> Result<PlanOutcome, RiskError> {
-    generate_and_test_on(generator, validator, settings, &[], None)
+    generate_and_test_on(generator, validator, settings, &[], None, f64::INFINITY)
 }
 
 /// [`generate_and_test`] on a route: every candidate also meets the route constraints
 /// `route`, and `first`, when given, is the generator's candidate under them alone, already
-/// generated.
+/// generated. Without refinement, the loop stops as [`PlanStatus::Dearer`] at a candidate
+/// that costs at least `cost_ceiling`; refinement backs constraints off and may end below a
+/// candidate of the loop, so with it the ceiling is not applied.
 fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
     generator: &mut G,
     validator: &Validator<'_, M>,
     settings: &LoopSettings,
     route: &[SafetyConstraint],
     first: Option<Candidate>,
+    cost_ceiling: f64,
 ) -> Result<PlanOutcome, RiskError> {
     let start = Instant::now();
-    let mut outcome = paper_loop(generator, validator, settings, route, first)?;
+    let ceiling = if settings.refine_iterations > 0 { f64::INFINITY } else { cost_ceiling };
+    let mut outcome = paper_loop(generator, validator, settings, route, first, ceiling)?;
     // Refinement backs the loop's safety constraints off; a first candidate that is already
     // safe has none (route constraints have no offset to back off).
     let added = outcome.iterations.iter().any(|i| !i.safety_constraints.is_empty());
@@ -278,7 +287,9 @@ fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
 /// The paper's generate-and-test loop, as the paper describes it: it stops at the first
 /// candidate the validator calls safe. Every candidate meets the route constraints `route`
 /// besides the safety constraints the loop adds; `first`, when given, is the first
-/// candidate, already generated under `route` alone.
+/// candidate, already generated under `route` alone. A candidate that costs at least
+/// `cost_ceiling` ends the loop unvalidated ([`PlanStatus::Dearer`]; `f64::INFINITY` for
+/// the paper's loop).
 ///
 /// Each unsafe candidate adds safety constraints at the validator's risky steps: the
 /// paper's one, at the riskiest, with a `beta` that grows every iteration after the first;
@@ -291,6 +302,7 @@ pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
     settings: &LoopSettings,
     route: &[SafetyConstraint],
     mut first: Option<Candidate>,
+    cost_ceiling: f64,
 ) -> Result<PlanOutcome, RiskError> {
     let start = Instant::now();
     let mut timings = Timings::default();
@@ -348,6 +360,14 @@ pub fn paper_loop<G: CandidateGenerator, M: StochasticModel>(
             Ok(c) => c,
             Err(e) => return finish(PlanStatus::Infeasible, Some(e.to_string()), iterations, tube, timings),
         };
+        if candidate.cost >= cost_ceiling {
+            let reason = format!(
+                "candidate {} costs {:.4}, at least the cheapest safe plan so far ({cost_ceiling:.4})",
+                i + 1,
+                candidate.cost
+            );
+            return finish(PlanStatus::Dearer, Some(reason), iterations, tube, timings);
+        }
 
         let validation = validator.validate(&candidate.controls)?;
         timings.sample += validation.sample_time;
@@ -631,7 +651,8 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
                 generators.push(g);
                 continue;
             }
-            let outcome = generate_and_test_on(&mut g, validator, settings, &route.constraints, Some(first))?;
+            let outcome =
+                generate_and_test_on(&mut g, validator, settings, &route.constraints, Some(first), best_cost)?;
             generators.push(g);
             runs += 1;
             let t = &outcome.timings;
@@ -661,7 +682,7 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
                 }
             } else if plan_cost.is_some_and(|c| c < best_cost) {
                 best = Some(outcome);
-            } else if first_run.is_none() && !safe {
+            } else if first_run.is_none() && !safe && outcome.status != PlanStatus::Dearer {
                 first_run = Some(outcome);
             }
         }
@@ -688,7 +709,77 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
 
 #[cfg(test)]
 mod tests {
-    use super::next_scale;
+    use super::*;
+    use crate::model::StartDistribution;
+    use laplass_problem::obstacle::Ellipsoid;
+    use laplass_problem::settings::{RiskEstimate, RiskMethod};
+
+    /// Drives a Dubins car 2 m east past a disc at (1, 0), each call's detour wider than the
+    /// last (heading out by 0.25 rad per call, then back): cost is the detour's heading.
+    struct WideningDetour {
+        calls: usize,
+    }
+
+    impl CandidateGenerator for WideningDetour {
+        fn generate(&mut self, _: &[SafetyConstraint]) -> Result<Candidate, GenerateError> {
+            let theta = 0.25 * self.calls as f64;
+            self.calls += 1;
+            let controls = (0..20).map(|t| DVector::from_vec(vec![1.0, if t < 10 { theta } else { -theta }])).collect();
+            Ok(Candidate {
+                controls,
+                states: vec![],
+                planned_states: None,
+                positions: vec![],
+                cost: theta,
+                qp_solves: 1,
+            })
+        }
+        fn restart_from(&mut self, _: &[DVector<f64>]) {}
+    }
+
+    #[test]
+    fn a_candidate_at_the_cost_ceiling_ends_the_loop_before_it_is_validated() {
+        let car = crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) };
+        let obstacles = [Ellipsoid::planar([1.0, 0.0], [0.3, 0.3], 0.0)];
+        let validator = Validator {
+            model: &car,
+            start: StartDistribution::Uniform { mean: DVector::zeros(2), halfwidth: DVector::from_element(2, 0.02) },
+            obstacles: &obstacles,
+            risk_bound: 0.05,
+            samples: 2000,
+            screening_samples: 0,
+            risk_method: RiskMethod::Exact,
+            risk_estimate: RiskEstimate::Samples,
+            seed: 3,
+        };
+        let settings = LoopSettings {
+            max_iterations: 20,
+            beta0: 4.6,
+            beta_growth: 1.5,
+            safety_direction: SafetyDirection::LargestAxis,
+            safety_constraints: SafetyConstraints::EveryRisky,
+            refine_iterations: 0,
+        };
+        let run = |ceiling| paper_loop(&mut WideningDetour { calls: 0 }, &validator, &settings, &[], None, ceiling);
+        let free = run(f64::INFINITY).unwrap();
+        assert_eq!(free.status, PlanStatus::Safe);
+        let k = free.iterations.len();
+        assert!(k >= 2, "the straight path must be unsafe");
+        let cost = free.plan().unwrap().candidate.cost;
+        // A ceiling at the safe plan's cost stops the loop at that candidate, unvalidated.
+        let capped = run(cost).unwrap();
+        assert_eq!(capped.status, PlanStatus::Dearer);
+        assert_eq!(capped.iterations.len(), k - 1);
+        assert!(capped.reason.unwrap().contains(&format!("candidate {k} costs")));
+        // Above it, the same plan.
+        let above = run(cost + 1e-9).unwrap();
+        assert_eq!((above.status, above.iterations.len()), (PlanStatus::Safe, k));
+        // Refinement may end below a candidate of the loop, so it lifts the ceiling.
+        let refined = LoopSettings { refine_iterations: 2, ..settings };
+        let mut g = WideningDetour { calls: 0 };
+        let outcome = generate_and_test_on(&mut g, &validator, &refined, &[], None, cost).unwrap();
+        assert_ne!(outcome.status, PlanStatus::Dearer);
+    }
 
     #[test]
     fn next_scale_hits_the_aim_when_ln_risk_is_linear_in_the_squared_scale() {
