@@ -576,9 +576,12 @@ pub const ROUTE_BATCHES: usize = 4;
 /// candidates' costs, and a route whose first candidate already costs at least the best safe
 /// plan found is pruned: safety constraints only add to a candidate's cost (exactly for a
 /// convex problem; sequential convexification is local, so this is the usual case rather
-/// than a guarantee). The next batch is taken only when no route so far gave a safe plan,
-/// and at most [`ROUTE_BATCHES`] batches are: at most `ROUTE_BATCHES * batch` loops run,
-/// however many obstacles there are. With one start this is [`generate_and_test`].
+/// than a guarantee). For the same reason, without refinement, a route's loop stops at the
+/// first later candidate that costs that much, before validating it ([`PlanStatus::Dearer`]):
+/// on the learned missions most of a losing route's work was validating candidates dearer
+/// than the plan already found. The next batch is taken only when no route so far gave a
+/// safe plan, and at most [`ROUTE_BATCHES`] batches are: at most `ROUTE_BATCHES * batch`
+/// loops run, however many obstacles there are. With one start this is [`generate_and_test`].
 ///
 /// When no route gives a safe plan, the outcome of the first route run is returned, its
 /// reason naming how many others failed. Returns the generators too (their own timings).
