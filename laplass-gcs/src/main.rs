@@ -20,7 +20,9 @@ use std::time::Duration;
     name = "laplass-gcs",
     version,
     about = "LaPlaSS ground station: plans a risk-bounded trajectory from the vehicle's live state and flies it over MAVLink",
-    subcommand_negates_reqs = true
+    subcommand_negates_reqs = true,
+    // `./scripts/main` passes `--replan-period 0.5`; a later one of its arguments wins.
+    args_override_self = true
 )]
 struct Cli {
     #[command(subcommand)]
@@ -361,4 +363,27 @@ fn tempfile_dir() -> anyhow::Result<PathBuf> {
     let d = std::env::temp_dir().join(format!("laplass-gcs-{}", std::process::id()));
     std::fs::create_dir_all(&d).with_context(|| format!("cannot create {}", d.display()))?;
     Ok(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_flag_given_twice_takes_the_last_value() {
+        let cli = Cli::try_parse_from([
+            "laplass-gcs",
+            "--mission",
+            "m.yaml",
+            "--replan-period",
+            "0.5",
+            "--replan-period",
+            "0.25",
+        ])
+        .unwrap();
+        assert_eq!(cli.replan_period, Some(0.25));
+        // The range is still checked on each.
+        let err = Cli::try_parse_from(["laplass-gcs", "--mission", "m.yaml", "--replan-period", "0.9"]).unwrap_err();
+        assert!(err.to_string().contains("--replan-period"), "{err}");
+    }
 }
