@@ -8,7 +8,8 @@
 //! This is [`TrajectoryQp::solve_condensed`](super::qp::TrajectoryQp::solve_condensed)'s
 //! problem: hundreds of controls (280 for a learned mission of 40 steps) and a few dozen
 //! rows. clarabel, an interior-point method for general conic problems, took 10 to 16
-//! iterations and 4 to 15 ms for it (the same one-off log), and the latent planner solves 15 to 40 of them per plan.
+//! iterations and 4 to 15 ms for it (in the one-off log below), and the latent planner
+//! solves 15 to 40 of them per plan.
 //! The dual has one variable per row, `lambda` in `[0, rho]^R` (a row's slack costs `rho`,
 //! so its multiplier never exceeds it), and for a given `lambda` the controls minimise
 //! coordinate by coordinate: `u_i = clip(-(G^T lambda)_i / (2 w_i), lo_i, hi_i)`. The dual is
