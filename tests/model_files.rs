@@ -100,10 +100,11 @@ fn the_committed_model_carries_the_checksums_of_its_files() {
 #[test]
 fn metadata_out_of_range_is_refused_with_the_field() {
     type Change = fn(&mut ModelMetadata);
-    let cases: [(&str, Change, &str); 11] = [
+    let cases: [(&str, Change, &str); 12] = [
         ("noise-nan", |m| m.noise_scale = f64::NAN, "noise_scale is NaN"),
         ("noise-huge", |m| m.noise_scale = 1e300, "noise_scale is 1e300"),
         ("process-inf", |m| m.process_noise = f64::INFINITY, "process_noise is inf"),
+        ("decay-1.5", |m| m.process_noise_decay = Some(1.5), "process_noise_decay is 1.5"),
         ("dt-nan", |m| m.region.dt_s = f64::NAN, "dt_s is NaN"),
         ("short-min", |m| m.region.state_min.truncate(3), "state_min and state_max have 3 and 13 entries"),
         ("nan-max", |m| m.region.control_max[2] = f64::NAN, "control_max[2] = NaN"),

@@ -86,41 +86,87 @@ pub fn calibration(
 }
 
 /// Horizons [model steps] at which the process noise is calibrated: 1 s, where the process
-/// noise starts to dominate the encoders' spread, and 3 s, a planning horizon. The process
-/// noise is the smallest that gives 90 % at both: a tube too narrow at the horizon's end
-/// would make the validator's risk too small where the vehicle is least certain.
+/// noise starts to dominate the encoders' spread, and 3 s, a planning horizon. A tube too
+/// narrow at the horizon's end would make the validator's risk too small where the vehicle
+/// is least certain; one too wide makes plans detour for risk that is not there.
 pub const PROCESS_NOISE_HORIZONS: [usize; 2] = [10, 30];
 
-/// Fits the two noise parameters on `split` of `data` (at the model's step): the encoder
-/// noise scale for the 1-step share and the process noise (the velocity's random walk) for
-/// the shares at every [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
-/// (the same draws are used at every trial), so each is a bisection on the logarithm; the
-/// process noise changes the 1-step share a little, so the pair is fitted twice in turn.
+/// The most damping [`fit_noise`] tries: the walk keeping this share of itself per step.
+const MIN_WALK_DECAY: f64 = 0.5;
+
+/// Fits the noise parameters on `split` of `data` (at the model's step): the encoder noise
+/// scale for the 1-step share, then the process noise, a walk of the velocity (see
+/// [`super::kinematics::Kinematics::add_walk`]), for the shares at both
+/// [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
+/// (the same draws are used at every trial), so each is a bisection.
+///
+/// The walk has two parameters: its step `sigma` and its decay. For a decay, `sigma` is the
+/// smallest that gives 90 % at 10 steps. An undamped walk's spread grows as `t^1.5`, which
+/// for the embedded vehicle held 98.7 % of the held-out 30-step positions once the 10-step
+/// share was met: the vehicle's controller pulls disturbances back. So the decay is the
+/// smallest in `[MIN_WALK_DECAY, 1]` whose fitted walk still gives 90 % at 30 steps too
+/// (the 30-step share falls as the walk is damped). Where even the undamped walk falls
+/// short there, it stays undamped and `sigma` grows until both are met. The process noise
+/// changes the 1-step share a little, so the whole is fitted twice in turn.
 pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<(), BaselineError> {
     let share = |model: &LearnedModel, steps: usize| -> Result<f64, BaselineError> {
         Ok(calibration(model, data, Split::Validation, steps, seed)?.share)
     };
+    let [short, long] = PROCESS_NOISE_HORIZONS;
+    // The smallest sigma with 90 % at `steps` for the model's decay (0 if none is needed).
+    let fit_sigma = |model: &mut LearnedModel, steps: usize| -> Result<f64, BaselineError> {
+        model.meta.process_noise = 0.0;
+        if share(model, steps)? >= 0.9 {
+            return Ok(0.0);
+        }
+        bisect_log(1e-4, 1e1, |v| {
+            model.meta.process_noise = v;
+            share(model, steps)
+        })
+    };
     model.meta.process_noise = 0.0;
+    model.meta.process_noise_decay = None;
     for _ in 0..2 {
         let s = bisect_log(1e-3, 1e3, |v| {
             model.meta.noise_scale = v;
             share(model, 1)
         })?;
         model.meta.noise_scale = s;
-        model.meta.process_noise = 0.0;
-        let mut w: f64 = 0.0;
-        for k in PROCESS_NOISE_HORIZONS {
-            model.meta.process_noise = w;
-            if share(model, k)? >= 0.9 {
-                continue; // the spread so far already covers this horizon
+        model.meta.process_noise_decay = None;
+        let sigma = fit_sigma(model, short)?;
+        model.meta.process_noise = sigma;
+        if sigma == 0.0 {
+            // the encoders' spread covers 1 s: the walk only has the longer horizon to cover
+            model.meta.process_noise = fit_sigma(model, long)?;
+        } else if share(model, long)? < 0.9 {
+            model.meta.process_noise = fit_sigma(model, long)?;
+        } else {
+            // Damp the walk as far as the long horizon allows. `d` is the decay; the share at
+            // `long`, with sigma refitted at `short`, rises with it.
+            let long_share = |model: &mut LearnedModel, d: f64| -> Result<(f64, f64), BaselineError> {
+                model.meta.process_noise_decay = (d < 1.0).then_some(d);
+                let sigma = fit_sigma(model, short)?;
+                model.meta.process_noise = sigma;
+                Ok((share(model, long)?, sigma))
+            };
+            let (mut lo, mut hi, mut best) = (MIN_WALK_DECAY, 1.0, (1.0, sigma));
+            let (at_lo, sigma_lo) = long_share(model, lo)?;
+            if at_lo >= 0.9 {
+                (hi, best) = (lo, (lo, sigma_lo));
             }
-            w = bisect_log(1e-4, 1e1, |v| {
-                model.meta.process_noise = v;
-                share(model, k)
-            })?;
+            while hi - lo > 0.005 {
+                let mid = 0.5 * (lo + hi);
+                let (at_mid, sigma_mid) = long_share(model, mid)?;
+                if at_mid >= 0.9 {
+                    (hi, best) = (mid, (mid, sigma_mid));
+                } else {
+                    lo = mid;
+                }
+            }
+            model.meta.process_noise_decay = (best.0 < 1.0).then_some(best.0);
+            model.meta.process_noise = best.1;
         }
-        model.meta.process_noise = w;
-        if w == 0.0 {
+        if model.meta.process_noise == 0.0 {
             break; // the encoders' spread already covers the longer horizons
         }
     }

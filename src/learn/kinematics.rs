@@ -100,18 +100,21 @@ impl Kinematics {
         }
     }
 
-    /// The sampled model's process noise: a random walk of standard deviation `sigma` per
-    /// step added to the decoded channels of steps `2..=T` (`decoded[0]` is the start's),
-    /// `normal` drawing standard normal values. A walk in the velocity spreads the
-    /// positions as a disturbed vehicle's spread grows, about as `t^1.5`. It starts after
-    /// the first step, which the encoders' spread covers: begun at step 1 it put 98.8 % of
-    /// the next positions of `models/sim-quad`'s held-out flights in their 90 % region (a
-    /// trial run of `scripts/learn-sim-vehicle` with that walk; the code is not kept).
-    pub fn add_walk(decoded: &mut [[f64; 3]], sigma: f64, mut normal: impl FnMut() -> f64) {
+    /// The sampled model's process noise: a walk added to the decoded channels of steps
+    /// `2..=T` (`decoded[0]` is the start's), `normal` drawing standard normal values. Each
+    /// step the walk keeps `decay` of itself and takes a step of standard deviation `sigma`:
+    /// a random walk at `decay = 1`, whose spread of positions grows as `t^1.5`; below 1 a
+    /// damped one (a first-order autoregression), for a vehicle whose own controller pulls
+    /// a disturbed velocity back, so that its spread grows more slowly at long horizons.
+    /// The walk starts after the first step, which the encoders' spread covers: begun at
+    /// step 1 it put 98.8 % of the next positions of `models/sim-quad`'s held-out flights in
+    /// their 90 % region (a trial run of `scripts/learn-sim-vehicle` with that walk; the
+    /// code is not kept).
+    pub fn add_walk(decoded: &mut [[f64; 3]], sigma: f64, decay: f64, mut normal: impl FnMut() -> f64) {
         let mut walk = [0.0; 3];
         for g in decoded.iter_mut().skip(2) {
             for i in 0..3 {
-                walk[i] += sigma * normal();
+                walk[i] = decay * walk[i] + sigma * normal();
                 g[i] += walk[i];
             }
         }
@@ -177,6 +180,32 @@ mod tests {
         assert!(states.windows(2).all(|w| w[1][3] <= w[0][3]));
         // the first step moves by the mean of the measured and the corrected velocity
         assert!((states[1][0] - 0.05 * (2.0 + states[1][3])).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_damped_walk_settles_where_an_undamped_one_keeps_spreading() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        // The walk's offset at step `t` over many draws: variance sigma^2 (t - 1) undamped,
+        // sigma^2 (1 - d^(2(t-1))) / (1 - d^2) damped, which tends to sigma^2 / (1 - d^2).
+        let (sigma, steps, draws) = (0.1, 60, 4000);
+        let variance_at_end = |decay: f64| {
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
+            let ends: Vec<f64> = (0..draws)
+                .map(|_| {
+                    let mut g = vec![[0.0; 3]; steps + 1];
+                    Kinematics::add_walk(&mut g, sigma, decay, || StandardNormal.sample(&mut rng));
+                    assert_eq!(g[1], [0.0; 3], "the first step is the encoders'");
+                    g[steps][0]
+                })
+                .collect();
+            ends.iter().map(|e| e * e).sum::<f64>() / draws as f64
+        };
+        let undamped = sigma * sigma * (steps - 1) as f64;
+        assert!((variance_at_end(1.0) / undamped - 1.0).abs() < 0.1, "{}", variance_at_end(1.0));
+        let d: f64 = 0.9;
+        let settled = sigma * sigma / (1.0 - d * d);
+        assert!((variance_at_end(d) / settled - 1.0).abs() < 0.1, "{} against {settled}", variance_at_end(d));
     }
 
     #[test]

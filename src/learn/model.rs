@@ -61,6 +61,13 @@ pub struct ModelMetadata {
     /// at the latent noise that held 90 % of 1-step positions, its 10-step region held 41 %
     /// (`models/sim-quad`, a one-off grid of noise values, not kept in the repo).
     pub process_noise: f64,
+    /// The share of itself the process noise's walk keeps each model step (see
+    /// [`Kinematics::add_walk`]): below 1 the walk is damped, as a vehicle under its own
+    /// controller is, fitted with [`Self::process_noise`] so that both the 10- and the 30-step
+    /// regions hold 90 %. Absent (a random walk, 1) in files written before it existed, and
+    /// not written when 1, so such a file's checksum still matches.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub process_noise_decay: Option<f64>,
     /// The rotors' specific thrust fitted on the training flights, for the plans'
     /// consistency check. Absent in files written before it existed (`laplass upgrade-model`
     /// adds it); not written when absent, so such a file's checksum still matches.
@@ -129,6 +136,11 @@ const MAX_LATENT: usize = 256;
 const MAX_NOISE: f64 = 100.0;
 
 impl ModelMetadata {
+    /// The process noise walk's decay per step, 1 for an undamped walk.
+    pub fn walk_decay(&self) -> f64 {
+        self.process_noise_decay.unwrap_or(1.0)
+    }
+
     /// Reads only the metadata of the model in `dir`, checked ([`Self::check`]): enough to
     /// check a mission against the model (dimensions, trained region) without loading any
     /// weights.
@@ -203,6 +215,9 @@ impl ModelMetadata {
         }
         if !(self.process_noise.is_finite() && (0.0..=MAX_NOISE).contains(&self.process_noise)) {
             return Err(format!("process_noise is {:?}; it must lie in [0, {MAX_NOISE}]", self.process_noise));
+        }
+        if let Some(d) = self.process_noise_decay.filter(|d| !(d.is_finite() && *d > 0.0 && *d < 1.0)) {
+            return Err(format!("process_noise_decay is {d:?}; it must lie in (0, 1) (absent for an undamped walk)"));
         }
         Ok(())
     }
@@ -570,7 +585,7 @@ impl LearnedModel {
         let steps = controls.first().map_or(0, |u| u.len());
         let mut decoded = self.sample_channels(x0s, controls, first, seed);
         let kinematics = self.kinematics();
-        let sigma = self.meta.process_noise;
+        let (sigma, decay) = (self.meta.process_noise, self.meta.walk_decay());
         let per_row = 3 * (steps + 1);
         let mut out = vec![0.0; x0s.len() * per_row];
         use rayon::prelude::*;
@@ -579,7 +594,7 @@ impl LearnedModel {
             let g = g.as_chunks_mut::<3>().0;
             if sigma > 0.0 {
                 let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, (first + r) as u64));
-                Kinematics::add_walk(g, sigma, || StandardNormal.sample(&mut rng));
+                Kinematics::add_walk(g, sigma, decay, || StandardNormal.sample(&mut rng));
             }
             let gap = kinematics.gap(x0s[r], [start[0], start[1], start[2]]);
             kinematics.integrate_into(x0s[r], gap, g, out.as_chunks_mut::<3>().0);

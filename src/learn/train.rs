@@ -20,9 +20,9 @@
 //!    m-step linearity loss (linear rollout of the encoded start against the encoded states).
 //! 3. **Noise calibration** on the validation split (see [`super::evaluation::fit_noise`]):
 //!    the scale of the encoders' standard deviations that puts 90 % of the next-step
-//!    positions inside the predicted 90 % region, and the smallest process noise (a random
-//!    walk of the predicted velocity, see [`super::kinematics`]) that does the same 10 and 30
-//!    steps ahead.
+//!    positions inside the predicted 90 % region, and the process noise (a walk of the
+//!    predicted velocity, damped where the data say so, see [`super::kinematics`]) that does
+//!    the same 10 and 30 steps ahead.
 //!
 //! With [`TrainSettings::symmetry_augmentation`] every train window of every epoch is moved
 //! to a random place and heading first (see [`super::dataset::symmetry`]), and the
@@ -447,6 +447,7 @@ pub fn train(
         grid_steps_per_step: settings.grid_steps_per_step,
         noise_scale: 1.0,
         process_noise: 0.0,
+        process_noise_decay: None,
         thrust: coarse.thrust_fit(),
         data: DataRecord { flights, dataset: data.config.clone(), samples: Split::ALL.map(|s| coarse.len(s)) },
         settings: settings.clone(),

@@ -60,6 +60,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             model.meta.architecture.latent_state,
             model.meta.architecture.latent_control
         );
+        println!(
+            "noise: encoder scale {:.3}, process noise {:.4} m/s per step (the walk keeps {:.3} of itself a step)",
+            model.meta.noise_scale,
+            model.meta.process_noise,
+            model.meta.walk_decay()
+        );
         print_evaluation(&e);
     }
     Ok(())

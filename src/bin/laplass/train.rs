@@ -153,7 +153,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     model.save(&a.out)?;
     let t = &model.meta.training;
     println!(
-        "wrote {}: {} epochs{} in {:.0} s, best epoch {} (validation prediction loss {:.5}), latent linear loss {:.5}, encoder noise scale {:.3}, process noise {:.4} m/s per step",
+        "wrote {}: {} epochs{} in {:.0} s, best epoch {} (validation prediction loss {:.5}), latent linear loss {:.5}, encoder noise scale {:.3}, process noise {:.4} m/s per step (the walk keeps {:.3} of itself a step)",
         a.out.display(),
         t.epochs_run,
         if t.stopped_early { " (stopped early)" } else { "" },
@@ -162,7 +162,8 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         t.best_validation_loss,
         t.linear_validation_loss,
         model.meta.noise_scale,
-        model.meta.process_noise
+        model.meta.process_noise,
+        model.meta.walk_decay()
     );
     if let Some(e) = &model.meta.evaluation {
         crate::eval_model::print_evaluation(e);
