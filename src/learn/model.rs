@@ -52,7 +52,7 @@ pub struct ModelMetadata {
     /// Multiplies every encoder standard deviation when sampling, fitted on the validation
     /// split so that the 90 % region of the 1-step prediction holds 90 % of next positions.
     pub noise_scale: f64,
-    /// Standard deviation per model step of the random walk a sampled prediction's
+    /// Standard deviation per model step of the walk a sampled prediction's
     /// velocity takes (m/s; for the 6-D pose, of its position, m; see
     /// [`Kinematics::add_walk`]), fitted on the validation split for the 10- and 30-step
     /// predictions. Why: the encoders' spread is what one step is uncertain about; it does
@@ -563,7 +563,8 @@ impl LearnedModel {
     /// sequence is given, encoded once), its start latent drawn from the state encoder's
     /// distribution and each control latent from the control encoder's, with standard
     /// deviations times [`ModelMetadata::noise_scale`]; the decoded [`Kinematics::channels`]
-    /// then take a random walk of [`ModelMetadata::process_noise`] per step and are
+    /// then take a walk of [`ModelMetadata::process_noise`] per step (damped by
+    /// [`ModelMetadata::walk_decay`]) and are
     /// integrated from the row's start, corrected by its reconstruction gap
     /// ([`Kinematics::gap`]). The draws of row `r` come from `sample_seed(seed, r)`
     /// (the networks') and `sample_seed(!seed, r)` (the walk's), so a row does not depend on
