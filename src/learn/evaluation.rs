@@ -135,10 +135,9 @@ pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<
         model.meta.process_noise_decay = None;
         let sigma = fit_sigma(model, short)?;
         model.meta.process_noise = sigma;
-        if sigma == 0.0 {
-            // the encoders' spread covers 1 s: the walk only has the longer horizon to cover
-            model.meta.process_noise = fit_sigma(model, long)?;
-        } else if share(model, long)? < 0.9 {
+        if sigma == 0.0 || share(model, long)? < 0.9 {
+            // The encoders' spread covers 1 s, or even the undamped walk falls short at the
+            // longer horizon: an undamped walk fitted there.
             model.meta.process_noise = fit_sigma(model, long)?;
         } else {
             // Damp the walk as far as the long horizon allows. `d` is the decay; the share at
