@@ -32,57 +32,91 @@ pub fn calibration(
     steps: usize,
     seed: u64,
 ) -> Result<Calibration, BaselineError> {
-    let layout = model.layout();
-    let control = data.config.control;
-    // (start state, the controls that followed, the true position `steps` later)
-    type Start = (Vec<f64>, Vec<Vec<f64>>, [f64; 3]);
-    let mut starts: Vec<Start> = Vec::new();
-    for seg in data.segments(split) {
-        let n = seg.samples.len();
-        for t in 0..n.saturating_sub(steps) {
-            let controls = seg.samples[t..t + steps].iter().map(|s| s.control(control)).collect();
-            let truth = layout.position(&seg.samples[t + steps].state(layout));
-            starts.push((seg.samples[t].state(layout), controls, truth));
-        }
-    }
-    if starts.is_empty() {
-        return Err(BaselineError::NoStarts { split, horizon: steps });
-    }
-    let stride = starts.len().div_ceil(MAX_STARTS);
-    let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
-    let x0s: Vec<&[f64]> = starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
-    let us: Vec<&[Vec<f64>]> =
-        starts.iter().flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START)).collect();
-    let pos = model.sample_positions(&x0s, &us, seed);
-    let per_row = (steps + 1) * 3;
-    let mut inside = 0;
-    for (i, (_, _, truth)) in starts.iter().enumerate() {
-        let end = |j: usize| {
-            let o = (i * SAMPLES_PER_START + j) * per_row + steps * 3;
-            Vector3::new(pos[o], pos[o + 1], pos[o + 2])
-        };
-        let mean = (0..SAMPLES_PER_START).map(end).sum::<Vector3<f64>>() / SAMPLES_PER_START as f64;
-        let mut cov = Matrix3::zeros();
-        for j in 0..SAMPLES_PER_START {
-            let d = end(j) - mean;
-            cov += d * d.transpose();
-        }
-        cov /= (SAMPLES_PER_START - 1) as f64;
-        let d = Vector3::from(*truth) - mean;
-        // a degenerate spread holds nothing but its mean: count it as outside
-        if let Some(ch) = cov.cholesky() {
-            if d.dot(&ch.solve(&d)) <= CHI2_3_090 {
-                inside += 1;
+    let predictions = Predictions::sample(model, data, split, steps, seed)?;
+    Ok(predictions.calibration(model, model.meta.process_noise, model.meta.walk_decay()))
+}
+
+/// The sampled predictions of a calibration, kept before the process noise's walk: the
+/// networks' part of the work, done once while [`fit_noise`] tries walks.
+struct Predictions {
+    steps: usize,
+    seed: u64,
+    /// (start state, the true position `steps` later), evenly spread over the split
+    starts: Vec<(Vec<f64>, [f64; 3])>,
+    /// [`LearnedModel::sample_channels`] of [`SAMPLES_PER_START`] rows per start
+    decoded: Vec<f64>,
+}
+
+impl Predictions {
+    fn sample(
+        model: &LearnedModel,
+        data: &Dataset,
+        split: Split,
+        steps: usize,
+        seed: u64,
+    ) -> Result<Self, BaselineError> {
+        let layout = model.layout();
+        let control = data.config.control;
+        // (start state, the controls that followed, the true position `steps` later)
+        type Start = (Vec<f64>, Vec<Vec<f64>>, [f64; 3]);
+        let mut starts: Vec<Start> = Vec::new();
+        for seg in data.segments(split) {
+            let n = seg.samples.len();
+            for t in 0..n.saturating_sub(steps) {
+                let controls = seg.samples[t..t + steps].iter().map(|s| s.control(control)).collect();
+                let truth = layout.position(&seg.samples[t + steps].state(layout));
+                starts.push((seg.samples[t].state(layout), controls, truth));
             }
         }
+        if starts.is_empty() {
+            return Err(BaselineError::NoStarts { split, horizon: steps });
+        }
+        let stride = starts.len().div_ceil(MAX_STARTS);
+        let starts: Vec<_> = starts.into_iter().step_by(stride).collect();
+        let x0s: Vec<&[f64]> =
+            starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
+        let us: Vec<&[Vec<f64>]> =
+            starts.iter().flat_map(|s| std::iter::repeat_n(s.1.as_slice(), SAMPLES_PER_START)).collect();
+        let decoded = model.sample_channels(&x0s, &us, 0, seed);
+        Ok(Predictions { steps, seed, starts: starts.into_iter().map(|(x0, _, truth)| (x0, truth)).collect(), decoded })
     }
-    Ok(Calibration {
-        steps,
-        level: 0.9,
-        share: inside as f64 / starts.len() as f64,
-        starts: starts.len(),
-        samples_per_start: SAMPLES_PER_START,
-    })
+
+    /// The calibration of these predictions with a walk of step `sigma` and decay `decay`.
+    fn calibration(&self, model: &LearnedModel, sigma: f64, decay: f64) -> Calibration {
+        let steps = self.steps;
+        let x0s: Vec<&[f64]> =
+            self.starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
+        let pos = model.walk_and_integrate(&x0s, steps, &self.decoded, 0, self.seed, sigma, decay);
+        let per_row = (steps + 1) * 3;
+        let mut inside = 0;
+        for (i, (_, truth)) in self.starts.iter().enumerate() {
+            let end = |j: usize| {
+                let o = (i * SAMPLES_PER_START + j) * per_row + steps * 3;
+                Vector3::new(pos[o], pos[o + 1], pos[o + 2])
+            };
+            let mean = (0..SAMPLES_PER_START).map(end).sum::<Vector3<f64>>() / SAMPLES_PER_START as f64;
+            let mut cov = Matrix3::zeros();
+            for j in 0..SAMPLES_PER_START {
+                let d = end(j) - mean;
+                cov += d * d.transpose();
+            }
+            cov /= (SAMPLES_PER_START - 1) as f64;
+            let d = Vector3::from(*truth) - mean;
+            // a degenerate spread holds nothing but its mean: count it as outside
+            if let Some(ch) = cov.cholesky() {
+                if d.dot(&ch.solve(&d)) <= CHI2_3_090 {
+                    inside += 1;
+                }
+            }
+        }
+        Calibration {
+            steps,
+            level: 0.9,
+            share: inside as f64 / self.starts.len() as f64,
+            starts: self.starts.len(),
+            samples_per_start: SAMPLES_PER_START,
+        }
+    }
 }
 
 /// Horizons [model steps] at which the process noise is calibrated: 1 s, where the process
@@ -98,7 +132,9 @@ const MIN_WALK_DECAY: f64 = 0.5;
 /// scale for the 1-step share, then the process noise, a walk of the velocity (see
 /// [`super::kinematics::Kinematics::add_walk`]), for the shares at both
 /// [`PROCESS_NOISE_HORIZONS`], all to at least 90 %. Each share grows with its parameter
-/// (the same draws are used at every trial), so each is a bisection.
+/// (the same draws are used at every trial), so each is a bisection. The walk begins after
+/// the first step, so the noise scale is fitted first and alone, and the networks run once
+/// per horizon while the walk is fitted ([`Predictions`]).
 ///
 /// The walk has two parameters: its step `sigma` and its decay. For a decay, `sigma` is the
 /// smallest that gives 90 % at 10 steps. An undamped walk's spread grows as `t^1.5`, which
@@ -106,70 +142,60 @@ const MIN_WALK_DECAY: f64 = 0.5;
 /// share was met: the vehicle's controller pulls disturbances back. So the decay is the
 /// smallest in `[MIN_WALK_DECAY, 1]` whose fitted walk still gives 90 % at 30 steps too
 /// (the 30-step share falls as the walk is damped). Where even the undamped walk falls
-/// short there, it stays undamped and `sigma` grows until both are met. The process noise
-/// changes the 1-step share a little, so the whole is fitted twice in turn.
+/// short there, it stays undamped and `sigma` grows until both are met.
 pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<(), BaselineError> {
-    let share = |model: &LearnedModel, steps: usize| -> Result<f64, BaselineError> {
-        Ok(calibration(model, data, Split::Validation, steps, seed)?.share)
-    };
-    let [short, long] = PROCESS_NOISE_HORIZONS;
-    // The smallest sigma with 90 % at `steps` for the model's decay (0 if none is needed).
-    let fit_sigma = |model: &mut LearnedModel, steps: usize| -> Result<f64, BaselineError> {
-        model.meta.process_noise = 0.0;
-        if share(model, steps)? >= 0.9 {
-            return Ok(0.0);
-        }
-        bisect_log(1e-4, 1e1, |v| {
-            model.meta.process_noise = v;
-            share(model, steps)
-        })
-    };
     model.meta.process_noise = 0.0;
     model.meta.process_noise_decay = None;
-    for _ in 0..2 {
-        let s = bisect_log(1e-3, 1e3, |v| {
-            model.meta.noise_scale = v;
-            share(model, 1)
-        })?;
-        model.meta.noise_scale = s;
-        model.meta.process_noise_decay = None;
-        let sigma = fit_sigma(model, short)?;
-        model.meta.process_noise = sigma;
-        if sigma == 0.0 || share(model, long)? < 0.9 {
-            // The encoders' spread covers 1 s, or even the undamped walk falls short at the
-            // longer horizon: an undamped walk fitted there.
-            model.meta.process_noise = fit_sigma(model, long)?;
-        } else {
-            // Damp the walk as far as the long horizon allows. `d` is the decay; the share at
-            // `long`, with sigma refitted at `short`, rises with it.
-            let long_share = |model: &mut LearnedModel, d: f64| -> Result<(f64, f64), BaselineError> {
-                model.meta.process_noise_decay = (d < 1.0).then_some(d);
-                let sigma = fit_sigma(model, short)?;
-                model.meta.process_noise = sigma;
-                Ok((share(model, long)?, sigma))
-            };
-            let (mut lo, mut hi, mut best) = (MIN_WALK_DECAY, 1.0, (1.0, sigma));
-            let (at_lo, sigma_lo) = long_share(model, lo)?;
-            if at_lo >= 0.9 {
-                (hi, best) = (lo, (lo, sigma_lo));
-            }
-            while hi - lo > 0.005 {
-                let mid = 0.5 * (lo + hi);
-                let (at_mid, sigma_mid) = long_share(model, mid)?;
-                if at_mid >= 0.9 {
-                    (hi, best) = (mid, (mid, sigma_mid));
-                } else {
-                    lo = mid;
-                }
-            }
-            model.meta.process_noise_decay = (best.0 < 1.0).then_some(best.0);
-            model.meta.process_noise = best.1;
-        }
-        if model.meta.process_noise == 0.0 {
-            break; // the encoders' spread already covers the longer horizons
-        }
-    }
+    model.meta.noise_scale = bisect_log(1e-3, 1e3, |v| {
+        model.meta.noise_scale = v;
+        Ok(calibration(model, data, Split::Validation, 1, seed)?.share)
+    })?;
+    let [short, long] = PROCESS_NOISE_HORIZONS.map(|k| Predictions::sample(model, data, Split::Validation, k, seed));
+    let (sigma, decay) = fit_walk(model, &short?, &long?)?;
+    model.meta.process_noise = sigma;
+    model.meta.process_noise_decay = (decay < 1.0).then_some(decay);
     Ok(())
+}
+
+/// The walk's `(sigma, decay)` for the predictions at the two [`PROCESS_NOISE_HORIZONS`] (see
+/// [`fit_noise`]).
+fn fit_walk(model: &LearnedModel, short: &Predictions, long: &Predictions) -> Result<(f64, f64), BaselineError> {
+    let share = |at: &Predictions, sigma: f64, decay: f64| at.calibration(model, sigma, decay).share;
+    // The smallest sigma with 90 % at `at`'s horizon for `decay` (0 if none is needed).
+    let fit_sigma = |at: &Predictions, decay: f64| -> Result<f64, BaselineError> {
+        if share(at, 0.0, decay) >= 0.9 {
+            return Ok(0.0);
+        }
+        bisect_log(1e-4, 1e1, |v| Ok(share(at, v, decay)))
+    };
+    let sigma = fit_sigma(short, 1.0)?;
+    if sigma == 0.0 || share(long, sigma, 1.0) < 0.9 {
+        // The encoders' spread covers 1 s, or even the undamped walk falls short at the
+        // longer horizon: an undamped walk fitted there.
+        Ok((fit_sigma(long, 1.0)?, 1.0))
+    } else {
+        // Damp the walk as far as the long horizon allows. The share at `long`, with sigma
+        // refitted at `short`, rises with the decay `d`.
+        let long_share = |d: f64| -> Result<(f64, f64), BaselineError> {
+            let sigma = fit_sigma(short, d)?;
+            Ok((share(long, sigma, d), sigma))
+        };
+        let (mut lo, mut hi, mut best) = (MIN_WALK_DECAY, 1.0, (1.0, sigma));
+        let (at_lo, sigma_lo) = long_share(lo)?;
+        if at_lo >= 0.9 {
+            (hi, best) = (lo, (lo, sigma_lo));
+        }
+        while hi - lo > 0.005 {
+            let mid = 0.5 * (lo + hi);
+            let (at_mid, sigma_mid) = long_share(mid)?;
+            if at_mid >= 0.9 {
+                (hi, best) = (mid, (mid, sigma_mid));
+            } else {
+                lo = mid;
+            }
+        }
+        Ok(best)
+    }
 }
 
 /// The smallest `v` in `[lo, hi]` (to about 2 %) with `share(v) >= 0.9`, `hi` if none is.

@@ -584,13 +584,31 @@ impl LearnedModel {
         seed: u64,
     ) -> Vec<f64> {
         let steps = controls.first().map_or(0, |u| u.len());
-        let mut decoded = self.sample_channels(x0s, controls, first, seed);
+        let decoded = self.sample_channels(x0s, controls, first, seed);
+        self.walk_and_integrate(x0s, steps, &decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
+    }
+
+    /// The second half of [`Self::sample_positions_from`]: the decoded channels of
+    /// [`Self::sample_channels`] take a walk of step `sigma` and decay `decay` and are
+    /// integrated. Apart so that the noise calibration tries walks without running the
+    /// networks again (the walk is drawn from its own seeds, after the networks).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn walk_and_integrate(
+        &self,
+        x0s: &[&[f64]],
+        steps: usize,
+        decoded: &[f64],
+        first: usize,
+        seed: u64,
+        sigma: f64,
+        decay: f64,
+    ) -> Vec<f64> {
         let kinematics = self.kinematics();
-        let (sigma, decay) = (self.meta.process_noise, self.meta.walk_decay());
         let per_row = 3 * (steps + 1);
         let mut out = vec![0.0; x0s.len() * per_row];
         use rayon::prelude::*;
-        out.par_chunks_mut(per_row).zip(decoded.par_chunks_mut(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
+        out.par_chunks_mut(per_row).zip(decoded.par_chunks(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
+            let mut row = row.to_vec();
             let (start, g) = row.split_at_mut(3);
             let g = g.as_chunks_mut::<3>().0;
             if sigma > 0.0 {
@@ -607,7 +625,13 @@ impl LearnedModel {
     /// the decoded [`Kinematics::channels`] of the row's start latent mean (what its
     /// reconstruction gap is measured from), then those of every sampled step including the
     /// start.
-    fn sample_channels<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], first: usize, seed: u64) -> Vec<f64> {
+    pub(super) fn sample_channels<C: AsRef<[f64]>>(
+        &self,
+        x0s: &[&[f64]],
+        controls: &[&[C]],
+        first: usize,
+        seed: u64,
+    ) -> Vec<f64> {
         let rows = x0s.len();
         let steps = controls.first().map_or(0, |u| u.len());
         let a = self.meta.architecture;
