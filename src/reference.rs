@@ -24,6 +24,9 @@ pub struct Reference {
     knots: Vec<[f64; 3]>,
     vel: Vec<[f64; 3]>,
     dt: f64,
+    /// A plan of position targets' velocity targets at the knots, streamed in place of the
+    /// path's own velocity (see [`Reference::of_targets`]); `None` for a path.
+    velocity_targets: Option<Vec<[f64; 3]>>,
 }
 
 impl Reference {
@@ -41,21 +44,29 @@ impl Reference {
                 }
             })
             .collect();
-        Reference { knots, vel, dt }
+        Reference { knots, vel, dt, velocity_targets: None }
     }
 
-    /// The reference of a plan of position targets: `targets[t]` is the target position a
-    /// model of the vehicle under its controller took as the control over step `t`, its
-    /// average over `[t dt, (t + 1) dt)` (how the identification flights' targets were
-    /// averaged). So the knots, at the steps' boundaries, are the midpoints of consecutive
-    /// targets (the first and last half a step outwards, along `start_velocity` and the last
-    /// two targets' difference), and the path through them averages back to the targets. The
-    /// velocities are the knots' central differences, as [`Reference::new`]'s: the planned
-    /// velocity targets are not used as tangents, since where they disagree with the
-    /// positions' differences the path's acceleration swings by `6 / dt` times the gap (tens
-    /// of m/s² for a few tenths of a m/s), which the vehicle's controller then chases.
-    pub fn of_targets(targets: &[[f64; 3]], start_velocity: [f64; 3], dt: f64) -> Self {
+    /// The reference of a plan of position targets: `targets[t]` and `velocity_targets[t]`
+    /// are the target position and velocity a model of the vehicle under its controller
+    /// took as the control over step `t`, their averages over `[t dt, (t + 1) dt)` (how the
+    /// identification flights' targets were averaged). So the knots, at the steps'
+    /// boundaries, are the midpoints of consecutive targets (the first and last half a step
+    /// outwards, along `start_velocity` and the last two targets' difference), and the path
+    /// through them averages back to the targets; the velocity streamed is the velocity
+    /// targets' own, linear between the midpoints of consecutive ones (from `start_velocity`
+    /// to rest at the end), with its slope as the acceleration.
+    ///
+    /// Not the path's velocity: where a plan's velocity targets leave its positions' rate,
+    /// the vehicle given the path's velocity accelerates less than the model predicted from
+    /// the plan's (a generated six-pillar mission flew into a pillar in 1000 of 1000 plant
+    /// runs so). Not the velocity targets as the path's tangents either: where they disagree
+    /// with the positions' differences the path's acceleration swings by `6 / dt` times the
+    /// gap (tens of m/s² for a few tenths of a m/s), which the vehicle's controller then
+    /// chases, and a path's velocity averages to its positions' rate whatever its tangents.
+    pub fn of_targets(targets: &[[f64; 3]], velocity_targets: &[[f64; 3]], start_velocity: [f64; 3], dt: f64) -> Self {
         assert!(!targets.is_empty() && dt > 0.0, "a reference needs a target and a positive step");
+        assert_eq!(targets.len(), velocity_targets.len(), "a velocity target for each position target");
         let n = targets.len();
         let mid = |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|i| 0.5 * (a[i] + b[i])) };
         let end_velocity: [f64; 3] = match n {
@@ -65,7 +76,29 @@ impl Reference {
         let mut knots = vec![std::array::from_fn(|i| targets[0][i] - 0.5 * dt * start_velocity[i])];
         knots.extend(targets.windows(2).map(|w| mid(w[0], w[1])));
         knots.push(std::array::from_fn(|i| targets[n - 1][i] + 0.5 * dt * end_velocity[i]));
-        Reference::new(knots, dt, start_velocity)
+        let mut velocities = vec![start_velocity];
+        velocities.extend(velocity_targets.windows(2).map(|w| mid(w[0], w[1])));
+        velocities.push([0.0; 3]);
+        Reference { velocity_targets: Some(velocities), ..Reference::new(knots, dt, start_velocity) }
+    }
+
+    /// The velocity targets at the knots, for a reference of [`Self::of_targets`].
+    pub fn velocity_targets(&self) -> Option<&[[f64; 3]]> {
+        self.velocity_targets.as_deref()
+    }
+
+    /// A reference through `knots` (as [`Self::new`]) that streams `velocity_targets` at them
+    /// (as [`Self::of_targets`]): how a plan of targets is kept when it is spliced.
+    pub fn with_velocity_targets(
+        knots: Vec<[f64; 3]>,
+        dt: f64,
+        start_velocity: [f64; 3],
+        velocity_targets: Option<Vec<[f64; 3]>>,
+    ) -> Self {
+        if let Some(v) = &velocity_targets {
+            assert_eq!(v.len(), knots.len(), "a velocity target at each knot");
+        }
+        Reference { velocity_targets, ..Reference::new(knots, dt, start_velocity) }
     }
 
     /// The velocity at the first knot.
@@ -107,10 +140,18 @@ impl Reference {
             (6.0 * s * s - 6.0 * s, 3.0 * s * s - 4.0 * s + 1.0, -6.0 * s * s + 6.0 * s, 3.0 * s * s - 2.0 * s);
         let (e00, e10, e01, e11) = (12.0 * s - 6.0, 6.0 * s - 4.0, -12.0 * s + 6.0, 6.0 * s - 2.0);
         let f = |c: [f64; 4], i: usize| c[0] * p0[i] + c[1] * h * m0[i] + c[2] * p1[i] + c[3] * h * m1[i];
-        RefState {
-            p: std::array::from_fn(|i| f([h00, h10, h01, h11], i)),
-            v: std::array::from_fn(|i| f([d00, d10, d01, d11], i) / h),
-            a: std::array::from_fn(|i| f([e00, e10, e01, e11], i) / (h * h)),
+        let p = std::array::from_fn(|i| f([h00, h10, h01, h11], i));
+        match &self.velocity_targets {
+            Some(vt) => RefState {
+                p,
+                v: std::array::from_fn(|i| vt[k][i] + s * (vt[k + 1][i] - vt[k][i])),
+                a: std::array::from_fn(|i| (vt[k + 1][i] - vt[k][i]) / h),
+            },
+            None => RefState {
+                p,
+                v: std::array::from_fn(|i| f([d00, d10, d01, d11], i) / h),
+                a: std::array::from_fn(|i| f([e00, e10, e01, e11], i) / (h * h)),
+            },
         }
     }
 
@@ -181,7 +222,8 @@ mod tests {
             (0..1000).map(|j| f((k as f64 + (j as f64 + 0.5) / 1000.0) * dt)).sum::<f64>() / 1000.0
         };
         let targets: Vec<[f64; 3]> = (0..20).map(|k| [avg(&|t| t * t, k), avg(&f64::sin, k), -2.0]).collect();
-        let r = Reference::of_targets(&targets, [0.0, 1.0, 0.0], dt);
+        let velocities: Vec<[f64; 3]> = (0..20).map(|k| [avg(&|t| 2.0 * t, k), avg(&f64::cos, k), 0.0]).collect();
+        let r = Reference::of_targets(&targets, &velocities, [0.0, 1.0, 0.0], dt);
         assert_eq!(r.knots().len(), 21);
         // The path's own velocity, against the positions' central differences: no swing.
         for (k, p) in targets.iter().enumerate().take(targets.len() - 1).skip(1) {
@@ -195,6 +237,33 @@ mod tests {
                 assert!((a[0] - 2.0).abs() < 0.5 && a[1].abs() < 1.5, "step {k}: acceleration {a:?}");
             }
         }
+    }
+
+    #[test]
+    fn a_plan_of_targets_streams_its_velocity_targets_where_they_leave_the_positions_rate() {
+        // Targets at rest, velocity targets of 0.5 m/s north: what the model was asked is
+        // what is streamed, not the positions' rate (zero).
+        let dt = 0.1;
+        let targets = vec![[1.0, 2.0, -1.5]; 10];
+        let velocities = vec![[0.5, 0.0, 0.0]; 10];
+        let r = Reference::of_targets(&targets, &velocities, [0.5, 0.0, 0.0], dt);
+        assert_eq!(r.velocity_targets().map(<[_]>::len), Some(11));
+        for (k, target) in targets.iter().enumerate().take(9).skip(2) {
+            let s = r.at((k as f64 + 0.5) * dt);
+            assert!((0..3).all(|i| (s.p[i] - target[i]).abs() < 1e-12), "step {k}: {s:?}");
+            assert_eq!((s.v, s.a), ([0.5, 0.0, 0.0], [0.0; 3]), "step {k}");
+        }
+        // To rest at the end, and held there.
+        assert_eq!(r.at(10.5 * dt).v, [0.0; 3]);
+        assert!(r.at(9.5 * dt).a[0] < 0.0);
+        // A spliced copy streams the same.
+        let again = Reference::with_velocity_targets(
+            r.knots().to_vec(),
+            dt,
+            r.start_velocity(),
+            r.velocity_targets().map(<[_]>::to_vec),
+        );
+        assert_eq!(again, r);
     }
 
     #[test]

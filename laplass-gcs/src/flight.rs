@@ -439,6 +439,7 @@ mod tests {
             knots,
             dt: 0.1,
             start_velocity: [0.0; 3],
+            velocity_targets: None,
             tube,
             rotor_rpm: None,
             states,

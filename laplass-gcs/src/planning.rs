@@ -194,6 +194,10 @@ pub struct FlightPlan {
     pub dt: f64,
     /// The vehicle's velocity at the first knot [m/s, NED]: zero for a plan from rest.
     pub start_velocity: [f64; 3],
+    /// A plan of position targets' velocity targets at the knots [m/s, NED], streamed as the
+    /// velocity setpoint (see `laplass::reference::Reference::of_targets`); None for a path.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub velocity_targets: Option<Vec<[f64; 3]>>,
     /// The flow tube at the knots (x-y).
     pub tube: Vec<TubeStep>,
     /// Planned rotor speeds at the knots [rpm], one row per knot in the vehicle's rotor order
@@ -214,7 +218,12 @@ pub struct FlightPlan {
 impl FlightPlan {
     /// What the vehicle is told to track: the path through the knots.
     pub fn reference(&self) -> Reference {
-        Reference::new(self.knots.clone(), self.dt, self.start_velocity)
+        Reference::with_velocity_targets(
+            self.knots.clone(),
+            self.dt,
+            self.start_velocity,
+            self.velocity_targets.clone(),
+        )
     }
 
     /// The risk of entering any obstacle in the first `steps` steps of this plan, summed over
@@ -246,10 +255,16 @@ impl FlightPlan {
             (None, None) => None,
             _ => panic!("spliced plans both have rotor speeds or neither has"),
         };
+        let velocity_targets = match (&self.velocity_targets, &next.velocity_targets) {
+            (Some(a), Some(b)) => Some(joined(a, b, at)),
+            (None, None) => None,
+            _ => panic!("spliced plans both have velocity targets or neither has"),
+        };
         FlightPlan {
             knots: joined(&self.knots, &next.knots, at),
             dt: self.dt,
             start_velocity: self.start_velocity,
+            velocity_targets,
             tube: joined(&self.tube, &next.tube, at),
             rotor_rpm,
             states: joined(&self.states, &next.states, at),
@@ -403,6 +418,7 @@ impl Planner for RealSpace2d {
             knots,
             dt,
             start_velocity: [0.0; 3],
+            velocity_targets: None,
             tube,
             rotor_rpm: None,
             states,
@@ -578,6 +594,7 @@ impl Planner for Latent3d {
             knots,
             dt: spec.region.dt_s,
             start_velocity: reference.start_velocity(),
+            velocity_targets: reference.velocity_targets().map(<[_]>::to_vec),
             tube: tube_xy(&report),
             rotor_rpm,
             states,

@@ -311,6 +311,7 @@ mod tests {
             knots,
             dt: 0.1,
             start_velocity: [0.0; 3],
+            velocity_targets: None,
             rotor_rpm: None,
             risk_by_step: vec![(1..=steps).map(|s| s as f64 * p).collect()],
             summary: PlanSummary {

@@ -476,9 +476,9 @@ impl<'a> MissionPlanner<'a> {
 
     /// What the vehicle is told to track for a learned plan with nominal states `states`
     /// (`0..=T`) and controls `controls`: the nominal positions, for a model of rotor
-    /// speeds; the planned targets, for a model of position targets, each its offset from
-    /// the nominal state of its step (see [`Reference::of_targets`]). `None` for a Dubins
-    /// mission.
+    /// speeds; the planned targets, for a model of position targets, each (position and
+    /// velocity) its offset from the nominal state of its step (see
+    /// [`Reference::of_targets`]). `None` for a Dubins mission.
     pub fn reference(&self, states: &[DVector<f64>], controls: &[DVector<f64>]) -> Option<Reference> {
         let (_, spec) = self.learned()?;
         let layout = spec.region.layout;
@@ -501,8 +501,9 @@ impl<'a> MissionPlanner<'a> {
                         std::array::from_fn(|i| p[i] + u[i])
                     })
                     .collect();
-                let start_velocity = std::array::from_fn(|i| states[0][v[i]] + controls[0][3 + i]);
-                Reference::of_targets(&targets, start_velocity, dt)
+                let velocity_targets: Vec<[f64; 3]> =
+                    controls.iter().zip(states).map(|(u, x)| std::array::from_fn(|i| x[v[i]] + u[3 + i])).collect();
+                Reference::of_targets(&targets, &velocity_targets, velocity_targets[0], dt)
             }
         })
     }
