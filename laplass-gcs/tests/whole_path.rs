@@ -66,7 +66,10 @@ fn an_identification_flight_trains_a_model_that_plans_from_a_hover() {
 
     let config = DatasetConfig { control: ControlLayout::PositionTarget, ..DatasetConfig::default() };
     let data = load_dataset(&[&tlog], &config).unwrap();
-    let settings = TrainSettings { epochs: 25, linear_epochs: 5, ..TrainSettings::default() };
+    // 50 epochs: at 25 one clean-clone run in about five decoded a plan's quaternion with a
+    // component of 1.28, which the consistency check below refuses (the flight, streamed in
+    // real time, differs from run to run, and so does the model).
+    let settings = TrainSettings { epochs: 50, linear_epochs: 5, ..TrainSettings::default() };
     let model =
         train(&data, vec![tlog.clone()], &settings, default_device(), &AtomicBool::new(false), &mut |_| {}).unwrap();
     let dir = tmp.path().join("model");
@@ -90,5 +93,6 @@ fn an_identification_flight_trains_a_model_that_plans_from_a_hover() {
     assert!((1.5..=2.5).contains(&reached[0]), "the plan ends at {reached:?}");
     // what the station asks of a plan before it offers it: physically consistent
     let consistency = planner.consistency(&plan.candidate.states, &plan.candidate.controls).unwrap();
+    println!("{consistency:?}");
     assert!(consistency.consistent(), "{:?}", consistency.failures);
 }

@@ -583,28 +583,29 @@ impl LearnedModel {
         first: usize,
         seed: u64,
     ) -> Vec<f64> {
-        let steps = controls.first().map_or(0, |u| u.len());
         let decoded = self.sample_channels(x0s, controls, first, seed);
-        self.walk_and_integrate(x0s, steps, &decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
+        self.walk_and_integrate(x0s, &decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
     }
 
     /// The second half of [`Self::sample_positions_from`]: the decoded channels of
     /// [`Self::sample_channels`] take a walk of step `sigma` and decay `decay` and are
     /// integrated. Apart so that the noise calibration tries walks without running the
     /// networks again (the walk is drawn from its own seeds, after the networks).
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn walk_and_integrate(
         &self,
         x0s: &[&[f64]],
-        steps: usize,
         decoded: &[f64],
         first: usize,
         seed: u64,
         sigma: f64,
         decay: f64,
     ) -> Vec<f64> {
+        if x0s.is_empty() {
+            return Vec::new();
+        }
+        // a row of `decoded`: the start's channels, then those of steps `0..=T`
+        let per_row = decoded.len() / x0s.len() - 3;
         let kinematics = self.kinematics();
-        let per_row = 3 * (steps + 1);
         let mut out = vec![0.0; x0s.len() * per_row];
         use rayon::prelude::*;
         out.par_chunks_mut(per_row).zip(decoded.par_chunks(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
