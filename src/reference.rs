@@ -18,7 +18,8 @@ pub struct RefState {
 /// velocities of central differences (Catmull-Rom), the vehicle's velocity at the plan's
 /// start at the first knot (zero from a hover; a plan from a state in flight must not ask
 /// the vehicle to stop first) and zero at the last, because it should stop at the goal.
-/// Past the end it holds the last point.
+/// Past the end it holds the last point. A plan of position targets streams its own velocity
+/// targets instead of the path's velocity ([`Reference::of_targets`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Reference {
     knots: Vec<[f64; 3]>,

@@ -216,7 +216,8 @@ pub struct FlightPlan {
 }
 
 impl FlightPlan {
-    /// What the vehicle is told to track: the path through the knots.
+    /// What the vehicle is told to track: the path through the knots (with the velocity
+    /// targets of a plan of targets).
     pub fn reference(&self) -> Reference {
         Reference::with_velocity_targets(
             self.knots.clone(),
