@@ -53,10 +53,10 @@ impl Reference {
     /// took as the control over step `t`, their averages over `[t dt, (t + 1) dt)` (how the
     /// identification flights' targets were averaged). So the knots, at the steps'
     /// boundaries, are the midpoints of consecutive targets (the first and last half a step
-    /// outwards, along `start_velocity` and the last two targets' difference), and the path
-    /// through them averages back to the targets; the velocity streamed is the velocity
-    /// targets' own, linear between the midpoints of consecutive ones (from `start_velocity`
-    /// to rest at the end), with its slope as the acceleration.
+    /// outwards, along the first velocity target and the last two targets' difference), and
+    /// the path through them averages back to the targets; the velocity streamed is the
+    /// velocity targets' own, linear between the midpoints of consecutive ones (from the
+    /// first to rest at the end), with its slope as the acceleration.
     ///
     /// Not the path's velocity: where a plan's velocity targets leave its positions' rate,
     /// the vehicle given the path's velocity accelerates less than the model predicted from
@@ -65,9 +65,10 @@ impl Reference {
     /// with the positions' differences the path's acceleration swings by `6 / dt` times the
     /// gap (tens of m/s² for a few tenths of a m/s), which the vehicle's controller then
     /// chases, and a path's velocity averages to its positions' rate whatever its tangents.
-    pub fn of_targets(targets: &[[f64; 3]], velocity_targets: &[[f64; 3]], start_velocity: [f64; 3], dt: f64) -> Self {
+    pub fn of_targets(targets: &[[f64; 3]], velocity_targets: &[[f64; 3]], dt: f64) -> Self {
         assert!(!targets.is_empty() && dt > 0.0, "a reference needs a target and a positive step");
         assert_eq!(targets.len(), velocity_targets.len(), "a velocity target for each position target");
+        let start_velocity = velocity_targets[0];
         let n = targets.len();
         let mid = |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|i| 0.5 * (a[i] + b[i])) };
         let end_velocity: [f64; 3] = match n {
@@ -224,7 +225,7 @@ mod tests {
         };
         let targets: Vec<[f64; 3]> = (0..20).map(|k| [avg(&|t| t * t, k), avg(&f64::sin, k), -2.0]).collect();
         let velocities: Vec<[f64; 3]> = (0..20).map(|k| [avg(&|t| 2.0 * t, k), avg(&f64::cos, k), 0.0]).collect();
-        let r = Reference::of_targets(&targets, &velocities, [0.0, 1.0, 0.0], dt);
+        let r = Reference::of_targets(&targets, &velocities, dt);
         assert_eq!(r.knots().len(), 21);
         // The path's own velocity, against the positions' central differences: no swing.
         for (k, p) in targets.iter().enumerate().take(targets.len() - 1).skip(1) {
@@ -247,7 +248,7 @@ mod tests {
         let dt = 0.1;
         let targets = vec![[1.0, 2.0, -1.5]; 10];
         let velocities = vec![[0.5, 0.0, 0.0]; 10];
-        let r = Reference::of_targets(&targets, &velocities, [0.5, 0.0, 0.0], dt);
+        let r = Reference::of_targets(&targets, &velocities, dt);
         assert_eq!(r.velocity_targets().map(<[_]>::len), Some(11));
         for (k, target) in targets.iter().enumerate().take(9).skip(2) {
             let s = r.at((k as f64 + 0.5) * dt);

@@ -66,7 +66,7 @@ fn an_identification_flight_trains_a_model_that_plans_from_a_hover() {
 
     let config = DatasetConfig { control: ControlLayout::PositionTarget, ..DatasetConfig::default() };
     let data = load_dataset(&[&tlog], &config).unwrap();
-    // 50 epochs: at 25 one clean-clone run in about five decoded a plan's quaternion with a
+    // 50 epochs: at 25 a clean-clone run of session 17 decoded a plan's quaternion with a
     // component of 1.28, which the consistency check below refuses (the flight, streamed in
     // real time, differs from run to run, and so does the model).
     let settings = TrainSettings { epochs: 50, linear_epochs: 5, ..TrainSettings::default() };

@@ -86,7 +86,7 @@ impl Predictions {
         let steps = self.steps;
         let x0s: Vec<&[f64]> =
             self.starts.iter().flat_map(|s| std::iter::repeat_n(s.0.as_slice(), SAMPLES_PER_START)).collect();
-        let pos = model.walk_and_integrate(&x0s, &self.decoded, 0, self.seed, sigma, decay);
+        let pos = model.walk_and_integrate(&x0s, self.decoded.clone(), 0, self.seed, sigma, decay);
         let per_row = (steps + 1) * 3;
         let mut inside = 0;
         for (i, (_, truth)) in self.starts.iter().enumerate() {

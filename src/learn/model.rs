@@ -584,17 +584,18 @@ impl LearnedModel {
         seed: u64,
     ) -> Vec<f64> {
         let decoded = self.sample_channels(x0s, controls, first, seed);
-        self.walk_and_integrate(x0s, &decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
+        self.walk_and_integrate(x0s, decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
     }
 
     /// The second half of [`Self::sample_positions_from`]: the decoded channels of
     /// [`Self::sample_channels`] take a walk of step `sigma` and decay `decay` and are
     /// integrated. Apart so that the noise calibration tries walks without running the
-    /// networks again (the walk is drawn from its own seeds, after the networks).
+    /// networks again (the walk is drawn from its own seeds, after the networks). `decoded`
+    /// is walked and corrected in place.
     pub(super) fn walk_and_integrate(
         &self,
         x0s: &[&[f64]],
-        decoded: &[f64],
+        mut decoded: Vec<f64>,
         first: usize,
         seed: u64,
         sigma: f64,
@@ -608,8 +609,7 @@ impl LearnedModel {
         let kinematics = self.kinematics();
         let mut out = vec![0.0; x0s.len() * per_row];
         use rayon::prelude::*;
-        out.par_chunks_mut(per_row).zip(decoded.par_chunks(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
-            let mut row = row.to_vec();
+        out.par_chunks_mut(per_row).zip(decoded.par_chunks_mut(per_row + 3)).enumerate().for_each(|(r, (out, row))| {
             let (start, g) = row.split_at_mut(3);
             let g = g.as_chunks_mut::<3>().0;
             if sigma > 0.0 {

@@ -503,7 +503,7 @@ impl<'a> MissionPlanner<'a> {
                     .collect();
                 let velocity_targets: Vec<[f64; 3]> =
                     controls.iter().zip(states).map(|(u, x)| std::array::from_fn(|i| x[v[i]] + u[3 + i])).collect();
-                Reference::of_targets(&targets, &velocity_targets, velocity_targets[0], dt)
+                Reference::of_targets(&targets, &velocity_targets, dt)
             }
         })
     }
