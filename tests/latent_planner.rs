@@ -206,9 +206,35 @@ fn the_hover_mission_of_the_embedded_vehicle_plans_safe_physical_targets_the_pla
     let plan = &outcome.plan().unwrap().candidate;
     // The controls are targets relative to the vehicle, inside the mission's bounds.
     assert!(plan.controls.iter().all(|u| u.len() == 7));
+    // The plan carries its stopping tail, validated with it: the target held where the last
+    // one was, at rest, and the vehicle slowed nearly to rest by its end.
+    let (t, k) = (m.horizon, m.planner.stopping_tail);
+    assert_eq!((k, plan.controls.len(), plan.states.len()), (10, t + k, t + k + 1));
+    assert!(outcome.plan().unwrap().risk.by_step.iter().all(|r| r.len() == t + k));
+    let target = |s: usize| -> Vec<f64> { (0..3).map(|i| plan.states[s][i] + plan.controls[s][i]).collect() };
+    let hold = target(t - 1);
+    let b = &m.control_bounds;
+    let unclamped =
+        |s: usize| (0..6).all(|i| b.min[i] + 1e-9 < plan.controls[s][i] && plan.controls[s][i] < b.max[i] - 1e-9);
+    let held: Vec<usize> = (t..t + k).filter(|&s| unclamped(s)).collect();
+    assert!(held.len() >= k / 2, "tail steps inside the control bounds: {held:?}");
+    for s in held {
+        assert!(
+            (0..3).all(|i| (target(s)[i] - hold[i]).abs() < 1e-9),
+            "step {s} targets {:?}, not {hold:?}",
+            target(s)
+        );
+        assert!((3..6).all(|i| (plan.states[s][i] + plan.controls[s][i]).abs() < 1e-9), "step {s}: a velocity target");
+    }
+    let end = &plan.states[t + k];
+    let speed = (3..6).map(|i| end[i] * end[i]).sum::<f64>().sqrt();
+    assert!(speed < 0.2, "the tail ends at {speed:.2} m/s");
     let mc = planner.monte_carlo(&plan.controls, 0);
     assert!(mc.rate <= m.risk_bound, "Monte Carlo {:.4} over the bound", mc.rate);
     let mut report = PlanReport::new(&planner, &outcome, 0, Some(mc));
+    assert_eq!(report.goal_reached, Some(true));
+    let tail = report.stopping_tail.as_ref().unwrap();
+    assert!(tail.risk_to_horizon <= report.risk.unwrap() && (tail.end_speed_mps - speed).abs() < 1e-12);
     // The targets flown by the plant (its own controller, its noise): what the station does.
     let reference = planner.reference(&plan.states, &plan.controls).unwrap();
     assert_eq!(reference.knots().len(), plan.states.len());
@@ -219,6 +245,17 @@ fn the_hover_mission_of_the_embedded_vehicle_plans_safe_physical_targets_the_pla
     assert_eq!(plant.inside_tube_by_step.len(), plan.states.len() - 1);
     // The plan has no rotor speeds, so the open-loop rotor check does not apply.
     assert!(planner.physics_check(&plan.controls, 10, 0).is_none());
+}
+
+#[test]
+fn a_stopping_tail_is_refused_for_a_model_of_rotor_speeds() {
+    if !model_present() {
+        return;
+    }
+    let err = variant("avoid.yaml", "planner: {", "planner: {stopping_tail: 10, ").unwrap_err().to_string();
+    assert!(err.contains("planner.stopping_tail") && err.contains("rotor speeds"), "{err}");
+    let m = mission::load(&root().join("missions/avoid.yaml")).unwrap();
+    assert_eq!(m.planner.stopping_tail, 0);
 }
 
 #[test]

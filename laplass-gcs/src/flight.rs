@@ -436,6 +436,7 @@ mod tests {
             })
             .collect();
         FlightPlan {
+            goal_knot: knots.len() - 1,
             knots,
             dt: 0.1,
             start_velocity: [0.0; 3],

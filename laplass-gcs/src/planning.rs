@@ -191,6 +191,10 @@ impl PlanBudget {
 pub struct FlightPlan {
     /// Positions every `dt` seconds [m, NED].
     pub knots: Vec<[f64; 3]>,
+    /// The knot at the plan's horizon, where it reaches the goal; the knots after it are its
+    /// stopping tail (`laplass::planner::latent`), validated with it. A replan in flight is
+    /// for the steps to this knot, and carries a tail of its own.
+    pub goal_knot: usize,
     pub dt: f64,
     /// The vehicle's velocity at the first knot [m/s, NED]: zero for a plan from rest.
     pub start_velocity: [f64; 3],
@@ -263,6 +267,7 @@ impl FlightPlan {
         };
         FlightPlan {
             knots: joined(&self.knots, &next.knots, at),
+            goal_knot: at + next.goal_knot,
             dt: self.dt,
             start_velocity: self.start_velocity,
             velocity_targets,
@@ -416,6 +421,7 @@ impl Planner for RealSpace2d {
             })
             .collect();
         Ok(FlightPlan {
+            goal_knot: knots.len() - 1,
             knots,
             dt,
             start_velocity: [0.0; 3],
@@ -593,6 +599,7 @@ impl Planner for Latent3d {
             .collect();
         Ok(FlightPlan {
             knots,
+            goal_knot: m.horizon,
             dt: spec.region.dt_s,
             start_velocity: reference.start_velocity(),
             velocity_targets: reference.velocity_targets().map(<[_]>::to_vec),

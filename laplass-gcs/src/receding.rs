@@ -19,7 +19,11 @@
 //! period or 1.5 times the slowest plan of the flight so far, whichever is longer, so a slow
 //! planner asks for hand-overs it can meet. A plan that arrives after its deadline, or is not
 //! safe, or fails, is dropped and the vehicle flies on the plan it has: that plan was
-//! validated to its end, which is in the goal, where the vehicle stops.
+//! validated to its end, which is in the goal, and then through its stopping tail, where the
+//! vehicle is held at the plan's last target until it is at rest (for a model of position
+//! targets; see `laplass::planner::latent`). So the stop that ends a flight whose replans all
+//! failed is a checked manoeuvre, charged to the bound with the plan. A replan is for the
+//! steps to the flown plan's goal knot ([`FlightPlan::goal_knot`]) and brings its own tail.
 //!
 //! **The risk bound over a flight.** Each plan's steps are charged to the mission's bound as
 //! they are flown: a replan from knot `h` must meet the bound less the validator's risk of
@@ -138,7 +142,7 @@ impl Receding {
     /// leaves fewer than [`MIN_STEPS`] steps after the earliest hand-over.
     pub fn out_of_reach(&self, plan: &FlightPlan) -> Option<String> {
         self.period_us?;
-        let steps = plan.knots.len() - 1;
+        let steps = plan.goal_knot;
         let lead_s = self.lead_us() as f64 * 1e-6;
         let earliest = (lead_s / plan.dt).ceil() as usize + SPLICE_KNOTS;
         (earliest + MIN_STEPS > steps).then(|| {
@@ -160,7 +164,9 @@ impl Receding {
         let dt_us = plan.dt * 1e6;
         let ahead = now_us.saturating_sub(leg_start_us) + self.lead_us();
         let handover_knot = (ahead as f64 / dt_us).ceil() as usize + SPLICE_KNOTS;
-        let steps = plan.knots.len() - 1;
+        // The steps to the goal: the stopping tail after it is the plan's end, not a leg to
+        // plan again (each replan brings its own).
+        let steps = plan.goal_knot;
         if handover_knot + MIN_STEPS > steps {
             return None;
         }
@@ -308,6 +314,7 @@ mod tests {
                     rotor_rpm: None,
                 })
                 .collect(),
+            goal_knot: steps,
             knots,
             dt: 0.1,
             start_velocity: [0.0; 3],
@@ -350,6 +357,30 @@ mod tests {
         assert_eq!(q.handover_knot, 13);
         // None in the last steps.
         assert!(r.due(start + 2_400_000, start, &flown).is_none());
+    }
+
+    /// A plan of 30 steps to its goal and a stopping tail of `tail` more.
+    fn with_tail(steps: usize, tail: usize, p: f64) -> FlightPlan {
+        FlightPlan { goal_knot: steps, ..plan(steps + tail, p) }
+    }
+
+    /// The stopping tail is a plan's end, not steps to plan again: a replan is for the steps
+    /// to the goal (and brings a tail of its own), the spliced plan reaches the goal where
+    /// the replan does, and the risk charged is the whole flown plan's, tail and all.
+    #[test]
+    fn a_replan_is_for_the_steps_to_the_goal_and_brings_its_own_tail() {
+        let flown = with_tail(30, 10, 0.001);
+        let mut r = Receding::new(Some(0.5), 0.1, 100_000);
+        let q = r.due(1_000_000, 1_000_000, &flown).unwrap();
+        assert_eq!((q.handover_knot, q.budget.horizon), (7, 23));
+        let next = with_tail(q.budget.horizon, 10, 0.001);
+        let spliced = flown.splice(q.handover_knot, &next);
+        assert_eq!((spliced.goal_knot, spliced.knots.len()), (30, 41));
+        assert!((r.charged(&spliced) - 40.0 * 0.001).abs() < 1e-12, "{}", r.charged(&spliced));
+        // None once fewer than MIN_STEPS are left to the goal, though the tail has 10.
+        assert!(r.due(1_000_000 + 2_400_000, 1_000_000, &spliced).is_none());
+        let why = Receding::new(Some(0.5), 0.1, 1_800_000).out_of_reach(&with_tail(30, 10, 0.0)).unwrap();
+        assert!(why.contains("plan's 30 steps"), "{why}");
     }
 
     #[test]

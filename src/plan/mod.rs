@@ -325,6 +325,7 @@ impl<'a> MissionPlanner<'a> {
             m.state_bounds.clone(),
             m.control_bounds.clone(),
             m.horizon,
+            self.settings.stopping_tail,
             &m.control_weights,
             self.settings.constraint_encoding,
         ))

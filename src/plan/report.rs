@@ -43,15 +43,17 @@ pub struct PlanReport {
     pub qp_solves: usize,
     pub plan_ms: f64,
     pub timings_ms: TimingsMs,
-    /// Whether the nominal final state is in the goal region.
+    /// Whether the nominal state at the horizon `T` is in the goal region.
     pub goal_reached: Option<bool>,
+    /// The plan's stopping tail, where it has one (see `laplass::planner::latent`).
+    pub stopping_tail: Option<StoppingTailReport>,
     /// Smallest signed distance of the nominal path (steps 1..=T) to each obstacle.
     pub clearance: Vec<f64>,
     pub state_names: Vec<String>,
     pub control_names: Vec<String>,
-    /// One row per step `0..T`.
+    /// One row per step `0..T + K` (`K` the stopping tail's steps, 0 without one).
     pub controls: Vec<Vec<f64>>,
-    /// Nominal states `0..=T`.
+    /// Nominal states `0..=T + K`.
     pub states: Vec<Vec<f64>>,
     pub flow_tube: Vec<TubeStep>,
     /// The constraints the plan was planned under: its route's, then the safety constraints
@@ -203,6 +205,19 @@ pub struct SafetyConstraintReport {
     pub construction: String,
 }
 
+/// The stopping tail after a plan's horizon: the vehicle held at the plan's last target,
+/// sampled by the validator with the plan.
+#[derive(Debug, Clone, Serialize)]
+pub struct StoppingTailReport {
+    pub steps: usize,
+    /// The nominal speed at the tail's end [m/s]: what the vehicle still has to shed when the
+    /// ground station holds it there.
+    pub end_speed_mps: f64,
+    /// The validator's risk of the steps to the horizon alone, all obstacles; `risk` is the
+    /// plan's with the tail.
+    pub risk_to_horizon: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct IterationReport {
     pub cost: f64,
@@ -290,11 +305,20 @@ impl PlanReport {
                 refine: ms(outcome.timings.refine),
             },
             // a decoded quaternion need not have unit norm: judge the attitude it stands for
-            goal_reached: states.last().map(|x| match planner.learned() {
+            goal_reached: states.get(m.horizon).map(|x| match planner.learned() {
                 Some((_, spec)) => {
                     m.goal.region.contains(&DVector::from_vec(spec.region.layout.with_unit_attitude(x.as_slice())))
                 }
                 None => m.goal.region.contains(x),
+            }),
+            stopping_tail: last.filter(|_| planner.settings.stopping_tail > 0).map(|i| {
+                let end = &i.candidate.states[i.candidate.states.len() - 1];
+                let v = planner.learned().and_then(|(_, spec)| spec.region.layout.velocity_channels());
+                StoppingTailReport {
+                    steps: planner.settings.stopping_tail,
+                    end_speed_mps: v.map_or(f64::NAN, |v| v.iter().map(|&k| end[k] * end[k]).sum::<f64>().sqrt()),
+                    risk_to_horizon: i.risk.by_step.iter().filter_map(|r| r.get(m.horizon - 1)).sum(),
+                }
             }),
             clearance,
             state_names: m.model.state_names().iter().map(|s| s.to_string()).collect(),

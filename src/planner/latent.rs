@@ -55,6 +55,20 @@
 //! safety constraint by more than [`FEASIBILITY_TOLERANCE`] is reported infeasible with the
 //! reason, never returned with the constraint ignored.
 //!
+//! # The stopping tail
+//!
+//! A plan ends in the goal at `T`, usually still moving (about 1 m/s on the embedded
+//! vehicle's missions), and the vehicle then brakes. For a model of position targets the
+//! candidate carries that stop as a tail of [`LatentPlanner::stopping_tail`] more steps: the
+//! target held at the plan's last one with zero velocity (each step's control that target's
+//! offset from the nominal state, clamped onto the control bounds), rolled on through the
+//! learned model's mean ([`LatentPlanner::with_stopping_tail`]). The tail is not planned, it
+//! is what the ground station streams after a plan's end, but the validator samples it with
+//! the plan, so its risk is part of the plan's. A safety constraint the validator places in
+//! the tail enters the QP at `T`, moved by the last tail's displacement from the position at
+//! `T` along the constraint's normal: a tail from a hold point moves with that point. The
+//! tail's positions are judged against the constraints and the bounds like the plan's.
+//!
 //! # The channels a constraint does not restrict
 //!
 //! A vertex is a full state, and a box over all 13 channels of the full state is not a set of
@@ -201,6 +215,8 @@ pub struct LatentPlanner<'a> {
     pub state_bounds: AxisBox,
     pub control_bounds: AxisBox,
     pub horizon: usize,
+    /// Steps of the stopping tail after the horizon (see the module docs); 0 for rotor speeds.
+    pub stopping_tail: usize,
     pub constraint_encoding: ConstraintEncoding,
     /// The control the cost is centred on (see [`trim_control`]).
     pub trim: Vec<f64>,
@@ -220,6 +236,9 @@ pub struct LatentPlanner<'a> {
     guess: Option<Vec<DVector<f64>>>,
     /// Bounding boxes of the safety constraints seen so far, by index.
     safety_boxes: Vec<LatentBox>,
+    /// The last candidate's stopping tail, each of its positions `T ..= T + K` less the
+    /// position at `T`: where a safety constraint in the tail puts its row at `T`.
+    tail_shift: Vec<[f64; 3]>,
     /// Per step `0..=T`, the distance [m] between the paper's plan (the constant linear map)
     /// decoded and the learned model's rollout of its rotor speeds.
     pub constant_map_gap: Option<Vec<f64>>,
@@ -336,9 +355,14 @@ impl<'a> LatentPlanner<'a> {
         state_bounds: AxisBox,
         control_bounds: AxisBox,
         horizon: usize,
+        stopping_tail: usize,
         control_weights: &[f64],
         constraint_encoding: ConstraintEncoding,
     ) -> Self {
+        assert!(
+            stopping_tail == 0 || model.control_layout() == ControlLayout::PositionTarget,
+            "only a model of position targets can be told to hold"
+        );
         let t = Instant::now();
         let layout = model.layout();
         let trim = trim_control(model, &x0, &control_bounds);
@@ -388,6 +412,7 @@ impl<'a> LatentPlanner<'a> {
             state_bounds,
             control_bounds,
             horizon,
+            stopping_tail,
             constraint_encoding,
             trim,
             z0,
@@ -400,6 +425,7 @@ impl<'a> LatentPlanner<'a> {
             last: None,
             guess: None,
             safety_boxes: Vec::new(),
+            tail_shift: Vec::new(),
             constant_map_gap: None,
             start_decoding_gap,
             timings,
@@ -617,10 +643,12 @@ impl<'a> LatentPlanner<'a> {
     }
 
     /// The position rows of the problem: the goal's position box at `T`, the position part
-    /// of the state bounds at every step, and the safety constraints. `tightened` moves the
-    /// goal's rows in by [`GOAL_MARGIN`] and the safety constraints out by
-    /// [`SAFETY_MARGIN`], for the QP: a converged plan may miss its rows by a little, and
-    /// should still meet the real ones.
+    /// of the state bounds at every step, and the safety constraints. `tightened` gives the
+    /// QP's rows: the goal's moved in by [`GOAL_MARGIN`] and the safety constraints out by
+    /// [`SAFETY_MARGIN`] (a converged plan may miss its rows by a little, and should still
+    /// meet the real ones), and those of the stopping tail at `T`, moved by the last tail's
+    /// displacement (see the module docs). Untightened, they are the rows a candidate is
+    /// judged by, the tail's steps included.
     fn position_rows(&self, safety: &[SafetyConstraint], tightened: bool) -> Vec<PositionRow> {
         let mut rows = Vec::new();
         let axis = |k: usize, sign: f64| -> [f64; 3] {
@@ -636,20 +664,23 @@ impl<'a> LatentPlanner<'a> {
                 rows.push(PositionRow { step, n: axis(k, -1.0), offset: -(g.max[k] - margin), kind: RowKind::Goal });
             }
         }
-        for step in 1..=self.horizon {
+        let last = if tightened { self.horizon } else { self.horizon + self.stopping_tail };
+        for step in 1..=last {
             for k in 0..3 {
                 rows.push(PositionRow { step, n: axis(k, 1.0), offset: b.min[k], kind: RowKind::StateBound });
                 rows.push(PositionRow { step, n: axis(k, -1.0), offset: -b.max[k], kind: RowKind::StateBound });
             }
         }
         for (i, c) in safety.iter().enumerate() {
-            let offset = c.offset() + if tightened { SAFETY_MARGIN } else { 0.0 };
-            rows.push(PositionRow {
-                step: c.step,
-                n: [c.normal[0], c.normal[1], c.normal[2]],
-                offset,
-                kind: RowKind::Safety(i),
-            });
+            let n = [c.normal[0], c.normal[1], c.normal[2]];
+            let (step, offset) = match c.step.checked_sub(self.horizon) {
+                Some(j) if tightened && j > 0 => {
+                    let shift = self.tail_shift.get(j).copied().unwrap_or([0.0; 3]);
+                    (self.horizon, c.offset() + SAFETY_MARGIN - (0..3).map(|k| n[k] * shift[k]).sum::<f64>())
+                }
+                _ => (c.step, c.offset() + if tightened { SAFETY_MARGIN } else { 0.0 }),
+            };
+            rows.push(PositionRow { step, n, offset, kind: RowKind::Safety(i) });
         }
         rows
     }
@@ -697,9 +728,9 @@ impl<'a> LatentPlanner<'a> {
             .collect()
     }
 
-    /// The first constraint the learned model's rollout `roll` violates, in words.
-    fn explain(&self, roll: &Rollout, rows: &[PositionRow], safety: &[SafetyConstraint]) -> Option<String> {
-        let positions = roll.positions(self.layout());
+    /// The first constraint the learned model's rollout violates, in words, by its
+    /// `positions` (`0 ..= T + K`, the stopping tail's included).
+    fn explain(&self, positions: &[[f64; 3]], rows: &[PositionRow], safety: &[SafetyConstraint]) -> Option<String> {
         let goal = &self.goal;
         let end = positions[self.horizon];
         if (0..3).any(|k| end[k] < goal.min[k] || end[k] > goal.max[k]) {
@@ -720,6 +751,10 @@ impl<'a> LatentPlanner<'a> {
                 safety[*i].obstacle,
                 safety[*i].step,
                 safety[*i].clearance_note()
+            ),
+            _ if r.step > self.horizon => format!(
+                "the stopping tail (held at the plan's last target) leaves the position bounds of bounds.state at step {}: by {v:.3} m",
+                r.step
             ),
             _ => format!("the position bounds of bounds.state cannot be kept at step {}: left by {v:.3} m", r.step),
         })
@@ -839,21 +874,26 @@ impl CandidateGenerator for LatentPlanner<'_> {
             }
         }
         self.guess = Some(roll.v.clone());
+        let (tail, tail_states) = self.with_stopping_tail(&roll);
+        let positions: Vec<[f64; 3]> = tail_states.iter().map(|x| self.layout().position(x)).collect();
+        let end = positions[self.horizon];
+        self.tail_shift = positions[self.horizon..].iter().map(|p| std::array::from_fn(|k| p[k] - end[k])).collect();
 
-        // Judge the plan on the learned model's rollout against the physical constraints,
-        // whichever encoding planned it.
+        // Judge the plan, tail and all, on the learned model's rollout against the physical
+        // constraints, whichever encoding planned it.
         let all_rows = self.position_rows(safety, false);
-        if let Some(why) = self.explain(&roll, &all_rows, safety) {
+        if let Some(why) = self.explain(&positions, &all_rows, safety) {
             return Err(GenerateError::Infeasible(why));
         }
-        if let Some(why) = self.leaves_state_bounds(&roll.states) {
+        if let Some(why) = self.leaves_state_bounds(&tail_states) {
             return Err(GenerateError::Infeasible(why));
         }
         let cost = control_cost(&roll.v, &DVector::from_element(self.zu_trim.len(), self.weight));
-        let states: Vec<DVector<f64>> = roll.states.iter().map(|x| dvec(x)).collect();
-        let positions = roll.positions(self.layout()).iter().map(|p| dvec(p)).collect();
+        let states: Vec<DVector<f64>> = tail_states.iter().map(|x| dvec(x)).collect();
+        let positions = positions.iter().map(|p| dvec(p)).collect();
         let planned_states = self.last.as_ref().map(|p| p.decoded_states.iter().map(|x| dvec(x)).collect());
-        Ok(Candidate { controls: roll.controls, states, positions, planned_states, cost, qp_solves })
+        let controls = roll.controls.into_iter().chain(tail).collect();
+        Ok(Candidate { controls, states, positions, planned_states, cost, qp_solves })
     }
 
     fn restart_from(&mut self, controls: &[DVector<f64>]) {
@@ -866,6 +906,43 @@ impl LatentPlanner<'_> {
     /// A generator that carries on from this one's state with its own timings, from zero.
     pub fn fork(&self) -> Self {
         LatentPlanner { timings: LatentTimings::default(), ..self.clone() }
+    }
+
+    /// The stopping tail after `roll` (see the module docs): its [`Self::stopping_tail`]
+    /// controls, and the decoded states `0 ..= T + K` of the plan followed by it. Rolled one
+    /// step at a time, since each control is the held target's offset from the state its
+    /// step starts at.
+    fn with_stopping_tail(&mut self, roll: &Rollout) -> (Vec<DVector<f64>>, Vec<Vec<f64>>) {
+        if self.stopping_tail == 0 {
+            return (Vec::new(), roll.states.clone());
+        }
+        let t = Instant::now();
+        let layout = self.layout();
+        let v = layout.velocity_channels().expect("a model of position targets has the full state");
+        let last = roll.controls.len() - 1;
+        let p = layout.position(&roll.states[last]);
+        let hold: [f64; 3] = std::array::from_fn(|k| p[k] + roll.controls[last][k]);
+        let mut z: Vec<Vec<f64>> = roll.z.iter().map(|z| z.iter().copied().collect()).collect();
+        let mut states = roll.states.clone();
+        let mut controls = Vec::with_capacity(self.stopping_tail);
+        for _ in 0..self.stopping_tail {
+            let x = states.last().expect("a rollout has its start");
+            let p = layout.position(x);
+            // dx dy dz to the held target, dvx dvy dvz to rest, the heading as it is
+            let mut u = vec![0.0; ControlLayout::PositionTarget.dim()];
+            for k in 0..3 {
+                u[k] = hold[k] - p[k];
+                u[3 + k] = -x[v[k]];
+            }
+            let u = self.clamped(&[u]).remove(0);
+            let zu = self.model.encode_controls(&[u.as_slice()]);
+            let next = self.model.latent_steps(&z[z.len() - 1..], &zu).remove(0);
+            z.push(next);
+            states = self.model.decode_trajectory(&self.x0, &z);
+            controls.push(u);
+        }
+        self.timings.rollout += t.elapsed();
+        (controls, states)
     }
 
     /// Decoded controls clamped onto the mission's control bounds.

@@ -41,7 +41,17 @@ pub struct PlannerSettings {
     /// An obstacle the obstacle-free path passes within this distance of gets a side
     /// choice [position units].
     pub route_clearance: f64,
+    /// Model steps of the stopping tail every plan carries after its horizon: the vehicle
+    /// held at the plan's last target, validated with the plan (0: none). Only a model of
+    /// position targets can be told to hold; the mission sets [`DEFAULT_STOPPING_TAIL`] for
+    /// one and 0 for any other.
+    pub stopping_tail: usize,
 }
+
+/// The stopping tail of a learned model of position targets unless the mission sets one
+/// [model steps]: a second at the embedded vehicle's 0.1 s, long enough for it to brake from
+/// the speeds its plans reach (1.6 m/s at 2 m/s² takes 0.8 s).
+pub const DEFAULT_STOPPING_TAIL: usize = 10;
 
 impl Default for PlannerSettings {
     fn default() -> Self {
@@ -63,6 +73,7 @@ impl Default for PlannerSettings {
             safety_form: SafetyForm::default(),
             routes: 4,
             route_clearance: 0.3,
+            stopping_tail: 0,
         }
     }
 }

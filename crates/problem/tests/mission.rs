@@ -392,6 +392,17 @@ fn a_mission_path_that_is_not_a_regular_file_is_refused() {
 }
 
 #[test]
+fn a_stopping_tail_is_refused_for_a_model_that_cannot_be_told_to_hold() {
+    let defaults = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
+    assert_eq!(defaults.planner.stopping_tail, 0);
+    let err =
+        mission::parse(&mission_with("  []\n", "planner: {stopping_tail: 5}\n"), "inline").unwrap_err().to_string();
+    assert!(err.contains("planner.stopping_tail") && err.contains("cannot be told to hold"), "{err}");
+    let none = mission::parse(&mission_with("  []\n", "planner: {stopping_tail: 0}\n"), "inline").unwrap();
+    assert_eq!(none.planner.stopping_tail, 0);
+}
+
+#[test]
 fn route_choice_settings_are_read_and_checked() {
     use laplass_problem::settings::{SafetyConstraints, SafetyForm};
     let m = mission::parse(

@@ -212,6 +212,15 @@ fn print_summary(r: &PlanReport) {
     if let Some(g) = r.goal_reached {
         println!("goal        {}", if g { "reached by the nominal path" } else { "NOT reached by the nominal path" });
     }
+    if let Some(t) = &r.stopping_tail {
+        println!(
+            "stop        a tail of {} steps held at the last target, validated with the plan: ends at {:.2} m/s; risk {:.4} to the horizon, {} with the tail",
+            t.steps,
+            t.end_speed_mps,
+            t.risk_to_horizon,
+            r.risk.map_or("-".into(), |x| format!("{x:.4}"))
+        );
+    }
     for (k, c) in r.clearance.iter().enumerate() {
         println!("clearance   obstacle {k}: {c:.4}");
     }

@@ -4,7 +4,7 @@ use super::limits;
 use super::raw::*;
 use super::*;
 use crate::layout::ControlLayout;
-use crate::settings::{PlannerSettings, RiskMethod};
+use crate::settings::{PlannerSettings, RiskMethod, DEFAULT_STOPPING_TAIL};
 use crate::trained::{TrainedRegion, TRAINED_MARGIN};
 use blackbird::ROTOR_NAMES;
 use nalgebra::{DMatrix, DVector, Rotation3, SymmetricEigen};
@@ -135,11 +135,13 @@ impl Checker<'_> {
             None => vec![1.0; model.control_dim()],
         };
 
-        let planner = self.planner(&raw.planner)?;
+        let mut planner = self.planner(&raw.planner)?;
+        planner.stopping_tail = self.stopping_tail(&raw.planner, &model)?;
+        let steps = horizon + planner.stopping_tail;
         if let Some(at) = raw.planner.samples.as_ref().map(|s| &s.referenced) {
-            self.sample_steps(at, "planner.samples", planner.samples, horizon)?;
+            self.sample_steps(at, "planner.samples", planner.samples, steps)?;
         } else {
-            self.sample_steps(&raw.horizon.referenced, "horizon", planner.samples, horizon)?;
+            self.sample_steps(&raw.horizon.referenced, "horizon", planner.samples, steps)?;
         }
         if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.constraint_encoding, &model) {
             return Err(self.error(
@@ -371,7 +373,32 @@ impl Checker<'_> {
                 |c| (0.0..=limits::MAGNITUDE).contains(&c),
                 &format!("must be >= 0 and at most {}", limits::MAGNITUDE),
             )?,
+            // The model decides it (see `Self::stopping_tail`).
+            stopping_tail: defaults.stopping_tail,
         })
+    }
+
+    /// `planner.stopping_tail`: [`DEFAULT_STOPPING_TAIL`] for a learned model of position
+    /// targets unless given, 0 for any other model, which cannot be told to hold.
+    fn stopping_tail(&self, raw: &RawPlanner, model: &ModelSpec) -> Result<usize, MissionError> {
+        let holds = matches!(model, ModelSpec::Learned(spec) if spec.region.control == ControlLayout::PositionTarget);
+        if !holds {
+            return match &raw.stopping_tail {
+                Some(t) if t.value > 0 => Err(self.error(
+                    &t.referenced,
+                    "planner.stopping_tail",
+                    "applies to learned models of position targets only: the tail holds the vehicle at the plan's last target, and a model of rotor speeds or the Dubins car cannot be told to hold; leave it out (or 0)",
+                )),
+                _ => Ok(0),
+            };
+        }
+        self.setting(
+            &raw.stopping_tail,
+            "planner.stopping_tail",
+            DEFAULT_STOPPING_TAIL,
+            |n| n <= limits::HORIZON,
+            &format!("must be at most {} model steps (0: no tail)", limits::HORIZON),
+        )
     }
 
     fn obstacle(&self, k: usize, raw: &Spanned<RawObstacle>, position: &Space) -> Result<Obstacle, MissionError> {
@@ -594,7 +621,8 @@ impl Checker<'_> {
         raw.as_ref().map_or(Ok(default), |v| self.checked(v, field, valid, rule))
     }
 
-    /// The `samples x (horizon + 1)` positions a validation holds, within
+    /// The `samples x (horizon + 1)` positions a validation holds (`horizon` with the stopping
+    /// tail), within
     /// [`limits::SAMPLE_STEPS`]; reported at `field`, the key that set the larger of the two.
     fn sample_steps(&self, at: &Location, field: &str, samples: usize, horizon: usize) -> Result<(), MissionError> {
         if samples.saturating_mul(horizon + 1) <= limits::SAMPLE_STEPS {
@@ -604,7 +632,7 @@ impl Checker<'_> {
             at,
             field,
             format!(
-                "planner.samples x (horizon + 1) is {samples} x {} = {}; the validator holds that many sampled positions, at most {}: lower planner.samples or the horizon",
+                "planner.samples x (horizon + stopping tail + 1) is {samples} x {} = {}; the validator holds that many sampled positions, at most {}: lower planner.samples or the horizon",
                 horizon + 1,
                 samples as u128 * (horizon as u128 + 1),
                 limits::SAMPLE_STEPS

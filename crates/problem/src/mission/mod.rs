@@ -58,6 +58,7 @@
 //! | `planner.safety_form` | what a safety constraint asks of the real-space (Dubins) planner's nominal path: `half_space` (the paper's: beyond the validator's hyperplane) or `distance` (at least the constraint's offset from the obstacle, relinearised as the path moves), see [`SafetyForm`](crate::settings::SafetyForm); the latent planner takes half-spaces | `half_space` |
 //! | `planner.routes` | routes past the obstacles (a side of each obstacle the obstacle-free path passes within `route_clearance` of, see `laplass::planner::routes`) the planner starts from together, keeping the cheapest safe plan; when none of them gives one, the next as many are tried, up to four batches; 1 is the paper's single start | 4 |
 //! | `planner.route_clearance` | an obstacle the obstacle-free path passes within this distance of gets a side choice, `>= 0` (position units) | 0.3 |
+//! | `planner.stopping_tail` | learned models of position targets: model steps after the horizon in which the vehicle is held at the plan's last target (zero velocity), sampled and charged to the risk bound with the plan, so that its stop is a checked manoeuvre; 0 for none, at most the horizon limit. Other models cannot be told to hold, and take none | 10 (1 s at 0.1 s); 0 for other models |
 //! | `planner.constraint_encoding` | learned models: how the goal, state-bound and safety constraints enter the latent space, `decoder_jacobian` or `bounding_box` (the paper's) | `decoder_jacobian` |
 //!
 //! Every number must be finite and at most 10^6 in magnitude. Keys not listed here are

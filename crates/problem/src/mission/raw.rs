@@ -195,6 +195,8 @@ pub(super) struct RawPlanner {
     pub(super) routes: Option<Spanned<usize>>,
     #[serde(default, deserialize_with = "present")]
     pub(super) route_clearance: Option<Spanned<f64>>,
+    #[serde(default, deserialize_with = "present")]
+    pub(super) stopping_tail: Option<Spanned<usize>>,
 }
 
 /// A syntax or type error from the YAML reader, with the path `serde_path_to_error`
