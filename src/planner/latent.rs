@@ -742,7 +742,7 @@ impl<'a> LatentPlanner<'a> {
         let (r, v) = rows
             .iter()
             .filter(|r| !matches!(r.kind, RowKind::Goal))
-            .map(|r| (r, r.violation(&positions)))
+            .map(|r| (r, r.violation(positions)))
             .filter(|(_, v)| *v > FEASIBILITY_TOLERANCE)
             .max_by(|a, b| a.1.total_cmp(&b.1))?;
         Some(match &r.kind {
