@@ -152,17 +152,22 @@ pub struct FlightProcedure {
     last_watch_us: u64,
     /// After the end: when the watch started, and since when the vehicle has been at rest.
     stopping: Option<(u64, Option<u64>)>,
+    /// The plan flown ends in a stopping tail ([`FlightPlan::goal_knot`]): held at its last
+    /// target, the end the validator checked, with no settle move after it.
+    tailed: bool,
 }
 
 impl FlightProcedure {
     /// A flight of `plan` in `mission` with at most `max_replans` replans.
     pub fn new(mission: &Mission, plan: &FlightPlan, max_replans: usize) -> Self {
-        Self::with(
+        let mut f = Self::with(
             Monitor::new(mission, plan),
             (mission.goal.aabb.min.clone(), mission.goal.aabb.max.clone()),
             mission.model.position_dim(),
             max_replans,
-        )
+        );
+        f.tailed = plan.has_stopping_tail();
+        f
     }
 
     /// An identification program's flight: `reference` inside the box `min..max` (NED).
@@ -185,6 +190,7 @@ impl FlightProcedure {
             leg: Leg { start_us: 0, duration_s: 0.0, last_sample_us: 0, reached_at_s: None, settling: false },
             last_watch_us: 0,
             stopping: None,
+            tailed: false,
         }
     }
 
@@ -337,10 +343,14 @@ impl FlightProcedure {
     }
 
     /// The cheapest plan ends on the goal box's edge, where any tracking error is outside.
-    /// Finish at the box's centre: a straight line inside the box, which the mission keeps
-    /// clear of obstacles. Only for a plan that ends in the box; a 2-D mission's box has no
-    /// height, so it keeps the plan's.
+    /// Finish at the box's centre: a straight line inside the box. Only for a plan that ends
+    /// in the box without a stopping tail (a 2-D mission's box has no height, so it keeps
+    /// the plan's): a tail's hold is the end the validator checked, and a move after it is
+    /// not (an obstacle may stand in the box).
     fn settle_target(&self) -> Option<[f64; 3]> {
+        if self.tailed {
+            return None;
+        }
         let last = *self.monitor.reference().knots().last().expect("a plan has knots");
         if !self.monitor.in_goal(last) {
             return None;
@@ -360,6 +370,7 @@ impl FlightProcedure {
     pub fn fly_replan(&mut self, plan: &FlightPlan) {
         debug_assert_eq!(self.phase, Phase::Replanning);
         self.monitor.replace_plan(plan);
+        self.tailed = plan.has_stopping_tail();
         self.phase = Phase::Ready;
     }
 
@@ -368,6 +379,7 @@ impl FlightProcedure {
     pub fn splice(&mut self, plan: &FlightPlan) {
         debug_assert_eq!(self.phase, Phase::Flying);
         self.monitor.replace_plan(plan);
+        self.tailed = plan.has_stopping_tail();
         self.leg.duration_s = self.monitor.reference().duration_s();
     }
 
@@ -515,6 +527,21 @@ mod tests {
         assert_eq!(f.replans(), 0);
         // Finished: later samples decide nothing.
         assert_eq!(f.on_position(at(START, 2.7), centre), None);
+    }
+
+    /// A plan with a stopping tail ends held at its last target, the end its validation
+    /// covered: no settle move to the box's centre after it.
+    #[test]
+    fn a_plan_with_a_stopping_tail_ends_at_its_hold_without_a_settle_move() {
+        let m = dubins();
+        let plan = FlightPlan { goal_knot: 15, ..into_goal() };
+        assert!(plan.has_stopping_tail() && !into_goal().has_stopping_tail());
+        let mut f = flying(&m, &plan, 3);
+        let actions = fly_on_plan(&mut f, START, &plan);
+        assert!(actions.iter().all(|a| *a == Action::Continue), "{actions:?}");
+        let end = *plan.knots.last().unwrap();
+        assert_eq!(f.on_position(at(START, 2.2), end).unwrap().1, Action::Continue);
+        assert_eq!(f.on_position(at(START, 2.6), end).unwrap().1, Action::Finish(End::Reached));
     }
 
     #[test]

@@ -231,6 +231,11 @@ impl FlightPlan {
         )
     }
 
+    /// Whether the plan ends in a stopping tail after its goal knot.
+    pub fn has_stopping_tail(&self) -> bool {
+        self.goal_knot + 1 < self.knots.len()
+    }
+
     /// The risk of entering any obstacle in the first `steps` steps of this plan, summed over
     /// the obstacles as the validator sums a whole plan's. A replan from knot `steps` that
     /// meets the bound less this keeps the flight within the bound: the flight collides only

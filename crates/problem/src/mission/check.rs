@@ -139,9 +139,9 @@ impl Checker<'_> {
         planner.stopping_tail = self.stopping_tail(&raw.planner, &model)?;
         let steps = horizon + planner.stopping_tail;
         if let Some(at) = raw.planner.samples.as_ref().map(|s| &s.referenced) {
-            self.sample_steps(at, "planner.samples", planner.samples, steps)?;
+            self.sample_steps(at, "planner.samples", planner.samples, steps, planner.stopping_tail)?;
         } else {
-            self.sample_steps(&raw.horizon.referenced, "horizon", planner.samples, steps)?;
+            self.sample_steps(&raw.horizon.referenced, "horizon", planner.samples, steps, planner.stopping_tail)?;
         }
         if let (Some(e), ModelSpec::Dubins { .. }) = (&raw.planner.constraint_encoding, &model) {
             return Err(self.error(
@@ -621,20 +621,28 @@ impl Checker<'_> {
         raw.as_ref().map_or(Ok(default), |v| self.checked(v, field, valid, rule))
     }
 
-    /// The `samples x (horizon + 1)` positions a validation holds (`horizon` with the stopping
-    /// tail), within
-    /// [`limits::SAMPLE_STEPS`]; reported at `field`, the key that set the larger of the two.
-    fn sample_steps(&self, at: &Location, field: &str, samples: usize, horizon: usize) -> Result<(), MissionError> {
-        if samples.saturating_mul(horizon + 1) <= limits::SAMPLE_STEPS {
+    /// The `samples x (steps + 1)` positions a validation holds (`steps`: the horizon and the
+    /// stopping tail, `tail` of them), within [`limits::SAMPLE_STEPS`]; reported at `field`,
+    /// the key that set the larger of the two.
+    fn sample_steps(
+        &self,
+        at: &Location,
+        field: &str,
+        samples: usize,
+        steps: usize,
+        tail: usize,
+    ) -> Result<(), MissionError> {
+        if samples.saturating_mul(steps + 1) <= limits::SAMPLE_STEPS {
             return Ok(());
         }
+        let what = if tail > 0 { "horizon + planner.stopping_tail + 1" } else { "horizon + 1" };
         Err(self.error(
             at,
             field,
             format!(
-                "planner.samples x (horizon + stopping tail + 1) is {samples} x {} = {}; the validator holds that many sampled positions, at most {}: lower planner.samples or the horizon",
-                horizon + 1,
-                samples as u128 * (horizon as u128 + 1),
+                "planner.samples x ({what}) is {samples} x {} = {}; the validator holds that many sampled positions, at most {}: lower planner.samples or the horizon",
+                steps + 1,
+                samples as u128 * (steps as u128 + 1),
                 limits::SAMPLE_STEPS
             ),
         ))
