@@ -67,6 +67,8 @@ struct LatentArgs {
     mc_samples: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    #[command(flatten)]
+    tail: crate::plan::TailArgs,
     /// Print the full report (summaries and every trial) as JSON.
     #[arg(long)]
     json: bool,
@@ -173,7 +175,8 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
 
 fn latent(a: LatentArgs) -> anyhow::Result<()> {
     use laplass_problem::settings::ConstraintEncoding;
-    let mission = mission::load(&a.mission)?;
+    let mut mission = mission::load(&a.mission)?;
+    a.tail.apply(&mut mission)?;
     if !matches!(mission.model, laplass_problem::mission::ModelSpec::Learned(_)) {
         anyhow::bail!(
             "{}: `bench latent` plans learned missions (`model.kind: learned`); this one is `{}`",

@@ -34,6 +34,8 @@ pub struct PlanArgs {
     safety_direction: Option<laplass_problem::settings::SafetyDirection>,
     #[command(flatten)]
     route_args: RouteArgs,
+    #[command(flatten)]
+    tail: TailArgs,
     /// The risk bound delta (default: the mission's `risk_bound`).
     #[arg(long)]
     delta: Option<f64>,
@@ -50,6 +52,36 @@ pub struct PlanArgs {
     /// (0: none).
     #[arg(long, default_value_t = 1000)]
     plant_runs: usize,
+}
+
+/// The stopping-tail option of `plan` and `bench latent`.
+#[derive(clap::Args)]
+pub struct TailArgs {
+    /// Learned missions of position targets: steps of the stopping tail after the horizon,
+    /// held at the plan's last target (default: the mission's `planner.stopping_tail`; 0:
+    /// none, as before the tail, to compare).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=mission::limits::HORIZON as u64))]
+    stopping_tail: Option<u64>,
+}
+
+impl TailArgs {
+    /// Sets the mission's tail, where the option is given and its model can be told to hold.
+    pub fn apply(&self, mission: &mut mission::Mission) -> anyhow::Result<()> {
+        let Some(steps) = self.stopping_tail else { return Ok(()) };
+        anyhow::ensure!(
+            steps == 0 || mission.model.holds(),
+            "--stopping-tail {steps}: {} is not a learned model of position targets, which alone can be told to hold",
+            mission.origin
+        );
+        let positions = mission.planner.samples as u128 * (mission.horizon as u128 + steps as u128 + 1);
+        anyhow::ensure!(
+            positions <= mission::limits::SAMPLE_STEPS as u128,
+            "--stopping-tail {steps}: a validation would hold {positions} sampled positions, at most {}",
+            mission::limits::SAMPLE_STEPS
+        );
+        mission.planner.stopping_tail = steps as usize;
+        Ok(())
+    }
 }
 
 /// The route-choice options of `plan` and the benchmarks.
@@ -90,6 +122,7 @@ pub const NOT_SAFE: u8 = 2;
 
 pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     let mut mission = mission::load(&args.mission)?;
+    args.tail.apply(&mut mission)?;
     if let Some(d) = args.delta {
         anyhow::ensure!(d > 0.0 && d < 1.0, "--delta {d}: the risk bound must lie in (0, 1)");
         mission.risk_bound = d;

@@ -381,8 +381,7 @@ impl Checker<'_> {
     /// `planner.stopping_tail`: [`DEFAULT_STOPPING_TAIL`] for a learned model of position
     /// targets unless given, 0 for any other model, which cannot be told to hold.
     fn stopping_tail(&self, raw: &RawPlanner, model: &ModelSpec) -> Result<usize, MissionError> {
-        let holds = matches!(model, ModelSpec::Learned(spec) if spec.region.control == ControlLayout::PositionTarget);
-        if !holds {
+        if !model.holds() {
             return match &raw.stopping_tail {
                 Some(t) if t.value > 0 => Err(self.error(
                     &t.referenced,

@@ -244,6 +244,12 @@ impl ModelSpec {
         }
     }
 
+    /// Whether the model can be told to hold (a learned model of position targets), so that
+    /// its plans can carry a stopping tail (`planner.stopping_tail`).
+    pub fn holds(&self) -> bool {
+        matches!(self, ModelSpec::Learned(l) if l.region.control == ControlLayout::PositionTarget)
+    }
+
     /// Names of the state coordinates.
     pub fn state_names(&self) -> &'static [&'static str] {
         match self {
