@@ -66,8 +66,9 @@
 //! is what the ground station streams after a plan's end, but the validator samples it with
 //! the plan, so its risk is part of the plan's. A safety constraint the validator places in
 //! the tail enters the QP at `T`, moved by the last tail's displacement from the position at
-//! `T` along the constraint's normal: a tail from a hold point moves with that point. The
-//! tail's positions are judged against the constraints and the bounds like the plan's.
+//! `T` along the constraint's normal: a tail from a hold point moves with that point (the
+//! paper's bounding-box encoding takes its box at `T` as it is). The tail's positions are
+//! judged against the constraints and the bounds like the plan's.
 //!
 //! # The channels a constraint does not restrict
 //!
@@ -478,7 +479,9 @@ impl<'a> LatentPlanner<'a> {
                 c.step, c.obstacle
             )));
         }
-        let reference = self.last.as_ref().map(|p| p.decoded_states[c.step].clone()).unwrap_or_else(|| self.x0.clone());
+        // A constraint in the stopping tail is about where the plan ends (see the module docs).
+        let step = c.step.min(self.horizon);
+        let reference = self.last.as_ref().map(|p| p.decoded_states[step].clone()).unwrap_or_else(|| self.x0.clone());
         let states = Self::vertex_states(self.spec, b, &positions, |k| vec![reference[k]]);
         Ok(Self::encode_box(self.model, &states))
     }
@@ -697,7 +700,7 @@ impl<'a> LatentPlanner<'a> {
             rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
         for (i, (c, b)) in safety.iter().zip(&self.safety_boxes).enumerate() {
-            rows.extend(b.rows(c.step, RowKind::Safety(i)));
+            rows.extend(b.rows(c.step.min(self.horizon), RowKind::Safety(i)));
         }
         Ok(rows)
     }
@@ -1053,6 +1056,42 @@ impl PositionRow {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A safety constraint the validator places in the stopping tail enters the QP at the
+    /// horizon, moved by the tail's displacement, and the next candidate's tail meets it: here
+    /// a half-space 10 cm north of the free plan's position five steps into its tail.
+    #[test]
+    fn a_safety_constraint_in_the_stopping_tail_is_met_by_the_next_candidates_tail() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        if !root.join("models/sim-quad").is_dir() {
+            return blackbird::fixtures::missing("the committed model models/sim-quad", "restore it from git");
+        }
+        let m = laplass_problem::mission::load(&root.join("missions/hover.yaml")).unwrap();
+        let planner = crate::plan::MissionPlanner::new(&m).unwrap();
+        let mut g = planner.latent_generator().unwrap();
+        let free = g.generate(&[]).unwrap();
+        let (t, k) = (m.horizon, m.planner.stopping_tail);
+        assert_eq!((free.controls.len(), free.positions.len()), (t + k, t + k + 1));
+        let step = t + 5;
+        let normal = DVector::from_vec(vec![1.0, 0.0, 0.0]);
+        let point = &free.positions[step] + &normal * 0.1;
+        let c = SafetyConstraint {
+            step,
+            obstacle: 0,
+            normal: normal.clone(),
+            boundary_point: point.clone(),
+            point,
+            beta: 0.0,
+            construction: crate::validator::Construction::MostLikelyCollision,
+        };
+        let rows = g.position_rows(std::slice::from_ref(&c), true);
+        let row = rows.iter().find(|r| r.kind == RowKind::Safety(0)).unwrap();
+        assert_eq!(row.step, t, "the tail's row is at the horizon");
+        let next = g.generate(std::slice::from_ref(&c)).unwrap();
+        let p = &next.positions[step];
+        assert!(normal.dot(p) >= c.offset() - FEASIBILITY_TOLERANCE, "{p:?} misses {}", c.offset());
+        assert!(p[0] - free.positions[step][0] > 0.08, "moved {:.3} m north", p[0] - free.positions[step][0]);
+    }
 
     #[test]
     fn clipped_cube_has_the_expected_vertices() {
