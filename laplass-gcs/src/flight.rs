@@ -468,6 +468,7 @@ mod tests {
                 iterations: 0,
                 plan_ms: 0.0,
                 start: [from[0], from[1]],
+                stopping_tail_s: None,
             },
         }
     }

@@ -105,6 +105,9 @@ pub struct PlanSummary {
     pub iterations: usize,
     pub plan_ms: f64,
     pub start: [f64; 2],
+    /// The stopping tail's length [s], part of `duration_s`, where the plan has one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopping_tail_s: Option<f64>,
 }
 
 impl PlanSummary {
@@ -129,6 +132,7 @@ impl PlanSummary {
             iterations: report.iterations,
             plan_ms: report.plan_ms,
             start,
+            stopping_tail_s: report.stopping_tail.as_ref().map(|t| t.steps as f64 * dt),
         }
     }
 
@@ -145,6 +149,11 @@ impl PlanSummary {
             format!("duration    {:.2} s from ({:.2}, {:.2})", self.duration_s, self.start[0], self.start[1]),
             format!("iterations  {}, planning time {:.0} ms", self.iterations, self.plan_ms),
         ];
+        if let Some(t) = self.stopping_tail_s {
+            l.push(format!(
+                "stop        held at the last target for the last {t:.1} s, at rest in the goal: validated with the plan"
+            ));
+        }
         l.extend(self.clearance.iter().map(|(n, c)| format!("clearance   {n}: {c:.3} m")));
         l
     }

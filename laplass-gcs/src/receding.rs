@@ -332,6 +332,7 @@ mod tests {
                 iterations: 1,
                 plan_ms: 100.0,
                 start: [0.0, 0.0],
+                stopping_tail_s: None,
             },
         }
     }
