@@ -1,6 +1,7 @@
 //! The in-flight procedure as a pure state machine: fed the vehicle's position samples with
 //! their times, it watches the flight against the plan ([`Monitor`]) and says what to do
-//! next: keep streaming, settle at the goal box's centre once the plan's time is up, stop
+//! next: keep streaming, settle at the goal box's centre once the plan's time is up (a plan
+//! without a stopping tail; one with a tail ends held at its last target), stop
 //! (the checked stop of [`crate::stopping`]) and replan after leaving the flow tube, or
 //! continue the plan with a replan spliced in ([`FlightProcedure::splice`]), or finish with an [`Ending`] and its reason. A
 //! non-finite position, or none for [`POSITION_TIMEOUT_US`], is a fault that ends the flight.

@@ -16,7 +16,7 @@
 //! | [`telemetry`] | position, attitude, rotor speeds; SET_MESSAGE_INTERVAL rates; STATUSTEXT |
 //! | [`planning`] | the planner boundary: live state in, plan out (real-space 2-D for the Dubins car, latent 3-D for a learned model) |
 //! | [`monitor`] | tracking error, distance from the path and the tube, clearance, goal |
-//! | [`flight`] | the in-flight decisions: settle at the goal, replan after leaving the tube, the replan limit, how the flight ends |
+//! | [`flight`] | the in-flight decisions: settle at the goal (without a stopping tail), replan after leaving the tube, the replan limit, how the flight ends |
 //! | [`receding`] | receding-horizon flight: replans every period from the plan's state at a hand-over knot, spliced in without a hold; the risk bound charged step by step |
 //! | [`identify`] | identification flights (`laplass-gcs identify`): a seeded program of hovers, steps, climbs, yaw turns, sweeps and braking inside the operator's box, checked against it |
 //! | [`stopping`] | the stop on leaving the tube: along the plan or in place, whichever the obstacle check prefers |
