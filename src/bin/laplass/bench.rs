@@ -39,6 +39,8 @@ struct RandomArgs {
     missions: usize,
     #[command(flatten)]
     route_args: crate::plan::RouteArgs,
+    #[command(flatten)]
+    tail: crate::plan::TailArgs,
     /// The risk bound (default: the mission's).
     #[arg(long)]
     delta: Option<f64>,
@@ -114,6 +116,7 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
     use laplass::bench::random::SizeSummary;
     let mut mission = mission::load(&a.mission)?;
     a.route_args.apply(&mut mission.planner);
+    a.tail.apply(&mut mission)?;
     if let Some(d) = a.delta {
         anyhow::ensure!(d > 0.0 && d < 1.0, "--delta must lie in (0, 1)");
         mission.risk_bound = d;

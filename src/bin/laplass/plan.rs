@@ -54,7 +54,7 @@ pub struct PlanArgs {
     plant_runs: usize,
 }
 
-/// The stopping-tail option of `plan` and `bench latent`.
+/// The stopping-tail option of `plan`, `bench latent` and `bench random`.
 #[derive(clap::Args)]
 pub struct TailArgs {
     /// Learned missions of position targets: steps of the stopping tail after the horizon,
