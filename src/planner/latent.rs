@@ -926,6 +926,10 @@ impl LatentPlanner<'_> {
         let p = layout.position(&roll.states[last]);
         let hold: [f64; 3] = std::array::from_fn(|k| p[k] + roll.controls[last][k]);
         let mut z: Vec<Vec<f64>> = roll.z.iter().map(|z| z.iter().copied().collect()).collect();
+        // Each step decodes its new latent state only; the positions are integrated again
+        // from the decoded states (arithmetic), as `LearnedModel::decode_trajectory` does.
+        let kinematics = self.model.kinematics();
+        let mut decoded = self.model.decode_states(&z);
         let mut states = roll.states.clone();
         let mut controls = Vec::with_capacity(self.stopping_tail);
         for _ in 0..self.stopping_tail {
@@ -940,8 +944,9 @@ impl LatentPlanner<'_> {
             let u = self.clamped(&[u]).remove(0);
             let zu = self.model.encode_controls(&[u.as_slice()]);
             let next = self.model.latent_steps(&z[z.len() - 1..], &zu).remove(0);
+            decoded.extend(self.model.decode_states(std::slice::from_ref(&next)));
             z.push(next);
-            states = self.model.decode_trajectory(&self.x0, &z);
+            states = kinematics.trajectory(&self.x0, &decoded);
             controls.push(u);
         }
         self.timings.rollout += t.elapsed();
