@@ -10,7 +10,11 @@
 //! product kernels in libtorch) and are far below anything a plan could notice (the sampled
 //! tubes are centimetres to metres wide) or any mistake in the draws would give.
 //!
-//! The tests skip, saying so, ONLY when `models/blackbird-full` is absent.
+//! The embedded vehicle's model (`models/sim-quad`, of position targets) is sampled as the
+//! vehicle is sent a plan, each row's control from its own state step by step: both paths
+//! agree there too, and rows off the plan are pulled back to it.
+//!
+//! The tests skip, saying so, ONLY when the model they use is absent.
 
 use blackbird::RotorSpeeds;
 use laplass::learn::model::{Backend, LearnedModel, ModelMetadata};
@@ -186,4 +190,92 @@ fn both_paths_agree_on_an_untrained_model_of_another_shape() {
 fn start_mean(s: &StartDistribution) -> &[f64] {
     let StartDistribution::Uniform { mean, .. } = s;
     mean.as_slice()
+}
+
+/// The embedded vehicle's model, `models/sim-quad` (of position targets), or `None`, saying
+/// so, when it is absent.
+fn committed_of_targets() -> Option<LearnedModel> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/sim-quad");
+    if !dir.is_dir() {
+        blackbird::fixtures::missing(
+            &format!("the committed model {}", dir.display()),
+            "it is part of the repository: restore models/sim-quad from git",
+        );
+        return None;
+    }
+    Some(LearnedModel::load(&dir).expect("the committed model loads"))
+}
+
+/// A model of position targets samples a plan as the vehicle is sent it, each row's control
+/// taken from its own state step by step (`LearnedModel::sample_targets_from`): both paths
+/// give the same rollouts, a range of rows is those rows of the whole, and another seed moves
+/// them.
+#[test]
+fn both_paths_sample_the_same_rollouts_of_a_plan_of_targets() {
+    let Some(mut m) = committed_of_targets() else { return };
+    let mut mean = vec![0.0; 13];
+    mean[..3].copy_from_slice(&[-2.0, -1.4, -2.0]);
+    mean[6] = 1.0;
+    let mut halfwidth = vec![0.0; 13];
+    halfwidth[..6].fill(0.05);
+    let start = StartDistribution::Uniform { mean: DVector::from_vec(mean), halfwidth: DVector::from_vec(halfwidth) };
+    // a target 0.15 m ahead along x and north-east climbing, then held
+    let us: Vec<DVector<f64>> = (0..25)
+        .map(|k| {
+            let a = if k < 15 { 1.0 } else { 0.0 };
+            DVector::from_vec(vec![0.15 * a, 0.05 * a, -0.02 * a, 0.3 * a, 0.1 * a, 0.0, 0.0])
+        })
+        .collect();
+    let (cpu, tch) = both(&mut m, |m| m.sample(&start, &us, 200, 9));
+    assert_eq!((cpu.count, cpu.steps, cpu.dim), (200, 26, 3));
+    let d = max_difference(&cpu.data, &tch.data);
+    assert!(d < POSITION_TOLERANCE, "largest position difference {d} m");
+    for backend in [Backend::Cpu, Backend::Tch] {
+        m.set_backend(backend);
+        let whole = m.sample(&start, &us, 200, 9);
+        assert_eq!(m.sample_rows(&start, &us, 70..200, 9).data, whole.rows(70..200).data, "{backend:?}");
+    }
+    m.set_backend(Backend::Cpu);
+    let other = m.sample(&start, &us, 200, 10);
+    assert!(max_difference(&cpu.data, &other.data) > 100.0 * POSITION_TOLERANCE);
+}
+
+/// The targets a plan sends are where the plan is, not where each row is: rows that start
+/// off the plan are pulled back to it by the model's own response to the offset, where the
+/// open-loop sampling (each row given the plan's offsets relative to itself) leaves them
+/// where they started. Here a hold at the start, rows spread +-0.3 m along x about it.
+#[test]
+fn rows_off_a_plan_of_targets_are_pulled_back_to_it() {
+    let Some(m) = committed_of_targets() else { return };
+    let mut mean = vec![0.0; 13];
+    mean[..3].copy_from_slice(&[0.0, 0.0, -2.0]);
+    mean[6] = 1.0;
+    let mut halfwidth = vec![0.0; 13];
+    halfwidth[0] = 0.3;
+    let start =
+        StartDistribution::Uniform { mean: DVector::from_vec(mean.clone()), halfwidth: DVector::from_vec(halfwidth) };
+    let hold = vec![DVector::zeros(7); 30];
+    let spread_x = |positions: &[f64], steps: usize, k: usize| {
+        let x: Vec<f64> = positions.chunks_exact(3 * (steps + 1)).map(|row| row[3 * k]).collect();
+        let mean = x.iter().sum::<f64>() / x.len() as f64;
+        (x.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / x.len() as f64).sqrt()
+    };
+    let sent = m.sample(&start, &hold, 400, 4);
+    let (at_start, at_end) = (spread_x(&sent.data, 30, 0), spread_x(&sent.data, 30, 30));
+    assert!((at_start - 0.3 / 3f64.sqrt()).abs() < 0.02, "the rows start spread: {at_start}");
+    assert!(at_end < 0.4 * at_start, "after 3 s the rows are back about the plan: spread {at_start} -> {at_end} m");
+    let x0s: Vec<Vec<f64>> = (0..400)
+        .map(|r| {
+            let mut x = mean.clone();
+            x[0] = -0.3 + 0.6 * r as f64 / 399.0;
+            x
+        })
+        .collect();
+    let rows: Vec<&[f64]> = x0s.iter().map(|x| x.as_slice()).collect();
+    let open = m.sample_positions(&rows, &[&hold], 4);
+    let (open_start, open_end) = (spread_x(&open, 30, 0), spread_x(&open, 30, 30));
+    assert!(
+        open_end > 0.8 * open_start,
+        "offsets relative to each row hold each where it is: {open_start} -> {open_end} m"
+    );
 }

@@ -120,6 +120,23 @@ impl Kinematics {
         }
     }
 
+    /// A sampled row followed step by step, for samples whose controls depend on where they
+    /// are (the targets a vehicle is sent, see `LearnedModel::sample_rows`): starts at `x0`
+    /// with its reconstruction `gap` and the decoded channels of the row's start latent.
+    /// [`Track::advance`] then gives the positions that [`Self::add_walk`] and
+    /// [`Self::integrate_into`] give a whole row, in the same arithmetic.
+    pub fn track(self, x0: &[f64], gap: [f64; 3], decoded_start: [f64; 3]) -> Track {
+        Track {
+            kinematics: self,
+            position: [x0[0], x0[1], x0[2]],
+            channel: [0, 1, 2].map(|i| decoded_start[i] + gap[i]),
+            walk: [0.0; 3],
+            gap,
+            weight: 1.0,
+            step: 0,
+        }
+    }
+
     /// A mean prediction's states `0..=T`: `x0` first, then the decoded states of
     /// `z_1 ..= z_T` with the corrected channels and integrated positions; `decoded` holds
     /// the decoded states of `z_0 ..= z_T`, `z_0` the start's latent mean.
@@ -138,6 +155,43 @@ impl Kinematics {
             out.push(x);
         }
         out
+    }
+}
+
+/// A sampled row's position and corrected channels at its current step (see
+/// [`Kinematics::track`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Track {
+    kinematics: Kinematics,
+    /// The predicted position [m].
+    pub position: [f64; 3],
+    /// The corrected [`Kinematics::channels`]: the NED velocity [m/s] (for the 6-D pose, the
+    /// position the row's own follows).
+    pub channel: [f64; 3],
+    walk: [f64; 3],
+    gap: [f64; 3],
+    weight: f64,
+    step: usize,
+}
+
+impl Track {
+    /// The next step from its `decoded` channels, the walk (of step `sigma`, keeping `decay`)
+    /// stepping with the standard normal draws `normal` from the second step on.
+    pub fn advance(&mut self, decoded: [f64; 3], sigma: f64, decay: f64, normal: impl FnOnce() -> [f64; 3]) {
+        self.step += 1;
+        let mut g = decoded;
+        if self.step >= 2 && sigma > 0.0 {
+            let e = normal();
+            for i in 0..3 {
+                self.walk[i] = decay * self.walk[i] + sigma * e[i];
+                g[i] += self.walk[i];
+            }
+        }
+        self.weight *= self.kinematics.anchor_weight(1);
+        let g = [0, 1, 2].map(|i| g[i] + self.weight * self.gap[i]);
+        let (a, b) = self.kinematics.increment();
+        self.position = [0, 1, 2].map(|i| self.position[i] + a * g[i] + b * self.channel[i]);
+        self.channel = g;
     }
 }
 
@@ -206,6 +260,29 @@ mod tests {
         let d: f64 = 0.9;
         let settled = sigma * sigma / (1.0 - d * d);
         assert!((variance_at_end(d) / settled - 1.0).abs() < 0.1, "{} against {settled}", variance_at_end(d));
+    }
+
+    #[test]
+    fn a_tracked_row_has_the_positions_of_the_whole_row() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let k = Kinematics::new(StateLayout::Full, 0.1);
+        let x0 = full_state([1.0, -2.0, -3.0], [0.5, 0.2, 0.0]);
+        let gap = [0.1, -0.05, 0.02];
+        let decoded: Vec<[f64; 3]> = (0..25).map(|i| [0.4 + 0.01 * i as f64, 0.3, -0.1 * (i as f64).sin()]).collect();
+        let (sigma, decay) = (0.07, 0.9);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut walked = decoded.clone();
+        Kinematics::add_walk(&mut walked, sigma, decay, || StandardNormal.sample(&mut rng));
+        let (_, whole) = k.integrate(&x0, gap, &walked);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut t = k.track(&x0, gap, decoded[0]);
+        let mut tracked = vec![t.position];
+        for d in &decoded[1..] {
+            t.advance(*d, sigma, decay, || [0, 1, 2].map(|_| StandardNormal.sample(&mut rng)));
+            tracked.push(t.position);
+        }
+        assert_eq!(tracked, whole, "the same arithmetic, the same draws in the same order");
     }
 
     #[test]

@@ -27,7 +27,7 @@ use tch::{nn, Device, Kind, Tensor};
 use super::baselines::{ModelEvaluation, Predictor, RolloutStart};
 use super::dataset::{DatasetConfig, Normalization};
 use super::inference;
-use super::kinematics::Kinematics;
+use super::kinematics::{Kinematics, Track};
 use super::networks::{reparameterise, AccurateNetworks, Architecture, LatentLinear};
 use crate::model::sample_seed;
 use laplass_problem::layout::{ControlLayout, StateLayout};
@@ -585,6 +585,129 @@ impl LearnedModel {
     ) -> Vec<f64> {
         let decoded = self.sample_channels(x0s, controls, first, seed);
         self.walk_and_integrate(x0s, decoded, first, seed, self.meta.process_noise, self.meta.walk_decay())
+    }
+
+    /// Sampled rollouts of a plan of position targets as the vehicle is sent them: the station
+    /// sends each step's target as the plan's nominal state plus the step's offset
+    /// (`Mission::reference`), so a row that has drifted from the plan is pulled back
+    /// towards it, where [`Self::sample_positions_from`] would give every row the offset
+    /// itself, relative to wherever the row is. Row `r` starts from `x0s[r]` (row `first +
+    /// r` of the batch), the nominal plan from `nominal_start` with `controls`; at each step
+    /// a row's control is the target less its own predicted position and velocity (the
+    /// heading offset as planned: the rows do not decode their heading). The draws are
+    /// those of [`Self::sample_positions_from`]. Returns the positions `[row][step][3]`.
+    ///
+    /// # Panics
+    /// For a model of rotor speeds, or one without velocities in its state.
+    pub fn sample_targets_from<C: AsRef<[f64]> + Sync>(
+        &self,
+        x0s: &[&[f64]],
+        nominal_start: &[f64],
+        controls: &[C],
+        first: usize,
+        seed: u64,
+    ) -> Vec<f64> {
+        assert_eq!(self.control_layout(), ControlLayout::PositionTarget, "targets are sent only to a model of them");
+        let v = self.layout().velocity_channels().expect("a model of position targets has the full state");
+        let (z, _) = self.latent_mean_rollout(nominal_start, controls);
+        let nominal = self.decode_trajectory(nominal_start, &z);
+        let n = &self.meta.normalization;
+        // the targets sent, [position, velocity] of each step
+        let targets: Vec<[f64; 6]> = controls
+            .iter()
+            .zip(&nominal)
+            .map(|(u, x)| {
+                let u = u.as_ref();
+                std::array::from_fn(|i| if i < 3 { x[i] + u[i] } else { x[v[i - 3]] + u[i] })
+            })
+            .collect();
+        let channels = self.kinematics().channels();
+        let channel = |v: &[f64]| channels.map(|c| v[c] as f32);
+        let (channel_mean, channel_std) = (channel(&n.state_mean), channel(&n.state_std));
+        let steps = controls.len();
+        let control = |k: usize, t: &Track, out: &mut [f32]| {
+            let (target, planned) = (&targets[k], controls[k].as_ref());
+            for (i, o) in out.iter_mut().enumerate() {
+                let u = match i {
+                    0..3 => target[i] - t.position[i],
+                    3..6 => target[i] - t.channel[i - 3],
+                    _ => planned[i],
+                };
+                *o = ((u - n.control_mean[i]) / n.control_std[i]) as f32;
+            }
+        };
+        let draws = |r: usize, chunk: &mut [f32]| {
+            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, (first + r) as u64));
+            for v in chunk {
+                *v = StandardNormal.sample(&mut rng);
+            }
+        };
+        let walk_rng = |r: usize| Pcg64Mcg::seed_from_u64(sample_seed(!seed, (first + r) as u64));
+        let (kinematics, sigma, decay) = (self.kinematics(), self.meta.process_noise, self.meta.walk_decay());
+        if self.backend == Backend::Cpu {
+            return self.cpu.sample_tracking(&inference::TrackingSpec {
+                x0: &self.normalized_states(x0s),
+                x0_physical: x0s,
+                steps,
+                draws,
+                noise_scale: self.meta.noise_scale as f32,
+                channel_mean,
+                channel_std,
+                kinematics,
+                walk_sigma: sigma,
+                walk_decay: decay,
+                walk_rng,
+                control,
+            });
+        }
+        // tch: the whole batch a step at a time, the rows' kinematics and controls on the host
+        let rows = x0s.len();
+        let a = self.meta.architecture;
+        let (nz, nu, du) = (a.latent_state, a.latent_control, a.control_dim);
+        let per_row = nz + steps * nu;
+        let mut eps = vec![0f32; rows * per_row];
+        eps.chunks_mut(per_row.max(1)).enumerate().for_each(|(r, chunk)| draws(r, chunk));
+        let mut walks: Vec<Pcg64Mcg> = (0..rows).map(walk_rng).collect();
+        let scale = self.meta.noise_scale;
+        let mut out = vec![0f64; rows * (steps + 1) * 3];
+        self.with_networks(|nets| {
+            let dev = nets.device();
+            let (mean, std) =
+                (Tensor::from_slice(&channel_mean).to_device(dev), Tensor::from_slice(&channel_std).to_device(dev));
+            let decoded = |z: &Tensor| -> Vec<[f64; 3]> {
+                let x = nets.accurate.state.decode(z).narrow(-1, channels[0] as i64, 3) * &std + &mean;
+                let v: Vec<f32> = Vec::try_from(x.to_device(Device::Cpu).flatten(0, -1)).expect("a float tensor");
+                v.chunks_exact(3).map(|c| [0, 1, 2].map(|i| f64::from(c[i]))).collect()
+            };
+            let eps = Tensor::from_slice(&eps).view([rows as i64, per_row as i64]).to_device(dev);
+            let (mu_x, lv_x) = nets.accurate.state.encode(&self.states_tensor(x0s, dev));
+            let starts = decoded(&mu_x);
+            let mut z = reparameterise(&mu_x, &lv_x, &eps.narrow(1, 0, nz as i64), scale);
+            let mut tracks: Vec<Track> = decoded(&z)
+                .into_iter()
+                .enumerate()
+                .map(|(r, d)| kinematics.track(x0s[r], kinematics.gap(x0s[r], starts[r]), d))
+                .collect();
+            let mut u = vec![0f32; rows * du];
+            for k in 0..=steps {
+                for (o, t) in out.chunks_exact_mut((steps + 1) * 3).zip(&tracks) {
+                    o[k * 3..][..3].copy_from_slice(&t.position);
+                }
+                if k == steps {
+                    break;
+                }
+                for (t, u) in tracks.iter().zip(u.chunks_exact_mut(du)) {
+                    control(k, t, u);
+                }
+                let (mu_u, lv_u) = nets.accurate.control.encode(&Self::tensor(&u, du, dev));
+                let zu = reparameterise(&mu_u, &lv_u, &eps.narrow(1, (nz + k * nu) as i64, nu as i64), scale);
+                z = nets.accurate.dynamics.step(&z, &zu);
+                for ((t, d), rng) in tracks.iter_mut().zip(decoded(&z)).zip(&mut walks) {
+                    t.advance(d, sigma, decay, || [0, 1, 2].map(|_| StandardNormal.sample(&mut *rng)));
+                }
+            }
+        });
+        out
     }
 
     /// The second half of [`Self::sample_positions_from`]: the decoded channels of

@@ -5,6 +5,8 @@ use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
+use laplass_problem::layout::ControlLayout;
+
 use super::model::{Backend, LearnedModel};
 use crate::model::{sample_seed, Samples, StartDistribution, StochasticModel};
 
@@ -51,7 +53,12 @@ impl StochasticModel for LearnedModel {
             .collect();
         let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
-        let data = self.sample_positions_from(&x0s, &[us.as_slice()], rows.start, seed);
+        let data = match self.control_layout() {
+            ControlLayout::PositionTarget => {
+                self.sample_targets_from(&x0s, mean.as_slice(), controls, rows.start, seed)
+            }
+            ControlLayout::RotorSpeeds => self.sample_positions_from(&x0s, &[us.as_slice()], rows.start, seed),
+        };
         Samples { count: rows.len(), steps: controls.len() + 1, dim: 3, data }
     }
 }

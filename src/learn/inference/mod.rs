@@ -17,12 +17,15 @@
 //! A row's result depends only on its own inputs (a product sums each output in the same order
 //! whatever the block), so a sampled row does not depend on the batch it is in.
 
+use rand_distr::{Distribution, StandardNormal};
+use rand_pcg::Pcg64Mcg;
 use rayon::prelude::*;
 
 mod dense;
 
 use dense::Dense;
 
+use super::kinematics::{Kinematics, Track};
 use super::networks::{self, AccurateNetworks, LOGVAR_RANGE};
 
 /// A fully connected network as [`networks::Mlp`]: ELU between layers, linear output.
@@ -181,6 +184,30 @@ pub(crate) struct SampleSpec<'a, F> {
     pub channel_std: [f32; 3],
 }
 
+/// What a sampled rollout of [`Accurate::sample_tracking`] needs besides the networks: a
+/// sample whose controls follow from where it is (see
+/// [`LearnedModel::sample_rows`](super::model::LearnedModel)).
+pub(crate) struct TrackingSpec<'a, F, W, C> {
+    /// Normalised start states, `[rows][state_dim]`.
+    pub x0: &'a [f32],
+    /// The same starts in physical units: where each row's positions are integrated from.
+    pub x0_physical: &'a [&'a [f64]],
+    pub steps: usize,
+    /// As [`SampleSpec::draws`].
+    pub draws: F,
+    pub noise_scale: f32,
+    pub channel_mean: [f32; 3],
+    pub channel_std: [f32; 3],
+    pub kinematics: Kinematics,
+    /// The process noise walk's step and decay (see [`Kinematics::add_walk`]).
+    pub walk_sigma: f64,
+    pub walk_decay: f64,
+    /// Row `r`'s generator of the walk's draws.
+    pub walk_rng: W,
+    /// Writes the normalised control of step `k` for a row at `track` into `out`.
+    pub control: C,
+}
+
 /// The accurate model's networks ([`AccurateNetworks`]) for the CPU.
 #[derive(Debug, Clone)]
 pub(crate) struct Accurate {
@@ -288,6 +315,91 @@ impl Accurate {
                 self.dynamics.forward_block(&b.input, n, &mut b.g, &mut b.scratch);
                 b.z.iter_mut().zip(&b.g).for_each(|(z, &g)| *z += g);
                 self.channels(b, out, k + 2, spec);
+            }
+        });
+        out
+    }
+
+    /// Sampled rollouts whose controls follow from each row's own state (see
+    /// [`TrackingSpec`]): the positions `[rows][steps + 1][3]`, the start first. The draws
+    /// are those of [`Self::sample_channels`] and the walk's, so a row does not depend on the
+    /// batch it is in.
+    pub(crate) fn sample_tracking<F, W, C>(&self, spec: &TrackingSpec<'_, F, W, C>) -> Vec<f64>
+    where
+        F: Fn(usize, &mut [f32]) + Sync,
+        W: Fn(usize) -> Pcg64Mcg + Sync,
+        C: Fn(usize, &Track, &mut [f32]) + Sync,
+    {
+        let (nz, nu, steps) = (self.nz, self.nu, spec.steps);
+        let (dx, du) = (self.state_encoder.inputs(), self.control_encoder.inputs());
+        let rows = spec.x0.len() / dx;
+        let per_row = nz + steps * nu;
+        let out_row = (steps + 1) * 3;
+        let block =
+            self.dynamics.block_rows().min(self.channel_decoder.block_rows()).min(self.control_encoder.block_rows());
+        let mut out = vec![0f64; rows * out_row];
+        let physical = |b: &BlockBuffers, r: usize| -> [f64; 3] {
+            let p = &b.channels[r * 3..][..3];
+            [0, 1, 2].map(|c| f64::from(p[c] * spec.channel_std[c] + spec.channel_mean[c]))
+        };
+        for_each_block(&mut out, block * out_row, steps.max(1), BlockBuffers::default, |b, i, out| {
+            let r0 = i * block;
+            let n = out.len() / out_row;
+            b.eps.resize(n * per_row, 0.0);
+            for (r, eps) in b.eps.chunks_exact_mut(per_row).enumerate() {
+                (spec.draws)(r0 + r, eps);
+            }
+            let mut walks: Vec<Pcg64Mcg> = (0..n).map(|r| (spec.walk_rng)(r0 + r)).collect();
+            b.encoded.resize(n * 2 * nz, 0.0);
+            self.state_encoder.forward_block(&spec.x0[r0 * dx..(r0 + n) * dx], n, &mut b.encoded, &mut b.scratch);
+            to_sigma(&mut b.encoded, nz);
+            b.z.resize(n * nz, 0.0);
+            b.channels.resize(n * 3, 0.0);
+            // each row's reconstruction gap, from its start mean's channels
+            for (z, e) in b.z.chunks_exact_mut(nz).zip(b.encoded.chunks_exact(2 * nz)) {
+                z.copy_from_slice(&e[..nz]);
+            }
+            self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
+            let gaps: Vec<[f64; 3]> =
+                (0..n).map(|r| spec.kinematics.gap(spec.x0_physical[r0 + r], physical(b, r))).collect();
+            for r in 0..n {
+                let eps = &b.eps[r * per_row..][..nz];
+                reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], eps, spec.noise_scale, &mut b.z[r * nz..][..nz]);
+            }
+            self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
+            let mut tracks: Vec<Track> =
+                (0..n).map(|r| spec.kinematics.track(spec.x0_physical[r0 + r], gaps[r], physical(b, r))).collect();
+            let mut controls = vec![0f32; n * du];
+            let mut encoded_u = vec![0f32; n * 2 * nu];
+            b.input.resize(n * (nz + nu), 0.0);
+            b.g.resize(n * nz, 0.0);
+            for k in 0..=steps {
+                for (o, t) in out.chunks_exact_mut(out_row).zip(&tracks) {
+                    o[k * 3..][..3].copy_from_slice(&t.position);
+                }
+                if k == steps {
+                    break;
+                }
+                for (t, u) in tracks.iter().zip(controls.chunks_exact_mut(du)) {
+                    (spec.control)(k, t, u);
+                }
+                self.control_encoder.forward_block(&controls, n, &mut encoded_u, &mut b.scratch);
+                to_sigma(&mut encoded_u, nu);
+                for r in 0..n {
+                    let eps = &b.eps[r * per_row + nz + k * nu..][..nu];
+                    let input = &mut b.input[r * (nz + nu)..][..nz + nu];
+                    input[..nz].copy_from_slice(&b.z[r * nz..][..nz]);
+                    reparameterise(&encoded_u[r * 2 * nu..][..2 * nu], eps, spec.noise_scale, &mut input[nz..]);
+                }
+                self.dynamics.forward_block(&b.input, n, &mut b.g, &mut b.scratch);
+                b.z.iter_mut().zip(&b.g).for_each(|(z, &g)| *z += g);
+                self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
+                for (r, t) in tracks.iter_mut().enumerate() {
+                    let rng = &mut walks[r];
+                    t.advance(physical(b, r), spec.walk_sigma, spec.walk_decay, || {
+                        [0, 1, 2].map(|_| StandardNormal.sample(&mut *rng))
+                    });
+                }
             }
         });
         out
