@@ -589,7 +589,7 @@ impl LearnedModel {
 
     /// Sampled rollouts of a plan of position targets as the vehicle is sent them: the station
     /// sends each step's target as the plan's nominal state plus the step's offset
-    /// (`Mission::reference`), so a row that has drifted from the plan is pulled back
+    /// (`MissionPlanner::reference`), so a row that has drifted from the plan is pulled back
     /// towards it, where [`Self::sample_positions_from`] would give every row the offset
     /// itself, relative to wherever the row is. Row `r` starts from `x0s[r]` (row `first +
     /// r` of the batch), the nominal plan from `nominal_start` with `controls`; at each step
@@ -636,13 +636,8 @@ impl LearnedModel {
                 *o = ((u - n.control_mean[i]) / n.control_std[i]) as f32;
             }
         };
-        let draws = |r: usize, chunk: &mut [f32]| {
-            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, (first + r) as u64));
-            for v in chunk {
-                *v = StandardNormal.sample(&mut rng);
-            }
-        };
-        let walk_rng = |r: usize| Pcg64Mcg::seed_from_u64(sample_seed(!seed, (first + r) as u64));
+        let draws = network_draws(seed, first);
+        let walk_rng = |r: usize| walk_rng(seed, first + r);
         let (kinematics, sigma, decay) = (self.kinematics(), self.meta.process_noise, self.meta.walk_decay());
         if self.backend == Backend::Cpu {
             return self.cpu.sample_tracking(&inference::TrackingSpec {
@@ -736,7 +731,7 @@ impl LearnedModel {
             let (start, g) = row.split_at_mut(3);
             let g = g.as_chunks_mut::<3>().0;
             if sigma > 0.0 {
-                let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(!seed, (first + r) as u64));
+                let mut rng = walk_rng(seed, first + r);
                 Kinematics::add_walk(g, sigma, decay, || StandardNormal.sample(&mut rng));
             }
             let gap = kinematics.gap(x0s[r], [start[0], start[1], start[2]]);
@@ -762,12 +757,7 @@ impl LearnedModel {
         let (nz, nu) = (a.latent_state, a.latent_control);
         // one stream per row: the start latent, then each step's control latent
         let per_row = nz + steps * nu;
-        let draws = |r: usize, chunk: &mut [f32]| {
-            let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, (first + r) as u64));
-            for v in chunk {
-                *v = StandardNormal.sample(&mut rng);
-            }
-        };
+        let draws = network_draws(seed, first);
         let n = &self.meta.normalization;
         let channels = self.kinematics().channels();
         if self.backend == Backend::Cpu {
@@ -953,6 +943,22 @@ impl LearnedModel {
 
 /// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls);
 /// returns `[rows, steps + 1, nz]` with the start first.
+/// Fills row `first + r`'s standard normal draws of the networks (a sampled rollout's start
+/// latent, then its control latents), from `sample_seed(seed, first + r)`.
+fn network_draws(seed: u64, first: usize) -> impl Fn(usize, &mut [f32]) + Sync {
+    move |r, chunk| {
+        let mut rng = Pcg64Mcg::seed_from_u64(sample_seed(seed, (first + r) as u64));
+        for v in chunk {
+            *v = StandardNormal.sample(&mut rng);
+        }
+    }
+}
+
+/// Row `row`'s generator of the process noise walk's draws, apart from the networks'.
+fn walk_rng(seed: u64, row: usize) -> Pcg64Mcg {
+    Pcg64Mcg::seed_from_u64(sample_seed(!seed, row as u64))
+}
+
 pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, zu: &Tensor) -> Tensor {
     let steps = zu.size()[1];
     let rows = z0.size()[0];

@@ -17,6 +17,7 @@
 //! All inputs and outputs are in the normalised coordinates of
 //! [`Normalization`](super::dataset::Normalization); batches are `[..., dim]` f32 tensors.
 
+use laplass_problem::layout::ControlLayout;
 use serde::{Deserialize, Serialize};
 use tch::{nn, nn::Module, Tensor};
 
@@ -37,14 +38,22 @@ pub struct Architecture {
 
 impl Architecture {
     /// Multiply-adds of one accurate-model step for one trajectory as the validator samples
-    /// it: the latent dynamics plus the state decoder (controls are encoded once per step for
-    /// all samples, so they do not count per trajectory).
-    pub fn sampling_macs_per_step(&self) -> usize {
+    /// it: the latent dynamics plus the state decoder, and for a model of position targets
+    /// the control encoder (each trajectory's control follows from its own state, see
+    /// `LearnedModel::sample_targets_from`); rotor speeds are encoded once per step for all
+    /// samples, so they do not count per trajectory.
+    pub fn sampling_macs_per_step(&self, control: ControlLayout) -> usize {
         let mlp = |i: usize, o: usize| {
             let h = self.width;
             i * h + (self.layers.saturating_sub(1)) * h * h + h * o
         };
-        mlp(self.latent_state + self.latent_control, self.latent_state) + mlp(self.latent_state, self.state_dim)
+        let encoder = match control {
+            ControlLayout::PositionTarget => mlp(self.control_dim, 2 * self.latent_control),
+            ControlLayout::RotorSpeeds => 0,
+        };
+        mlp(self.latent_state + self.latent_control, self.latent_state)
+            + mlp(self.latent_state, self.state_dim)
+            + encoder
     }
 }
 

@@ -1,5 +1,7 @@
 //! The learned model as the validator's [`StochasticModel`]: 10^4 trajectories in one batched
-//! pass (see [`LearnedModel::sample_positions`] for how the draws are made).
+//! pass (see [`LearnedModel::sample_positions`] for how the draws are made). A plan of
+//! position targets is sampled as the vehicle is sent it, each trajectory's control the
+//! plan's target less where the trajectory is ([`LearnedModel::sample_targets_from`]).
 
 use nalgebra::DVector;
 use rand::{Rng, SeedableRng};
@@ -74,7 +76,7 @@ pub struct SamplerBench {
     pub torch_threads: i32,
     pub rayon_threads: usize,
     pub device: String,
-    /// Network multiply-adds of one trajectory step (latent dynamics + state decoder).
+    /// Network multiply-adds of one trajectory step (see `Architecture::sampling_macs_per_step`).
     pub macs_per_step: usize,
     /// Median rate of a 1024^3 f32 matmul through libtorch (the machine's dense peak).
     pub matmul_gflops: f64,
@@ -122,7 +124,7 @@ fn time_medians(repeats: usize, tasks: usize, mut run: impl FnMut(usize)) -> Vec
 }
 
 /// Times `samples` trajectories of `steps` steps from the train-mean state with the
-/// train-mean rotor speeds (values do not change the work), `repeats` times on each of
+/// train-mean controls (values do not change the work), `repeats` times on each of
 /// `backends` in turn; leaves the model on the backend it had.
 pub fn bench_sampler(
     model: &mut LearnedModel,
@@ -148,7 +150,7 @@ pub fn bench_sampler(
     let w = model.meta.architecture.width;
     let (square_a, square_b, square_flops) = operands(1024, 1024, 1024);
     let (layer_a, layer_b, layer_flops) = operands(samples as i64, w as i64, w as i64);
-    let macs = model.meta.architecture.sampling_macs_per_step();
+    let macs = model.meta.architecture.sampling_macs_per_step(model.control_layout());
     let was = model.backend();
     let mut seed = 0;
     let times = time_medians(repeats, 2 + backends.len(), |i| match i {
