@@ -29,16 +29,21 @@ const POSITION_TOLERANCE: f64 = 1e-4;
 /// least 1) the planner's calls may show.
 const VALUE_TOLERANCE: f64 = 1e-5;
 
-fn committed() -> Option<LearnedModel> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/blackbird-full");
+/// The committed model `models/NAME`, or `None`, saying so, when it is absent.
+fn committed_model(name: &str) -> Option<LearnedModel> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models").join(name);
     if !dir.is_dir() {
         blackbird::fixtures::missing(
             &format!("the committed model {}", dir.display()),
-            "it is part of the repository: restore models/blackbird-full from git",
+            &format!("it is part of the repository: restore models/{name} from git"),
         );
         return None;
     }
     Some(LearnedModel::load(&dir).expect("the committed model loads"))
+}
+
+fn committed() -> Option<LearnedModel> {
+    committed_model("blackbird-full")
 }
 
 /// `f` on both backends, the CPU one first; leaves the model on the CPU.
@@ -192,18 +197,9 @@ fn start_mean(s: &StartDistribution) -> &[f64] {
     mean.as_slice()
 }
 
-/// The embedded vehicle's model, `models/sim-quad` (of position targets), or `None`, saying
-/// so, when it is absent.
+/// The embedded vehicle's model, of position targets.
 fn committed_of_targets() -> Option<LearnedModel> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/sim-quad");
-    if !dir.is_dir() {
-        blackbird::fixtures::missing(
-            &format!("the committed model {}", dir.display()),
-            "it is part of the repository: restore models/sim-quad from git",
-        );
-        return None;
-    }
-    Some(LearnedModel::load(&dir).expect("the committed model loads"))
+    committed_model("sim-quad")
 }
 
 /// A model of position targets samples a plan as the vehicle is sent it, each row's control

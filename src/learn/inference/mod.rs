@@ -282,25 +282,10 @@ impl Accurate {
         for_each_block(&mut out, block * out_row, steps.max(1), BlockBuffers::default, |b, i, out| {
             let r0 = i * block;
             let n = out.len() / out_row;
-            b.eps.resize(n * per_row, 0.0);
-            for (r, eps) in b.eps.chunks_exact_mut(per_row).enumerate() {
-                (spec.draws)(r0 + r, eps);
-            }
-            // start latents
-            b.encoded.resize(n * 2 * nz, 0.0);
-            self.state_encoder.forward_block(&spec.x0[r0 * dx..(r0 + n) * dx], n, &mut b.encoded, &mut b.scratch);
-            to_sigma(&mut b.encoded, nz);
-            b.z.resize(n * nz, 0.0);
-            b.channels.resize(n * 3, 0.0);
+            self.begin_block(b, spec.x0, r0, n, per_row, &spec.draws);
             // the start means' channels first, which each row's reconstruction gap is taken from
-            for (z, e) in b.z.chunks_exact_mut(nz).zip(b.encoded.chunks_exact(2 * nz)) {
-                z.copy_from_slice(&e[..nz]);
-            }
             self.channels(b, out, 0, spec);
-            for r in 0..n {
-                let eps = &b.eps[r * per_row..][..nz];
-                reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], eps, spec.noise_scale, &mut b.z[r * nz..][..nz]);
-            }
+            self.draw_starts(b, per_row, spec.noise_scale);
             self.channels(b, out, 1, spec);
             b.input.resize(n * (nz + nu), 0.0);
             b.g.resize(n * nz, 0.0);
@@ -345,27 +330,13 @@ impl Accurate {
         for_each_block(&mut out, block * out_row, steps.max(1), BlockBuffers::default, |b, i, out| {
             let r0 = i * block;
             let n = out.len() / out_row;
-            b.eps.resize(n * per_row, 0.0);
-            for (r, eps) in b.eps.chunks_exact_mut(per_row).enumerate() {
-                (spec.draws)(r0 + r, eps);
-            }
+            self.begin_block(b, spec.x0, r0, n, per_row, &spec.draws);
             let mut walks: Vec<Pcg64Mcg> = (0..n).map(|r| (spec.walk_rng)(r0 + r)).collect();
-            b.encoded.resize(n * 2 * nz, 0.0);
-            self.state_encoder.forward_block(&spec.x0[r0 * dx..(r0 + n) * dx], n, &mut b.encoded, &mut b.scratch);
-            to_sigma(&mut b.encoded, nz);
-            b.z.resize(n * nz, 0.0);
-            b.channels.resize(n * 3, 0.0);
             // each row's reconstruction gap, from its start mean's channels
-            for (z, e) in b.z.chunks_exact_mut(nz).zip(b.encoded.chunks_exact(2 * nz)) {
-                z.copy_from_slice(&e[..nz]);
-            }
             self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
             let gaps: Vec<[f64; 3]> =
                 (0..n).map(|r| spec.kinematics.gap(spec.x0_physical[r0 + r], physical(b, r))).collect();
-            for r in 0..n {
-                let eps = &b.eps[r * per_row..][..nz];
-                reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], eps, spec.noise_scale, &mut b.z[r * nz..][..nz]);
-            }
+            self.draw_starts(b, per_row, spec.noise_scale);
             self.channel_decoder.forward_block(&b.z, n, &mut b.channels, &mut b.scratch);
             let mut tracks: Vec<Track> =
                 (0..n).map(|r| spec.kinematics.track(spec.x0_physical[r0 + r], gaps[r], physical(b, r))).collect();
@@ -403,6 +374,42 @@ impl Accurate {
             }
         });
         out
+    }
+
+    /// Begins the block of rows `r0 .. r0 + n` of a sampled rollout in `b`: their draws
+    /// (`per_row` each), their starts `x0` encoded into `b.encoded` (`[mu, sigma]`) and `b.z`
+    /// at the latent means.
+    fn begin_block<F: Fn(usize, &mut [f32])>(
+        &self,
+        b: &mut BlockBuffers,
+        x0: &[f32],
+        r0: usize,
+        n: usize,
+        per_row: usize,
+        draws: &F,
+    ) {
+        let (nz, dx) = (self.nz, self.state_encoder.inputs());
+        b.eps.resize(n * per_row, 0.0);
+        for (r, eps) in b.eps.chunks_exact_mut(per_row).enumerate() {
+            draws(r0 + r, eps);
+        }
+        b.encoded.resize(n * 2 * nz, 0.0);
+        self.state_encoder.forward_block(&x0[r0 * dx..(r0 + n) * dx], n, &mut b.encoded, &mut b.scratch);
+        to_sigma(&mut b.encoded, nz);
+        b.z.resize(n * nz, 0.0);
+        b.channels.resize(n * 3, 0.0);
+        for (z, e) in b.z.chunks_exact_mut(nz).zip(b.encoded.chunks_exact(2 * nz)) {
+            z.copy_from_slice(&e[..nz]);
+        }
+    }
+
+    /// Draws each row's start latent `b.z` about its mean in `b.encoded`, from the first
+    /// draws of its row of `b.eps` (`per_row` wide).
+    fn draw_starts(&self, b: &mut BlockBuffers, per_row: usize, scale: f32) {
+        let nz = self.nz;
+        for (r, z) in b.z.chunks_exact_mut(nz).enumerate() {
+            reparameterise(&b.encoded[r * 2 * nz..][..2 * nz], &b.eps[r * per_row..][..nz], scale, z);
+        }
     }
 
     /// Decodes the block's latents `b.z` into the channels at place `k` of each row of `out`.
