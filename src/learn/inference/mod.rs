@@ -186,7 +186,7 @@ pub(crate) struct SampleSpec<'a, F> {
 
 /// What a sampled rollout of [`Accurate::sample_tracking`] needs besides the networks: a
 /// sample whose controls follow from where it is (see
-/// [`LearnedModel::sample_rows`](super::model::LearnedModel)).
+/// [`LearnedModel::sample_targets_from`](super::model::LearnedModel::sample_targets_from)).
 pub(crate) struct TrackingSpec<'a, F, W, C> {
     /// Normalised start states, `[rows][state_dim]`.
     pub x0: &'a [f32],
