@@ -569,7 +569,10 @@ impl LearnedModel {
     /// ([`Kinematics::gap`]). The draws of row `r` come from `sample_seed(seed, r)`
     /// (the networks') and `sample_seed(!seed, r)` (the walk's), so a row does not depend on
     /// the batch it is in. Returns the positions of every step including the start,
-    /// `[row][step][3]` flattened.
+    /// `[row][step][3]` flattened. The controls are taken as given: for a model of position
+    /// targets each row's offsets relative to itself, as a logged flight's are (the
+    /// calibration and evaluation); the validator samples a plan of targets with
+    /// [`Self::sample_targets_from`].
     pub fn sample_positions<C: AsRef<[f64]>>(&self, x0s: &[&[f64]], controls: &[&[C]], seed: u64) -> Vec<f64> {
         self.sample_positions_from(x0s, controls, 0, seed)
     }
