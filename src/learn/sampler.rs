@@ -53,13 +53,18 @@ impl StochasticModel for LearnedModel {
                     .collect()
             })
             .collect();
-        let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
         let x0s: Vec<&[f64]> = starts.iter().map(|s| s.as_slice()).collect();
+        // The nominal plan a target model's samples are pulled towards is rolled out again
+        // at each call (one row's mean rollout, small beside the samples): the trait passes
+        // controls only.
         let data = match self.control_layout() {
             ControlLayout::PositionTarget => {
                 self.sample_targets_from(&x0s, mean.as_slice(), controls, rows.start, seed)
             }
-            ControlLayout::RotorSpeeds => self.sample_positions_from(&x0s, &[us.as_slice()], rows.start, seed),
+            ControlLayout::RotorSpeeds => {
+                let us: Vec<&[f64]> = controls.iter().map(|u| u.as_slice()).collect();
+                self.sample_positions_from(&x0s, &[us.as_slice()], rows.start, seed)
+            }
         };
         Samples { count: rows.len(), steps: controls.len() + 1, dim: 3, data }
     }
