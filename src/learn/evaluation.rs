@@ -151,15 +151,21 @@ pub fn fit_noise(model: &mut LearnedModel, data: &Dataset, seed: u64) -> Result<
         Ok(calibration(model, data, Split::Validation, 1, seed)?.share)
     })?;
     let [short, long] = PROCESS_NOISE_HORIZONS.map(|k| Predictions::sample(model, data, Split::Validation, k, seed));
-    let (sigma, decay) = fit_walk(model, &short?, &long?)?;
-    model.meta.process_noise = sigma;
-    model.meta.process_noise_decay = (decay < 1.0).then_some(decay);
+    let walk = fit_walk(model, &short?, &long?)?;
+    model.meta.process_noise = walk.sigma;
+    model.meta.process_noise_decay = (walk.decay < 1.0).then_some(walk.decay);
     Ok(())
 }
 
-/// The walk's `(sigma, decay)` for the predictions at the two [`PROCESS_NOISE_HORIZONS`] (see
-/// [`fit_noise`]).
-fn fit_walk(model: &LearnedModel, short: &Predictions, long: &Predictions) -> Result<(f64, f64), BaselineError> {
+/// The process noise walk: its step [m/s] and the share of itself it keeps a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Walk {
+    sigma: f64,
+    decay: f64,
+}
+
+/// The walk for the predictions at the two [`PROCESS_NOISE_HORIZONS`] (see [`fit_noise`]).
+fn fit_walk(model: &LearnedModel, short: &Predictions, long: &Predictions) -> Result<Walk, BaselineError> {
     let share = |at: &Predictions, sigma: f64, decay: f64| at.calibration(model, sigma, decay).share;
     // The smallest sigma with 90 % at `at`'s horizon for `decay` (0 if none is needed).
     let fit_sigma = |at: &Predictions, decay: f64| -> Result<f64, BaselineError> {
@@ -172,30 +178,37 @@ fn fit_walk(model: &LearnedModel, short: &Predictions, long: &Predictions) -> Re
     if sigma == 0.0 || share(long, sigma, 1.0) < 0.9 {
         // The encoders' spread covers 1 s, or even the undamped walk falls short at the
         // longer horizon: an undamped walk fitted there.
-        Ok((fit_sigma(long, 1.0)?, 1.0))
-    } else {
-        // Damp the walk as far as the long horizon allows. The share at `long`, with sigma
-        // refitted at `short`, rises with the decay `d`.
-        let long_share = |d: f64| -> Result<(f64, f64), BaselineError> {
-            let sigma = fit_sigma(short, d)?;
-            Ok((share(long, sigma, d), sigma))
-        };
-        let (mut lo, mut hi, mut best) = (MIN_WALK_DECAY, 1.0, (1.0, sigma));
-        let (at_lo, sigma_lo) = long_share(lo)?;
-        if at_lo >= 0.9 {
-            (hi, best) = (lo, (lo, sigma_lo));
-        }
-        while hi - lo > 0.005 {
-            let mid = 0.5 * (lo + hi);
-            let (at_mid, sigma_mid) = long_share(mid)?;
-            if at_mid >= 0.9 {
-                (hi, best) = (mid, (mid, sigma_mid));
-            } else {
-                lo = mid;
-            }
-        }
-        Ok(best)
+        return Ok(Walk { sigma: fit_sigma(long, 1.0)?, decay: 1.0 });
     }
+    most_damped_walk(sigma, |decay| {
+        let sigma = fit_sigma(short, decay)?;
+        Ok((share(long, sigma, decay), Walk { sigma, decay }))
+    })
+}
+
+/// Damps the walk as far as the longer horizon allows: `long_share(decay)` gives, for a
+/// decay in `[MIN_WALK_DECAY, 1]`, the share at the longer horizon and the walk whose sigma
+/// is refitted at the shorter one; the share rises with the decay. The undamped walk
+/// (`undamped_sigma`, decay 1) meets the longer horizon.
+fn most_damped_walk<E>(
+    undamped_sigma: f64,
+    mut long_share: impl FnMut(f64) -> Result<(f64, Walk), E>,
+) -> Result<Walk, E> {
+    let (mut lo, mut hi, mut best) = (MIN_WALK_DECAY, 1.0, Walk { sigma: undamped_sigma, decay: 1.0 });
+    let (at_lo, walk_lo) = long_share(lo)?;
+    if at_lo >= 0.9 {
+        (hi, best) = (lo, walk_lo);
+    }
+    while hi - lo > 0.005 {
+        let mid = 0.5 * (lo + hi);
+        let (at_mid, walk_mid) = long_share(mid)?;
+        if at_mid >= 0.9 {
+            (hi, best) = (mid, walk_mid);
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(best)
 }
 
 /// The smallest `v` in `[lo, hi]` (to about 2 %) with `share(v) >= 0.9`, `hi` if none is.
@@ -249,4 +262,30 @@ pub fn evaluate_model_on(
             .map(|k| calibration(model, &coarse, Split::Test, k, seed))
             .collect::<Result<_, _>>()?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The damped walk's search, on a share that rises with the decay and crosses 90 % at
+    /// 0.8: it returns the walk that `long_share` fitted there, sigma and decay each in its
+    /// own place (a swapped pair once gave a model a walk of 0.99 m/s per step that kept
+    /// 0.05 of itself).
+    #[test]
+    fn most_damped_walk_keeps_the_least_decay_that_meets_the_long_horizon() {
+        let sigma_for = |decay: f64| 0.05 / decay;
+        let walk =
+            most_damped_walk::<()>(0.05, |decay| Ok((0.7 + 0.25 * decay, Walk { sigma: sigma_for(decay), decay })))
+                .unwrap();
+        assert!((walk.decay - 0.8).abs() < 0.01, "{walk:?}");
+        assert!(walk.decay >= 0.8 - 1e-12, "the share there is at least 90 %: {walk:?}");
+        assert_eq!(walk.sigma, sigma_for(walk.decay));
+        // Met already at the most damping tried: that walk.
+        let walk = most_damped_walk::<()>(0.05, |decay| Ok((0.95, Walk { sigma: sigma_for(decay), decay }))).unwrap();
+        assert_eq!(walk, Walk { sigma: sigma_for(MIN_WALK_DECAY), decay: MIN_WALK_DECAY });
+        // Met only undamped: the undamped walk.
+        let walk = most_damped_walk::<()>(0.05, |decay| Ok((0.5, Walk { sigma: sigma_for(decay), decay }))).unwrap();
+        assert_eq!(walk, Walk { sigma: 0.05, decay: 1.0 });
+    }
 }
