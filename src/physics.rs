@@ -221,6 +221,13 @@ pub struct PlantCheck {
     /// Per model step `1..=T`, the share of runs inside the validator's 90 % flow-tube
     /// region (empty without a tube): the tube checked against the vehicle.
     pub inside_tube_by_step: Vec<f64>,
+    /// Per model step `1..=T`, the runs' standard deviation in x, y and z [m], to set beside
+    /// the flow tube's: where the share above is off, this says whether the tube is too
+    /// narrow or too wide, and on which axis.
+    pub spread_by_step: Vec<[f64; 3]>,
+    /// Per model step `1..=T`, the runs' mean position [m]: set beside the tube's mean, the
+    /// model's bias on this plan.
+    pub mean_by_step: Vec<[f64; 3]>,
 }
 
 impl PlantCheck {
@@ -237,6 +244,19 @@ impl PlantCheck {
         s.sort_by(f64::total_cmp);
         s.get(s.len() / 2).copied()
     }
+}
+
+/// One run of [`fly_closed_loop`].
+struct PlantRun {
+    collided: bool,
+    /// In the goal at the end.
+    in_goal: bool,
+    /// The largest tracking error [m].
+    worst: f64,
+    /// Inside the tube's 90 % region, by model step.
+    inside: Vec<bool>,
+    /// The positions at the model steps `1..=T`.
+    at_steps: Vec<[f64; 3]>,
 }
 
 /// Flies `reference` (the plan's, as the ground station streams it) `runs` times in closed
@@ -270,8 +290,8 @@ pub fn fly_closed_loop(
         };
         t.steps.iter().skip(1).map(m).collect()
     });
-    // (collided, in the goal at the end, largest tracking error, inside the tube by step)
-    let flights: Vec<(bool, bool, f64, Vec<bool>)> = (0..runs)
+    let steps = plan_ticks / ticks_per_step;
+    let flights: Vec<PlantRun> = (0..runs)
         .into_par_iter()
         .map(|i| {
             let mut sim = noisy_run(
@@ -284,6 +304,7 @@ pub fn fly_closed_loop(
             );
             let (mut collided, mut in_goal, mut worst) = (false, false, 0.0f64);
             let mut inside = Vec::with_capacity(regions.len());
+            let mut at_steps = Vec::with_capacity(steps);
             for tick in 0..=ticks {
                 let r = reference.at(tick as f64 * SETPOINT_PERIOD_S);
                 let here = sim.state().position;
@@ -291,6 +312,9 @@ pub fn fly_closed_loop(
                     if let Some((mean, inv)) = regions.get(tick / ticks_per_step - 1) {
                         let d = here - mean;
                         inside.push((d.transpose() * inv * d)[0] <= CHI2_3_090);
+                    }
+                    if at_steps.len() < steps {
+                        at_steps.push([here.x, here.y, here.z]);
                     }
                 }
                 let p = [here.x, here.y, here.z];
@@ -309,25 +333,39 @@ pub fn fly_closed_loop(
                 }));
                 sim.step(SETPOINT_PERIOD_S);
             }
-            (collided, in_goal, worst, inside)
+            PlantRun { collided, in_goal, worst, inside, at_steps }
         })
         .collect();
+    let (mean_by_step, spread_by_step) = (0..steps)
+        .map(|k| {
+            let column: Vec<[f64; 3]> = flights.iter().filter_map(|f| f.at_steps.get(k).copied()).collect();
+            let mean = [0, 1, 2].map(|i| column.iter().map(|p| p[i]).sum::<f64>() / column.len().max(1) as f64);
+            let n = column.len().max(2) as f64;
+            let sd =
+                [0, 1, 2].map(|i| (column.iter().map(|p| (p[i] - mean[i]).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
+            (mean, sd)
+        })
+        .unzip();
     let inside_tube_by_step = (0..regions.len())
-        .map(|k| flights.iter().filter(|f| f.3.get(k).copied().unwrap_or(false)).count() as f64 / runs.max(1) as f64)
+        .map(|k| {
+            flights.iter().filter(|f| f.inside.get(k).copied().unwrap_or(false)).count() as f64 / runs.max(1) as f64
+        })
         .collect();
     let n = runs.max(1) as f64;
-    let rate = flights.iter().filter(|f| f.0).count() as f64 / n;
-    let mut worst: Vec<f64> = flights.iter().map(|f| f.2).collect();
+    let rate = flights.iter().filter(|f| f.collided).count() as f64 / n;
+    let mut worst: Vec<f64> = flights.iter().map(|f| f.worst).collect();
     worst.sort_by(f64::total_cmp);
     PlantCheck {
         runs,
         noise: NoiseLevels::of(&noise),
         collision_rate: rate,
         collision_std_error: (rate * (1.0 - rate) / n).sqrt(),
-        goal_rate: flights.iter().filter(|f| f.1).count() as f64 / n,
+        goal_rate: flights.iter().filter(|f| f.in_goal).count() as f64 / n,
         tracking_error_median_m: worst.get(worst.len() / 2).copied().unwrap_or(f64::NAN),
         tracking_error_max_m: worst.last().copied().unwrap_or(f64::NAN),
         step_s: reference.dt(),
         inside_tube_by_step,
+        spread_by_step,
+        mean_by_step,
     }
 }

@@ -306,6 +306,35 @@ fn print_summary(r: &PlanReport) {
                 100.0 * median
             );
         }
+        // The tube beside the plant's runs at a few steps, where they are told apart most:
+        // 0.3 s (the start's spread being pulled back), 1 s and the horizon.
+        let at = |t_s: f64| ((t_s / p.step_s).round() as usize).clamp(1, p.spread_by_step.len().max(1));
+        let mut shown = Vec::new();
+        for k in [at(0.3), at(1.0), p.spread_by_step.len()] {
+            if shown.contains(&k) || k == 0 {
+                continue;
+            }
+            shown.push(k);
+            if let (Some(plant), Some(mean), Some(tube)) =
+                (p.spread_by_step.get(k - 1), p.mean_by_step.get(k - 1), r.flow_tube.get(k))
+            {
+                let sigma = |i: usize| tube.cov[i][i].max(0.0).sqrt();
+                let bias = [0, 1, 2].map(|i| mean[i] - tube.mean[i]);
+                println!(
+                    "            at {:.1} s, x y z: tube one sigma {:.3} {:.3} {:.3} m, plant's {:.3} {:.3} {:.3} m; plant's mean less the tube's {:+.3} {:+.3} {:+.3} m",
+                    k as f64 * p.step_s,
+                    sigma(0),
+                    sigma(1),
+                    sigma(2),
+                    plant[0],
+                    plant[1],
+                    plant[2],
+                    bias[0],
+                    bias[1],
+                    bias[2]
+                );
+            }
+        }
     }
     if let Some(p) = &r.physics {
         let last = p.gap_to_reference.last().copied().unwrap_or(f64::NAN);
