@@ -7,10 +7,18 @@
 //! The program repeats a block until its duration is used up, then returns to the box's
 //! centre and hovers: a transit to a new height (the heights cycle through the bottom,
 //! middle and top of the box), a hover, a dash across the box at the speed limit that ends
-//! braking to a hover, a yaw turn, steps along random axes, a climb and a descent, and a smooth
-//! random sequence through the whole box (a cubic B-spline) at a speed that cycles from slow
-//! flight to the limit. Every move starts and ends at rest, so hover, braking and slow flight,
-//! the states a mission starts from, are covered in every block.
+//! braking to a hover, a yaw turn, nudges, steps along random axes, a climb and a descent, and
+//! a smooth random sequence through the whole box (a cubic B-spline) at a speed that cycles
+//! from slow flight to the limit. Every move starts and ends at rest, so hover, braking and
+//! slow flight, the states a mission starts from, are covered in every block.
+//!
+//! A nudge is the one move that is not smooth: the position target jumps a few centimetres
+//! at rest, with no velocity or acceleration streamed, and is held. Every other move streams
+//! its own velocity, so the vehicle tracks it closely and is never at rest away from its
+//! target; but a mission starts wherever the vehicle is, a few centimetres off the plan, and
+//! how the vehicle pulls back to a target it is away from is what a model needs for the
+//! first second of every plan (a model learned without nudges pulled a 5 cm start offset back
+//! in about a third of the time the vehicle takes).
 
 use crate::setpoint::Reference;
 use rand::{Rng, SeedableRng};
@@ -23,6 +31,11 @@ pub const DT_S: f64 = 0.05;
 /// Largest acceleration the program asks for [m/s²] (a tilt of about 22°): every multirotor
 /// that hovers has it to spare.
 pub const ACCEL_MAX: f64 = 4.0;
+/// How far a nudge moves the target [m]: from the few centimetres a mission's start is off
+/// its plan to several times that.
+pub const NUDGE_M: std::ops::Range<f64> = 0.02..0.2;
+/// How long a nudge's target is held [s]: the vehicle settles onto it in about as long.
+pub const NUDGE_HOLD_S: f64 = 1.5;
 /// Largest yaw rate the program asks for [rad/s].
 pub const YAW_RATE_MAX: f64 = 1.0;
 /// The box must leave at least this much room [m] (north, east, down) inside its margin.
@@ -123,6 +136,8 @@ pub enum Maneuver {
     Sweep,
     /// Across the box at the speed limit, braking to a stop.
     Dash,
+    /// The target jumped a little at rest and held (see the module documentation).
+    Nudge,
 }
 
 /// One stretch of the program [s from its start].
@@ -139,6 +154,9 @@ pub struct Program {
     pub knots: Vec<[f64; 3]>,
     pub yaw: Vec<f64>,
     pub segments: Vec<Segment>,
+    /// The knots `k` the target jumps to from knot `k - 1` (the nudges): no velocity is
+    /// streamed at either.
+    pub jumps: Vec<usize>,
 }
 
 /// What the operator is shown and the report keeps.
@@ -167,8 +185,9 @@ impl Summary {
                 self.duration_s, self.max_speed_mps, self.max_climb_rate_mps, self.at_rest_s
             ),
             format!(
-                "maneuvers   {} hovers, {} dashes with braking, {} sweeps, {} steps, {} climbs, {} descents, {} yaw turns",
+                "maneuvers   {} hovers, {} nudges, {} dashes with braking, {} sweeps, {} steps, {} climbs, {} descents, {} yaw turns",
                 count(Maneuver::Hover),
+                count(Maneuver::Nudge),
                 count(Maneuver::Dash),
                 count(Maneuver::Sweep),
                 count(Maneuver::Step),
@@ -185,20 +204,33 @@ impl Program {
         (self.knots.len() - 1) as f64 * DT_S
     }
 
-    /// The smooth reference the stream sends (from rest).
-    pub fn reference(&self) -> Reference {
+    /// The path through the knots (from rest): the positions the stream sends.
+    fn path(&self) -> Reference {
         Reference::new(self.knots.clone(), DT_S, [0.0; 3])
     }
 
+    /// The reference the stream sends: the [`Self::path`]'s positions, and its velocity
+    /// except at the [`Self::jumps`], where none is sent (a jump is a step of the target,
+    /// not a move the vehicle is told to make).
+    pub fn reference(&self) -> Reference {
+        let path = self.path();
+        let mut velocity: Vec<[f64; 3]> = (0..self.knots.len()).map(|k| path.at(k as f64 * DT_S).v).collect();
+        for &k in &self.jumps {
+            velocity[k - 1] = [0.0; 3];
+            velocity[k] = [0.0; 3];
+        }
+        Reference::with_velocity_targets(self.knots.clone(), DT_S, [0.0; 3], Some(velocity))
+    }
+
     /// Checks that every position the stream can send lies in the box: each segment of the
-    /// reference is a cubic, which lies in the convex hull of its four Bézier points, so
-    /// those in the box put the whole segment there (not only the samples the stream
-    /// happens to take). The headings must be finite.
+    /// path is a cubic, which lies in the convex hull of its four Bézier points, so those in
+    /// the box put the whole segment there (not only the samples the stream happens to
+    /// take). The headings must be finite.
     pub fn check_inside(&self, spec: &Spec) -> Result<(), String> {
         if let Some(k) = self.yaw.iter().position(|y| !y.is_finite()) {
             return Err(format!("the identification program's heading at {:.2} s is not finite", k as f64 * DT_S));
         }
-        let r = self.reference();
+        let r = self.path();
         let h = DT_S;
         for k in 0..self.knots.len().saturating_sub(1) {
             let (a, b) = (r.at(k as f64 * h), r.at((k + 1) as f64 * h));
@@ -220,10 +252,13 @@ impl Program {
     }
 
     pub fn summary(&self, spec: &Spec) -> Summary {
+        // A jump is no speed the vehicle is asked for.
         let speeds: Vec<(f64, f64)> = self
             .knots
             .windows(2)
-            .map(|w| {
+            .enumerate()
+            .filter(|(k, _)| !self.jumps.contains(&(k + 1)))
+            .map(|(_, w)| {
                 let d: [f64; 3] = std::array::from_fn(|i| (w[1][i] - w[0][i]) / DT_S);
                 ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt(), d[2].abs())
             })
@@ -245,6 +280,8 @@ enum Act {
     /// To a random point near the box's horizontal edge, at this fraction of its height.
     Transit(f64),
     Hover(f64),
+    /// This many nudges, each held for [`NUDGE_HOLD_S`].
+    Nudges(usize),
     Dash,
     YawTurn,
     Step,
@@ -255,7 +292,7 @@ enum Act {
 }
 
 /// The block, repeated until the duration is used up (see the module documentation).
-fn block(k: usize) -> [Act; 16] {
+fn block(k: usize) -> [Act; 18] {
     // Heights: middle, top, bottom. Sweep speeds: slow flight, the middle and the limit.
     let height = [0.5, 1.0, 0.0][k % 3];
     let speed = [0.15, 0.5, 1.0, 0.3, 0.75][k % 5];
@@ -263,10 +300,12 @@ fn block(k: usize) -> [Act; 16] {
     [
         Transit(height),
         Hover(3.0),
+        Nudges(3),
         Dash,
         Hover(2.0),
         YawTurn,
         Hover(1.0),
+        Nudges(2),
         Step,
         Hover(1.5),
         Step,
@@ -287,6 +326,7 @@ pub fn generate(spec: &Spec, start: [f64; 3], yaw: f64) -> Program {
         knots: vec![start],
         yaw: vec![yaw],
         segments: Vec::new(),
+        jumps: Vec::new(),
         rng: Pcg64::seed_from_u64(spec.seed),
         inner: spec.inner(),
         spec: spec.clone(),
@@ -312,6 +352,7 @@ pub fn generate(spec: &Spec, start: [f64; 3], yaw: f64) -> Program {
                     b.move_to(Maneuver::Transit, to, 0.5 * spec.speed_max);
                 }
                 Act::Hover(s) => b.hover(s),
+                Act::Nudges(n) => (0..n).for_each(|_| b.nudge()),
                 Act::Dash => b.dash(),
                 Act::YawTurn => {
                     let sign = if b.rng.random_bool(0.5) { 1.0 } else { -1.0 };
@@ -340,13 +381,14 @@ pub fn generate(spec: &Spec, start: [f64; 3], yaw: f64) -> Program {
     let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (lo[i] + hi[i]));
     b.move_to(Maneuver::Transit, centre, 0.5 * spec.speed_max);
     b.hover(2.0);
-    Program { knots: b.knots, yaw: b.yaw, segments: b.segments }
+    Program { knots: b.knots, yaw: b.yaw, segments: b.segments, jumps: b.jumps }
 }
 
 struct Builder {
     knots: Vec<[f64; 3]>,
     yaw: Vec<f64>,
     segments: Vec<Segment>,
+    jumps: Vec<usize>,
     rng: Pcg64,
     inner: ([f64; 3], [f64; 3]),
     spec: Spec,
@@ -421,6 +463,18 @@ impl Builder {
         let a = self.rng.random_range(0.0..std::f64::consts::TAU);
         let r = (1.0 - z * z).sqrt();
         [r * a.cos(), r * a.sin(), z]
+    }
+
+    /// The target jumped by [`NUDGE_M`] in a random direction (inside the box) and held for
+    /// [`NUDGE_HOLD_S`].
+    fn nudge(&mut self) {
+        let (lo, hi) = self.inner;
+        let (here, y) = (self.here(), self.heading());
+        let d = self.random_direction();
+        let by = self.rng.random_range(NUDGE_M);
+        let to: [f64; 3] = std::array::from_fn(|i| (here[i] + by * d[i]).clamp(lo[i], hi[i]));
+        self.jumps.push(self.knots.len());
+        self.append(Maneuver::Nudge, Self::steps(NUDGE_HOLD_S), |_| (to, y));
     }
 
     /// Across the box to the other side of its horizontal centre (at least half its width
@@ -516,8 +570,16 @@ mod tests {
         }
     }
 
+    /// The speeds between knots, a nudge's jump counted as none.
     fn speeds(p: &Program) -> Vec<f64> {
-        p.knots.windows(2).map(|w| (0..3).map(|i| ((w[1][i] - w[0][i]) / DT_S).powi(2)).sum::<f64>().sqrt()).collect()
+        p.knots
+            .windows(2)
+            .enumerate()
+            .map(|(k, w)| match p.jumps.contains(&(k + 1)) {
+                true => 0.0,
+                false => (0..3).map(|i| ((w[1][i] - w[0][i]) / DT_S).powi(2)).sum::<f64>().sqrt(),
+            })
+            .collect()
     }
 
     #[test]
@@ -548,6 +610,17 @@ mod tests {
                 p.yaw.iter().copied().fold(f64::MIN, f64::max) - p.yaw.iter().copied().fold(f64::MAX, f64::min);
             assert!(turned > 1.5, "yaw turns");
             assert!(p.duration_s() >= s.duration_s && p.duration_s() < s.duration_s + 60.0);
+            // Nudges: the target jumps at rest, by up to NUDGE_M, with no velocity streamed.
+            assert!(p.jumps.len() >= 5, "seed {seed}: {} nudges", p.jumps.len());
+            let r = p.reference();
+            for &k in &p.jumps {
+                let by = (0..3).map(|i| (p.knots[k][i] - p.knots[k - 1][i]).powi(2)).sum::<f64>().sqrt();
+                assert!(by > 0.0 && by < NUDGE_M.end, "seed {seed}: a nudge of {by} m");
+                assert_eq!(p.knots[k - 2], p.knots[k - 1], "at rest before the jump");
+                for t in [(k - 1) as f64 * DT_S, (k as f64 - 0.5) * DT_S, k as f64 * DT_S] {
+                    assert_eq!(r.at(t).v, [0.0; 3], "seed {seed}: velocity streamed in the jump at {t} s");
+                }
+            }
             let ends = *p.knots.last().unwrap();
             assert!((ends[2] - (-2.0)).abs() < 1e-9 && ends[0].abs() < 1e-9, "ends at the centre {ends:?}");
         }
