@@ -11,8 +11,11 @@
 # Positions are NED in metres: x north, y east, z DOWN (z = -2 is 2 m above the origin).
 # State (the model's full layout): x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r.
 # Control bounds: dx, dy, dz [m], dvx, dvy, dvz [m/s], dyaw [rad] of the target from the
-# vehicle, inside what the identification flights gave (about 0.9 of their range: +-0.22 m
-# horizontally, +-0.06 m vertically, +-0.9 m/s, +-0.3 m/s; the heading held to +-0.09 rad).
+# vehicle, inside what the identification flights gave (their range: +-0.23 m horizontally,
+# -0.14 to +0.15 m vertically, +-0.84 m/s, -0.26 to +0.23 m/s vertically; about 0.9 of it
+# here, the heading held to +-0.09 rad). Vertical offsets over 5 cm come only from the
+# flights' nudges, each pulled back within about a second: too few to plan on, so the
+# vertical offset is kept to 5 cm.
 # State bounds: about the trained positions (the identification box less its margin).
 # Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 name: sim-quad-hover
@@ -32,6 +35,6 @@ bounds:
   state:
     min: [-2.5, -2.5, -3.0, -10, -10, -10, -1, -1, -1, -1, -30, -30, -30]
     max: [2.5, 2.5, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
-  control: {min: [-0.2, -0.19, -0.05, -0.8, -0.8, -0.25, -0.09], max: [0.2, 0.2, 0.055, 0.8, 0.8, 0.27, 0.09]}
+  control: {min: [-0.2, -0.19, -0.05, -0.8, -0.8, -0.23, -0.09], max: [0.2, 0.2, 0.055, 0.8, 0.8, 0.2, 0.09]}
 cost: {control_weights: [1, 1, 1, 1, 1, 1, 1]}
 planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}

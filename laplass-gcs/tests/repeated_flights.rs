@@ -194,7 +194,8 @@ fn collision_rate_and_goal_share_over_repeated_flights() {
                 stop["kind"], stop["along_plan_clearance_m"], stop["in_place_clearance_m"]
             );
         }
-        if hit {
+        // A collision, or a replan that was not spliced: what became of each replan.
+        if hit || spliced_here < replans.len() {
             let outcomes: Vec<String> = replans
                 .iter()
                 .map(|x| format!("{}@{}:{}", x["outcome"].as_str().unwrap_or("?"), x["handover_knot"], x["horizon"]))
