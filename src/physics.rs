@@ -336,15 +336,20 @@ pub fn fly_closed_loop(
             PlantRun { collided, in_goal, worst, inside, at_steps }
         })
         .collect();
-    let (mean_by_step, spread_by_step) = (0..steps)
-        .map(|k| {
-            let column: Vec<[f64; 3]> = flights.iter().filter_map(|f| f.at_steps.get(k).copied()).collect();
-            let mean = [0, 1, 2].map(|i| column.iter().map(|p| p[i]).sum::<f64>() / column.len().max(1) as f64);
-            let n = column.len().max(2) as f64;
-            let sd =
-                [0, 1, 2].map(|i| (column.iter().map(|p| (p[i] - mean[i]).powi(2)).sum::<f64>() / (n - 1.0)).sqrt());
-            (mean, sd)
-        })
+    // The plant's own flow tube over steps 1..=T: the runs' Gaussian at each model step,
+    // fitted as the validator fits its samples'. Every run has a position at each step (the
+    // loop runs past the plan's end).
+    debug_assert!(flights.iter().all(|f| f.at_steps.len() == steps));
+    let runs_at_steps = crate::model::Samples {
+        count: flights.len(),
+        steps,
+        dim: 3,
+        data: flights.iter().flat_map(|f| f.at_steps.iter().flatten().copied()).collect(),
+    };
+    let plant_tube = if flights.is_empty() { Vec::new() } else { FlowTube::fit(&runs_at_steps).steps };
+    let (mean_by_step, spread_by_step) = plant_tube
+        .iter()
+        .map(|g| ([0, 1, 2].map(|i| g.mean[i]), [0, 1, 2].map(|i| g.cov[(i, i)].max(0.0).sqrt())))
         .unzip();
     let inside_tube_by_step = (0..regions.len())
         .map(|k| {

@@ -243,6 +243,13 @@ fn the_hover_mission_of_the_embedded_vehicle_plans_safe_physical_targets_the_pla
     let plant = report.plant.as_ref().unwrap();
     assert!(plant.collision_rate <= m.risk_bound && plant.goal_rate >= 0.95, "{plant:?}");
     assert_eq!(plant.inside_tube_by_step.len(), plan.states.len() - 1);
+    // The plant's own tube: its runs spread with the start's ±5 cm at first, and end
+    // together, near where the plan ends.
+    assert_eq!((plant.spread_by_step.len(), plant.mean_by_step.len()), (t + k, t + k));
+    assert!(plant.spread_by_step[0].iter().all(|s| (0.01..0.05).contains(s)), "{:?}", plant.spread_by_step[0]);
+    assert!(plant.spread_by_step[t + k - 1].iter().all(|s| *s < 0.01), "{:?}", plant.spread_by_step[t + k - 1]);
+    let gap = (0..3).map(|i| (plant.mean_by_step[t + k - 1][i] - end[i]).powi(2)).sum::<f64>().sqrt();
+    assert!(gap < 0.1, "the runs' mean ends {gap:.3} m from the plan");
     // The plan has no rotor speeds, so the open-loop rotor check does not apply.
     assert!(planner.physics_check(&plan.controls, 10, 0).is_none());
 }
