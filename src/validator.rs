@@ -242,24 +242,42 @@ fn finite(samples: Samples) -> Result<Samples, RiskError> {
 }
 
 /// For one obstacle: per step `1..T`, the samples inside it, and the samples that enter it
-/// at some step.
+/// at some step. In blocks of trajectories on all cores (counts, so the order of the blocks
+/// does not matter).
 fn collisions(samples: &Samples, o: &Ellipsoid) -> (Vec<usize>, Vec<usize>) {
-    let mut inside = vec![0usize; samples.steps - 1];
-    let mut first = vec![0usize; samples.steps - 1];
-    for i in 0..samples.count {
-        let mut hit = false;
-        for (t, count) in inside.iter_mut().enumerate() {
-            if o.contains_point(samples.at(i, t + 1)) {
-                *count += 1;
-                if !hit {
-                    first[t] += 1;
+    use rayon::prelude::*;
+    let t_len = samples.steps - 1;
+    let per_row = samples.steps * samples.dim;
+    let block = |rows: &[f64]| {
+        let (mut inside, mut first) = (vec![0usize; t_len], vec![0usize; t_len]);
+        for row in rows.chunks_exact(per_row) {
+            let mut hit = false;
+            for (t, (p, count)) in row.chunks_exact(samples.dim).skip(1).zip(&mut inside).enumerate() {
+                if o.contains_point(p) {
+                    *count += 1;
+                    if !hit {
+                        first[t] += 1;
+                    }
+                    hit = true;
                 }
-                hit = true;
             }
         }
-    }
-    (inside, first)
+        (inside, first)
+    };
+    let add = |(mut a, mut b): (Vec<usize>, Vec<usize>), (c, d): (Vec<usize>, Vec<usize>)| {
+        a.iter_mut().zip(c).for_each(|(a, c)| *a += c);
+        b.iter_mut().zip(d).for_each(|(b, d)| *b += d);
+        (a, b)
+    };
+    samples
+        .data
+        .par_chunks(COLLISION_BLOCK * per_row.max(1))
+        .map(block)
+        .reduce(|| (vec![0; t_len], vec![0; t_len]), add)
 }
+
+/// Trajectories per block of [`collisions`].
+const COLLISION_BLOCK: usize = 1000;
 
 /// Path risk from the sampled trajectories themselves (see [`RiskEstimate::Samples`]):
 /// `per_step[k][s]` is the share of samples inside obstacle `k` at step `s + 1`, and

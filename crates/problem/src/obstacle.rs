@@ -63,15 +63,17 @@ impl Ellipsoid {
     /// [`Ellipsoid::contains`] for a point given as a slice, without allocating: the Monte
     /// Carlo loops call it for every sample at every step.
     pub fn contains_point(&self, x: &[f64]) -> bool {
-        let (c, d) = (self.center.as_slice(), x.len());
-        let mut q = 0.0;
-        for a in 0..d {
-            let da = x[a] - c[a];
-            for b in 0..d {
-                // `shape` is column-major and symmetric.
-                q += da * self.shape[(a, b)] * (x[b] - c[b]);
-            }
-        }
+        let c = self.center.as_slice();
+        // `shape` is column-major: column `b` times `x - c`, then dotted with `x_b - c_b`
+        let q: f64 = self
+            .shape
+            .as_slice()
+            .chunks_exact(c.len())
+            .zip(x.iter().zip(c))
+            .map(|(column, (xb, cb))| {
+                (xb - cb) * column.iter().zip(x.iter().zip(c)).map(|(e, (xa, ca))| e * (xa - ca)).sum::<f64>()
+            })
+            .sum();
         q <= 1.0
     }
 
