@@ -824,20 +824,22 @@ impl LearnedModel {
     /// One step of the accurate latent dynamics for each row: `z' = z + g(z, z_u)` from the
     /// latent states `zs` and latent controls `zus` (the planner linearises it).
     pub fn latent_steps(&self, zs: &[Vec<f64>], zus: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        let nz = self.meta.architecture.latent_state;
-        let nu = self.meta.architecture.latent_control;
-        let (z, zu) = (Self::flat(zs), Self::flat(zus));
-        let next = if self.on_cpu() {
-            self.cpu.steps(&z, &zu)
-        } else {
-            self.with_networks(|nets| {
-                let dev = nets.device();
-                Self::tensor_values(
-                    &nets.accurate.dynamics.step(&Self::tensor(&z, nz, dev), &Self::tensor(&zu, nu, dev)),
-                )
-            })
-        };
-        Self::unflat(&next, nz)
+        let next = self.latent_steps_flat(&Self::flat(zs), &Self::flat(zus));
+        Self::unflat(&next, self.meta.architecture.latent_state)
+    }
+
+    /// [`Self::latent_steps`] on row-major f32 rows (`z` `[rows][nz]`, `zu` `[rows][nu]`):
+    /// for the planner's Jacobians, thousands of rows a call, which as a `Vec` per row took
+    /// longer to build than to run.
+    pub(crate) fn latent_steps_flat(&self, z: &[f32], zu: &[f32]) -> Vec<f32> {
+        let (nz, nu) = (self.meta.architecture.latent_state, self.meta.architecture.latent_control);
+        if self.on_cpu() {
+            return self.cpu.steps(z, zu);
+        }
+        self.with_networks(|nets| {
+            let dev = nets.device();
+            Self::tensor_values(&nets.accurate.dynamics.step(&Self::tensor(z, nz, dev), &Self::tensor(zu, nu, dev)))
+        })
     }
 
     /// Latent means of states (for the planner's encoding of the problem).
@@ -883,16 +885,16 @@ impl LearnedModel {
 
     /// Decodes latent states to physical states.
     pub fn decode_states(&self, zs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        self.denormalized_states(&self.decode_states_flat(&Self::flat(zs)))
+    }
+
+    /// The state decoder on row-major f32 latents: normalised states, row-major.
+    fn decode_states_flat(&self, z: &[f32]) -> Vec<f32> {
+        if self.on_cpu() {
+            return self.cpu.state_decoder.forward(z);
+        }
         let nz = self.meta.architecture.latent_state;
-        let z = Self::flat(zs);
-        let x = if self.on_cpu() {
-            self.cpu.state_decoder.forward(&z)
-        } else {
-            self.with_networks(|nets| {
-                Self::tensor_values(&nets.accurate.state.decode(&Self::tensor(&z, nz, nets.device())))
-            })
-        };
-        self.denormalized_states(&x)
+        self.with_networks(|nets| Self::tensor_values(&nets.accurate.state.decode(&Self::tensor(z, nz, nets.device()))))
     }
 
     /// Three decoded state channels `channels` of latent states and their Jacobians, one
@@ -904,28 +906,31 @@ impl LearnedModel {
     pub fn decode_with_jacobians(&self, zs: &[Vec<f64>], channels: [usize; 3]) -> Vec<([f64; 3], Vec<[f64; 3]>)> {
         const H: f64 = 1e-3;
         let nz = self.meta.architecture.latent_state;
-        let mut batch = Vec::with_capacity(zs.len() * (2 * nz + 1));
+        // each point, then the point moved by +H and -H along each coordinate in turn
+        let mut batch = Vec::with_capacity(zs.len() * (2 * nz + 1) * nz);
         for z in zs {
-            batch.push(z.clone());
+            batch.extend(z.iter().map(|&v| v as f32));
             for k in 0..nz {
                 for s in [H, -H] {
-                    let mut p = z.clone();
-                    p[k] += s;
-                    batch.push(p);
+                    batch.extend(z.iter().enumerate().map(|(i, &v)| if i == k { (v + s) as f32 } else { v as f32 }));
                 }
             }
         }
-        let x = self.decode_states(&batch);
-        x.chunks(2 * nz + 1)
-            .map(|c| {
-                let p = channels.map(|i| c[0][i]);
+        let x = self.decode_states_flat(&batch);
+        let n = &self.meta.normalization;
+        let dim = self.state_dim();
+        // the channels of decoded row `r`, in physical units
+        let channel = |r: usize| channels.map(|i| f64::from(x[r * dim + i]) * n.state_std[i] + n.state_mean[i]);
+        (0..zs.len())
+            .map(|p| {
+                let r = p * (2 * nz + 1);
                 let jac = (0..nz)
                     .map(|k| {
-                        let (a, b) = (&c[1 + 2 * k], &c[2 + 2 * k]);
-                        channels.map(|i| (a[i] - b[i]) / (2.0 * H))
+                        let (a, b) = (channel(r + 1 + 2 * k), channel(r + 2 + 2 * k));
+                        [0, 1, 2].map(|i| (a[i] - b[i]) / (2.0 * H))
                     })
                     .collect();
-                (p, jac)
+                (channel(r), jac)
             })
             .collect()
     }

@@ -341,6 +341,11 @@ fn box_corners(lo: &[f64], hi: &[f64]) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// Appends `v` to `out` in f32, its coordinate `at` (if any) moved by `s`.
+fn push_moved(out: &mut Vec<f32>, v: &DVector<f64>, at: Option<usize>, s: f64) {
+    out.extend(v.iter().enumerate().map(|(i, &x)| if Some(i) == at { (x + s) as f32 } else { x as f32 }));
+}
+
 fn dvec(v: &[f64]) -> DVector<f64> {
     DVector::from_column_slice(v)
 }
@@ -561,25 +566,20 @@ impl<'a> LatentPlanner<'a> {
             .chunks(2 * nu)
             .map(|c| DMatrix::from_fn(nu, nu, |i, k| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H)))
             .collect();
-        // The step's Jacobians in z and z_u.
-        let mut zs = Vec::with_capacity(steps * 2 * (nz + nu));
-        let mut zus = Vec::with_capacity(zs.capacity());
+        // The step's Jacobians in z and z_u: each (z_t, z_u,t) moved by +H and -H along each
+        // coordinate in turn, row-major f32 as the networks take them.
+        let (mut zs, mut zus) =
+            (Vec::with_capacity(steps * 2 * (nz + nu) * nz), Vec::with_capacity(steps * 2 * (nz + nu) * nu));
         for t in 0..steps {
             let (z, zu) = (&roll.z[t], &roll.zu[t]);
             for k in 0..nz + nu {
                 for s in [H, -H] {
-                    let (mut a, mut b) = (z.clone(), zu.clone());
-                    if k < nz {
-                        a[k] += s;
-                    } else {
-                        b[k - nz] += s;
-                    }
-                    zs.push(a.iter().copied().collect::<Vec<f64>>());
-                    zus.push(b.iter().copied().collect::<Vec<f64>>());
+                    push_moved(&mut zs, z, (k < nz).then_some(k), s);
+                    push_moved(&mut zus, zu, k.checked_sub(nz), s);
                 }
             }
         }
-        let next = self.model.latent_steps(&zs, &zus);
+        let next = self.model.latent_steps_flat(&zs, &zus);
         // The decoded channels the position follows from, and their Jacobians, at z_0 ..= z_T.
         let kinematics = self.model.kinematics();
         let points: Vec<Vec<f64>> = roll.z.iter().map(|z| z.iter().copied().collect()).collect();
@@ -599,8 +599,9 @@ impl<'a> LatentPlanner<'a> {
         let n = nz + 3;
         let mut dynamics =
             LinearDynamics { a: Vec::with_capacity(steps), b: Vec::with_capacity(steps), c: Vec::with_capacity(steps) };
-        for (t, c) in next.chunks(2 * (nz + nu)).enumerate() {
-            let d = |k: usize, i: usize| (c[2 * k][i] - c[2 * k + 1][i]) / (2.0 * H);
+        for (t, c) in next.chunks(2 * (nz + nu) * nz).enumerate() {
+            let d =
+                |k: usize, i: usize| (f64::from(c[2 * k * nz + i]) - f64::from(c[(2 * k + 1) * nz + i])) / (2.0 * H);
             let a = DMatrix::from_fn(nz, nz, |i, k| d(k, i));
             let b_zu = DMatrix::from_fn(nz, nu, |i, k| d(nz + k, i));
             let b = b_zu * &round_trip[t];

@@ -247,8 +247,11 @@ impl Accurate {
     /// `zu` (`[rows][nu]`).
     pub(crate) fn steps(&self, z: &[f32], zu: &[f32]) -> Vec<f32> {
         let (nz, nu) = (self.nz, self.nu);
-        let input: Vec<f32> =
-            z.chunks_exact(nz).zip(zu.chunks_exact(nu)).flat_map(|(a, b)| a.iter().chain(b)).copied().collect();
+        let mut input = Vec::with_capacity(z.len() + zu.len());
+        for (a, b) in z.chunks_exact(nz).zip(zu.chunks_exact(nu)) {
+            input.extend_from_slice(a);
+            input.extend_from_slice(b);
+        }
         let mut next = self.dynamics.forward(&input);
         next.iter_mut().zip(z).for_each(|(n, &z)| *n += z);
         next
