@@ -825,8 +825,9 @@ impl CandidateGenerator for LatentPlanner<'_> {
         let v0 = match self.guess.take() {
             Some(v) => v,
             None => {
-                qp_solves += 1;
-                self.paper_plan()?
+                let (v, solves) = self.paper_plan()?;
+                qp_solves += solves;
+                v
             }
         };
         let mut roll = self.rollout(v0);
@@ -964,23 +965,28 @@ impl LatentPlanner<'_> {
     /// The paper's plan: the latent QP with the constant linear map and the latent boxes of
     /// the goal and the state bounds. It is the first guess of sequential convexification;
     /// how far the learned model's rollout of its rotor speeds lands from it is kept as
-    /// [`LatentPlanner::constant_map_gap`]. Returns its latent controls.
-    fn paper_plan(&mut self) -> Result<Vec<DVector<f64>>, GenerateError> {
+    /// [`LatentPlanner::constant_map_gap`]. Returns its latent controls and the QP solves
+    /// it took.
+    fn paper_plan(&mut self) -> Result<(Vec<DVector<f64>>, usize), GenerateError> {
         let mut rows = self.goal_box.rows(self.horizon, RowKind::Goal);
         for step in 1..=self.horizon {
             rows.extend(self.state_box.rows(step, RowKind::StateBound));
         }
         let t = Instant::now();
-        let solution = self
+        // the latent box of the state bounds is seldom met: its rows (two a latent coordinate
+        // a step) are added where a solution leaves it; with all of them this solve took
+        // 33-50 ms, most of a plan's QP time
+
+        let (solution, solves) = self
             .qp(self.z0.clone(), self.dynamics.clone(), rows, None)
-            .solve()
+            .solve_lazily(|r| r.kind == RowKind::Goal)
             .map_err(|e| GenerateError::Solver(e.to_string()))?;
         self.timings.qp += t.elapsed();
         let roll = self.rollout(solution.controls.clone());
         let plan = self.latent_plan(&solution.states, &roll);
         self.constant_map_gap = Some(position_gap(self.layout(), &plan.decoded_states, &roll.states));
         self.last = Some(plan);
-        Ok(solution.controls)
+        Ok((solution.controls, solves))
     }
 
     /// The latent plan `states` (`z_0 ..= z_T`), decoded, with `roll`, the rollout of its

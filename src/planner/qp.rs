@@ -158,6 +158,34 @@ impl TrajectoryQp {
         }
     }
 
+    /// Solves the QP keeping only the rows that can matter: first those `initially` picks,
+    /// then, solved again, any row the solution violates (on the QP's own linear states),
+    /// until it violates none. The result is the solution of the QP with every row (adding
+    /// rows a minimiser meets does not move it), at a fraction of its size where most rows
+    /// are far from active, as state bounds usually are. The slack is of every row, in the
+    /// order of `rows` (zero for those left out). Returns the number of solves too.
+    pub fn solve_lazily(mut self, initially: impl Fn(&StepConstraint) -> bool) -> Result<(QpSolution, usize), QpError> {
+        let all = std::mem::take(&mut self.rows);
+        let mut active: Vec<bool> = all.iter().map(initially).collect();
+        for solves in 1.. {
+            self.rows = all.iter().zip(&active).filter(|(_, a)| **a).map(|(r, _)| r.clone()).collect();
+            let mut solution = self.solve()?;
+            let mut added = false;
+            for (r, a) in all.iter().zip(active.iter_mut()) {
+                if !*a && r.a.dot(&solution.states[r.step]) - r.b > 0.0 {
+                    *a = true;
+                    added = true;
+                }
+            }
+            if !added {
+                let mut slack = solution.slack.into_iter();
+                solution.slack = active.iter().map(|&a| if a { slack.next().unwrap_or(0.0) } else { 0.0 }).collect();
+                return Ok((solution, solves));
+            }
+        }
+        unreachable!("the loop returns once no row is added, and rows are finitely many")
+    }
+
     /// Entries of [`Self::solve_sparse`]'s constraint matrix, about: the dynamics rows and
     /// each soft row's state and slack.
     fn sparse_entries(&self) -> usize {
@@ -447,6 +475,30 @@ mod tests {
         q.trust_region = Some((vec![DVector::zeros(1); 4], DVector::from_element(1, 0.05)));
         let sol = q.solve().unwrap();
         assert!(sol.controls.iter().all(|u| u[0].abs() <= 0.05 + 1e-7));
+    }
+
+    #[test]
+    fn a_lazy_solve_adds_the_rows_it_violates_and_ends_at_the_full_solution() {
+        // Rest to rest over 1 in 6 steps, the speed capped at 0.25 at every step: the
+        // unconstrained profile peaks at 0.3, so a cap left out at first is violated and
+        // added; caps it never reaches stay out.
+        let t_len = 6;
+        let mut rows = goal_rows(t_len, 1.0);
+        rows.extend((1..=t_len).map(|step| StepConstraint {
+            step,
+            a: DVector::from_row_slice(&[0.0, 1.0]),
+            b: 0.25,
+            kind: RowKind::StateBound,
+        }));
+        let full = qp(t_len, rows.clone(), 10.0).solve().unwrap();
+        let (lazy, solves) = qp(t_len, rows.clone(), 10.0).solve_lazily(|r| r.kind == RowKind::Goal).unwrap();
+        assert!(solves >= 2, "a cap is violated by the first solve, {solves} solve(s)");
+        assert_eq!(lazy.slack.len(), rows.len());
+        assert!(full.states.iter().any(|x| (x[1] - 0.25).abs() < 1e-6), "the cap binds");
+        for (a, b) in lazy.controls.iter().zip(&full.controls) {
+            assert!((a[0] - b[0]).abs() < 1e-5, "{} against {}", a[0], b[0]);
+        }
+        assert!((lazy.cost - full.cost).abs() < 1e-6 && lazy.slack.iter().all(|s| *s < 1e-7));
     }
 
     #[test]

@@ -189,11 +189,10 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
         }
     }
 
-    /// Solves the QP over `rows` keeping only the rows that can matter: the goal, the
-    /// safety constraints, the rows within `lazy_margin` of being active at `states`, and
-    /// any row the solution then violates (checked on the QP's own linear states, then
-    /// solved again). The result is the solution of the QP with every row, at a fraction
-    /// of its size: most state-bound and separation rows are far from active.
+    /// Solves the QP over `rows` keeping only the rows that can matter
+    /// ([`TrajectoryQp::solve_lazily`]): at first the goal, the safety constraints and the rows
+    /// within `lazy_margin` of being active at `states`; most state-bound and separation rows
+    /// are far from active.
     fn solve_lazily(
         &self,
         states: &[DVector<f64>],
@@ -202,29 +201,11 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
         radius: &DVector<f64>,
     ) -> Result<(QpSolution, usize), GenerateError> {
         let margin = self.settings.lazy_margin;
-        let mut active: Vec<bool> = rows
-            .iter()
-            .map(|r| matches!(r.kind, RowKind::Goal | RowKind::Safety(_)) || r.a.dot(&states[r.step]) - r.b > -margin)
-            .collect();
-        let mut solves = 0;
-        loop {
-            let subset = rows.iter().zip(&active).filter(|(_, a)| **a).map(|(r, _)| r.clone()).collect();
-            let solution = self
-                .qp_about(states, controls, subset, radius)
-                .solve()
-                .map_err(|e| GenerateError::Solver(e.to_string()))?;
-            solves += 1;
-            let mut added = false;
-            for (r, a) in rows.iter().zip(active.iter_mut()) {
-                if !*a && r.a.dot(&solution.states[r.step]) - r.b > 0.0 {
-                    *a = true;
-                    added = true;
-                }
-            }
-            if !added {
-                return Ok((solution, solves));
-            }
-        }
+        self.qp_about(states, controls, rows.to_vec(), radius)
+            .solve_lazily(|r| {
+                matches!(r.kind, RowKind::Goal | RowKind::Safety(_)) || r.a.dot(&states[r.step]) - r.b > -margin
+            })
+            .map_err(|e| GenerateError::Solver(e.to_string()))
     }
 
     /// The first QP that [`CandidateGenerator::generate`] solves from the current guess.
