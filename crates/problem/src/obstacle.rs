@@ -63,17 +63,29 @@ impl Ellipsoid {
     /// [`Ellipsoid::contains`] for a point given as a slice, without allocating: the Monte
     /// Carlo loops call it for every sample at every step.
     pub fn contains_point(&self, x: &[f64]) -> bool {
-        let c = self.center.as_slice();
-        // `shape` is column-major: column `b` times `x - c`, then dotted with `x_b - c_b`
-        let q: f64 = self
-            .shape
-            .as_slice()
-            .chunks_exact(c.len())
-            .zip(x.iter().zip(c))
-            .map(|(column, (xb, cb))| {
-                (xb - cb) * column.iter().zip(x.iter().zip(c)).map(|(e, (xa, ca))| e * (xa - ca)).sum::<f64>()
-            })
-            .sum();
+        let (c, e) = (self.center.as_slice(), self.shape.as_slice());
+        // `shape` is column-major and symmetric; the plane and the room written out, as the
+        // validator and the Monte Carlo call this for every sample at every step
+        let q = match (x, c) {
+            ([x0, x1], [c0, c1]) => {
+                let (d0, d1) = (x0 - c0, x1 - c1);
+                e[0] * d0 * d0 + 2.0 * e[1] * d0 * d1 + e[3] * d1 * d1
+            }
+            ([x0, x1, x2], [c0, c1, c2]) => {
+                let (d0, d1, d2) = (x0 - c0, x1 - c1, x2 - c2);
+                e[0] * d0 * d0
+                    + e[4] * d1 * d1
+                    + e[8] * d2 * d2
+                    + 2.0 * (e[1] * d0 * d1 + e[2] * d0 * d2 + e[5] * d1 * d2)
+            }
+            _ => {
+                let d: Vec<f64> = x.iter().zip(c).map(|(x, c)| x - c).collect();
+                e.chunks_exact(d.len())
+                    .zip(&d)
+                    .map(|(column, db)| db * column.iter().zip(&d).map(|(e, da)| e * da).sum::<f64>())
+                    .sum()
+            }
+        };
         q <= 1.0
     }
 
@@ -216,6 +228,32 @@ mod tests {
         for (x, y) in [(0.5, 0.25), (0.6, 0.3), (0.61, 0.25), (0.4, 0.3), (0.5, 0.32)] {
             let p = DVector::from_vec(vec![x, y]);
             assert_eq!(e.contains_point(p.as_slice()), e.contains(&p), "({x}, {y})");
+        }
+    }
+
+    #[test]
+    fn contains_point_agrees_with_contains_in_every_dimension() {
+        // A rotated ellipsoid in 3-D (the room's written-out form) and in 4-D (the general
+        // one), on a grid of points through and around it.
+        for d in [3, 4] {
+            let (s, c) = 0.7f64.sin_cos();
+            let mut r = DMatrix::identity(d, d);
+            r[(0, 0)] = c;
+            r[(0, 1)] = -s;
+            r[(1, 0)] = s;
+            r[(1, 1)] = c;
+            let semi: Vec<f64> = (0..d).map(|k| 0.3 + 0.2 * k as f64).collect();
+            let e = Ellipsoid::from_semi_axes(DVector::from_element(d, 0.1), &semi, &r);
+            let mut inside = 0;
+            for i in 0..9usize.pow(d as u32) {
+                let p =
+                    DVector::from_iterator(d, (0..d).map(|k| -0.9 + 0.225 * ((i / 9usize.pow(k as u32)) % 9) as f64));
+                if (e.level(&p) - 1.0).abs() > 1e-9 {
+                    assert_eq!(e.contains_point(p.as_slice()), e.contains(&p), "{d}-D at {p:?}");
+                    inside += usize::from(e.contains(&p));
+                }
+            }
+            assert!(inside > 0, "{d}-D: the grid reaches inside");
         }
     }
 
