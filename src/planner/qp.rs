@@ -400,7 +400,16 @@ impl TrajectoryQp {
     ) -> Result<Vec<f64>, QpError> {
         let p = CscMatrix::new_from_triplets(nvar, nvar, p_i.clone(), p_i, p_v);
         let a = CscMatrix::new_from_triplets(rows.b.len(), nvar, rows.i, rows.j, rows.v);
-        let settings = DefaultSettingsBuilder::default().verbose(false).build().expect("valid clarabel settings");
+        // The planner's QPs are small (about 100 variables for the Dubins car) and solved by
+        // the hundred a plan: no iterative refinement of each KKT solve, which for these
+        // sizes cost as much as the factorisation. The tolerances stay clarabel's: an
+        // unreachable row's penalty makes the objective large, and a relative gap of 1e-6
+        // of it moved the controls by more than 1e-3 (the test of the two formulations).
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .iterative_refinement_enable(false)
+            .build()
+            .expect("valid clarabel settings");
         let mut solver = DefaultSolver::new(&p, &q, &a, &rows.b, cones, settings)
             .map_err(|_| QpError::Solver(SolverStatus::NumericalError))?;
         solver.solve();
