@@ -356,7 +356,36 @@ fn the_random_benchmark_checks_learned_plans_against_the_model_and_the_plant() {
     } else {
         assert!(t.reason.is_some());
     }
-    // No reference planner for a learned model: no feasibility or cost columns.
-    assert!(s.feasible.is_none() && s.cost_over_reference.is_none());
+    // The margin reference plans it too: feasible where it finds a plan, and a plan called
+    // safe is priced against it.
+    assert_eq!(s.feasible, usize::from(t.reference_cost.is_some()));
+    assert_eq!(s.cost_over_reference.is_some(), t.status == PlanStatus::Safe && t.reference_cost.is_some());
     assert!(s.flyable.is_some() && s.plant_safe_within_3se.is_some());
+}
+
+#[test]
+fn the_margin_reference_plans_the_learned_hover_around_the_inflated_pillar_within_the_bound() {
+    if !root().join("models/sim-quad").is_dir() {
+        return blackbird::fixtures::missing("the committed model models/sim-quad", "restore it from git");
+    }
+    let mut m = mission::load(&root().join("missions/hover.yaml")).unwrap();
+    m.planner.mc_samples = 4000;
+    let planner = MissionPlanner::new(&m).unwrap();
+    let free = planner.plan_without_obstacles().unwrap();
+    let (margin, plan) = planner.margin_reference(0, 1.0, 4).expect("a path past one pillar");
+    // The free path runs through the pillar, so some margin is needed, and the plan keeps
+    // its nominal positions (the stopping tail's too) out of the pillar grown by it.
+    assert!(margin > 0.0 && margin < 1.0, "margin {margin}");
+    let pillar = m.obstacles[0].ellipsoid.inflated(margin);
+    let closest = plan.positions.iter().map(|p| pillar.level(p)).fold(f64::INFINITY, f64::min);
+    assert!(closest >= 1.0 - 2e-3, "a position at level {closest} of the grown pillar");
+    assert_eq!(plan.positions.len(), m.horizon + m.planner.stopping_tail + 1);
+    // Within the bound by the Monte Carlo check it was tuned with, and dearer than the free
+    // plan, which is the floor.
+    let mc = planner.monte_carlo(&plan.controls, 0);
+    assert!(mc.rate <= m.risk_bound, "Monte Carlo {:.4}", mc.rate);
+    assert!(plan.cost > free.cost, "reference {} against the free plan's {}", plan.cost, free.cost);
+    let outcome = planner.plan(0).unwrap();
+    let cost = outcome.plan().unwrap().candidate.cost;
+    eprintln!("margin {margin:.3} m, reference cost {:.2}, planner {cost:.2}, free {:.2}", plan.cost, free.cost);
 }

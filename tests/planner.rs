@@ -397,7 +397,8 @@ fn the_random_benchmark_checks_every_plan_and_reports_each_size() {
     }
     for s in &report.summaries {
         assert_eq!(s.missions, 2);
-        assert!(s.feasible.is_some() && s.plant_safe_within_3se.is_none());
+        let found = report.trials.iter().filter(|t| t.obstacles == s.obstacles && t.reference_cost.is_some()).count();
+        assert!(s.feasible == found && s.plant_safe_within_3se.is_none());
     }
     // Seeded: the same missions again.
     let again = laplass::bench::random::random(&m, &[1], 1, 0, |_, _| {}).unwrap();

@@ -11,10 +11,11 @@
 //! the goal box or leaves the state bounds is drawn again.
 //!
 //! Every plan called safe is checked by the independent Monte Carlo of the mission's model
-//! and, for a learned model, flown by the plant in closed loop. The Dubins missions are also
-//! planned by the margin reference ([`MissionPlanner::margin_reference`] over every route),
-//! which needs no validator: a mission is *feasible* when the reference finds a plan, and
-//! the planner's cost is compared with the reference's.
+//! and, for a learned model, flown by the plant in closed loop. Every mission is also
+//! planned by the margin reference ([`MissionPlanner::margin_reference`] over every route for
+//! the Dubins car, the eight shortest for a learned model), which needs no validator: a
+//! mission is *feasible* when the reference finds a plan, and the planner's cost is
+//! compared with the reference's.
 
 use super::Spread;
 use crate::model::sample_seed;
@@ -33,6 +34,10 @@ use serde::Serialize;
 const REFERENCE_MAX_MARGIN: f64 = 0.3;
 /// Routes the margin reference searches: every choice of side for up to six obstacles.
 const REFERENCE_ROUTES: usize = 64;
+/// Routes the margin reference searches for a learned mission: each of its plans is a
+/// sequential convex run through the learned model, and each margin's check 10^5 of its
+/// rollouts, so the eight shortest (the planner's own two batches of four).
+const LEARNED_REFERENCE_ROUTES: usize = 8;
 /// Closed-loop plant flights per learned plan (see [`MissionPlanner::plant_check`]).
 const PLANT_RUNS: usize = 200;
 /// Draws of one obstacle before the mission is given up on.
@@ -60,7 +65,7 @@ pub struct RandomTrial {
     /// `laplass::plan::consistency`): one that is not is not offered to fly.
     pub consistent: Option<bool>,
     pub cost: Option<f64>,
-    /// The margin reference's cost (Dubins): `None` when it found no plan.
+    /// The margin reference's cost: `None` when it found no plan.
     pub reference_cost: Option<f64>,
     pub obstacles_drawn: Vec<ObstacleDrawn>,
 }
@@ -91,10 +96,10 @@ pub struct SizeSummary {
     pub flyable: Option<f64>,
     pub infeasible: f64,
     pub iteration_limit: f64,
-    /// Missions the reference found a plan for (Dubins; `None` for learned).
-    pub feasible: Option<usize>,
+    /// Missions the reference found a plan for.
+    pub feasible: usize,
     /// Of those, the share the planner did not call safe.
-    pub feasible_not_safe: Option<f64>,
+    pub feasible_not_safe: f64,
     pub plan_ms: Option<Spread>,
     pub routes_run: Option<Spread>,
     pub cost_over_reference: Option<Spread>,
@@ -165,15 +170,16 @@ pub fn random(
                     plan_seed,
                 )
             });
-            let reference_cost = match &mission.model {
-                ModelSpec::Dubins { .. } => {
-                    let scale = (goal_centre(&mission) - DVector::from_column_slice(&mission.start.mean)).norm();
-                    planner
-                        .margin_reference(plan_seed, REFERENCE_MAX_MARGIN * scale, REFERENCE_ROUTES)
-                        .map(|(_, c)| c.cost)
-                }
-                ModelSpec::Learned(_) => None,
+            // the margin's scale: the start-to-goal distance, in position coordinates (the
+            // car's whole state, a learned state's first three)
+            let (routes, dim) = match &mission.model {
+                ModelSpec::Dubins { .. } => (REFERENCE_ROUTES, mission.start.mean.len()),
+                ModelSpec::Learned(_) => (LEARNED_REFERENCE_ROUTES, 3),
             };
+            let scale =
+                (goal_centre(&mission).rows(0, dim) - DVector::from_column_slice(&mission.start.mean[..dim])).norm();
+            let reference_cost =
+                planner.margin_reference(plan_seed, REFERENCE_MAX_MARGIN * scale, routes).map(|(_, c)| c.cost);
             trials.push(RandomTrial {
                 obstacles: n,
                 index: i,
@@ -300,7 +306,6 @@ fn summarise(n: usize, delta: f64, all: &[RandomTrial], learned: bool) -> SizeSu
         .iter()
         .filter(|t| t.consistent == Some(true) && within(t.plant_risk, t.plant_std_error.unwrap_or(0.0)))
         .count();
-    let dubins = !learned;
     let feasible: Vec<&&RandomTrial> = trials.iter().filter(|t| t.reference_cost.is_some()).collect();
     let status = |s: PlanStatus| share(trials.iter().filter(|t| t.status == s).count(), trials.len());
     SizeSummary {
@@ -312,9 +317,8 @@ fn summarise(n: usize, delta: f64, all: &[RandomTrial], learned: bool) -> SizeSu
         flyable: learned.then(|| share(flyable, trials.len())),
         infeasible: status(PlanStatus::Infeasible),
         iteration_limit: status(PlanStatus::IterationLimit),
-        feasible: dubins.then_some(feasible.len()),
-        feasible_not_safe: dubins
-            .then(|| share(feasible.iter().filter(|t| t.status != PlanStatus::Safe).count(), feasible.len())),
+        feasible: feasible.len(),
+        feasible_not_safe: share(feasible.iter().filter(|t| t.status != PlanStatus::Safe).count(), feasible.len()),
         plan_ms: Spread::of(trials.iter().map(|t| t.plan_ms).collect()),
         routes_run: Spread::of(trials.iter().map(|t| t.routes_run as f64).collect()),
         cost_over_reference: Spread::of(safe.iter().filter_map(|t| Some(t.cost? / t.reference_cost?)).collect()),

@@ -37,6 +37,13 @@ pub use report::*;
 /// Salt that separates the Monte Carlo check's seed from the validator's.
 const MC_SEED_SALT: u64 = 0x6d63_5f63_6865_636b;
 
+/// Rounds of [`MissionPlanner::latent_around`]: plans, each with the tangent half-spaces of
+/// the last one's positions inside an obstacle added, before the route is given up on.
+const REFERENCE_ROUNDS: usize = 8;
+
+/// One route of the margin reference: its plan around the obstacles inflated by a margin.
+type ReferencePlanner<'a> = Box<dyn Fn(f64) -> Option<Candidate> + 'a>;
+
 /// The model a mission plans with.
 pub enum Vehicle {
     Dubins(DubinsCar),
@@ -346,31 +353,18 @@ impl<'a> MissionPlanner<'a> {
     /// A reference for the cost the risk bound really forces: the cheapest nominal plan
     /// around obstacles inflated by a uniform margin, with the margin found by bisection as
     /// the smallest whose plan the Monte Carlo check finds within the bound, searched on
-    /// every route of [`Self::dubins_routes`] with `routes` routes at most (a route is
-    /// skipped when its plan with no margin already costs at least the best found). No
-    /// validator is involved, so this measures what the validator's conservatism, and the
-    /// planner's own route cap, cost. Returns the margin and the plan, or `None` when no
-    /// margin up to `max_margin` is safe on any route.
+    /// every route of [`Self::routes`] with `routes` routes at most (a route is skipped when
+    /// its plan with no margin already costs at least the best found). No validator is
+    /// involved, so this measures what the validator's conservatism, and the planner's own
+    /// route cap, cost. For the Dubins car the real-space generator keeps the path out of the
+    /// inflated obstacles itself; for a learned mission see [`Self::latent_around`]. Returns
+    /// the margin and the plan, or `None` when no margin up to `max_margin` is safe on any
+    /// route.
     pub fn margin_reference(&self, seed: u64, max_margin: f64, routes: usize) -> Option<(f64, Candidate)> {
         let delta = self.mission.risk_bound;
         let safe = |c: &Candidate| self.monte_carlo(&c.controls, seed).rate <= delta;
         let mut best: Option<(f64, Candidate)> = None;
-        let straight = self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
-        for (route, guess) in self.dubins_routes(routes) {
-            // From the route's own first guess and from the straight line, the cheaper:
-            // sequential convexification is local, and the reference should not share the
-            // planner's first guess alone.
-            let plan = |margin: f64| -> Option<Candidate> {
-                let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
-                [&guess, &straight]
-                    .into_iter()
-                    .filter_map(|guess| {
-                        let mut g = self.generator_from(guess.clone());
-                        g.obstacles = &inflated;
-                        g.generate(&route.constraints).ok()
-                    })
-                    .min_by(|a, b| a.cost.total_cmp(&b.cost))
-            };
+        for plan in self.reference_routes(routes) {
             let Some(floor) = plan(0.0) else { continue };
             if best.as_ref().is_some_and(|b| floor.cost >= b.1.cost) {
                 continue;
@@ -411,6 +405,95 @@ impl<'a> MissionPlanner<'a> {
             }
         }
         best
+    }
+
+    /// The margin reference's routes, at most `routes`, each as its planner: the cheapest
+    /// nominal plan on the route around the obstacles inflated by a margin, if any.
+    fn reference_routes(&self, routes: usize) -> Vec<ReferencePlanner<'_>> {
+        match &self.vehicle {
+            Vehicle::Dubins(_) => {
+                let straight =
+                    self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+                self.dubins_routes(routes)
+                    .into_iter()
+                    .map(|(route, guess)| {
+                        let straight = straight.clone();
+                        // From the route's own first guess and from the straight line, the
+                        // cheaper: sequential convexification is local, and the reference
+                        // should not share the planner's first guess alone.
+                        Box::new(move |margin: f64| {
+                            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+                            [&guess, &straight]
+                                .into_iter()
+                                .filter_map(|guess| {
+                                    let mut g = self.generator_from(guess.clone());
+                                    g.obstacles = &inflated;
+                                    g.generate(&route.constraints).ok()
+                                })
+                                .min_by(|a, b| a.cost.total_cmp(&b.cost))
+                        }) as ReferencePlanner<'_>
+                    })
+                    .collect()
+            }
+            Vehicle::Learned(_) => {
+                let Some(mut base) = self.latent_generator() else { return Vec::new() };
+                let Ok(free) = base.generate(&[]) else { return Vec::new() };
+                self.routes(&free.positions, routes)
+                    .into_iter()
+                    .map(|route| {
+                        let base = base.fork();
+                        Box::new(move |margin: f64| self.latent_around(base.fork(), &route.constraints, margin))
+                            as ReferencePlanner<'_>
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// The latent generator's plan on a route (its `route` constraints) that keeps the
+    /// nominal path out of the obstacles inflated by `margin`. The latent generator knows
+    /// obstacles only through constraints, so they are added as the plans meet them, as the
+    /// real-space generator's separation rows are: wherever a plan's position (the stopping
+    /// tail's included) is inside an inflated obstacle, the half-space tangent to it at the
+    /// position's radial projection, for that step; then planned again, up to
+    /// [`REFERENCE_ROUNDS`] times. Each half-space holds the whole obstacle out, so the plan
+    /// is a feasible one, if not always the cheapest, around the inflated obstacles. `None`
+    /// when the generator finds none.
+    fn latent_around(
+        &self,
+        mut g: LatentPlanner<'_>,
+        route: &[crate::validator::SafetyConstraint],
+        margin: f64,
+    ) -> Option<Candidate> {
+        use crate::validator::{Construction, SafetyConstraint};
+        let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+        let mut constraints = route.to_vec();
+        for _ in 0..REFERENCE_ROUNDS {
+            let c = g.generate(&constraints).ok()?;
+            let before = constraints.len();
+            for (step, p) in c.positions.iter().enumerate().skip(1) {
+                for (obstacle, o) in inflated.iter().enumerate() {
+                    // a plan meets its rows to the solver's tolerance: a point on the
+                    // boundary is out
+                    if o.level(p) < 1.0 - 1e-3 && (p - &o.center).norm() > 1e-9 {
+                        let (point, normal) = o.radial_boundary_point(p);
+                        constraints.push(SafetyConstraint {
+                            step,
+                            obstacle,
+                            normal,
+                            boundary_point: point.clone(),
+                            point,
+                            beta: 0.0,
+                            construction: Construction::Route,
+                        });
+                    }
+                }
+            }
+            if constraints.len() == before {
+                return Some(c);
+            }
+        }
+        None
     }
 
     /// The independent Monte Carlo check, with a seed derived apart from the validator's.

@@ -21,7 +21,7 @@ enum Experiment {
     /// Planning a learned mission in the latent space: end-to-end time and its breakdown.
     Latent(LatentArgs),
     /// Generated missions with 1 to 8 obstacles: route choice and obstacles that bind
-    /// together, checked by Monte Carlo (and for Dubins against a margin reference).
+    /// together, checked by Monte Carlo and against a margin reference.
     Random(RandomArgs),
 }
 
@@ -165,8 +165,8 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
         ("flyable (safe, physical, plant safe)", Box::new(move |s| s.flyable.map_or("-".into(), pct))),
         ("infeasible", Box::new(move |s| pct(s.infeasible))),
         ("iteration limit", Box::new(move |s| pct(s.iteration_limit))),
-        ("feasible (reference)", Box::new(|s| s.feasible.map_or("-".into(), |n| n.to_string()))),
-        ("feasible, not planned safe", Box::new(move |s| s.feasible_not_safe.map_or("-".into(), pct))),
+        ("feasible (reference)", Box::new(|s| s.feasible.to_string())),
+        ("feasible, not planned safe", Box::new(move |s| pct(s.feasible_not_safe))),
         ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 0))),
         ("routes run", Box::new(|s| spread(s.routes_run, 0))),
         ("cost / reference", Box::new(|s| spread(s.cost_over_reference, 3))),
