@@ -474,8 +474,12 @@ impl<'a> MissionPlanner<'a> {
             for (step, p) in c.positions.iter().enumerate().skip(1) {
                 for (obstacle, o) in inflated.iter().enumerate() {
                     // a plan meets its rows to the solver's tolerance: a point on the
-                    // boundary is out
-                    if o.level(p) < 1.0 - 1e-3 && (p - &o.center).norm() > 1e-9 {
+                    // boundary is out; at the very centre no side is nearer, and the route is
+                    // given up on rather than a side guessed
+                    if o.level(p) < 1.0 - 1e-3 {
+                        if (p - &o.center).norm() <= 1e-9 {
+                            return None;
+                        }
                         let (point, normal) = o.radial_boundary_point(p);
                         constraints.push(SafetyConstraint {
                             step,
