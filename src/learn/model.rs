@@ -912,7 +912,7 @@ impl LearnedModel {
             batch.extend(z.iter().map(|&v| v as f32));
             for k in 0..nz {
                 for s in [H, -H] {
-                    batch.extend(z.iter().enumerate().map(|(i, &v)| if i == k { (v + s) as f32 } else { v as f32 }));
+                    push_moved(&mut batch, z, Some(k), s);
                 }
             }
         }
@@ -949,8 +949,12 @@ impl LearnedModel {
     }
 }
 
-/// Rolls `z0` (`[rows, nz]`) through `controls` (`[rows or 1, steps, nu]` latent controls);
-/// returns `[rows, steps + 1, nz]` with the start first.
+/// Appends `v` to `out` in f32, its coordinate `at` (if any) moved by `s`: a row of a batch
+/// of central differences, built flat as the networks take it.
+pub(crate) fn push_moved(out: &mut Vec<f32>, v: &[f64], at: Option<usize>, s: f64) {
+    out.extend(v.iter().enumerate().map(|(i, &x)| if Some(i) == at { (x + s) as f32 } else { x as f32 }));
+}
+
 /// Fills row `first + r`'s standard normal draws of the networks (a sampled rollout's start
 /// latent, then its control latents), from `sample_seed(seed, first + r)`.
 fn network_draws(seed: u64, first: usize) -> impl Fn(usize, &mut [f32]) + Sync {
@@ -967,6 +971,8 @@ fn walk_rng(seed: u64, row: usize) -> Pcg64Mcg {
     Pcg64Mcg::seed_from_u64(sample_seed(!seed, row as u64))
 }
 
+/// Rolls `z0` (`[rows, nz]`) through `zu` (`[rows or 1, steps, nu]` latent controls);
+/// returns `[rows, steps + 1, nz]` with the start first.
 pub(crate) fn latent_rollout(nets: &Networks, dynamics: Dynamics, z0: &Tensor, zu: &Tensor) -> Tensor {
     let steps = zu.size()[1];
     let rows = z0.size()[0];

@@ -93,7 +93,7 @@
 use super::qp::{control_cost, LinearDynamics, RowKind, StepConstraint, TrajectoryQp};
 use super::trust_region::{largest_move, TrustRegion, Verdict};
 use super::{Candidate, CandidateGenerator, GenerateError};
-use crate::learn::model::{Dynamics, LearnedModel};
+use crate::learn::model::{push_moved, Dynamics, LearnedModel};
 use crate::validator::SafetyConstraint;
 use blackbird::RotorSpeeds;
 use laplass_problem::layout::{ControlLayout, StateLayout};
@@ -341,11 +341,6 @@ fn box_corners(lo: &[f64], hi: &[f64]) -> Vec<Vec<f64>> {
         .collect()
 }
 
-/// Appends `v` to `out` in f32, its coordinate `at` (if any) moved by `s`.
-fn push_moved(out: &mut Vec<f32>, v: &DVector<f64>, at: Option<usize>, s: f64) {
-    out.extend(v.iter().enumerate().map(|(i, &x)| if Some(i) == at { (x + s) as f32 } else { x as f32 }));
-}
-
 fn dvec(v: &[f64]) -> DVector<f64> {
     DVector::from_column_slice(v)
 }
@@ -574,8 +569,8 @@ impl<'a> LatentPlanner<'a> {
             let (z, zu) = (&roll.z[t], &roll.zu[t]);
             for k in 0..nz + nu {
                 for s in [H, -H] {
-                    push_moved(&mut zs, z, (k < nz).then_some(k), s);
-                    push_moved(&mut zus, zu, k.checked_sub(nz), s);
+                    push_moved(&mut zs, z.as_slice(), (k < nz).then_some(k), s);
+                    push_moved(&mut zus, zu.as_slice(), k.checked_sub(nz), s);
                 }
             }
         }
