@@ -28,9 +28,10 @@ impl FlowTube {
     pub fn fit(samples: &crate::model::Samples) -> Self {
         use rayon::prelude::*;
         let (n, d, steps) = (samples.count, samples.dim, samples.steps);
+        assert!(n > 0, "a flow tube needs at least one sample");
         // per step: d sums, then the lower triangle of the products (row by row)
         let per_step = d + d * (d + 1) / 2;
-        let shift: Vec<f64> = if n == 0 { vec![0.0; steps * d] } else { samples.data[..steps * d].to_vec() };
+        let shift: Vec<f64> = samples.data[..steps * d].to_vec();
         let block_sums = |rows: &[f64]| {
             let mut acc = vec![0.0; steps * per_step];
             for row in rows.chunks_exact(steps * d) {
