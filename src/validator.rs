@@ -155,11 +155,12 @@ impl<M: StochasticModel> Validator<'_, M> {
         let t0 = Instant::now();
         let samples = finite(self.model.sample(&self.start, controls, n, self.seed))?;
         let t1 = Instant::now();
-        let lower: f64 = self
-            .obstacles
+        // counted once: the lower bound below, and an unsafe verdict's path risk
+        let counts = obstacle_collisions(&samples, self.obstacles);
+        let lower: f64 = counts
             .iter()
-            .map(|o| {
-                let p = collisions(&samples, o).1.iter().sum::<usize>() as f64 / n as f64;
+            .map(|(_, first)| {
+                let p = first.iter().sum::<usize>() as f64 / n as f64;
                 (p - 3.0 * (p * (1.0 - p) / n as f64).sqrt()).max(0.0)
             })
             .sum();
@@ -169,7 +170,7 @@ impl<M: StochasticModel> Validator<'_, M> {
         let t2 = Instant::now();
         let tube = FlowTube::fit(&samples);
         let t3 = Instant::now();
-        let risk = sampled_path_risk(&samples, self.obstacles);
+        let risk = path_risk_of_counts(&counts, n);
         let t4 = Instant::now();
         Ok(Screened::Unsafe(Validation {
             tube,
@@ -284,16 +285,25 @@ const COLLISION_BLOCK: usize = 1000;
 /// `per_obstacle[k]` the share that enter it at some step, raised by two standard errors
 /// (`by_step[k][s]` likewise for the share that entered it by step `s + 1`).
 fn sampled_path_risk(samples: &Samples, obstacles: &[Ellipsoid]) -> PathRisk {
+    path_risk_of_counts(&obstacle_collisions(samples, obstacles), samples.count)
+}
+
+/// [`collisions`] of each obstacle.
+fn obstacle_collisions(samples: &Samples, obstacles: &[Ellipsoid]) -> Vec<(Vec<usize>, Vec<usize>)> {
     use rayon::prelude::*;
-    let n = samples.count as f64;
+    obstacles.par_iter().map(|o| collisions(samples, o)).collect()
+}
+
+/// [`sampled_path_risk`] from each obstacle's [`collisions`] among `count` samples.
+fn path_risk_of_counts(counts: &[(Vec<usize>, Vec<usize>)], count: usize) -> PathRisk {
+    let n = count as f64;
     let upper = |entered: usize| {
         let p = entered as f64 / n;
         (p + 2.0 * (p * (1.0 - p) / n).sqrt()).min(1.0)
     };
-    let (per_step, by_step): (Vec<Vec<f64>>, Vec<Vec<f64>>) = obstacles
-        .par_iter()
-        .map(|o| {
-            let (inside, first) = collisions(samples, o);
+    let (per_step, by_step): (Vec<Vec<f64>>, Vec<Vec<f64>>) = counts
+        .iter()
+        .map(|(inside, first)| {
             let by_step = first
                 .iter()
                 .scan(0, |entered, &f| {

@@ -35,8 +35,9 @@ const REFERENCE_MAX_MARGIN: f64 = 0.3;
 /// Routes the margin reference searches: every choice of side for up to six obstacles.
 const REFERENCE_ROUTES: usize = 64;
 /// Routes the margin reference searches for a learned mission: each of its plans is a
-/// sequential convex run through the learned model, and each margin's check 10^5 of its
-/// rollouts, so the eight shortest (the planner's own two batches of four).
+/// sequential convex run through the learned model, and each margin's check the mission's
+/// `mc_samples` of its rollouts, so the eight shortest (the planner's own two batches of
+/// four).
 const LEARNED_REFERENCE_ROUTES: usize = 8;
 /// Closed-loop plant flights per learned plan (see [`MissionPlanner::plant_check`]).
 const PLANT_RUNS: usize = 200;

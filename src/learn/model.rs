@@ -909,7 +909,7 @@ impl LearnedModel {
         // each point, then the point moved by +H and -H along each coordinate in turn
         let mut batch = Vec::with_capacity(zs.len() * (2 * nz + 1) * nz);
         for z in zs {
-            batch.extend(z.iter().map(|&v| v as f32));
+            push_moved(&mut batch, z, None, 0.0);
             for k in 0..nz {
                 for s in [H, -H] {
                     push_moved(&mut batch, z, Some(k), s);
