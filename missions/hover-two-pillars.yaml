@@ -24,4 +24,4 @@ bounds:
     max: [2.5, 2.5, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
   control: {min: [-0.2, -0.19, -0.05, -0.8, -0.8, -0.23, -0.09], max: [0.2, 0.2, 0.055, 0.8, 0.8, 0.2, 0.09]}
 cost: {control_weights: [1, 1, 1, 1, 1, 1, 1]}
-planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}
+planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: true, refine_min_gain: 0.05}

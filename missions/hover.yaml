@@ -17,6 +17,9 @@
 # flights' nudges, each pulled back within about a second: too few to plan on, so the
 # vertical offset is kept to 5 cm.
 # State bounds: about the trained positions (the identification box less its margin).
+# The planner refines (backs its safety constraints off towards the bound) only where the
+# loop's plan costs over 5 % more than its first candidate, the most refinement could gain:
+# a plan that had to move a little is kept as the loop gives it, at the loop's time.
 # Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 name: sim-quad-hover
 model: {kind: learned, path: ../models/sim-quad}
@@ -37,4 +40,4 @@ bounds:
     max: [2.5, 2.5, -1.0, 10, 10, 10, 1, 1, 1, 1, 30, 30, 30]
   control: {min: [-0.2, -0.19, -0.05, -0.8, -0.8, -0.23, -0.09], max: [0.2, 0.2, 0.055, 0.8, 0.8, 0.2, 0.09]}
 cost: {control_weights: [1, 1, 1, 1, 1, 1, 1]}
-planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: false}
+planner: {samples: 10000, screening_samples: 2000, beta0: 4.6, max_iterations: 20, refine: true, refine_min_gain: 0.05}

@@ -240,6 +240,7 @@ impl<'a> MissionPlanner<'a> {
             safety_direction: self.settings.safety_direction,
             safety_constraints: self.settings.safety_constraints,
             refine_iterations: if p.refine { p.refine_iterations } else { 0 },
+            refine_min_gain: p.refine_min_gain,
         }
     }
 

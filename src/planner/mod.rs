@@ -76,6 +76,9 @@ pub struct LoopSettings {
     /// Candidates the refinement post-step may try after the loop's safe plan; 0 runs
     /// the paper's loop alone. See [`refine`].
     pub refine_iterations: usize,
+    /// Refinement runs only when the loop's plan costs more than this share above the
+    /// loop's first candidate (see [`generate_and_test_on`]).
+    pub refine_min_gain: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -251,6 +254,13 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
 /// generated. Without refinement, the loop stops as [`PlanStatus::Dearer`] at a candidate
 /// that costs at least `cost_ceiling`; refinement backs constraints off and may end below a
 /// candidate of the loop, so with it the ceiling is not applied.
+///
+/// Refinement runs only when the loop's plan costs more than `settings.refine_min_gain`
+/// above the loop's first candidate. No refined candidate can cost less than that one: each
+/// keeps the route's constraints and adds safety constraints at a reduced offset, and the
+/// first candidate has the route's constraints alone. So the gap bounds the gain, and where
+/// it is small (a plan that only had to move a little) the refinement's validations would
+/// buy next to nothing.
 fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
     generator: &mut G,
     validator: &Validator<'_, M>,
@@ -265,7 +275,11 @@ fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
     // Refinement backs the loop's safety constraints off; a first candidate that is already
     // safe has none (route constraints have no offset to back off).
     let added = outcome.iterations.iter().any(|i| !i.safety_constraints.is_empty());
-    if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 && added {
+    let worth_it = match (outcome.iterations.first(), outcome.iterations.last()) {
+        (Some(first), Some(last)) => last.candidate.cost > (1.0 + settings.refine_min_gain) * first.candidate.cost,
+        _ => false,
+    };
+    if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 && added && worth_it {
         let t = Instant::now();
         let safety = outcome.safety_constraints();
         let (refinement, tube) = refine(
@@ -733,7 +747,7 @@ mod tests {
                 states: vec![],
                 planned_states: None,
                 positions: vec![],
-                cost: theta,
+                cost: 1.0 + theta,
                 qp_solves: 1,
             })
         }
@@ -762,6 +776,7 @@ mod tests {
             safety_direction: SafetyDirection::LargestAxis,
             safety_constraints: SafetyConstraints::EveryRisky,
             refine_iterations: 0,
+            refine_min_gain: 0.0,
         };
         let run = |ceiling| paper_loop(&mut WideningDetour { calls: 0 }, &validator, &settings, &[], None, ceiling);
         let free = run(f64::INFINITY).unwrap();
@@ -782,6 +797,45 @@ mod tests {
         let mut g = WideningDetour { calls: 0 };
         let outcome = generate_and_test_on(&mut g, &validator, &refined, &[], None, cost).unwrap();
         assert_ne!(outcome.status, PlanStatus::Dearer);
+    }
+
+    #[test]
+    fn refinement_runs_only_where_the_loop_plan_costs_more_than_its_minimum_gain_above_the_first_candidate() {
+        let car = crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) };
+        let obstacles = [Ellipsoid::planar([1.0, 0.0], [0.3, 0.3], 0.0)];
+        let validator = Validator {
+            model: &car,
+            start: StartDistribution::Uniform { mean: DVector::zeros(2), halfwidth: DVector::from_element(2, 0.02) },
+            obstacles: &obstacles,
+            risk_bound: 0.05,
+            samples: 2000,
+            screening_samples: 0,
+            risk_method: RiskMethod::Exact,
+            risk_estimate: RiskEstimate::Samples,
+            seed: 3,
+        };
+        let run = |refine_min_gain| {
+            let settings = LoopSettings {
+                max_iterations: 20,
+                beta0: 4.6,
+                beta_growth: 1.5,
+                safety_direction: SafetyDirection::LargestAxis,
+                safety_constraints: SafetyConstraints::EveryRisky,
+                refine_iterations: 2,
+                refine_min_gain,
+            };
+            generate_and_test(&mut WideningDetour { calls: 0 }, &validator, &settings).unwrap()
+        };
+        let always = run(0.0);
+        assert_eq!(always.status, PlanStatus::Safe);
+        let (first, last) = (always.iterations[0].candidate.cost, always.plan().unwrap().candidate.cost);
+        let gap = last / first - 1.0;
+        assert!(gap > 0.2, "the detour must cost more than its first candidate: {first} -> {last}");
+        assert!(always.refinement.is_some());
+        assert!(run(0.9 * gap).refinement.is_some());
+        let skipped = run(gap);
+        assert!(skipped.refinement.is_none());
+        assert_eq!(skipped.plan().unwrap().candidate.cost, last);
     }
 
     #[test]

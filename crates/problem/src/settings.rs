@@ -21,6 +21,10 @@ pub struct PlannerSettings {
     pub refine: bool,
     /// Candidates the refinement post-step may try.
     pub refine_iterations: usize,
+    /// Refinement runs only when the loop's plan costs more than this share above its
+    /// route's first candidate: the most refinement can gain (0: whenever the loop added a
+    /// safety constraint).
+    pub refine_min_gain: f64,
     pub seed: u64,
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
@@ -63,6 +67,7 @@ impl Default for PlannerSettings {
             max_iterations: 20,
             refine: true,
             refine_iterations: 4,
+            refine_min_gain: 0.0,
             seed: 0,
             risk_method: RiskMethod::Exact,
             safety_direction: SafetyDirection::MostLikelyCollision,

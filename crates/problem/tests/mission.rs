@@ -110,6 +110,8 @@ fn planner_settings_are_checked() {
     let err = mission::parse(&mission_with("  []\n", "planner: {risk_method: chebyshev}\n"), "inline").unwrap_err();
     assert!(err.to_string().starts_with("inline:12: planner.risk_method: "), "{err}");
     assert!(err.to_string().contains("`exact`"), "{err}");
+    let err = mission::parse(&mission_with("  []\n", "planner: {refine_min_gain: -0.1}\n"), "inline").unwrap_err();
+    assert!(err.to_string().starts_with("inline:12: planner.refine_min_gain: is -0.1; must be at least 0"), "{err}");
 }
 
 #[test]
@@ -179,6 +181,8 @@ fn refinement_can_be_switched_off() {
     let m =
         mission::parse(&mission_with("  []\n", "planner: {refine: false, refine_iterations: 2}\n"), "inline").unwrap();
     assert_eq!((m.planner.refine, m.planner.refine_iterations), (false, 2));
+    let m = mission::parse(&mission_with("  []\n", "planner: {refine_min_gain: 0.05}\n"), "inline").unwrap();
+    assert_eq!((m.planner.refine, m.planner.refine_min_gain), (true, 0.05));
     assert!(laplass_problem::settings::PlannerSettings::default().refine);
 }
 

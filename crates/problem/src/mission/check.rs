@@ -333,6 +333,13 @@ impl Checker<'_> {
                     limits::ITERATIONS
                 ),
             )?,
+            refine_min_gain: self.setting(
+                &raw.refine_min_gain,
+                "planner.refine_min_gain",
+                defaults.refine_min_gain,
+                |g| (0.0..=limits::MAGNITUDE).contains(&g),
+                &format!("must be at least 0 (a share of the cost) and at most {}", limits::MAGNITUDE),
+            )?,
             seed: raw.seed.unwrap_or(defaults.seed),
             risk_method: match &raw.risk_method {
                 None => defaults.risk_method,

@@ -176,6 +176,8 @@ pub(super) struct RawPlanner {
     #[serde(default, deserialize_with = "present")]
     pub(super) refine_iterations: Option<Spanned<usize>>,
     #[serde(default, deserialize_with = "present")]
+    pub(super) refine_min_gain: Option<Spanned<f64>>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) seed: Option<u64>,
     #[serde(default, deserialize_with = "present")]
     pub(super) risk_method: Option<Spanned<RiskMethod>>,
