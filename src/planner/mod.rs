@@ -255,12 +255,14 @@ pub fn generate_and_test<G: CandidateGenerator, M: StochasticModel>(
 /// that costs at least `cost_ceiling`; refinement backs constraints off and may end below a
 /// candidate of the loop, so with it the ceiling is not applied.
 ///
-/// Refinement runs only when the loop's plan costs more than `settings.refine_min_gain`
-/// above the loop's first candidate. No refined candidate can cost less than that one: each
-/// keeps the route's constraints and adds safety constraints at a reduced offset, and the
-/// first candidate has the route's constraints alone. So the gap bounds the gain, and where
-/// it is small (a plan that only had to move a little) the refinement's validations would
-/// buy next to nothing.
+/// With `settings.refine_min_gain > 0`, refinement runs only when the loop's plan costs more
+/// than that share above the loop's first candidate. A refined candidate keeps the route's
+/// constraints and adds the safety constraints at a reduced offset, where the first
+/// candidate has the route's constraints alone; so, up to where sequential convexification
+/// lands (it is local, and a later candidate can come out a little cheaper than the first),
+/// the gap is the most refinement can gain, and where it is small (a plan that only had to
+/// move a little) the refinement's validations would buy next to nothing. At 0 every plan
+/// the loop constrained is refined.
 fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
     generator: &mut G,
     validator: &Validator<'_, M>,
@@ -275,10 +277,11 @@ fn generate_and_test_on<G: CandidateGenerator, M: StochasticModel>(
     // Refinement backs the loop's safety constraints off; a first candidate that is already
     // safe has none (route constraints have no offset to back off).
     let added = outcome.iterations.iter().any(|i| !i.safety_constraints.is_empty());
-    let worth_it = match (outcome.iterations.first(), outcome.iterations.last()) {
-        (Some(first), Some(last)) => last.candidate.cost > (1.0 + settings.refine_min_gain) * first.candidate.cost,
-        _ => false,
-    };
+    let worth_it = settings.refine_min_gain == 0.0
+        || match (outcome.iterations.first(), outcome.iterations.last()) {
+            (Some(first), Some(last)) => last.candidate.cost > (1.0 + settings.refine_min_gain) * first.candidate.cost,
+            _ => false,
+        };
     if outcome.status == PlanStatus::Safe && settings.refine_iterations > 0 && added && worth_it {
         let t = Instant::now();
         let safety = outcome.safety_constraints();

@@ -22,8 +22,8 @@ pub struct PlannerSettings {
     /// Candidates the refinement post-step may try.
     pub refine_iterations: usize,
     /// Refinement runs only when the loop's plan costs more than this share above its
-    /// route's first candidate: the most refinement can gain (0: whenever the loop added a
-    /// safety constraint).
+    /// route's first candidate, about the most refinement can gain (0: whenever the loop
+    /// added a safety constraint).
     pub refine_min_gain: f64,
     pub seed: u64,
     pub risk_method: RiskMethod,

@@ -170,7 +170,7 @@ pub fn run(args: PlanArgs) -> anyhow::Result<std::process::ExitCode> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print_summary(&report);
+        print_summary(&report, &planner.settings);
     }
     let refused = report.physical_refusal();
     if let Some(why) = &refused {
@@ -190,7 +190,7 @@ pub fn write_whole(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))
 }
 
-fn print_summary(r: &PlanReport) {
+fn print_summary(r: &PlanReport, settings: &laplass_problem::settings::PlannerSettings) {
     let status = serde_json::to_value(r.status).unwrap();
     println!("mission     {}", r.mission);
     println!(
@@ -236,6 +236,15 @@ fn print_summary(r: &PlanReport) {
         println!(
             "refinement  {} candidates; safety offsets scaled by {:.3} (loop's plan: cost {:.4}, risk {:.4})",
             r.refine_iterations, f.scale, f.unrefined_cost, f.unrefined_risk
+        );
+    } else if let (true, PlanStatus::Safe, [first, .., last]) =
+        (settings.refine && settings.refine_min_gain > 0.0, r.status, &r.history[..])
+    {
+        // Refinement was due but gated off: say what was at stake (see `planner.refine_min_gain`).
+        println!(
+            "refinement  not run: the loop's plan costs {:.1} % more than its first candidate, at most planner.refine_min_gain ({:.1} %)",
+            100.0 * (last.cost / first.cost - 1.0),
+            100.0 * settings.refine_min_gain
         );
     }
     println!(

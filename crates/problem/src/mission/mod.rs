@@ -49,7 +49,7 @@
 //! | `planner.max_iterations` | generate-and-test iterations before giving up, at least 1 | 20 |
 //! | `planner.refine` | after the paper's loop finds a safe plan, back its safety constraints off towards the risk bound (our addition, see `laplass::planner::refine`); `false` stops at the loop's plan, as the paper does | `true` |
 //! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
-//! | `planner.refine_min_gain` | refinement runs only when the loop's plan costs more than this share above its route's first candidate, `>= 0`: no refined plan costs less than that candidate, which has none of the safety constraints, so the gap bounds what refinement can gain, and a smaller one is not worth its validations (0.05: refine only where 5 % or more is at stake) | 0 |
+//! | `planner.refine_min_gain` | refinement runs only when the loop's plan costs more than this share above its route's first candidate, `>= 0`: a refined plan costs about no less than that candidate, which has none of the safety constraints, so the gap is about what refinement can gain, and a smaller one is not worth its validations (0.05: refine only where 5 % or more is at stake); 0 refines every plan the loop constrained | 0 |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`](crate::settings::RiskMethod) | `exact` |
 //! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`](crate::settings::RiskEstimate) | `samples` (not the paper's: see below) |
