@@ -757,8 +757,9 @@ mod tests {
         fn restart_from(&mut self, _: &[DVector<f64>]) {}
     }
 
-    #[test]
-    fn a_candidate_at_the_cost_ceiling_ends_the_loop_before_it_is_validated() {
+    /// `f` with a validator of an obstacle on [`WideningDetour`]'s straight path, and loop
+    /// settings without refinement.
+    fn on_the_detour<T>(f: impl FnOnce(&Validator<'_, crate::model::dubins::DubinsCar>, LoopSettings) -> T) -> T {
         let car = crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) };
         let obstacles = [Ellipsoid::planar([1.0, 0.0], [0.3, 0.3], 0.0)];
         let validator = Validator {
@@ -781,53 +782,41 @@ mod tests {
             refine_iterations: 0,
             refine_min_gain: 0.0,
         };
-        let run = |ceiling| paper_loop(&mut WideningDetour { calls: 0 }, &validator, &settings, &[], None, ceiling);
-        let free = run(f64::INFINITY).unwrap();
-        assert_eq!(free.status, PlanStatus::Safe);
-        let k = free.iterations.len();
-        assert!(k >= 2, "the straight path must be unsafe");
-        let cost = free.plan().unwrap().candidate.cost;
-        // A ceiling at the safe plan's cost stops the loop at that candidate, unvalidated.
-        let capped = run(cost).unwrap();
-        assert_eq!(capped.status, PlanStatus::Dearer);
-        assert_eq!(capped.iterations.len(), k - 1);
-        assert!(capped.reason.unwrap().contains(&format!("candidate {k} costs")));
-        // Above it, the same plan.
-        let above = run(cost + 1e-9).unwrap();
-        assert_eq!((above.status, above.iterations.len()), (PlanStatus::Safe, k));
-        // Refinement may end below a candidate of the loop, so it lifts the ceiling.
-        let refined = LoopSettings { refine_iterations: 2, ..settings };
-        let mut g = WideningDetour { calls: 0 };
-        let outcome = generate_and_test_on(&mut g, &validator, &refined, &[], None, cost).unwrap();
-        assert_ne!(outcome.status, PlanStatus::Dearer);
+        f(&validator, settings)
+    }
+
+    #[test]
+    fn a_candidate_at_the_cost_ceiling_ends_the_loop_before_it_is_validated() {
+        on_the_detour(|validator, settings| {
+            let run = |ceiling| paper_loop(&mut WideningDetour { calls: 0 }, validator, &settings, &[], None, ceiling);
+            let free = run(f64::INFINITY).unwrap();
+            assert_eq!(free.status, PlanStatus::Safe);
+            let k = free.iterations.len();
+            assert!(k >= 2, "the straight path must be unsafe");
+            let cost = free.plan().unwrap().candidate.cost;
+            // A ceiling at the safe plan's cost stops the loop at that candidate, unvalidated.
+            let capped = run(cost).unwrap();
+            assert_eq!(capped.status, PlanStatus::Dearer);
+            assert_eq!(capped.iterations.len(), k - 1);
+            assert!(capped.reason.unwrap().contains(&format!("candidate {k} costs")));
+            // Above it, the same plan.
+            let above = run(cost + 1e-9).unwrap();
+            assert_eq!((above.status, above.iterations.len()), (PlanStatus::Safe, k));
+            // Refinement may end below a candidate of the loop, so it lifts the ceiling.
+            let refined = LoopSettings { refine_iterations: 2, ..settings };
+            let mut g = WideningDetour { calls: 0 };
+            let outcome = generate_and_test_on(&mut g, validator, &refined, &[], None, cost).unwrap();
+            assert_ne!(outcome.status, PlanStatus::Dearer);
+        })
     }
 
     #[test]
     fn refinement_runs_only_where_the_loop_plan_costs_more_than_its_minimum_gain_above_the_first_candidate() {
-        let car = crate::model::dubins::DubinsCar { dt: 0.1, noise_v: (-0.2, 0.2), noise_theta: (-0.1, 0.1) };
-        let obstacles = [Ellipsoid::planar([1.0, 0.0], [0.3, 0.3], 0.0)];
-        let validator = Validator {
-            model: &car,
-            start: StartDistribution::Uniform { mean: DVector::zeros(2), halfwidth: DVector::from_element(2, 0.02) },
-            obstacles: &obstacles,
-            risk_bound: 0.05,
-            samples: 2000,
-            screening_samples: 0,
-            risk_method: RiskMethod::Exact,
-            risk_estimate: RiskEstimate::Samples,
-            seed: 3,
-        };
         let run = |refine_min_gain| {
-            let settings = LoopSettings {
-                max_iterations: 20,
-                beta0: 4.6,
-                beta_growth: 1.5,
-                safety_direction: SafetyDirection::LargestAxis,
-                safety_constraints: SafetyConstraints::EveryRisky,
-                refine_iterations: 2,
-                refine_min_gain,
-            };
-            generate_and_test(&mut WideningDetour { calls: 0 }, &validator, &settings).unwrap()
+            on_the_detour(|validator, settings| {
+                let settings = LoopSettings { refine_iterations: 2, refine_min_gain, ..settings };
+                generate_and_test(&mut WideningDetour { calls: 0 }, validator, &settings).unwrap()
+            })
         };
         let always = run(0.0);
         assert_eq!(always.status, PlanStatus::Safe);
