@@ -17,6 +17,7 @@ use laplass::planner::PlanStatus;
 use laplass::reference::Reference;
 use laplass_problem::layout::ControlLayout;
 use laplass_problem::mission::{LearnedSpec, Mission, ModelSpec};
+use laplass_problem::settings::PlannerSettings;
 use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 use std::sync::Arc;
@@ -171,12 +172,17 @@ pub struct PlanBudget {
     /// in flight starts from a prediction, as uncertain as the flown plan's flow tube there;
     /// zero for a start the vehicle reports (the mission's start spread then stands alone).
     pub start_sigma_ne: [f64; 2],
+    /// Whether the mission's refinement (`planner.refine`) may run. Not for a replan in
+    /// flight: its plan is due by the hand-over, a replan period (0.5 s) or so away, and
+    /// refinement's validations take a second or more, for a few per cent of cost that the
+    /// next replan can take up. The first plan and one after a stop have no such deadline.
+    pub refine: bool,
 }
 
 impl PlanBudget {
     /// The mission's own horizon and risk bound.
     pub fn of(m: &Mission) -> Self {
-        PlanBudget { horizon: m.horizon, risk_bound: m.risk_bound, start_sigma_ne: [0.0; 2] }
+        PlanBudget { horizon: m.horizon, risk_bound: m.risk_bound, start_sigma_ne: [0.0; 2], refine: true }
     }
 
     /// The start distribution's half-widths: the mission's, widened in north and east to the
@@ -189,9 +195,10 @@ impl PlanBudget {
         h
     }
 
-    /// `m` with this horizon and risk bound.
+    /// `m` with this horizon and risk bound, refined only where this budget lets it.
     fn applied_to(self, m: &Mission) -> Mission {
-        Mission { horizon: self.horizon, risk_bound: self.risk_bound, ..m.clone() }
+        let planner = PlannerSettings { refine: m.planner.refine && self.refine, ..m.planner };
+        Mission { horizon: self.horizon, risk_bound: self.risk_bound, planner, ..m.clone() }
     }
 }
 
@@ -712,6 +719,21 @@ mod tests {
     }
 
     #[test]
+    fn a_replan_in_flight_does_not_refine_and_a_first_plan_refines_as_the_mission_says() {
+        let m = laplass_problem::mission::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../missions/hover.yaml"
+        )))
+        .unwrap();
+        assert!(m.planner.refine);
+        assert!(PlanBudget::of(&m).applied_to(&m).planner.refine);
+        assert!(!PlanBudget { refine: false, ..PlanBudget::of(&m) }.applied_to(&m).planner.refine);
+        // The paper's case study stops at the loop's plan, as the paper does.
+        let paper = avoid();
+        assert!(!PlanBudget::of(&paper).applied_to(&paper).planner.refine);
+    }
+
+    #[test]
     fn plans_the_learned_mission_from_the_live_state_in_flight() {
         let m = avoid();
         let p = Latent3d::new(m.clone(), 0).unwrap();
@@ -749,6 +771,7 @@ mod tests {
             horizon: m.horizon - k,
             risk_bound: m.risk_bound - plan.risk_of_first(k),
             start_sigma_ne: [0.0; 2],
+            refine: false,
         };
         // The first knot in flight whose replan is offered: the Blackbird model's plans from
         // its own predicted states are mostly refused as not physical (`laplass plan` shows

@@ -189,6 +189,7 @@ impl Receding {
                     .tube
                     .get(handover_knot)
                     .map_or([0.0; 2], |t| [t.cov[0][0].sqrt(), t.cov[1][1].sqrt()]),
+                refine: false,
             },
         })
     }
@@ -261,7 +262,7 @@ impl Receding {
 
     /// The budget of a plan made after a stop: the mission's horizon, the bound not yet spent.
     pub fn after_stop(&self, horizon: usize) -> PlanBudget {
-        PlanBudget { horizon, risk_bound: self.risk_bound - self.spent_before, start_sigma_ne: [0.0; 2] }
+        PlanBudget { horizon, risk_bound: self.risk_bound - self.spent_before, start_sigma_ne: [0.0; 2], refine: true }
     }
 }
 
@@ -352,6 +353,8 @@ mod tests {
         // As uncertain as the tube there (0.1 m each way).
         assert!(q.budget.start_sigma_ne.iter().all(|s| (s - 0.1).abs() < 1e-12), "{:?}", q.budget);
         assert!((q.budget.risk_bound - (0.1 - 0.007)).abs() < 1e-12, "{:?}", q.budget);
+        // Due by the hand-over: no refinement.
+        assert!(!q.budget.refine);
         // Not again within the period.
         assert!(r.due(start + 400_000, start, &flown).is_none());
         let q = r.due(start + 600_000, start, &flown).unwrap();
@@ -451,6 +454,8 @@ mod tests {
         let mut r = Receding::new(Some(0.5), 0.1, 100_000);
         r.left_at_stop(&flown, 0.45);
         assert!((r.after_stop(30).risk_bound - 0.05).abs() < 1e-12);
+        // Planned while the vehicle holds: no deadline, so the mission's refinement may run.
+        assert!(r.after_stop(30).refine);
         // 5 more steps of this plan (to the hand-over) spend the rest: nothing to replan with.
         assert!(r.due(0, 0, &flown).is_none());
         r.left_at_stop(&flown, 0.95);
