@@ -19,7 +19,8 @@
 # State bounds: about the trained positions (the identification box less its margin).
 # The planner refines (backs its safety constraints off towards the bound) only where the
 # loop's plan costs over 5 % more than its first candidate, the most refinement could gain:
-# a plan that had to move a little is kept as the loop gives it, at the loop's time.
+# a plan that had to move a little is kept as the loop gives it, at the loop's time. A replan
+# in flight never refines: it is due by its hand-over.
 # Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 name: sim-quad-hover
 model: {kind: learned, path: ../models/sim-quad}
