@@ -56,6 +56,9 @@ pub struct RandomTrial {
     pub routes_run: usize,
     pub routes: usize,
     pub iterations: usize,
+    /// Whether the refinement post-step ran on the kept plan's route (see
+    /// `planner.refine_min_gain`).
+    pub refined: bool,
     pub risk: Option<f64>,
     pub mc_risk: Option<f64>,
     pub mc_std_error: Option<f64>,
@@ -103,6 +106,8 @@ pub struct SizeSummary {
     pub feasible_not_safe: f64,
     pub plan_ms: Option<Spread>,
     pub routes_run: Option<Spread>,
+    /// Of the plans called safe, the share whose route ran the refinement post-step.
+    pub refined: f64,
     pub cost_over_reference: Option<Spread>,
 }
 
@@ -190,6 +195,7 @@ pub fn random(
                 routes_run: outcome.starts,
                 routes: outcome.routes.len().max(1),
                 iterations: outcome.iterations.len(),
+                refined: outcome.refinement.is_some(),
                 risk: plan.map(|p| p.risk.total),
                 mc_risk: mc.map(|r| r.rate),
                 mc_std_error: mc.map(|r| r.std_error()),
@@ -322,6 +328,7 @@ fn summarise(n: usize, delta: f64, all: &[RandomTrial], learned: bool) -> SizeSu
         feasible_not_safe: share(feasible.iter().filter(|t| t.status != PlanStatus::Safe).count(), feasible.len()),
         plan_ms: Spread::of(trials.iter().map(|t| t.plan_ms).collect()),
         routes_run: Spread::of(trials.iter().map(|t| t.routes_run as f64).collect()),
+        refined: share(safe.iter().filter(|t| t.refined).count(), safe.len()),
         cost_over_reference: Spread::of(safe.iter().filter_map(|t| Some(t.cost? / t.reference_cost?)).collect()),
     }
 }

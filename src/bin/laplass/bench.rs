@@ -169,6 +169,7 @@ fn random(a: RandomArgs) -> anyhow::Result<()> {
         ("feasible, not planned safe", Box::new(move |s| pct(s.feasible_not_safe))),
         ("plan time [ms]", Box::new(|s| spread(s.plan_ms, 0))),
         ("routes run", Box::new(|s| spread(s.routes_run, 0))),
+        ("refined", Box::new(move |s| pct(s.refined))),
         ("cost / reference", Box::new(|s| spread(s.cost_over_reference, 3))),
     ];
     let headers: Vec<String> = report.summaries.iter().map(|s| format!("{} obst.", s.obstacles)).collect();
