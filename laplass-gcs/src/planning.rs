@@ -160,8 +160,8 @@ impl PlanSummary {
     }
 }
 
-/// What a plan is asked for besides its start: how many steps, and the risk bound it must
-/// meet. The first plan of a flight gets the mission's ([`PlanBudget::of`]); a replan in flight
+/// What a plan is asked for besides its start: how many steps, the risk bound it must meet,
+/// and whether it may refine. The first plan of a flight gets the mission's ([`PlanBudget::of`]); a replan in flight
 /// the steps left of the flight and the part of the bound its flown steps have not spent
 /// ([`crate::receding`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
