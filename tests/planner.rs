@@ -404,3 +404,29 @@ fn the_random_benchmark_checks_every_plan_and_reports_each_size() {
     let again = laplass::bench::random::random(&m, &[1], 1, 0, |_, _| {}).unwrap();
     assert_eq!(again.trials[0].obstacles_drawn[0].center, report.trials[0].obstacles_drawn[0].center);
 }
+
+#[test]
+fn a_generator_given_other_first_guesses_keeps_the_cheapest_candidate_of_them() {
+    use laplass::planner::CandidateGenerator;
+    use nalgebra::DVector;
+    let m = dubins();
+    let planner = MissionPlanner::new(&m).unwrap();
+    // A first guess by a wide detour below both obstacles: sequential convexification from it
+    // settles in a dearer optimum than from the straight line.
+    let points = [[0.0, 0.0], [0.5, -0.4], [1.0, 0.5]].map(|p| DVector::from_column_slice(&p));
+    let detour = planner.dubins().polyline_guess(&points, m.horizon);
+    let from_detour = planner.generator_from(detour.clone()).generate(&[]).unwrap();
+    let mut straight = planner.generator();
+    let straight_guess = straight.guess.clone();
+    let from_straight = straight.generate(&[]).unwrap();
+    assert!(from_detour.cost > 1.05 * from_straight.cost, "{} against {}", from_detour.cost, from_straight.cost);
+
+    let mut both = planner.generator_from(detour);
+    both.other_guesses = vec![straight_guess];
+    let kept = both.generate(&[]).unwrap();
+    assert_eq!(kept.controls, from_straight.controls);
+    assert_eq!(kept.qp_solves, from_detour.qp_solves + from_straight.qp_solves);
+    // The other guesses serve one call; the next starts from the kept candidate.
+    assert!(both.other_guesses.is_empty());
+    assert_eq!(both.guess, kept.controls);
+}

@@ -157,8 +157,12 @@ impl<'a> MissionPlanner<'a> {
 
     /// The real-space generator, starting from the straight line to the goal's centre.
     pub fn generator(&self) -> RealSpacePlanner<'_, DubinsCar> {
-        let guess = self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
-        self.generator_from(guess)
+        self.generator_from(self.straight_line_guess())
+    }
+
+    /// Dubins controls that drive the straight line from the start's mean to the goal's centre.
+    fn straight_line_guess(&self) -> Vec<DVector<f64>> {
+        self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon)
     }
 
     /// The routes past the obstacles (see [`crate::planner::routes`]), best first, at most
@@ -183,8 +187,7 @@ impl<'a> MissionPlanner<'a> {
     /// centre, each with its first guess: the polyline through the route's waypoints.
     pub fn dubins_routes(&self, max_routes: usize) -> Vec<(Route, Vec<DVector<f64>>)> {
         let car = self.dubins();
-        let straight = car.straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
-        let free = car.rollout(self.start.mean(), &straight);
+        let free = car.rollout(self.start.mean(), &self.straight_line_guess());
         self.routes(&free, max_routes)
             .into_iter()
             .map(|r| {
@@ -213,6 +216,7 @@ impl<'a> MissionPlanner<'a> {
             control_weights: DVector::from_column_slice(&m.control_weights),
             obstacles: &self.obstacles,
             settings: ScpSettings { safety_form: self.settings.safety_form, ..ScpSettings::default() },
+            other_guesses: Vec::new(),
         }
     }
 
@@ -257,7 +261,14 @@ impl<'a> MissionPlanner<'a> {
                 let starts = self
                     .dubins_routes(self.route_cap())
                     .into_iter()
-                    .map(|(r, guess)| (self.generator_from(guess), r))
+                    .map(|(r, guess)| {
+                        let mut g = self.generator_from(guess);
+                        // The free route's own guess is the straight line.
+                        if !r.passages.is_empty() {
+                            g.other_guesses = vec![self.straight_line_guess()];
+                        }
+                        (g, r)
+                    })
                     .collect();
                 let (outcome, _) = generate_and_test_routes(
                     starts,
@@ -413,8 +424,7 @@ impl<'a> MissionPlanner<'a> {
     fn reference_routes(&self, routes: usize) -> Vec<ReferencePlanner<'_>> {
         match &self.vehicle {
             Vehicle::Dubins(_) => {
-                let straight =
-                    self.dubins().straight_line_guess(self.start.mean(), &self.goal_centre(), self.mission.horizon);
+                let straight = self.straight_line_guess();
                 self.dubins_routes(routes)
                     .into_iter()
                     .map(|(route, guess)| {

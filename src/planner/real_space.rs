@@ -68,6 +68,11 @@ pub struct RealSpacePlanner<'a, M: NominalModel> {
     pub settings: ScpSettings,
     /// Controls of the previous candidate (or the caller's first guess).
     pub guess: Vec<DVector<f64>>,
+    /// More first guesses for the next [`CandidateGenerator::generate`] only: it plans from
+    /// each of them and from `guess`, and keeps the cheapest candidate. Sequential
+    /// convexification is local, and a route's own waypoints can settle it in a dearer
+    /// optimum on that route than the straight line does.
+    pub other_guesses: Vec<Vec<DVector<f64>>>,
 }
 
 impl<M: NominalModel> RealSpacePlanner<'_, M> {
@@ -227,6 +232,37 @@ impl<M: NominalModel> RealSpacePlanner<'_, M> {
 
 impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
     fn generate(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError> {
+        let others = std::mem::take(&mut self.other_guesses);
+        if others.is_empty() {
+            return self.generate_from_guess(safety);
+        }
+        let first = self.guess.clone();
+        let mut best = self.generate_from_guess(safety);
+        let mut qp_solves = best.as_ref().map_or(0, |c| c.qp_solves);
+        for guess in others {
+            self.guess = guess;
+            let other = self.generate_from_guess(safety);
+            if let Ok(c) = &other {
+                qp_solves += c.qp_solves;
+                if best.as_ref().map_or(true, |b| c.cost < b.cost) {
+                    best = other;
+                }
+            }
+        }
+        // The kept candidate's controls are the next guess, as after any `generate`.
+        self.guess = best.as_ref().map_or(first, |c| c.controls.clone());
+        best.map(|c| Candidate { qp_solves, ..c })
+    }
+
+    fn restart_from(&mut self, controls: &[DVector<f64>]) {
+        self.guess = controls.to_vec();
+    }
+}
+
+impl<M: NominalModel> RealSpacePlanner<'_, M> {
+    /// Sequential convexification from `guess`; on success the candidate's controls become
+    /// the next guess.
+    fn generate_from_guess(&mut self, safety: &[SafetyConstraint]) -> Result<Candidate, GenerateError> {
         let horizon = self.guess.len();
         let (umin, umax) = self.control_bounds.clone();
         let range = &umax - &umin;
@@ -301,9 +337,5 @@ impl<M: NominalModel> CandidateGenerator for RealSpacePlanner<'_, M> {
         let positions = states.iter().map(|x| self.position(x)).collect();
         let cost = control_cost(&controls, &self.control_weights);
         Ok(Candidate { controls, states, positions, planned_states: None, cost, qp_solves })
-    }
-
-    fn restart_from(&mut self, controls: &[DVector<f64>]) {
-        self.guess = controls.to_vec();
     }
 }
