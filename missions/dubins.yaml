@@ -4,6 +4,9 @@
 # on [1, 0.5], risk bound delta 0.1, cost sum_t v_t^2 + theta_t^2.
 # The obstacles, horizon, goal size and bounds are ours: the paper does not give them.
 # Format: see the module documentation of `laplass_problem::mission` (crates/problem).
+# The planner settings left out take the format's defaults, which are not all the paper's:
+# for the paper's loop add `routes: 1, safety_constraints: riskiest, safety_form: half_space,
+# refine: false`.
 name: dubins-paper
 model: {kind: dubins, dt: 0.1, noise: {v: [-0.1, 0.1], theta: [-0.1, 0.1]}}
 start: {mean: [0.0, 0.0], uniform_halfwidth: [0.1, 0.1]}

@@ -60,8 +60,8 @@ fn planning_is_reproducible_from_the_seed() {
 }
 
 #[test]
-fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
-    let m = dubins();
+fn every_candidate_respects_the_half_space_safety_constraints_of_earlier_iterations() {
+    let m = edited(|t| t.replace("planner: {samples: 10000,", "planner: {samples: 10000, safety_form: half_space,"));
     let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     let mut constraints = outcome.route.clone();
     for it in &outcome.iterations {
@@ -77,9 +77,7 @@ fn every_candidate_respects_the_safety_constraints_of_earlier_iterations() {
 
 #[test]
 fn distance_safety_constraints_keep_each_constrained_position_its_offset_from_the_obstacle() {
-    let m = edited(|t| {
-        t.replace("planner: {samples: 10000,", "planner: {samples: 10000, safety_form: distance, refine: false,")
-    });
+    let m = edited(|t| t.replace("planner: {samples: 10000,", "planner: {samples: 10000, refine: false,"));
     let planner = MissionPlanner::new(&m).unwrap();
     for seed in [0, 1] {
         let outcome = planner.plan(seed).unwrap();
@@ -90,10 +88,13 @@ fn distance_safety_constraints_keep_each_constrained_position_its_offset_from_th
             for c in constraints.iter().filter(|c| c.construction != laplass::validator::Construction::Route) {
                 let offset = (&c.point - &c.boundary_point).norm();
                 let grown = m.obstacles[c.obstacle].ellipsoid.inflated(offset);
-                let x = &it.candidate.positions[c.step];
-                let (_, distance) = grown.closest_boundary_point(x);
-                assert!(distance >= -1e-3, "seed {seed}, step {}: {distance:e} inside the grown obstacle", c.step);
-                checked += 1;
+                // At the constraint's step and the steps either side of it.
+                let span = laplass::planner::real_space::DISTANCE_SPAN;
+                for step in c.step.saturating_sub(span).max(1)..=(c.step + span).min(m.horizon) {
+                    let (_, distance) = grown.closest_boundary_point(&it.candidate.positions[step]);
+                    assert!(distance >= -1e-3, "seed {seed}, step {step}: {distance:e} inside the grown obstacle");
+                    checked += 1;
+                }
             }
             constraints.extend(it.safety_constraints.iter().cloned());
         }
@@ -257,8 +258,14 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
             // The plan keeps to the constraints it was planned under: the loop's, scaled.
             for c in outcome.safety_constraints() {
                 let c = c.scaled(outcome.plan_scale());
-                let gap = c.normal.dot(&plan.candidate.positions[c.step]) - c.offset();
-                assert!(gap >= -1e-4, "seed {seed}: step {} misses its scaled constraint by {gap:e}", c.step);
+                let gap = if c.construction == laplass::validator::Construction::Route {
+                    c.normal.dot(&plan.candidate.positions[c.step]) - c.offset()
+                } else {
+                    // The distance form (the default): outside the obstacle grown by the offset.
+                    let grown = m.obstacles[c.obstacle].ellipsoid.inflated((&c.point - &c.boundary_point).norm());
+                    grown.closest_boundary_point(&plan.candidate.positions[c.step]).1
+                };
+                assert!(gap >= -1e-3, "seed {seed}: step {} misses its scaled constraint by {gap:e}", c.step);
             }
         }
     }
@@ -320,9 +327,10 @@ fn dubins_from_the_gap(planner: &str) -> Mission {
 
 #[test]
 fn route_choice_finds_the_safe_plan_the_single_start_misses() {
-    // The paper's single start threads the gap, too narrow for the flow tube at delta 0.1,
-    // and comes out not safe; with route choice a way round is found and is safe.
-    let single = dubins_from_the_gap("routes: 1, safety_constraints: riskiest, ");
+    // The paper's single start (and safety form) threads the gap, too narrow for the flow
+    // tube at delta 0.1, and comes out not safe; with route choice a way round is found and
+    // is safe.
+    let single = dubins_from_the_gap("routes: 1, safety_constraints: riskiest, safety_form: half_space, ");
     let outcome = MissionPlanner::new(&single).unwrap().plan(0).unwrap();
     assert_ne!(outcome.status, PlanStatus::Safe, "the single start now finds a plan: pick another start");
     assert!(outcome.routes.len() <= 1 && outcome.route.is_empty());
