@@ -62,7 +62,7 @@ impl Default for ScpSettings {
 /// next iteration, and among several obstacles the loop runs out of room or iterations. On
 /// `laplass bench random` (10 missions per size) one step either side planned 100 % safe at
 /// 6 and 7 obstacles against 80 and 90 % at the step alone, and its 90th-percentile cost
-/// over the margin reference was lower at every size but 4 (1.51 against 1.19).
+/// over the margin reference was lower at every size but 4 (1.70 against 1.38).
 pub const DISTANCE_SPAN: usize = 1;
 
 /// A real-space planning problem for a [`NominalModel`].
