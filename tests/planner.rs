@@ -258,14 +258,16 @@ fn refinement_never_returns_a_plan_the_validator_calls_unsafe() {
             // The plan keeps to the constraints it was planned under: the loop's, scaled.
             for c in outcome.safety_constraints() {
                 let c = c.scaled(outcome.plan_scale());
-                let gap = if c.construction == laplass::validator::Construction::Route {
-                    c.normal.dot(&plan.candidate.positions[c.step]) - c.offset()
+                // A route constraint is a half-space (tolerance 1e-4); a safety constraint of
+                // the distance form (the default) keeps the position outside the obstacle
+                // grown by its offset (a distance, tolerance 1e-3 as in the distance test).
+                let (gap, tolerance) = if c.construction == laplass::validator::Construction::Route {
+                    (c.normal.dot(&plan.candidate.positions[c.step]) - c.offset(), 1e-4)
                 } else {
-                    // The distance form (the default): outside the obstacle grown by the offset.
                     let grown = m.obstacles[c.obstacle].ellipsoid.inflated((&c.point - &c.boundary_point).norm());
-                    grown.closest_boundary_point(&plan.candidate.positions[c.step]).1
+                    (grown.closest_boundary_point(&plan.candidate.positions[c.step]).1, 1e-3)
                 };
-                assert!(gap >= -1e-3, "seed {seed}: step {} misses its scaled constraint by {gap:e}", c.step);
+                assert!(gap >= -tolerance, "seed {seed}: step {} misses its scaled constraint by {gap:e}", c.step);
             }
         }
     }

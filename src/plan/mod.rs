@@ -197,6 +197,17 @@ impl<'a> MissionPlanner<'a> {
             .collect()
     }
 
+    /// The real-space generator of a Dubins route, from its first guess `guess` (its
+    /// waypoints') and from the straight line, the cheaper (see
+    /// [`RealSpacePlanner::other_guesses`]); the free route's own guess is the straight line.
+    fn route_generator(&self, route: &Route, guess: Vec<DVector<f64>>) -> RealSpacePlanner<'_, DubinsCar> {
+        let mut g = self.generator_from(guess);
+        if !route.passages.is_empty() {
+            g.other_guesses = vec![self.straight_line_guess()];
+        }
+        g
+    }
+
     /// The real-space generator from the first guess `guess`.
     pub fn generator_from(&self, guess: Vec<DVector<f64>>) -> RealSpacePlanner<'_, DubinsCar> {
         let m = self.mission;
@@ -261,14 +272,7 @@ impl<'a> MissionPlanner<'a> {
                 let starts = self
                     .dubins_routes(self.route_cap())
                     .into_iter()
-                    .map(|(r, guess)| {
-                        let mut g = self.generator_from(guess);
-                        // The free route's own guess is the straight line.
-                        if !r.passages.is_empty() {
-                            g.other_guesses = vec![self.straight_line_guess()];
-                        }
-                        (g, r)
-                    })
+                    .map(|(r, guess)| (self.route_generator(&r, guess), r))
                     .collect();
                 let (outcome, _) = generate_and_test_routes(
                     starts,
@@ -424,24 +428,15 @@ impl<'a> MissionPlanner<'a> {
     fn reference_routes(&self, routes: usize) -> Vec<ReferencePlanner<'_>> {
         match &self.vehicle {
             Vehicle::Dubins(_) => {
-                let straight = self.straight_line_guess();
                 self.dubins_routes(routes)
                     .into_iter()
                     .map(|(route, guess)| {
-                        let straight = straight.clone();
-                        // From the route's own first guess and from the straight line, the
-                        // cheaper: sequential convexification is local, and the reference
-                        // should not share the planner's first guess alone.
+                        // From the same first guesses as the planner's route.
                         Box::new(move |margin: f64| {
                             let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
-                            [&guess, &straight]
-                                .into_iter()
-                                .filter_map(|guess| {
-                                    let mut g = self.generator_from(guess.clone());
-                                    g.obstacles = &inflated;
-                                    g.generate(&route.constraints).ok()
-                                })
-                                .min_by(|a, b| a.cost.total_cmp(&b.cost))
+                            let mut g = self.route_generator(&route, guess.clone());
+                            g.obstacles = &inflated;
+                            g.generate(&route.constraints).ok()
                         }) as ReferencePlanner<'_>
                     })
                     .collect()
