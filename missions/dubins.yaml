@@ -6,7 +6,7 @@
 # Format: see the module documentation of `laplass_problem::mission` (crates/problem).
 # The planner settings left out take the format's defaults, which are not all the paper's:
 # for the paper's loop add `routes: 1, safety_constraints: riskiest, safety_form: half_space,
-# refine: false`.
+# refine: false, margin_fallback: false`.
 name: dubins-paper
 model: {kind: dubins, dt: 0.1, noise: {v: [-0.1, 0.1], theta: [-0.1, 0.1]}}
 start: {mean: [0.0, 0.0], uniform_halfwidth: [0.1, 0.1]}

@@ -299,7 +299,10 @@ fn refinement_costs_no_more_than_the_loops_plan_and_moves_towards_the_bound() {
 
 #[test]
 fn refine_false_reproduces_the_loop_alone() {
-    let m = dubins();
+    // One route: among several, refinement changes the cheapest safe plan and so which
+    // routes are pruned, and the plan may come from another route.
+    let mut m = dubins();
+    m.planner.routes = 1;
     let off = without_refinement(&m);
     for seed in [0, 4] {
         let refined = MissionPlanner::new(&m).unwrap().plan(seed).unwrap();
@@ -332,15 +335,21 @@ fn route_choice_finds_the_safe_plan_the_single_start_misses() {
     // The paper's single start (and safety form) threads the gap, too narrow for the flow
     // tube at delta 0.1, and comes out not safe; with route choice a way round is found and
     // is safe.
-    let single = dubins_from_the_gap("routes: 1, safety_constraints: riskiest, safety_form: half_space, ");
+    let single = dubins_from_the_gap(
+        "routes: 1, safety_constraints: riskiest, safety_form: half_space, margin_fallback: false, ",
+    );
     let outcome = MissionPlanner::new(&single).unwrap().plan(0).unwrap();
     assert_ne!(outcome.status, PlanStatus::Safe, "the single start now finds a plan: pick another start");
     assert!(outcome.routes.len() <= 1 && outcome.route.is_empty());
 
-    let m = dubins_from_the_gap("");
+    // The same safety constraints, routes chosen. (With the default distance constraints
+    // the free route's own loop plans a safe way here.)
+    let m = dubins_from_the_gap("safety_constraints: riskiest, safety_form: half_space, margin_fallback: false, ");
     let planner = MissionPlanner::new(&m).unwrap();
     let outcome = planner.plan(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Safe, "{:?}", outcome.reason);
+    assert!(outcome.routes[0].passages.is_empty(), "the free route leads");
+    assert_ne!(outcome.routes[0].outcome, laplass::planner::RouteOutcome::Planned(PlanStatus::Safe));
     let plan = outcome.plan().unwrap();
     let mc = planner.monte_carlo(&plan.candidate.controls, 0);
     assert!(mc.rate <= m.risk_bound + 3.0 * mc.std_error(), "MC {} ± {}", mc.rate, mc.std_error());
@@ -358,11 +367,13 @@ fn the_plan_is_the_cheapest_safe_route_and_every_route_is_reported() {
     let m = dubins();
     let outcome = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
     assert_eq!(outcome.status, PlanStatus::Safe);
-    // Both obstacles lie near the free path: both sides of each, four routes.
+    // Both obstacles lie near the free path: the free route, then both sides of each, four
+    // routes in the first batch.
     assert_eq!(outcome.routes.len(), 4);
+    assert!(outcome.routes[0].passages.is_empty());
     let cost = outcome.plan().unwrap().candidate.cost;
-    for t in &outcome.routes {
-        assert_eq!(t.passages.len(), 2);
+    for (i, t) in outcome.routes.iter().enumerate() {
+        assert_eq!(t.passages.len(), if i == 0 { 0 } else { 2 });
         match t.outcome {
             // A route is pruned only when its first candidate already costs at least the plan.
             RouteOutcome::Pruned => assert!(t.first_cost.unwrap() >= cost),
@@ -439,4 +450,69 @@ fn a_generator_given_other_first_guesses_keeps_the_cheapest_candidate_of_them() 
     // The other guesses serve one call; the next starts from the kept candidate.
     assert!(both.other_guesses.is_empty());
     assert_eq!(both.guess, kept.controls);
+}
+
+/// `missions/dubins.yaml` with four obstacles of `laplass bench random` (size 4, mission
+/// 28) between the start and the goal, and `planner` settings added.
+fn dubins_among_four(planner: &str) -> Mission {
+    edited(|t| {
+        let (head, rest) = t.split_once("obstacles:\n").unwrap();
+        let (_, tail) = rest.split_once("bounds:").unwrap();
+        let obstacles = "obstacles:
+  - {center: [0.7388, 0.2821], semi_axes: [0.1234, 0.1269], angle_deg: 81.31}
+  - {center: [0.4125, 0.4798], semi_axes: [0.1261, 0.0457], angle_deg: 3.37}
+  - {center: [0.5999, 0.4526], semi_axes: [0.0448, 0.0995], angle_deg: 177.58}
+  - {center: [0.4690, 0.4834], semi_axes: [0.1259, 0.0706], angle_deg: 150.36}
+";
+        format!("{head}{obstacles}bounds:{tail}")
+            .replace("planner: {samples: 10000", &format!("planner: {{{planner}samples: 10000"))
+    })
+}
+
+#[test]
+fn a_route_whose_loop_fails_is_planned_around_the_obstacles_inflated_by_a_margin() {
+    use laplass::planner::RouteOutcome;
+    // Without the fallback, the cheap routes' loops fail (their safety constraints close
+    // the gaps between the obstacles) and a long way round is the plan.
+    let m = dubins_among_four("margin_fallback: false, ");
+    let without = MissionPlanner::new(&m).unwrap().plan(0).unwrap();
+    assert!(without.routes.iter().all(|t| t.outcome != RouteOutcome::Inflated && t.margin.is_none()));
+    let failed = |t: &&laplass::planner::RouteTrial| {
+        matches!(t.outcome, RouteOutcome::Planned(PlanStatus::Infeasible | PlanStatus::IterationLimit))
+    };
+    assert!(without.routes.iter().any(|t| failed(&t)), "no route's loop fails here now: pick other obstacles");
+
+    let m = dubins_among_four("");
+    let planner = MissionPlanner::new(&m).unwrap();
+    let outcome = planner.plan(0).unwrap();
+    assert_eq!(outcome.status, PlanStatus::Safe, "{:?}", outcome.reason);
+    let plan = outcome.plan().unwrap();
+    assert!(plan.risk.total <= m.risk_bound);
+    assert_safe_under_monte_carlo(&planner, &m, &plan.candidate.controls, 0);
+    let inflated: Vec<_> = outcome.routes.iter().filter(|t| t.outcome == RouteOutcome::Inflated).collect();
+    assert!(!inflated.is_empty(), "the fallback planned no route");
+    // Here the plan is an inflated route's, the cheapest of them, and cheaper than the plan
+    // without the fallback.
+    let cost = plan.candidate.cost;
+    assert!(
+        cost < without.plan().unwrap().candidate.cost,
+        "{cost} against {:?}",
+        without.plan().map(|p| p.candidate.cost)
+    );
+    for t in &inflated {
+        assert!(t.reason.is_some(), "an inflated route keeps its loop's reason");
+        assert!(t.cost.unwrap() >= cost - 1e-9);
+    }
+    let best = inflated.iter().min_by(|a, b| a.cost.unwrap().total_cmp(&b.cost.unwrap())).unwrap();
+    assert!((best.cost.unwrap() - cost).abs() < 1e-9);
+    // Its nominal path keeps the margin out of every obstacle.
+    let margin = best.margin.unwrap();
+    assert!(margin > 0.0);
+    let obstacles = planner.obstacles();
+    for (t, p) in plan.candidate.positions.iter().enumerate().skip(1) {
+        for o in obstacles {
+            let d = o.signed_distance(p);
+            assert!(d >= margin - 1e-3, "step {t}: {d} from an obstacle, margin {margin}");
+        }
+    }
 }

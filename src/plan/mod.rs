@@ -9,11 +9,12 @@ use crate::model::dubins::DubinsCar;
 use crate::model::{sample_seed, NominalModel, StartDistribution, StochasticModel};
 use crate::physics::{PhysicsCheck, PlantCheck};
 use crate::planner::latent::{LatentPlanner, LatentTimings};
+use crate::planner::margin::{smallest_safe_margin, MarginSearch};
 use crate::planner::real_space::{RealSpacePlanner, ScpSettings};
 use crate::planner::routes::{Route, RouteSettings};
 use crate::planner::{
-    generate_and_test_routes, Candidate, CandidateGenerator, GenerateError, LoopSettings, PlanOutcome, PlanStatus,
-    RefineTrial, RouteTrial, Timings, ROUTE_BATCHES,
+    generate_and_test_routes, Candidate, CandidateGenerator, GenerateError, Iteration, LoopSettings, PlanOutcome,
+    PlanStatus, RefineTrial, RouteOutcome, RouteTrial, Timings, ROUTE_BATCHES,
 };
 use crate::reference::Reference;
 use crate::risk::RiskError;
@@ -43,6 +44,19 @@ const REFERENCE_ROUNDS: usize = 8;
 
 /// One route of the margin reference: its plan around the obstacles inflated by a margin.
 type ReferencePlanner<'a> = Box<dyn Fn(f64) -> Option<Candidate> + 'a>;
+
+/// The largest margin [`MissionPlanner::inflate_failed_routes`] tries, as a share of the
+/// distance from the start to the goal (the margin reference's in `laplass bench random`):
+/// beyond it a route is a detour round the whole scene.
+const FALLBACK_MAX_MARGIN: f64 = 0.3;
+/// Rungs of its ladder (see [`MarginSearch::rungs`]).
+const FALLBACK_RUNGS: i32 = 4;
+/// It tries a failed route only where the route's first candidate costs this share less
+/// than the plan found: a margin plan costs more than its route's first candidate (of the
+/// 11 found planning the 30 missions of 4 obstacles of `laplass bench random --obstacles 4
+/// --missions 30` once each, 0.93 times at the least, 1.18 times at the median), so a
+/// smaller gap is rarely a gain, and each search costs about as much as a route's loop.
+const FALLBACK_MIN_GAIN: f64 = 0.1;
 
 /// The model a mission plans with.
 pub enum Vehicle {
@@ -184,11 +198,23 @@ impl<'a> MissionPlanner<'a> {
     }
 
     /// The Dubins routes (at most `max_routes`), from the straight line to the goal's
-    /// centre, each with its first guess: the polyline through the route's waypoints.
+    /// centre, each with its first guess: the polyline through the route's waypoints. Where
+    /// there is a choice, the free route (no route constraint: the paper's single start)
+    /// leads them. A route constraint holds the path beside its obstacle at the one step
+    /// where the free path comes nearest, and the loop from the free route can settle on a
+    /// way past that passes at other steps, which no route allows (on one generated mission
+    /// of 4 obstacles the free route planned at 10.57 where the cheapest route gave 18.49).
+    /// Learned missions do not take it: their routes were measured without it, and their
+    /// plans checked in the plant, which was not done again.
     pub fn dubins_routes(&self, max_routes: usize) -> Vec<(Route, Vec<DVector<f64>>)> {
         let car = self.dubins();
         let free = car.rollout(self.start.mean(), &self.straight_line_guess());
-        self.routes(&free, max_routes)
+        let mut routes = self.routes(&free, max_routes);
+        if routes.iter().any(|r| !r.passages.is_empty()) {
+            routes.insert(0, Route::free(&free));
+            routes.truncate(max_routes);
+        }
+        routes
             .into_iter()
             .map(|r| {
                 let guess = car.polyline_guess(&r.waypoints, self.mission.horizon);
@@ -260,7 +286,9 @@ impl<'a> MissionPlanner<'a> {
     }
 
     /// Generate and test on each route (see [`generate_and_test_routes`]), with the
-    /// validator seeded by `seed`.
+    /// validator seeded by `seed`. For the Dubins car, with `planner.margin_fallback`, the
+    /// routes whose loop failed are then planned around the obstacles inflated by a uniform
+    /// margin ([`Self::inflate_failed_routes`]).
     pub fn plan(&self, seed: u64) -> Result<PlanOutcome, RiskError> {
         self.plan_with_details(seed).map(|(outcome, _)| outcome)
     }
@@ -269,18 +297,17 @@ impl<'a> MissionPlanner<'a> {
     pub fn plan_with_details(&self, seed: u64) -> Result<(PlanOutcome, Option<LatentDetails>), RiskError> {
         match &self.vehicle {
             Vehicle::Dubins(model) => {
-                let starts = self
-                    .dubins_routes(self.route_cap())
-                    .into_iter()
-                    .map(|(r, guess)| (self.route_generator(&r, guess), r))
-                    .collect();
-                let (outcome, _) = generate_and_test_routes(
-                    starts,
-                    self.settings.routes,
-                    &self.validator(model, seed),
-                    &self.loop_settings(),
-                    &|_| None,
-                )?;
+                let routes = self.dubins_routes(self.route_cap());
+                let starts =
+                    routes.iter().map(|(r, guess)| (self.route_generator(r, guess.clone()), r.clone())).collect();
+                let validator = self.validator(model, seed);
+                let (mut outcome, _) =
+                    generate_and_test_routes(starts, self.settings.routes, &validator, &self.loop_settings(), &|_| {
+                        None
+                    })?;
+                if self.settings.margin_fallback {
+                    self.inflate_failed_routes(&mut outcome, &routes, &validator)?;
+                }
                 Ok((outcome, None))
             }
             Vehicle::Learned(model) => {
@@ -367,80 +394,163 @@ impl<'a> MissionPlanner<'a> {
     }
 
     /// A reference for the cost the risk bound really forces: the cheapest nominal plan
-    /// around obstacles inflated by a uniform margin, with the margin found by bisection as
-    /// the smallest whose plan the Monte Carlo check finds within the bound, searched on
-    /// every route of [`Self::routes`] with `routes` routes at most (a route is skipped when
-    /// its plan with no margin already costs at least the best found). No validator is
-    /// involved, so this measures what the validator's conservatism, and the planner's own
-    /// route cap, cost. For the Dubins car the real-space generator keeps the path out of the
+    /// around obstacles inflated by a uniform margin, with the margin found as the smallest
+    /// whose plan the Monte Carlo check finds within the bound ([`smallest_safe_margin`]),
+    /// searched on every route (the Dubins car's [`Self::dubins_routes`], a learned model's
+    /// [`Self::routes`]) with `routes` routes at most (a route is given up once its plans
+    /// cost at least the best found). No validator is involved, so this measures what the
+    /// validator's conservatism, and the planner's own route cap, cost. For the Dubins car the real-space generator keeps the path out of the
     /// inflated obstacles itself; for a learned mission see [`Self::latent_around`]. Returns
     /// the margin and the plan, or `None` when no margin up to `max_margin` is safe on any
     /// route.
     pub fn margin_reference(&self, seed: u64, max_margin: f64, routes: usize) -> Option<(f64, Candidate)> {
         let delta = self.mission.risk_bound;
-        let safe = |c: &Candidate| self.monte_carlo(&c.controls, seed).rate <= delta;
+        let mut safe = |c: &Candidate| (self.monte_carlo(&c.controls, seed).rate <= delta).then_some(());
         let mut best: Option<(f64, Candidate)> = None;
         for plan in self.reference_routes(routes) {
-            let Some(floor) = plan(0.0) else { continue };
-            if best.as_ref().is_some_and(|b| floor.cost >= b.1.cost) {
-                continue;
-            }
-            if safe(&floor) {
-                best = Some((0.0, floor));
-                continue;
-            }
-            // The smallest safe margin on a doubling ladder up to `max_margin` (a large
-            // margin may close the route altogether), then bisection below it.
-            let ladder = (0..6).rev().map(|k| max_margin / f64::powi(2.0, k));
-            let mut lo = 0.0;
-            let mut first_safe = None;
-            for m in ladder {
-                match plan(m).filter(|c| safe(c)) {
-                    Some(c) => {
-                        first_safe = Some((m, c));
-                        break;
-                    }
-                    None => lo = m,
-                }
-            }
-            let Some(mut found) = first_safe else { continue };
-            let mut hi = found.0;
+            let ceiling = best.as_ref().map_or(f64::INFINITY, |b| b.1.cost);
             // 1 mm is far below what the start spread (centimetres) resolves.
-            while hi - lo > 1e-3 {
-                let mid = 0.5 * (lo + hi);
-                match plan(mid).filter(|c| safe(c)) {
-                    Some(c) => {
-                        hi = mid;
-                        found = (mid, c);
-                    }
-                    None => lo = mid,
-                }
-            }
-            if best.as_ref().is_none_or(|b| found.1.cost < b.1.cost) {
-                best = Some(found);
+            let search = MarginSearch { max_margin, rungs: 6, tolerance: 1e-3, ceiling, zero_fails: false };
+            if let Some(found) = smallest_safe_margin(&plan, &mut safe, &search) {
+                best = Some((found.margin, found.candidate));
             }
         }
         best
+    }
+
+    /// The Dubins planner's fallback for the routes whose loop failed (`planner.margin_fallback`):
+    /// each, cheapest first, is planned around every obstacle inflated by the smallest uniform
+    /// margin the validator calls safe ([`smallest_safe_margin`]), and such a plan replaces
+    /// `outcome`'s when it is cheaper or `outcome` has none. Among several obstacles the
+    /// loop's safety constraints, each at its own step, can cycle without settling: a
+    /// tube that passes an obstacle over many steps needs a constraint at each, and grown
+    /// ones close the gaps beside it (`laplass bench random`: 12 of 29 safe plans at 4
+    /// obstacles were over 15 % dearer than the margin reference, which plans those
+    /// routes). A margin at every step is what that reference does, judged here by the
+    /// validator in place of the Monte Carlo check, so the plan is as safe as any other.
+    fn inflate_failed_routes<M: StochasticModel>(
+        &self,
+        outcome: &mut PlanOutcome,
+        routes: &[(Route, Vec<DVector<f64>>)],
+        validator: &Validator<'_, M>,
+    ) -> Result<(), RiskError> {
+        let start = std::time::Instant::now();
+        let (mut judging, mut error) = (Timings::default(), None);
+        let mut failed: Vec<usize> = (0..outcome.routes.len())
+            .filter(|&i| {
+                matches!(
+                    outcome.routes[i].outcome,
+                    RouteOutcome::Planned(PlanStatus::Infeasible | PlanStatus::IterationLimit)
+                )
+            })
+            .collect();
+        failed.sort_by(|&a, &b| {
+            let first = |i: usize| outcome.routes[i].first_cost.unwrap_or(f64::INFINITY);
+            first(a).total_cmp(&first(b))
+        });
+        let max_margin = FALLBACK_MAX_MARGIN * (self.goal_centre() - self.start.mean()).norm();
+        for i in failed {
+            let Some((route, guess)) = routes.iter().find(|(r, _)| r.passages == outcome.routes[i].passages) else {
+                continue;
+            };
+            let ceiling = match outcome.status {
+                PlanStatus::Safe => outcome.plan().map_or(f64::INFINITY, |p| p.candidate.cost),
+                _ => f64::INFINITY,
+            };
+            if outcome.routes[i].first_cost.is_none_or(|c| c >= (1.0 - FALLBACK_MIN_GAIN) * ceiling) {
+                continue;
+            }
+            let plan = self.dubins_margin_plan(route, guess.clone(), true);
+            let mut judge = |c: &Candidate| match validator.validate(&c.controls) {
+                Ok(v) => {
+                    judging.sample += v.sample_time;
+                    judging.fit += v.fit_time;
+                    judging.risk += v.risk_time;
+                    v.safe.then_some(v)
+                }
+                Err(e) => {
+                    error.get_or_insert(e);
+                    None
+                }
+            };
+            // The route's first candidate, its plan without a margin, is the first its loop
+            // found unsafe. Each margin tried costs a plan and a validation, so the ladder
+            // starts at an eighth of the largest and bisection stops at a 64th of it (4.2 cm
+            // and 5 mm for `missions/dubins.yaml`'s start and goal); the reference searches
+            // finer.
+            let search = MarginSearch {
+                max_margin,
+                rungs: FALLBACK_RUNGS,
+                tolerance: max_margin / 64.0,
+                ceiling,
+                zero_fails: true,
+            };
+            let found = smallest_safe_margin(&plan, &mut judge, &search);
+            if let Some(e) = error.take() {
+                return Err(e);
+            }
+            let Some(found) = found else { continue };
+            let trial = &mut outcome.routes[i];
+            trial.outcome = RouteOutcome::Inflated;
+            trial.cost = Some(found.candidate.cost);
+            trial.margin = Some(found.margin);
+            let validation = found.verdict;
+            outcome.status = PlanStatus::Safe;
+            outcome.reason = None;
+            outcome.iterations =
+                vec![Iteration { candidate: found.candidate, risk: validation.risk, safety_constraints: Vec::new() }];
+            outcome.refinement = None;
+            outcome.tube = Some(validation.tube);
+            outcome.route = route.constraints.clone();
+        }
+        let elapsed = start.elapsed();
+        let t = &mut outcome.timings;
+        t.sample += judging.sample;
+        t.fit += judging.fit;
+        t.risk += judging.risk;
+        t.generate += elapsed.saturating_sub(judging.sample + judging.fit + judging.risk);
+        t.total += elapsed;
+        Ok(())
+    }
+
+    /// A Dubins route's plan around the obstacles inflated by a margin, from the planner's
+    /// first guesses for the route; `None` where the inflated obstacles close it. With
+    /// `warm`, from the plan of the nearest margin planned before where there is one:
+    /// sequential convexification from a neighbouring margin's plan settles in a few QP
+    /// solves, where from the first guesses it runs twice from afar (the fallback's cost;
+    /// the reference plans cold).
+    fn dubins_margin_plan(&self, route: &Route, guess: Vec<DVector<f64>>, warm: bool) -> ReferencePlanner<'_> {
+        let route = route.clone();
+        let planned: std::cell::RefCell<Vec<(f64, Vec<DVector<f64>>)>> = Default::default();
+        Box::new(move |margin: f64| {
+            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
+            let nearest = planned
+                .borrow()
+                .iter()
+                .min_by(|a, b| (a.0 - margin).abs().total_cmp(&(b.0 - margin).abs()))
+                .map(|(_, controls)| controls.clone());
+            let mut g = match nearest.filter(|_| warm) {
+                Some(controls) => self.generator_from(controls),
+                None => self.route_generator(&route, guess.clone()),
+            };
+            g.obstacles = &inflated;
+            let plan = g.generate(&route.constraints).ok()?;
+            if warm {
+                planned.borrow_mut().push((margin, plan.controls.clone()));
+            }
+            Some(plan)
+        })
     }
 
     /// The margin reference's routes, at most `routes`, each as its planner: the cheapest
     /// nominal plan on the route around the obstacles inflated by a margin, if any.
     fn reference_routes(&self, routes: usize) -> Vec<ReferencePlanner<'_>> {
         match &self.vehicle {
-            Vehicle::Dubins(_) => {
-                self.dubins_routes(routes)
-                    .into_iter()
-                    .map(|(route, guess)| {
-                        // From the same first guesses as the planner's route.
-                        Box::new(move |margin: f64| {
-                            let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
-                            let mut g = self.route_generator(&route, guess.clone());
-                            g.obstacles = &inflated;
-                            g.generate(&route.constraints).ok()
-                        }) as ReferencePlanner<'_>
-                    })
-                    .collect()
-            }
+            Vehicle::Dubins(_) => self
+                .dubins_routes(routes)
+                .into_iter()
+                .map(|(route, guess)| self.dubins_margin_plan(&route, guess, false))
+                .collect(),
             Vehicle::Learned(_) => {
                 let Some(mut base) = self.latent_generator() else { return Vec::new() };
                 let Ok(free) = base.generate(&[]) else { return Vec::new() };

@@ -13,6 +13,7 @@
 
 pub mod box_qp;
 pub mod latent;
+pub mod margin;
 pub mod qp;
 pub mod real_space;
 pub mod routes;
@@ -178,6 +179,9 @@ pub struct RouteTrial {
     pub cost: Option<f64>,
     /// Why it is not safe, when its loop ran and failed or its first candidate failed.
     pub reason: Option<String>,
+    /// The margin of its plan, when that came from inflating the obstacles after its loop
+    /// failed ([`RouteOutcome::Inflated`]).
+    pub margin: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -193,6 +197,10 @@ pub enum RouteOutcome {
     /// Its loop gave a plan the validator calls safe, refused by the caller's check (see
     /// [`generate_and_test_routes`]); the trial's reason says why.
     Refused,
+    /// Its loop failed (the trial's reason says how), and its plan around the obstacles
+    /// inflated by a uniform margin is one the validator calls safe (see
+    /// [`crate::plan::MissionPlanner::plan`]).
+    Inflated,
 }
 
 impl PlanOutcome {
@@ -653,6 +661,7 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
                         outcome: RouteOutcome::NoCandidate,
                         cost: None,
                         reason: Some(e.to_string()),
+                        margin: None,
                     });
                     generators.push(g);
                     continue;
@@ -667,6 +676,7 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
                     outcome: RouteOutcome::Pruned,
                     cost: None,
                     reason: None,
+                    margin: None,
                 });
                 generators.push(g);
                 continue;
@@ -693,6 +703,7 @@ pub fn generate_and_test_routes<G: CandidateGenerator + Send, M: StochasticModel
                 },
                 cost: plan_cost,
                 reason: refusal.clone().or(outcome.reason.clone()),
+                margin: None,
             });
             if refusal.is_some() {
                 let cheaper =

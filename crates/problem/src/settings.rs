@@ -25,6 +25,9 @@ pub struct PlannerSettings {
     /// route's first candidate, about the most refinement can gain (0: whenever the loop
     /// added a safety constraint).
     pub refine_min_gain: f64,
+    /// Whether a Dubins route whose loop fails is planned again around the obstacles
+    /// inflated by the smallest uniform margin the validator calls safe.
+    pub margin_fallback: bool,
     pub seed: u64,
     pub risk_method: RiskMethod,
     /// How the validator builds safety constraints.
@@ -68,6 +71,7 @@ impl Default for PlannerSettings {
             refine: true,
             refine_iterations: 4,
             refine_min_gain: 0.0,
+            margin_fallback: true,
             seed: 0,
             risk_method: RiskMethod::Exact,
             safety_direction: SafetyDirection::MostLikelyCollision,

@@ -412,17 +412,20 @@ fn route_choice_settings_are_read_and_checked() {
     let m = mission::parse(
         &mission_with(
             "  []\n",
-            "planner: {routes: 1, route_clearance: 0.1, safety_constraints: riskiest, safety_form: half_space}\n",
+            "planner: {routes: 1, route_clearance: 0.1, safety_constraints: riskiest, safety_form: half_space, \
+             margin_fallback: false}\n",
         ),
         "inline",
     )
     .unwrap();
     assert_eq!((m.planner.routes, m.planner.route_clearance), (1, 0.1));
+    assert!(!m.planner.margin_fallback);
     assert_eq!(m.planner.safety_constraints, SafetyConstraints::Riskiest);
     assert_eq!(m.planner.safety_form, SafetyForm::HalfSpace);
     let defaults = mission::parse(&mission_with("  []\n", ""), "inline").unwrap();
     assert_eq!(defaults.planner.safety_constraints, SafetyConstraints::EveryRisky);
     assert_eq!(defaults.planner.safety_form, SafetyForm::Distance);
+    assert!(defaults.planner.margin_fallback);
     for (rest, field) in [
         ("planner: {routes: 0}\n", "planner.routes"),
         ("planner: {routes: 65}\n", "planner.routes"),

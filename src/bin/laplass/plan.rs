@@ -99,6 +99,10 @@ pub struct RouteArgs {
     /// `planner.safety_form`; `half-space` is the paper's).
     #[arg(long, value_enum)]
     safety_form: Option<laplass_problem::settings::SafetyForm>,
+    /// Leave a Dubins route whose loop fails failed, as the paper's loop does (the mission's
+    /// `planner.margin_fallback: false`).
+    #[arg(long)]
+    no_margin_fallback: bool,
 }
 
 impl RouteArgs {
@@ -112,6 +116,9 @@ impl RouteArgs {
         }
         if let Some(f) = self.safety_form {
             settings.safety_form = f;
+        }
+        if self.no_margin_fallback {
+            settings.margin_fallback = false;
         }
     }
 }
@@ -227,10 +234,19 @@ fn print_summary(r: &PlanReport, settings: &laplass_problem::settings::PlannerSe
             RouteOutcome::NoCandidate => "no candidate".into(),
             RouteOutcome::Pruned => "pruned".into(),
             RouteOutcome::Refused => format!("safe, refused ({})", t.reason.as_deref().unwrap_or("?")),
+            RouteOutcome::Inflated => format!(
+                "safe around the obstacles inflated by {:.4} (the loop: {})",
+                t.margin.unwrap_or(f64::NAN),
+                t.reason.as_deref().unwrap_or("?")
+            ),
         };
         let cost = t.cost.map_or(String::new(), |c| format!(", cost {c:.4}"));
         let first = t.first_cost.map_or(String::new(), |c| format!(" (first candidate {c:.4})"));
-        println!("route       {}: {what}{cost}{first}", t.passages.iter().map(side).collect::<Vec<_>>().join(", "));
+        let passages = match &t.passages[..] {
+            [] => "free (no side chosen)".to_owned(),
+            p => p.iter().map(side).collect::<Vec<_>>().join(", "),
+        };
+        println!("route       {passages}: {what}{cost}{first}");
     }
     if let Some(f) = &r.refinement {
         println!(

@@ -323,6 +323,7 @@ impl Checker<'_> {
                 &format!("must be at least 1 and at most {}", limits::ITERATIONS),
             )?,
             refine: raw.refine.unwrap_or(defaults.refine),
+            margin_fallback: raw.margin_fallback.unwrap_or(defaults.margin_fallback),
             refine_iterations: self.setting(
                 &raw.refine_iterations,
                 "planner.refine_iterations",

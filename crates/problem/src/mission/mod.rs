@@ -50,6 +50,7 @@
 //! | `planner.refine` | after the paper's loop finds a safe plan, back its safety constraints off towards the risk bound (our addition, see `laplass::planner::refine`); `false` stops at the loop's plan, as the paper does | `true` |
 //! | `planner.refine_iterations` | candidates refinement may try, at least 1 | 4 |
 //! | `planner.refine_min_gain` | refinement runs only when the loop's plan costs more than this share above its route's first candidate, `>= 0`: a refined plan costs about no less than that candidate, which has none of the safety constraints, so the gap is about what refinement can gain, and a smaller one is not worth its validations (0.05: refine only where 5 % or more is at stake); 0 refines every plan the loop constrained | 0 |
+//! | `planner.margin_fallback` | Dubins missions: a route whose loop ends infeasible or at the iteration limit is planned again around every obstacle inflated by a uniform margin, the smallest the validator calls safe (our addition, see `laplass::plan::MissionPlanner::plan`); `false` leaves the route failed, as the paper's loop does. The latent planner has no fallback | `true` |
 //! | `planner.seed` | seed of all sampling | 0 |
 //! | `planner.risk_method` | `exact` or `ltz` (Liu-Tang-Zhang, as in the paper), see [`RiskMethod`](crate::settings::RiskMethod) | `exact` |
 //! | `planner.risk_estimate` | `flow_tube` (the paper's Gaussian tube, steps combined as independent) or `samples` (share of sampled trajectories that collide, plus two standard errors), see [`RiskEstimate`](crate::settings::RiskEstimate) | `samples` (not the paper's: see below) |
@@ -90,7 +91,9 @@
 //! of the cost the risk bound forces on `missions/dubins.yaml` (`laplass bench dubins`
 //! compares every combination), where the paper's flow tube over-counts the risk and its
 //! largest-axis constraints bend the path more than needed. `risk_estimate: flow_tube`,
-//! `safety_direction: largest_axis` and `refine: false` give the paper's planner.
+//! `safety_direction: largest_axis`, `refine: false`, `routes: 1`, `safety_constraints:
+//! riskiest`, `safety_form: half_space` and `margin_fallback: false` give the paper's
+//! planner.
 //!
 //! ## Models
 //!

@@ -178,6 +178,8 @@ pub(super) struct RawPlanner {
     #[serde(default, deserialize_with = "present")]
     pub(super) refine_min_gain: Option<Spanned<f64>>,
     #[serde(default, deserialize_with = "present")]
+    pub(super) margin_fallback: Option<bool>,
+    #[serde(default, deserialize_with = "present")]
     pub(super) seed: Option<u64>,
     #[serde(default, deserialize_with = "present")]
     pub(super) risk_method: Option<Spanned<RiskMethod>>,
