@@ -460,7 +460,7 @@ impl<'a> MissionPlanner<'a> {
             if outcome.routes[i].first_cost.is_none_or(|c| c >= (1.0 - FALLBACK_MIN_GAIN) * ceiling) {
                 continue;
             }
-            let plan = self.dubins_margin_plan(route, guess.clone(), true);
+            let plan = self.dubins_margin_plan(route, guess.clone());
             let mut judge = |c: &Candidate| match validator.validate(&c.controls) {
                 Ok(v) => {
                     judging.sample += v.sample_time;
@@ -514,31 +514,17 @@ impl<'a> MissionPlanner<'a> {
     }
 
     /// A Dubins route's plan around the obstacles inflated by a margin, from the planner's
-    /// first guesses for the route; `None` where the inflated obstacles close it. With
-    /// `warm`, from the plan of the nearest margin planned before where there is one:
-    /// sequential convexification from a neighbouring margin's plan settles in a few QP
-    /// solves, where from the first guesses it runs twice from afar (the fallback's cost;
-    /// the reference plans cold).
-    fn dubins_margin_plan(&self, route: &Route, guess: Vec<DVector<f64>>, warm: bool) -> ReferencePlanner<'_> {
+    /// first guesses for the route; `None` where the inflated obstacles close it. (Planning
+    /// from the plan of the nearest margin tried before was tried for the fallback: no
+    /// faster, and on two of the 30 missions of 4 obstacles sequential convexification from
+    /// there failed where from the first guesses it found the plan.)
+    fn dubins_margin_plan(&self, route: &Route, guess: Vec<DVector<f64>>) -> ReferencePlanner<'_> {
         let route = route.clone();
-        let planned: std::cell::RefCell<Vec<(f64, Vec<DVector<f64>>)>> = Default::default();
         Box::new(move |margin: f64| {
             let inflated: Vec<Ellipsoid> = self.obstacles.iter().map(|o| o.inflated(margin)).collect();
-            let nearest = planned
-                .borrow()
-                .iter()
-                .min_by(|a, b| (a.0 - margin).abs().total_cmp(&(b.0 - margin).abs()))
-                .map(|(_, controls)| controls.clone());
-            let mut g = match nearest.filter(|_| warm) {
-                Some(controls) => self.generator_from(controls),
-                None => self.route_generator(&route, guess.clone()),
-            };
+            let mut g = self.route_generator(&route, guess.clone());
             g.obstacles = &inflated;
-            let plan = g.generate(&route.constraints).ok()?;
-            if warm {
-                planned.borrow_mut().push((margin, plan.controls.clone()));
-            }
-            Some(plan)
+            g.generate(&route.constraints).ok()
         })
     }
 
@@ -549,7 +535,7 @@ impl<'a> MissionPlanner<'a> {
             Vehicle::Dubins(_) => self
                 .dubins_routes(routes)
                 .into_iter()
-                .map(|(route, guess)| self.dubins_margin_plan(&route, guess, false))
+                .map(|(route, guess)| self.dubins_margin_plan(&route, guess))
                 .collect(),
             Vehicle::Learned(_) => {
                 let Some(mut base) = self.latent_generator() else { return Vec::new() };
