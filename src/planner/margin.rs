@@ -5,8 +5,8 @@
 //! independent Monte Carlo, and the Dubins planner, where a route's loop fails, judges with
 //! its validator ([`crate::plan::MissionPlanner::plan`]). Both search the same way: the
 //! route's plan without a margin (unless it is known to fail), then a doubling ladder up to
-//! the largest margin, then
-//! bisection between the last rung that failed and the first that passed. Where no rung
+//! the largest margin, then bisection between the last rung that failed and the first that
+//! passed. Where no rung
 //! passes, a rung that closed the route (or whose plan cost at least `ceiling`) above the
 //! last failure takes the place of the passing one: a smaller margin between them may
 //! still pass. A plan that already costs at least `ceiling` ends the ladder: a larger
@@ -101,8 +101,9 @@ pub fn smallest_safe_margin<J>(
                 hi = mid;
             }
             Tried::Failed => lo = mid,
-            // Below a margin that passed, the pass lies above; below one that closed the
-            // route, one that passes may lie beneath.
+            // Between a failure and a pass, a margin that closes the route or costs too much
+            // counts as a failure (the pass lies above it); with no pass yet, as the upper
+            // end (one may lie beneath it).
             Tried::Closed | Tried::Dearer if found.is_some() => lo = mid,
             Tried::Closed | Tried::Dearer => hi = mid,
         }
