@@ -52,10 +52,11 @@ const FALLBACK_MAX_MARGIN: f64 = 0.3;
 /// Rungs of its ladder (see [`MarginSearch::rungs`]).
 const FALLBACK_RUNGS: i32 = 4;
 /// It tries a failed route only where the route's first candidate costs this share less
-/// than the plan found: a margin plan costs more than its route's first candidate (of the
-/// 11 found planning the 30 missions of 4 obstacles of `laplass bench random --obstacles 4
-/// --missions 30` once each, 0.93 times at the least, 1.18 times at the median), so a
-/// smaller gap is rarely a gain, and each search costs about as much as a route's loop.
+/// than the plan found: a margin plan costs more than its route's first candidate (the 15
+/// found by `laplass plan --json` on the 30 missions of `laplass bench random --obstacles
+/// 4 --missions 30`, seed 0, cost 0.98 times it at the least and 1.24 times at the
+/// median), so a smaller gap is rarely a gain, and each search costs about as much as a
+/// route's loop.
 const FALLBACK_MIN_GAIN: f64 = 0.1;
 
 /// The model a mission plans with.
