@@ -55,8 +55,8 @@ const FALLBACK_RUNGS: i32 = 4;
 /// than the plan found: a margin plan costs more than its route's first candidate (the 15
 /// found by `laplass plan --json` on the 30 missions of `laplass bench random --obstacles
 /// 4 --missions 30`, seed 0, cost 0.98 times it at the least and 1.24 times at the
-/// median), so a smaller gap is rarely a gain, and each search costs about as much as a
-/// route's loop.
+/// median), so a smaller gap is rarely a gain, and the searches are dear (on `laplass
+/// bench dubins` they took the median plan from 197 ms to 300 ms).
 const FALLBACK_MIN_GAIN: f64 = 0.1;
 
 /// The model a mission plans with.
@@ -427,8 +427,9 @@ impl<'a> MissionPlanner<'a> {
     /// tube that passes an obstacle over many steps needs a constraint at each, and grown
     /// ones close the gaps beside it (`laplass bench random --obstacles 4 --missions 30`
     /// before this fallback: 12 of 29 safe plans were over 15 % dearer than the margin
-    /// reference, which plans those routes; 3 of 30 after). A margin at every step is what that reference does, judged here by the
-    /// validator in place of the Monte Carlo check, so the plan is as safe as any other.
+    /// reference, which plans those routes; 3 of 30 after). A margin at every step is what
+    /// that reference does, judged here by the validator in place of the Monte Carlo check,
+    /// so the plan is as safe as any other.
     fn inflate_failed_routes<M: StochasticModel>(
         &self,
         outcome: &mut PlanOutcome,
